@@ -1,0 +1,15 @@
+"""fastvg: fast visual grounding. Teach a camera-equipped agent the names of objects by showing them.
+
+Public API::
+
+    from fastvg import Agent, Memory, load_encoder
+"""
+from fastvg.agent import Agent, Reply
+from fastvg.dialogue.policy import Prediction
+from fastvg.errors import FastvgError
+from fastvg.memory.store import Memory
+from fastvg.vision.encoders import available_encoders, load_encoder
+
+__version__ = "0.1.0"
+__all__ = ["Agent", "FastvgError", "Memory", "Prediction", "Reply", "available_encoders", "load_encoder",
+           "__version__"]

@@ -1,0 +1,95 @@
+"""Utterance -> intent. Tolerates case, punctuation, contractions ("what's this") and articles.
+
+Intent kinds: teach (label), ask, yes, no (optional label), name (a bare
+label, the answer to "What is this, then?"), forget (label), forget_all,
+undo, list, help, exit, unknown.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+KINDS = ("teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit", "unknown")
+
+
+@dataclass(frozen=True)
+class Intent:
+    """What the tutor meant: a kind, the label it names (raw words, not yet normalised), the text."""
+
+    kind: str
+    label: str | None = None
+    text: str = ""
+
+
+_CONTRACTIONS = {
+    r"\bwhat's\b": "what is", r"\bwhats\b": "what is", r"\bit's\b": "it is", r"\bits\b": "it is",
+    r"\bthat's\b": "that is", r"\bthats\b": "that is", r"\bthis's\b": "this is",
+    r"\bisn't\b": "is not", r"\bdon't\b": "do not", r"\bdidn't\b": "did not", r"\bi'm\b": "i am",
+}
+_YES = {"yes", "yeah", "yep", "yup", "y", "correct", "right", "that is right", "that is correct", "sure",
+        "yes it is", "yes you are right", "you are right", "exactly", "ok yes", "yes that is right"}
+_NO = {"no", "nope", "nah", "n", "no it is not", "it is not", "that is not right", "you are wrong", "not really",
+       "incorrect", "no you are wrong"}
+_ASK = {"what is this", "what is that", "what is it", "what is this object", "what do you see",
+        "what am i holding", "what is this thing", "and this", "what about this", "do you know what this is"}
+_UNDO = {"that is not what i said", "that was not what i said", "wrong", "undo", "that is wrong",
+         "not what i said", "undo that"}
+_LIST = {"what do you know", "what have you learned", "what have you learnt", "what do you know about",
+         "list", "what can you recognise", "what can you recognize", "what things do you know"}
+_FORGET_ALL = {"forget everything", "forget all", "forget it all", "forget all of it", "forget everything you know",
+               "reset", "forget all labels"}
+_HELP = {"help", "?", "what can i say", "commands", "h"}
+_EXIT = {"exit", "quit", "bye", "goodbye", "good bye", "stop", "q"}
+
+_ARTICLE = r"(?:(?:a|an|the|my|some|one)\s+)?"
+_TEACH = re.compile(rf"^(?:this|that|it|here)\s+(?:is|are)\s+(?:called\s+)?{_ARTICLE}(?P<label>.+)$")
+_TEACH_ALT = re.compile(rf"^(?:this|that|it)\s+is\s+what\s+{_ARTICLE}(?P<label>.+?)\s+looks\s+like$")
+_LEARN = re.compile(rf"^(?:learn|remember)\s+(?:this\s+(?:as\s+)?)?{_ARTICLE}(?P<label>.+)$")
+_FORGET = re.compile(rf"^(?:forget|unlearn)\s+(?:about\s+)?{_ARTICLE}(?P<label>.+)$")
+_NO_LABEL = re.compile(rf"^(?:no|nope|wrong)\s+(?:(?:this|that|it)\s+is\s+)?{_ARTICLE}(?P<label>.+)$")
+_NAME = re.compile(rf"^{_ARTICLE}(?P<label>[^\s].{{0,63}})$")
+_MAX_NAME_WORDS = 4
+
+
+def normalise_text(text: str) -> str:
+    """Lower case, contractions expanded, punctuation other than inner apostrophes and hyphens removed."""
+    t = text.strip().lower().replace("\u2019", "'")
+    for pat, rep in _CONTRACTIONS.items():
+        t = re.sub(pat, rep, t)
+    t = re.sub(r"[.,!?;:\"()\[\]{}]+", " ", t)
+    t = re.sub(r"(^|\s)'+|'+(\s|$)", " ", t)
+    return re.sub(r"\s+", " ", t).strip()
+
+
+def parse(text: str) -> Intent:
+    """The intent of one utterance. Never raises."""
+    raw = text if isinstance(text, str) else ""
+    t = normalise_text(raw)
+    if t == "" and raw.strip() in ("?", "??"):
+        return Intent("help", text=raw)
+    if not t:
+        return Intent("unknown", text=raw)
+    for kind, phrases in (("exit", _EXIT), ("help", _HELP), ("yes", _YES), ("no", _NO), ("ask", _ASK),
+                          ("undo", _UNDO), ("list", _LIST), ("forget_all", _FORGET_ALL)):
+        if t in phrases:
+            return Intent(kind, text=raw)
+    for kind, pattern in (("teach", _TEACH_ALT), ("teach", _TEACH), ("teach", _LEARN), ("forget", _FORGET),
+                          ("no", _NO_LABEL)):
+        m = pattern.match(t)
+        if m:
+            label = m.group("label").strip()
+            if kind == "teach" and label in ("not what i said", "wrong"):
+                return Intent("undo", text=raw)
+            if kind == "teach" and label.startswith("not "):
+                return Intent("no", text=raw)
+            if label:
+                return Intent(kind, label=label, text=raw)
+    m = _NAME.match(t)
+    if m and len(m.group("label").split()) <= _MAX_NAME_WORDS:
+        return Intent("name", label=m.group("label").strip(), text=raw)
+    return Intent("unknown", text=raw)
+
+
+def needs_frame(text: str) -> bool:
+    """Whether an utterance is about the frame in front of the camera (teaching or asking)."""
+    return parse(text).kind in ("teach", "ask")

@@ -1,0 +1,245 @@
+"""The tutor policy of SPEC 2.6: a pure function of (state, intent, knowledge, scores) -> decision.
+
+All of the agent's wording lives here. The policy never touches the memory or
+the model: it returns the reply text, the actions the agent must carry out
+(store a frame under a label, retrain, forget, undo, exit) and the next state.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from fastvg.config import DialogueSettings
+from fastvg.dialogue.intents import Intent
+from fastvg.errors import InvalidLabelError
+from fastvg.memory.labels import normalise_label, spoken_label
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One label with its confidence, as the classifier scored the frame."""
+
+    label: str
+    score: float
+
+
+@dataclass(frozen=True)
+class Knowledge:
+    """What the policy may know of the agent: examples per label, the last stored example's label,
+    and whether there is a frame to talk about."""
+
+    counts: Mapping[str, int] = field(default_factory=dict)
+    last_label: str | None = None
+    has_frame: bool = True
+
+
+@dataclass(frozen=True)
+class DialogueState:
+    """Where the conversation is.
+
+    awaiting: None, "confirm" (after "... Am I right?" / "Is this ...?"),
+    "label" (after "What is this, then?" or "I don't know ... tell me"),
+    or "forget_all" (after the confirmation question).
+    guess / tier: the label and tier of the last answer; question: its text, repeated when not understood.
+    """
+
+    awaiting: str | None = None
+    guess: str | None = None
+    tier: str | None = None
+    question: str = ""
+
+
+@dataclass(frozen=True)
+class Action:
+    """Something the agent must do. kind: store (label, frame "current" or "pending", retrain),
+    forget (label), forget_all, undo, exit."""
+
+    kind: str
+    label: str | None = None
+    frame: str = "current"
+    retrain: bool = False
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The policy's answer: reply text, actions, next state, and the label/confidence it is about."""
+
+    text: str
+    actions: tuple[Action, ...]
+    state: DialogueState
+    intent: str
+    label: str | None = None
+    confidence: float | None = None
+
+
+def article(label: str) -> str:
+    """ "a" or "an" before a spoken label, by its first letter ("an apple", "a banana")."""
+    word = spoken_label(label).strip()
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+
+def with_article(label: str) -> str:
+    """The spoken label with its article: "an apple", "a desk lamp"."""
+    return f"{article(label)} {spoken_label(label)}"
+
+
+def tier_of(confidence: float, settings: DialogueSettings) -> str:
+    """The confidence tier: "sure" (>= 0.8), "likely" (>= 0.5), "unsure" (>= 0.3) or "unknown"."""
+    if confidence >= settings.sure:
+        return "sure"
+    if confidence >= settings.likely:
+        return "likely"
+    if confidence >= settings.unsure:
+        return "unsure"
+    return "unknown"
+
+
+HELP_TEXT = (
+    "You can say: \"This is a/an X.\" (teach me what I see), \"What is this?\", "
+    "\"yes\" / \"no\" (after my answer), \"forget X\", \"forget everything\", "
+    "\"that is not what I said\" or \"wrong\" (undo the last example), "
+    "\"what do you know?\", \"help\" and \"exit\"."
+)
+NOT_UNDERSTOOD = "Sorry, I didn't understand you."
+HINT = "Try \"This is a/an X.\" or \"What is this?\" (say \"help\" for more)."
+NO_FRAME = "I can't see anything. Show me the object first."
+DONT_KNOW = "I don't know what this is. Please, tell me."
+WHAT_THEN = "What is this, then?"
+
+
+def _answer(tier: str, label: str) -> str:
+    x = with_article(label)
+    if tier == "sure":
+        return f"This is {x}. Am I right?"
+    if tier == "likely":
+        return f"I think this is {x}. Am I right?"
+    if tier == "unsure":
+        return f"I am not sure. Is this {x}?"
+    return DONT_KNOW
+
+
+def _teach_reply(label: str, count_after: int, threshold: int) -> str:
+    x = spoken_label(label)
+    if count_after < threshold:
+        return f"Please, show me more examples of {x}."
+    if count_after == threshold:
+        return f"I am learning {x}."
+    return f"I am updating my systems on {x}."
+
+
+def _correction_reply(label: str, count_before: int, threshold: int) -> str:
+    x = spoken_label(label)
+    if count_before >= threshold:
+        return f"I am updating my systems on {x}."
+    if count_before + 1 < threshold:
+        return f"I didn't know about {x}. Please, show me more examples of it."
+    return f"I didn't know about {x}, but I am learning about it right now."
+
+
+def _store(label: str, frame: str, count_before: int, threshold: int) -> Action:
+    return Action("store", label=label, frame=frame, retrain=count_before + 1 >= threshold)
+
+
+def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
+           scores: Sequence[Prediction] | None = None,
+           settings: DialogueSettings = DialogueSettings()) -> Decision:
+    """The reply to one intent. scores: the current frame's predictions, best first (for "ask")."""
+    kind = intent.kind
+    label: str | None = None
+    if intent.label is not None:
+        try:
+            label = normalise_label(intent.label)
+        except InvalidLabelError as exc:
+            return Decision(f"{exc}", (), state, kind)
+    counts = knowledge.counts
+    k = settings.learn_threshold
+    idle = DialogueState()
+
+    def said(text: str, actions: tuple[Action, ...] = (), new: DialogueState = idle,
+             about: str | None = None, conf: float | None = None) -> Decision:
+        return Decision(text, actions, new, kind, about, conf)
+
+    def correction(lbl: str) -> Decision:
+        before = counts.get(lbl, 0)
+        return said(_correction_reply(lbl, before, k), (_store(lbl, "pending", before, k),), about=lbl)
+
+    # -- answers to a pending question come first
+    if state.awaiting == "forget_all":
+        if kind == "yes":
+            return said("I have forgotten everything.", (Action("forget_all"),))
+        if kind == "no":
+            return said("OK, I will remember everything.")
+        return said(f"{NOT_UNDERSTOOD} {state.question}", new=state)
+
+    if state.awaiting == "confirm" and state.guess is not None:
+        guess = state.guess
+        if kind == "yes" or (kind in ("teach", "name") and label == guess):
+            before = counts.get(guess, 0)
+            if state.tier in ("sure", "likely"):
+                return said("Great!", (Action("store", guess, "pending", retrain=False),), about=guess)
+            return said(_teach_reply(guess, before + 1, k), (_store(guess, "pending", before, k),), about=guess)
+        if kind == "no" and label is None:
+            return said(WHAT_THEN, new=DialogueState("label", guess, state.tier, WHAT_THEN))
+        if kind in ("no", "teach") and label is not None:
+            return correction(label)
+        if kind in ("unknown", "name"):
+            return said(f"{NOT_UNDERSTOOD} {state.question}", new=state)
+
+    if state.awaiting == "label":
+        if kind in ("teach", "name", "no") and label is not None:
+            return correction(label)
+        if kind in ("unknown", "yes", "no"):
+            return said(f"{NOT_UNDERSTOOD} {state.question}", new=state)
+
+    # -- a new turn
+    if kind == "teach" and label is not None:
+        if not knowledge.has_frame:
+            return said(NO_FRAME)
+        before = counts.get(label, 0)
+        return said(_teach_reply(label, before + 1, k), (_store(label, "current", before, k),), about=label)
+    if kind == "ask":
+        if not knowledge.has_frame:
+            return said(NO_FRAME)
+        if not scores:
+            return said(DONT_KNOW, new=DialogueState("label", None, "unknown", DONT_KNOW), conf=0.0)
+        best = scores[0]
+        tier = tier_of(best.score, settings)
+        text = _answer(tier, best.label)
+        awaiting = "label" if tier == "unknown" else "confirm"
+        return said(text, new=DialogueState(awaiting, best.label, tier, text), about=best.label, conf=best.score)
+    if kind == "forget" and label is not None:
+        if counts.get(label, 0) == 0:
+            return said(f"I don't know anything about {spoken_label(label)}.", about=label)
+        return said(f"I have forgotten {spoken_label(label)}.", (Action("forget", label),), about=label)
+    if kind == "forget_all":
+        if not counts:
+            return said("I don't know anything yet, so there is nothing to forget.")
+        q = "Are you sure you want me to forget everything? Please, say yes or no."
+        return said(q, new=DialogueState("forget_all", question=q))
+    if kind == "undo":
+        if knowledge.last_label is None:
+            return said("There is nothing to undo.")
+        last = knowledge.last_label
+        return said(f"OK, I have removed the last example of {spoken_label(last)}.", (Action("undo", last),),
+                    about=last)
+    if kind == "list":
+        return said(describe_knowledge(counts, k))
+    if kind == "help":
+        return said(HELP_TEXT, new=state)
+    if kind == "exit":
+        return said("Goodbye!", (Action("exit"),))
+    if kind in ("yes", "no"):
+        return said(f"{NOT_UNDERSTOOD} I did not ask you anything. {HINT}")
+    return said(f"{NOT_UNDERSTOOD} {HINT}")
+
+
+def describe_knowledge(counts: Mapping[str, int], threshold: int) -> str:
+    """ "I know: apple (5 examples), pen (2 examples, still learning)." """
+    if not counts:
+        return "I don't know anything yet. Show me an object and tell me what it is."
+    parts = []
+    for lbl, n in sorted(counts.items()):
+        ex = "example" if n == 1 else "examples"
+        parts.append(f"{spoken_label(lbl)} ({n} {ex}{'' if n >= threshold else ', still learning'})")
+    return "I know: " + ", ".join(parts) + "."
+

@@ -1,0 +1,1 @@
+"""Ways to talk to the agent: terminal chat, command line, web page and HTTP API, robot middleware."""

@@ -1,0 +1,128 @@
+"""`fastvg chat`: talk to the agent in a terminal, or pipe a scripted session through it.
+
+Replies are printed as ``S> ...`` on stdout, one per utterance. Lines that
+start with ``/`` drive the session: ``/show PATH`` (put an image in front of a
+``--camera sim``), ``/quit``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from typing import TextIO
+
+from fastvg.agent import Agent
+from fastvg.config import Settings, default_memory_dir
+from fastvg.dialogue.intents import needs_frame
+from fastvg.errors import CameraError, FastvgError, InvalidImageError
+from fastvg.interfaces.options import add_camera_option, add_memory_option, add_model_options
+from fastvg.vision.frames import SimulatedCamera, open_camera
+
+PROMPT = "U> "
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `chat` sub-command."""
+    p = sub.add_parser("chat", help="talk to the agent in the terminal (or pipe utterances in)",
+                       description="Teach the agent: \"This is an apple.\", ask \"What is this?\". "
+                                   "With --camera sim, a line /show PATH shows an image.")
+    add_camera_option(p)
+    add_memory_option(p)
+    add_model_options(p)
+    p.add_argument("--preview", action="store_true",
+                   help="show the live frame and the current best guess in a window (needs a display)")
+    p.set_defaults(func=run_chat)
+
+
+def say(out: TextIO, text: str) -> None:
+    """Print one system line and flush, so that a reply printed is a reply the tutor saw."""
+    out.write(f"S> {text}\n")
+    out.flush()
+
+
+def run_chat(args: argparse.Namespace) -> int:
+    """Open the camera and the agent, then answer stdin line by line until exit or end of input."""
+    try:
+        camera = open_camera(args.camera)
+    except CameraError as exc:
+        print(f"fastvg: error: {exc}", file=sys.stderr)
+        return 2
+    settings = Settings(encoder=args.encoder, head=args.head)
+    memory_dir = args.memory if args.memory is not None else default_memory_dir()
+    with camera, Agent.open(memory_dir, encoder=args.encoder, head=args.head, settings=settings) as agent:
+        preview = start_preview(camera, agent) if args.preview else None
+        try:
+            return chat_loop(agent, camera, sys.stdin, sys.stdout, interactive=sys.stdin.isatty())
+        finally:
+            if preview is not None:
+                preview.set()
+
+
+def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool = False) -> int:
+    """The read-reply loop of the terminal chat. Returns 0 on exit or end of input."""
+    known = agent.known_labels()
+    if interactive:
+        n = len(known)
+        say(out, f"Hello! I know {n} label{'s' if n != 1 else ''}. Say \"help\" to see what you can say.")
+    while True:
+        if interactive:
+            out.write(PROMPT)
+            out.flush()
+        line = inp.readline()
+        if not line:
+            return 0
+        text = line.strip()
+        if not text:
+            continue
+        if text.startswith("/"):
+            if handle_command(text, camera, out):
+                return 0
+            continue
+        frame = None
+        try:
+            if needs_frame(text):
+                frame = camera.read()
+            reply = agent.respond(text, frame, source=getattr(camera, "description", "camera"))
+        except InvalidImageError as exc:
+            say(out, f"I can't use this frame: {exc}")
+            continue
+        except FastvgError as exc:
+            say(out, str(exc))
+            continue
+        say(out, reply.text)
+        if reply.done:
+            return 0
+
+
+def handle_command(text: str, camera, out: TextIO) -> bool:
+    """Carry out a /command; True when the session should end."""
+    cmd, _, arg = text.partition(" ")
+    arg = arg.strip()
+    if cmd in ("/quit", "/exit"):
+        return True
+    if cmd == "/show":
+        if not isinstance(camera, SimulatedCamera):
+            say(out, "/show works with --camera sim; this camera shows what it sees.")
+            return False
+        if not arg:
+            say(out, "Usage: /show PATH-TO-IMAGE")
+            return False
+        try:
+            camera.show(arg)
+        except InvalidImageError as exc:
+            say(out, f"I can't show that: {exc}")
+        return False
+    if cmd == "/hide":
+        if isinstance(camera, SimulatedCamera):
+            camera.clear()
+        return False
+    say(out, f"Unknown command {cmd}. Use /show PATH, /hide or /quit.")
+    return False
+
+
+def start_preview(camera, agent: Agent) -> threading.Event:
+    """A window with the live frame and the best guess, refreshed in a thread; set the event to stop it."""
+    from fastvg.interfaces.preview import PreviewWindow
+
+    window = PreviewWindow(camera, agent)
+    return window.start()

@@ -1,0 +1,170 @@
+"""`fastvg memory ...`: look at and edit what the agent knows, from the command line."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from fastvg.config import DEFAULT_ENCODER, default_memory_dir
+from fastvg.errors import FastvgError, MemoryInUseError
+from fastvg.interfaces.options import add_memory_option
+from fastvg.memory.labels import normalise_label
+from fastvg.memory.store import Memory
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `memory` and its sub-commands."""
+    p = sub.add_parser("memory", help="list, check, import, export and edit the agent's memory")
+    msub = p.add_subparsers(dest="memory_command", metavar="ACTION", required=True)
+
+    q = msub.add_parser("list", help="labels with their example counts")
+    add_memory_option(q)
+    q.add_argument("--json", action="store_true", help='print {"labels": {"apple": 5, ...}}')
+    q.add_argument("--examples", action="store_true", help="list every example with its id")
+    q.set_defaults(func=cmd_list)
+
+    q = msub.add_parser("check", help="verify that files, rows and features agree (exit 0 only then)")
+    add_memory_option(q)
+    q.add_argument("--deep", action="store_true", help="also recompute every example's features and compare")
+    q.add_argument("--encoder", default=DEFAULT_ENCODER, help="encoder for --deep")
+    q.add_argument("--json", action="store_true", help="print the report as JSON")
+    q.set_defaults(func=cmd_check)
+
+    q = msub.add_parser("import", help="add the images of an ImageFolder tree (<label>/<image>)")
+    q.add_argument("folder", help="root of the tree, e.g. ../shared/datasets/sota")
+    add_memory_option(q)
+    q.add_argument("--per-label", type=int, default=None, metavar="N", help="take the first N images of each label")
+    q.add_argument("--encoder", default=DEFAULT_ENCODER, help="encode with this encoder while importing")
+    q.set_defaults(func=cmd_import)
+
+    q = msub.add_parser("export", help="write the memory as an ImageFolder tree plus manifest.json")
+    q.add_argument("folder", help="a new or empty folder")
+    add_memory_option(q)
+    q.set_defaults(func=cmd_export)
+
+    q = msub.add_parser("remove", help="remove one example by its id (see list --examples)")
+    q.add_argument("id", type=int)
+    add_memory_option(q)
+    q.set_defaults(func=cmd_remove)
+
+    q = msub.add_parser("forget", help="forget every example of a label")
+    q.add_argument("label")
+    add_memory_option(q)
+    q.set_defaults(func=cmd_forget)
+
+    q = msub.add_parser("rename", help="rename a label (merging into the new one if it exists)")
+    q.add_argument("old")
+    q.add_argument("new")
+    add_memory_option(q)
+    q.set_defaults(func=cmd_rename)
+
+
+def _dir(args: argparse.Namespace):
+    return args.memory if args.memory is not None else default_memory_dir()
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    """Print labels and counts (or every example)."""
+    try:
+        mem = Memory.open(_dir(args), readonly=True)
+    except FastvgError:
+        labels: dict[str, int] = {}
+        print(json.dumps({"labels": labels}) if args.json else "The memory is empty.")
+        return 0
+    with mem:
+        labels = mem.labels()
+        if args.json:
+            out: dict[str, object] = {"labels": labels}
+            if args.examples:
+                out["examples"] = [e.as_dict() for e in mem.examples()]
+            print(json.dumps(out, ensure_ascii=False))
+        elif args.examples:
+            for e in mem.examples():
+                print(f"{e.id:6d}  {e.label:20s}  {e.width}x{e.height}  {e.source}")
+        elif not labels:
+            print("The memory is empty.")
+        else:
+            width = max(len(lbl) for lbl in labels)
+            for lbl, n in labels.items():
+                print(f"{lbl:{width}s}  {n}")
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """Run the store's self-check; exit status 0 only when everything agrees."""
+    try:
+        mem = Memory.open(_dir(args))
+    except MemoryInUseError:
+        mem = Memory.open(_dir(args), readonly=True)
+    with mem:
+        encoder = None
+        if args.deep:
+            from fastvg.vision.encoders import load_encoder
+
+            encoder = load_encoder(args.encoder)
+        rep = mem.check(encoder=encoder)
+    if args.json:
+        print(json.dumps({"ok": rep.ok, "examples": rep.examples, "labels": rep.labels, "encoders": rep.encoders,
+                          "problems": rep.problems, "recovered": rep.recovered, "in_flight": rep.in_flight}))
+    else:
+        for line in rep.recovered:
+            print(f"recovered: {line}")
+        for line in rep.in_flight:
+            print(f"in flight (another process is writing): {line}")
+        for line in rep.problems:
+            print(f"problem: {line}")
+        status = "OK" if rep.ok else f"{len(rep.problems)} problem(s)"
+        enc = ", ".join(f"{k}: {v}" for k, v in rep.encoders.items()) or "none"
+        print(f"{status}: {rep.examples} examples of {rep.labels} labels; features ({enc})")
+    return 0 if rep.ok else 1
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """Import an ImageFolder tree, encoding as it goes."""
+    from fastvg.vision.encoders import load_encoder
+
+    if args.per_label is not None and args.per_label < 1:
+        raise FastvgError("--per-label must be at least 1.")
+    encoder = load_encoder(args.encoder)
+    with Memory.open(_dir(args)) as mem:
+        rep = mem.import_folder(args.folder, per_label=args.per_label, encoder=encoder)
+    for msg in rep.refused:
+        print(f"skipped: {msg}", file=sys.stderr)
+    print(f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} unreadable); "
+          f"the memory now holds {sum(rep.labels.values())} examples of {len(rep.labels)} labels.")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Export as an ImageFolder tree."""
+    with Memory.open(_dir(args), readonly=True) as mem:
+        n = mem.export_folder(args.folder)
+    print(f"Exported {n} examples to {args.folder}")
+    return 0
+
+
+def cmd_remove(args: argparse.Namespace) -> int:
+    """Remove one example."""
+    with Memory.open(_dir(args)) as mem:
+        ex = mem.remove(args.id)
+    print(f"Removed example {ex.id} of {ex.label}.")
+    return 0
+
+
+def cmd_forget(args: argparse.Namespace) -> int:
+    """Forget a label."""
+    label = normalise_label(args.label)
+    with Memory.open(_dir(args)) as mem:
+        n = mem.forget(label)
+    if n == 0:
+        raise FastvgError(f"There is no label {label!r}; `fastvg memory list` shows the labels.")
+    print(f"Forgot {label} ({n} examples).")
+    return 0
+
+
+def cmd_rename(args: argparse.Namespace) -> int:
+    """Rename a label."""
+    with Memory.open(_dir(args)) as mem:
+        n = mem.rename(args.old, args.new)
+    print(f"Renamed {normalise_label(args.old)} to {normalise_label(args.new)} ({n} examples).")
+    return 0

@@ -1,0 +1,26 @@
+"""Command-line options shared by several sub-commands, defined once."""
+from __future__ import annotations
+
+import argparse
+
+from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD, MEMORY_ENV
+
+
+def add_memory_option(parser: argparse.ArgumentParser) -> None:
+    """--memory DIR (default $FASTVG_MEMORY or the per-user data dir)."""
+    parser.add_argument("--memory", metavar="DIR", default=None,
+                        help=f"memory directory (default: ${MEMORY_ENV} or the per-user data folder)")
+
+
+def add_model_options(parser: argparse.ArgumentParser) -> None:
+    """--encoder NAME and --head NAME."""
+    parser.add_argument("--encoder", default=DEFAULT_ENCODER,
+                        help=f"image encoder (default {DEFAULT_ENCODER}; also efficientnet-lite1, -lite2)")
+    parser.add_argument("--head", default=DEFAULT_HEAD, help=f"few-shot classifier head (default {DEFAULT_HEAD})")
+
+
+def add_camera_option(parser: argparse.ArgumentParser, default: str = "0") -> None:
+    """--camera SPEC: 0, a video file or URL, dir:PATH, image:PATH or sim."""
+    parser.add_argument("--camera", default=default, metavar="SPEC",
+                        help="frame source: an OpenCV device number (0), a video file or stream URL, "
+                             f"dir:PATH, image:PATH or sim (default {default})")

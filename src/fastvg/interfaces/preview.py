@@ -1,0 +1,81 @@
+"""`fastvg chat --preview`: a window with the live frame and the current best guess, as KILLE showed.
+
+Tk runs in its own thread; it reads the camera's latest frame without
+advancing a replayed folder, recognises it a few times a second and draws the
+best label and score under the picture.
+"""
+from __future__ import annotations
+
+import os
+import threading
+
+import numpy as np
+
+from fastvg.agent import Agent
+from fastvg.errors import FastvgError
+from fastvg.memory.labels import spoken_label
+from fastvg.vision.frames import OpenCVCamera
+
+REFRESH_MS = 200
+
+
+def caption(agent: Agent, frame: np.ndarray | None) -> str:
+    """The text under the preview: best label and score, or why there is none."""
+    if frame is None:
+        return "no frame"
+    preds = agent.recognise(frame)
+    if not preds:
+        return "nothing learned yet"
+    best = preds[0]
+    return f"{spoken_label(best.label)}  {best.score:.2f}"
+
+
+class PreviewWindow:
+    """A Tk window showing camera frames and the agent's best guess."""
+
+    def __init__(self, camera, agent: Agent) -> None:
+        if not os.environ.get("DISPLAY"):
+            raise FastvgError("--preview needs a display (DISPLAY is not set); run without --preview.")
+        self.camera = camera
+        self.agent = agent
+        self.stop = threading.Event()
+
+    def _frame(self) -> np.ndarray | None:
+        if isinstance(self.camera, OpenCVCamera):
+            return self.camera.read()
+        return self.camera.read() if not hasattr(self.camera, "files") else self.camera.last
+
+    def start(self) -> threading.Event:
+        """Run the window in a daemon thread; set the returned event to close it."""
+        threading.Thread(target=self._run, name="fastvg-preview", daemon=True).start()
+        return self.stop
+
+    def _run(self) -> None:
+        import tkinter as tk
+
+        from PIL import Image, ImageTk
+
+        root = tk.Tk()
+        root.title("fastvg preview")
+        picture = tk.Label(root)
+        picture.pack()
+        text = tk.Label(root, font=("Helvetica", 16))
+        text.pack()
+
+        def tick() -> None:
+            if self.stop.is_set():
+                root.destroy()
+                return
+            frame = self._frame()
+            try:
+                text.configure(text=caption(self.agent, frame))
+            except FastvgError as exc:
+                text.configure(text=str(exc))
+            if frame is not None:
+                photo = ImageTk.PhotoImage(Image.fromarray(frame))
+                picture.configure(image=photo)
+                picture.image = photo
+            root.after(REFRESH_MS, tick)
+
+        root.after(0, tick)
+        root.mainloop()

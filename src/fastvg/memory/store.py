@@ -1,0 +1,505 @@
+"""The embedded store: every labelled example with its image file, label, features, time and source.
+
+Layout of a memory directory::
+
+    memory.sqlite3     examples and features (SQLite, WAL, synchronous=FULL)
+    images/<uid>.png   one lossless PNG per example
+    images/.tmp/       files being written; never referenced by a row
+    lock               held (flock) by the one process that may write
+
+A write is atomic: the PNG is written to .tmp, fsynced and renamed into
+images/ before the row that names it commits. A crash can therefore leave an
+image without a row (an unfinished write, whose reply was never given), never a
+row without its image; opening the memory for writing removes such leftovers.
+"""
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+import sqlite3
+import time
+import uuid
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fastvg.errors import DatasetError, FastvgError, InvalidImageError, MemoryCorruptError, MemoryInUseError
+from fastvg.memory.labels import normalise_label
+from fastvg.progress import bar
+from fastvg.vision.cache import FeatureCache
+from fastvg.vision.encoders import Encoder
+from fastvg.vision.preprocess import encode_png, image_hash, list_images, load_image, validate_frame
+
+SCHEMA_VERSION = 1
+#: Frames larger than this on their long side are stored downscaled (a camera frame is kept whole).
+MAX_STORED_SIDE = 1024
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS examples (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    uid TEXT NOT NULL UNIQUE,
+    label TEXT NOT NULL,
+    image TEXT NOT NULL,
+    image_sha256 TEXT NOT NULL,
+    width INTEGER NOT NULL,
+    height INTEGER NOT NULL,
+    created REAL NOT NULL,
+    source TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS examples_label ON examples(label);
+CREATE INDEX IF NOT EXISTS examples_hash ON examples(image_sha256);
+"""
+
+
+@dataclass(frozen=True)
+class Example:
+    """One labelled frame as stored."""
+
+    id: int
+    uid: str
+    label: str
+    image: str
+    image_sha256: str
+    width: int
+    height: int
+    created: float
+    source: str
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready form (the image path is relative to the memory directory)."""
+        return {"id": self.id, "uid": self.uid, "label": self.label, "image": self.image,
+                "sha256": self.image_sha256, "width": self.width, "height": self.height,
+                "created": self.created, "source": self.source}
+
+
+@dataclass
+class CheckReport:
+    """What `memory check` found; ok only when files, rows and features agree."""
+
+    examples: int = 0
+    labels: int = 0
+    encoders: dict[str, int] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    recovered: list[str] = field(default_factory=list)
+    in_flight: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+@dataclass(frozen=True)
+class ImportReport:
+    """What an ImageFolder import did."""
+
+    added: int
+    skipped_duplicates: int
+    refused: list[str]
+    labels: dict[str, int]
+
+
+_COLUMNS = "seq, uid, label, image, image_sha256, width, height, created, source"
+
+
+def _row_to_example(row: Sequence[object]) -> Example:
+    return Example(*row)  # type: ignore[arg-type]
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _shrink(frame: np.ndarray) -> np.ndarray:
+    h, w = frame.shape[:2]
+    if max(h, w) <= MAX_STORED_SIDE:
+        return frame
+    from PIL import Image
+
+    scale = MAX_STORED_SIDE / max(h, w)
+    img = Image.fromarray(frame).resize((max(1, round(w * scale)), max(1, round(h * scale))),
+                                        Image.Resampling.LANCZOS)
+    return np.asarray(img, dtype=np.uint8)
+
+
+class Memory:
+    """The one owner of an agent's knowledge on disk. Open with :meth:`open`; use as a context manager."""
+
+    def __init__(self, directory: Path, conn: sqlite3.Connection, lock_fd: int | None) -> None:
+        self.directory = directory
+        self.images_dir = directory / "images"
+        self._conn = conn
+        self._lock_fd = lock_fd
+        self.readonly = lock_fd is None
+        self.features = FeatureCache(conn)
+        self.recovered: list[str] = []
+
+    # ----------------------------------------------------------------- opening
+    @classmethod
+    def open(cls, directory: str | Path, readonly: bool = False) -> "Memory":
+        """Open (creating if needed) the memory in directory.
+
+        Writable opens take the directory's lock: a second writer gets
+        MemoryInUseError. Read-only opens take no lock and never change the store.
+        """
+        d = Path(directory).expanduser()
+        if d.exists() and not d.is_dir():
+            raise FastvgError(f"{d} is a file, not a memory directory; pass a folder to --memory.")
+        db = d / "memory.sqlite3"
+        if readonly:
+            if not db.exists():
+                raise FastvgError(f"No memory at {d}: nothing has been taught there yet.")
+            conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30, check_same_thread=False)
+            return cls(d, conn, None)
+        try:
+            (d / "images" / ".tmp").mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise FastvgError(f"Cannot create the memory directory {d}: {exc.strerror}.") from None
+        lock_fd = os.open(d / "lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(lock_fd, 32, 0).decode(errors="replace").strip() or "another process"
+            os.close(lock_fd)
+            raise MemoryInUseError(
+                f"The memory {d} is in use by process {holder}. Close that fastvg first, "
+                "or pass another folder with --memory.") from None
+        os.ftruncate(lock_fd, 0)
+        os.pwrite(lock_fd, str(os.getpid()).encode(), 0)
+        try:
+            conn = sqlite3.connect(str(db), timeout=30, check_same_thread=False)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.executescript(_SCHEMA)
+            conn.execute("INSERT OR IGNORE INTO meta (key, value) VALUES ('schema_version', ?)",
+                         (str(SCHEMA_VERSION),))
+            conn.commit()
+        except sqlite3.DatabaseError as exc:
+            os.close(lock_fd)
+            raise MemoryCorruptError(f"The store {db} cannot be read ({exc}).") from None
+        mem = cls(d, conn, lock_fd)
+        mem.recovered = mem._recover()
+        return mem
+
+    def close(self) -> None:
+        """Close the database and release the lock."""
+        self._conn.close()
+        if self._lock_fd is not None:
+            fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def __enter__(self) -> "Memory":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _writable(self) -> None:
+        if self.readonly:
+            raise FastvgError("This memory was opened read-only.")
+
+    def _recover(self) -> list[str]:
+        """Remove what an interrupted write left: temp files and images no row names."""
+        done: list[str] = []
+        tmp = self.images_dir / ".tmp"
+        for p in tmp.iterdir():
+            p.unlink(missing_ok=True)
+            done.append(f"removed unfinished file {p.name}")
+        known = {r[0] for r in self._conn.execute("SELECT image FROM examples")}
+        for p in self.images_dir.iterdir():
+            if p.is_file() and f"images/{p.name}" not in known:
+                p.unlink(missing_ok=True)
+                done.append(f"removed image of an unfinished write {p.name}")
+        self._conn.execute("DELETE FROM features WHERE image_sha256 NOT IN (SELECT image_sha256 FROM examples)")
+        self._conn.commit()
+        return done
+
+    # ----------------------------------------------------------------- reading
+    def labels(self) -> dict[str, int]:
+        """Every label with its number of examples, sorted by label."""
+        rows = self._conn.execute("SELECT label, COUNT(*) FROM examples GROUP BY label ORDER BY label")
+        return {label: n for label, n in rows}
+
+    def count(self, label: str) -> int:
+        """Number of examples of a label (0 when unknown)."""
+        return int(self._conn.execute("SELECT COUNT(*) FROM examples WHERE label=?", (label,)).fetchone()[0])
+
+    def __len__(self) -> int:
+        return int(self._conn.execute("SELECT COUNT(*) FROM examples").fetchone()[0])
+
+    def examples(self, label: str | None = None) -> list[Example]:
+        """Examples in the order they were stored, of one label or all."""
+        if label is None:
+            rows = self._conn.execute(f"SELECT {_COLUMNS} FROM examples ORDER BY seq")
+        else:
+            rows = self._conn.execute(f"SELECT {_COLUMNS} FROM examples WHERE label=? ORDER BY seq", (label,))
+        return [_row_to_example(r) for r in rows]
+
+    def get(self, example_id: int) -> Example | None:
+        """The example with that id, or None."""
+        row = self._conn.execute(f"SELECT {_COLUMNS} FROM examples WHERE seq=?", (example_id,)).fetchone()
+        return _row_to_example(row) if row else None
+
+    def last_example(self) -> Example | None:
+        """The most recently stored example, or None."""
+        row = self._conn.execute(f"SELECT {_COLUMNS} FROM examples ORDER BY seq DESC LIMIT 1").fetchone()
+        return _row_to_example(row) if row else None
+
+    def image_path(self, example: Example) -> Path:
+        """Absolute path of an example's PNG."""
+        return self.directory / example.image
+
+    def load_image(self, example: Example) -> np.ndarray:
+        """An example's frame as RGB uint8."""
+        return load_image(self.image_path(example))
+
+    def feature_matrix(self, encoder: Encoder, labels: Iterable[str] | None = None
+                       ) -> tuple[np.ndarray, list[str], list[int]]:
+        """Features (n, dim), labels and example ids of the examples of the given labels (default all).
+
+        Features missing for this encoder (e.g. after switching encoders) are
+        computed from the stored images once and kept.
+        """
+        wanted = None if labels is None else set(labels)
+        exs = [e for e in self.examples() if wanted is None or e.label in wanted]
+        hashes = [e.image_sha256 for e in exs]
+        found = self.features.get_many(encoder.name, hashes)
+        missing = [e for e in exs if e.image_sha256 not in found]
+        if missing:
+            with bar(len(missing), desc=f"encoding memory with {encoder.name}", unit="img") as pb:
+                for start in range(0, len(missing), 32):
+                    chunk = missing[start:start + 32]
+                    feats = encoder.encode([self.load_image(e) for e in chunk])
+                    new = {e.image_sha256: feats[i] for i, e in enumerate(chunk)}
+                    found.update(new)
+                    if not self.readonly:
+                        self.features.put_many(encoder.name, new)
+                    pb.update(len(chunk))
+        x = np.stack([found[h] for h in hashes]) if exs else np.zeros((0, encoder.dim), dtype=np.float32)
+        return x, [e.label for e in exs], [e.id for e in exs]
+
+    # ----------------------------------------------------------------- writing
+    def add(self, frame: np.ndarray, label: str, source: str = "camera",
+            features: dict[str, np.ndarray] | None = None) -> Example:
+        """Store a frame under a label (normalised here), with its features per encoder name.
+
+        Returns the stored example once it is durable: image fsynced and renamed, row committed.
+        """
+        self._writable()
+        label = normalise_label(label)
+        frame = _shrink(validate_frame(frame))
+        digest = image_hash(frame)
+        uid = uuid.uuid4().hex
+        rel = f"images/{uid}.png"
+        tmp = self.images_dir / ".tmp" / f"{uid}.png"
+        data = encode_png(frame)
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.directory / rel)
+        _fsync_dir(self.images_dir)
+        try:
+            with self._conn:
+                cur = self._conn.execute(
+                    "INSERT INTO examples (uid, label, image, image_sha256, width, height, created, source) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    (uid, label, rel, digest, frame.shape[1], frame.shape[0], time.time(), source[:500]))
+                if features:
+                    for enc, vec in features.items():
+                        self.features.put_many(enc, {digest: vec}, commit=False)
+        except BaseException:
+            (self.directory / rel).unlink(missing_ok=True)
+            raise
+        return Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1], frame.shape[0],
+                       time.time(), source[:500])
+
+    def _delete(self, examples: Sequence[Example]) -> None:
+        if not examples:
+            return
+        with self._conn:
+            self._conn.executemany("DELETE FROM examples WHERE seq=?", [(e.id,) for e in examples])
+            self._conn.executemany(
+                "DELETE FROM features WHERE image_sha256=? AND NOT EXISTS "
+                "(SELECT 1 FROM examples WHERE examples.image_sha256=features.image_sha256)",
+                [(e.image_sha256,) for e in examples])
+        for e in examples:
+            (self.directory / e.image).unlink(missing_ok=True)
+
+    def remove(self, example_id: int) -> Example:
+        """Delete one example (row, features no other example shares, image file)."""
+        self._writable()
+        ex = self.get(example_id)
+        if ex is None:
+            raise FastvgError(f"There is no example {example_id}; `fastvg memory list --examples` shows the ids.")
+        self._delete([ex])
+        return ex
+
+    def forget(self, label: str) -> int:
+        """Delete every example of a label; returns how many there were."""
+        self._writable()
+        exs = self.examples(normalise_label(label))
+        self._delete(exs)
+        return len(exs)
+
+    def forget_all(self) -> int:
+        """Delete every example; returns how many there were."""
+        self._writable()
+        exs = self.examples()
+        self._delete(exs)
+        return len(exs)
+
+    def rename(self, old: str, new: str) -> int:
+        """Give a label's examples a new label (merging into it if it exists); returns how many moved."""
+        self._writable()
+        old_n, new_n = normalise_label(old), normalise_label(new)
+        with self._conn:
+            cur = self._conn.execute("UPDATE examples SET label=? WHERE label=?", (new_n, old_n))
+        if cur.rowcount == 0:
+            raise FastvgError(f"There is no label {old_n!r}; `fastvg memory list` shows the labels.")
+        return cur.rowcount
+
+    # ------------------------------------------------------- ImageFolder trees
+    def import_folder(self, root: str | Path, per_label: int | None = None, encoder: Encoder | None = None,
+                      source_prefix: str = "import") -> ImportReport:
+        """Add the images of an ImageFolder tree (``<label>/<image>``), the first per_label of each label.
+
+        Images already stored under the same label are skipped, so an import
+        can be repeated. Unreadable files are listed in the report, not fatal.
+        With an encoder, features are computed in batches and stored with the rows.
+        """
+        self._writable()
+        root = Path(root).expanduser()
+        folders = imagefolder_labels(root)
+        plan: list[tuple[str, Path]] = []
+        for folder in folders:
+            label = normalise_label(folder.name)
+            files = list_images(folder)
+            plan.extend((label, p) for p in (files[:per_label] if per_label else files))
+        have = {(lbl, h) for lbl, h in self._conn.execute("SELECT label, image_sha256 FROM examples")}
+        added = skipped = 0
+        refused: list[str] = []
+        with bar(len(plan), desc=f"importing {root.name}", unit="img") as pb:
+            for start in range(0, len(plan), 32):
+                batch: list[tuple[str, Path, np.ndarray]] = []
+                for label, path in plan[start:start + 32]:
+                    try:
+                        frame = _shrink(load_image(path))
+                    except InvalidImageError as exc:
+                        refused.append(str(exc))
+                        continue
+                    key = (label, image_hash(frame))
+                    if key in have:
+                        skipped += 1
+                        continue
+                    have.add(key)
+                    batch.append((label, path, frame))
+                feats = encoder.encode([f for _, _, f in batch]) if (encoder and batch) else None
+                for i, (label, path, frame) in enumerate(batch):
+                    vec = {encoder.name: feats[i]} if (encoder and feats is not None) else None
+                    self.add(frame, label, source=f"{source_prefix}:{path}", features=vec)
+                    added += 1
+                pb.update(len(plan[start:start + 32]))
+        return ImportReport(added, skipped, refused, self.labels())
+
+    def export_folder(self, out: str | Path) -> int:
+        """Write every example to ``out/<label>/<id>.png`` plus ``out/manifest.json``; returns the count.
+
+        out must not exist or be empty, so nothing of the user's is overwritten.
+        """
+        out = Path(out).expanduser()
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise FastvgError(f"{out} exists and is not an empty folder; export needs a new or empty folder.")
+        out.mkdir(parents=True, exist_ok=True)
+        manifest = []
+        exs = self.examples()
+        for e in exs:
+            (out / e.label).mkdir(exist_ok=True)
+            name = f"{e.label}/{e.id:06d}.png"
+            shutil.copyfile(self.image_path(e), out / name)
+            manifest.append({"file": name, **e.as_dict()})
+        (out / "manifest.json").write_text(json.dumps({"fastvg_memory": SCHEMA_VERSION, "examples": manifest},
+                                                      indent=1))
+        return len(exs)
+
+    # ----------------------------------------------------------------- checking
+    def check(self, encoder: Encoder | None = None, tolerance: float = 1e-3) -> CheckReport:
+        """Verify that files, rows and features agree.
+
+        Every row's image must exist, decode, and hash to the stored sha256;
+        every encoder with features must have them for every example, finite and
+        of one size; no image file may lack a row (except writes in flight while
+        another process holds the memory). With an encoder, each example's stored
+        features are also recomputed and compared.
+        """
+        rep = CheckReport(recovered=list(self.recovered))
+        exs = self.examples()
+        rep.examples = len(exs)
+        rep.labels = len({e.label for e in exs})
+        for e in exs:
+            path = self.image_path(e)
+            if not path.is_file():
+                rep.problems.append(f"example {e.id} ({e.label}): image {e.image} is missing")
+                continue
+            try:
+                frame = load_image(path)
+            except InvalidImageError as exc:
+                rep.problems.append(f"example {e.id} ({e.label}): {exc}")
+                continue
+            if image_hash(frame) != e.image_sha256:
+                rep.problems.append(f"example {e.id} ({e.label}): image {e.image} does not match its checksum")
+        hashes = {e.image_sha256 for e in exs}
+        for enc, in self._conn.execute("SELECT DISTINCT encoder FROM features").fetchall():
+            stored = self.features.get_many(enc, sorted(hashes))
+            rows = self._conn.execute("SELECT COUNT(*), COUNT(DISTINCT dim) FROM features WHERE encoder=?",
+                                      (enc,)).fetchone()
+            rep.encoders[enc] = len(stored)
+            if rows[1] > 1:
+                rep.problems.append(f"features of {enc} have {rows[1]} different sizes")
+            lacking = hashes - set(stored)
+            if lacking:
+                rep.problems.append(f"{len(lacking)} examples have no {enc} features")
+            orphans = rows[0] - len(stored)
+            if orphans:
+                rep.problems.append(f"{orphans} {enc} feature rows belong to no example")
+            bad = [h for h, v in stored.items() if not np.all(np.isfinite(v))]
+            if bad:
+                rep.problems.append(f"{len(bad)} {enc} feature vectors are not finite")
+        if encoder is not None and exs:
+            stored = self.features.get_many(encoder.name, sorted(hashes))
+            for start in range(0, len(exs), 32):
+                chunk = [e for e in exs[start:start + 32] if e.image_sha256 in stored and self.image_path(e).is_file()]
+                if not chunk:
+                    continue
+                fresh = encoder.encode([self.load_image(e) for e in chunk])
+                for i, e in enumerate(chunk):
+                    if float(np.max(np.abs(fresh[i] - stored[e.image_sha256]))) > tolerance:
+                        rep.problems.append(f"example {e.id} ({e.label}): stored {encoder.name} features "
+                                            "differ from its image's")
+        named = {e.image for e in exs}
+        if self.images_dir.is_dir():
+            for p in self.images_dir.iterdir():
+                if p.is_file() and f"images/{p.name}" not in named:
+                    msg = f"image {p.name} belongs to no example"
+                    (rep.in_flight if self.readonly else rep.problems).append(msg)
+        return rep
+
+
+def imagefolder_labels(root: Path) -> list[Path]:
+    """The label folders of an ImageFolder tree, sorted; DatasetError when there are none."""
+    if not root.is_dir():
+        raise DatasetError(f"No such folder: {root}. Pass a folder with one sub-folder of images per label.")
+    folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    folders = [p for p in folders if list_images(p)]
+    if not folders:
+        raise DatasetError(f"{root} has no label folders with images; the layout is <label>/<image>.png.")
+    return folders

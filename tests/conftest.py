@@ -1,0 +1,50 @@
+"""Shared fixtures: the SOTA data set from ../shared, the real encoder, cached SOTA features."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("FASTVG_SHARED", REPO.parent / "shared"))
+SOTA = SHARED / "datasets" / "sota"
+OMNIGLOT = SHARED / "datasets" / "omniglot"
+# features of data sets are cached here between test runs (ignored by git)
+os.environ.setdefault("FASTVG_CACHE", str(REPO / ".cache"))
+os.environ.setdefault("FASTVG_PROGRESS", "0")
+
+SOTA_LABELS = sorted(p.name for p in SOTA.iterdir() if p.is_dir()) if SOTA.is_dir() else []
+
+
+def sota_path(label: str, i: int) -> Path:
+    """Path of SOTA image <label>/<label><i>.png (SOTA: Cano Santín 2019, CC BY 4.0)."""
+    return SOTA / label / f"{label}{i}.png"
+
+
+@pytest.fixture(scope="session")
+def sota() -> Path:
+    if not SOTA.is_dir():
+        pytest.skip(f"SOTA not found at {SOTA}; set FASTVG_SHARED to the shared folder")
+    return SOTA
+
+
+@pytest.fixture(scope="session")
+def encoder():
+    from fastvg.vision.encoders import load_encoder
+
+    return load_encoder("efficientnet-lite0")
+
+
+@pytest.fixture(scope="session")
+def sota_features(sota, encoder) -> dict[str, np.ndarray]:
+    """label -> (20, dim) features of SOTA images 0..19, in numeric order."""
+    from fastvg.config import default_cache_dir
+    from fastvg.vision.cache import FeatureCache, encode_files
+
+    cache = FeatureCache(default_cache_dir() / "features.sqlite3")
+    paths = [sota_path(lbl, i) for lbl in SOTA_LABELS for i in range(20)]
+    feats = encode_files(encoder, paths, cache)
+    cache.close()
+    return {lbl: feats[j * 20:(j + 1) * 20] for j, lbl in enumerate(SOTA_LABELS)}

@@ -16,6 +16,8 @@ COMMAND_MODULES = (
     "fastvg.interfaces.chat",
     "fastvg.interfaces.memory_commands",
     "fastvg.interfaces.collect",
+    "fastvg.interfaces.ros",
+    "fastvg.interfaces.web.server",
 )
 
 

@@ -105,12 +105,15 @@ def cmd_check(args: argparse.Namespace) -> int:
         rep = mem.check(encoder=encoder)
     if args.json:
         print(json.dumps({"ok": rep.ok, "examples": rep.examples, "labels": rep.labels, "encoders": rep.encoders,
-                          "problems": rep.problems, "recovered": rep.recovered, "in_flight": rep.in_flight}))
+                          "problems": rep.problems, "recovered": rep.recovered, "in_flight": rep.in_flight,
+                          "notes": rep.notes}))
     else:
         for line in rep.recovered:
             print(f"recovered: {line}")
         for line in rep.in_flight:
             print(f"in flight (another process is writing): {line}")
+        for line in rep.notes:
+            print(f"note: {line}")
         for line in rep.problems:
             print(f"problem: {line}")
         status = "OK" if rep.ok else f"{len(rep.problems)} problem(s)"

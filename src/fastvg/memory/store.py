@@ -87,6 +87,7 @@ class CheckReport:
     problems: list[str] = field(default_factory=list)
     recovered: list[str] = field(default_factory=list)
     in_flight: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -466,8 +467,8 @@ class Memory:
             if rows[1] > 1:
                 rep.problems.append(f"features of {enc} have {rows[1]} different sizes")
             lacking = hashes - set(stored)
-            if lacking:
-                rep.problems.append(f"{len(lacking)} examples have no {enc} features")
+            if lacking:  # not damage: they are computed from the images when that encoder is next used
+                rep.notes.append(f"{len(lacking)} examples have no {enc} features yet")
             orphans = rows[0] - len(stored)
             if orphans:
                 rep.problems.append(f"{orphans} {enc} feature rows belong to no example")

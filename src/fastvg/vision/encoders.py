@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from fastvg.errors import UnknownEncoderError
+from fastvg.errors import FastvgError, UnknownEncoderError
 from fastvg.vision.preprocess import resize_square, validate_frame
 
 log = logging.getLogger(__name__)
@@ -100,7 +100,8 @@ def _load_efficientnet_lite_torch(spec: EfficientNetLiteSpec):  # -> torch.nn.Mo
     with contextlib.redirect_stdout(io.StringIO()):
         model = EfficientNet.from_pretrained(spec.name, weights_path=str(spec.weights_path()))
     model.eval()
-    model.set_swish(memory_efficient=False)  # plain swish: traceable for ONNX export
+    # never call model.set_swish(): the Lite variants use ReLU6, and set_swish would replace it with swish
+    # (wrong features: SOTA's apple stops being class 948). ReLU6 is plain ONNX-exportable already.
     return model
 
 
@@ -108,6 +109,7 @@ class TorchEfficientNetLite:
     """EfficientNet-Lite on PyTorch (CPU), global-average-pooled 1280-d features of the last conv layer."""
 
     dim = 1280
+    backend = "torch"
 
     def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32) -> None:
         import torch
@@ -148,13 +150,33 @@ EncoderFactory = Callable[..., Encoder]
 _REGISTRY: dict[str, EncoderFactory] = {}
 
 
-def register_encoder(name: str, factory: EncoderFactory) -> None:
-    """Make an encoder loadable by name; factory(**options) returns an Encoder."""
+_AUTO_BACKEND: dict[str, Callable[[], str]] = {}
+
+
+def register_encoder(name: str, factory: EncoderFactory, auto_backend: Callable[[], str] | None = None) -> None:
+    """Make an encoder loadable by name; factory(backend=..., **options) returns an Encoder.
+
+    auto_backend() names the backend that backend="auto" picks (default "torch").
+    """
     _REGISTRY[name] = factory
+    if auto_backend is not None:
+        _AUTO_BACKEND[name] = auto_backend
+
+
+#: Modules that register further encoders, imported on first need: name prefix -> module.
+_ENCODER_MODULES = {"conv4": "fastvg.vision.conv4"}
+
+
+def _import_encoder_modules(name: str | None = None) -> None:
+    """Import the modules that register encoders (those whose prefix starts name, or all)."""
+    for prefix, module in _ENCODER_MODULES.items():
+        if name is None or name.startswith(prefix):
+            importlib.import_module(module)
 
 
 def available_encoders() -> list[str]:
     """Registered encoder names, sorted."""
+    _import_encoder_modules()
     return sorted(_REGISTRY)
 
 
@@ -162,13 +184,23 @@ def _efficientnet_lite_factory(spec: EfficientNetLiteSpec) -> EncoderFactory:
     def make(backend: str = "torch", **options: object) -> Encoder:
         if backend == "torch":
             return TorchEfficientNetLite(spec, **options)  # type: ignore[arg-type]
-        raise UnknownEncoderError(f"Unknown backend {backend!r} for {spec.name}; use 'torch'.")
+        if backend == "onnx":
+            from fastvg.vision.onnx_backend import OnnxEfficientNetLite
+
+            return OnnxEfficientNetLite(spec, **options)  # type: ignore[arg-type]
+        raise UnknownEncoderError(f"Unknown backend {backend!r} for {spec.name}; use 'onnx' or 'torch'.")
 
     return make
 
 
+def _efficientnet_lite_auto_backend() -> str:
+    from fastvg.vision.onnx_backend import onnx_available
+
+    return "onnx" if onnx_available() else "torch"
+
+
 for _spec in EFFICIENTNET_LITE.values():
-    register_encoder(_spec.name, _efficientnet_lite_factory(_spec))
+    register_encoder(_spec.name, _efficientnet_lite_factory(_spec), _efficientnet_lite_auto_backend)
 
 _CACHE: dict[tuple[str, str], Encoder] = {}
 _CACHE_LOCK = threading.Lock()
@@ -177,17 +209,30 @@ _CACHE_LOCK = threading.Lock()
 def load_encoder(name: str = "efficientnet-lite0", backend: str = "auto", **options: object) -> Encoder:
     """The encoder registered under name, loaded once per process and backend.
 
-    backend: "auto" picks the fastest one available; "torch" is the reference.
+    backend: "auto" picks the fastest one available (ONNX Runtime for
+    EfficientNet-Lite when onnxruntime is installed, falling back to torch if
+    the ONNX model cannot be built); "torch" is the reference; "onnx" asks for
+    ONNX Runtime explicitly. Both backends give the same features (within 1e-4)
+    under the same name, so cached features stay valid across backends.
     """
+    if name not in _REGISTRY:
+        _import_encoder_modules(name)
     if name not in _REGISTRY:
         raise UnknownEncoderError(
             f"Unknown encoder {name!r}; choose one of: {', '.join(available_encoders())}."
         )
-    key = (name, backend)
+    chosen = _AUTO_BACKEND.get(name, lambda: "torch")() if backend == "auto" else backend
+    key = (name, chosen)
     with _CACHE_LOCK:
         if key not in _CACHE or options:
-            chosen = "torch" if backend == "auto" else backend
-            encoder = _REGISTRY[name](backend=chosen, **options)
+            try:
+                encoder = _REGISTRY[name](backend=chosen, **options)
+            except (FastvgError, ImportError, RuntimeError, OSError) as exc:
+                if backend != "auto" or chosen == "torch":
+                    raise
+                log.warning("the %s backend of %s failed (%s); using torch", chosen, name, exc)
+                chosen, key = "torch", (name, "torch")
+                encoder = _REGISTRY[name](backend="torch", **options)
             if options:
                 return encoder
             _CACHE[key] = encoder

@@ -1,0 +1,184 @@
+"""EfficientNet-Lite on ONNX Runtime: the fast CPU backend of the encoders in :mod:`fastvg.vision.encoders`.
+
+The ONNX graph is exported from the packaged torch weights on first use
+(``torch.onnx.export``) and cached as
+``<cache dir>/onnx/<encoder>-<sha256 of the weights>.onnx`` next to a
+``.sha256`` file that holds the checksum of the .onnx file itself. A cached
+file whose checksum differs (a torn or corrupted write), or that ONNX Runtime
+cannot load, is exported again; new weights give a new file name. Both files
+are written to a temporary name, fsynced and renamed, so a crash never leaves a
+half-written model under the real name.
+
+Features are the torch encoder's (global-average-pooled last conv layer,
+1280-d) within 1e-4; the torch encoder stays the reference and the fallback.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import logging
+import os
+import threading
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from fastvg.config import default_cache_dir
+from fastvg.errors import FastvgError
+from fastvg.vision.encoders import EfficientNetLiteSpec, _load_efficientnet_lite_torch, efficientnet_lite_input
+
+log = logging.getLogger(__name__)
+
+#: Threads ONNX Runtime uses inside one operator: the two cores of the target machine.
+DEFAULT_THREADS = 2
+#: ONNX opset of the exported graphs.
+OPSET = 17
+
+
+def onnx_available() -> bool:
+    """Whether onnxruntime can be imported (the "auto" backend then picks ONNX)."""
+    return importlib.util.find_spec("onnxruntime") is not None
+
+
+def onnx_cache_dir() -> Path:
+    """Folder of the exported .onnx files: <fastvg cache dir>/onnx."""
+    return default_cache_dir() / "onnx"
+
+
+def _file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write data to path through a fsynced temporary file in the same folder and a rename."""
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def onnx_model_path(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:
+    """Where the ONNX export of these weights lives (it may not exist yet)."""
+    folder = cache_dir if cache_dir is not None else onnx_cache_dir()
+    return folder / f"{spec.name}-{spec.weights_sha256()}.onnx"
+
+
+def cached_onnx_is_valid(path: Path) -> bool:
+    """True when path and its .sha256 file exist and the file's checksum is the recorded one."""
+    digest_file = path.with_name(path.name + ".sha256")
+    if not path.is_file() or not digest_file.is_file():
+        return False
+    recorded = digest_file.read_text(encoding="ascii", errors="replace").strip()
+    return recorded == _file_sha256(path)
+
+
+def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
+    """Export the torch model's pooled features to ONNX at path (atomically, with its checksum file)."""
+    import io
+    import warnings
+
+    import torch
+
+    class _PooledFeatures(torch.nn.Module):
+        def __init__(self, model: torch.nn.Module) -> None:
+            super().__init__()
+            self.model = model
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.model.extract_features(x).mean(dim=(2, 3))
+
+    log.info("exporting %s to ONNX at %s (once per weights file)", spec.name, path)
+    module = _PooledFeatures(_load_efficientnet_lite_torch(spec)).eval()
+    example = torch.zeros((2, 3, spec.input_size, spec.input_size), dtype=torch.float32)
+    buf = io.BytesIO()
+    with warnings.catch_warnings(), torch.inference_mode():
+        warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer notices
+        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,
+                          input_names=["images"], output_names=["features"],
+                          dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
+    data = buf.getvalue()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_atomic(path, data)
+    _write_atomic(path.with_name(path.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
+    for stale in path.parent.glob(f"{spec.name}-*.onnx"):
+        if stale != path:  # exports of weights that are no longer installed
+            stale.unlink(missing_ok=True)
+            stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
+    return path
+
+
+def ensure_onnx_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:
+    """Path of a valid ONNX export of spec's weights, exporting it when missing or corrupted."""
+    path = onnx_model_path(spec, cache_dir)
+    if cached_onnx_is_valid(path):
+        return path
+    if path.exists():
+        log.warning("the cached ONNX model %s does not match its checksum; exporting it again", path)
+    try:
+        return export_onnx(spec, path)
+    except OSError as exc:
+        raise FastvgError(
+            f"Cannot write the ONNX model to {path.parent} ({exc.strerror}); set FASTVG_CACHE to a writable "
+            "folder or use the torch backend.") from None
+
+
+class OnnxEfficientNetLite:
+    """EfficientNet-Lite on ONNX Runtime (CPU): the same 1280-d pooled features as the torch encoder, faster.
+
+    threads: intra-op threads (default 2, both cores); batch_size: frames per
+    run; cache_dir: where the .onnx file is kept (default <cache>/onnx).
+    """
+
+    dim = 1280
+    backend = "onnx"
+
+    def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = DEFAULT_THREADS,
+                 cache_dir: Path | None = None) -> None:
+        import onnxruntime as ort
+
+        self.spec = spec
+        self.name = spec.name
+        self.input_size = spec.input_size
+        self.batch_size = batch_size
+        self.model_path = ensure_onnx_model(spec, cache_dir)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.log_severity_level = 3
+        try:
+            self._session = ort.InferenceSession(str(self.model_path), opts, providers=["CPUExecutionProvider"])
+        except Exception:  # a file that passed its checksum but does not load: export once more
+            log.warning("ONNX Runtime cannot load %s; exporting it again", self.model_path)
+            self.model_path.with_name(self.model_path.name + ".sha256").unlink(missing_ok=True)
+            self.model_path = ensure_onnx_model(spec, cache_dir)
+            self._session = ort.InferenceSession(str(self.model_path), opts, providers=["CPUExecutionProvider"])
+        self._input = self._session.get_inputs()[0].name
+        self._lock = threading.Lock()  # one run at a time: both threads are already in use
+
+    def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Features (n, 1280) of RGB uint8 frames of any size."""
+        out = np.empty((len(images), self.dim), dtype=np.float32)
+        with self._lock:
+            for start in range(0, len(images), self.batch_size):
+                chunk = images[start:start + self.batch_size]
+                x = efficientnet_lite_input(chunk, self.input_size)
+                out[start:start + len(chunk)] = self._session.run(None, {self._input: x})[0]
+        return out

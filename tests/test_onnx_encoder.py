@@ -1,0 +1,94 @@
+"""The ONNX Runtime backend: same features as torch on real SOTA images, cached export, corruption caught."""
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import SOTA_LABELS, sota_path
+from fastvg.vision import onnx_backend
+from fastvg.vision.encoders import EFFICIENTNET_LITE, TorchEfficientNetLite, load_encoder
+from fastvg.vision.onnx_backend import OnnxEfficientNetLite, cached_onnx_is_valid, onnx_model_path
+from fastvg.vision.preprocess import load_image
+
+SPEC = EFFICIENTNET_LITE["efficientnet-lite0"]
+
+
+@pytest.fixture(scope="module")
+def onnx_encoder() -> OnnxEfficientNetLite:
+    enc = load_encoder("efficientnet-lite0", backend="onnx")
+    assert isinstance(enc, OnnxEfficientNetLite)
+    return enc
+
+
+@pytest.fixture(scope="module")
+def frames(sota) -> list[np.ndarray]:
+    """Two SOTA images of every label (SOTA: Cano Santín 2019, CC BY 4.0)."""
+    return [load_image(sota_path(lbl, i)) for lbl in SOTA_LABELS for i in (3, 17)]
+
+
+def test_auto_picks_onnx_under_the_same_name(onnx_encoder):
+    auto = load_encoder("efficientnet-lite0")
+    torch_enc = load_encoder("efficientnet-lite0", backend="torch")
+    assert auto is onnx_encoder
+    assert isinstance(torch_enc, TorchEfficientNetLite)
+    assert auto.name == torch_enc.name == "efficientnet-lite0" and auto.dim == torch_enc.dim == 1280
+
+
+def test_onnx_features_equal_torch_on_sota(onnx_encoder, frames):
+    torch_enc = load_encoder("efficientnet-lite0", backend="torch")
+    a = onnx_encoder.encode(frames)
+    b = torch_enc.encode(frames)
+    assert a.shape == b.shape == (len(frames), 1280) and a.dtype == np.float32
+    np.testing.assert_allclose(a, b, atol=1e-4, rtol=0)
+    single = onnx_encoder.encode(frames[:1])
+    np.testing.assert_allclose(single[0], a[0], atol=1e-5, rtol=0)
+
+
+def test_session_uses_both_cores(onnx_encoder):
+    opts = onnx_encoder._session.get_session_options()
+    assert opts.intra_op_num_threads == 2
+
+
+def test_cache_file_is_named_by_the_weights_checksum(onnx_encoder):
+    assert onnx_encoder.model_path == onnx_model_path(SPEC)
+    assert SPEC.weights_sha256() in onnx_encoder.model_path.name
+    assert onnx_encoder.model_path.parent == onnx_backend.onnx_cache_dir()
+    assert cached_onnx_is_valid(onnx_encoder.model_path)
+
+
+def test_missing_checksum_file_makes_the_cache_invalid(onnx_encoder, tmp_path):
+    copy = tmp_path / onnx_encoder.model_path.name
+    shutil.copyfile(onnx_encoder.model_path, copy)
+    assert not cached_onnx_is_valid(copy)
+    shutil.copyfile(onnx_encoder.model_path.with_name(copy.name + ".sha256"), copy.with_name(copy.name + ".sha256"))
+    assert cached_onnx_is_valid(copy)
+
+
+def test_corrupted_cached_model_is_detected_and_exported_again(onnx_encoder, frames, tmp_path, monkeypatch):
+    good = onnx_encoder.model_path
+    path = tmp_path / good.name
+    shutil.copyfile(good, path)
+    shutil.copyfile(good.with_name(good.name + ".sha256"), path.with_name(path.name + ".sha256"))
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 64] = bytes(64)  # zero a run of weights: the file still parses, the features would be wrong
+    path.write_bytes(bytes(data))
+    assert not cached_onnx_is_valid(path)
+    exports = []
+    real_export = onnx_backend.export_onnx
+    monkeypatch.setattr(onnx_backend, "export_onnx", lambda spec, p: exports.append(p) or real_export(spec, p))
+
+    enc = OnnxEfficientNetLite(SPEC, cache_dir=tmp_path)
+
+    assert exports == [path]
+    assert cached_onnx_is_valid(path) and path.read_bytes() == good.read_bytes()
+    np.testing.assert_allclose(enc.encode(frames[:4]), onnx_encoder.encode(frames[:4]), atol=1e-6, rtol=0)
+    assert not list(tmp_path.glob(".*.tmp")), "temporary files of the atomic write are left behind"
+    OnnxEfficientNetLite(SPEC, cache_dir=tmp_path)
+    assert exports == [path], "a valid cached model must not be exported again"
+
+
+def test_auto_falls_back_to_torch_without_onnxruntime(monkeypatch):
+    monkeypatch.setattr(onnx_backend, "onnx_available", lambda: False)
+    enc = load_encoder("efficientnet-lite0")
+    assert isinstance(enc, TorchEfficientNetLite) and enc.name == "efficientnet-lite0"

@@ -1,0 +1,226 @@
+"""End to end in real headless Chromium: the teaching page with a fake webcam playing SOTA frames.
+
+The fake camera is a .y4m file written here from SOTA images (Cano Santín 2019,
+CC BY 4.0); showing another object means replacing the file and pressing the
+page's "Restart camera" button, then waiting until the page's video shows the
+new picture (checked by its mean colour, not by time). A screenshot of the page
+is kept in test-artifacts/.
+"""
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from conftest import REPO, sota_path
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARTIFACTS = REPO / "test-artifacts"
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian chromium at /usr/bin/chromium "
+                       "(scripts/setup.d/chromium.sh installs it)"),
+]
+
+LABELS = ("apple", "banana", "laptop")
+TAUGHT = range(5)
+UNTAUGHT = 6
+BROWSER_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                "--disable-sync", "--no-first-run", "--use-fake-ui-for-media-stream"]
+
+# mean RGB of what the page's <video> shows now
+VIDEO_MEAN_JS = """() => {
+  const v = document.getElementById('video');
+  if (!v.videoWidth || window.fastvg.source !== 'camera') return null;
+  const c = document.createElement('canvas'); c.width = v.videoWidth; c.height = v.videoHeight;
+  const x = c.getContext('2d', {willReadFrequently: true}); x.drawImage(v, 0, 0);
+  const d = x.getImageData(0, 0, c.width, c.height).data; const s = [0, 0, 0];
+  for (let i = 0; i < d.length; i += 4) { s[0] += d[i]; s[1] += d[i + 1]; s[2] += d[i + 2]; }
+  const n = d.length / 4; return [s[0] / n, s[1] / n, s[2] / n];
+}"""
+
+
+def rgb_to_i420(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """BT.601 limited-range Y, U, V planes (4:2:0), what Chromium's fake camera assumes."""
+    f = rgb.astype(np.float32) / 255
+    r, g, b = f[..., 0], f[..., 1], f[..., 2]
+    y = 16 + 65.481 * r + 128.553 * g + 24.966 * b
+    u = 128 - 37.797 * r - 74.203 * g + 112.0 * b
+    v = 128 + 112.0 * r - 93.786 * g - 18.214 * b
+    h, w = y.shape
+    u = u.reshape(h // 2, 2, w // 2, 2).mean((1, 3))
+    v = v.reshape(h // 2, 2, w // 2, 2).mean((1, 3))
+    return tuple(np.clip(np.rint(p), 0, 255).astype(np.uint8) for p in (y, u, v))  # type: ignore[return-value]
+
+
+def write_y4m(path: Path, image: Path, fps: int = 10) -> None:
+    """A one-frame y4m (a still camera) of an image, swapped in atomically so a running stream never reads half."""
+    rgb = np.asarray(Image.open(image).convert("RGB"))
+    h, w, _ = rgb.shape
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "wb") as f:
+        f.write(f"YUV4MPEG2 W{w} H{h} F{fps}:1 Ip A1:1 C420jpeg\n".encode())
+        f.write(b"FRAME\n" + b"".join(p.tobytes() for p in rgb_to_i420(rgb)))
+    os.replace(tmp, path)
+
+
+def mean_rgb(image: Path) -> np.ndarray:
+    return np.asarray(Image.open(image).convert("RGB"), dtype=np.float64).mean((0, 1))
+
+
+@pytest.fixture
+def web(tmp_path, encoder, sota):
+    from fastvg.agent import Agent
+    from fastvg.interfaces.web.app import WebSettings, create_app
+    from fastvg.interfaces.web.server import background_server
+
+    settings = WebSettings()
+    with Agent.open(tmp_path / "memory", encoder=encoder) as agent:
+        with background_server(create_app(agent, settings), settings) as srv:
+            yield srv, agent
+
+
+@pytest.fixture
+def chromium():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        yield p.chromium
+
+
+class Page:
+    """The teaching page in a browser tab, driven the way a person would."""
+
+    def __init__(self, page, camera: Path | None) -> None:
+        self.page = page
+        self.camera = camera
+        self.errors: list[str] = []
+        page.on("pageerror", lambda e: self.errors.append(str(e)))
+        page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
+
+    def agent_messages(self) -> list[dict[str, str]]:
+        return self.page.eval_on_selector_all(
+            "#chat-log .msg.agent, #chat-log .msg.error",
+            "els => els.map(e => ({text: e.firstChild.textContent, label: e.dataset.label || '', "
+            "kind: e.className}))")
+
+    def show(self, image: Path) -> None:
+        """Put an image in front of the fake camera and wait until the page sees it."""
+        assert self.camera is not None
+        write_y4m(self.camera, image)
+        generation = self.page.evaluate("window.fastvg.cameraGeneration")
+        self.page.click("#camera-restart")
+        self.page.wait_for_function(f"window.fastvg.cameraGeneration > {generation}", timeout=15000)
+        want = mean_rgb(image)
+        deadline = time.monotonic() + 10
+        while True:
+            got = self.page.evaluate(VIDEO_MEAN_JS)
+            if got is not None and np.linalg.norm(np.asarray(got) - want) < 3:
+                return
+            assert time.monotonic() < deadline, f"the page never showed {image.name} (mean {got} vs {want})"
+            time.sleep(0.05)
+
+    def answer_to(self, action) -> dict[str, str]:
+        """Do something that sends an utterance; return the agent's reply as shown in the chat."""
+        n = len(self.agent_messages())
+        action()
+        self.page.wait_for_function(
+            f"document.querySelectorAll('#chat-log .msg.agent, #chat-log .msg.error').length > {n}",
+            timeout=60000)
+        return self.agent_messages()[n]
+
+    def teach(self, label: str) -> dict[str, str]:
+        def act() -> None:
+            self.page.fill("#teach-label", label)
+            self.page.click("#teach-button")
+        return self.answer_to(act)
+
+    def ask(self) -> dict[str, str]:
+        return self.answer_to(lambda: self.page.click("#ask-button"))
+
+
+def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
+    srv, agent = web
+    camera = tmp_path / "camera.y4m"
+    write_y4m(camera, sota_path(LABELS[0], 0))
+    browser = chromium.launch(executable_path=str(CHROMIUM), headless=True,
+                              args=[*BROWSER_ARGS, "--use-fake-device-for-media-stream",
+                                    f"--use-file-for-fake-video-capture={camera}"])
+    try:
+        page = Page(browser.new_page(viewport={"width": 1280, "height": 860}), camera)
+        page.page.goto(srv.url + "/")
+        page.page.wait_for_function("window.fastvg.wsReady && window.fastvg.source === 'camera'", timeout=15000)
+        assert page.page.is_hidden("#camera-notice")
+
+        for label in LABELS:
+            for i in TAUGHT:
+                t0 = time.perf_counter()
+                page.show(sota_path(label, i))
+                t1 = time.perf_counter()
+                reply = page.teach(label)
+                print(f"show {t1 - t0:.2f}s teach {time.perf_counter() - t1:.2f}s")
+                want = f"I am learning {label}." if i == 4 else f"Please, show me more examples of {label}."
+                assert reply["text"] == want, reply
+        assert agent.memory.labels() == {lbl: 5 for lbl in LABELS}
+        page.page.wait_for_function("document.querySelectorAll('#labels .card .badge.learned').length === 3")
+
+        # an apple it has never seen: live guesses and the chat both name it
+        page.show(sota_path("apple", UNTAUGHT))
+        try:
+            page.page.wait_for_function(
+                "window.fastvg.predictions.length === 3 && window.fastvg.predictions[0].label === 'apple' && "
+                "performance.now() - window.fastvg.predictedAt < 1000", timeout=20000)
+        except Exception:
+            raise AssertionError(page.page.evaluate(
+                "JSON.stringify([window.fastvg.predictions, performance.now() - window.fastvg.predictedAt, "
+                "window.fastvg.predictionCount, window.fastvg.learned, window.fastvg.source])") + str(page.errors))
+        reply = page.ask()
+        assert reply["label"] == "apple", reply
+        assert re.fullmatch(r"(This is|I think this is) an apple\. Am I right\?", reply["text"]), reply
+
+        # the live guesses keep coming while a label is known (rate printed; the target is >= 5/s)
+        n0, t0 = page.page.evaluate("[window.fastvg.predictionCount, performance.now()]")
+        page.page.wait_for_timeout(2000)
+        n1, t1 = page.page.evaluate("[window.fastvg.predictionCount, performance.now()]")
+        rate = (n1 - n0) / ((t1 - t0) / 1000)
+        print(f"live guesses: {rate:.1f} per second")
+        assert rate >= 1.0, f"live guesses stalled ({rate:.2f}/s)"
+
+        yes = page.answer_to(lambda: (page.page.fill("#chat-input", "yes"), page.page.press("#chat-input", "Enter")))
+        assert yes["text"] == "Great!"
+        assert agent.memory.count("apple") == 6
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.page.screenshot(path=str(ARTIFACTS / "web-browser.png"))
+        assert page.errors == []
+    finally:
+        browser.close()
+
+
+def test_page_without_camera_offers_image_upload(web, chromium):
+    srv, agent = web
+    browser = chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+    try:
+        page = Page(browser.new_page(viewport={"width": 1100, "height": 800}), None)
+        page.page.goto(srv.url + "/")
+        page.page.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+        assert "No camera" in page.page.inner_text("#camera-notice")
+        for i in TAUGHT:
+            page.page.set_input_files("#image-file", str(sota_path("banana", i)))
+            page.page.wait_for_function(f"window.fastvg.image && window.fastvg.image.src && "
+                                        f"document.getElementById('camera-notice').textContent.includes('banana{i}')")
+            reply = page.teach("banana")
+            assert reply["text"].endswith("banana."), reply
+        assert agent.memory.count("banana") == 5
+        stored = agent.memory.examples("banana")[0]
+        assert (stored.width, stored.height) == (224, 224)
+        page.page.wait_for_function("document.querySelector('#labels .card .badge.learned') !== null")
+        assert page.page.inner_text("#labels .card[data-label=banana] .count") == "5 examples"
+        assert page.errors == []
+    finally:
+        browser.close()

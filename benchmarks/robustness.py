@@ -170,6 +170,10 @@ torch.set_num_threads(1)  # no OpenMP pool before fork: a forked child could not
 from fastvg import cli
 cli.build_parser()
 import fastvg.agent
+try:
+    import fastvg.interfaces.web.app, uvicorn  # noqa: E401 (fastvg serve)
+except ImportError:
+    pass
 from fastvg.vision.encoders import load_encoder
 load_encoder("efficientnet-lite0")
 signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # children are reaped by the kernel
@@ -329,6 +333,7 @@ class CrashFigures:
     launcher: str = ""
     runs: int = 0
     kills: int = 0
+    survived: int = 0
     clean_exits: int = 0
     checks_passed: int = 0
     acknowledged: int = 0
@@ -384,10 +389,10 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
         while h.alive() and time.monotonic() < end and _replies(h.output()) < target:
             time.sleep(0.005)
         time.sleep(rng.uniform(0.0, 0.6))
-        if h.kill():
-            fig.kills += 1
-        else:
-            fig.clean_exits += 1
+        killed = h.kill()
+        fig.kills += killed
+        fig.clean_exits += not killed
+        failures_before = len(fig.failures)
         replies = [ln[3:] for ln in h.output().splitlines() if ln.startswith("S> ")]
         acked: list[tuple[str, str]] = []
         for (lbl, path), reply in zip(turns, replies):
@@ -408,6 +413,7 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
             fig.failures.append(f"run {fig.runs}: memory check failed:\n{text[-2000:]}")
         after = store_contents(launcher, memory)
         _account(fig, before, acked, (nxt[0], image_sha(nxt[1])) if nxt else None, after, fig.runs)
+        fig.survived += killed and len(fig.failures) == failures_before
         before = after
     fig.examples_in_store = sum(before.values())
     fig.seconds = time.perf_counter() - t0
@@ -416,6 +422,620 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
 
 def _replies(text: str) -> int:
     return sum(1 for ln in text.splitlines() if ln.startswith("S> "))
+
+
+# ------------------------------------------------------------------ the bad-input corpus
+
+
+@dataclass(frozen=True)
+class Case:
+    """One bad or odd input: what it is, where it lies (images) or its text (labels), what must happen.
+
+    expect: "accept" (taken, converted to RGB), "refuse" (a clear error), or
+    "either" (a corrupt file some decoders recover from).
+    """
+
+    name: str
+    expect: str
+    path: Path | None = None
+    text: str | None = None
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    import struct
+    import zlib
+
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def _png(width: int, height: int, rows: Iterator[bytes] | None = None, colour: int = 0) -> bytes:
+    """A greyscale (colour 0) PNG streamed row by row: a huge all-black image costs little memory."""
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour, 0, 0, 0)
+    comp = zlib.compressobj(9)
+    parts = []
+    if rows is None:  # all black, compressed 1000 rows at a time
+        block = bytes((1 + width) * 1000)
+        rows = iter([block] * (height // 1000) + [bytes((1 + width) * (height % 1000))])
+    for row in rows:
+        parts.append(comp.compress(row))
+    parts.append(comp.flush())
+    return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", b"".join(parts)) + \
+        _png_chunk(b"IEND", b"")
+
+
+def make_image_corpus(folder: Path, seed: int = 0) -> list[Case]:
+    """Write the bad and odd image files, made from SOTA images, into folder; one Case per file."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = random.Random(seed)
+    src = SOTA / "apple" / "apple0.png"
+    good_png = src.read_bytes()
+    rgb = Image.open(src).convert("RGB")
+    buf = io.BytesIO()
+    rgb.save(buf, format="JPEG", quality=90)
+    good_jpeg = buf.getvalue()
+    cases: list[Case] = []
+
+    def put(name: str, data: bytes, expect: str) -> None:
+        (folder / name).write_bytes(data)
+        cases.append(Case(name, expect, path=folder / name))
+
+    def save(name: str, img: Image.Image, expect: str = "accept", **kw: object) -> None:
+        img.save(folder / name, **kw)
+        cases.append(Case(name, expect, path=folder / name))
+
+    put("zero-bytes.png", b"", "refuse")
+    put("text-not-image.png", b"This is an apple.\n" * 40, "refuse")
+    put("html-not-image.jpg", b"<!doctype html><html><body>apple</body></html>\n", "refuse")
+    put("random-bytes.jpg", bytes(rng.randrange(256) for _ in range(5000)), "refuse")
+    put("truncated.png", good_png[: len(good_png) // 2], "refuse")
+    put("truncated-header.png", good_png[:20], "refuse")
+    put("truncated.jpg", good_jpeg[: len(good_jpeg) * 3 // 5], "refuse")
+    broken = bytearray(good_png)
+    for i in range(len(broken) // 3, len(broken) // 3 + 64):
+        broken[i] ^= 0xFF
+    put("corrupt-idat.png", bytes(broken), "either")
+    broken = bytearray(good_jpeg)
+    for i in range(len(broken) // 2, len(broken) // 2 + 200):
+        broken[i] = rng.randrange(256)
+    put("corrupt-scan.jpg", bytes(broken), "either")
+    put("jpeg-magic-only.jpg", b"\xff\xd8\xff\xe0" + b"\x00" * 100, "refuse")
+    save("one-pixel.png", Image.new("RGB", (1, 1), (255, 0, 0)), "refuse")
+    save("strip-1000x1.png", Image.new("RGB", (1000, 1), (0, 255, 0)), "refuse")
+    # decompression bombs: a header that claims 20,000 x 20,000, and a real all-black one (~0.4 MB on disk)
+    put("bomb-header-20000.png", _png(20000, 20000, rows=iter([bytes(1 + 20000)])), "refuse")
+    put("bomb-black-20000.png", _png(20000, 20000), "refuse")
+    # odd but good: converted to RGB
+    save("greyscale.png", rgb.convert("L"))
+    save("greyscale-alpha.png", rgb.convert("LA"))
+    save("rgba.png", rgb.convert("RGBA"))
+    arr = np.asarray(rgb.convert("L"), dtype=np.uint16) * 257
+    save("grey-16bit.png", Image.fromarray(arr))
+    save("palette.png", rgb.convert("P", palette=Image.Palette.ADAPTIVE))
+    save("cmyk.jpg", rgb.convert("CMYK"), format="JPEG")
+    save("greyscale.jpg", rgb.convert("L"), format="JPEG")
+    (folder / "png-named.jpg").write_bytes(good_png)
+    cases.append(Case("png-named.jpg", "accept", path=folder / "png-named.jpg"))
+    save("large-3000x2000.png", rgb.resize((3000, 2000)))
+    save("tiny-16x16.png", rgb.resize((16, 16)))
+    save("frames.gif", rgb.convert("P"), save_all=True, append_images=[rgb.rotate(90).convert("P")])
+    return cases
+
+
+#: labels: path-like, control characters, right-to-left, emoji, empty, huge
+LABEL_CASES = [
+    Case("plain", "accept", text="apple"),
+    Case("two words", "accept", text="Desk  Lamp"),
+    Case("empty", "refuse", text=""),
+    Case("spaces only", "refuse", text="   "),
+    Case("huge", "refuse", text="x" * 5000),
+    Case("just too long", "refuse", text="y" * 65),
+    Case("parent path", "refuse", text="../x"),
+    Case("sub path", "refuse", text="a/b"),
+    Case("windows path", "refuse", text="..\\..\\windows"),
+    Case("absolute path", "refuse", text="/etc/passwd"),
+    Case("dot dot", "refuse", text=".."),
+    Case("hidden", "refuse", text=".hidden"),
+    Case("nul", "refuse", text="ap\x00ple"),
+    Case("escape", "refuse", text="ap\x1b[31mple"),
+    Case("bell", "refuse", text="ap\x07ple"),
+    Case("rtl override", "refuse", text="\u202eelppa"),
+    Case("zero width", "refuse", text="app\u200ble"),
+    Case("arabic", "accept", text="تفاحة"),
+    Case("hebrew", "accept", text="תפוח"),
+    Case("emoji", "accept", text="🍎"),
+    Case("emoji skin tone", "accept", text="👍🏽"),
+    Case("emoji zwj", "either", text="👩\u200d🔬"),
+    Case("cjk", "accept", text="苹果"),
+    Case("combining", "accept", text="cafe\u0301"),
+    Case("sql", "accept", text="apple'); DROP TABLE examples;--"),
+    Case("html", "accept", text="<img src=x onerror=alert(1)>"),
+]
+
+
+@dataclass
+class BadInputFigures:
+    """What the bad-input corpus did through one channel."""
+
+    channel: str
+    tried: int = 0
+    accepted: int = 0
+    refused: int = 0
+    failures: list[str] = field(default_factory=list)
+
+    def record(self, case: Case, accepted: bool, message: str) -> None:
+        self.tried += 1
+        self.accepted += accepted
+        self.refused += not accepted
+        want = case.expect
+        if (want == "accept" and not accepted) or (want == "refuse" and accepted):
+            self.failures.append(f"{self.channel}: {case.name}: expected {want}, got "
+                                 f"{'accepted' if accepted else 'refused'} ({message})")
+        if not accepted and not clear_message(message):
+            self.failures.append(f"{self.channel}: {case.name}: unclear refusal {message!r}")
+
+
+def clear_message(message: str) -> bool:
+    """A refusal a person can act on: a sentence, no traceback, no bare exception name."""
+    return len(message.strip()) >= 15 and "Traceback" not in message and " " in message.strip()
+
+
+def bad_input_api(memory: Path, encoder: object, images: Sequence[Case],
+                  labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+    """Every case through the Python API: load_image + Agent.learn, and Agent.learn / respond with odd labels."""
+    import numpy as np
+
+    from fastvg.agent import Agent
+    from fastvg.errors import FastvgError
+    from fastvg.vision.preprocess import load_image
+
+    fig = BadInputFigures("python")
+    good = load_image(SOTA / "banana" / "banana0.png")
+    with Agent.open(memory, encoder=encoder) as agent:
+        for case in images:
+            try:
+                frame = load_image(case.path)
+                assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+                agent.learn("odd image", frame)
+            except FastvgError as exc:
+                fig.record(case, False, str(exc))
+            else:
+                fig.record(case, True, "")
+        for case in labels:
+            try:
+                agent.learn(case.text, good)
+            except FastvgError as exc:
+                fig.record(case, False, str(exc))
+            else:
+                fig.record(case, True, "")
+        for case in labels:
+            reply = agent.respond(f"This is a {case.text}", good)
+            fig.record(Case(f"{case.name} (said)", "either"), "store" in reply.actions, reply.text)
+        rep = agent.memory.check()
+        if not rep.ok:
+            fig.failures.append(f"python: store check failed: {rep.problems}")
+    return fig
+
+
+#: label cases whose dots the utterance parser drops as punctuation ("This is a .hidden" teaches "hidden")
+_PUNCTUATION_DROPPED = ("dot dot", "hidden")
+
+
+def _chat_line(text: str) -> str:
+    return text.replace("\r", " ").replace("\n", " ")
+
+
+def bad_input_chat(memory: Path, launcher: Launcher, images: Sequence[Case],
+                   labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+    """Every case through `fastvg chat`: /show each image and teach it; teach a good image under each label."""
+    fig = BadInputFigures("chat")
+    good = SOTA / "banana" / "banana0.png"
+    lines: list[str] = []
+    expected: list[tuple[Case, int]] = []  # case, number of replies its lines give
+    for case in images:
+        lines += ["/hide", f"/show {case.path}", "This is an odd image."]
+    label_cases = [c for c in labels if "\n" not in (c.text or "") and "\r" not in (c.text or "")]
+    for case in label_cases:
+        lines += [f"/show {good}", _chat_line(f"This is a {case.text}")]
+    lines += ["/show \x00nul-in-path.png", "/show /nonexistent/folder/x.png", "/show /", "/nope",
+              "what is this?", "forget ../x", "forget everything", "no"]
+    script = launcher.workdir / "bad-chat.txt"
+    script.write_bytes(("\n".join(lines) + "\n").encode("utf-8") + b"This is a \xff\xfe caf\xe9\nexit\n")
+    h = launcher.start(["chat", "--camera", "sim", "--memory", str(memory)], stdin=script, tag="badchat")
+    rc = h.wait(600)
+    out, err = h.output(), h.errors()
+    if rc != 0 or "Traceback" in err:
+        fig.failures.append(f"chat: exit {rc}, stderr:\n{err[-3000:]}")
+    replies = [ln[3:] for ln in out.splitlines() if ln.startswith("S> ")]
+    i = 0
+    for case in images:
+        shown = replies[i] if i < len(replies) else ""
+        if shown.startswith("I can't show that"):
+            taught = replies[i + 1] if i + 1 < len(replies) else ""
+            i += 2
+            fig.record(case, False, shown)
+            if stored_label_of(taught):
+                fig.failures.append(f"chat: {case.name}: refused, yet something was stored ({taught!r})")
+        else:
+            i += 1
+            fig.record(case, stored_label_of(shown) == "odd_image", shown)
+    for case in label_cases:
+        reply = replies[i] if i < len(replies) else ""
+        i += 1
+        said = case if case.name not in _PUNCTUATION_DROPPED else Case(case.name, "either", text=case.text)
+        fig.record(said, stored_label_of(reply) is not None, reply)
+    rest = replies[i:]
+    if len(rest) < 9 or rest[-1] != "Goodbye!":
+        fig.failures.append(f"chat: the last replies were {rest!r}")
+    ok, _, text = check_store(launcher, memory)
+    if not ok:
+        fig.failures.append(f"chat: memory check failed:\n{text}")
+    return fig
+
+
+def bad_input_import(memory: Path, launcher: Launcher, images: Sequence[Case], root: Path,
+                     labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+    """`fastvg memory import` of a tree holding every bad image, then of trees named by each odd label."""
+    fig = BadInputFigures("import")
+    tree = root / "tree"
+    (tree / "odd").mkdir(parents=True, exist_ok=True)
+    for case in images:
+        shutil.copyfile(case.path, tree / "odd" / case.name)
+    (tree / "banana").mkdir(exist_ok=True)
+    shutil.copyfile(SOTA / "banana" / "banana1.png", tree / "banana" / "banana1.png")
+    rc, out, err = launcher.run(["memory", "import", str(tree), "--memory", str(memory)], tag="import")
+    if rc != 0 or "Traceback" in err:
+        fig.failures.append(f"import: exit {rc}: {err[-3000:]}")
+    skipped = [ln for ln in err.splitlines() if ln.startswith("skipped: ")]
+    for case in images:
+        msg = next((ln for ln in skipped if case.name in ln), "")
+        fig.record(case, not msg, msg)
+    for n, case in enumerate(labels):
+        name = case.text or ""
+        sub = root / f"label-{n:02d}"
+        try:
+            (sub / name).mkdir(parents=True)
+            shutil.copyfile(SOTA / "banana" / "banana2.png", sub / name / "banana2.png")
+        except (OSError, ValueError):
+            continue  # a name no file system takes ("", "a/b", NUL) cannot be a folder to import
+        if (sub / name).resolve().parent != sub.resolve():
+            shutil.rmtree(sub, ignore_errors=True)
+            continue  # "..", "../x": the folder is not a label folder of the tree
+        before = len(store_contents(launcher, memory))
+        rc, out, err = launcher.run(["memory", "import", str(sub), "--memory", str(memory)], tag="import-label")
+        after = len(store_contents(launcher, memory))
+        if "Traceback" in err or rc not in (0, 2):
+            fig.failures.append(f"import: {case.name}: exit {rc}: {err[-2000:]}")
+        accepted = rc == 0 and after > before
+        fig.record(case, accepted, err.strip() or out.strip())
+        if rc != 0 and after != before:
+            fig.failures.append(f"import: {case.name}: refused yet the store changed")
+    ok, _, text = check_store(launcher, memory)
+    if not ok:
+        fig.failures.append(f"import: memory check failed:\n{text}")
+    return fig
+
+
+# ------------------------------------------------------------------ the web server
+
+
+def server_available() -> bool:
+    """Whether `fastvg serve` is part of this fastvg."""
+    import importlib.util
+
+    return importlib.util.find_spec("fastvg.interfaces.web.server") is not None
+
+
+@dataclass
+class Server:
+    """A running `fastvg serve`: its process, the base URL to reach it and its token (if any)."""
+
+    handle: Handle
+    url: str
+    token: str | None
+
+    def headers(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
+
+    def stop(self) -> int | None:
+        """SIGTERM, as Ctrl-C would; the exit status (uvicorn re-raises the signal, so usually negative)."""
+        try:
+            os.kill(self.handle.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        rc = self.handle.wait(30)
+        if rc is None:
+            self.handle.kill()
+        return rc
+
+
+def start_server(launcher: Launcher, memory: Path, *args: str, timeout: float = 300) -> Server:
+    """`fastvg serve --memory DIR --port 0 ARGS...`, once it prints the address it serves."""
+    import re
+
+    h = launcher.start(["serve", "--memory", str(memory), "--port", "0", *args], tag="serve")
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        out = h.output()
+        m = re.search(r"open (http://\S+?):(\d+)/", out)
+        if m:
+            token = re.search(r"access token: (\S+)", out)
+            return Server(h, f"http://127.0.0.1:{m.group(2)}", token.group(1) if token else None)
+        if not h.alive():
+            raise RuntimeError(f"fastvg serve exited: {h.errors()[-2000:]}")
+        time.sleep(0.02)
+    h.kill()
+    raise TimeoutError("fastvg serve did not print its address")
+
+
+def _png_bytes(path: Path) -> bytes:
+    return path.read_bytes()
+
+
+def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, uploaders: int = 2,
+                 per_run: int = 8) -> CrashFigures:
+    """Upload SOTA images to `fastvg serve` (POST /api/examples) from a few clients; SIGKILL it at random.
+
+    An upload is acknowledged when its 201 response arrived; every acknowledged
+    example must survive; the uploads in flight at the kill may or may not.
+    """
+    import threading
+
+    import httpx
+
+    rng = random.Random(seed)
+    plan = sota_plan(seed + 1)
+    cursor = 0
+    fig = CrashFigures("server", launcher.name)
+    t0 = time.perf_counter()
+    before = store_contents(launcher, memory) if (memory / "memory.sqlite3").exists() else collections.Counter()
+    while fig.kills < kills and fig.runs < kills * 3:
+        fig.runs += 1
+        srv = start_server(launcher, memory)
+        acked: list[tuple[str, str]] = []
+        started: list[tuple[str, str]] = []
+        lock = threading.Lock()
+        work = [plan[(cursor + i) % len(plan)] for i in range(per_run * uploaders)]
+        cursor += len(work)
+        bad: list[str] = []
+
+        def upload(items: list[tuple[str, Path]]) -> None:
+            with httpx.Client(base_url=srv.url, timeout=60) as client:
+                for label, path in items:
+                    key = (label, image_sha(path))
+                    with lock:
+                        started.append(key)
+                    try:
+                        r = client.post("/api/examples", data={"label": label},
+                                        files={"image": (path.name, _png_bytes(path), "image/png")})
+                    except httpx.HTTPError:
+                        return  # the server died under us
+                    with lock:
+                        if r.status_code == 201:
+                            ex = r.json()["example"]
+                            if (ex["label"], ex["sha256"]) != key:
+                                bad.append(f"stored {ex['label']}/{ex['sha256'][:8]} for {key}")
+                            acked.append(key)
+                        else:
+                            bad.append(f"upload answered {r.status_code}: {r.text[:200]}")
+
+        threads = [threading.Thread(target=upload, args=(work[i::uploaders],)) for i in range(uploaders)]
+        for t in threads:
+            t.start()
+        target = rng.randrange(len(work))
+        end = time.monotonic() + 300
+        while time.monotonic() < end and len(acked) < target and any(t.is_alive() for t in threads):
+            time.sleep(0.005)
+        time.sleep(rng.uniform(0.0, 0.4))
+        killed = srv.handle.kill() and any(t.is_alive() for t in threads)
+        fig.kills += killed
+        fig.clean_exits += not killed
+        failures_before = len(fig.failures)
+        for t in threads:
+            t.join(60)
+        fig.failures += [f"run {fig.runs}: {b}" for b in bad]
+        acked_now = list(acked)
+        fig.acknowledged += len(acked_now)
+        ok, recovered, text = check_store(launcher, memory)
+        fig.recovered_leftovers += len(recovered)
+        if ok:
+            fig.checks_passed += 1
+        else:
+            fig.failures.append(f"run {fig.runs}: memory check failed:\n{text[-2000:]}")
+        after = store_contents(launcher, memory)
+        expected = before + collections.Counter(acked_now)
+        missing = expected - after
+        fig.lost += sum(missing.values())
+        if missing:
+            fig.failures.append(f"run {fig.runs}: lost {dict(missing)}")
+        surplus = after - expected
+        allowed = collections.Counter(started) - collections.Counter(acked_now)
+        fig.unacknowledged_kept += sum((surplus & allowed).values())
+        stray = surplus - allowed
+        if stray:
+            fig.extra += sum(stray.values())
+            fig.failures.append(f"run {fig.runs}: examples nobody taught {dict(stray)}")
+        fig.survived += killed and len(fig.failures) == failures_before
+        before = after
+    fig.examples_in_store = sum(before.values())
+    fig.seconds = time.perf_counter() - t0
+    return fig
+
+
+def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
+                   labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+    """Every case through the HTTP API: POST /api/examples and /api/recognise with each image,
+    /api/examples and /api/chat with each label. Refusals must be 4xx JSON with a message, never 5xx."""
+    import httpx
+
+    fig = BadInputFigures("http")
+    good = (SOTA / "banana" / "banana0.png").read_bytes()
+    srv = start_server(launcher, memory)
+
+    def answer(case: Case, r: httpx.Response, accepted_status: int) -> None:
+        if r.status_code >= 500 or r.status_code not in (accepted_status, 400, 404, 413, 422):
+            fig.failures.append(f"http: {case.name}: status {r.status_code}: {r.text[:300]}")
+        try:
+            body = r.json()
+        except ValueError:
+            fig.failures.append(f"http: {case.name}: not JSON: {r.text[:200]}")
+            return
+        message = "" if r.status_code == accepted_status else str(body.get("message", ""))
+        fig.record(case, r.status_code == accepted_status, message)
+
+    with httpx.Client(base_url=srv.url, timeout=120) as http:
+        for case in images:
+            data = case.path.read_bytes()
+            answer(case, http.post("/api/examples", data={"label": "odd image"},
+                                   files={"image": (case.name, data, "application/octet-stream")}), 201)
+            answer(Case(f"{case.name} (recognise)", case.expect), http.post(
+                "/api/recognise", files={"image": (case.name, data, "application/octet-stream")}), 200)
+        for case in labels:
+            answer(case, http.post("/api/examples", data={"label": case.text},
+                                   files={"image": ("banana0.png", good, "image/png")}), 201)
+            r = http.post("/api/chat", data={"text": f"This is a {case.text}"},
+                          files={"image": ("banana0.png", good, "image/png")})
+            said = Case(f"{case.name} (chat)", "either")
+            if r.status_code == 200:
+                fig.record(said, "store" in r.json()["actions"], r.json()["text"])
+            elif r.status_code == 422:  # e.g. longer than the field allows
+                fig.record(said, False, r.json().get("message", ""))
+            else:
+                fig.failures.append(f"http: chat {case.name}: {r.status_code} {r.text[:300]}")
+        for case, r in [(Case("no image field", "refuse"), http.post("/api/examples", data={"label": "x"})),
+                        (Case("no label field", "refuse"), http.post(
+                            "/api/examples", files={"image": ("b.png", good, "image/png")})),
+                        (Case("json body", "refuse"), http.post("/api/examples", json={"label": "x"})),
+                        (Case("empty chat", "refuse"), http.post("/api/chat", data={"text": ""}))]:
+            answer(case, r, 201 if "chat" not in case.name else 200)
+    rc = srv.stop()
+    if (rc is not None and rc > 0) or "Traceback" in srv.handle.errors():
+        fig.failures.append(f"http: serve exited {rc}: {srv.handle.errors()[-3000:]}")
+    ok, _, text = check_store(launcher, memory)
+    if not ok:
+        fig.failures.append(f"http: memory check failed:\n{text}")
+    return fig
+
+
+@dataclass
+class LoadFigures:
+    """What the server did under concurrent clients."""
+
+    clients: int = 0
+    seconds: float = 0.0
+    requests: int = 0
+    by_kind: dict[str, int] = field(default_factory=dict)
+    intended_errors: int = 0
+    failures: list[str] = field(default_factory=list)
+    final_counts: dict[str, int] = field(default_factory=dict)
+    consistent: bool = False
+
+    @property
+    def requests_per_second(self) -> float:
+        return self.requests / self.seconds if self.seconds else 0.0
+
+
+LOAD_LABELS = ("apple", "banana", "cup", "desk_lamp", "rubber_duck")
+
+
+def server_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: float = 60.0,
+                seed: int = 0) -> LoadFigures:
+    """`clients` threads mixing uploads, recognitions, label listings and forgets against one `fastvg serve`.
+
+    Intended errors: 404 for forgetting a label that another client just
+    forgot. Anything else that is not 2xx is a failure. At the end, for every
+    label: uploads acknowledged - examples the forgets removed = examples in the
+    store, as the API, `fastvg memory list` and `fastvg memory check` see it.
+    """
+    import threading
+
+    import httpx
+
+    fig = LoadFigures(clients=clients)
+    images = {lbl: sorted((SOTA / lbl).glob("*.png")) for lbl in LOAD_LABELS}
+    uploaded: collections.Counter = collections.Counter()
+    removed: collections.Counter = collections.Counter()
+    kinds: collections.Counter = collections.Counter()
+    lock = threading.Lock()
+    srv = start_server(launcher, memory)
+    stop_at = time.monotonic() + seconds
+
+    def client(me: int) -> None:
+        rng = random.Random(seed * 100 + me)
+        with httpx.Client(base_url=srv.url, timeout=120) as http:
+            while time.monotonic() < stop_at:
+                roll = rng.random()
+                label = rng.choice(LOAD_LABELS)
+                path = rng.choice(images[label])
+                if roll < 0.45:
+                    kind = "upload"
+                    r = http.post("/api/examples", data={"label": label},
+                                  files={"image": (path.name, path.read_bytes(), "image/png")})
+                    ok = r.status_code == 201
+                elif roll < 0.8:
+                    kind = "recognise"
+                    r = http.post("/api/recognise", files={"image": (path.name, path.read_bytes(), "image/png")})
+                    ok = r.status_code == 200 and _scores_ok(r.json())
+                elif roll < 0.9:
+                    kind = "labels"
+                    r = http.get("/api/labels")
+                    ok = r.status_code == 200
+                else:
+                    kind = "forget"
+                    r = http.delete(f"/api/labels/{label}")
+                    ok = r.status_code in (200, 404)
+                with lock:
+                    kinds[kind] += 1
+                    if kind == "upload" and ok:
+                        uploaded[r.json()["label"]] += 1
+                    if kind == "forget" and r.status_code == 200:
+                        removed[r.json()["label"]] += r.json()["removed"]
+                    if kind == "forget" and r.status_code == 404:
+                        fig.intended_errors += 1
+                    if not ok:
+                        fig.failures.append(f"{kind} {label}: {r.status_code} {r.text[:300]}")
+
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=client, args=(i,)) for i in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    fig.seconds = time.perf_counter() - t0
+    fig.by_kind = dict(kinds)
+    fig.requests = sum(kinds.values())
+    with httpx.Client(base_url=srv.url, timeout=60) as http:
+        api_counts = {x["label"]: x["count"] for x in http.get("/api/labels").json()["labels"]}
+    rc = srv.stop()
+    if (rc is not None and rc > 0) or "Traceback" in srv.handle.errors():
+        fig.failures.append(f"serve exited {rc}: {srv.handle.errors()[-2000:]}")
+    ok, _, text = check_store(launcher, memory)
+    if not ok:
+        fig.failures.append(f"memory check failed:\n{text}")
+    listed = collections.Counter()
+    for (lbl, _), n in store_contents(launcher, memory).items():
+        listed[lbl] += n
+    expected = {lbl: uploaded[lbl] - removed[lbl] for lbl in LOAD_LABELS if uploaded[lbl] - removed[lbl]}
+    fig.final_counts = dict(listed)
+    fig.consistent = expected == dict(listed) == api_counts
+    if not fig.consistent:
+        fig.failures.append(f"counts differ: uploads-forgets {expected}, memory list {dict(listed)}, "
+                            f"API {api_counts}")
+    return fig
+
+
+def _scores_ok(body: dict) -> bool:
+    preds = body.get("predictions", [])
+    scores = [p["score"] for p in preds]
+    return all(0.0 <= s <= 1.0 for s in scores) and (not scores or abs(sum(scores) - 1.0) < 1e-3) and \
+        scores == sorted(scores, reverse=True) and {p["label"] for p in preds} <= set(LOAD_LABELS)
 
 
 # ------------------------------------------------------------------ figures
@@ -427,9 +1047,29 @@ def _table(figures: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
+def run_fuzz(scale: int) -> tuple[int, list[str]]:
+    """Run tests/test_fuzz_dialogue.py's properties with scale times their default cases: (cases, failures)."""
+    os.environ["FASTVG_FUZZ_SCALE"] = str(scale)
+    sys.path.insert(0, str(REPO / "tests"))
+    import test_fuzz_dialogue as fuzz
+
+    failures = []
+    for name in ("test_parser_never_raises", "test_policy_always_answers_in_a_spec_form",
+                 "test_conversations_stay_in_spec_forms", "test_reply_forms_reject_other_text"):
+        try:
+            getattr(fuzz, name)()
+        except Exception as exc:  # a failing property is a figure, not a crash of this script
+            failures.append(f"{name}: {type(exc).__name__}: {str(exc)[:2000]}")
+    return sum(fuzz.CASES.values()), failures
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--kills", type=int, default=60, help="SIGKILLs of `fastvg chat` (default 60)")
+    parser.add_argument("--server-kills", type=int, default=50, help="SIGKILLs of `fastvg serve` (default 50)")
+    parser.add_argument("--load-seconds", type=float, default=60.0, help="length of the load test (default 60)")
+    parser.add_argument("--clients", type=int, default=8, help="concurrent clients in the load test (default 8)")
+    parser.add_argument("--fuzz-scale", type=int, default=5, help="times the fuzz tests' default cases (default 5)")
     parser.add_argument("--real", action="store_true",
                         help="start every command as a fresh fastvg process instead of forking a preloaded one")
     parser.add_argument("--seed", type=int, default=0)
@@ -438,23 +1078,72 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     os.environ.setdefault("FASTVG_PROGRESS", "0")
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="fastvg-robustness-"))
-    results: dict[str, object] = {}
+    work.mkdir(parents=True, exist_ok=True)
+    details: dict[str, object] = {}
+    failures: list[str] = []
+    figures: dict[str, object] = {}
+    server = server_available()
+    t0 = time.perf_counter()
     try:
         with make_launcher(args.real, work / "runs") as launcher:
             crash = crash_chat(work / "chat-memory", args.kills, launcher, seed=args.seed)
-        results["crash_chat"] = asdict(crash)
+            details["crash_chat"] = asdict(crash)
+            failures += crash.failures
+            figures["`fastvg chat` SIGKILLs survived (store check passed, nothing acknowledged lost)"] = \
+                f"{crash.survived} / {crash.kills}"
+            lost, acked = crash.lost, crash.acknowledged
+            if server:
+                scrash = crash_server(work / "serve-memory", args.server_kills, launcher, seed=args.seed)
+                details["crash_server"] = asdict(scrash)
+                failures += scrash.failures
+                figures["`fastvg serve` SIGKILLs during uploads survived"] = \
+                    f"{scrash.survived} / {scrash.kills}"
+                lost, acked = lost + scrash.lost, acked + scrash.acknowledged
+            figures["acknowledged examples lost"] = f"{lost} of {acked}"
+            corpus = make_image_corpus(work / "corpus", seed=args.seed)
+            from fastvg.vision.encoders import load_encoder
+
+            channels = [bad_input_api(work / "bad-api", load_encoder("efficientnet-lite0"), corpus),
+                        bad_input_chat(work / "bad-chat", launcher, corpus),
+                        bad_input_import(work / "bad-import", launcher, corpus, work / "trees")]
+            if server:
+                channels.append(bad_input_http(work / "bad-http", launcher, corpus))
+            details["bad_input"] = [asdict(c) for c in channels]
+            for c in channels:
+                failures += c.failures
+            tried = sum(c.tried for c in channels)
+            figures["bad inputs tried"] = (
+                f"{tried} ({len(corpus)} files, {len(LABEL_CASES)} labels, through "
+                f"{', '.join(c.channel for c in channels)}): {sum(c.accepted for c in channels)} accepted, "
+                f"{sum(c.refused for c in channels)} refused clearly, "
+                f"{sum(len(c.failures) for c in channels)} mishandled")
+            if server:
+                load = server_load(work / "load-memory", launcher, clients=args.clients,
+                                   seconds=args.load_seconds, seed=args.seed)
+                details["load"] = {**asdict(load), "requests_per_second": load.requests_per_second}
+                failures += load.failures
+                kinds = ", ".join(f"{v} {k}" for k, v in sorted(load.by_kind.items()))
+                figures["requests served under load"] = (
+                    f"{load.requests} in {load.seconds:.0f} s by {load.clients} clients ({kinds}); "
+                    f"{len(load.failures)} unintended errors, {load.intended_errors} intended 404s; "
+                    f"final counts {'consistent' if load.consistent else 'INCONSISTENT'}")
+        cases, fuzz_failures = run_fuzz(args.fuzz_scale)
+        failures += fuzz_failures
+        figures["fuzz cases run (parser, policy, conversation turns)"] = \
+            f"{cases}, {len(fuzz_failures)} failing properties"
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
-    figures = {
-        "chat kills survived": f"{crash.checks_passed} / {crash.kills} (+{crash.clean_exits} clean exits)",
-        "examples lost (chat)": crash.lost,
-    }
+    details["failures"] = failures
+    details["seconds"] = round(time.perf_counter() - t0, 1)
+    details["launcher"] = "subprocess" if args.real else "fork"
     if args.json:
-        print(json.dumps({"figures": figures, "details": results}, indent=1))
+        print(json.dumps({"figures": figures, "details": details}, indent=1, ensure_ascii=False))
     else:
         print(_table(figures))
-    return 0 if crash.lost == 0 and not crash.failures else 1
+        print(f"\n({details['seconds']} s; processes: {details['launcher']}; "
+              f"{len(failures)} failures{': ' + failures[0][:500] if failures else ''})")
+    return 0 if not failures else 1
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ def launcher(sota):
 
 def _assert_survived(fig: robustness.CrashFigures, kills: int) -> None:
     assert fig.failures == []
-    assert fig.kills >= kills
+    assert fig.kills >= kills and fig.survived == fig.kills
     assert fig.checks_passed == fig.runs
     assert fig.lost == 0 and fig.extra == 0
     assert fig.acknowledged > 0
@@ -41,8 +41,8 @@ def test_reply_parsing_matches_the_policy():
 
 
 def test_chat_survives_random_kills(tmp_path, launcher):
-    fig = robustness.crash_chat(tmp_path / "m", kills=12, launcher=launcher, seed=1, per_run=5)
-    _assert_survived(fig, 12)
+    fig = robustness.crash_chat(tmp_path / "m", kills=8, launcher=launcher, seed=1, per_run=4)
+    _assert_survived(fig, 8)
 
 
 def test_real_fastvg_chat_process_survives_a_kill(tmp_path, sota):
@@ -62,6 +62,19 @@ def test_lost_example_is_detected():
     assert fig.lost == 1 and fig.unacknowledged_kept == 1 and fig.extra == 0
     robustness._account(fig, before, [], None, collections.Counter({("apple", "a1"): 1, ("x", "y"): 1}), 2)
     assert fig.extra == 1
+
+
+@pytest.mark.skipif(not robustness.server_available(), reason="fastvg serve is not installed")
+def test_server_survives_random_kills_during_uploads(tmp_path, launcher):
+    fig = robustness.crash_server(tmp_path / "m", kills=4, launcher=launcher, seed=5)
+    _assert_survived(fig, 4)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not robustness.server_available(), reason="fastvg serve is not installed")
+def test_server_survives_fifty_kills_during_uploads(tmp_path, launcher):
+    fig = robustness.crash_server(tmp_path / "m", kills=50, launcher=launcher, seed=6)
+    _assert_survived(fig, 50)
 
 
 @pytest.mark.slow

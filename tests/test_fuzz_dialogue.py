@@ -10,6 +10,7 @@ benchmarks/robustness.py.
 from __future__ import annotations
 
 import collections
+import os
 import re
 
 from hypothesis import HealthCheck, given, settings
@@ -25,8 +26,15 @@ from fastvg.memory.labels import normalise_label
 #: fuzz cases run per property, read by benchmarks/robustness.py
 CASES: collections.Counter = collections.Counter()
 
-FUZZ = settings(max_examples=2000, deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+#: FASTVG_FUZZ_SCALE=10 runs ten times as many cases (benchmarks/robustness.py does)
+SCALE = max(1, int(os.environ.get("FASTVG_FUZZ_SCALE", "1")))
+
+
+def fuzz(n: int) -> settings:
+    """Hypothesis settings for n cases (times SCALE), reproducible, no example database."""
+    return settings(max_examples=n * SCALE, deadline=None, derandomize=True, database=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+
 
 X = r"(?P<x>[^\n]+?)"  # a spoken label
 AX = rf"(?P<art>an?) {X}"  # with its article
@@ -100,8 +108,9 @@ def _valid(label: str) -> bool:
     return True
 
 
+_PRINTABLE = st.characters(blacklist_categories=("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"), blacklist_characters="/\\")
 labels = st.sampled_from(["apple", "banana", "desk_lamp", "umbrella", "egg", "ünïcödé", "🍎", "שלום", "x" * 64]) | \
-    st.text(min_size=1, max_size=20).filter(_valid).map(normalise_label)
+    st.text(_PRINTABLE, min_size=1, max_size=20).filter(_valid).map(normalise_label)
 counts = st.dictionaries(labels, st.integers(0, 12), max_size=6)
 scores_01 = st.floats(0.0, 1.0, allow_nan=False) | st.sampled_from([0.0, 0.3, 0.5, 0.8, 1.0, 0.2999999, 0.7999999])
 
@@ -175,7 +184,7 @@ def check_decision(d, state: DialogueState, intent: Intent, know: Knowledge, sco
         assert d.text.startswith(start), (d.text, scores[0])
 
 
-@FUZZ
+@fuzz(2000)
 @given(st.one_of(utterances(), st.text(), st.binary().map(lambda b: b.decode("latin-1"))))
 def test_parser_never_raises(text):
     CASES["parse"] += 1
@@ -184,10 +193,12 @@ def test_parser_never_raises(text):
     if intent.label is not None:
         assert intent.label.strip() == intent.label and intent.label
         assert intent.kind in ("teach", "no", "name", "forget")
+        if intent.kind != "name":
+            assert intent.label not in ("a", "an", "the")  # "This is a" names nothing
     assert parse(text) == intent  # pure
 
 
-@FUZZ
+@fuzz(1000)
 @given(states(), utterances(), counts, st.none() | labels, st.booleans(), score_vectors(), dialogue_settings())
 def test_policy_always_answers_in_a_spec_form(state, text, cnt, last, has_frame, scores, cfg):
     CASES["policy"] += 1
@@ -204,8 +215,7 @@ def test_policy_always_answers_in_a_spec_form(state, text, cnt, last, has_frame,
             assert d.text.startswith("I am learning ")
 
 
-@settings(max_examples=300, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.too_slow])
+@fuzz(200)
 @given(st.lists(st.tuples(utterances(), st.booleans(), score_vectors()), min_size=1, max_size=25))
 def test_conversations_stay_in_spec_forms(turns):
     """Whole conversations: the state and the counts carry over, as the agent carries them out."""

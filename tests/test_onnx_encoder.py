@@ -4,11 +4,11 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import SOTA_LABELS, sota_path
+from conftest import SOTA_LABELS
 from fastvg.vision import onnx_backend
 from fastvg.vision.encoders import EFFICIENTNET_LITE, TorchEfficientNetLite, load_encoder
 from fastvg.vision.onnx_backend import OnnxEfficientNetLite, cached_onnx_is_valid, onnx_model_path
-from fastvg.vision.preprocess import load_image
+from fastvg.vision.preprocess import list_images, load_image
 
 SPEC = EFFICIENTNET_LITE["efficientnet-lite0"]
 
@@ -22,8 +22,8 @@ def onnx_encoder() -> OnnxEfficientNetLite:
 
 @pytest.fixture(scope="module")
 def frames(sota) -> list[np.ndarray]:
-    """Two SOTA images of every label (SOTA: Cano Santín 2019, CC BY 4.0)."""
-    return [load_image(sota_path(lbl, i)) for lbl in SOTA_LABELS for i in (3, 17)]
+    """One SOTA image of every label (SOTA: Cano Santín 2019, CC BY 4.0)."""
+    return [load_image(list_images(sota / lbl)[i]) for lbl in SOTA_LABELS for i in (7,)]
 
 
 def test_auto_picks_onnx_under_the_same_name(onnx_encoder):

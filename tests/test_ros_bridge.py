@@ -33,13 +33,12 @@ def show(bridge: RobotBridge, label: str, i: int) -> np.ndarray:
     return frame
 
 
-def test_dialogue_learn_forget_save_status(agent, tmp_path) -> None:
-    bridge = RobotBridge(agent, save_dir=tmp_path / "snaps")
+def test_dialogue_through_the_bridge(agent) -> None:
+    bridge = RobotBridge(agent)
     assert bridge.utterance("What is this?")[0] == "I can't see anything. Show me the object first."
     assert bridge.recognition() is None
-    assert bridge.learn("apple")["ok"] is False
     show(bridge, "cup", 0)
-    assert json.loads(bridge.recognition())["label"] is None  # nothing learned yet, but a frame
+    assert json.loads(bridge.recognition())["label"] is None  # a frame, but nothing learned yet
     for label in ("apple", "banana"):
         for i in range(5):
             show(bridge, label, i)
@@ -50,25 +49,33 @@ def test_dialogue_learn_forget_save_status(agent, tmp_path) -> None:
     show(bridge, "banana", 12)
     text, payload = bridge.utterance("What is this?")
     assert text in ("This is a banana. Am I right?", "I think this is a banana. Am I right?")
+    assert json.loads(payload)["label"] == "banana"
     rec = json.loads(bridge.recognition())
     assert rec["label"] == "banana" and rec["score"] >= 0.5 and rec["frame"]["stamp"] == 12.0
-    assert json.loads(payload)["label"] == "banana"
+    assert bridge.utterance("yes")[0] == "Great!"
 
-    show(bridge, "cup", 1)
-    event = bridge.learn("Cup")
-    assert event["ok"] and event["label"] == "cup" and event["count"] == 1
-    assert event["text"] == "Please, show me more examples of cup."
-    assert bridge.status()["labels"] == {"apple": 5, "banana": 5, "cup": 1}
-    assert bridge.forget("cup") == {"action": "forget", "ok": True, "label": "cup", "removed": 1,
-                                    "text": "Forgot cup (1 examples)."}
+
+def test_learn_forget_save_status(agent, tmp_path) -> None:
+    bridge = RobotBridge(agent, save_dir=tmp_path / "snaps")
+    assert bridge.learn("apple")["ok"] is False  # no frame yet
+    for i in range(2):
+        show(bridge, "cup", i)
+        event = bridge.learn("Cup")
+        assert event["ok"] and event["label"] == "cup" and event["count"] == i + 1
+        assert event["text"] == "Please, show me more examples of cup."
+    show(bridge, "book", 0)
+    assert bridge.learn("book")["ok"]
+    assert bridge.status() == {"labels": {"book": 1, "cup": 2}, "learned": [], "depth_filter": False}
+    first, second = bridge.save(), bridge.save()
+    assert first["ok"] and second["ok"] and first["path"] != second["path"] and first["examples"] == 3
+    manifest = json.loads((tmp_path / "snaps" / first["path"].rsplit("/", 1)[1] / "manifest.json").read_text())
+    assert sorted(e["label"] for e in manifest["examples"]) == ["book", "cup", "cup"]
+    assert bridge.save(first["path"])["ok"] is False  # an export never overwrites
+    assert bridge.forget("cup") == {"action": "forget", "ok": True, "label": "cup", "removed": 2,
+                                    "text": "Forgot cup (2 examples)."}
     assert bridge.forget("cup")["ok"] is False
     assert bridge.forget("a/b")["ok"] is False
-
-    first, second = bridge.save(), bridge.save()
-    assert first["ok"] and second["ok"] and first["path"] != second["path"] and first["examples"] == 10
-    manifest = json.loads((tmp_path / "snaps" / first["path"].rsplit("/", 1)[1] / "manifest.json").read_text())
-    assert sorted({e["label"] for e in manifest["examples"]}) == ["apple", "banana"]
-    assert bridge.save(str(tmp_path / "snaps" / first["path"].rsplit("/", 1)[1]))["ok"] is False  # not empty
+    assert bridge.status()["labels"] == {"book": 1}
 
 
 def test_depth_filter_applies_to_stored_frames(agent) -> None:

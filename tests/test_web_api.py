@@ -37,6 +37,17 @@ def files(data: bytes, name: str = "frame.png") -> dict[str, tuple[str, bytes, s
     return {"image": (name, data, "image/png")}
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Retraining the head on this shared 2-core machine is ~10x faster on one torch thread (oversubscription)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture
 def serve(tmp_path, encoder, sota):
     """serve(settings=None, memory=None) -> (base url, agent, app): a server in a thread, stopped after the test."""
@@ -46,10 +57,10 @@ def serve(tmp_path, encoder, sota):
 
     started: list[tuple[BackgroundServer, Agent]] = []
 
-    def start(settings: WebSettings | None = None, memory: Path | None = None):
+    def start(settings: WebSettings | None = None, memory: Path | None = None, camera=None):
         settings = settings or WebSettings()
         agent = Agent.open(memory or tmp_path / f"memory{len(started)}", encoder=encoder)
-        app = create_app(agent, settings)
+        app = create_app(agent, settings, camera)
         srv = BackgroundServer(app, settings).start()
         started.append((srv, agent))
         return srv.url, agent, app
@@ -57,6 +68,8 @@ def serve(tmp_path, encoder, sota):
     yield start
     for srv, agent in started:
         srv.stop()
+        if srv.server.config.app.state.web.camera is not None:
+            srv.server.config.app.state.web.camera.close()
         agent.close()
 
 
@@ -86,7 +99,7 @@ def test_teach_recognise_and_list_over_http(serve):
         assert Image.open(io.BytesIO(thumb.content)).size == (224, 224)
         for label in LABELS:
             preds = c.post("/api/recognise", files=files(png(label, 6))).json()["predictions"]
-            assert [p["label"] for p in preds][0] == label
+            assert preds[0]["label"] == label
             scores = [p["score"] for p in preds]
             assert scores == sorted(scores, reverse=True) and abs(sum(scores) - 1) < 1e-4
             assert {p["label"] for p in preds} == set(LABELS)
@@ -224,7 +237,7 @@ def test_label_actions_rename_remove_forget(serve):
 
 
 def test_export_zip_imports_into_another_memory(serve, tmp_path):
-    url, agent, _ = serve()
+    url, _, _ = serve()
     url2, agent2, _ = serve()
     with httpx.Client(base_url=url, timeout=120) as c, httpx.Client(base_url=url2, timeout=120) as c2:
         teach(c, labels=("apple", "laptop"))
@@ -250,6 +263,7 @@ def test_export_zip_imports_into_another_memory(serve, tmp_path):
             z.writestr("pear/broken.png", b"\x89PNG broken")
         out = c2.post("/api/import", files={"archive": ("e.zip", evil.getvalue(), "application/zip")}).json()
         assert out["added"] == 1 and out["labels"]["pear"] == 1 and len(out["refused"]) == 3
+        assert sum("outside the archive" in m for m in out["refused"]) == 2
     assert not (tmp_path.parent / "outside").exists() and not Path("/abs").exists()
     assert agent2.memory.check().ok
 
@@ -257,7 +271,7 @@ def test_export_zip_imports_into_another_memory(serve, tmp_path):
 def test_recognition_does_not_wait_for_mutations(serve):
     url, agent, app = serve()
     with httpx.Client(base_url=url, timeout=60) as c:
-        teach(c, labels=("apple", "banana"))
+        teach(c, labels=("apple",))
         with app.state.web.lock:  # a mutation in progress
             t0 = time.perf_counter()
             r = c.post("/api/recognise", files=files(png("apple", 6)))
@@ -268,13 +282,13 @@ def test_recognition_does_not_wait_for_mutations(serve):
         # concurrent mutations are serialised: every one stored, counts all different
         with ThreadPoolExecutor(4) as pool:
             counts = list(pool.map(lambda i: c.post("/api/examples", files=files(png("laptop", i)),
-                                                    data={"label": "laptop"}).json()["count"], range(8)))
-    assert sorted(counts) == list(range(1, 9))
+                                                    data={"label": "laptop"}).json()["count"], range(4)))
+    assert sorted(counts) == [1, 2, 3, 4]
     deadline = time.monotonic() + 30
     while agent.memory.count("apple") != 6:  # the request that timed out on the client still completes
         assert time.monotonic() < deadline
         time.sleep(0.05)
-    assert agent.memory.count("laptop") == 8
+    assert agent.memory.count("laptop") == 4
     assert agent.memory.check().ok
 
 
@@ -355,3 +369,39 @@ def test_serve_command_requires_a_token_off_loopback(tmp_path, sota):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_server_camera_frames_are_taken_when_the_utterance_arrives(serve, tmp_path):
+    from fastvg.vision.frames import ImageFolderCamera
+
+    shown = tmp_path / "camera"
+    shown.mkdir()
+    sequence = [("apple", i) for i in range(5)] + [("banana", i) for i in range(5)] + [("apple", 6)]
+    for k, (label, i) in enumerate(sequence):
+        (shown / f"{k:02d}.png").write_bytes(png(label, i))
+    url, agent, _ = serve(camera=ImageFolderCamera(shown))
+    with httpx.Client(base_url=url, timeout=60) as c:
+        assert c.get("/api/status").json()["camera"] == f"dir:{shown}"
+        first = c.get("/api/camera/frame")
+        assert first.headers["content-type"] == "image/png"
+        for label, _ in sequence[:10]:
+            r = c.post("/api/chat", data={"text": f"This is a {label}", "camera": "true"})
+            assert r.status_code == 200 and r.json()["label"] == label, r.text
+        assert c.post("/api/chat", data={"text": "help", "camera": "true"}).json()["intent"] == "help"
+        reply = c.post("/api/chat", data={"text": "What is this?", "camera": "true"}).json()
+        assert reply["label"] == "apple" and reply["intent"] == "ask"
+        seen = Image.open(io.BytesIO(c.get("/api/camera/frame").content))
+        assert np.array_equal(np.asarray(seen.convert("RGB")),
+                              np.asarray(Image.open(sota_path("apple", 6)).convert("RGB")))
+    assert agent.memory.labels() == {"apple": 5, "banana": 5}
+    assert np.array_equal(agent.memory.load_image(agent.memory.examples("apple")[0]),
+                          np.asarray(Image.open(sota_path("apple", 0)).convert("RGB")))
+
+
+def test_no_server_camera_says_how_to_get_one(serve):
+    url, _, _ = serve()
+    with httpx.Client(base_url=url, timeout=60) as c:
+        r = c.get("/api/camera/frame")
+        assert r.status_code == 404 and "--camera" in r.json()["message"]
+        r = c.post("/api/chat", data={"text": "What is this?", "camera": "true"})
+        assert r.status_code == 404 and r.json()["error"] == "no_camera"

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from conftest import REPO, sota_path
 
@@ -74,16 +75,47 @@ def mean_rgb(image: Path) -> np.ndarray:
     return np.asarray(Image.open(image).convert("RGB"), dtype=np.float64).mean((0, 1))
 
 
-@pytest.fixture
-def web(tmp_path, encoder, sota):
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Retraining the head on this shared 2-core machine is ~10x faster on one torch thread (oversubscription)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def serving(memory: Path, encoder, camera=None):
+    """A server in a thread over a new memory; yields (server, agent)."""
     from fastvg.agent import Agent
     from fastvg.interfaces.web.app import WebSettings, create_app
     from fastvg.interfaces.web.server import background_server
 
     settings = WebSettings()
-    with Agent.open(tmp_path / "memory", encoder=encoder) as agent:
-        with background_server(create_app(agent, settings), settings) as srv:
+    with Agent.open(memory, encoder=encoder) as agent:
+        app = create_app(agent, settings, camera)
+        with background_server(app, settings) as srv:
             yield srv, agent
+        if app.state.web.camera is not None:
+            app.state.web.camera.close()
+
+
+@pytest.fixture
+def web(tmp_path, encoder, sota):
+    yield from serving(tmp_path / "memory", encoder)
+
+
+@pytest.fixture
+def web_with_camera(tmp_path, encoder, sota):
+    """A server with a camera of its own: a replayed folder of five SOTA laptops, then an untaught one."""
+    from fastvg.vision.frames import ImageFolderCamera
+
+    folder = tmp_path / "server-camera"
+    folder.mkdir()
+    for k, i in enumerate([*TAUGHT, UNTAUGHT]):
+        (folder / f"{k:02d}.png").write_bytes(sota_path("laptop", i).read_bytes())
+    yield from serving(tmp_path / "memory", encoder, ImageFolderCamera(folder))
 
 
 @pytest.fixture
@@ -160,11 +192,8 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
 
         for label in LABELS:
             for i in TAUGHT:
-                t0 = time.perf_counter()
                 page.show(sota_path(label, i))
-                t1 = time.perf_counter()
                 reply = page.teach(label)
-                print(f"show {t1 - t0:.2f}s teach {time.perf_counter() - t1:.2f}s")
                 want = f"I am learning {label}." if i == 4 else f"Please, show me more examples of {label}."
                 assert reply["text"] == want, reply
         assert agent.memory.labels() == {lbl: 5 for lbl in LABELS}
@@ -176,21 +205,20 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
             page.page.wait_for_function(
                 "window.fastvg.predictions.length === 3 && window.fastvg.predictions[0].label === 'apple' && "
                 "performance.now() - window.fastvg.predictedAt < 1000", timeout=20000)
-        except Exception:
-            raise AssertionError(page.page.evaluate(
-                "JSON.stringify([window.fastvg.predictions, performance.now() - window.fastvg.predictedAt, "
-                "window.fastvg.predictionCount, window.fastvg.learned, window.fastvg.source])") + str(page.errors))
+        except PlaywrightTimeout:
+            raise AssertionError("the live guesses never named the apple: " + page.page.evaluate(
+                "JSON.stringify(window.fastvg.predictions)")) from None
         reply = page.ask()
         assert reply["label"] == "apple", reply
         assert re.fullmatch(r"(This is|I think this is) an apple\. Am I right\?", reply["text"]), reply
 
-        # the live guesses keep coming while a label is known (rate printed; the target is >= 5/s)
+        # the live guesses keep coming while a label is known: at least 5 a second
         n0, t0 = page.page.evaluate("[window.fastvg.predictionCount, performance.now()]")
         page.page.wait_for_timeout(2000)
         n1, t1 = page.page.evaluate("[window.fastvg.predictionCount, performance.now()]")
         rate = (n1 - n0) / ((t1 - t0) / 1000)
         print(f"live guesses: {rate:.1f} per second")
-        assert rate >= 1.0, f"live guesses stalled ({rate:.2f}/s)"
+        assert rate >= 5.0, f"live guesses came {rate:.2f} times a second; the page needs at least 5"
 
         yes = page.answer_to(lambda: (page.page.fill("#chat-input", "yes"), page.page.press("#chat-input", "Enter")))
         assert yes["text"] == "Great!"
@@ -221,6 +249,28 @@ def test_page_without_camera_offers_image_upload(web, chromium):
         assert (stored.width, stored.height) == (224, 224)
         page.page.wait_for_function("document.querySelector('#labels .card .badge.learned') !== null")
         assert page.page.inner_text("#labels .card[data-label=banana] .count") == "5 examples"
+        assert page.errors == []
+    finally:
+        browser.close()
+
+
+def test_page_uses_the_server_camera(web_with_camera, chromium):
+    srv, agent = web_with_camera
+    browser = chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+    try:
+        page = Page(browser.new_page(viewport={"width": 1100, "height": 800}), None)
+        page.page.goto(srv.url + "/")
+        page.page.wait_for_function("window.fastvg.wsReady && "
+                                    "document.querySelector('#camera-select option[value=server]') !== null")
+        page.page.select_option("#camera-select", "server")
+        page.page.wait_for_function("window.fastvg.source === 'server' && window.fastvg.serverFrame !== null")
+        for i in TAUGHT:
+            reply = page.teach("laptop")
+            assert reply["text"] == ("I am learning laptop." if i == 4 else "Please, show me more examples of laptop.")
+        reply = page.ask()
+        assert reply["label"] == "laptop" and re.fullmatch(r"(This is|I think this is) a laptop\. Am I right\?",
+                                                           reply["text"]), reply
+        assert agent.memory.count("laptop") == 5
         assert page.errors == []
     finally:
         browser.close()

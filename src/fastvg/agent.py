@@ -10,6 +10,7 @@ forget, undo). It never prints and never reads stdin: interfaces do that.
 """
 from __future__ import annotations
 
+import copy
 import logging
 import threading
 import time
@@ -74,6 +75,64 @@ class _Model:
     trained_at: float = field(default_factory=time.time)
 
 
+class _Support:
+    """The agent's in-memory copy of every stored example's features, rows in store order.
+
+    Loaded from the memory in bulk once, then kept in step with what the agent
+    stores and deletes, so learning never reads SQLite. ``pending`` lists the
+    rows the head has not seen yet (labels not yet learned, or frames stored
+    without a retrain, such as after "yes").
+    """
+
+    def __init__(self, dim: int) -> None:
+        self._x = np.empty((64, dim), dtype=np.float32)
+        self.n = 0
+        self.labels: list[str] = []
+        self.ids: list[int] = []
+        self.pending: list[int] = []
+
+    @classmethod
+    def load(cls, memory: Memory, encoder: Encoder) -> "_Support":
+        """Every example's features for this encoder, in one bulk read (computed only where missing)."""
+        x, labels, ids = memory.feature_matrix(encoder)
+        sup = cls(encoder.dim)
+        sup.n, sup.labels, sup.ids = len(labels), list(labels), list(ids)
+        sup._x = np.empty((sup.n + max(64, sup.n // 4), encoder.dim), dtype=np.float32)
+        sup._x[:sup.n] = x
+        sup.pending = list(range(sup.n))
+        return sup
+
+    @property
+    def x(self) -> np.ndarray:
+        """Features (n, dim) of the rows, a view."""
+        return self._x[:self.n]
+
+    def append(self, example_id: int, label: str, vector: np.ndarray) -> None:
+        """Add one stored example (amortised O(dim): the buffer grows by half when full)."""
+        if self.n == self._x.shape[0]:
+            grown = np.empty((self._x.shape[0] * 3 // 2 + 64, self._x.shape[1]), dtype=np.float32)
+            grown[:self.n] = self._x[:self.n]
+            self._x = grown
+        self._x[self.n] = vector
+        self.labels.append(label)
+        self.ids.append(example_id)
+        self.pending.append(self.n)
+        self.n += 1
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep only the rows where mask is True (after forget / undo); every row becomes pending."""
+        idx = np.flatnonzero(mask)
+        self._x = np.concatenate([self._x[idx], np.empty((64, self._x.shape[1]), dtype=np.float32)])
+        self.labels = [self.labels[i] for i in idx]
+        self.ids = [self.ids[i] for i in idx]
+        self.n = len(idx)
+        self.pending = list(range(self.n))
+
+    def rows_of(self, labels: set[str]) -> np.ndarray:
+        """Boolean mask of the rows whose label is in labels."""
+        return np.fromiter((lbl in labels for lbl in self.labels), dtype=bool, count=self.n)
+
+
 class Agent:
     """A tutor-taught visual agent over one memory directory."""
 
@@ -87,6 +146,7 @@ class Agent:
         self._recent: OrderedDict[str, np.ndarray] = OrderedDict()  # features of the last frames seen
         self._recent_lock = threading.Lock()
         self._model = _Model(None)
+        self._support = _Support(encoder.dim)
         self.retrain()
 
     @classmethod
@@ -128,20 +188,53 @@ class Agent:
         return [lbl for lbl, n in self.memory.labels().items() if n >= k]
 
     def retrain(self) -> float:
-        """Fit the head on every example of the learned labels; returns the seconds it took."""
+        """Reload every example's features from the memory and fit the head on the learned labels from scratch.
+
+        Call it after changing ``agent.memory`` directly; the agent's own
+        actions update the model incrementally. Returns the seconds it took.
+        """
         t0 = time.perf_counter()
         with self._mutex:
-            learned = self.learned_labels()
-            if not learned:
-                self._model = _Model(None)
-                return 0.0
-            x, labels, _ = self.memory.feature_matrix(self.encoder, learned)
-            head = create_head(self.settings.head, seed=self.settings.seed)
-            head.fit(x, labels)
-            self._model = _Model(head, tuple(learned))
+            self._support = _Support.load(self.memory, self.encoder)
+            self._refit()
         took = time.perf_counter() - t0
-        log.info("retrained on %d labels in %.3f s", len(learned), took)
+        log.info("retrained on %d labels in %.3f s", len(self._model.labels), took)
         return took
+
+    def _refit(self) -> None:
+        """Fit a new head on the in-memory features of the learned labels (no disk reads)."""
+        learned = self.learned_labels()
+        sup = self._support
+        if not learned:
+            self._model = _Model(None)
+            sup.pending = list(range(sup.n))
+            return
+        mask = sup.rows_of(set(learned))
+        head = create_head(self.settings.head, seed=self.settings.seed)
+        head.fit(sup.x[mask], [lbl for lbl, m in zip(sup.labels, mask) if m])
+        sup.pending = np.flatnonzero(~mask).tolist()
+        self._model = _Model(head, tuple(learned))
+
+    def _update_model(self) -> None:
+        """Bring the head up to date with the rows it has not seen: partial_fit when the head has it, else refit.
+
+        The updated head is a copy, swapped in whole, so a recognition running
+        in another thread always sees one consistent model.
+        """
+        model, sup = self._model, self._support
+        if model.head is None or not hasattr(model.head, "partial_fit"):
+            self._refit()
+            return
+        learned = self.learned_labels()
+        known = set(learned)
+        ready = [i for i in sup.pending if sup.labels[i] in known]
+        if ready:
+            head = copy.deepcopy(model.head)
+            head.partial_fit(sup.x[ready], [sup.labels[i] for i in ready])
+            model = _Model(head, tuple(learned))
+            waiting = set(ready)
+            sup.pending = [i for i in sup.pending if i not in waiting]
+        self._model = model
 
     # ------------------------------------------------------------ seeing
     def _see(self, frame: np.ndarray, source: str = "camera") -> _Frame:
@@ -157,17 +250,26 @@ class Agent:
                     self._recent.popitem(last=False)
         return _Frame(pixels, digest, feats, source)
 
-    def _scores(self, seen: _Frame) -> list[Prediction]:
+    def _scores(self, seen: _Frame, top: int | None = None) -> list[Prediction]:
         model = self._model
         if model.head is None:
             return []
         proba = model.head.predict_proba(seen.features[None, :])[0]
-        order = np.argsort(-proba, kind="stable")
-        return [Prediction(str(model.head.classes_[i]), float(proba[i])) for i in order]
+        if top is not None and top < proba.shape[0]:
+            # the top labels only: no sort or Prediction objects for 10,000 labels
+            best = np.argpartition(-proba, top - 1)[:top] if top > 0 else np.empty(0, dtype=np.int64)
+            order = best[np.lexsort((best, -proba[best]))]
+        else:
+            order = np.argsort(-proba, kind="stable")
+        classes = model.head.classes_
+        return [Prediction(str(classes[i]), float(proba[i])) for i in order]
 
-    def recognise(self, frame: np.ndarray) -> list[Prediction]:
-        """Every learned label with its confidence for this frame, best first (empty when none is learned)."""
-        return self._scores(self._see(frame))
+    def recognise(self, frame: np.ndarray, top: int | None = None) -> list[Prediction]:
+        """Every learned label with its confidence for this frame, best first (empty when none is learned).
+
+        top: only the best that many (the same first entries, cheaper with many labels).
+        """
+        return self._scores(self._see(frame), top)
 
     # ------------------------------------------------------------ talking
     def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera") -> Reply:
@@ -200,7 +302,7 @@ class Agent:
     def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[str], Example | None]:
         done: list[str] = []
         stored: Example | None = None
-        retrain = False
+        retrain = refit = False
         for act in actions:
             if act.kind == "store":
                 frame = self._pending if act.frame == "pending" else seen
@@ -208,28 +310,40 @@ class Agent:
                     raise FastvgError("There is no frame to store; show the object and say it again.")
                 stored = self.memory.add(frame.pixels, act.label or "", source=frame.source,
                                          features={self.encoder.name: frame.features})
+                self._support.append(stored.id, stored.label, frame.features)
                 done.append("store")
                 retrain = retrain or act.retrain
             elif act.kind == "forget" and act.label:
                 self.memory.forget(act.label)
+                self._drop_label(act.label)
                 done.append("forget")
-                retrain = True
+                retrain = refit = True
             elif act.kind == "forget_all":
                 self.memory.forget_all()
+                self._support.keep(np.zeros(self._support.n, dtype=bool))
                 done.append("forget_all")
-                retrain = True
+                retrain = refit = True
             elif act.kind == "undo":
                 last = self.memory.last_example()
                 if last is not None:
                     self.memory.remove(last.id)
+                    self._support.keep(np.array([i != last.id for i in self._support.ids], dtype=bool))
                     done.append("undo")
-                    retrain = True
+                    retrain = refit = True
             elif act.kind == "exit":
                 done.append("exit")
         if retrain:
-            self.retrain()
+            if refit:
+                self._refit()
+            else:
+                self._update_model()
             done.append("retrain")
         return done, stored
+
+    def _drop_label(self, label: str) -> None:
+        """Remove a forgotten label's rows from the in-memory features."""
+        gone = normalise_label(label)
+        self._support.keep(np.array([lbl != gone for lbl in self._support.labels], dtype=bool))
 
     # ------------------------------------------------------------ direct API
     def learn(self, label: str, frame: np.ndarray, source: str = "api") -> Reply:
@@ -240,5 +354,6 @@ class Agent:
         """Forget every example of a label; returns how many were removed."""
         with self._mutex:
             n = self.memory.forget(label)
-            self.retrain()
+            self._drop_label(label)
+            self._refit()
             return n

@@ -16,8 +16,11 @@ COMMAND_MODULES = (
     "fastvg.interfaces.chat",
     "fastvg.interfaces.memory_commands",
     "fastvg.interfaces.collect",
+    "fastvg.interfaces.evaluate_commands",
+    "fastvg.interfaces.experiment_commands",
     "fastvg.interfaces.ros",
     "fastvg.interfaces.web.server",
+    "fastvg.interfaces.bench",
 )
 
 

@@ -82,6 +82,8 @@ def parse(text: str) -> Intent:
                 return Intent("undo", text=raw)
             if kind == "teach" and label.startswith("not "):
                 return Intent("no", text=raw)
+            if label in ("a", "an", "the"):
+                return Intent("unknown", text=raw)  # "This is a" with the name missing
             if label:
                 return Intent(kind, label=label, text=raw)
     m = _NAME.match(t)

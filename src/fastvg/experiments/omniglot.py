@@ -79,9 +79,9 @@ def resize_characters(paper: np.ndarray, size: int) -> np.ndarray:
     return out.reshape(*lead, size, size)
 
 
-def load_omniglot_npz(path: str | Path, size: int = OMNIGLOT_SIZE,
-                      alphabets_json: str | Path | None = None) -> OmniglotSet:
-    """Read images_<split>.npz; names come from evaluation_alphabets.json beside it when present."""
+def load_omniglot_npz(path: str | Path, size: int = OMNIGLOT_SIZE, alphabets_json: str | Path | None = None,
+                      limit: int | None = None) -> OmniglotSet:
+    """Read images_<split>.npz (its first `limit` characters if given); names from evaluation_alphabets.json."""
     p = Path(path)
     if not p.is_file():
         raise DatasetError(f"No Omniglot archive at {p}; see {OMNIGLOT_URL} or point --data at a folder "
@@ -90,7 +90,7 @@ def load_omniglot_npz(path: str | Path, size: int = OMNIGLOT_SIZE,
     with np.load(p) as data:
         if "images" not in data.files:
             raise DatasetError(f"{p} has no 'images' array; expected the bitsandscraps/omniglot layout.")
-        raw = data["images"]
+        raw = data["images"][:limit]
     if raw.ndim != 4:
         raise DatasetError(f"{p}: images must be (characters, drawers, h, w), got shape {raw.shape}.")
     images = resize_characters(raw, size)
@@ -151,20 +151,31 @@ def load_omniglot_zip(path: str | Path, size: int = OMNIGLOT_SIZE) -> OmniglotSe
     return OmniglotSet(split=split, images=images, names=[f"{a}/{c}" for a, c in keys], char_ids=char_ids)
 
 
-def load_omniglot(source: str | Path, split: str, size: int = OMNIGLOT_SIZE) -> OmniglotSet:
-    """One split from a folder holding images_<split>.npz, images_<split>.zip or images_<split>/, or a file."""
+def load_omniglot(source: str | Path, split: str, size: int = OMNIGLOT_SIZE, limit: int | None = None) -> OmniglotSet:
+    """One split from a folder holding images_<split>.npz, images_<split>.zip or images_<split>/, or a file.
+
+    limit: keep only the first `limit` characters (reduced runs).
+    """
     if split not in SPLITS:
         raise DatasetError(f"Unknown Omniglot split {split!r}; use one of {SPLITS}.")
     p = Path(source)
     if p.is_file():
-        return load_omniglot_npz(p, size) if p.suffix == ".npz" else load_omniglot_zip(p, size)
+        if p.suffix == ".npz":
+            return load_omniglot_npz(p, size, limit=limit)
+        return _limit(load_omniglot_zip(p, size), limit)
     for candidate in (p / f"images_{split}.npz", p / f"images_{split}.zip", p / f"images_{split}"):
         if candidate.exists():
             if candidate.suffix == ".npz":
-                return load_omniglot_npz(candidate, size)
-            return load_omniglot_zip(candidate, size)
+                return load_omniglot_npz(candidate, size, limit=limit)
+            return _limit(load_omniglot_zip(candidate, size), limit)
     raise DatasetError(f"No Omniglot {split} split in {p}: expected images_{split}.npz or images_{split}.zip "
                        f"(download the zips from {OMNIGLOT_URL}).")
+
+
+def _limit(chars: OmniglotSet, limit: int | None) -> OmniglotSet:
+    if limit is None:
+        return chars
+    return OmniglotSet(chars.split, chars.images[:limit], chars.names[:limit], chars.char_ids[:limit])
 
 
 def _rotation_classes(images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -193,8 +204,8 @@ def _shift_augment(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 900.0, max_epochs: int = 30,
-                           seed: int = 0, save: bool = True, rotations: bool = False,
-                           cache_dir: Path | None = None) -> tuple[Conv4Encoder, TrainReport]:
+                           seed: int = 0, save: bool = True, rotations: bool = False, batch_size: int = 64,
+                           lr: float = 2e-3, cache_dir: Path | None = None) -> tuple[Conv4Encoder, TrainReport]:
     """Train conv4-omniglot on the background split only (classification pre-training), and save it.
 
     Classes: the background characters (with rotations, also their
@@ -212,10 +223,11 @@ def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 900.0
     std = float(flat.std() / 255.0)
     x = conv4.conv4_input(flat, 1, spec.input_size, [mean], [std])
     net, report, meta = conv4.train_conv4(x, labels, channels=1, time_budget_s=time_budget_s,
-                                         max_epochs=max_epochs, seed=seed, augment=_shift_augment,
-                                         desc="training conv4-omniglot")
+                                         max_epochs=max_epochs, batch_size=batch_size, lr=lr, seed=seed,
+                                         augment=_shift_augment, desc="training conv4-omniglot")
     classes = f"{len(background)} characters" + (" x 4 rotations" if rotations else "")
-    meta.update({"mean": [mean], "std": [std], "data": f"omniglot {background.split} ({classes})"})
+    meta.update({"mean": [mean], "std": [std], "data": f"omniglot {background.split} ({classes})",
+                 "batch_size": batch_size, "lr": lr})
     encoder = Conv4Encoder.from_model(spec, net, meta)
     if save:
         encoder.sha256 = conv4.save_checkpoint(spec.checkpoint_path(cache_dir), net, meta)

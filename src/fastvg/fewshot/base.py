@@ -2,17 +2,28 @@
 
 Heads follow scikit-learn's habits: ``fit(features, labels)`` returns self,
 learned state ends in ``_``, nothing is computed in ``__init__``;
-``predict_proba(features)`` gives (n, n_classes) rows that sum to one, columns
-in the order of ``classes_``. Heads see features, never pixels.
+``predict_proba(features)`` gives (n, n_classes) rows with every entry in
+[0, 1] and a sum of at most one, columns in the order of ``classes_`` (sorted).
+A row may sum to less than one: the rest is the head's belief that the frame is
+*none of these* labels (open set), which matters most when only one or two
+labels are learned and a plain softmax would be sure of anything. Every head
+accepts a ``seed`` keyword; heads that can add examples cheaply offer
+``partial_fit(features, labels)``. Heads see features, never pixels.
+
+Heads that can be saved implement ``get_state() -> (params, arrays)`` and a
+``from_state(params, arrays)`` class method; :func:`save_head` and
+:func:`load_head` write and read them as one ``.npz`` file (no pickle).
 """
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from fastvg.errors import UnknownHeadError
+from fastvg.errors import FastvgError, UnknownHeadError
 
 
 @runtime_checkable
@@ -52,7 +63,7 @@ def create_head(name: str, **params: object) -> Head:
 def _load_builtin_heads() -> None:
     # importing the modules registers their heads; done lazily so that
     # importing fastvg stays cheap
-    from fastvg.fewshot import matching  # noqa: F401
+    from fastvg.fewshot import matching, prototypes  # noqa: F401
 
 
 def check_fit_input(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -74,3 +85,65 @@ def one_hot(index: np.ndarray, n_classes: int) -> np.ndarray:
     out = np.zeros((index.shape[0], n_classes), dtype=np.float32)
     out[np.arange(index.shape[0]), index] = 1.0
     return out
+
+
+def open_set_proba(logits: np.ndarray, none_logit: float | None) -> np.ndarray:
+    """Softmax over the labels plus an implicit "none of these" column, which is then dropped.
+
+    logits: (n, n_classes). With none_logit None this is a plain softmax (rows
+    sum to one); otherwise each row sums to 1 - P(none), so a single learned
+    label is no longer certain of everything.
+    """
+    z = np.asarray(logits, dtype=np.float64)
+    if none_logit is None:
+        top = z.max(axis=1, keepdims=True)
+        e = np.exp(z - top)
+        return (e / e.sum(axis=1, keepdims=True)).astype(np.float32)
+    top = np.maximum(z.max(axis=1, keepdims=True), none_logit)
+    e = np.exp(z - top)
+    rest = np.exp(none_logit - top)
+    return (e / (e.sum(axis=1, keepdims=True) + rest)).astype(np.float32)
+
+
+def head_name(head: object) -> str:
+    """The registry name a head instance was created under (its ``name`` attribute)."""
+    name = getattr(head, "name", None)
+    if not isinstance(name, str):
+        raise FastvgError(f"{type(head).__name__} has no registry name; it cannot be saved.")
+    return name
+
+
+def save_head(head: object, path: str | Path) -> Path:
+    """Write a head (its parameters, learned weights and, if fitted, its support) to one .npz file."""
+    getter = getattr(head, "get_state", None)
+    if getter is None:
+        raise FastvgError(f"The {head_name(head)} head cannot be saved; use matching, matching-fce or prototype.")
+    params, arrays = getter()
+    path = Path(path).expanduser()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = json.dumps({"fastvg_head": 1, "name": head_name(head), "params": params})
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, __meta__=np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()})
+    tmp.replace(path)
+    return path
+
+
+def load_head(path: str | Path) -> Head:
+    """A head saved by :func:`save_head`, in the state it was saved in."""
+    path = Path(path).expanduser()
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["__meta__"]))
+            arrays = {k: data[k] for k in data.files if k != "__meta__"}
+    except (OSError, KeyError, ValueError) as exc:
+        raise FastvgError(f"{path} is not a saved fastvg head ({exc}); make one with `fastvg train-episodic`.") from None
+    _load_builtin_heads()
+    name = meta.get("name")
+    if name not in _REGISTRY:
+        raise UnknownHeadError(f"{path} holds an unknown head {name!r}; choose one of: {', '.join(sorted(_REGISTRY))}.")
+    factory = _REGISTRY[name]
+    cls = factory if isinstance(factory, type) else None
+    if cls is None or not hasattr(cls, "from_state"):
+        raise FastvgError(f"The {name} head cannot be loaded from a file.")
+    return cls.from_state(meta["params"], arrays)

@@ -49,6 +49,8 @@ def run_chat(args: argparse.Namespace) -> int:
         return 2
     settings = Settings(encoder=args.encoder, head=args.head)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
+    if hasattr(sys.stdin, "reconfigure"):  # bytes that are not UTF-8 reach the parser, which refuses them
+        sys.stdin.reconfigure(errors="surrogateescape")
     with camera, Agent.open(memory_dir, encoder=args.encoder, head=args.head, settings=settings) as agent:
         preview = start_preview(camera, agent) if args.preview else None
         try:
@@ -124,5 +126,4 @@ def start_preview(camera, agent: Agent) -> threading.Event:
     """A window with the live frame and the best guess, refreshed in a thread; set the event to stop it."""
     from fastvg.interfaces.preview import PreviewWindow
 
-    window = PreviewWindow(camera, agent)
-    return window.start()
+    return PreviewWindow(camera, agent).start()

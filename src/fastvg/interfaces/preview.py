@@ -39,6 +39,9 @@ class PreviewWindow:
         self.camera = camera
         self.agent = agent
         self.stop = threading.Event()
+        #: the caption drawn last, and how many frames were drawn (for tests and status lines)
+        self.last_caption = ""
+        self.frames_drawn = 0
 
     def _frame(self) -> np.ndarray | None:
         if isinstance(self.camera, OpenCVCamera):
@@ -68,13 +71,15 @@ class PreviewWindow:
                 return
             frame = self._frame()
             try:
-                text.configure(text=caption(self.agent, frame))
+                self.last_caption = caption(self.agent, frame)
             except FastvgError as exc:
-                text.configure(text=str(exc))
+                self.last_caption = str(exc)
+            text.configure(text=self.last_caption)
             if frame is not None:
                 photo = ImageTk.PhotoImage(Image.fromarray(frame))
                 picture.configure(image=photo)
                 picture.image = photo
+                self.frames_drawn += 1
             root.after(REFRESH_MS, tick)
 
         root.after(0, tick)

@@ -142,6 +142,8 @@ class Memory:
         self.readonly = lock_fd is None
         self.features = FeatureCache(conn)
         self.recovered: list[str] = []
+        # label -> count, kept by a writable memory (the only writer, under the lock); None when unknown
+        self._counts: dict[str, int] | None = None
 
     # ----------------------------------------------------------------- opening
     @classmethod
@@ -216,22 +218,35 @@ class Memory:
             p.unlink(missing_ok=True)
             done.append(f"removed unfinished file {p.name}")
         known = {r[0] for r in self._conn.execute("SELECT image FROM examples")}
-        for p in self.images_dir.iterdir():
-            if p.is_file() and f"images/{p.name}" not in known:
-                p.unlink(missing_ok=True)
-                done.append(f"removed image of an unfinished write {p.name}")
+        with os.scandir(self.images_dir) as entries:  # scandir: no stat per file (10,000s of images)
+            for entry in entries:
+                if entry.is_file() and f"images/{entry.name}" not in known:
+                    Path(entry.path).unlink(missing_ok=True)
+                    done.append(f"removed image of an unfinished write {entry.name}")
         self._conn.execute("DELETE FROM features WHERE image_sha256 NOT IN (SELECT image_sha256 FROM examples)")
         self._conn.commit()
         return done
 
     # ----------------------------------------------------------------- reading
     def labels(self) -> dict[str, int]:
-        """Every label with its number of examples, sorted by label."""
+        """Every label with its number of examples, sorted by label.
+
+        A writable memory keeps the counts in memory (it is the only writer), so
+        the dialogue can ask on every utterance at any memory size.
+        """
+        if self._counts is not None:
+            return dict(self._counts)
         rows = self._conn.execute("SELECT label, COUNT(*) FROM examples GROUP BY label ORDER BY label")
-        return {label: n for label, n in rows}
+        counts = {label: n for label, n in rows}
+        if not self.readonly:
+            self._counts = counts
+            return dict(counts)
+        return counts
 
     def count(self, label: str) -> int:
         """Number of examples of a label (0 when unknown)."""
+        if self._counts is not None:
+            return self._counts.get(label, 0)
         return int(self._conn.execute("SELECT COUNT(*) FROM examples WHERE label=?", (label,)).fetchone()[0])
 
     def __len__(self) -> int:
@@ -271,6 +286,18 @@ class Memory:
         computed from the stored images once and kept.
         """
         wanted = None if labels is None else set(labels)
+        # one query and one buffer for the whole matrix: a memory of 50,000 examples loads in well under a second
+        rows = self._conn.execute(
+            "SELECT e.seq, e.label, e.image_sha256, f.vector FROM examples e LEFT JOIN features f "
+            "ON f.encoder=? AND f.image_sha256=e.image_sha256 AND f.dim=? ORDER BY e.seq",
+            (encoder.name, encoder.dim)).fetchall()
+        if wanted is not None:
+            rows = [r for r in rows if r[1] in wanted]
+        size = 4 * encoder.dim
+        if all(r[3] is not None and len(r[3]) == size for r in rows):
+            buf = bytearray().join(r[3] for r in rows)
+            x = np.frombuffer(buf, dtype=np.float32).reshape(len(rows), encoder.dim)
+            return x, [r[1] for r in rows], [int(r[0]) for r in rows]
         exs = [e for e in self.examples() if wanted is None or e.label in wanted]
         hashes = [e.image_sha256 for e in exs]
         found = self.features.get_many(encoder.name, hashes)
@@ -321,8 +348,71 @@ class Memory:
         except BaseException:
             (self.directory / rel).unlink(missing_ok=True)
             raise
+        self._counted([label], +1)
         return Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1], frame.shape[0],
                        time.time(), source[:500])
+
+    def add_many(self, items: Sequence[tuple[np.ndarray, str, str]],
+                 features: Sequence[dict[str, np.ndarray] | None] | None = None) -> list[Example]:
+        """Store many (frame, label, source) at once, with the guarantees of :meth:`add` and one disk sync.
+
+        Every PNG is written under images/.tmp, the whole batch is flushed to
+        disk once (instead of one fsync per file), renamed into images/ and the
+        folder fsynced; only then do all rows commit, in one transaction.
+        features: per item, its features per encoder name (or None).
+        """
+        self._writable()
+        if features is not None and len(features) != len(items):
+            raise ValueError(f"{len(items)} items but {len(features)} feature entries")
+        planned: list[tuple[str, str, str, np.ndarray, str]] = []
+        try:
+            for frame, label, source in items:
+                label = normalise_label(label)
+                frame = _shrink(validate_frame(frame))
+                uid = uuid.uuid4().hex
+                with open(self.images_dir / ".tmp" / f"{uid}.png", "wb") as f:
+                    f.write(encode_png(frame))
+                planned.append((uid, label, image_hash(frame), frame, source[:500]))
+            os.sync()
+            for uid, *_ in planned:
+                os.replace(self.images_dir / ".tmp" / f"{uid}.png", self.images_dir / f"{uid}.png")
+            _fsync_dir(self.images_dir)
+            created = time.time()
+            out: list[Example] = []
+            with self._conn:
+                for i, (uid, label, digest, frame, source) in enumerate(planned):
+                    rel = f"images/{uid}.png"
+                    cur = self._conn.execute(
+                        "INSERT INTO examples (uid, label, image, image_sha256, width, height, created, source) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                        (uid, label, rel, digest, frame.shape[1], frame.shape[0], created, source))
+                    for enc, vec in ((features[i] or {}) if features is not None else {}).items():
+                        self.features.put_many(enc, {digest: vec}, commit=False)
+                    out.append(Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1],
+                                       frame.shape[0], created, source))
+        except BaseException:
+            for uid, *_ in planned:
+                (self.images_dir / ".tmp" / f"{uid}.png").unlink(missing_ok=True)
+                (self.images_dir / f"{uid}.png").unlink(missing_ok=True)
+            raise
+        self._counted([e.label for e in out], +1)
+        return out
+
+    def _counted(self, labels: Sequence[str], step: int) -> None:
+        """Keep the cached label counts in step with a committed write (step +1 per added, -1 per removed)."""
+        if self._counts is None:
+            return
+        counts = self._counts
+        new_label = False
+        for label in labels:
+            n = counts.get(label, 0) + step
+            if n > 0:
+                new_label = new_label or label not in counts
+                counts[label] = n
+            else:
+                counts.pop(label, None)
+        if new_label:
+            self._counts = dict(sorted(counts.items()))
 
     def _delete(self, examples: Sequence[Example]) -> None:
         if not examples:
@@ -333,6 +423,7 @@ class Memory:
                 "DELETE FROM features WHERE image_sha256=? AND NOT EXISTS "
                 "(SELECT 1 FROM examples WHERE examples.image_sha256=features.image_sha256)",
                 [(e.image_sha256,) for e in examples])
+        self._counted([e.label for e in examples], -1)
         for e in examples:
             (self.directory / e.image).unlink(missing_ok=True)
 
@@ -365,6 +456,7 @@ class Memory:
         old_n, new_n = normalise_label(old), normalise_label(new)
         with self._conn:
             cur = self._conn.execute("UPDATE examples SET label=? WHERE label=?", (new_n, old_n))
+        self._counts = None
         if cur.rowcount == 0:
             raise FastvgError(f"There is no label {old_n!r}; `fastvg memory list` shows the labels.")
         return cur.rowcount
@@ -405,10 +497,10 @@ class Memory:
                     have.add(key)
                     batch.append((label, path, frame))
                 feats = encoder.encode([f for _, _, f in batch]) if (encoder and batch) else None
-                for i, (label, path, frame) in enumerate(batch):
-                    vec = {encoder.name: feats[i]} if (encoder and feats is not None) else None
-                    self.add(frame, label, source=f"{source_prefix}:{path}", features=vec)
-                    added += 1
+                vecs = [{encoder.name: feats[i]} if (encoder and feats is not None) else None
+                        for i in range(len(batch))]
+                self.add_many([(frame, label, f"{source_prefix}:{path}") for label, path, frame in batch], vecs)
+                added += len(batch)
                 pb.update(len(plan[start:start + 32]))
         return ImportReport(added, skipped, refused, self.labels())
 
@@ -434,6 +526,18 @@ class Memory:
 
     # ----------------------------------------------------------------- checking
     def check(self, encoder: Encoder | None = None, tolerance: float = 1e-3) -> CheckReport:
+        """Verify that files, rows and features agree (see _check), reading rows and features in one snapshot,
+        so that another process committing meanwhile cannot make them seem to disagree."""
+        begun = not self._conn.in_transaction
+        if begun:
+            self._conn.execute("BEGIN")
+        try:
+            return self._check(encoder, tolerance)
+        finally:
+            if begun:
+                self._conn.rollback()
+
+    def _check(self, encoder: Encoder | None, tolerance: float) -> CheckReport:
         """Verify that files, rows and features agree.
 
         Every row's image must exist, decode, and hash to the stored sha256;

@@ -2,18 +2,23 @@
 
 The ONNX graph is exported from the packaged torch weights on first use
 (``torch.onnx.export``) and cached as
-``<cache dir>/onnx/<encoder>-<sha256 of the weights>.onnx`` next to a
-``.sha256`` file that holds the checksum of the .onnx file itself. A cached
+``<cache dir>/onnx/<encoder>-<sha256 of the weights>-<recipe>.onnx`` next to
+a ``.sha256`` file that holds the checksum of the .onnx file itself. A cached
 file whose checksum differs (a torn or corrupted write), or that ONNX Runtime
-cannot load, is exported again; new weights give a new file name. Both files
-are written to a temporary name, fsynced and renamed, so a crash never leaves a
-half-written model under the real name.
+cannot load, is exported again. New weights give a new file name, and so does a
+new export recipe (``recipe`` digests the torch model's loading code, the
+package versions and the opset), so a change to how the torch model is built
+never leaves a stale graph in use. Both files are written to a temporary name,
+fsynced and renamed, so a crash never leaves a half-written model under the
+real name. Every export is checked against torch on a probe batch before it is
+kept.
 
 Features are the torch encoder's (global-average-pooled last conv layer,
 1280-d) within 1e-4; the torch encoder stays the reference and the fallback.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import logging
@@ -35,6 +40,8 @@ log = logging.getLogger(__name__)
 DEFAULT_THREADS = 2
 #: ONNX opset of the exported graphs.
 OPSET = 17
+#: Largest difference from the torch features that an export may show on its probe batch.
+EXPORT_TOLERANCE = 1e-4
 
 
 def onnx_available() -> bool:
@@ -73,10 +80,24 @@ def _write_atomic(path: Path, data: bytes) -> None:
         os.close(fd)
 
 
+@functools.lru_cache(maxsize=1)
+def export_recipe() -> str:
+    """Short digest of what shapes an export besides the weights: model-building code, versions, opset."""
+    import inspect
+    from importlib.metadata import version
+
+    h = hashlib.sha256()
+    for part in (inspect.getsource(_load_efficientnet_lite_torch), inspect.getsource(export_onnx),
+                 version("efficientnet-lite-pytorch"), version("torch").split("+")[0], str(OPSET)):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:12]
+
+
 def onnx_model_path(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:
     """Where the ONNX export of these weights lives (it may not exist yet)."""
     folder = cache_dir if cache_dir is not None else onnx_cache_dir()
-    return folder / f"{spec.name}-{spec.weights_sha256()}.onnx"
+    return folder / f"{spec.name}-{spec.weights_sha256()}-{export_recipe()}.onnx"
 
 
 def cached_onnx_is_valid(path: Path) -> bool:
@@ -113,6 +134,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
                           input_names=["images"], output_names=["features"],
                           dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
     data = buf.getvalue()
+    _verify_export(data, module, spec)
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_atomic(path, data)
     _write_atomic(path.with_name(path.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
@@ -121,6 +143,23 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
             stale.unlink(missing_ok=True)
             stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
     return path
+
+
+def _verify_export(data: bytes, module: object, spec: EfficientNetLiteSpec) -> None:
+    """Refuse an export whose features on a fixed probe batch differ from torch's by more than the tolerance."""
+    import onnxruntime as ort
+    import torch
+
+    rng = np.random.default_rng(0)
+    probe = [rng.integers(0, 256, (spec.input_size, spec.input_size, 3), dtype=np.uint8) for _ in range(2)]
+    x = efficientnet_lite_input(probe, spec.input_size)
+    session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+    got = session.run(None, {session.get_inputs()[0].name: x})[0]
+    with torch.inference_mode():
+        want = module(torch.from_numpy(x)).numpy()  # type: ignore[operator]
+    err = float(np.max(np.abs(got - want)))
+    if not err <= EXPORT_TOLERANCE:
+        raise RuntimeError(f"the ONNX export of {spec.name} differs from torch by {err:.2e}")
 
 
 def ensure_onnx_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:

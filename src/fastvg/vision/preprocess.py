@@ -66,6 +66,8 @@ def load_image(path: str | Path) -> np.ndarray:
         raise InvalidImageError(f"{p} is a folder, not an image file.") from None
     except OSError as exc:
         raise InvalidImageError(f"Cannot read {p}: {exc.strerror}") from None
+    except ValueError:  # a NUL byte in the path
+        raise InvalidImageError(f"{str(p)!r} is not a usable file name; give the path of a PNG or JPEG file.") from None
     return decode_image(data, name=str(p))
 
 

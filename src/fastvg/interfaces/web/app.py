@@ -20,11 +20,20 @@ import threading
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from importlib import resources
-from typing import Any
+from typing import Annotated, Any
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
-from fastapi import Body, FastAPI, File, Form, Request, UploadFile, WebSocket, WebSocketDisconnect
+from fastapi import (
+    Body,
+    FastAPI,
+    File,
+    Form,
+    Request,
+    UploadFile,
+    WebSocket,
+    WebSocketDisconnect,
+)
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
@@ -32,13 +41,20 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from fastvg import __version__
 from fastvg.agent import Agent
+from fastvg.dialogue.intents import needs_frame
 from fastvg.dialogue.policy import with_article
-from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError, MemoryInUseError
+from fastvg.errors import (
+    FastvgError,
+    InvalidImageError,
+    InvalidLabelError,
+    MemoryInUseError,
+)
 from fastvg.interfaces.web import DEFAULT_MAX_ARCHIVE_BYTES, DEFAULT_MAX_IMAGE_BYTES
 from fastvg.interfaces.web.archive import ArchiveError, export_zip, read_imagefolder_zip
 from fastvg.memory.labels import normalise_label, spoken_label
 from fastvg.memory.store import Example
-from fastvg.vision.preprocess import decode_image, image_hash
+from fastvg.vision.frames import OpenCVCamera
+from fastvg.vision.preprocess import decode_image, encode_png, image_hash
 
 log = logging.getLogger(__name__)
 
@@ -204,13 +220,70 @@ async def _send_json(send: Callable[[dict[str, Any]], Awaitable[None]], status: 
     await send({"type": "http.response.body", "body": data})
 
 
+# ---------------------------------------------------------------- a camera on the server's machine
+class ServerCamera:
+    """A frame source on the server's machine (a robot's camera), offered to the page next to the browser's.
+
+    A live camera (OpenCV) is read continuously in a thread, so the frame handed out
+    is the newest. A replayed folder or a still image shows one frame until an
+    utterance takes it (teaching or asking about it); the next frame is read after
+    that, so the page shows the frame the next utterance will be about. The owner of
+    the source closes it.
+    """
+
+    def __init__(self, source: Any) -> None:
+        self.source = source
+        self.description = str(getattr(source, "description", "server camera"))
+        self.live = isinstance(source, OpenCVCamera)
+        self._lock = threading.Lock()
+        self._latest: np.ndarray | None = None
+        self._taken = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if self.live:
+            self._thread = threading.Thread(target=self._pump, name="fastvg-web-camera", daemon=True)
+            self._thread.start()
+
+    def _pump(self) -> None:
+        while not self._stop.is_set():
+            frame = self.source.read()
+            if frame is None:
+                self._stop.wait(0.05)
+                continue
+            with self._lock:
+                self._latest = frame
+
+    def frame(self) -> np.ndarray | None:
+        """The frame in front of the camera now (None when it has given none)."""
+        with self._lock:
+            if not self.live and (self._taken or self._latest is None):
+                frame = self.source.read()
+                if frame is not None:
+                    self._latest, self._taken = frame, False
+            return self._latest
+
+    def take(self) -> np.ndarray | None:
+        """The frame an utterance is about: the one in front of the camera; a replayed source moves on after it."""
+        frame = self.frame()
+        with self._lock:
+            self._taken = True
+        return frame
+
+    def close(self) -> None:
+        """Stop reading (the source itself stays open)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+
 # ---------------------------------------------------------------- the service behind the routes
 class WebAgent:
     """The one Agent of a server with the lock that serialises its mutations, and JSON views of it."""
 
-    def __init__(self, agent: Agent, settings: WebSettings) -> None:
+    def __init__(self, agent: Agent, settings: WebSettings, camera: ServerCamera | None = None) -> None:
         self.agent = agent
         self.settings = settings
+        self.camera = camera
         self.lock = threading.Lock()
 
     @property
@@ -232,7 +305,19 @@ class WebAgent:
     def status_json(self) -> dict[str, Any]:
         return {"version": __version__, "encoder": self.agent.encoder.name, "head": self.agent.settings.head,
                 "threshold": self.threshold, "labels": len(self.agent.memory.labels()),
-                "max_image_bytes": self.settings.max_image_bytes}
+                "max_image_bytes": self.settings.max_image_bytes,
+                "camera": self.camera.description if self.camera else None}
+
+    def camera_frame(self, take: bool = False) -> np.ndarray:
+        """The server camera's frame (take: for an utterance); ApiError when there is none."""
+        if self.camera is None:
+            raise ApiError(404, "This server has no camera of its own; start it with --camera 0 (or another "
+                                "source), or send the image with the request.", "no_camera")
+        frame = self.camera.take() if take else self.camera.frame()
+        if frame is None:
+            raise ApiError(503, f"The server camera {self.camera.description} gives no frame; check that it "
+                                "is connected, or send the image with the request.", "camera_empty")
+        return frame
 
     def recognise(self, frame: np.ndarray) -> dict[str, Any]:
         return {"predictions": [{"label": p.label, "score": p.score} for p in self.agent.recognise(frame)]}
@@ -382,10 +467,13 @@ def _static(name: str) -> bytes:
 
 
 # ---------------------------------------------------------------- the application
-def create_app(agent: Agent, settings: WebSettings | None = None) -> FastAPI:
-    """The FastAPI application serving the page and the API over one agent."""
+def create_app(agent: Agent, settings: WebSettings | None = None, camera: Any = None) -> FastAPI:
+    """The FastAPI application serving the page and the API over one agent.
+
+    camera: an optional frame source on the server's machine (see ServerCamera), offered to the page.
+    """
     settings = settings or WebSettings()
-    web = WebAgent(agent, settings)
+    web = WebAgent(agent, settings, ServerCamera(camera) if camera is not None else None)
     app = FastAPI(title="fastvg", version=__version__,
                   description="Teach a camera-equipped agent the names of objects by showing them. "
                               "Uploads are multipart/form-data with the image in a field named `image`.")
@@ -420,6 +508,12 @@ def create_app(agent: Agent, settings: WebSettings | None = None) -> FastAPI:
             status, kind = 409, "memory_in_use"
         return JSONResponse({"error": kind, "message": str(exc)}, status_code=status)
 
+    @app.exception_handler(Exception)
+    async def server_error(_: Request, exc: Exception) -> JSONResponse:
+        log.exception("request failed")
+        return JSONResponse({"error": "server_error",
+                             "message": f"The server failed ({type(exc).__name__}); see its log."}, status_code=500)
+
     # -- the page
     @app.get("/", include_in_schema=False)
     def page() -> Response:
@@ -438,11 +532,12 @@ def create_app(agent: Agent, settings: WebSettings | None = None) -> FastAPI:
         return web.status_json()
 
     @app.post("/api/recognise", summary="Scores of every learned label for an image, best first")
-    def recognise(image: UploadFile = File(..., description="the image (PNG, JPEG, ...)")) -> dict[str, Any]:
+    def recognise(image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")]) -> dict[str, Any]:
         return web.recognise(decode_image(_read_upload(image, limit), name="the uploaded image"))
 
     @app.post("/api/examples", status_code=201, summary="Store an image under a label (as \"This is a/an X.\")")
-    def add_example(image: UploadFile = File(...), label: str = Form(..., max_length=200)) -> dict[str, Any]:
+    def add_example(image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")],
+                    label: Annotated[str, Form(max_length=200)]) -> dict[str, Any]:
         frame = decode_image(_read_upload(image, limit), name="the uploaded image")
         return web.learn(label, frame)
 
@@ -455,7 +550,7 @@ def create_app(agent: Agent, settings: WebSettings | None = None) -> FastAPI:
         return web.examples(label)
 
     @app.patch("/api/labels/{label}", summary="Rename a label (merging into the new name if it exists)")
-    def rename_label(label: str, new: str = Body(..., embed=True, alias="label", max_length=200)
+    def rename_label(label: str, new: Annotated[str, Body(embed=True, alias="label", max_length=200)]
                      ) -> dict[str, Any]:
         return web.rename(label, new)
 
@@ -474,11 +569,21 @@ def create_app(agent: Agent, settings: WebSettings | None = None) -> FastAPI:
         return web.remove_example(example_id)
 
     @app.post("/api/chat", summary="One utterance of the tutor dialogue, about the image sent with it")
-    def chat(text: str = Form(..., max_length=2000), image: UploadFile | None = File(None)) -> dict[str, Any]:
+    def chat(text: Annotated[str, Form(max_length=2000)],
+             image: Annotated[UploadFile | None, File(description="the frame the utterance is about")] = None,
+             camera: Annotated[bool, Form(description="use the server's camera (fastvg serve --camera)")] = False
+             ) -> dict[str, Any]:
         frame = None
         if image is not None:
             frame = decode_image(_read_upload(image, limit), name="the uploaded image")
+        elif camera and needs_frame(text):
+            frame = web.camera_frame(take=True)
         return web.chat(text, frame)
+
+    @app.get("/api/camera/frame", summary="The frame the server's camera sees now (PNG)", response_class=Response)
+    def camera_frame() -> Response:
+        return Response(encode_png(web.camera_frame()), media_type="image/png",
+                        headers={"cache-control": "no-store"})
 
     @app.get("/api/export", summary="The memory as a zip: <label>/<id>.png plus manifest.json",
              response_class=Response)
@@ -487,7 +592,7 @@ def create_app(agent: Agent, settings: WebSettings | None = None) -> FastAPI:
                         headers={"content-disposition": 'attachment; filename="fastvg-memory.zip"'})
 
     @app.post("/api/import", summary="Add the images of an ImageFolder zip (what /api/export writes)")
-    def import_archive(archive: UploadFile = File(..., description="a zip of <label>/<image> files")
+    def import_archive(archive: Annotated[UploadFile, File(description="a zip of <label>/<image> files")]
                        ) -> dict[str, Any]:
         return web.import_archive(_read_upload(archive, settings.max_archive_bytes, "archive"))
 
@@ -503,7 +608,8 @@ class LiveSession:
 
     Client -> server (JSON): ``{"type": "chat", "id": n, "text": "...", "image": DATA_URL}``
     (or ``"teach": LABEL`` instead of text, for the "This is a ..." button),
-    ``{"type": "frame", "id": n, "image": DATA_URL}``.
+    ``{"type": "frame", "id": n, "image": DATA_URL}``; ``"camera": "server"`` instead of an
+    image uses the server's camera.
     Server -> client: ``{"type": "reply", "id": n, "utterance": "...", "reply": {...}}``,
     ``{"type": "predictions", "id": n, "predictions": [...]}``,
     ``{"type": "error", "id": n, "status": 400, "message": "..."}``.
@@ -525,9 +631,11 @@ class LiveSession:
         await self.send({"type": "hello", **self.web.status_json()})
         try:
             while True:
-                raw = await self.ws.receive_text()
+                frame = await self.ws.receive()
+                if frame["type"] == "websocket.disconnect":
+                    break
                 try:
-                    msg = json.loads(raw)
+                    msg = json.loads(frame.get("text") or "")
                     if not isinstance(msg, dict):
                         raise ValueError
                 except ValueError:
@@ -548,8 +656,10 @@ class LiveSession:
         try:
             if msg.get("type") == "frame":
                 image = msg.get("image", "")
-                out = await run_in_threadpool(
-                    lambda: self.web.recognise(decode_data_url(image, self.web.settings.max_image_bytes)))
+                from_camera = msg.get("camera") == "server"
+                out = await run_in_threadpool(lambda: self.web.recognise(
+                    self.web.camera_frame() if from_camera else
+                    decode_data_url(image, self.web.settings.max_image_bytes)))
                 await self.send({"type": "predictions", "id": mid, **out})
             elif msg.get("type") == "chat":
                 async with self.chat_lock:
@@ -566,6 +676,13 @@ class LiveSession:
                 pass
         except (WebSocketDisconnect, RuntimeError):
             pass
+        except Exception as exc:  # a bug: tell the page instead of leaving it waiting
+            log.exception("WebSocket message failed")
+            try:
+                await self.send({"type": "error", "id": mid, "status": 500,
+                                 "message": f"The server failed ({type(exc).__name__}); see its log."})
+            except (WebSocketDisconnect, RuntimeError):
+                pass
 
     async def chat(self, mid: object, msg: dict[str, Any]) -> None:
         teach = msg.get("teach")
@@ -574,9 +691,14 @@ class LiveSession:
         else:
             text = str(msg.get("text", ""))[:2000]
         image = msg.get("image")
+        from_camera = msg.get("camera") == "server"
 
         def answer() -> dict[str, Any]:
-            frame = decode_data_url(image, self.web.settings.max_image_bytes) if image else None
+            frame = None
+            if image:
+                frame = decode_data_url(image, self.web.settings.max_image_bytes)
+            elif from_camera and needs_frame(text):
+                frame = self.web.camera_frame(take=True)
             return self.web.chat(text, frame)
 
         reply = await run_in_threadpool(answer)

@@ -87,14 +87,18 @@ def read_imagefolder_zip(data: bytes) -> ArchiveContents:
         if sum(i.file_size for i in infos) > MAX_EXPANDED_BYTES:
             raise ArchiveError(f"The zip expands to more than {MAX_EXPANDED_BYTES // 1024 ** 3} GiB; split it.")
         parts = {i.filename: PurePosixPath(i.filename.replace("\\", "/")).parts for i in infos}
-        tops = {p[0] for p in parts.values() if len(p) >= 3}
+        safe = [p for p in parts.values() if p[:1] != ("/",) and ".." not in p]
+        tops = {p[0] for p in safe if len(p) >= 3}
         prefix = ""
-        if len(tops) == 1 and all(len(p) >= 2 and p[0] in tops for p in parts.values()):
+        if len(tops) == 1 and all(len(p) >= 2 and p[0] in tops for p in safe):
             prefix = next(iter(tops)) + "/"
         manifest = _manifest_labels(zf, prefix)
         out = ArchiveContents()
         for info in infos:
             p = parts[info.filename][1:] if prefix else parts[info.filename]
+            if p[:1] == ("/",) or ".." in p:
+                out.refused.append(f"{info.filename}: points outside the archive; skipped")
+                continue
             if any(s.startswith(".") or s == "__MACOSX" for s in p) or p == ("manifest.json",):
                 continue
             if PurePosixPath(p[-1]).suffix.lower() not in IMAGE_SUFFIXES:

@@ -12,8 +12,7 @@ import secrets
 import socket
 import threading
 from collections.abc import Iterator
-from contextlib import contextmanager
-
+from contextlib import contextmanager, nullcontext
 from typing import TYPE_CHECKING
 
 from fastvg.config import Settings, default_memory_dir
@@ -43,13 +42,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"largest image upload (default {DEFAULT_MAX_IMAGE_BYTES // 2 ** 20})")
     p.add_argument("--max-import-mb", type=float, default=DEFAULT_MAX_ARCHIVE_BYTES / 2 ** 20, metavar="MB",
                    help=f"largest memory zip to import (default {DEFAULT_MAX_ARCHIVE_BYTES // 2 ** 20})")
+    p.add_argument("--camera", default=None, metavar="SPEC",
+                   help="also offer a camera of this machine (a robot's) to the page: an OpenCV device number, "
+                        "a video file or stream URL, dir:PATH or image:PATH (default: only the browser's cameras)")
     add_memory_option(p)
     add_model_options(p)
     p.set_defaults(func=run_serve)
 
 
 def web_settings(host: str, token: str | None, max_upload_mb: float = DEFAULT_MAX_IMAGE_BYTES / 2 ** 20,
-                 max_import_mb: float = DEFAULT_MAX_ARCHIVE_BYTES / 2 ** 20) -> "WebSettings":
+                 max_import_mb: float = DEFAULT_MAX_ARCHIVE_BYTES / 2 ** 20) -> WebSettings:
     """The guard settings for a bind address: a token is generated off loopback when none is given."""
     from fastvg.interfaces.web.app import WebSettings, is_loopback
 
@@ -80,7 +82,7 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def page_url(sock: socket.socket, settings: "WebSettings") -> str:
+def page_url(sock: socket.socket, settings: WebSettings) -> str:
     """The address to open: http://HOST:PORT/ (with ?token=... when one is needed)."""
     host, port = sock.getsockname()[:2]
     if host in ("0.0.0.0", "::"):
@@ -89,7 +91,7 @@ def page_url(sock: socket.socket, settings: "WebSettings") -> str:
     return f"http://{shown}:{port}/" + (f"?token={settings.token}" if settings.token else "")
 
 
-def uvicorn_config(app: "FastAPI", settings: "WebSettings") -> "uvicorn.Config":
+def uvicorn_config(app: FastAPI, settings: WebSettings) -> uvicorn.Config:
     """uvicorn settings: WebSocket messages may carry one image (base64) and no more."""
     import uvicorn
 
@@ -103,26 +105,32 @@ def run_serve(args: argparse.Namespace) -> int:
 
     from fastvg.agent import Agent
     from fastvg.interfaces.web.app import create_app
+    from fastvg.vision.frames import open_camera
 
     settings = web_settings(args.host, args.token, args.max_upload_mb, args.max_import_mb)
+    camera = open_camera(args.camera) if args.camera else None
     sock = bind(args.host, args.port)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
-    with sock, Agent.open(memory_dir, encoder=args.encoder, head=args.head,
-                          settings=Settings(encoder=args.encoder, head=args.head)) as agent:
-        app = create_app(agent, settings)
+    with sock, camera or nullcontext(), Agent.open(memory_dir, encoder=args.encoder, head=args.head,
+                                                   settings=Settings(encoder=args.encoder, head=args.head)) as agent:
+        app = create_app(agent, settings, camera)
         n = len(agent.known_labels())
         print(f"fastvg: serving the memory {memory_dir} ({n} label{'s' if n != 1 else ''}); "
               f"open {page_url(sock, settings)}  (API docs at /docs; Ctrl-C stops)", flush=True)
         if settings.token:
             print(f"fastvg: access token: {settings.token}", flush=True)
-        uvicorn.Server(uvicorn_config(app, settings)).run(sockets=[sock])
+        try:
+            uvicorn.Server(uvicorn_config(app, settings)).run(sockets=[sock])
+        finally:
+            if app.state.web.camera is not None:
+                app.state.web.camera.close()
     return 0
 
 
 class BackgroundServer:
     """A uvicorn server for an app in a thread (tests, notebooks): ``url``, then ``stop()``."""
 
-    def __init__(self, app: "FastAPI", settings: "WebSettings", host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, app: FastAPI, settings: WebSettings, host: str = "127.0.0.1", port: int = 0) -> None:
         import uvicorn
 
         self.sock = bind(host, port)
@@ -134,7 +142,7 @@ class BackgroundServer:
     def _run(self) -> None:
         asyncio.run(self.server.serve(sockets=[self.sock]))
 
-    def start(self, timeout: float = 30.0) -> "BackgroundServer":
+    def start(self, timeout: float = 30.0) -> BackgroundServer:
         """Start serving; returns once the server accepts connections."""
         self.thread.start()
         waited = 0.0
@@ -153,7 +161,7 @@ class BackgroundServer:
 
 
 @contextmanager
-def background_server(app: "FastAPI", settings: "WebSettings", host: str = "127.0.0.1"
+def background_server(app: FastAPI, settings: WebSettings, host: str = "127.0.0.1"
                       ) -> Iterator[BackgroundServer]:
     """``with background_server(app, settings) as srv: httpx.get(srv.url + "/api/labels")``."""
     srv = BackgroundServer(app, settings, host).start()

@@ -11,6 +11,7 @@ const CHAT_MAX_SIDE = 1024;           // frames sent with an utterance keep up t
 // Everything the page knows; exposed as window.fastvg for debugging and the browser test.
 const state = {
   source: "none", stream: null, image: null, cameraGeneration: 0, cameraError: null, deviceId: null,
+  serverFrame: null,
   ws: null, wsReady: false, nextId: 1, pending: new Map(),
   predictions: [], predictedAt: 0, predictionCount: 0, predictionTimes: [],
   labels: [], learned: 0, threshold: 5, status: null, chatsInFlight: 0,
@@ -50,6 +51,7 @@ function connect() {
       state.wsReady = true;
       state.status = msg;
       showStatus();
+      listCameras();
       return;
     }
     const waiter = state.pending.get(msg.id);
@@ -90,6 +92,7 @@ function showStatus() {
 function sourceElement() {
   if (state.source === "camera" && video.videoWidth > 0) return [video, video.videoWidth, video.videoHeight];
   if (state.source === "image" && state.image) return [state.image, state.image.naturalWidth, state.image.naturalHeight];
+  if (state.source === "server" && state.serverFrame) return [state.serverFrame, state.serverFrame.width, state.serverFrame.height];
   return null;
 }
 
@@ -121,17 +124,39 @@ async function listCameras() {
   const select = $("camera-select");
   let cams = [];
   try { cams = (await navigator.mediaDevices.enumerateDevices()).filter((d) => d.kind === "videoinput"); } catch (e) { cams = []; }
-  select.replaceChildren(...cams.map((d, i) => {
+  const options = cams.map((d, i) => [d.deviceId, d.label || `camera ${i + 1}`]);
+  if (state.status && state.status.camera) options.push(["server", `server camera: ${state.status.camera}`]);
+  select.replaceChildren(...options.map(([value, text]) => {
     const o = document.createElement("option");
-    o.value = d.deviceId;
-    o.textContent = d.label || `camera ${i + 1}`;
+    o.value = value;
+    o.textContent = text;
     return o;
   }));
-  if (state.deviceId) select.value = state.deviceId;
-  select.disabled = cams.length === 0;
+  if (state.source === "server") select.value = "server";
+  else if (state.deviceId) select.value = state.deviceId;
+  select.disabled = options.length === 0;
+}
+
+// The server's own camera (fastvg serve --camera): its frames are fetched for display; utterances and
+// live guesses then use the server's frame instead of sending one.
+async function startServerCamera() {
+  stopCamera();
+  state.source = "server";
+  state.image = null;
+  state.cameraGeneration += 1;
+  notice(`Showing the server's camera (${state.status.camera}).`);
+  const generation = state.cameraGeneration;
+  while (state.source === "server" && state.cameraGeneration === generation) {
+    try {
+      const r = await fetch("/api/camera/frame", { headers: authHeaders() });
+      if (r.ok) state.serverFrame = await createImageBitmap(await r.blob());
+    } catch (e) { /* the next try shows the next frame */ }
+    await sleep(PREDICTION_INTERVAL_MS);
+  }
 }
 
 async function startCamera(deviceId) {
+  if (deviceId === "server") return startServerCamera();
   stopCamera();
   if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
     state.cameraError = "unavailable";
@@ -228,9 +253,10 @@ async function predictionLoop() {
     const t0 = performance.now();
     // live guesses give way to utterances: the reply the tutor waits for comes first
     if (state.learned > 0 && state.wsReady && state.chatsInFlight === 0 && sourceElement()) {
-      const image = captureFrame(LIVE_SIDE, "image/jpeg", true);
+      const frame = state.source === "server" ? { camera: "server" }
+                                              : { image: captureFrame(LIVE_SIDE, "image/jpeg", true) };
       try {
-        const msg = await wsRequest({ type: "frame", image }, 10000);
+        const msg = await wsRequest({ type: "frame", ...frame }, 10000);
         state.predictions = msg.predictions;
         state.predictedAt = performance.now();
         state.predictionCount += 1;
@@ -251,15 +277,17 @@ function addMessage(kind, text, data = {}, thumb = null) {
   el.className = `msg ${kind}`;
   el.textContent = text;
   for (const [k, v] of Object.entries(data)) if (v !== null && v !== undefined) el.dataset[k] = String(v);
-  if (thumb) {
-    const img = document.createElement("img");
-    img.src = thumb;
-    img.alt = "the frame this is about";
-    el.appendChild(img);
-  }
+  if (thumb) attachThumb(el, thumb);
   log.appendChild(el);
   log.scrollTop = log.scrollHeight;
   return el;
+}
+
+function attachThumb(el, thumb) {
+  const img = document.createElement("img");
+  img.src = thumb;
+  img.alt = "the frame this is about";
+  el.appendChild(img);
 }
 
 function speak(text) {
@@ -270,14 +298,18 @@ function speak(text) {
 
 // The frame a reply refers to is captured here, when the utterance is sent.
 async function say(payload, shown) {
-  const image = captureFrame(CHAT_MAX_SIDE, "image/png");
+  const image = state.source === "server" ? null : captureFrame(CHAT_MAX_SIDE, "image/png");
   const thumb = captureFrame(96, "image/jpeg");
-  const userEl = shown ? addMessage("user", shown, {}, thumb) : null;
+  const userEl = shown ? addMessage("user", shown) : null;
   state.chatsInFlight += 1;
   try {
-    const msg = await wsRequest({ type: "chat", ...payload, image });
-    if (!userEl) addMessage("user", msg.utterance, {}, thumb);
+    const where = state.source === "server" ? { camera: "server" } : { image };
+    const msg = await wsRequest({ type: "chat", ...payload, ...where });
     const r = msg.reply;
+    // the frame is shown with the utterance it was about (teaching or asking), not with "yes" or "help"
+    const about = (r.intent === "teach" || r.intent === "ask") ? thumb : null;
+    if (!userEl) addMessage("user", msg.utterance, {}, about);
+    else if (about) attachThumb(userEl, about);
     addMessage("agent", r.text, { intent: r.intent, label: r.label, confidence: r.confidence, actions: r.actions.join(" ") });
     speak(r.text);
     if (r.actions.length) await refreshLabels();

@@ -1,0 +1,393 @@
+"""`fastvg bench`: where the person waits, measured in one run, each figure beside its baseline.
+
+Figures (SPEC 1 and issue "Speed at the limit"):
+
+- encode ms/image, torch eager vs ONNX Runtime, batch 1 and 32, on real SOTA images;
+- recognise ms: one already-encoded frame matched against every learned label
+  (the agent's recognise, 5 best), at 10 / 100 / 1,000 / 10,000 labels x 5
+  examples, beside a per-example Python loop over every stored feature (what
+  KILLE did: compare with every stored image);
+- learn ms: "This is a/an X." for the 5th example of a new label, from the
+  utterance to a model that knows X (the frame already encoded; storing it
+  durably included), beside the same utterance answered the way the agent did
+  before: a full retrain (every feature reloaded from SQLite, a new head fitted);
+- cold start s: open the memory and answer the first "what is this?", in
+  process and in a fresh process (imports and encoder loading included);
+  feature loading beside the per-example path it replaced;
+- memory use: resident set size.
+
+Memories are built from real SOTA features: label j takes the 5 images of SOTA
+label j mod 20; the first 20 labels keep their real features, later ones are
+perturbed copies (a per-label multiplicative perturbation of every dimension
+plus a small per-example one), stored with a 32 x 32 thumbnail of the source
+image (SOTA: José Miguel Cano Santín, 2019, CC BY 4.0).
+"""
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from fastvg.config import DialogueSettings, Settings, default_cache_dir
+from fastvg.errors import DatasetError
+from fastvg.memory.labels import normalise_label
+from fastvg.memory.store import Memory, imagefolder_labels
+from fastvg.progress import bar
+from fastvg.vision.cache import FeatureCache, encode_files
+from fastvg.vision.encoders import Encoder, load_encoder
+from fastvg.vision.preprocess import list_images, load_image, resize_square
+
+SIZES = (10, 100, 1000, 10000)
+QUICK_SIZES = (10, 100)
+PER_LABEL = 5
+#: The head measured by default: the one whose cost does not grow with retraining (partial_fit).
+DEFAULT_BENCH_HEAD = "prototype"
+#: Spread of the per-label and per-example perturbations (log scale) of the copied SOTA features.
+LABEL_SPREAD = 0.3
+EXAMPLE_SPREAD = 0.05
+
+
+def rss_mb() -> float:
+    """Resident set size of this process now, in MiB."""
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def peak_rss_mb() -> float:
+    """Largest resident set size of this process so far, in MiB."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def timed(fn: Callable[[], object], repeats: int) -> float:
+    """Median wall time of fn() in milliseconds over repeats runs (after one warm-up run)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1000)
+
+
+def _ratio(baseline: float | None, value: float | None) -> float | None:
+    if baseline is None or value is None or value <= 0:
+        return None
+    return baseline / value
+
+
+class SotaBank:
+    """SOTA's images and their features: 20 labels x the first 20 images of each."""
+
+    def __init__(self, root: Path, encoder: Encoder) -> None:
+        folders = imagefolder_labels(root)
+        if len(folders) < 2:
+            raise DatasetError(f"{root} needs at least two label folders for the bench.")
+        self.labels = [p.name for p in folders]
+        self.paths = [list_images(p)[:20] for p in folders]
+        if min(len(p) for p in self.paths) < 2 * PER_LABEL:
+            raise DatasetError(f"every label folder of {root} needs at least {2 * PER_LABEL} images for the bench.")
+        flat = [p for ps in self.paths for p in ps]
+        cache = FeatureCache(default_cache_dir() / "features.sqlite3")
+        try:
+            feats = encode_files(encoder, flat, cache, desc="encoding SOTA")
+        finally:
+            cache.close()
+        self.features: list[np.ndarray] = []
+        start = 0
+        for ps in self.paths:
+            self.features.append(feats[start:start + len(ps)])
+            start += len(ps)
+
+    def frame(self, label: int, i: int) -> np.ndarray:
+        """Image i of SOTA label number label (mod the number of labels)."""
+        return load_image(self.paths[label % len(self.labels)][i])
+
+
+def _label_factor(rng_seed: int, j: int, dim: int) -> np.ndarray:
+    if j < 20:
+        return np.ones(dim, dtype=np.float32)
+    rng = np.random.default_rng([rng_seed, j])
+    return np.exp(LABEL_SPREAD * rng.standard_normal(dim)).astype(np.float32)
+
+
+def bench_label(bank: SotaBank, j: int) -> str:
+    """Name of label j of a bench memory: the SOTA label itself for the first 20, then numbered copies."""
+    src = j % len(bank.labels)
+    return bank.labels[src] if j < len(bank.labels) else f"{bank.labels[src]}_{j:05d}"
+
+
+def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder_name: str, seed: int = 0) -> None:
+    """A memory of n_labels x PER_LABEL examples made from (perturbed copies of) SOTA features."""
+    dim = bank.features[0].shape[1]
+    thumbs = [[resize_square(load_image(p), 32) for p in ps[:PER_LABEL]] for ps in bank.paths]
+    n_src = len(bank.labels)
+    with Memory.open(directory) as mem, bar(n_labels * PER_LABEL, desc=f"building {n_labels} labels",
+                                            unit="ex") as pb:
+        items: list[tuple[np.ndarray, str, str]] = []
+        feats: list[dict[str, np.ndarray] | None] = []
+        for j in range(n_labels):
+            src = j % n_src
+            factor = _label_factor(seed, j, dim)
+            rng = np.random.default_rng([seed, j, 1])
+            label = bench_label(bank, j)
+            for i in range(PER_LABEL):
+                vec = bank.features[src][i] * factor
+                if j >= n_src:
+                    vec = vec * np.exp(EXAMPLE_SPREAD * rng.standard_normal(dim)).astype(np.float32)
+                thumb = thumbs[src][i].copy()
+                thumb[0, :8] = np.frombuffer(np.int64(j * PER_LABEL + i).tobytes() * 3, dtype=np.uint8).reshape(8, 3)
+                items.append((thumb, label, "bench"))
+                feats.append({encoder_name: vec.astype(np.float32)})
+            if len(items) >= 2000 or j == n_labels - 1:
+                mem.add_many(items, feats)
+                pb.update(len(items))
+                items, feats = [], []
+
+
+def bench_query(bank: SotaBank, j: int, seed: int = 0) -> np.ndarray:
+    """Features of an untaught SOTA image (number 10) as label j would see it: its source's, perturbed like j."""
+    src = j % len(bank.labels)
+    return (bank.features[src][2 * PER_LABEL] * _label_factor(seed, j, bank.features[0].shape[1])).astype(np.float32)
+
+
+def measure_encoders(bank: SotaBank, repeats: int) -> dict[str, object]:
+    """ms/image of torch eager and ONNX Runtime at batch 1 and 32, on 32 real SOTA images."""
+    frames = [bank.frame(j, i) for i in range(2) for j in range(16)]
+    out: dict[str, object] = {}
+    backends = ["torch", "onnx"]
+    for backend in backends:
+        try:
+            enc = load_encoder("efficientnet-lite0", backend=backend)
+        except ImportError:
+            out[f"encode_{backend}_available"] = False
+            continue
+        batch = timed(lambda: enc.encode(frames), repeats) / len(frames)
+        single = timed(lambda: enc.encode(frames[:1]), max(3, repeats * 3))
+        suffix = "_torch" if backend == "torch" else ""
+        out[f"encode_ms_per_image_batch32{suffix}"] = batch
+        out[f"encode_ms_single_frame{suffix}"] = single
+    out["encode_speedup_batch32"] = _ratio(out.get("encode_ms_per_image_batch32_torch"),  # type: ignore[arg-type]
+                                           out.get("encode_ms_per_image_batch32"))  # type: ignore[arg-type]
+    out["encode_speedup_single_frame"] = _ratio(out.get("encode_ms_single_frame_torch"),  # type: ignore[arg-type]
+                                                out.get("encode_ms_single_frame"))  # type: ignore[arg-type]
+    return out
+
+
+def _legacy_feature_load(mem: Memory, encoder: Encoder) -> tuple[np.ndarray, list[str]]:
+    """The feature load the agent did before: every Example, features fetched 500 hashes at a time, stacked."""
+    exs = mem.examples()
+    found = mem.features.get_many(encoder.name, [e.image_sha256 for e in exs])
+    return np.stack([found[e.image_sha256] for e in exs]), [e.label for e in exs]
+
+
+def _per_example_loop(x: np.ndarray, labels: Sequence[str], q: np.ndarray) -> str:
+    """KILLE's way: compare the frame with every stored example in turn, keep the best."""
+    qn = q / np.linalg.norm(q)
+    best, best_label = -2.0, ""
+    for row, label in zip(x, labels):
+        c = float(row @ qn) / float(np.linalg.norm(row))
+        if c > best:
+            best, best_label = c, label
+    return best_label
+
+
+_COLD_START_SCRIPT = """
+import sys, time, json
+t0 = time.perf_counter()
+from fastvg import Agent
+from fastvg.vision.preprocess import load_image
+frame = load_image(sys.argv[2])
+with Agent.open(sys.argv[1], head=sys.argv[3]) as agent:
+    reply = agent.respond("what is this?", frame)
+print(json.dumps({"s": time.perf_counter() - t0, "text": reply.text}))
+"""
+
+
+def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encoder, head: str,
+                 repeats: int, in_new_process: bool) -> dict[str, object]:
+    """Cold start, recognise and learn at one memory size, each beside its baseline."""
+    res: dict[str, object] = {}
+    settings = Settings(encoder=encoder.name, head=head, dialogue=DialogueSettings())
+    probe = bank.frame(3, 2 * PER_LABEL + 1)
+    if in_new_process:
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-c", _COLD_START_SCRIPT, str(directory),
+                               str(bank.paths[3][2 * PER_LABEL + 1]), head],
+                              capture_output=True, text=True, env={**os.environ, "FASTVG_PROGRESS": "0"})
+        wall = time.perf_counter() - t0
+        if done.returncode == 0:
+            res["cold_start_process_s"] = wall
+            res["cold_start_process_reply"] = json.loads(done.stdout.strip().splitlines()[-1])["text"]
+        else:
+            res["cold_start_process_error"] = done.stderr.strip().splitlines()[-1:] or ["failed"]
+    from fastvg.agent import Agent
+
+    with Memory.open(directory, readonly=True) as mem:
+        t0 = time.perf_counter()
+        x_new, labels_new, _ = mem.feature_matrix(encoder)
+        res["feature_load_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        x_old, labels_old = _legacy_feature_load(mem, encoder)
+        res["feature_load_s_baseline"] = time.perf_counter() - t0
+        assert labels_new == labels_old and np.array_equal(x_new, x_old)
+    del x_old
+    rss_before = rss_mb()
+    t0 = time.perf_counter()
+    agent = Agent.open(directory, encoder=encoder, settings=settings)
+    try:
+        reply = agent.respond("what is this?", probe)
+        res["cold_start_s"] = time.perf_counter() - t0
+        res["cold_start_reply"] = reply.text
+        res["rss_mb_agent"] = rss_mb() - rss_before
+
+        # recognise: the frame is encoded once; the match is what grows with the memory
+        head_ = agent._model.head
+        assert head_ is not None
+        picked = range(0, n_labels, max(1, n_labels // 20))
+        queries = np.stack([bench_query(bank, j) for j in picked])
+        best = head_.predict_proba(queries).argmax(axis=1)
+        res["recognise_top1"] = float(np.mean([str(head_.classes_[b]) == bench_label(bank, j)
+                                               for b, j in zip(best, picked)]))
+        agent.recognise(probe)
+        res["recognise_ms"] = timed(lambda: agent.recognise(probe, top=5), repeats * 10)
+        res["recognise_all_ms"] = timed(lambda: agent.recognise(probe), repeats)
+        q = encoder.encode([probe])[0]
+        res["recognise_ms_baseline"] = timed(lambda: _per_example_loop(x_new, labels_new, q), 1)
+
+        # learn: four frames of a new label, then the 5th (already encoded) is timed up to the new model
+        new = [bank.frame(7, 2 * PER_LABEL + 2 + i) for i in range(PER_LABEL + 1)]
+        for f in new[:PER_LABEL - 1]:
+            agent.respond("This is a bench object.", f)
+        agent.recognise(new[PER_LABEL - 1])
+        t0 = time.perf_counter()
+        reply = agent.respond("This is a bench object.", new[PER_LABEL - 1])
+        res["learn_ms"] = (time.perf_counter() - t0) * 1000
+        res["learn_reply"] = reply.text
+        res["learn_uses_label"] = normalise_label("bench object") in list(agent._model.head.classes_)  # type: ignore[union-attr]
+        agent.recognise(new[PER_LABEL])
+        t0 = time.perf_counter()
+        agent.respond("This is a bench object.", new[PER_LABEL])
+        res["update_ms"] = (time.perf_counter() - t0) * 1000
+        # baseline: the same learning as the agent did it before, a full retrain() (every feature
+        # reloaded from SQLite, a new head fitted) on every learn
+        other = [bank.frame(9, 2 * PER_LABEL + 2 + i) for i in range(PER_LABEL)]
+        agent._update_model = agent.retrain  # type: ignore[method-assign]
+        for f in other[:-1]:
+            agent.respond("This is a bench baseline.", f)
+        agent.recognise(other[-1])
+        t0 = time.perf_counter()
+        agent.respond("This is a bench baseline.", other[-1])
+        res["learn_ms_baseline"] = (time.perf_counter() - t0) * 1000
+    finally:
+        agent.close()
+    del x_new
+    res["recognise_speedup"] = _ratio(res["recognise_ms_baseline"], res["recognise_ms"])  # type: ignore[arg-type]
+    res["learn_speedup"] = _ratio(res["learn_ms_baseline"], res["learn_ms"])  # type: ignore[arg-type]
+    res["feature_load_speedup"] = _ratio(res["feature_load_s_baseline"], res["feature_load_s"])  # type: ignore[arg-type]
+    return res
+
+
+def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENCH_HEAD, quick: bool = False,
+              work_dir: Path | None = None) -> dict[str, object]:
+    """Every figure of `fastvg bench`, measured in this run; returns one JSON-ready dict."""
+    started = time.time()
+    rss_start = rss_mb()
+    repeats = 1 if quick else 5
+    encoder = load_encoder("efficientnet-lite0")
+    bank = SotaBank(Path(sota), encoder)
+    result: dict[str, object] = {
+        "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "load_avg": os.getloadavg()[0]},
+        "encoder": encoder.name, "encoder_backend": getattr(encoder, "backend", "torch"), "head": head,
+        "quick": quick, "per_label": PER_LABEL, "sizes": list(sizes),
+    }
+    result.update(measure_encoders(bank, repeats))
+    rss_models = rss_mb()
+    per_size: dict[int, dict[str, object]] = {}
+    with tempfile.TemporaryDirectory(prefix="fastvg-bench-", dir=work_dir) as tmp:
+        for n in sizes:
+            directory = Path(tmp) / f"m{n}"
+            t0 = time.perf_counter()
+            build_memory(directory, bank, n, encoder.name)
+            build_s = time.perf_counter() - t0
+            per_size[n] = measure_size(directory, n, bank, encoder, head, repeats, in_new_process=n == max(sizes))
+            per_size[n]["build_s"] = build_s
+    keys = ("recognise_ms", "recognise_ms_baseline", "recognise_speedup", "recognise_all_ms", "recognise_top1",
+            "learn_ms", "learn_ms_baseline", "learn_speedup", "update_ms", "cold_start_s", "feature_load_s",
+            "feature_load_s_baseline", "feature_load_speedup", "rss_mb_agent", "build_s")
+    for key in keys:
+        result[key] = {str(n): per_size[n].get(key) for n in sizes}
+    result["learn_uses_label"] = all(bool(per_size[n]["learn_uses_label"]) for n in sizes)
+    result["replies"] = {str(n): {k: per_size[n][k] for k in ("cold_start_reply", "learn_reply")} for n in sizes}
+    biggest = max(sizes)
+    result["cold_start_s_10000"] = per_size[10000]["cold_start_s"] if 10000 in per_size else None
+    result["cold_start_largest_labels"] = biggest
+    result["cold_start_process_s"] = per_size[biggest].get("cold_start_process_s")
+    result["cold_start_process_error"] = per_size[biggest].get("cold_start_process_error")
+    examples = biggest * PER_LABEL
+    per_image = result.get("encode_ms_per_image_batch32") or result.get("encode_ms_per_image_batch32_torch")
+    result["cold_start_s_baseline_reencode_estimate"] = examples * float(per_image) / 1000  # type: ignore[arg-type]
+    result["rss_mb"] = {"start": rss_start, "after_encoders": rss_models, "end": rss_mb(), "peak": peak_rss_mb()}
+    result["seconds"] = time.time() - started
+    return result
+
+
+def _fmt(v: object, digits: int = 2) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        if abs(v) >= 100:
+            return f"{v:,.0f}"
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def format_table(r: dict[str, object]) -> str:
+    """The bench result as a markdown table: each figure, its baseline, the ratio baseline / figure."""
+    lines = [f"fastvg bench: {r['encoder']} ({r['encoder_backend']}), head {r['head']}, "
+             f"{r['machine']['cpus']} CPUs, load average {r['machine']['load_avg']:.1f}",  # type: ignore[index]
+             "", "| figure | fastvg | baseline | baseline / fastvg |", "|---|---|---|---|"]
+
+    def row(name: str, value: object, base: object, unit: str, base_name: str) -> None:
+        ratio = _ratio(base, value) if isinstance(base, float) and isinstance(value, float) else None
+        lines.append(f"| {name} | {_fmt(value)} {unit} | {_fmt(base)} {unit} ({base_name}) | "
+                     f"{_fmt(ratio, 1) + 'x' if ratio else '-'} |")
+
+    row("encode, batch 32, per image", r.get("encode_ms_per_image_batch32"),
+        r.get("encode_ms_per_image_batch32_torch"), "ms", "torch eager")
+    row("encode, single frame", r.get("encode_ms_single_frame"), r.get("encode_ms_single_frame_torch"), "ms",
+        "torch eager")
+    for n in r["sizes"]:  # type: ignore[attr-defined]
+        k = str(n)
+        row(f"recognise, {n:,} labels x 5 (5 best)", r["recognise_ms"][k], r["recognise_ms_baseline"][k],  # type: ignore[index]
+            "ms", "per-example loop")
+    for n in r["sizes"]:  # type: ignore[attr-defined]
+        k = str(n)
+        row(f"learn a new label, {n:,} labels known", r["learn_ms"][k], r["learn_ms_baseline"][k],  # type: ignore[index]
+            "ms", "full retrain, as before")
+    for n in r["sizes"]:  # type: ignore[attr-defined]
+        k = str(n)
+        row(f"load features, {n:,} labels x 5", r["feature_load_s"][k], r["feature_load_s_baseline"][k],  # type: ignore[index]
+            "s", "per-example load")
+    biggest = r["cold_start_largest_labels"]
+    row(f"cold start to first answer, {biggest:,} labels, in process", r["cold_start_s"][str(biggest)],  # type: ignore[index]
+        r["cold_start_s_baseline_reencode_estimate"], "s", "re-encoding every image, estimated")
+    row(f"cold start to first answer, {biggest:,} labels, new process", r["cold_start_process_s"],
+        r["cold_start_s_baseline_reencode_estimate"], "s", "re-encoding every image, estimated")
+    rss = r["rss_mb"]
+    lines.append(f"| memory use (RSS), peak | {_fmt(rss['peak'])} MiB | {_fmt(rss['after_encoders'])} MiB "  # type: ignore[index]
+                 "(after loading both encoders, before any memory) | - |")
+    lines += ["", "recognise top-1 on perturbed untaught SOTA queries: "
+              + ", ".join(f"{n:,}: {r['recognise_top1'][str(n)]:.0%}" for n in r["sizes"]),  # type: ignore[index,attr-defined]
+              "Memories: real SOTA features (José Miguel Cano Santín, 2019, CC BY 4.0) and perturbed copies."]
+    return "\n".join(lines)

@@ -1,0 +1,106 @@
+"""Data sets as features: any ImageFolder tree (``<label>/<image>``), SOTA included.
+
+    from fastvg.experiments.datasets import load_imagefolder
+    data = load_imagefolder("../shared/datasets/sota", "efficientnet-lite0")
+    data.features        # {"apple": (20, 1280) array, ...}, images in natural order
+    data.paths           # {"apple": [Path(...apple0.png), ...]}
+
+Features are cached on disk by (encoder name, image content hash), as in the
+memory, in ``features.sqlite3`` of :func:`fastvg.config.default_cache_dir`, so
+a folder is encoded once; only new or changed images are encoded again.
+SOTA (Small Objects daTAset) is by José Miguel Cano Santín (2019), CC BY 4.0.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fastvg.config import default_cache_dir
+from fastvg.errors import DatasetError
+from fastvg.memory.store import imagefolder_labels
+from fastvg.vision.cache import FeatureCache, encode_files
+from fastvg.vision.encoders import Encoder, load_encoder
+from fastvg.vision.preprocess import list_images, load_image
+
+#: The cache file of data-set features inside the cache directory.
+CACHE_FILE = "features.sqlite3"
+
+
+@dataclass
+class FolderFeatures:
+    """Features of an ImageFolder tree.
+
+    features: label -> (n_images, dim) float32; paths: label -> image files (same order);
+    encoder: the encoder's name; encode_ms_per_image: measured milliseconds to
+    encode one image (None unless measured).
+    """
+
+    root: Path
+    encoder: str
+    features: dict[str, np.ndarray]
+    paths: dict[str, list[Path]]
+    encode_ms_per_image: float | None = None
+
+    @property
+    def labels(self) -> list[str]:
+        """The labels, sorted."""
+        return sorted(self.features)
+
+    def subset(self, labels: Sequence[str]) -> "FolderFeatures":
+        """The same data set restricted to some labels."""
+        missing = [lbl for lbl in labels if lbl not in self.features]
+        if missing:
+            raise DatasetError(f"{self.root} has no label(s) {', '.join(missing)}; it has: {', '.join(self.labels)}.")
+        return FolderFeatures(self.root, self.encoder, {k: self.features[k] for k in labels},
+                              {k: self.paths[k] for k in labels}, self.encode_ms_per_image)
+
+
+def imagefolder_paths(root: str | Path) -> dict[str, list[Path]]:
+    """label -> image files of an ImageFolder tree (natural order); DatasetError when it has no labels."""
+    folders = imagefolder_labels(Path(root).expanduser())
+    return {f.name: list_images(f) for f in folders}
+
+
+def measure_encode_ms(encoder: Encoder, paths: Sequence[Path], n: int = 8) -> float:
+    """Milliseconds per image to encode (decoding included) a batch of up to n of the files, uncached."""
+    chosen = list(paths)[:n]
+    if not chosen:
+        return 0.0
+    t0 = time.perf_counter()
+    encoder.encode([load_image(p) for p in chosen])
+    return 1000.0 * (time.perf_counter() - t0) / len(chosen)
+
+
+def load_imagefolder(root: str | Path, encoder: str | Encoder = "efficientnet-lite0",
+                     cache_dir: str | Path | None = None, labels: Sequence[str] | None = None,
+                     measure_encode: bool = False) -> FolderFeatures:
+    """Features of every image of an ImageFolder tree (or of some labels), cached on disk.
+
+    measure_encode: also time the encoder on a few of the images, uncached
+    (fills encode_ms_per_image even when every feature came from the cache).
+    """
+    root = Path(root).expanduser()
+    tree = imagefolder_paths(root)
+    if labels is not None:
+        unknown = [lbl for lbl in labels if lbl not in tree]
+        if unknown:
+            raise DatasetError(f"{root} has no label(s) {', '.join(unknown)}; it has: {', '.join(sorted(tree))}.")
+        tree = {lbl: tree[lbl] for lbl in labels}
+    enc = load_encoder(encoder) if isinstance(encoder, str) else encoder
+    cache = FeatureCache(Path(cache_dir).expanduser() / CACHE_FILE if cache_dir else default_cache_dir() / CACHE_FILE)
+    try:
+        flat = [p for lbl in sorted(tree) for p in tree[lbl]]
+        feats = encode_files(enc, flat, cache, desc=f"encoding {root.name}")
+    finally:
+        cache.close()
+    out: dict[str, np.ndarray] = {}
+    start = 0
+    for lbl in sorted(tree):
+        out[lbl] = feats[start:start + len(tree[lbl])]
+        start += len(tree[lbl])
+    ms = measure_encode_ms(enc, flat) if measure_encode else None
+    return FolderFeatures(root, enc.name, out, {k: tree[k] for k in sorted(tree)}, ms)

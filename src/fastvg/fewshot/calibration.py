@@ -1,0 +1,175 @@
+"""Does the confidence mean what it says? Tier precision, ECE and open-set AUROC of a head.
+
+    from fastvg.fewshot.calibration import calibrate
+    rep = calibrate(features_by_label, ways=20, shots=5, queries=10, episodes=50, seed=0, head="prototype")
+    rep.tiers["sure"].precision, rep.ece, rep.open_set[0].auroc, rep.as_dict()
+
+Closed set: on ways-way shots-shot episodes every query's top score is put in
+the dialogue tier it would get (fastvg.dialogue.policy.tier_of with
+fastvg.config.DialogueSettings: sure >= 0.8, likely >= 0.5, unsure >= 0.3,
+else unknown); per tier: the share of queries and the precision (the top label
+is right). ECE: expected calibration error of the top score (15 equal bins).
+
+Open set: episodes that teach ``taught`` labels (shots each) and query both
+taught labels and labels never taught; AUROC of the top score for telling the
+two apart, and the share of never-taught queries that get "I am not sure" or
+"I don't know" (top score < ``likely``), for each number of taught labels.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from fastvg.config import DialogueSettings
+from fastvg.dialogue.policy import tier_of
+from fastvg.fewshot.episodes import EpisodeSampler
+from fastvg.fewshot.evaluation import HeadSpec, head_factory
+from fastvg.progress import progress
+
+TIERS = ("sure", "likely", "unsure", "unknown")
+
+
+@dataclass(frozen=True)
+class TierFigures:
+    """Share of queries answered in a tier, and how often the top label was right there (None: empty tier)."""
+
+    share: float
+    precision: float | None
+    count: int
+
+
+@dataclass(frozen=True)
+class OpenSetFigures:
+    """Taught vs never-taught queries with ``taught`` labels learned.
+
+    auroc: of the top score (1.0: every taught query scores above every other);
+    never_taught_hedged: share of never-taught queries whose top score is below
+    ``likely`` ("I am not sure" / "I don't know"); never_taught_unknown: below
+    ``unsure`` ("I don't know"); taught_accuracy: top-1 accuracy on taught queries;
+    taught_sure: share of taught queries answered in the sure tier.
+    """
+
+    taught: int
+    auroc: float
+    never_taught_hedged: float
+    never_taught_unknown: float
+    taught_accuracy: float
+    taught_sure: float
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    """Figures of one head; see the module docstring."""
+
+    head: str
+    ways: int
+    shots: int
+    episodes: int
+    seed: int
+    accuracy: float
+    ece: float
+    tiers: dict[str, TierFigures]
+    open_set: list[OpenSetFigures] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready form."""
+        return asdict(self)
+
+
+def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, bins: int = 15) -> float:
+    """ECE: sum over equal-width confidence bins of |accuracy - mean confidence| weighted by the bin's share."""
+    conf = np.asarray(confidence, dtype=np.float64)
+    ok = np.asarray(correct, dtype=np.float64)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.digitize(conf, edges[1:-1], right=True), 0, bins - 1)
+    ece = 0.0
+    for b in range(bins):
+        sel = which == b
+        if sel.any():
+            ece += sel.mean() * abs(ok[sel].mean() - conf[sel].mean())
+    return float(ece)
+
+
+def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
+    """Area under the ROC curve: the chance that a random positive scores above a random negative (ties 1/2)."""
+    pos = np.asarray(positive, dtype=np.float64)
+    neg = np.asarray(negative, dtype=np.float64)
+    if pos.size == 0 or neg.size == 0:
+        return float("nan")
+    scores = np.concatenate([pos, neg])
+    order = scores.argsort(kind="mergesort")
+    ranks = np.empty(scores.size)
+    sorted_scores = scores[order]
+    i = 0
+    while i < scores.size:  # average ranks of ties
+        j = i
+        while j + 1 < scores.size and sorted_scores[j + 1] == sorted_scores[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
+        i = j + 1
+    return float((ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2.0) / (pos.size * neg.size))
+
+
+def tier_figures(top: np.ndarray, correct: np.ndarray, settings: DialogueSettings) -> dict[str, TierFigures]:
+    """Share and precision of each dialogue tier."""
+    tiers = np.array([tier_of(float(c), settings) for c in top])
+    out = {}
+    for t in TIERS:
+        sel = tiers == t
+        out[t] = TierFigures(float(sel.mean()) if sel.size else 0.0,
+                             float(correct[sel].mean()) if sel.any() else None, int(sel.sum()))
+    return out
+
+
+def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: int, queries: int, episodes: int,
+              seed: int, make, settings: DialogueSettings) -> OpenSetFigures:
+    labels = sorted(features_by_label)
+    rng = np.random.default_rng(seed)
+    pos, neg, ok = [], [], []
+    for _ in range(episodes):
+        chosen = set(rng.choice(len(labels), size=taught, replace=False).tolist())
+        s_x, s_y, q_x, q_y, n_x = [], [], [], [], []
+        for c, lbl in enumerate(labels):
+            items = features_by_label[lbl]
+            order = rng.permutation(len(items))
+            if c in chosen:
+                s_x.append(items[order[:shots]])
+                s_y += [lbl] * shots
+                q_x.append(items[order[shots:shots + queries]])
+                q_y += [lbl] * len(order[shots:shots + queries])
+            else:
+                n_x.append(items[order[:queries]])
+        head = make().fit(np.concatenate(s_x), s_y)
+        p_t = head.predict_proba(np.concatenate(q_x))
+        p_n = head.predict_proba(np.concatenate(n_x))
+        pos.append(p_t.max(axis=1))
+        neg.append(p_n.max(axis=1))
+        ok.append(np.asarray(head.classes_)[p_t.argmax(axis=1)] == np.asarray(q_y))
+    pos_a, neg_a, ok_a = np.concatenate(pos), np.concatenate(neg), np.concatenate(ok)
+    return OpenSetFigures(taught, auroc(pos_a, neg_a), float(np.mean(neg_a < settings.likely)),
+                          float(np.mean(neg_a < settings.unsure)), float(ok_a.mean()),
+                          float(np.mean(pos_a >= settings.sure)))
+
+
+def calibrate(features_by_label: Mapping[str, np.ndarray], ways: int = 20, shots: int = 5, queries: int = 10,
+              episodes: int = 50, seed: int = 0, head: HeadSpec = "prototype",
+              head_params: Mapping[str, object] | None = None, taught: Sequence[int] = (1, 10),
+              settings: DialogueSettings = DialogueSettings(), protocol: str = "standard") -> CalibrationReport:
+    """Closed-set tier precision and ECE on ways-way episodes, and open-set figures for each ``taught`` count."""
+    make = head_factory(head, seed, head_params)
+    sampler = EpisodeSampler(features_by_label, ways, shots, queries, seed=seed, protocol=protocol)
+    tops, oks = [], []
+    for ep in progress(sampler.episodes(episodes), total=episodes, desc="calibration", unit="ep"):
+        model = make().fit(ep.support, ep.support_labels)
+        proba = model.predict_proba(ep.query)
+        tops.append(proba.max(axis=1))
+        oks.append(np.asarray(model.classes_)[proba.argmax(axis=1)] == np.asarray(ep.query_labels))
+    top, ok = np.concatenate(tops), np.concatenate(oks).astype(np.float64)
+    n_labels = len(features_by_label)
+    open_set = [_open_set(features_by_label, t, shots, queries, episodes, seed + 1, make, settings)
+                for t in taught if 0 < t < n_labels]
+    name = head if isinstance(head, str) else str(getattr(make(), "name", "custom"))
+    return CalibrationReport(name, ways, shots, episodes, seed, float(ok.mean()),
+                             expected_calibration_error(top, ok), tier_figures(top, ok, settings), open_set)

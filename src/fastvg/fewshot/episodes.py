@@ -1,0 +1,114 @@
+"""n-way k-shot episodes drawn from features grouped by label.
+
+An episode picks ``ways`` labels, then for each label ``shots`` support items
+and ``queries`` query items, all without replacement, so a query is never in
+the support set. Everything is drawn from one numpy Generator, so a seed fixes
+the whole sequence of episodes.
+
+Two protocols:
+
+- ``standard``: support and queries drawn afresh from every label's items in
+  each episode.
+- ``thesis`` (SPEC Experiment 3): each label's items are split once, with the
+  seed, into a fixed query pool (``queries`` items, 10 on SOTA) and the rest;
+  every episode's support is drawn from the rest and its queries are the whole
+  pool of each chosen label.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from fastvg.errors import FastvgError
+
+PROTOCOLS = ("standard", "thesis")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One n-way k-shot task.
+
+    support / query: (n, dim) features; support_labels / query_labels: their
+    labels; support_ids / query_ids: (label, index within the label) of every
+    row, so callers can check that no query is in the support set.
+    """
+
+    support: np.ndarray
+    support_labels: list[str]
+    query: np.ndarray
+    query_labels: list[str]
+    support_ids: list[tuple[str, int]]
+    query_ids: list[tuple[str, int]]
+
+    @property
+    def labels(self) -> list[str]:
+        """The episode's labels, sorted."""
+        return sorted(set(self.support_labels))
+
+
+def check_episode_size(features_by_label: Mapping[str, np.ndarray], ways: int, shots: int, queries: int) -> None:
+    """DatasetError unless there are ``ways`` labels with at least shots + queries items each."""
+    if ways < 1 or shots < 1 or queries < 1:
+        raise FastvgError("--ways, --shots and --queries must each be at least 1.")
+    need = shots + queries
+    big = [lbl for lbl, x in features_by_label.items() if len(x) >= need]
+    if len(big) < ways:
+        raise FastvgError(
+            f"{ways}-way {shots}-shot with {queries} queries needs {ways} labels with at least {need} images; "
+            f"this data set has {len(big)} such labels of {len(features_by_label)}. "
+            "Lower --ways, --shots or --queries.")
+
+
+class EpisodeSampler:
+    """Draws episodes from ``features_by_label`` (label -> (n_items, dim) array).
+
+    Only labels with at least shots + queries items take part. Iterate with
+    :meth:`episodes` or draw one with :meth:`sample`.
+    """
+
+    def __init__(self, features_by_label: Mapping[str, np.ndarray], ways: int, shots: int, queries: int,
+                 seed: int = 0, protocol: str = "standard") -> None:
+        if protocol not in PROTOCOLS:
+            raise FastvgError(f"Unknown protocol {protocol!r}; choose one of: {', '.join(PROTOCOLS)}.")
+        check_episode_size(features_by_label, ways, shots, queries)
+        self.features = {lbl: np.asarray(x, dtype=np.float32) for lbl, x in features_by_label.items()
+                         if len(x) >= shots + queries}
+        self.labels = sorted(self.features)
+        self.ways, self.shots, self.queries = ways, shots, queries
+        self.protocol = protocol
+        self.rng = np.random.default_rng(seed)
+        self.query_pool: dict[str, np.ndarray] = {}
+        if protocol == "thesis":
+            for lbl in self.labels:
+                order = self.rng.permutation(len(self.features[lbl]))
+                self.query_pool[lbl] = np.sort(order[:queries])
+
+    def sample(self) -> Episode:
+        """The next episode."""
+        chosen = sorted(self.rng.choice(len(self.labels), size=self.ways, replace=False))
+        s_x, s_y, q_x, q_y, s_ids, q_ids = [], [], [], [], [], []
+        for c in chosen:
+            lbl = self.labels[c]
+            items = self.features[lbl]
+            if self.protocol == "thesis":
+                pool = self.query_pool[lbl]
+                rest = np.setdiff1d(np.arange(len(items)), pool)
+                support = self.rng.choice(rest, size=self.shots, replace=False)
+                query = pool
+            else:
+                order = self.rng.permutation(len(items))
+                support, query = order[:self.shots], order[self.shots:self.shots + self.queries]
+            s_x.append(items[support])
+            q_x.append(items[query])
+            s_y += [lbl] * len(support)
+            q_y += [lbl] * len(query)
+            s_ids += [(lbl, int(i)) for i in support]
+            q_ids += [(lbl, int(i)) for i in query]
+        return Episode(np.concatenate(s_x), s_y, np.concatenate(q_x), q_y, s_ids, q_ids)
+
+    def episodes(self, n: int) -> Iterator[Episode]:
+        """The next n episodes."""
+        for _ in range(n):
+            yield self.sample()

@@ -1,0 +1,161 @@
+"""Nearest-class-mean heads: SimpleShot prototypes with an open-set gate.
+
+``prototype`` (Wang et al. 2019, "SimpleShot"): every support feature is
+centred (minus the support mean) and L2-normalised, each label's prototype is
+the normalised mean of its examples, and a query's closed-set confidence is a
+softmax over ``scale`` x cosine to each prototype.
+
+Open set ("none of these"): centring on the support mean is meaningless with
+one label (its prototype would be zero), and a softmax over one label is 1.0
+for anything. So the closed-set softmax is multiplied by a gate,
+``sigmoid(none_slope * (c - none_cosine))``, where c is the *uncentred*
+cosine of the query with its nearest prototype: a frame unlike every learned
+label gets a low score whatever the number of labels, and rows sum to at most
+one. The defaults were calibrated on SOTA with EfficientNet-Lite0 features
+(see docs/fewshot.md, `fastvg calibration`); ``none_cosine=None`` turns the
+gate off (rows sum to one).
+
+Adding examples or labels is cheap: ``partial_fit`` appends the features and
+recomputes the means, O(n x dim).
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from fastvg.fewshot.base import check_fit_input, open_set_proba, register_head
+
+#: Calibrated defaults for EfficientNet-Lite0 features (docs/fewshot.md).
+DEFAULT_SCALE = 20.0
+DEFAULT_NONE_COSINE = 0.5
+DEFAULT_NONE_SLOPE = 25.0
+
+
+def l2_normalise(x: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length (zero rows stay zero)."""
+    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    return x / np.maximum(norm, 1e-12)
+
+
+def class_means(x: np.ndarray, index: np.ndarray, n_classes: int) -> np.ndarray:
+    """(n_classes, dim) mean of the rows of each class index."""
+    onehot = np.zeros((n_classes, x.shape[0]), dtype=np.float32)
+    onehot[index, np.arange(x.shape[0])] = 1.0
+    counts = onehot.sum(axis=1, keepdims=True)
+    return (onehot @ x) / np.maximum(counts, 1.0)
+
+
+def open_set_gate(raw_cosine: np.ndarray, none_cosine: float | None, none_slope: float) -> np.ndarray:
+    """(n, 1) probability that a query is one of the learned labels, from its best uncentred cosine."""
+    if none_cosine is None:
+        return np.ones((raw_cosine.shape[0], 1), dtype=np.float32)
+    best = raw_cosine.max(axis=1, keepdims=True)
+    return (1.0 / (1.0 + np.exp(-none_slope * (best - none_cosine)))).astype(np.float32)
+
+
+class PrototypeHead:
+    """SimpleShot nearest class mean with a temperature and an open-set gate.
+
+    scale: inverse temperature of the closed-set softmax; fit_scale: instead
+    choose it on the support set by leave-one-out likelihood (needs two labels
+    and a label with two examples; otherwise ``scale`` is kept);
+    centre: subtract the support mean before normalising (SimpleShot's CL2N);
+    none_cosine / none_slope: the open-set gate (None: no gate);
+    seed: accepted for the common interface (the head is deterministic).
+    """
+
+    name = "prototype"
+
+    def __init__(self, scale: float = DEFAULT_SCALE, fit_scale: bool = False, centre: bool = True,
+                 none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
+                 seed: int = 0) -> None:
+        self.scale = scale
+        self.fit_scale = fit_scale
+        self.centre = centre
+        self.none_cosine = none_cosine
+        self.none_slope = none_slope
+        self.seed = seed
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> "PrototypeHead":
+        """Keep the support set and compute one prototype per label."""
+        x, classes, index = check_fit_input(features, labels)
+        self.support_ = x.copy()
+        self.support_labels_ = classes[index]
+        self._refresh()
+        return self
+
+    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> "PrototypeHead":
+        """Add examples (of known or new labels) without refitting from scratch."""
+        if not hasattr(self, "support_"):
+            return self.fit(features, labels)
+        x, classes, index = check_fit_input(features, labels)
+        if x.shape[1] != self.support_.shape[1]:
+            raise ValueError(f"features have {x.shape[1]} columns, the support set {self.support_.shape[1]}")
+        self.support_ = np.concatenate([self.support_, x])
+        self.support_labels_ = np.concatenate([self.support_labels_, classes[index]])
+        self._refresh()
+        return self
+
+    def _refresh(self) -> None:
+        classes, index = np.unique(self.support_labels_, return_inverse=True)
+        self.classes_ = classes
+        self.mean_ = self.support_.mean(axis=0) if self.centre else np.zeros(self.support_.shape[1], np.float32)
+        centred = l2_normalise(self.support_ - self.mean_)
+        self.prototypes_ = l2_normalise(class_means(centred, index, len(classes)))
+        self.raw_prototypes_ = l2_normalise(class_means(l2_normalise(self.support_), index, len(classes)))
+        self.scale_ = self._loo_scale(centred, index, len(classes)) if self.fit_scale else float(self.scale)
+
+    def _loo_scale(self, centred: np.ndarray, index: np.ndarray, n_classes: int) -> float:
+        counts = np.bincount(index, minlength=n_classes)
+        usable = counts[index] >= 2
+        if n_classes < 2 or not usable.any():
+            return float(self.scale)
+        sums = class_means(centred, index, n_classes) * counts[:, None]
+        x = centred[usable]
+        own = index[usable]
+        protos = np.broadcast_to(sums, (x.shape[0], *sums.shape)).copy()
+        protos[np.arange(x.shape[0]), own] -= x
+        cos = np.einsum("nd,ncd->nc", x, l2_normalise(protos))
+        best, best_nll = float(self.scale), np.inf
+        for s in np.geomspace(1.0, 100.0, 41):
+            z = s * cos
+            z = z - z.max(axis=1, keepdims=True)
+            nll = float(np.mean(np.log(np.exp(z).sum(axis=1)) - z[np.arange(x.shape[0]), own]))
+            if nll < best_nll:
+                best, best_nll = float(s), nll
+        return best
+
+    # --------------------------------------------------------------- predicting
+    def cosines(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(centred cosines, uncentred cosines), each (n, n_classes), of queries with the prototypes."""
+        q = np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1])
+        return l2_normalise(q - self.mean_) @ self.prototypes_.T, l2_normalise(q) @ self.raw_prototypes_.T
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """Confidence per label (n, n_classes): closed-set softmax times the open-set gate."""
+        cos, raw = self.cosines(features)
+        closed = open_set_proba(self.scale_ * cos, None)
+        return closed * open_set_gate(raw, self.none_cosine, self.none_slope)
+
+    # ------------------------------------------------------------------ saving
+    def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
+        """Parameters and (when fitted) the support set, for save_head."""
+        params = {"scale": self.scale, "fit_scale": self.fit_scale, "centre": self.centre,
+                  "none_cosine": self.none_cosine, "none_slope": self.none_slope, "seed": self.seed}
+        arrays: dict[str, np.ndarray] = {}
+        if hasattr(self, "support_"):
+            arrays = {"support": self.support_, "support_labels": self.support_labels_.astype(str)}
+        return params, arrays
+
+    @classmethod
+    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]) -> "PrototypeHead":
+        """The head get_state described."""
+        head = cls(**params)  # type: ignore[arg-type]
+        if "support" in arrays:
+            head.fit(arrays["support"], list(arrays["support_labels"]))
+        return head
+
+
+register_head("prototype", PrototypeHead)

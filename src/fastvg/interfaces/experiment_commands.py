@@ -1,0 +1,79 @@
+"""`fastvg experiment {1,2,3,4,5,all}`: reproduce the thesis's experiments and write tables, JSON and plots."""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+EXPERIMENT_HELP = """experiments (SPEC section 3):
+  1    Omniglot: Conv-4 trained here on the background split (once, then reused), online strategy
+  2    miniImageNet: encoder trained on train+val vs ImageNet-pretrained (needs --miniimagenet DIR)
+  3    SOTA: every encoder x every head, plus a Conv-4 trained on SOTA only
+  4    support set from another domain (--support-from DIR, else a generated augmented tree)
+  5    learning a new label: 1..5 shots against 19 known labels, unbalanced and balanced
+  all  1 to 5 (2 only when miniImageNet is given)"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `experiment`."""
+    p = sub.add_parser("experiment", help="reproduce the thesis's experiments (tables, JSON, plots)",
+                       description="Reproduce the thesis's experiments; writes experiment<N>.md/.json/.png to --out.",
+                       epilog=EXPERIMENT_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("which", choices=["1", "2", "3", "4", "5", "all"], help="experiment number or all")
+    p.add_argument("--repeats", type=int, default=None, metavar="R",
+                   help="random support draws per cell besides the fixed-seed draw (default: per experiment)")
+    p.add_argument("--out", default="experiments-out", metavar="DIR", help="output folder (default experiments-out)")
+    p.add_argument("--quick", action="store_true", help="a reduced run (few settings and draws, tiny training)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fixed draw (repeats use seed+1+r)")
+    p.add_argument("--data", metavar="DIR", default=None,
+                   help="folder holding sota/ and omniglot/ (default $FASTVG_DATA or ../shared/datasets)")
+    p.add_argument("--sota", metavar="DIR", default=None, help="SOTA ImageFolder tree (default DATA/sota)")
+    p.add_argument("--omniglot", metavar="DIR", default=None,
+                   help="folder with images_background/evaluation .npz or official .zip (default DATA/omniglot)")
+    p.add_argument("--miniimagenet", metavar="DIR", default=None,
+                   help="miniImageNet root: images/ + train.csv, val.csv, test.csv (or $FASTVG_MINIIMAGENET)")
+    p.add_argument("--support-from", metavar="DIR", default=None,
+                   help="experiment 4: ImageFolder tree of support images whose labels match SOTA's")
+    p.add_argument("--label-map", metavar="FILE", default=None,
+                   help="experiment 4: lines 'external_label,sota_label' when the labels differ")
+    p.add_argument("--heads", default=None, metavar="A,B", help="heads to evaluate (default: all registered)")
+    p.add_argument("--encoders", default=None, metavar="A,B",
+                   help="encoders for experiments 3-5 (default: efficientnet-lite0,1,2 in 3; lite0 in 4, 5)")
+    p.add_argument("--train-budget", type=float, default=None, metavar="S",
+                   help="seconds allowed to train a Conv-4 from scratch (default 900 for Omniglot, 120 for SOTA)")
+    p.add_argument("--retrain", action="store_true", help="experiment 1: train conv4-omniglot again")
+    p.set_defaults(func=cmd_experiment)
+
+
+def _names(value: str | None) -> list[str] | None:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else None
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """Run the chosen experiments, write their files, print where they are and their first table."""
+    from fastvg.experiments.miniimagenet import HOW_TO_GET, default_miniimagenet_dir
+    from fastvg.experiments.thesis import Options, run_experiments
+
+    opts = Options(out=Path(args.out), repeats=args.repeats, quick=args.quick, seed=args.seed,
+                   data=Path(args.data) if args.data else None, sota=args.sota, omniglot=args.omniglot,
+                   miniimagenet=Path(args.miniimagenet) if args.miniimagenet else None,
+                   support_from=Path(args.support_from) if args.support_from else None,
+                   label_map=Path(args.label_map) if args.label_map else None,
+                   heads=_names(args.heads), encoders=_names(args.encoders), train_budget_s=args.train_budget,
+                   retrain=args.retrain, command="fastvg " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+                   if sys.argv[1:2] == ["experiment"] else f"fastvg experiment {args.which}")
+    if args.which == "all" and not (opts.miniimagenet or default_miniimagenet_dir()):
+        print("Experiment 2 skipped: " + HOW_TO_GET, file=sys.stderr)
+    results = run_experiments(args.which, opts)
+    for res in results:
+        print(f"Experiment {res.number} ({res.title}): {res.seconds:.0f} s -> "
+              f"{opts.out / f'experiment{res.number}.md'}")
+        for note in res.notes:
+            print(f"  {note}")
+        if res.tables:
+            print()
+            print(res.tables[0].markdown())
+    total = sum(r.seconds for r in results)
+    print(f"Total: {total:.0f} s; tables, JSON and plots in {opts.out}/")
+    return 0

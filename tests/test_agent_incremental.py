@@ -1,0 +1,159 @@
+"""The agent's incremental learning gives the same model as a full refit from the memory on disk.
+
+Real SOTA frames (Cano Santín 2019, CC BY 4.0) and the real encoder; the
+prototype head has partial_fit, a head without it falls back to a refit.
+"""
+import numpy as np
+import pytest
+
+from fastvg import Agent
+from fastvg.config import DialogueSettings, Settings
+from fastvg.fewshot import base as heads
+from fastvg.fewshot.base import create_head
+from fastvg.memory.store import Memory
+from fastvg.vision.preprocess import list_images, load_image
+
+
+def frame(sota, label: str, i: int) -> np.ndarray:
+    return load_image(list_images(sota / label)[i])
+
+
+def full_refit(agent: Agent, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """classes_ and predict_proba of a head fitted from scratch on the memory's learned labels."""
+    learned = agent.learned_labels()
+    x, labels, _ = agent.memory.feature_matrix(agent.encoder, learned)
+    head = create_head(agent.settings.head, seed=agent.settings.seed).fit(x, labels)
+    return head.classes_, head.predict_proba(queries)
+
+
+def assert_same_as_full_refit(agent: Agent, queries: np.ndarray) -> None:
+    classes, proba = full_refit(agent, queries)
+    head = agent._model.head
+    assert list(head.classes_) == list(classes)
+    got = head.predict_proba(queries)
+    np.testing.assert_allclose(got, proba, atol=1e-5)
+    assert np.array_equal(got.argmax(axis=1), proba.argmax(axis=1))
+
+
+def assert_support_matches_memory(agent: Agent) -> None:
+    x, labels, ids = agent.memory.feature_matrix(agent.encoder)
+    sup = agent._support
+    assert sup.labels == labels and sup.ids == ids
+    np.testing.assert_array_equal(sup.x, x)
+
+
+QUERY_LABELS = ("apple", "banana", "book", "cup", "pen", "shoe", "thermos", "marker")
+
+
+@pytest.fixture(scope="module")
+def queries(sota, encoder) -> np.ndarray:
+    """Features of SOTA images 15..19 of several labels: never taught below."""
+    return encoder.encode([frame(sota, lbl, i) for lbl in QUERY_LABELS for i in range(15, 20)])
+
+
+def teach(agent: Agent, sota, label: str, images: range) -> list[str]:
+    spoken = label.replace("_", " ")
+    return [agent.respond(f"this is a {spoken}", frame(sota, label, i)).text for i in images]
+
+
+def test_incremental_learning_equals_a_full_refit(sota, queries, tmp_path):
+    settings = Settings(head="prototype", dialogue=DialogueSettings(sure=0.0, likely=0.0, unsure=0.0))
+    with Agent.open(tmp_path / "m", settings=settings) as agent:
+        teach(agent, sota, "apple", range(5))
+        assert agent._model.head is not None
+        assert_same_as_full_refit(agent, queries)
+        calls = []
+        real = type(agent._model.head).partial_fit
+        type_ = type(agent._model.head)
+        type_.partial_fit = lambda self, x, y: calls.append(len(y)) or real(self, x, y)
+        try:
+            teach(agent, sota, "banana", range(5))   # new label: its 5 rows in one partial_fit
+            assert calls == [5]
+            assert_same_as_full_refit(agent, queries)
+            teach(agent, sota, "cup", range(6))      # learned at 5, updated at 6
+            assert calls == [5, 5, 1]
+            assert_same_as_full_refit(agent, queries)
+            r = agent.respond("what is this?", frame(sota, "apple", 10))
+            assert r.text.endswith("Am I right?")
+            assert agent.respond("yes").text == "Great!"  # stored, no retrain: the head has not seen it
+            assert calls == [5, 5, 1]
+            teach(agent, sota, "book", range(5))     # picks up the kept frame as well
+            assert calls == [5, 5, 1, 6]
+            assert_same_as_full_refit(agent, queries)
+        finally:
+            type_.partial_fit = real
+        assert_support_matches_memory(agent)
+        assert agent.respond("forget the banana").text == "I have forgotten banana."
+        assert_same_as_full_refit(agent, queries)
+        assert_support_matches_memory(agent)
+        teach(agent, sota, "pen", range(5))
+        agent.respond("that is not what I said")  # pen back to 4 examples: no longer learned
+        assert "pen" not in agent._model.head.classes_
+        assert_same_as_full_refit(agent, queries)
+        assert_support_matches_memory(agent)
+        assert agent.known_labels() == {"apple": 6, "book": 5, "cup": 6, "pen": 4}
+
+
+def test_replies_and_scores_equal_a_fresh_agent(sota, queries, tmp_path):
+    settings = Settings(head="prototype")
+    with Agent.open(tmp_path / "m", settings=settings) as agent:
+        replies = [t for lbl in ("apple", "boot", "glass") for t in teach(agent, sota, lbl, range(6))]
+        live = [agent.recognise(frame(sota, lbl, 12)) for lbl in ("apple", "boot", "glass")]
+    assert replies.count("I am learning apple.") == 1 and replies.count("I am updating my systems on glass.") == 1
+    with Agent.open(tmp_path / "m", settings=settings) as fresh:  # cold start: one full fit from disk
+        again = [fresh.recognise(frame(sota, lbl, 12)) for lbl in ("apple", "boot", "glass")]
+    for a, b in zip(live, again):
+        assert [p.label for p in a] == [p.label for p in b]
+        np.testing.assert_allclose([p.score for p in a], [p.score for p in b], atol=1e-5)
+
+
+class _NoPartialFit:
+    """A prototype head with partial_fit hidden: the agent must refit it."""
+
+    def __init__(self, **params):
+        self._head = create_head("prototype", **params)
+        self.fits = 0
+
+    def fit(self, x, labels):
+        self.fits += 1
+        self._head.fit(x, labels)
+        self.classes_ = self._head.classes_
+        return self
+
+    def predict_proba(self, x):
+        return self._head.predict_proba(x)
+
+
+def test_head_without_partial_fit_is_refitted(sota, queries, tmp_path, monkeypatch):
+    monkeypatch.setitem(heads._REGISTRY, "no-partial", _NoPartialFit)
+    with Agent.open(tmp_path / "m", head="no-partial") as agent:
+        teach(agent, sota, "shoe", range(5))
+        first = agent._model.head
+        teach(agent, sota, "spoon", range(5))
+        assert agent._model.head is not first and agent._model.head.fits == 1
+        assert list(agent._model.head.classes_) == ["shoe", "spoon"]
+        assert_same_as_full_refit(agent, queries)
+
+
+def test_retrain_reloads_after_direct_memory_changes(sota, queries, tmp_path):
+    with Agent.open(tmp_path / "m", head="prototype") as agent:
+        teach(agent, sota, "thermos", range(5))
+        teach(agent, sota, "marker", range(5))
+        agent.memory.rename("marker", "felt pen")  # as the web app does, then it calls retrain()
+        agent.retrain()
+        assert list(agent._model.head.classes_) == ["felt_pen", "thermos"]
+        assert_support_matches_memory(agent)
+        assert_same_as_full_refit(agent, queries)
+        with Memory.open(tmp_path / "m", readonly=True) as ro:
+            assert ro.labels() == agent.known_labels() == {"felt_pen": 5, "thermos": 5}
+
+
+def test_top_predictions_are_the_first_of_all(sota, tmp_path):
+    with Agent.open(tmp_path / "m", head="prototype") as agent:
+        for lbl in ("apple", "banana", "cup", "box"):
+            teach(agent, sota, lbl, range(5))
+        f = frame(sota, "cup", 16)
+        everything = agent.recognise(f)
+        assert len(everything) == 4
+        assert agent.recognise(f, top=2) == everything[:2]
+        assert agent.recognise(f, top=10) == everything

@@ -41,7 +41,6 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -133,7 +132,7 @@ class Launcher:
     def close(self) -> None:
         """Stop what the launcher keeps running."""
 
-    def __enter__(self) -> "Launcher":
+    def __enter__(self) -> Launcher:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -362,12 +361,12 @@ def _account(fig: CrashFigures, before: collections.Counter, acked: list[tuple[s
         fig.failures.append(f"run {run}: examples nobody taught {dict(stray)}")
 
 
-def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_run: int = 6,
+def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_run: int = 8,
                min_replies: int = 0, max_runs: int | None = None) -> CrashFigures:
     """Teach `fastvg chat` through piped input and SIGKILL it at random moments, `kills` times.
 
     Each run gets per_run teaching turns; the kill comes after a random number
-    of printed replies (min_replies .. per_run - 1) plus a random pause, so it lands in
+    of printed replies (min_replies .. per_run / 2) plus a random pause, so it lands in
     start-up, encoding, the write, retraining or printing.
     """
     rng = random.Random(seed)
@@ -384,7 +383,7 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
         script = launcher.workdir / f"chat-{fig.runs:04d}.txt"
         script.write_text("".join(f"/show {p}\n{teach_utterance(lbl)}\n" for lbl, p in turns), encoding="utf-8")
         h = launcher.start(["chat", "--camera", "sim", "--memory", str(memory)], stdin=script, tag="chat")
-        target = rng.randrange(min(min_replies, per_run - 1), per_run)
+        target = rng.randrange(min(min_replies, per_run // 2), per_run // 2 + 1)  # leave turns to kill
         end = time.monotonic() + 300
         while h.alive() and time.monotonic() < end and _replies(h.output()) < target:
             time.sleep(0.005)
@@ -638,7 +637,6 @@ def bad_input_chat(memory: Path, launcher: Launcher, images: Sequence[Case],
     fig = BadInputFigures("chat")
     good = SOTA / "banana" / "banana0.png"
     lines: list[str] = []
-    expected: list[tuple[Case, int]] = []  # case, number of replies its lines give
     for case in images:
         lines += ["/hide", f"/show {case.path}", "This is an odd image."]
     label_cases = [c for c in labels if "\n" not in (c.text or "") and "\r" not in (c.text or "")]
@@ -783,8 +781,10 @@ def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, up
                  per_run: int = 8) -> CrashFigures:
     """Upload SOTA images to `fastvg serve` (POST /api/examples) from a few clients; SIGKILL it at random.
 
-    An upload is acknowledged when its 201 response arrived; every acknowledged
-    example must survive; the uploads in flight at the kill may or may not.
+    The clients upload without pause until the server dies; the kill comes
+    after a random number (0 .. per_run - 1) of acknowledged uploads plus a
+    random pause. An upload is acknowledged when its 201 response arrived;
+    every acknowledged example must survive; those in flight may or may not.
     """
     import threading
 
@@ -792,25 +792,26 @@ def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, up
 
     rng = random.Random(seed)
     plan = sota_plan(seed + 1)
-    cursor = 0
     fig = CrashFigures("server", launcher.name)
     t0 = time.perf_counter()
     before = store_contents(launcher, memory) if (memory / "memory.sqlite3").exists() else collections.Counter()
+    cursor = [0]
     while fig.kills < kills and fig.runs < kills * 3:
         fig.runs += 1
         srv = start_server(launcher, memory)
         acked: list[tuple[str, str]] = []
         started: list[tuple[str, str]] = []
         lock = threading.Lock()
-        work = [plan[(cursor + i) % len(plan)] for i in range(per_run * uploaders)]
-        cursor += len(work)
         bad: list[str] = []
 
-        def upload(items: list[tuple[str, Path]]) -> None:
+        def upload(srv: Server = srv, lock: threading.Lock = lock, started: list = started, acked: list = acked,
+                   bad: list = bad) -> None:
             with httpx.Client(base_url=srv.url, timeout=60) as client:
-                for label, path in items:
-                    key = (label, image_sha(path))
+                while True:
                     with lock:
+                        label, path = plan[cursor[0] % len(plan)]
+                        cursor[0] += 1
+                        key = (label, image_sha(path))
                         started.append(key)
                     try:
                         r = client.post("/api/examples", data={"label": label},
@@ -826,15 +827,16 @@ def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, up
                         else:
                             bad.append(f"upload answered {r.status_code}: {r.text[:200]}")
 
-        threads = [threading.Thread(target=upload, args=(work[i::uploaders],)) for i in range(uploaders)]
+        threads = [threading.Thread(target=upload) for _ in range(uploaders)]
         for t in threads:
             t.start()
-        target = rng.randrange(len(work))
+        target = rng.randrange(per_run)
         end = time.monotonic() + 300
         while time.monotonic() < end and len(acked) < target and any(t.is_alive() for t in threads):
             time.sleep(0.005)
         time.sleep(rng.uniform(0.0, 0.4))
-        killed = srv.handle.kill() and any(t.is_alive() for t in threads)
+        uploading = any(t.is_alive() for t in threads)
+        killed = srv.handle.kill() and uploading
         fig.kills += killed
         fig.clean_exits += not killed
         failures_before = len(fig.failures)
@@ -1034,7 +1036,8 @@ def server_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: flo
 def _scores_ok(body: dict) -> bool:
     preds = body.get("predictions", [])
     scores = [p["score"] for p in preds]
-    return all(0.0 <= s <= 1.0 for s in scores) and (not scores or abs(sum(scores) - 1.0) < 1e-3) and \
+    # scores may sum to less than 1 when the head keeps some mass for "none of these"
+    return all(0.0 <= s <= 1.0 for s in scores) and sum(scores) <= 1.0 + 1e-3 and \
         scores == sorted(scores, reverse=True) and {p["label"] for p in preds} <= set(LOAD_LABELS)
 
 

@@ -19,8 +19,16 @@ SOTA_LABELS = sorted(p.name for p in SOTA.iterdir() if p.is_dir()) if SOTA.is_di
 
 
 def sota_path(label: str, i: int) -> Path:
-    """Path of SOTA image <label>/<label><i>.png (SOTA: Cano Santín 2019, CC BY 4.0)."""
-    return SOTA / label / f"{label}{i}.png"
+    """Path of SOTA image i of a label, in natural order (SOTA: Cano Santín 2019, CC BY 4.0).
+
+    Usually <label>/<label><i>.png; stuffed_toy's files are named plush<i>.png.
+    """
+    path = SOTA / label / f"{label}{i}.png"
+    if not path.is_file():
+        from fastvg.vision.preprocess import list_images
+
+        return list_images(SOTA / label)[i]
+    return path
 
 
 @pytest.fixture(scope="session")

@@ -3,6 +3,8 @@
 Real SOTA frames (Cano Santín 2019, CC BY 4.0) and the real encoder; the
 prototype head has partial_fit, a head without it falls back to a refit.
 """
+import json
+
 import numpy as np
 import pytest
 
@@ -157,3 +159,60 @@ def test_top_predictions_are_the_first_of_all(sota, tmp_path):
         assert len(everything) == 4
         assert agent.recognise(f, top=2) == everything[:2]
         assert agent.recognise(f, top=10) == everything
+
+
+# ---------------------------------------------------------------- cold start: the feature snapshot
+def _truth(mem: Memory, encoder) -> np.ndarray:
+    """Every example's features straight from the SQLite rows, one example at a time."""
+    exs = mem.examples()
+    found = mem.features.get_many(encoder.name, [e.image_sha256 for e in exs])
+    return np.stack([found[e.image_sha256] for e in exs])
+
+
+def test_feature_snapshot_follows_every_change(sota, encoder, tmp_path, monkeypatch):
+    from fastvg.memory import store
+
+    monkeypatch.setattr(store, "SNAPSHOT_MIN_EXAMPLES", 1)
+    frames = [frame(sota, lbl, i) for lbl in ("apple", "boot", "cup") for i in range(8)]
+    feats = encoder.encode(frames)
+    labels = [lbl for lbl in ("apple", "boot", "cup") for _ in range(8)]
+    snap = tmp_path / "m" / "features" / f"{encoder.name}.json"
+    with Memory.open(tmp_path / "m") as mem:
+        mem.add_many([(f, lbl, "test") for f, lbl in zip(frames[:20], labels[:20])],
+                     [{encoder.name: v} for v in feats[:20]])
+        x, got_labels, _ = mem.feature_matrix(encoder)
+        assert got_labels == labels[:20] and np.array_equal(x, feats[:20])
+        assert json.loads(snap.read_text())["rows"] == 20
+        for f, lbl, v in zip(frames[20:], labels[20:], feats[20:]):  # appended to the snapshot
+            mem.add(f, lbl, features={encoder.name: v})
+        x, _, _ = mem.feature_matrix(encoder)
+        assert json.loads(snap.read_text())["rows"] == 24 and np.array_equal(x, _truth(mem, encoder))
+        mem.remove(mem.examples("boot")[2].id)  # a deleted example: the snapshot is rewritten, not misread
+        x, got_labels, ids = mem.feature_matrix(encoder)
+        assert len(ids) == 23 and np.array_equal(x, _truth(mem, encoder))
+        assert json.loads(snap.read_text())["rows"] == 23
+        only_cup, cup_labels, _ = mem.feature_matrix(encoder, ["cup"])
+        assert cup_labels == ["cup"] * 8 and np.array_equal(only_cup, feats[16:])
+    data = snap.with_suffix(".f32")
+    data.write_bytes(data.read_bytes()[:1000])  # a damaged snapshot is ignored and rebuilt
+    with Memory.open(tmp_path / "m", readonly=True) as ro:
+        assert np.array_equal(ro.feature_matrix(encoder)[0], _truth(ro, encoder))
+    with Memory.open(tmp_path / "m") as mem:
+        assert np.array_equal(mem.feature_matrix(encoder)[0], _truth(mem, encoder))
+        assert data.stat().st_size == 23 * encoder.dim * 4
+        assert mem.check().ok
+
+
+def test_cold_start_from_the_snapshot_gives_the_same_answers(sota, queries, tmp_path, monkeypatch):
+    from fastvg.memory import store
+
+    monkeypatch.setattr(store, "SNAPSHOT_MIN_EXAMPLES", 1)
+    with Agent.open(tmp_path / "m", head="prototype") as agent:
+        teach(agent, sota, "bottle", range(5))
+        teach(agent, sota, "spoon", range(6))
+        before = agent._model.head.predict_proba(queries)
+    for _ in range(2):  # the first reopen writes the snapshot from SQLite, the second reads it
+        with Agent.open(tmp_path / "m", head="prototype") as agent:
+            np.testing.assert_allclose(agent._model.head.predict_proba(queries), before, atol=1e-6)
+            assert_support_matches_memory(agent)
+        assert json.loads((tmp_path / "m" / "features" / f"{agent.encoder.name}.json").read_text())["rows"] == 11

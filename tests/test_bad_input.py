@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import robustness  # noqa: E402
+import robustness
 
-from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError  # noqa: E402
-from fastvg.memory.labels import normalise_label  # noqa: E402
-from fastvg.vision.preprocess import MAX_PIXELS, load_image  # noqa: E402
+from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError
+from fastvg.memory.labels import normalise_label
+from fastvg.vision.preprocess import MAX_PIXELS, load_image
 
 
 @pytest.fixture(scope="module")

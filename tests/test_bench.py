@@ -61,7 +61,7 @@ def test_figures_are_sane(quick_result):
 
 def test_bench_memory_is_a_consistent_store_of_real_features(sota, encoder, tmp_path):
     bank = SotaBank(sota, encoder)
-    build_memory(tmp_path / "m", bank, 25, encoder.name)
+    build_memory(tmp_path / "m", bank, 25, encoder)
     with Memory.open(tmp_path / "m", readonly=True) as mem:
         assert mem.check().ok
         counts = mem.labels()

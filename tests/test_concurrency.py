@@ -17,12 +17,12 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import robustness  # noqa: E402
+import robustness
+from conftest import sota_path
 
-from conftest import sota_path  # noqa: E402
-from fastvg.errors import MemoryInUseError  # noqa: E402
-from fastvg.memory.store import Memory  # noqa: E402
-from fastvg.vision.preprocess import load_image  # noqa: E402
+from fastvg.errors import MemoryInUseError
+from fastvg.memory.store import Memory
+from fastvg.vision.preprocess import load_image
 
 needs_server = pytest.mark.skipif(not robustness.server_available(), reason="fastvg serve is not installed")
 
@@ -123,7 +123,7 @@ def test_server_under_concurrent_clients(tmp_path, launcher):
 def test_server_refuses_a_memory_in_use(tmp_path, launcher):
     memory = tmp_path / "m"
     with Memory.open(memory):
-        rc, out, err = launcher.run(["serve", "--memory", str(memory), "--port", "0"], timeout=300)
+        rc, _, err = launcher.run(["serve", "--memory", str(memory), "--port", "0"], timeout=300)
     assert rc == 2 and "in use" in err and "Traceback" not in err
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import robustness  # noqa: E402
+import robustness
 
 
 @pytest.fixture(scope="module")
@@ -41,13 +41,13 @@ def test_reply_parsing_matches_the_policy():
 
 
 def test_chat_survives_random_kills(tmp_path, launcher):
-    fig = robustness.crash_chat(tmp_path / "m", kills=8, launcher=launcher, seed=1, per_run=4)
+    fig = robustness.crash_chat(tmp_path / "m", kills=8, launcher=launcher, seed=1, per_run=6)
     _assert_survived(fig, 8)
 
 
 def test_real_fastvg_chat_process_survives_a_kill(tmp_path, sota):
     with robustness.SubprocessLauncher(tmp_path / "runs") as real:
-        fig = robustness.crash_chat(tmp_path / "m", kills=1, launcher=real, seed=2, per_run=3, min_replies=1)
+        fig = robustness.crash_chat(tmp_path / "m", kills=1, launcher=real, seed=2, per_run=4, min_replies=1)
     _assert_survived(fig, 1)
 
 
@@ -66,8 +66,8 @@ def test_lost_example_is_detected():
 
 @pytest.mark.skipif(not robustness.server_available(), reason="fastvg serve is not installed")
 def test_server_survives_random_kills_during_uploads(tmp_path, launcher):
-    fig = robustness.crash_server(tmp_path / "m", kills=4, launcher=launcher, seed=5)
-    _assert_survived(fig, 4)
+    fig = robustness.crash_server(tmp_path / "m", kills=5, launcher=launcher, seed=5)
+    _assert_survived(fig, 5)
 
 
 @pytest.mark.slow
@@ -79,12 +79,12 @@ def test_server_survives_fifty_kills_during_uploads(tmp_path, launcher):
 
 @pytest.mark.slow
 def test_chat_survives_fifty_kills(tmp_path, launcher):
-    fig = robustness.crash_chat(tmp_path / "m", kills=50, launcher=launcher, seed=3, per_run=6)
+    fig = robustness.crash_chat(tmp_path / "m", kills=50, launcher=launcher, seed=3)
     _assert_survived(fig, 50)
 
 
 @pytest.mark.slow
 def test_real_processes_survive_fifty_kills(tmp_path, sota):
     with robustness.SubprocessLauncher(tmp_path / "runs") as real:
-        fig = robustness.crash_chat(tmp_path / "m", kills=50, launcher=real, seed=4, per_run=4)
+        fig = robustness.crash_chat(tmp_path / "m", kills=50, launcher=real, seed=4, per_run=6)
     _assert_survived(fig, 50)

@@ -6,10 +6,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import sota_path
+
 from fastvg.errors import InvalidImageError
-from fastvg.vision.depth import DEFAULT_FAR_M, DEFAULT_NEAR_M, DepthFilter, depth_in_metres
+from fastvg.vision.depth import (
+    DEFAULT_FAR_M,
+    DEFAULT_NEAR_M,
+    DepthFilter,
+    depth_in_metres,
+)
 from fastvg.vision.preprocess import load_image
 
 WHITE = np.array([255, 255, 255], dtype=np.uint8)

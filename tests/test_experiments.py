@@ -82,10 +82,10 @@ def test_experiment_3_quick(sota, tmp_path):
     payload = _check_written(tmp_path, 3)
     cells = payload["figures"]["cells"]
     assert set(cells) == {"efficientnet-lite0", "conv4-sota"}
-    lite0 = cells["efficientnet-lite0"]["efficientnet-lite0 + matching"]
+    lite0 = cells["efficientnet-lite0"]["efficientnet-lite0 + prototype"]
     assert set(lite0) == {"5-way 1-shot", "5-way 5-shot", "20-way 1-shot"}
     _in_range(_cells(payload))
-    # the pretrained encoder is far above chance (20%) at 5-way 5-shot, even with a 10-epoch head
+    # the pretrained encoder is far above chance (20%) at 5-way 5-shot
     assert lite0["5-way 5-shot"]["fixed"] >= 0.6
     # queries are the fixed 10 images per label; conv4-sota never trained on them
     split = payload["figures"]["query_split"]
@@ -139,9 +139,9 @@ def test_experiment_5_quick_through_the_cli(sota, tmp_path):
     cells = payload["figures"]["cells"]
     assert len(cells) == 2 and any("balanced (" in k for k in cells)
     for by_label in cells.values():
-        assert len(by_label) == 4 and all(set(row) == {"1 shot", "3 shots", "5 shots"} for row in by_label.values())
+        assert len(by_label) == 3 and all(set(row) == {"1 shot", "5 shots"} for row in by_label.values())
     _in_range(_cells(payload))
-    assert len(payload["plots"]) == 2
+    assert sorted(payload["plots"]) == ["experiment5-prototype-balanced.png", "experiment5-prototype-unbalanced.png"]
 
 
 @pytest.mark.skipif(not (OMNIGLOT / "images_evaluation.npz").is_file(), reason="Omniglot not at hand")
@@ -153,7 +153,9 @@ def test_experiment_1_quick(tmp_path, monkeypatch):
     res = experiment_1(_opts(tmp_path))
     write_result(res, tmp_path / "out")
     payload = _check_written(tmp_path, 1)
-    row = payload["figures"]["cells"]["conv4-omniglot + matching (online)"]
+    row = payload["figures"]["cells"]["conv4-omniglot + prototype (online)"]
+    episodic = payload["figures"]["cells"]["conv4-omniglot + matching (episodic: meta-trained on background)"]
+    assert set(episodic) == set(row)
     assert set(row) == {"5-way 1-shot", "5-way 5-shot", "20-way 1-shot"}
     _in_range(_cells(payload))
     # even a few seconds of training on 30 background characters is far above chance on new characters
@@ -178,6 +180,7 @@ def test_experiment_2_on_a_generated_miniimagenet_tree(sota, tmp_path):
     models = list(payload["figures"]["cells"])
     assert any(m.startswith("conv4 trained on train+val") for m in models)
     assert any("(ImageNet)" in m for m in models)
+    assert sum("(episodic: meta-trained on train)" in m for m in models) == 2
     assert any("Skipped" in n and "20-way 1-shot" in n for n in payload["notes"])
     _in_range(_cells(payload))
     (root / "val.csv").write_text("filename,label\nmissing.jpg,n1\n")

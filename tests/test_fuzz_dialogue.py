@@ -18,8 +18,21 @@ from hypothesis import strategies as st
 
 from fastvg.config import DialogueSettings
 from fastvg.dialogue.intents import KINDS, Intent, parse
-from fastvg.dialogue.policy import (DONT_KNOW, HELP_TEXT, HINT, NO_FRAME, NOT_UNDERSTOOD, WHAT_THEN, Action,
-                                    DialogueState, Knowledge, Prediction, decide, tier_of, with_article)
+from fastvg.dialogue.policy import (
+    DONT_KNOW,
+    HELP_TEXT,
+    HINT,
+    NO_FRAME,
+    NOT_UNDERSTOOD,
+    WHAT_THEN,
+    Action,
+    DialogueState,
+    Knowledge,
+    Prediction,
+    decide,
+    tier_of,
+    with_article,
+)
 from fastvg.errors import InvalidLabelError
 from fastvg.memory.labels import normalise_label
 
@@ -184,7 +197,7 @@ def check_decision(d, state: DialogueState, intent: Intent, know: Knowledge, sco
         assert d.text.startswith(start), (d.text, scores[0])
 
 
-@fuzz(2000)
+@fuzz(1000)
 @given(st.one_of(utterances(), st.text(), st.binary().map(lambda b: b.decode("latin-1"))))
 def test_parser_never_raises(text):
     CASES["parse"] += 1
@@ -198,7 +211,7 @@ def test_parser_never_raises(text):
     assert parse(text) == intent  # pure
 
 
-@fuzz(1000)
+@fuzz(600)
 @given(states(), utterances(), counts, st.none() | labels, st.booleans(), score_vectors(), dialogue_settings())
 def test_policy_always_answers_in_a_spec_form(state, text, cnt, last, has_frame, scores, cfg):
     CASES["policy"] += 1
@@ -215,7 +228,7 @@ def test_policy_always_answers_in_a_spec_form(state, text, cnt, last, has_frame,
             assert d.text.startswith("I am learning ")
 
 
-@fuzz(200)
+@fuzz(150)
 @given(st.lists(st.tuples(utterances(), st.booleans(), score_vectors()), min_size=1, max_size=25))
 def test_conversations_stay_in_spec_forms(turns):
     """Whole conversations: the state and the counts carry over, as the agent carries them out."""

@@ -92,3 +92,13 @@ def test_auto_falls_back_to_torch_without_onnxruntime(monkeypatch):
     monkeypatch.setattr(onnx_backend, "onnx_available", lambda: False)
     enc = load_encoder("efficientnet-lite0")
     assert isinstance(enc, TorchEfficientNetLite) and enc.name == "efficientnet-lite0"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["efficientnet-lite1", "efficientnet-lite2"])
+def test_bigger_variants_on_onnx_equal_torch(name, frames):
+    onnx_enc = load_encoder(name, backend="onnx")
+    torch_enc = load_encoder(name, backend="torch")
+    assert isinstance(onnx_enc, OnnxEfficientNetLite) and onnx_enc.name == name
+    assert onnx_enc.input_size == EFFICIENTNET_LITE[name].input_size
+    np.testing.assert_allclose(onnx_enc.encode(frames[:8]), torch_enc.encode(frames[:8]), atol=1e-4, rtol=0)

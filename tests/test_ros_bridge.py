@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import sota_path
+
 from fastvg.agent import Agent
 from fastvg.cli import main
 from fastvg.interfaces.ros import RobotBridge, RosTopics, topics_from_args

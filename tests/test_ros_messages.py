@@ -9,12 +9,19 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
 from conftest import sota_path
+
 from fastvg.dialogue.policy import Prediction
 from fastvg.errors import InvalidImageError
-from fastvg.interfaces.ros_messages import (COLOUR_ENCODINGS, depth_to_array, depth_to_fields, header_info,
-                                            image_to_rgb, recognition_json, rgb_to_fields)
+from fastvg.interfaces.ros_messages import (
+    COLOUR_ENCODINGS,
+    depth_to_array,
+    depth_to_fields,
+    header_info,
+    image_to_rgb,
+    recognition_json,
+    rgb_to_fields,
+)
 from fastvg.vision.preprocess import load_image
 
 pytestmark = pytest.mark.ros

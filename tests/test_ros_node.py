@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-
 from conftest import REPO, sota_path
+
 from fastvg.dialogue.policy import with_article
 from fastvg.interfaces.ros_messages import depth_to_fields, rgb_to_fields
 from fastvg.memory.store import Memory

@@ -26,9 +26,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import robustness  # noqa: E402
-
-from conftest import sota_path  # noqa: E402
+import robustness
+from conftest import sota_path
 
 pytestmark = pytest.mark.skipif(not robustness.server_available(), reason="fastvg serve is not installed")
 httpx = pytest.importorskip("httpx")
@@ -98,19 +97,18 @@ def test_every_route_needs_the_token_off_loopback(exposed):
 
 
 def test_websocket_needs_the_token(exposed):
-    from websockets.exceptions import InvalidStatus, ConnectionClosed
+    from websockets.exceptions import ConnectionClosed, InvalidStatus
     from websockets.sync.client import connect
 
     ws_url = exposed.url.replace("http://", "ws://") + "/api/ws"
-    with pytest.raises((InvalidStatus, ConnectionClosed, OSError)):
-        with connect(ws_url, open_timeout=30) as ws:
-            ws.recv(timeout=30)
+    with pytest.raises((InvalidStatus, ConnectionClosed, OSError)), connect(ws_url, open_timeout=30) as ws:
+        ws.recv(timeout=30)
     with connect(f"{ws_url}?token={exposed.token}", open_timeout=30) as ws:
         assert json.loads(ws.recv(timeout=30))["type"] == "hello"
 
 
 def test_a_short_token_is_refused(launcher, tmp_path):
-    rc, out, err = launcher.run(["serve", "--host", "0.0.0.0", "--token", "abc", "--port", "0",
+    rc, _, err = launcher.run(["serve", "--host", "0.0.0.0", "--token", "abc", "--port", "0",
                                  "--memory", str(tmp_path / "m")])
     assert rc == 2 and "token" in err and "Traceback" not in err
 
@@ -152,7 +150,7 @@ def _response(sock: socket.socket, timeout: float) -> bytes:
             if not chunk:
                 break
             data += chunk
-    except (socket.timeout, ConnectionResetError):
+    except (TimeoutError, ConnectionResetError):
         pass
     return data
 
@@ -283,7 +281,7 @@ def test_no_route_takes_a_file_path(exposed):
             names |= {p["name"] for p in op.get("parameters", [])}
     for comp in schema.get("components", {}).get("schemas", {}).values():
         names |= set(comp.get("properties", {}))
-    assert not {n for n in names if re.search(r"path|file(?!$)|dir|folder|filename", n, re.I)}, names
+    assert not {n for n in names if re.search(r"path|file(?!$)|dir|folder|filename", n, re.IGNORECASE)}, names
 
 
 def test_bad_input_corpus_over_http(launcher, tmp_path):

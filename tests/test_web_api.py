@@ -101,7 +101,9 @@ def test_teach_recognise_and_list_over_http(serve):
             preds = c.post("/api/recognise", files=files(png(label, 6))).json()["predictions"]
             assert preds[0]["label"] == label
             scores = [p["score"] for p in preds]
-            assert scores == sorted(scores, reverse=True) and abs(sum(scores) - 1) < 1e-4
+            # confidences, best first; a head may keep some mass for "none of these", so the sum is at most 1
+            assert scores == sorted(scores, reverse=True) and all(0 <= x <= 1 for x in scores)
+            assert sum(scores) <= 1 + 1e-4
             assert {p["label"] for p in preds} == set(LABELS)
     assert agent.memory.labels() == {lbl: 5 for lbl in LABELS}
 

@@ -108,13 +108,14 @@ def web(tmp_path, encoder, sota):
 
 @pytest.fixture
 def web_with_camera(tmp_path, encoder, sota):
-    """A server with a camera of its own: a replayed folder of five SOTA laptops, then an untaught one."""
+    """A server with a camera of its own: a replayed folder of five SOTA apples, five laptops, an untaught laptop."""
     from fastvg.vision.frames import ImageFolderCamera
 
     folder = tmp_path / "server-camera"
     folder.mkdir()
-    for k, i in enumerate([*TAUGHT, UNTAUGHT]):
-        (folder / f"{k:02d}.png").write_bytes(sota_path("laptop", i).read_bytes())
+    shown = [("apple", i) for i in TAUGHT] + [("laptop", i) for i in TAUGHT] + [("laptop", UNTAUGHT)]
+    for k, (label, i) in enumerate(shown):
+        (folder / f"{k:02d}.png").write_bytes(sota_path(label, i).read_bytes())
     yield from serving(tmp_path / "memory", encoder, ImageFolderCamera(folder))
 
 
@@ -225,12 +226,15 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
         assert agent.memory.count("apple") == 6
         ARTIFACTS.mkdir(exist_ok=True)
         page.page.screenshot(path=str(ARTIFACTS / "web-browser.png"))
+        undo = page.answer_to(lambda: page.page.click("#undo-button"))
+        assert undo["text"] == "OK, I have removed the last example of apple."
+        assert agent.memory.count("apple") == 5
         assert page.errors == []
     finally:
         browser.close()
 
 
-def test_page_without_camera_offers_image_upload(web, chromium):
+def test_page_without_camera_offers_image_upload(web, chromium, tmp_path):
     srv, agent = web
     browser = chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
     try:
@@ -249,6 +253,29 @@ def test_page_without_camera_offers_image_upload(web, chromium):
         assert (stored.width, stored.height) == (224, 224)
         page.page.wait_for_function("document.querySelector('#labels .card .badge.learned') !== null")
         assert page.page.inner_text("#labels .card[data-label=banana] .count") == "5 examples"
+
+        with page.page.expect_download() as download:
+            page.page.click("#export")
+        exported = tmp_path / "exported.zip"
+        download.value.save_as(exported)
+
+        # the label card's actions: rename, see the examples, remove one, forget
+        page.page.on("dialog", lambda d: d.accept("yellow fruit") if d.type == "prompt" else d.accept())
+        page.page.click("#labels .card[data-label=banana] >> button:text-is('Rename')")
+        page.page.wait_for_selector("#labels .card[data-label=yellow_fruit]")
+        assert agent.memory.labels() == {"yellow_fruit": 5}
+        page.page.click("#labels .card[data-label=yellow_fruit] >> button:text-is('Examples')")
+        page.page.wait_for_function("document.querySelectorAll('#examples .example').length === 5")
+        page.page.click("#examples .example >> nth=0 >> button")
+        page.page.wait_for_function("document.querySelectorAll('#examples .example').length === 4")
+        assert page.page.inner_text("#labels .card[data-label=yellow_fruit] .badge") == "learning 4/5"
+        page.page.click("#labels .card[data-label=yellow_fruit] >> button:text-is('Forget')")
+        page.page.wait_for_function("document.querySelectorAll('#labels .card').length === 0")
+        assert agent.memory.labels() == {}
+
+        page.page.set_input_files("#import-file", str(exported))  # the zip exported before brings banana back
+        page.page.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
+        assert agent.memory.labels() == {"banana": 5}
         assert page.errors == []
     finally:
         browser.close()
@@ -264,13 +291,16 @@ def test_page_uses_the_server_camera(web_with_camera, chromium):
                                     "document.querySelector('#camera-select option[value=server]') !== null")
         page.page.select_option("#camera-select", "server")
         page.page.wait_for_function("window.fastvg.source === 'server' && window.fastvg.serverFrame !== null")
-        for i in TAUGHT:
-            reply = page.teach("laptop")
-            assert reply["text"] == ("I am learning laptop." if i == 4 else "Please, show me more examples of laptop.")
-        reply = page.ask()
-        assert reply["label"] == "laptop" and re.fullmatch(r"(This is|I think this is) a laptop\. Am I right\?",
-                                                           reply["text"]), reply
-        assert agent.memory.count("laptop") == 5
+        for label in ("apple", "laptop"):
+            for i in TAUGHT:
+                reply = page.teach(label)
+                assert reply["text"] == (f"I am learning {label}." if i == 4
+                                         else f"Please, show me more examples of {label}.")
+        reply = page.ask()  # about the frame the server camera shows now: the untaught laptop
+        assert reply["label"] == "laptop", reply
+        assert agent.memory.labels() == {"apple": 5, "laptop": 5}
+        first = agent.memory.examples("apple")[0]
+        assert np.array_equal(agent.memory.load_image(first), np.asarray(Image.open(sota_path("apple", 0)).convert("RGB")))
         assert page.errors == []
     finally:
         browser.close()

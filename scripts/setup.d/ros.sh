@@ -45,10 +45,10 @@ SITE=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["pur
 EXT=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_config_var("EXT_SUFFIX"))')
 LINKS="$(cd "$VENV" && pwd)/ros_py"
 rm -rf "$LINKS" && mkdir -p "$LINKS"   # the folder is ours: rebuilt from scratch each run
-# ROS's own modules, then the libraries they import (PyYAML, rospkg, catkin_pkg: used only where
+# ROS's own modules, then the libraries they import (PyYAML, rospkg, catkin_pkg, pyparsing: used only where
 # the venv lacks them; not on the venv's pip list).
 MODULES=(rospy rosgraph roslib genpy genmsg catkin roscpp rosgraph_msgs std_msgs sensor_msgs
-         geometry_msgs std_srvs rospkg catkin_pkg yaml)
+         geometry_msgs std_srvs rospkg catkin_pkg yaml pyparsing)
 for m in "${MODULES[@]}"; do
   if [ -e "$DIST/$m" ]; then ln -sfn "$DIST/$m" "$LINKS/$m"; fi
 done

@@ -10,7 +10,6 @@ forget, undo). It never prints and never reads stdin: interfaces do that.
 """
 from __future__ import annotations
 
-import copy
 import logging
 import threading
 import time
@@ -145,6 +144,7 @@ class Agent:
         self._mutex = threading.RLock()  # mutations are serialised; recognition reads self._model
         self._recent: OrderedDict[str, np.ndarray] = OrderedDict()  # features of the last frames seen
         self._recent_lock = threading.Lock()
+        self._head_lock = threading.Lock()  # held while a head is updated in place or used to predict
         self._model = _Model(None)
         self._support = _Support(encoder.dim)
         self.retrain()
@@ -218,8 +218,9 @@ class Agent:
     def _update_model(self) -> None:
         """Bring the head up to date with the rows it has not seen: partial_fit when the head has it, else refit.
 
-        The updated head is a copy, swapped in whole, so a recognition running
-        in another thread always sees one consistent model.
+        partial_fit changes the head in place under the head lock, so a
+        recognition in another thread waits for it (milliseconds) and never sees
+        a half-updated head; a refit builds a new head and swaps it in whole.
         """
         model, sup = self._model, self._support
         if model.head is None or not hasattr(model.head, "partial_fit"):
@@ -229,9 +230,9 @@ class Agent:
         known = set(learned)
         ready = [i for i in sup.pending if sup.labels[i] in known]
         if ready:
-            head = copy.deepcopy(model.head)
-            head.partial_fit(sup.x[ready], [sup.labels[i] for i in ready])
-            model = _Model(head, tuple(learned))
+            with self._head_lock:
+                model.head.partial_fit(sup.x[ready], [sup.labels[i] for i in ready])  # type: ignore[attr-defined]
+            model = _Model(model.head, tuple(learned))
             waiting = set(ready)
             sup.pending = [i for i in sup.pending if i not in waiting]
         self._model = model
@@ -254,14 +255,15 @@ class Agent:
         model = self._model
         if model.head is None:
             return []
-        proba = model.head.predict_proba(seen.features[None, :])[0]
+        with self._head_lock:
+            proba = model.head.predict_proba(seen.features[None, :])[0]
+            classes = model.head.classes_
         if top is not None and top < proba.shape[0]:
             # the top labels only: no sort or Prediction objects for 10,000 labels
             best = np.argpartition(-proba, top - 1)[:top] if top > 0 else np.empty(0, dtype=np.int64)
             order = best[np.lexsort((best, -proba[best]))]
         else:
             order = np.argsort(-proba, kind="stable")
-        classes = model.head.classes_
         return [Prediction(str(classes[i]), float(proba[i])) for i in order]
 
     def recognise(self, frame: np.ndarray, top: int | None = None) -> list[Prediction]:

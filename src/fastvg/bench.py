@@ -127,8 +127,13 @@ def bench_label(bank: SotaBank, j: int) -> str:
     return bank.labels[src] if j < len(bank.labels) else f"{bank.labels[src]}_{j:05d}"
 
 
-def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder_name: str, seed: int = 0) -> None:
-    """A memory of n_labels x PER_LABEL examples made from (perturbed copies of) SOTA features."""
+def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder: Encoder, seed: int = 0) -> None:
+    """A memory of n_labels x PER_LABEL examples made from (perturbed copies of) SOTA features.
+
+    It is opened once more at the end, as a memory that has been used before
+    would have been: that writes its feature snapshot (large memories).
+    """
+    encoder_name = encoder.name
     dim = bank.features[0].shape[1]
     thumbs = [[resize_square(load_image(p), 32) for p in ps[:PER_LABEL]] for ps in bank.paths]
     n_src = len(bank.labels)
@@ -153,6 +158,8 @@ def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder_name: s
                 mem.add_many(items, feats)
                 pb.update(len(items))
                 items, feats = [], []
+    with Memory.open(directory) as mem:
+        mem.feature_matrix(encoder)
 
 
 def bench_query(bank: SotaBank, j: int, seed: int = 0) -> np.ndarray:
@@ -189,6 +196,19 @@ def _legacy_feature_load(mem: Memory, encoder: Encoder) -> tuple[np.ndarray, lis
     exs = mem.examples()
     found = mem.features.get_many(encoder.name, [e.image_sha256 for e in exs])
     return np.stack([found[e.image_sha256] for e in exs]), [e.label for e in exs]
+
+
+def _legacy_retrain(agent: object, encoder: Encoder, head: str) -> None:
+    """What Agent.retrain() did on every learn before: load the learned labels' features per example, refit."""
+    from fastvg.agent import _Model
+    from fastvg.fewshot.base import create_head
+
+    learned = agent.learned_labels()  # type: ignore[attr-defined]
+    wanted = set(learned)
+    x, labels = _legacy_feature_load(agent.memory, encoder)  # type: ignore[attr-defined]
+    mask = np.fromiter((lbl in wanted for lbl in labels), dtype=bool, count=len(labels))
+    fitted = create_head(head, seed=0).fit(x[mask], [lbl for lbl in labels if lbl in wanted])
+    agent._model = _Model(fitted, tuple(learned))  # type: ignore[attr-defined]
 
 
 def _per_example_loop(x: np.ndarray, labels: Sequence[str], q: np.ndarray) -> str:
@@ -282,7 +302,7 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         # baseline: the same learning as the agent did it before, a full retrain() (every feature
         # reloaded from SQLite, a new head fitted) on every learn
         other = [bank.frame(9, 2 * PER_LABEL + 2 + i) for i in range(PER_LABEL)]
-        agent._update_model = agent.retrain  # type: ignore[method-assign]
+        agent._update_model = lambda: _legacy_retrain(agent, encoder, head)  # type: ignore[method-assign]
         for f in other[:-1]:
             agent.respond("This is a bench baseline.", f)
         agent.recognise(other[-1])
@@ -318,7 +338,7 @@ def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENC
         for n in sizes:
             directory = Path(tmp) / f"m{n}"
             t0 = time.perf_counter()
-            build_memory(directory, bank, n, encoder.name)
+            build_memory(directory, bank, n, encoder)
             build_s = time.perf_counter() - t0
             per_size[n] = measure_size(directory, n, bank, encoder, head, repeats, in_new_process=n == max(sizes))
             per_size[n]["build_s"] = build_s

@@ -13,7 +13,7 @@ MEMORY_ENV = "FASTVG_MEMORY"
 CACHE_ENV = "FASTVG_CACHE"
 
 DEFAULT_ENCODER = "efficientnet-lite0"
-DEFAULT_HEAD = "matching"
+DEFAULT_HEAD = "prototype"
 
 
 def default_memory_dir() -> Path:

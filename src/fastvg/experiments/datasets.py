@@ -8,13 +8,15 @@
 Features are cached on disk by (encoder name, image content hash), as in the
 memory, in ``features.sqlite3`` of :func:`fastvg.config.default_cache_dir`, so
 a folder is encoded once; only new or changed images are encoded again.
+Exact duplicate images within a label (SOTA's cup14.png and cup18.png are one
+picture) are kept once, so a query can never be a copy of a support image.
 SOTA (Small Objects daTAset) is by José Miguel Cano Santín (2019), CC BY 4.0.
 """
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +38,8 @@ class FolderFeatures:
 
     features: label -> (n_images, dim) float32; paths: label -> image files (same order);
     encoder: the encoder's name; encode_ms_per_image: measured milliseconds to
-    encode one image (None unless measured).
+    encode one image (None unless measured); duplicates: files left out because
+    they repeat an earlier image of the same label.
     """
 
     root: Path
@@ -44,19 +47,21 @@ class FolderFeatures:
     features: dict[str, np.ndarray]
     paths: dict[str, list[Path]]
     encode_ms_per_image: float | None = None
+    duplicates: list[Path] = field(default_factory=list)
 
     @property
     def labels(self) -> list[str]:
         """The labels, sorted."""
         return sorted(self.features)
 
-    def subset(self, labels: Sequence[str]) -> "FolderFeatures":
+    def subset(self, labels: Sequence[str]) -> FolderFeatures:
         """The same data set restricted to some labels."""
         missing = [lbl for lbl in labels if lbl not in self.features]
         if missing:
             raise DatasetError(f"{self.root} has no label(s) {', '.join(missing)}; it has: {', '.join(self.labels)}.")
         return FolderFeatures(self.root, self.encoder, {k: self.features[k] for k in labels},
-                              {k: self.paths[k] for k in labels}, self.encode_ms_per_image)
+                              {k: self.paths[k] for k in labels}, self.encode_ms_per_image,
+                              [p for p in self.duplicates if p.parent.name in labels])
 
 
 def imagefolder_paths(root: str | Path) -> dict[str, list[Path]]:
@@ -98,9 +103,22 @@ def load_imagefolder(root: str | Path, encoder: str | Encoder = "efficientnet-li
     finally:
         cache.close()
     out: dict[str, np.ndarray] = {}
+    paths: dict[str, list[Path]] = {}
+    duplicates: list[Path] = []
     start = 0
     for lbl in sorted(tree):
-        out[lbl] = feats[start:start + len(tree[lbl])]
+        rows = feats[start:start + len(tree[lbl])]
         start += len(tree[lbl])
+        seen: set[bytes] = set()
+        keep = []
+        for j, row in enumerate(rows):
+            key = row.tobytes()
+            if key in seen:
+                duplicates.append(tree[lbl][j])
+                continue
+            seen.add(key)
+            keep.append(j)
+        out[lbl] = rows[keep]
+        paths[lbl] = [tree[lbl][j] for j in keep]
     ms = measure_encode_ms(enc, flat) if measure_encode else None
-    return FolderFeatures(root, enc.name, out, {k: tree[k] for k in sorted(tree)}, ms)
+    return FolderFeatures(root, enc.name, out, paths, ms, duplicates)

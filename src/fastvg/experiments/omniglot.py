@@ -203,7 +203,7 @@ def _shift_augment(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 900.0, max_epochs: int = 30,
+def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 1200.0, max_epochs: int = 30,
                            seed: int = 0, save: bool = True, rotations: bool = False, batch_size: int = 64,
                            lr: float = 2e-3, cache_dir: Path | None = None) -> tuple[Conv4Encoder, TrainReport]:
     """Train conv4-omniglot on the background split only (classification pre-training), and save it.
@@ -234,7 +234,7 @@ def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 900.0
     return encoder, report
 
 
-def omniglot_encoder(background_source: str | Path, time_budget_s: float = 900.0, retrain: bool = False,
+def omniglot_encoder(background_source: str | Path, time_budget_s: float = 1200.0, retrain: bool = False,
                      cache_dir: Path | None = None, seed: int = 0) -> tuple[Conv4Encoder, TrainReport | None]:
     """The saved conv4-omniglot if its checksum holds, else one trained now on the background split and saved.
 

@@ -158,14 +158,14 @@ def bar_plot(path: Path, title: str, columns: Sequence[str], series: dict[str, d
         ax.bar(x + (i - (len(series) - 1) / 2) * width, heights, width, yerr=errs, capsize=2, label=name)
     many = len(columns) > 8
     ax.set_xticks(x, list(columns), rotation=30 if many else 0, ha="right" if many else "center", fontsize=8)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.02)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, ncol=min(len(series), 3), loc="lower right")
+    ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12 if not many else -0.25),
+              frameon=False)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")  # the legend sits below the axes
     plt.close(fig)
     return path
 

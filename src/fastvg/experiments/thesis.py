@@ -159,7 +159,7 @@ class Options:
         if self.heads:
             return list(self.heads)
         if self.quick:
-            return [THESIS_HEAD]
+            return ["prototype"]  # no training: reduced runs stay quick on a busy machine
         names = available_heads()
         extra = ["matching-thesis"] if thesis_variant else []
         return [THESIS_HEAD] + extra + [h for h in names if h != THESIS_HEAD]
@@ -186,6 +186,7 @@ def score_draw(head: str, params: dict, support_x: np.ndarray, support_y: Sequen
                query_x: np.ndarray, query_y: Sequence[str]) -> DrawScore:
     """Fit a fresh head on the support set (online strategy), classify the queries, time both."""
     base, resolved = resolve_head(head, params)
+    warm_up(head, params, int(support_x.shape[1]))
     model = create_head(base, **resolved)
     t0 = time.perf_counter()
     model.fit(support_x, list(support_y))
@@ -287,10 +288,24 @@ def sota_split(features: dict[str, np.ndarray], seed: int, n_queries: int = 10) 
     return SotaSplit(list(sampler.labels), dict(sampler.query_pool), pool)
 
 
+_WARM: set[tuple[str, int]] = set()
+
+
+def warm_up(head: str, params: dict, dim: int) -> None:
+    """Fit the head once on a throw-away support set, so one-off costs (imports, first kernels) stay out of timings."""
+    if (head, dim) in _WARM:
+        return
+    base, resolved = resolve_head(head, params)
+    x = np.random.default_rng(0).random((6, dim), dtype=np.float32)
+    create_head(base, **resolved).fit(x, ["a", "a", "b", "b", "c", "c"]).predict_proba(x)
+    _WARM.add((head, dim))
+
+
 def evaluate_cell(features: dict[str, np.ndarray], setting: Setting, queries: int, repeats: int, seed: int,
                   head: str, params: dict, protocol: str = "standard") -> Cell:
     """One cell through fastvg.fewshot.evaluation.evaluate: episode 0 is the fixed draw, 1..R the repeats."""
     base, resolved = resolve_head(head, params)
+    warm_up(head, params, int(next(iter(features.values())).shape[1]))
     res = evaluate(features, ways=setting[0], shots=setting[1], queries=queries, episodes=repeats + 1, seed=seed,
                    head=base, head_params=resolved, protocol=protocol)
     accs = list(res.accuracies)
@@ -305,7 +320,7 @@ def experiment_1(opts: Options) -> ExperimentResult:
 
     start = time.perf_counter()
     result = ExperimentResult(1, "Omniglot (Conv-4 trained here on the background split)", opts.command)
-    budget = opts.train_budget_s if opts.train_budget_s is not None else (10.0 if opts.quick else 900.0)
+    budget = opts.train_budget_s if opts.train_budget_s is not None else (10.0 if opts.quick else 1200.0)
     if opts.quick:
         background = og.load_omniglot(opts.omniglot_dir(), "background", limit=30)
         encoder, report = og.train_omniglot_encoder(background, time_budget_s=budget, max_epochs=2,
@@ -316,9 +331,9 @@ def experiment_1(opts: Options) -> ExperimentResult:
     meta = encoder.meta
     result.notes.append(
         f"Encoder conv4-omniglot: {meta.get('data')}; {meta.get('epochs')} epochs ({meta.get('steps')} steps) in "
-        f"{meta.get('train_seconds')} s (budget {meta.get('time_budget_s')} s), train accuracy "
-        f"{pct(meta.get('train_accuracy'))}; " + ("trained in this run." if report else
-                                                  f"reused from the cache (sha256 {encoder.sha256[:12]}…)."))
+        f"{meta.get('train_seconds')} s (budget {meta.get('time_budget_s')} s), CPU, batch {meta.get('batch_size')}, "
+        f"train accuracy over the last epoch's batches {pct(meta.get('train_accuracy'))}; "
+        + ("trained in this run." if report else f"reused from the cache (sha256 {encoder.sha256[:12]}…)."))
     evaluation = og.load_omniglot(opts.omniglot_dir(), "evaluation", limit=40 if opts.quick else None)
     t = time.perf_counter()
     feats = encoder.encode(evaluation.images.reshape(-1, *evaluation.images.shape[2:]))
@@ -560,7 +575,9 @@ def experiment_2(opts: Options) -> ExperimentResult:
         encoders.append((f"{name} (ImageNet)", load_encoder(name), True))
     heads = opts.head_names()
     cells: dict[str, dict[str, Cell]] = {}
-    with bar(len(encoders) * len(heads) * len(settings), desc="experiment 2", unit="cell") as pb:
+    meta_tree = {c: f[:20 if opts.quick else 100] for c, f in splits["train"].files.items()}
+    meta_episodes = 30 if opts.quick else 1000
+    with bar(len(encoders) * (len(heads) + 1) * len(settings), desc="experiment 2", unit="cell") as pb:
         for enc_label, encoder, cached in encoders:
             feats = folder_features(encoder, test_tree, opts.cache(), use_cache=cached)
             for head in heads:
@@ -569,9 +586,17 @@ def experiment_2(opts: Options) -> ExperimentResult:
                     row[setting_name(s)] = evaluate_cell(feats, s, n_queries, repeats, opts.seed, head,
                                                          opts.params(head))
                     pb.update(1)
+            background = folder_features(encoder, meta_tree, opts.cache(), use_cache=cached)
+            row = cells.setdefault(f"{enc_label} + {THESIS_HEAD} (episodic: meta-trained on train)", {})
+            for s in settings:
+                row[setting_name(s)] = episodic_cell(background, feats, s, n_queries, repeats, opts.seed,
+                                                     meta_episodes)
+                pb.update(1)
     thesis = THESIS["2"]
-    table = Table("miniImageNet test split (Ravi and Larochelle), online strategy", columns,
-                  note=f"Cells: mean ± 95% interval over {repeats} random episodes of {n_queries} queries per label.")
+    table = Table("miniImageNet test split (Ravi and Larochelle), online and episodic strategies", columns,
+                  note=f"Cells: mean ± 95% interval over {repeats} random episodes of {n_queries} queries per label. "
+                       f"Episodic rows: the head meta-trained on {meta_episodes} episodes of the same n-way k-shot "
+                       f"from the train split ({'20' if opts.quick else '100'} images per class), one per setting.")
     for model, row in cells.items():
         table.rows += comparison_rows(model, row, columns, thesis["thesis: ImageNet VGG16 + online"],
                                       "thesis (ImageNet VGG16, online)", times=False)
@@ -790,6 +815,9 @@ def new_label_draw(features: dict[str, np.ndarray], new: str, shots: int, known_
     return np.concatenate(sx), sy, queries, [new] * len(queries)
 
 
+BALANCED = "balanced (every label x k)"
+
+
 def experiment_5(opts: Options) -> ExperimentResult:
     """Learning a new label: 1..5 shots of it against 19 known labels with 5 each (and the balanced variant)."""
     start = time.perf_counter()
@@ -797,12 +825,12 @@ def experiment_5(opts: Options) -> ExperimentResult:
     tree = _sota_tree(opts)
     encoder_name = (opts.encoders or SOTA_ENCODERS[:1])[0]
     feats = folder_features(load_encoder(encoder_name), tree, opts.cache())
-    labels = list(feats)[:4] if opts.quick else list(feats)
-    shots_list = [1, 3, 5] if opts.quick else [1, 2, 3, 4, 5]
+    labels = list(feats)[:3] if opts.quick else list(feats)
+    shots_list = [1, 5] if opts.quick else [1, 2, 3, 4, 5]
     repeats = opts.n_repeats(2)
-    heads = [THESIS_HEAD] if opts.quick else (opts.heads or [THESIS_HEAD])
+    heads = opts.heads or (["prototype"] if opts.quick else [THESIS_HEAD, "prototype"])
     columns = [f"{s} shot{'s' if s > 1 else ''}" for s in shots_list]
-    variants = {"unbalanced (19 known labels x 5)": None, "balanced (every label x k)": "balanced"}
+    variants = {"unbalanced (19 known labels x 5)": None, BALANCED: "balanced"}
     cells: dict[str, dict[str, dict[str, Cell]]] = {}
     total = len(heads) * len(variants) * len(labels) * len(shots_list) * (repeats + 1)
     with bar(total, desc="experiment 5", unit="draw") as pb:
@@ -828,7 +856,7 @@ def experiment_5(opts: Options) -> ExperimentResult:
             means.append(pct(m) + ("" if np.isnan(ci) else f" ± {100 * ci:.1f}"))
         table.rows.append(("mean over labels", means))
         result.tables.append(table)
-        slug = "balanced" if "balanced (" in key else "unbalanced"
+        slug = "balanced" if key.endswith(BALANCED) else "unbalanced"
         head_slug = key.split(" + ")[1].split(",")[0]
         series = {col: {lbl: by_label[lbl][col] for lbl in by_label} for col in columns}
         result.plots.append(str(bar_plot(opts.out / f"experiment5-{head_slug}-{slug}.png",

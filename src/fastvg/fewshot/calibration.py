@@ -156,8 +156,12 @@ def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: i
 def calibrate(features_by_label: Mapping[str, np.ndarray], ways: int = 20, shots: int = 5, queries: int = 10,
               episodes: int = 50, seed: int = 0, head: HeadSpec = "prototype",
               head_params: Mapping[str, object] | None = None, taught: Sequence[int] = (1, 10),
-              settings: DialogueSettings = DialogueSettings(), protocol: str = "standard") -> CalibrationReport:
-    """Closed-set tier precision and ECE on ways-way episodes, and open-set figures for each ``taught`` count."""
+              settings: DialogueSettings | None = None, protocol: str = "standard") -> CalibrationReport:
+    """Closed-set tier precision and ECE on ways-way episodes, and open-set figures for each ``taught`` count.
+
+    settings: the dialogue tiers (default DialogueSettings()).
+    """
+    settings = settings or DialogueSettings()
     make = head_factory(head, seed, head_params)
     sampler = EpisodeSampler(features_by_label, ways, shots, queries, seed=seed, protocol=protocol)
     tops, oks = [], []

@@ -12,7 +12,9 @@ Two protocols:
 - ``thesis`` (SPEC Experiment 3): each label's items are split once, with the
   seed, into a fixed query pool (``queries`` items, 10 on SOTA) and the rest;
   every episode's support is drawn from the rest and its queries are the whole
-  pool of each chosen label.
+  pool of each chosen label. A label with fewer than shots + queries items
+  (SOTA's cup, once its duplicate picture is dropped, has 19) keeps
+  ``shots`` items for the support and gets the rest as queries.
 """
 from __future__ import annotations
 
@@ -48,11 +50,15 @@ class Episode:
         return sorted(set(self.support_labels))
 
 
-def check_episode_size(features_by_label: Mapping[str, np.ndarray], ways: int, shots: int, queries: int) -> None:
-    """DatasetError unless there are ``ways`` labels with at least shots + queries items each."""
+def check_episode_size(features_by_label: Mapping[str, np.ndarray], ways: int, shots: int, queries: int,
+                       min_queries: int | None = None) -> None:
+    """FastvgError unless there are ``ways`` labels with at least shots + min_queries items each.
+
+    min_queries defaults to queries.
+    """
     if ways < 1 or shots < 1 or queries < 1:
         raise FastvgError("--ways, --shots and --queries must each be at least 1.")
-    need = shots + queries
+    need = shots + (queries if min_queries is None else min_queries)
     big = [lbl for lbl, x in features_by_label.items() if len(x) >= need]
     if len(big) < ways:
         raise FastvgError(
@@ -64,7 +70,8 @@ def check_episode_size(features_by_label: Mapping[str, np.ndarray], ways: int, s
 class EpisodeSampler:
     """Draws episodes from ``features_by_label`` (label -> (n_items, dim) array).
 
-    Only labels with at least shots + queries items take part. Iterate with
+    Only labels with at least shots + queries items take part (thesis
+    protocol: shots + 1). Iterate with
     :meth:`episodes` or draw one with :meth:`sample`.
     """
 
@@ -72,9 +79,10 @@ class EpisodeSampler:
                  seed: int = 0, protocol: str = "standard") -> None:
         if protocol not in PROTOCOLS:
             raise FastvgError(f"Unknown protocol {protocol!r}; choose one of: {', '.join(PROTOCOLS)}.")
-        check_episode_size(features_by_label, ways, shots, queries)
+        least = 1 if protocol == "thesis" else queries
+        check_episode_size(features_by_label, ways, shots, queries, least)
         self.features = {lbl: np.asarray(x, dtype=np.float32) for lbl, x in features_by_label.items()
-                         if len(x) >= shots + queries}
+                         if len(x) >= shots + least}
         self.labels = sorted(self.features)
         self.ways, self.shots, self.queries = ways, shots, queries
         self.protocol = protocol
@@ -83,7 +91,7 @@ class EpisodeSampler:
         if protocol == "thesis":
             for lbl in self.labels:
                 order = self.rng.permutation(len(self.features[lbl]))
-                self.query_pool[lbl] = np.sort(order[:queries])
+                self.query_pool[lbl] = np.sort(order[:min(queries, len(order) - shots)])
 
     def sample(self) -> Episode:
         """The next episode."""

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head
 from fastvg.fewshot.episodes import EpisodeSampler
 from fastvg.progress import progress
@@ -73,7 +74,11 @@ def head_factory(head: HeadSpec, seed: int, head_params: Mapping[str, object] | 
         return head
     params = dict(head_params or {})
     params.setdefault("seed", seed)
-    create_head(head, **params)  # fail early on a bad name or parameter
+    try:
+        create_head(head, **params)  # fail early on a bad name or parameter
+    except (TypeError, ValueError) as exc:
+        raise FastvgError(f"Bad parameters for the {head} head ({exc}); see docs/fewshot.md for its parameters.") \
+            from None
     return lambda: create_head(head, **params)
 
 

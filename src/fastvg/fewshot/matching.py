@@ -38,7 +38,7 @@ from torch import nn
 
 from fastvg.fewshot.base import check_fit_input, one_hot, open_set_proba, register_head
 from fastvg.fewshot.prototypes import class_means, l2_normalise, open_set_gate
-from fastvg.fewshot.strategies import train_online
+from fastvg.fewshot.strategies import single_threaded, train_online
 
 
 def matching_logits(target: torch.Tensor, support: torch.Tensor, support_onehot: torch.Tensor,
@@ -207,6 +207,10 @@ class _MatchingBase:
 
     def fit(self, features: np.ndarray, labels: Sequence[str]):
         """Train online on the support set (unless meta-trained and epochs=0); keep the support for prediction."""
+        with single_threaded():
+            return self._fit(features, labels)
+
+    def _fit(self, features: np.ndarray, labels: Sequence[str]):
         x, classes, index = check_fit_input(features, labels)
         order = np.argsort(index, kind="stable")  # support grouped by label: FCE reads it as a sequence
         x, index = x[order], index[order]
@@ -226,7 +230,7 @@ class _MatchingBase:
         self.loss_history_ = train_online(module, xs, targets, len(classes), self.epochs if (
             pretrained is None or self.epochs > 0) else 0, self.lr, self.leave_one_out)
         module.train(False)
-        with torch.no_grad():
+        with torch.no_grad(), single_threaded():
             self.support_embeddings_ = module.support(xs)
         self.module_ = module
         self.support_ = x
@@ -250,7 +254,7 @@ class _MatchingBase:
         """Confidence per label (n, n_classes): softmax over scale x per-label summed cosines (x open-set gate)."""
         q_np = np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1])
         q = torch.from_numpy(q_np)
-        with torch.no_grad():
+        with torch.no_grad(), single_threaded():
             f = self.module_.target(q, self.support_embeddings_)
             logits = matching_logits(nn.functional.normalize(f, dim=1),
                                      nn.functional.normalize(self.support_embeddings_, dim=1),
@@ -308,7 +312,7 @@ class _MatchingBase:
             basis = torch.from_numpy(np.array(arrays["module.basis"])) if span else None
             module = module_from("module.", basis, x.shape[1])
             xs = torch.from_numpy(x)
-            with torch.no_grad():
+            with torch.no_grad(), single_threaded():
                 head.support_embeddings_ = module.support(xs)
             head.module_ = module
             head.support_ = x
@@ -391,7 +395,7 @@ class FullContextMatchingNetwork(_MatchingBase):
     def attention(self, features: np.ndarray) -> np.ndarray:
         """(n, n_support) attention weights of the last read step for queries (rows sum to one)."""
         q = torch.from_numpy(np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1]))
-        with torch.no_grad():
+        with torch.no_grad(), single_threaded():
             return self.module_.read(q, self.support_embeddings_)[1].numpy()
 
 

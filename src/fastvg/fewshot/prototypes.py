@@ -17,6 +17,14 @@ gate off (rows sum to one).
 
 Adding examples or labels is cheap: ``partial_fit`` appends the features and
 recomputes the means, O(n x dim).
+
+``lda`` goes one step further on the same centred, normalised features: a
+linear discriminant with one covariance shared by all labels, estimated from
+the support's within-label scatter and shrunk towards a multiple of the
+identity (``shrinkage``), inverted in the n-dimensional span of the support
+(Woodbury), so a fit stays O(n^2 dim). With one example per label there is no
+scatter and it is nearest-mean (Euclidean on the normalised features). Same
+open-set gate and ``partial_fit`` (a refit of the closed form).
 """
 from __future__ import annotations
 
@@ -28,8 +36,8 @@ from fastvg.fewshot.base import check_fit_input, open_set_proba, register_head
 
 #: Calibrated defaults for EfficientNet-Lite0 features (docs/fewshot.md).
 DEFAULT_SCALE = 20.0
-DEFAULT_NONE_COSINE = 0.5
-DEFAULT_NONE_SLOPE = 25.0
+DEFAULT_NONE_COSINE = 0.6
+DEFAULT_NONE_SLOPE = 30.0
 
 
 def l2_normalise(x: np.ndarray) -> np.ndarray:
@@ -39,11 +47,18 @@ def l2_normalise(x: np.ndarray) -> np.ndarray:
 
 
 def class_means(x: np.ndarray, index: np.ndarray, n_classes: int) -> np.ndarray:
-    """(n_classes, dim) mean of the rows of each class index."""
-    onehot = np.zeros((n_classes, x.shape[0]), dtype=np.float32)
-    onehot[index, np.arange(x.shape[0])] = 1.0
-    counts = onehot.sum(axis=1, keepdims=True)
-    return (onehot @ x) / np.maximum(counts, 1.0)
+    """(n_classes, dim) mean of the rows of each class index.
+
+    One pass over the rows sorted by class (no (n_classes, n) one-hot matrix:
+    that is 2 GB and a 1.3 TFLOP product at 10,000 labels x 5 examples).
+    """
+    counts = np.bincount(index, minlength=n_classes)
+    sums = np.zeros((n_classes, x.shape[1]), dtype=np.float32)
+    present = counts > 0
+    if present.any():
+        order = np.argsort(index, kind="stable")
+        sums[present] = np.add.reduceat(x[order], (np.cumsum(counts) - counts)[present], axis=0)
+    return sums / np.maximum(counts, 1).astype(np.float32)[:, None]
 
 
 def open_set_gate(raw_cosine: np.ndarray, none_cosine: float | None, none_slope: float) -> np.ndarray:
@@ -78,7 +93,7 @@ class PrototypeHead:
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, features: np.ndarray, labels: Sequence[str]) -> "PrototypeHead":
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> PrototypeHead:
         """Keep the support set and compute one prototype per label."""
         x, classes, index = check_fit_input(features, labels)
         self.support_ = x.copy()
@@ -86,7 +101,7 @@ class PrototypeHead:
         self._refresh()
         return self
 
-    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> "PrototypeHead":
+    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> PrototypeHead:
         """Add examples (of known or new labels) without refitting from scratch."""
         if not hasattr(self, "support_"):
             return self.fit(features, labels)
@@ -150,7 +165,7 @@ class PrototypeHead:
         return params, arrays
 
     @classmethod
-    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]) -> "PrototypeHead":
+    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]) -> PrototypeHead:
         """The head get_state described."""
         head = cls(**params)  # type: ignore[arg-type]
         if "support" in arrays:
@@ -158,4 +173,60 @@ class PrototypeHead:
         return head
 
 
+class ShrunkLDAHead(PrototypeHead):
+    """Linear discriminant analysis with a shrunk shared covariance, on SimpleShot features.
+
+    shrinkage: weight of the identity part of the covariance (0: the sample
+    within-label covariance, 1: nearest mean); scale: multiplies the
+    discriminant scores before the softmax; the open-set gate as PrototypeHead.
+    """
+
+    name = "lda"
+
+    def __init__(self, shrinkage: float = 0.5, scale: float = 1.0, centre: bool = True,
+                 none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
+                 seed: int = 0) -> None:
+        super().__init__(scale=scale, fit_scale=False, centre=centre, none_cosine=none_cosine,
+                         none_slope=none_slope, seed=seed)
+        if not 0.0 <= shrinkage <= 1.0:
+            raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
+        self.shrinkage = shrinkage
+
+    def _refresh(self) -> None:
+        super()._refresh()
+        classes, index = np.unique(self.support_labels_, return_inverse=True)
+        x = l2_normalise(self.support_ - self.mean_)
+        means = class_means(x, index, len(classes))
+        resid = (x - means[index]).astype(np.float64)
+        n, dim = resid.shape
+        scatter = float(np.sum(resid * resid)) / n
+        if scatter <= 1e-12 or self.shrinkage >= 1.0:
+            weights = means.astype(np.float64)  # nearest mean: the covariance is a multiple of I
+            var = max(scatter / dim, 1e-12) if scatter > 1e-12 else 1.0 / dim
+            weights = weights / var
+        else:
+            a = self.shrinkage * scatter / dim
+            k = (1.0 - self.shrinkage) / n
+            gram = np.linalg.inv(a * np.eye(n) + k * resid @ resid.T)
+            mu = means.astype(np.float64)
+            weights = (mu - k * ((mu @ resid.T) @ gram) @ resid) / a
+        self.lda_weights_ = weights.astype(np.float32)
+        self.lda_bias_ = (-0.5 * np.sum(weights * means, axis=1)).astype(np.float32)
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """Confidence per label (n, n_classes): softmax of the discriminant scores times the open-set gate."""
+        q = np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1])
+        scores = l2_normalise(q - self.mean_) @ self.lda_weights_.T + self.lda_bias_
+        closed = open_set_proba(self.scale * scores, None)
+        return closed * open_set_gate(l2_normalise(q) @ self.raw_prototypes_.T, self.none_cosine, self.none_slope)
+
+    def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
+        """Parameters and (when fitted) the support set, for save_head."""
+        params, arrays = super().get_state()
+        params = {k: v for k, v in params.items() if k != "fit_scale"}
+        params["shrinkage"] = self.shrinkage
+        return params, arrays
+
+
 register_head("prototype", PrototypeHead)
+register_head("lda", ShrunkLDAHead)

@@ -15,7 +15,9 @@ A trainable head exposes a torch module with
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
+import threading
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Protocol
 
 import numpy as np
@@ -26,6 +28,33 @@ from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, one_hot
 from fastvg.fewshot.episodes import EpisodeSampler
 from fastvg.progress import progress
+
+_THREADS_LOCK = threading.Lock()
+_THREADS_DEPTH = 0
+_THREADS_SAVED = 1
+
+
+@contextmanager
+def single_threaded() -> Iterator[None]:
+    """Run torch on one intra-op thread inside the block (re-entrant, thread-safe), then restore.
+
+    The heads' tensors are small (a few hundred rows): on a busy 2-core
+    machine torch's thread pool made a 0.4 s fit take 20 s, so heads train and
+    predict single-threaded. The setting is process-wide while a block runs.
+    """
+    global _THREADS_DEPTH, _THREADS_SAVED
+    with _THREADS_LOCK:
+        if _THREADS_DEPTH == 0:
+            _THREADS_SAVED = torch.get_num_threads()
+            torch.set_num_threads(1)
+        _THREADS_DEPTH += 1
+    try:
+        yield
+    finally:
+        with _THREADS_LOCK:
+            _THREADS_DEPTH -= 1
+            if _THREADS_DEPTH == 0:
+                torch.set_num_threads(_THREADS_SAVED)
 
 
 class MatchingModule(Protocol):
@@ -53,12 +82,13 @@ def train_online(module: MatchingModule, x: torch.Tensor, index: torch.Tensor, n
     loo = leave_one_out and x.shape[0] > n_classes
     opt = torch.optim.Adam(module.parameters(), lr=lr)
     module.train()
-    for _ in range(epochs):
-        opt.zero_grad()
-        loss = nn.functional.cross_entropy(module.logits(x, onehot, x, exclude_diagonal=loo), index)
-        loss.backward()
-        opt.step()
-        history.append(float(loss.detach()))
+    with single_threaded():
+        for _ in range(epochs):
+            opt.zero_grad()
+            loss = nn.functional.cross_entropy(module.logits(x, onehot, x, exclude_diagonal=loo), index)
+            loss.backward()
+            opt.step()
+            history.append(float(loss.detach()))
     module.train(False)
     return history
 
@@ -78,12 +108,13 @@ def train_episodic(module: MatchingModule, sampler: EpisodeSampler, episodes: in
     opt = torch.optim.Adam(module.parameters(), lr=lr)
     module.train()
     history = []
-    for ep in progress(sampler.episodes(episodes), total=episodes, desc="meta-training", unit="ep"):
-        opt.zero_grad()
-        loss = episode_loss(module, ep.support, ep.support_labels, ep.query, ep.query_labels)
-        loss.backward()
-        opt.step()
-        history.append(float(loss.detach()))
+    with single_threaded():
+        for ep in progress(sampler.episodes(episodes), total=episodes, desc="meta-training", unit="ep"):
+            opt.zero_grad()
+            loss = episode_loss(module, ep.support, ep.support_labels, ep.query, ep.query_labels)
+            loss.backward()
+            opt.step()
+            history.append(float(loss.detach()))
     module.train(False)
     return history
 

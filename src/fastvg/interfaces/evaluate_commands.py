@@ -90,7 +90,7 @@ def _split(text: str | None) -> list[str] | None:
 
 
 def _features(args: argparse.Namespace, measure: bool = False):
-    from fastvg.experiments.datasets import load_imagefolder, imagefolder_paths
+    from fastvg.experiments.datasets import imagefolder_paths, load_imagefolder
 
     wanted = _split(args.labels)
     if args.exclude:

@@ -41,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--encoders", default=None, metavar="A,B",
                    help="encoders for experiments 3-5 (default: efficientnet-lite0,1,2 in 3; lite0 in 4, 5)")
     p.add_argument("--train-budget", type=float, default=None, metavar="S",
-                   help="seconds allowed to train a Conv-4 from scratch (default 900 for Omniglot, 120 for SOTA)")
+                   help="seconds allowed to train a Conv-4 from scratch "
+                        "(default 1200 for Omniglot, 120 for SOTA, 600 for miniImageNet)")
     p.add_argument("--retrain", action="store_true", help="experiment 1: train conv4-omniglot again")
     p.set_defaults(func=cmd_experiment)
 

@@ -36,7 +36,12 @@ from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import FastvgError
 from fastvg.interfaces.options import add_memory_option, add_model_options
-from fastvg.interfaces.ros_messages import depth_to_array, header_info, image_to_rgb, recognition_json
+from fastvg.interfaces.ros_messages import (
+    depth_to_array,
+    header_info,
+    image_to_rgb,
+    recognition_json,
+)
 from fastvg.memory.labels import normalise_label
 from fastvg.vision.depth import DEFAULT_FAR_M, DEFAULT_NEAR_M, DepthFilter
 

@@ -5,6 +5,9 @@ Layout of a memory directory::
     memory.sqlite3     examples and features (SQLite, WAL, synchronous=FULL)
     images/<uid>.png   one lossless PNG per example
     images/.tmp/       files being written; never referenced by a row
+    features/<enc>.f32 snapshot of the feature matrix, rows in store order, for opening
+                       large memories fast; <enc>.json says which examples it covers.
+                       A cache of the database, never the truth: ignored when it disagrees.
     lock               held (flock) by the one process that may write
 
 A write is atomic: the PNG is written to .tmp, fsynced and renamed into
@@ -15,6 +18,7 @@ row without its image; opening the memory for writing removes such leftovers.
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 import shutil
@@ -35,6 +39,8 @@ from fastvg.vision.encoders import Encoder
 from fastvg.vision.preprocess import encode_png, image_hash, list_images, load_image, validate_frame
 
 SCHEMA_VERSION = 1
+#: Memories with at least this many examples keep a feature snapshot (below it SQLite alone is fast).
+SNAPSHOT_MIN_EXAMPLES = 2000
 #: Frames larger than this on their long side are stored downscaled (a camera frame is kept whole).
 MAX_STORED_SIDE = 1024
 
@@ -286,18 +292,13 @@ class Memory:
         computed from the stored images once and kept.
         """
         wanted = None if labels is None else set(labels)
-        # one query and one buffer for the whole matrix: a memory of 50,000 examples loads in well under a second
-        rows = self._conn.execute(
-            "SELECT e.seq, e.label, e.image_sha256, f.vector FROM examples e LEFT JOIN features f "
-            "ON f.encoder=? AND f.image_sha256=e.image_sha256 AND f.dim=? ORDER BY e.seq",
-            (encoder.name, encoder.dim)).fetchall()
-        if wanted is not None:
-            rows = [r for r in rows if r[1] in wanted]
-        size = 4 * encoder.dim
-        if all(r[3] is not None and len(r[3]) == size for r in rows):
-            buf = bytearray().join(r[3] for r in rows)
-            x = np.frombuffer(buf, dtype=np.float32).reshape(len(rows), encoder.dim)
-            return x, [r[1] for r in rows], [int(r[0]) for r in rows]
+        keys = self._conn.execute("SELECT seq, label, image_sha256 FROM examples ORDER BY seq").fetchall()
+        x = self._bulk_features(encoder, keys)
+        if x is not None:
+            if wanted is None:
+                return x, [k[1] for k in keys], [int(k[0]) for k in keys]
+            mask = np.fromiter((k[1] in wanted for k in keys), dtype=bool, count=len(keys))
+            return x[mask], [k[1] for k in keys if k[1] in wanted], [int(k[0]) for k in keys if k[1] in wanted]
         exs = [e for e in self.examples() if wanted is None or e.label in wanted]
         hashes = [e.image_sha256 for e in exs]
         found = self.features.get_many(encoder.name, hashes)
@@ -314,6 +315,34 @@ class Memory:
                     pb.update(len(chunk))
         x = np.stack([found[h] for h in hashes]) if exs else np.zeros((0, encoder.dim), dtype=np.float32)
         return x, [e.label for e in exs], [e.id for e in exs]
+
+    def _bulk_features(self, encoder: Encoder, keys: Sequence[tuple[int, str, str]]) -> np.ndarray | None:
+        """Every example's stored features in one buffer, or None when some are missing.
+
+        Rows the snapshot covers are read from it in one read; the rest come from
+        one SQLite query and are appended to the snapshot (writable memories).
+        """
+        out = np.empty((len(keys), encoder.dim), dtype=np.float32)
+        snap = _FeatureSnapshot(self.directory / "features", encoder.name, encoder.dim)
+        covered = snap.read_into(out, keys)
+        if covered == len(keys):
+            return out
+        after = int(keys[covered - 1][0]) if covered else -1
+        rows = self._conn.execute(
+            "SELECT e.seq, f.vector FROM examples e LEFT JOIN features f "
+            "ON f.encoder=? AND f.image_sha256=e.image_sha256 AND f.dim=? WHERE e.seq > ? ORDER BY e.seq",
+            (encoder.name, encoder.dim, after)).fetchall()
+        size = 4 * encoder.dim
+        if len(rows) != len(keys) - covered or not all(v is not None and len(v) == size for _, v in rows):
+            return None
+        tail = np.frombuffer(bytearray().join(v for _, v in rows), dtype=np.float32).reshape(-1, encoder.dim)
+        out[covered:] = tail
+        if not self.readonly and len(keys) >= SNAPSHOT_MIN_EXAMPLES:
+            try:
+                snap.write(out, keys, covered)
+            except OSError:
+                pass  # a snapshot is only a speed-up; the database stays the truth
+        return out
 
     # ----------------------------------------------------------------- writing
     def add(self, frame: np.ndarray, label: str, source: str = "camera",
@@ -597,6 +626,72 @@ class Memory:
                     msg = f"image {p.name} belongs to no example"
                     (rep.in_flight if self.readonly else rep.problems).append(msg)
         return rep
+
+
+class _FeatureSnapshot:
+    """The feature matrix of one encoder as raw float32 rows in store order, plus what they cover.
+
+    ``<enc>.json`` holds the number of rows, their size and a digest of the
+    (seq, image hash) of the examples they belong to. Rows are only trusted for
+    the examples whose keys still hash to that digest, so a deleted, replaced or
+    reordered example makes the snapshot be rewritten, never misread. New rows
+    are appended (data fsynced before the .json that covers them is renamed
+    into place); a rewrite goes through a temporary file and a rename.
+    """
+
+    def __init__(self, folder: Path, encoder_name: str, dim: int) -> None:
+        self.folder = folder
+        self.data = folder / f"{encoder_name}.f32"
+        self.meta = folder / f"{encoder_name}.json"
+        self.dim = dim
+
+    @staticmethod
+    def digest(keys: Sequence[tuple[int, str, str]]) -> str:
+        h = hashlib.sha256()
+        h.update("".join(f"{k[0]}:{k[2]}\n" for k in keys).encode())
+        return h.hexdigest()
+
+    def read_into(self, out: np.ndarray, keys: Sequence[tuple[int, str, str]]) -> int:
+        """Fill out's first rows from the snapshot; returns how many rows it covered (0 when unusable)."""
+        try:
+            meta = json.loads(self.meta.read_text(encoding="utf-8"))
+            rows, dim = int(meta["rows"]), int(meta["dim"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return 0
+        if dim != self.dim or not 0 < rows <= len(keys) or meta.get("digest") != self.digest(keys[:rows]):
+            return 0
+        try:
+            with open(self.data, "rb") as f:
+                got = f.readinto(memoryview(out[:rows]).cast("B"))
+        except OSError:
+            return 0
+        return rows if got == rows * dim * 4 else 0
+
+    def write(self, x: np.ndarray, keys: Sequence[tuple[int, str, str]], covered: int) -> None:
+        """Make the snapshot cover every row of x: append the new rows, or rewrite it when covered is 0."""
+        self.folder.mkdir(exist_ok=True)
+        size = 4 * self.dim
+        if covered:
+            with open(self.data, "r+b") as f:
+                f.truncate(covered * size)
+                f.seek(covered * size)
+                f.write(memoryview(np.ascontiguousarray(x[covered:])).cast("B"))
+                f.flush()
+                os.fsync(f.fileno())
+        else:
+            tmp = self.folder / f".{self.data.name}.{uuid.uuid4().hex}.tmp"
+            with open(tmp, "wb") as f:
+                f.write(memoryview(np.ascontiguousarray(x)).cast("B"))
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.data)
+        meta = {"rows": len(keys), "dim": self.dim, "digest": self.digest(keys)}
+        tmp = self.folder / f".{self.meta.name}.{uuid.uuid4().hex}.tmp"
+        tmp.write_text(json.dumps(meta), encoding="utf-8")
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, self.meta)
+        _fsync_dir(self.folder)
 
 
 def imagefolder_labels(root: Path) -> list[Path]:

@@ -139,7 +139,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     _write_atomic(path, data)
     _write_atomic(path.with_name(path.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
     for stale in path.parent.glob(f"{spec.name}-*.onnx"):
-        if stale != path:  # exports of weights that are no longer installed
+        if stale != path:  # exports of other weights or of an older recipe
             stale.unlink(missing_ok=True)
             stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
     return path

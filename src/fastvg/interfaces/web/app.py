@@ -24,16 +24,7 @@ from typing import Annotated, Any
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
-from fastapi import (
-    Body,
-    FastAPI,
-    File,
-    Form,
-    Request,
-    UploadFile,
-    WebSocket,
-    WebSocketDisconnect,
-)
+from fastapi import Body, FastAPI, File, Form, Request, UploadFile, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
@@ -43,12 +34,7 @@ from fastvg import __version__
 from fastvg.agent import Agent
 from fastvg.dialogue.intents import needs_frame
 from fastvg.dialogue.policy import with_article
-from fastvg.errors import (
-    FastvgError,
-    InvalidImageError,
-    InvalidLabelError,
-    MemoryInUseError,
-)
+from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError, MemoryInUseError
 from fastvg.interfaces.web import DEFAULT_MAX_ARCHIVE_BYTES, DEFAULT_MAX_IMAGE_BYTES
 from fastvg.interfaces.web.archive import ArchiveError, export_zip, read_imagefolder_zip
 from fastvg.memory.labels import normalise_label, spoken_label
@@ -119,7 +105,17 @@ def _cookie(scope: dict[str, Any], name: str) -> str | None:
 
 
 def _hostname(netloc: str) -> str:
-    return (urlsplit(f"//{netloc}").hostname or "").lower()
+    try:
+        return (urlsplit(f"//{netloc}").hostname or "").lower()
+    except ValueError:  # a malformed Host, e.g. "[::1"
+        return ""
+
+
+def _netloc(url: str) -> str:
+    try:
+        return urlsplit(url).netloc.lower()
+    except ValueError:
+        return ""
 
 
 class Guard:
@@ -144,7 +140,7 @@ class Guard:
             return (403, "wrong_host", "This server answers only on this machine: open http://127.0.0.1:PORT/ "
                                        "(start it with --host 0.0.0.0 to reach it from elsewhere).")
         origin = _header(scope, b"origin")
-        if origin and origin != "null" and urlsplit(origin).netloc.lower() != host.lower():
+        if origin and origin != "null" and _netloc(origin) != host.lower():
             return (403, "cross_origin", f"Requests from the page {origin} are refused; "
                                          "use the page this server serves.")
         token = self.settings.token

@@ -52,6 +52,7 @@ function connect() {
       state.status = msg;
       showStatus();
       listCameras();
+      if (msg.camera && state.source === "none" && state.cameraError) startServerCamera();
       return;
     }
     const waiter = state.pending.get(msg.id);
@@ -185,6 +186,7 @@ async function startCamera(deviceId) {
     notice(`No camera (${e.name}). Allow the camera in the browser, plug one in and press “Restart camera”, ` +
            "or use “Show an image…” to show image files instead.");
     await listCameras();
+    if (state.status && state.status.camera && state.source === "none") startServerCamera();
   }
 }
 
@@ -193,6 +195,7 @@ function showImageFile(file) {
   const img = new Image();
   img.onload = () => {
     stopCamera();
+    if (state.image) URL.revokeObjectURL(state.image.src);
     state.image = img;
     state.source = "image";
     notice(`Showing ${file.name}. Press “Restart camera” to go back to the camera.`);

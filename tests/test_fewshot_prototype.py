@@ -1,0 +1,49 @@
+"""SimpleShot prototypes: partial_fit equals fit, the fitted temperature, the open-set gate; calibration metrics."""
+import numpy as np
+import pytest
+
+from fastvg.fewshot import create_head
+from fastvg.fewshot.calibration import auroc, calibrate, expected_calibration_error
+
+
+def test_partial_fit_equals_fit_from_scratch(sota_features):
+    a = np.concatenate([sota_features[k][:5] for k in ("apple", "pen")])
+    b = np.concatenate([sota_features["pen"][5:7], sota_features["cup"][:5]])
+    la = ["apple"] * 5 + ["pen"] * 5
+    lb = ["pen"] * 2 + ["cup"] * 5
+    inc = create_head("prototype").fit(a, la).partial_fit(b, lb)
+    full = create_head("prototype").fit(np.concatenate([a, b]), la + lb)
+    q = np.concatenate([sota_features[k][10:] for k in ("apple", "pen", "cup")])
+    assert list(inc.classes_) == ["apple", "cup", "pen"]
+    np.testing.assert_allclose(inc.predict_proba(q), full.predict_proba(q), atol=1e-6)
+
+
+def test_fitted_scale_is_chosen_on_the_support(sota_features):
+    x = np.concatenate([sota_features[k][:5] for k in ("apple", "pen", "cup", "shoe")])
+    y = [k for k in ("apple", "pen", "cup", "shoe") for _ in range(5)]
+    head = create_head("prototype", fit_scale=True).fit(x, y)
+    assert 1.0 <= head.scale_ <= 100.0 and head.scale_ != head.scale
+    assert create_head("prototype", fit_scale=True).fit(x[:5], y[:5]).scale_ == head.scale  # one label: kept
+
+
+def test_without_the_gate_rows_sum_to_one(sota_features):
+    x = np.concatenate([sota_features[k][:5] for k in ("apple", "pen")])
+    head = create_head("prototype", none_cosine=None).fit(x, ["apple"] * 5 + ["pen"] * 5)
+    np.testing.assert_allclose(head.predict_proba(sota_features["cup"]).sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_auroc_and_ece_on_known_values():
+    assert auroc(np.array([0.9, 0.8]), np.array([0.1, 0.2])) == 1.0
+    assert auroc(np.array([0.1]), np.array([0.9])) == 0.0
+    assert auroc(np.array([0.5, 0.5]), np.array([0.5])) == 0.5
+    assert expected_calibration_error(np.array([1.0, 1.0]), np.array([1, 1])) == 0.0
+    assert expected_calibration_error(np.array([0.9] * 10), np.array([1] * 5 + [0] * 5)) == pytest.approx(0.4)
+
+
+def test_calibration_of_the_default_head_on_sota(sota_features):
+    """Small run: the sure tier is precise and never-taught labels are mostly not claimed."""
+    rep = calibrate(sota_features, ways=20, shots=5, queries=10, episodes=4, seed=0, taught=(1,))
+    assert rep.tiers["sure"].precision >= 0.9 and rep.tiers["sure"].share >= 0.3
+    assert abs(sum(t.share for t in rep.tiers.values()) - 1.0) < 1e-9
+    assert rep.open_set[0].taught == 1 and rep.open_set[0].auroc >= 0.9
+    assert rep.open_set[0].never_taught_hedged >= 0.8

@@ -111,6 +111,14 @@ class Launcher:
         self.workdir = workdir
         workdir.mkdir(parents=True, exist_ok=True)
         self._n = 0
+        self.handles: list[Handle] = []
+
+    def kill_all(self) -> None:
+        """SIGKILL whatever this launcher started that still runs."""
+        for h in self.handles:
+            if h.alive():
+                h.kill()
+        self.handles.clear()
 
     def _paths(self, tag: str) -> tuple[Path, Path, Path]:
         self._n += 1
@@ -130,7 +138,8 @@ class Launcher:
         return rc, h.output(), h.errors()
 
     def close(self) -> None:
-        """Stop what the launcher keeps running."""
+        """Stop what the launcher started and keeps running."""
+        self.kill_all()
 
     def __enter__(self) -> Launcher:
         return self
@@ -158,7 +167,9 @@ class SubprocessLauncher(Launcher):
                                  env={**os.environ, "FASTVG_PROGRESS": "0"})
         if stdin is not None:
             fin.close()
-        return Handle(p.pid, out, err, popen=p)
+        self.handles = [h for h in self.handles if h.alive()]
+        self.handles.append(Handle(p.pid, out, err, popen=p))
+        return self.handles[-1]
 
 
 _ZYGOTE = r"""
@@ -183,6 +194,11 @@ for line in sys.stdin.buffer:
     pid = os.fork()
     if pid == 0:
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        try:  # die with the fork server, so that no server child outlives a test run
+            import ctypes
+            ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
         os.dup2(os.open(req["stdin"], os.O_RDONLY), 0)
         os.dup2(os.open(req["stdout"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), 1)
         os.dup2(os.open(req["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644), 2)
@@ -234,9 +250,12 @@ class ForkLauncher(Launcher):
         self._proc.stdin.write(json.dumps(req) + "\n")
         self._proc.stdin.flush()
         pid = int(self._proc.stdout.readline())
-        return Handle(pid, out, err, rc_file=rc)
+        self.handles = [h for h in self.handles if h.alive()]
+        self.handles.append(Handle(pid, out, err, rc_file=rc))
+        return self.handles[-1]
 
     def close(self) -> None:
+        self.kill_all()
         if self._proc.poll() is None:
             self._proc.stdin.close()
             try:
@@ -366,7 +385,8 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
     """Teach `fastvg chat` through piped input and SIGKILL it at random moments, `kills` times.
 
     Each run gets per_run teaching turns; the kill comes after a random number
-    of printed replies (min_replies .. per_run / 2) plus a random pause, so it lands in
+    of printed replies (min_replies .. per_run / 2) plus a random pause of up to about two
+    replies' time, so it lands in
     start-up, encoding, the write, retraining or printing.
     """
     rng = random.Random(seed)
@@ -376,6 +396,7 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
     t0 = time.perf_counter()
     before = store_contents(launcher, memory) if (memory / "memory.sqlite3").exists() else collections.Counter()
     max_runs = max_runs or kills * 3
+    reply_time = 0.3  # seconds from one reply to the next, as last seen
     while fig.kills < kills and fig.runs < max_runs:
         fig.runs += 1
         turns = [plan[(cursor + i) % len(plan)] for i in range(per_run)]
@@ -385,9 +406,14 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
         h = launcher.start(["chat", "--camera", "sim", "--memory", str(memory)], stdin=script, tag="chat")
         target = rng.randrange(min(min_replies, per_run // 2), per_run // 2 + 1)  # leave turns to kill
         end = time.monotonic() + 300
-        while h.alive() and time.monotonic() < end and _replies(h.output()) < target:
+        stamps: list[float] = []
+        while h.alive() and time.monotonic() < end and len(stamps) < target:
+            while len(stamps) < _replies(h.output()):
+                stamps.append(time.monotonic())
             time.sleep(0.005)
-        time.sleep(rng.uniform(0.0, 0.6))
+        if len(stamps) >= 2:  # the pause spans about two replies at the speed this machine has now
+            reply_time = 0.5 * reply_time + 0.5 * (stamps[-1] - stamps[0]) / (len(stamps) - 1)
+        time.sleep(rng.uniform(0.0, 2.0 * reply_time))
         killed = h.kill()
         fig.kills += killed
         fig.clean_exits += not killed
@@ -526,6 +552,21 @@ def make_image_corpus(folder: Path, seed: int = 0) -> list[Case]:
     save("tiny-16x16.png", rgb.resize((16, 16)))
     save("frames.gif", rgb.convert("P"), save_all=True, append_images=[rgb.rotate(90).convert("P")])
     return cases
+
+
+_CORPUS: list[Case] | None = None
+
+
+def shared_corpus() -> list[Case]:
+    """The image corpus, made once per Python process in a temporary folder (the test modules share it)."""
+    global _CORPUS
+    if _CORPUS is None:
+        import atexit
+
+        folder = Path(tempfile.mkdtemp(prefix="fastvg-corpus-"))
+        atexit.register(shutil.rmtree, folder, True)
+        _CORPUS = make_image_corpus(folder)
+    return _CORPUS
 
 
 #: labels: path-like, control characters, right-to-left, emoji, empty, huge

@@ -26,8 +26,8 @@ from fastvg.vision.preprocess import MAX_PIXELS, load_image
 
 
 @pytest.fixture(scope="module")
-def corpus(sota, tmp_path_factory):
-    return robustness.make_image_corpus(tmp_path_factory.mktemp("corpus"))
+def corpus(sota):
+    return robustness.shared_corpus()
 
 
 @pytest.fixture(scope="module")

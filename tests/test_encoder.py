@@ -43,3 +43,15 @@ def test_unknown_encoder_is_a_clear_error():
     with pytest.raises(UnknownEncoderError, match="choose one of"):
         load_encoder("vgg16")
     assert "efficientnet-lite0" in available_encoders()
+
+
+def test_flip_tta_encoder_is_mirror_invariant_and_named_apart(sota, encoder):
+    flip = load_encoder("efficientnet-lite0-flip")
+    img = load_image(sota_path("shoe", 3))
+    mirrored = np.ascontiguousarray(img[:, ::-1])
+    a, b = flip.encode([img, mirrored])
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    assert flip.name == "efficientnet-lite0-flip" != encoder.name and flip.dim == 1280
+    base = encoder.encode([img, mirrored])
+    base /= np.linalg.norm(base, axis=1, keepdims=True)
+    np.testing.assert_allclose(a, base.mean(axis=0), atol=1e-4)

@@ -6,16 +6,17 @@ from fastvg.fewshot import create_head
 from fastvg.fewshot.calibration import auroc, calibrate, expected_calibration_error
 
 
-def test_partial_fit_equals_fit_from_scratch(sota_features):
+@pytest.mark.parametrize("name", ["prototype", "lda"])
+def test_partial_fit_equals_fit_from_scratch(sota_features, name):
     a = np.concatenate([sota_features[k][:5] for k in ("apple", "pen")])
     b = np.concatenate([sota_features["pen"][5:7], sota_features["cup"][:5]])
     la = ["apple"] * 5 + ["pen"] * 5
     lb = ["pen"] * 2 + ["cup"] * 5
-    inc = create_head("prototype").fit(a, la).partial_fit(b, lb)
-    full = create_head("prototype").fit(np.concatenate([a, b]), la + lb)
+    inc = create_head(name).fit(a, la).partial_fit(b, lb)
+    full = create_head(name).fit(np.concatenate([a, b]), la + lb)
     q = np.concatenate([sota_features[k][10:] for k in ("apple", "pen", "cup")])
     assert list(inc.classes_) == ["apple", "cup", "pen"]
-    np.testing.assert_allclose(inc.predict_proba(q), full.predict_proba(q), atol=1e-6)
+    np.testing.assert_allclose(inc.predict_proba(q), full.predict_proba(q), atol=1e-5)
 
 
 def test_fitted_scale_is_chosen_on_the_support(sota_features):
@@ -47,3 +48,17 @@ def test_calibration_of_the_default_head_on_sota(sota_features):
     assert abs(sum(t.share for t in rep.tiers.values()) - 1.0) < 1e-9
     assert rep.open_set[0].taught == 1 and rep.open_set[0].auroc >= 0.9
     assert rep.open_set[0].never_taught_hedged >= 0.8
+
+
+def test_lda_uses_the_within_label_scatter(sota_features):
+    """With scatter to estimate, LDA differs from nearest mean (shrinkage 1); both far above chance (1/6)."""
+    labels = ["bottle", "glass", "thermos", "cup", "marker", "pen"]
+    x = np.concatenate([sota_features[k][:8] for k in labels])
+    y = [k for k in labels for _ in range(8)]
+    q = np.concatenate([sota_features[k][8:16] for k in labels])
+    truth = np.repeat(labels, 8)
+    lda = create_head("lda", none_cosine=None).fit(x, y)
+    mean = create_head("lda", none_cosine=None, shrinkage=1.0).fit(x, y)
+    assert not np.allclose(lda.predict_proba(q), mean.predict_proba(q), atol=1e-3)
+    acc = [np.mean(h.classes_[h.predict_proba(q).argmax(1)] == truth) for h in (lda, mean)]
+    assert min(acc) >= 0.6

@@ -35,7 +35,7 @@ def test_saved_episodic_head_reloads_to_identical_outputs(sota_features, tmp_pat
 
 def test_saved_online_heads_reload_to_identical_outputs(sota_features, tmp_path):
     ep = EpisodeSampler({k: sota_features[k] for k in NEW}, 5, 5, 5, seed=2).sample()
-    for name in ("matching", "prototype"):
+    for name in ("matching", "prototype", "lda"):
         head = create_head(name, seed=3).fit(ep.support, ep.support_labels)
         path = save_head(head, tmp_path / f"{name}.npz")
         np.testing.assert_array_equal(load_head(path).predict_proba(ep.query), head.predict_proba(ep.query))

@@ -285,7 +285,7 @@ def test_no_route_takes_a_file_path(exposed):
 
 
 def test_bad_input_corpus_over_http(launcher, tmp_path):
-    corpus = robustness.make_image_corpus(tmp_path / "corpus")
+    corpus = robustness.shared_corpus()
     fig = robustness.bad_input_http(tmp_path / "m", launcher, corpus)
     assert fig.failures == []
     assert fig.tried >= 2 * len(corpus) + len(robustness.LABEL_CASES)

@@ -211,7 +211,10 @@ class Agent:
             return
         mask = sup.rows_of(set(learned))
         head = create_head(self.settings.head, seed=self.settings.seed)
-        head.fit(sup.x[mask], [lbl for lbl, m in zip(sup.labels, mask) if m])
+        if mask.all():  # the usual case: no copy of a matrix that may hold 50,000 rows
+            head.fit(sup.x, list(sup.labels))
+        else:
+            head.fit(sup.x[mask], [lbl for lbl, m in zip(sup.labels, mask) if m])
         sup.pending = np.flatnonzero(~mask).tolist()
         self._model = _Model(head, tuple(learned))
 

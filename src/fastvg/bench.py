@@ -179,8 +179,8 @@ def measure_encoders(bank: SotaBank, repeats: int) -> dict[str, object]:
         except ImportError:
             out[f"encode_{backend}_available"] = False
             continue
-        batch = timed(lambda: enc.encode(frames), repeats) / len(frames)
-        single = timed(lambda: enc.encode(frames[:1]), max(3, repeats * 3))
+        batch = timed(lambda e=enc: e.encode(frames), repeats) / len(frames)
+        single = timed(lambda e=enc: e.encode(frames[:1]), max(3, repeats * 3))
         suffix = "_torch" if backend == "torch" else ""
         out[f"encode_ms_per_image_batch32{suffix}"] = batch
         out[f"encode_ms_single_frame{suffix}"] = single
@@ -244,7 +244,8 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         t0 = time.perf_counter()
         done = subprocess.run([sys.executable, "-c", _COLD_START_SCRIPT, str(directory),
                                str(bank.paths[3][2 * PER_LABEL + 1]), head],
-                              capture_output=True, text=True, env={**os.environ, "FASTVG_PROGRESS": "0"})
+                              capture_output=True, text=True, check=False,
+                              env={**os.environ, "FASTVG_PROGRESS": "0"})
         wall = time.perf_counter() - t0
         if done.returncode == 0:
             res["cold_start_process_s"] = wall
@@ -260,7 +261,8 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         t0 = time.perf_counter()
         x_old, labels_old = _legacy_feature_load(mem, encoder)
         res["feature_load_s_baseline"] = time.perf_counter() - t0
-        assert labels_new == labels_old and np.array_equal(x_new, x_old)
+        if labels_new != labels_old or not np.array_equal(x_new, x_old):
+            raise RuntimeError(f"the bulk and per-example feature loads of {directory} disagree")
     del x_old
     rss_before = rss_mb()
     t0 = time.perf_counter()
@@ -273,7 +275,8 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
 
         # recognise: the frame is encoded once; the match is what grows with the memory
         head_ = agent._model.head
-        assert head_ is not None
+        if head_ is None:
+            raise RuntimeError(f"the agent on {directory} learned nothing")
         picked = range(0, n_labels, max(1, n_labels // 20))
         queries = np.stack([bench_query(bank, j) for j in picked])
         best = head_.predict_proba(queries).argmax(axis=1)
@@ -311,7 +314,6 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         res["learn_ms_baseline"] = (time.perf_counter() - t0) * 1000
     finally:
         agent.close()
-    del x_new
     res["recognise_speedup"] = _ratio(res["recognise_ms_baseline"], res["recognise_ms"])  # type: ignore[arg-type]
     res["learn_speedup"] = _ratio(res["learn_ms_baseline"], res["learn_ms"])  # type: ignore[arg-type]
     res["feature_load_speedup"] = _ratio(res["feature_load_s_baseline"], res["feature_load_s"])  # type: ignore[arg-type]
@@ -374,9 +376,9 @@ def _fmt(v: object, digits: int = 2) -> str:
 
 def format_table(r: dict[str, object]) -> str:
     """The bench result as a markdown table: each figure, its baseline, the ratio baseline / figure."""
-    lines = [f"fastvg bench: {r['encoder']} ({r['encoder_backend']}), head {r['head']}, "
-             f"{r['machine']['cpus']} CPUs, load average {r['machine']['load_avg']:.1f}",  # type: ignore[index]
-             "", "| figure | fastvg | baseline | baseline / fastvg |", "|---|---|---|---|"]
+    title = (f"fastvg bench: {r['encoder']} ({r['encoder_backend']}), head {r['head']}, "
+             f"{r['machine']['cpus']} CPUs, load average {r['machine']['load_avg']:.1f}")  # type: ignore[index]
+    lines = [title, "", "| figure | fastvg | baseline | baseline / fastvg |", "|---|---|---|---|"]
 
     def row(name: str, value: object, base: object, unit: str, base_name: str) -> None:
         ratio = _ratio(base, value) if isinstance(base, float) and isinstance(value, float) else None

@@ -135,14 +135,15 @@ def comparison_rows(name: str, cells: dict[str, Cell], columns: Sequence[str],
 
 
 def bar_plot(path: Path, title: str, columns: Sequence[str], series: dict[str, dict[str, Cell | float]],
-             ylabel: str = "accuracy") -> Path:
-    """Grouped bars per column, one bar per series; Cells get their 95% interval as error bars."""
+             ylabel: str = "accuracy", error_bars: bool = True) -> Path:
+    """Grouped bars per column, one bar per series; Cells get their 95% interval as error bars if asked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(columns) + 2), 3.6), dpi=90)
+    fig, ax = plt.subplots(figsize=(min(14.0, max(6.0, (1.1 if len(columns) <= 8 else 0.6) * len(columns) + 2)),
+                                    3.6), dpi=90)
     width = 0.8 / max(len(series), 1)
     x = np.arange(len(columns))
     for i, (name, values) in enumerate(series.items()):
@@ -151,7 +152,7 @@ def bar_plot(path: Path, title: str, columns: Sequence[str], series: dict[str, d
             v = values.get(c)
             if isinstance(v, Cell):
                 heights.append(v.mean)
-                errs.append(0.0 if math.isnan(v.ci95) else v.ci95)
+                errs.append(0.0 if math.isnan(v.ci95) or not error_bars else v.ci95)
             else:
                 heights.append(float("nan") if v is None else float(v))
                 errs.append(0.0)

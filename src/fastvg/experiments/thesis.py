@@ -860,7 +860,8 @@ def experiment_5(opts: Options) -> ExperimentResult:
         head_slug = key.split(" + ")[1].split(",")[0]
         series = {col: {lbl: by_label[lbl][col] for lbl in by_label} for col in columns}
         result.plots.append(str(bar_plot(opts.out / f"experiment5-{head_slug}-{slug}.png",
-                                         f"Experiment 5 ({key})", list(by_label), series)))
+                                         f"Experiment 5 ({key}): mean accuracy on the new label",
+                                         list(by_label), series, error_bars=False)))
     result.notes += [THESIS_EXP5, "SOTA: Small Objects daTAset by José Miguel Cano Santín (2019), CC BY 4.0."]
     result.figures = {"cells": cells, "repeats": repeats, "encoder": encoder_name, "thesis": THESIS_EXP5}
     result.seconds = time.perf_counter() - start

@@ -30,7 +30,8 @@ Both heads can be meta-trained with the episodic strategy
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -54,13 +55,13 @@ def matching_logits(target: torch.Tensor, support: torch.Tensor, support_onehot:
     return sim @ support_onehot
 
 
-def _seeded(seed: int):
-    """A context in which torch's global generator is seeded (and restored afterwards)."""
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """A block in which torch's global generator is seeded from seed (and restored afterwards)."""
     gen = torch.Generator().manual_seed(seed)
-    ctx = torch.random.fork_rng(devices=[])
-    ctx.__enter__()
-    torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
-    return ctx
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
+        yield
 
 
 class _ThesisEmbeddings(nn.Module):
@@ -198,11 +199,8 @@ class _MatchingBase:
     # training -----------------------------------------------------------------
     def init_module(self, dim: int) -> nn.Module:
         """A freshly initialised module (seeded), kept as the head's meta-trained module (episodic training)."""
-        ctx = _seeded(self.seed)
-        try:
+        with _seeded(self.seed):
             self.pretrained_ = self._new_module(dim)
-        finally:
-            ctx.__exit__(None, None, None)
         return self.pretrained_
 
     def fit(self, features: np.ndarray, labels: Sequence[str]):
@@ -221,11 +219,8 @@ class _MatchingBase:
             if self.epochs > 0:
                 module = self._copy(pretrained, x.shape[1])
         else:
-            ctx = _seeded(self.seed)
-            try:
+            with _seeded(self.seed):
                 module = self._new_module(x.shape[1], self._online_basis(xs))
-            finally:
-                ctx.__exit__(None, None, None)
         targets = torch.from_numpy(index)
         self.loss_history_ = train_online(module, xs, targets, len(classes), self.epochs if (
             pretrained is None or self.epochs > 0) else 0, self.lr, self.leave_one_out)
@@ -241,11 +236,8 @@ class _MatchingBase:
         return self
 
     def _copy(self, module: nn.Module, dim: int) -> nn.Module:
-        ctx = _seeded(self.seed)
-        try:
+        with _seeded(self.seed):
             fresh = self._new_module(dim)
-        finally:
-            ctx.__exit__(None, None, None)
         fresh.load_state_dict(module.state_dict())
         return fresh
 

@@ -15,7 +15,9 @@ def add_memory_option(parser: argparse.ArgumentParser) -> None:
 def add_model_options(parser: argparse.ArgumentParser) -> None:
     """--encoder NAME and --head NAME."""
     parser.add_argument("--encoder", default=DEFAULT_ENCODER,
-                        help=f"image encoder (default {DEFAULT_ENCODER}; also efficientnet-lite1, -lite2)")
+                        help=f"image encoder (default {DEFAULT_ENCODER}; also efficientnet-lite1, efficientnet-lite2, "
+                             "and each with -flip: mirror test-time augmentation, most accurate: "
+                             "efficientnet-lite2-flip)")
     parser.add_argument("--head", default=DEFAULT_HEAD, help=f"few-shot classifier head (default {DEFAULT_HEAD})")
 
 

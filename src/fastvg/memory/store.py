@@ -288,8 +288,10 @@ class Memory:
                        ) -> tuple[np.ndarray, list[str], list[int]]:
         """Features (n, dim), labels and example ids of the examples of the given labels (default all).
 
-        Features missing for this encoder (e.g. after switching encoders) are
-        computed from the stored images once and kept.
+        Stored features are read in bulk: from the feature snapshot where it
+        covers the examples, the rest in one SQLite query (then appended to the
+        snapshot). Features missing for this encoder (e.g. after switching
+        encoders) are computed from the stored images once and kept.
         """
         wanted = None if labels is None else set(labels)
         keys = self._conn.execute("SELECT seq, label, image_sha256 FROM examples ORDER BY seq").fetchall()

@@ -199,8 +199,40 @@ def _efficientnet_lite_auto_backend() -> str:
     return "onnx" if onnx_available() else "torch"
 
 
+class FlipAveraged:
+    """Test-time augmentation: the mean of the L2-normalised features of a frame and of its mirror image.
+
+    A separate encoder name (``<base>-flip``), so its features never mix with the
+    base encoder's. Mirror-invariant by construction; costs two forward passes.
+    On SOTA 20-way 5-shot it is worth about 2 points (docs/fewshot.md).
+    """
+
+    def __init__(self, base: Encoder) -> None:
+        self.base = base
+        self.name = f"{base.name}-flip"
+        self.dim = base.dim
+
+    def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Features (n, dim): (normalised f(x) + normalised f(mirror x)) / 2."""
+        frames = [validate_frame(img) for img in images]
+        mirrored = [np.ascontiguousarray(f[:, ::-1]) for f in frames]
+        feats = self.base.encode(frames + mirrored)
+        feats /= np.maximum(np.linalg.norm(feats, axis=1, keepdims=True), 1e-12)
+        return ((feats[:len(frames)] + feats[len(frames):]) / 2).astype(np.float32)
+
+
+def _flip_factory(spec: EfficientNetLiteSpec) -> EncoderFactory:
+    base = _efficientnet_lite_factory(spec)
+
+    def make(backend: str = "torch", **options: object) -> Encoder:
+        return FlipAveraged(base(backend=backend, **options))
+
+    return make
+
+
 for _spec in EFFICIENTNET_LITE.values():
     register_encoder(_spec.name, _efficientnet_lite_factory(_spec), _efficientnet_lite_auto_backend)
+    register_encoder(f"{_spec.name}-flip", _flip_factory(_spec), _efficientnet_lite_auto_backend)
 
 _CACHE: dict[tuple[str, str], Encoder] = {}
 _CACHE_LOCK = threading.Lock()

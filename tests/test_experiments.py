@@ -92,6 +92,8 @@ def test_experiment_3_quick(sota, tmp_path):
     assert len(split) == 20 and all(len(v) == 10 for v in split.values())
     assert "queries excluded" in payload["figures"]["conv4_sota"]["data"]
     assert "VGG16 pretrained on ImageNet" in (tmp_path / "out" / "experiment3.md").read_text()
+    # SOTA's cup18.png is cup14.png again: kept here (20-way 10-shot needs 20 images per label), and said so
+    assert any("Kept, as in the thesis" in n and "cup/cup18.png" in n for n in payload["notes"])
 
 
 def test_experiment_4_quick_generates_support_from_pools_only(sota, tmp_path):
@@ -103,6 +105,7 @@ def test_experiment_4_quick_generates_support_from_pools_only(sota, tmp_path):
     payload = _check_written(tmp_path, 4)
     assert payload["figures"]["support_from"] == "generated"
     assert any("GENERATED from SOTA by augmentation" in n for n in payload["notes"])
+    assert any("Left out as exact duplicates" in n and "cup/cup18.png" in n for n in payload["notes"])
     gen = tmp_path / "out" / "sota-augmented"
     assert sorted(p.name for p in gen.iterdir()) == sorted(p.name for p in sota.iterdir() if p.is_dir())
     assert len(list((gen / "apple").glob("*.png"))) == 2
@@ -125,7 +128,7 @@ def test_experiment_4_support_from_a_tree_with_a_label_map(sota, tmp_path):
                                       "bota,boot\nbotella,bottle\n")
     assert read_label_map(tmp_path / "map.csv")["libro"] == "book"
     res = experiment_4(_opts(tmp_path, support_from=ext, label_map=tmp_path / "map.csv"))
-    assert "5 labels matched" in res.notes[0]
+    assert any("5 labels matched" in n for n in res.notes)
     with pytest.raises(DatasetError, match="label-map"):
         experiment_4(_opts(tmp_path, support_from=ext))
 

@@ -62,3 +62,25 @@ def test_lda_uses_the_within_label_scatter(sota_features):
     assert not np.allclose(lda.predict_proba(q), mean.predict_proba(q), atol=1e-3)
     acc = [np.mean(h.classes_[h.predict_proba(q).argmax(1)] == truth) for h in (lda, mean)]
     assert min(acc) >= 0.6
+
+
+def test_large_support_partial_fit_stays_close_to_a_full_fit(sota_features):
+    """Above EXACT_UP_TO rows, partial_fit keeps the last fit's centring mean: same answers, nearly same scores."""
+    from fastvg.fewshot.prototypes import PrototypeHead
+
+    rng = np.random.default_rng(0)
+    base = np.concatenate(list(sota_features.values()))
+    # 600 labels x 5 examples made of real SOTA features, perturbed (3,000 rows)
+    x = np.abs(base[rng.integers(0, len(base), 3000)] + 0.3 * rng.standard_normal((3000, base.shape[1])))
+    x = x.astype(np.float32)
+    y = [f"l{i // 5}" for i in range(3000)]
+    head = PrototypeHead().fit(x[:2500], y[:2500])
+    for start in range(2500, 3000, 5):  # one new label at a time, as the agent learns them
+        head.partial_fit(x[start:start + 5], y[start:start + 5])
+    assert head._n_at_fit == 2500  # no full refit on the way: the incremental path was used
+    full = PrototypeHead().fit(x, y)
+    q = x[::37] + 0.05
+    assert list(head.classes_) == list(full.classes_)
+    a, b = head.predict_proba(q), full.predict_proba(q)
+    assert np.array_equal(a.argmax(axis=1), b.argmax(axis=1))
+    assert np.abs(a - b).max() < 0.05

@@ -87,7 +87,7 @@ def test_conv4_trains_saves_with_checksum_and_reloads_by_name(small1, tmp_path, 
     small1.images = small1.images[:8]
     small1.names = small1.names[:8]
     enc, report = train_omniglot_encoder(small1, time_budget_s=60, max_epochs=2, seed=0)
-    assert report.steps == 4 and np.isfinite(report.loss) and enc.meta["classes"] == 8
+    assert report.steps == 6 and np.isfinite(report.loss) and enc.meta["classes"] == 8  # 160 images, batch 64
     path = conv4.CONV4_SPECS["conv4-omniglot"].checkpoint_path()
     assert path.is_file() and (path.parent / (path.name + ".sha256")).read_text().split()[0] == enc.sha256
     loaded = load_encoder("conv4-omniglot", backend="torch", cache_dir=tmp_path)

@@ -21,11 +21,15 @@ class Intent:
     text: str = ""
 
 
-_CONTRACTIONS = {
+_CONTRACTION_TEXT = {
     r"\bwhat's\b": "what is", r"\bwhats\b": "what is", r"\bit's\b": "it is", r"\bits\b": "it is",
     r"\bthat's\b": "that is", r"\bthats\b": "that is", r"\bthis's\b": "this is",
     r"\bisn't\b": "is not", r"\bdon't\b": "do not", r"\bdidn't\b": "did not", r"\bi'm\b": "i am",
 }
+_CONTRACTIONS = [(re.compile(pat), rep) for pat, rep in _CONTRACTION_TEXT.items()]
+_PUNCTUATION = re.compile(r"[.,!?;:\"()\[\]{}]+")
+_OUTER_QUOTES = re.compile(r"(^|\s)'+|'+(\s|$)")
+_SPACES = re.compile(r"\s+")
 _YES = {"yes", "yeah", "yep", "yup", "y", "correct", "right", "that is right", "that is correct", "sure",
         "yes it is", "yes you are right", "you are right", "exactly", "ok yes", "yes that is right"}
 _NO = {"no", "nope", "nah", "n", "no it is not", "it is not", "that is not right", "you are wrong", "not really",
@@ -54,11 +58,11 @@ _MAX_NAME_WORDS = 4
 def normalise_text(text: str) -> str:
     """Lower case, contractions expanded, punctuation other than inner apostrophes and hyphens removed."""
     t = text.strip().lower().replace("\u2019", "'")
-    for pat, rep in _CONTRACTIONS.items():
-        t = re.sub(pat, rep, t)
-    t = re.sub(r"[.,!?;:\"()\[\]{}]+", " ", t)
-    t = re.sub(r"(^|\s)'+|'+(\s|$)", " ", t)
-    return re.sub(r"\s+", " ", t).strip()
+    for pat, rep in _CONTRACTIONS:
+        t = pat.sub(rep, t)
+    t = _PUNCTUATION.sub(" ", t)
+    t = _OUTER_QUOTES.sub(" ", t)
+    return _SPACES.sub(" ", t).strip()
 
 
 def parse(text: str) -> Intent:

@@ -30,7 +30,7 @@ from fastvg.fewshot.episodes import EpisodeSampler
 from fastvg.fewshot.evaluation import evaluate
 from fastvg.progress import bar, progress
 from fastvg.vision.encoders import Encoder, load_encoder
-from fastvg.vision.preprocess import encode_png, list_images, load_image
+from fastvg.vision.preprocess import encode_png, load_image
 
 log = logging.getLogger(__name__)
 
@@ -234,13 +234,9 @@ def episodic_cell(background: dict[str, np.ndarray], evaluation: dict[str, np.nd
 
 def image_folder(root: Path) -> dict[str, list[Path]]:
     """An ImageFolder tree (<label>/<image>) as label -> image paths (natural order); labels sorted."""
-    if not root.is_dir():
-        raise DatasetError(f"{root} is not a folder; expected an ImageFolder tree <label>/<image>.")
-    tree = {p.name: list_images(p) for p in sorted(root.iterdir()) if p.is_dir() and not p.name.startswith(".")}
-    tree = {k: v for k, v in tree.items() if v}
-    if not tree:
-        raise DatasetError(f"{root} has no <label>/<image> sub-folders with images.")
-    return tree
+    from fastvg.experiments.datasets import imagefolder_paths
+
+    return {label: files for label, files in sorted(imagefolder_paths(root).items()) if files}
 
 
 def folder_features(encoder: Encoder, tree: dict[str, list[Path]], cache_dir: Path,
@@ -393,11 +389,25 @@ def _placeholders(tree: dict[str, list[Path]]) -> dict[str, np.ndarray]:
     return {label: np.zeros((len(files), 1), dtype=np.float32) for label, files in tree.items()}
 
 
-def _sota_tree(opts: Options) -> dict[str, list[Path]]:
-    tree = image_folder(opts.sota_dir())
-    if opts.quick:
-        tree = {k: v[:20] for k, v in tree.items()}
-    return tree
+def _sota_tree(opts: Options, result: ExperimentResult, dedupe: bool = True) -> dict[str, list[Path]]:
+    """SOTA's images per label, without exact duplicates unless dedupe is False; either way noted in result.
+
+    Without duplicates no query can repeat a support image. Experiment 3 keeps
+    them: the thesis protocol's 20-way 10-shot needs 20 images of every label.
+    """
+    from fastvg.experiments.datasets import load_imagefolder
+
+    data = load_imagefolder(opts.sota_dir(), SOTA_ENCODERS[0], cache_dir=opts.cache())
+    if not data.duplicates:
+        return data.paths
+    names = ", ".join(f"{p.parent.name}/{p.name}" for p in data.duplicates)
+    if dedupe:
+        result.notes.append(f"Left out as exact duplicates of another image of the same label: {names}.")
+        return data.paths
+    result.notes.append(f"Kept, as in the thesis, so that every label has 20 images: {names}, an exact duplicate of "
+                        "another image of its label (a query may then repeat a support image: at most 1 of the "
+                        "setting's queries).")
+    return image_folder(opts.sota_dir())
 
 
 def train_sota_encoder(tree: dict[str, list[Path]], split: SotaSplit, budget_s: float, seed: int,
@@ -438,7 +448,7 @@ def experiment_3(opts: Options) -> ExperimentResult:
     """SOTA: every encoder x every head (online), plus a Conv-4 trained on SOTA only."""
     start = time.perf_counter()
     result = ExperimentResult(3, "SOTA baseline (thesis protocol: 10 fixed query images per label)", opts.command)
-    tree = _sota_tree(opts)
+    tree = _sota_tree(opts, result, dedupe=False)
     labels = list(tree)
     split = sota_split(_placeholders(tree), opts.seed)
     settings = opts.settings()
@@ -703,7 +713,7 @@ def experiment_4(opts: Options) -> ExperimentResult:
     """Support from another domain, queries from SOTA; training with the external or with SOTA images as target."""
     start = time.perf_counter()
     result = ExperimentResult(4, "Support set from another domain", opts.command)
-    tree = _sota_tree(opts)
+    tree = _sota_tree(opts, result)
     split = sota_split(_placeholders(tree), opts.seed)
     per_label = 2 if opts.quick else 5
     if opts.support_from:
@@ -733,7 +743,7 @@ def experiment_4(opts: Options) -> ExperimentResult:
     full = [(5, 1), (5, 5), (20, 1), (20, 5)]
     settings = [s for s in opts.settings(full) if s[0] <= len(labels)] if not opts.quick else [(5, 1), (5, 2)]
     columns = [setting_name(s) for s in settings]
-    repeats = opts.n_repeats(3)
+    repeats = opts.n_repeats(10)
     heads = opts.head_names()
 
     def draw_for(setting: Setting, with_targets: bool) -> Callable[[np.random.Generator], Draw]:
@@ -822,12 +832,12 @@ def experiment_5(opts: Options) -> ExperimentResult:
     """Learning a new label: 1..5 shots of it against 19 known labels with 5 each (and the balanced variant)."""
     start = time.perf_counter()
     result = ExperimentResult(5, "Learning a new label", opts.command)
-    tree = _sota_tree(opts)
+    tree = _sota_tree(opts, result)
     encoder_name = (opts.encoders or SOTA_ENCODERS[:1])[0]
     feats = folder_features(load_encoder(encoder_name), tree, opts.cache())
     labels = list(feats)[:3] if opts.quick else list(feats)
     shots_list = [1, 5] if opts.quick else [1, 2, 3, 4, 5]
-    repeats = opts.n_repeats(2)
+    repeats = opts.n_repeats(5)
     heads = opts.heads or (["prototype"] if opts.quick else [THESIS_HEAD, "prototype"])
     columns = [f"{s} shot{'s' if s > 1 else ''}" for s in shots_list]
     variants = {"unbalanced (19 known labels x 5)": None, BALANCED: "balanced"}

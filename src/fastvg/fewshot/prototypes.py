@@ -93,34 +93,125 @@ class PrototypeHead:
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
+    #: Support sets up to this size are always refitted exactly (a few ms); above it, partial_fit
+    #: updates the touched prototypes only, with the centring mean of the last full fit.
+    EXACT_UP_TO = 2000
+    #: ... until the support has grown by this factor since that fit; then one full refit.
+    REFIT_GROWTH = 1.25
+
     def fit(self, features: np.ndarray, labels: Sequence[str]) -> PrototypeHead:
         """Keep the support set and compute one prototype per label."""
         x, classes, index = check_fit_input(features, labels)
-        self.support_ = x.copy()
-        self.support_labels_ = classes[index]
+        # spare rows, so the first partial_fit after a fit (the first learn after opening) copies nothing
+        cap = x.shape[0] + max(64, x.shape[0] // 8)
+        self._buffer = np.empty((cap, x.shape[1]), dtype=np.float32)
+        self._buffer[:x.shape[0]] = x
+        self._buffer_labels = np.empty(cap, dtype=object)
+        self._buffer_labels[:x.shape[0]] = classes[index]
+        self._n = x.shape[0]
         self._refresh()
         return self
+
+    @property
+    def support_(self) -> np.ndarray:
+        """The support features (n, dim), in the order they were given."""
+        return self._buffer[:self._n]
+
+    @property
+    def support_labels_(self) -> np.ndarray:
+        """The label of each support row."""
+        return self._buffer_labels[:self._n]
 
     def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> PrototypeHead:
-        """Add examples (of known or new labels) without refitting from scratch."""
-        if not hasattr(self, "support_"):
+        """Add examples (of known or new labels): O(new rows x dim) on large support sets.
+
+        Small support sets (<= EXACT_UP_TO rows) are refitted exactly. Larger ones
+        keep the centring mean of their last full fit and update only the
+        prototypes of the labels that got examples, until the support has grown
+        by REFIT_GROWTH, when a full refit recentres it.
+        """
+        if not hasattr(self, "_buffer"):
             return self.fit(features, labels)
         x, classes, index = check_fit_input(features, labels)
-        if x.shape[1] != self.support_.shape[1]:
-            raise ValueError(f"features have {x.shape[1]} columns, the support set {self.support_.shape[1]}")
-        self.support_ = np.concatenate([self.support_, x])
-        self.support_labels_ = np.concatenate([self.support_labels_, classes[index]])
-        self._refresh()
+        if x.shape[1] != self._buffer.shape[1]:
+            raise ValueError(f"features have {x.shape[1]} columns, the support set {self._buffer.shape[1]}")
+        self._append(x, classes[index])
+        if self._n <= self.EXACT_UP_TO or self._n > self.REFIT_GROWTH * self._n_at_fit:
+            self._refresh()
+        else:
+            self._update(x, classes[index])
         return self
 
+    def _append(self, x: np.ndarray, labels: np.ndarray) -> None:
+        """Append rows to the support buffers, doubling their capacity when full (amortised O(new rows))."""
+        need = self._n + x.shape[0]
+        if need > self._buffer.shape[0]:
+            cap = max(need, 2 * self._buffer.shape[0])
+            grown = np.empty((cap, x.shape[1]), dtype=np.float32)
+            grown[:self._n] = self._buffer[:self._n]
+            grown_labels = np.empty(cap, dtype=object)
+            grown_labels[:self._n] = self._buffer_labels[:self._n]
+            self._buffer, self._buffer_labels = grown, grown_labels
+        self._buffer[self._n:need] = x
+        self._buffer_labels[self._n:need] = labels
+        self._n = need
+
     def _refresh(self) -> None:
-        classes, index = np.unique(self.support_labels_, return_inverse=True)
-        self.classes_ = classes
-        self.mean_ = self.support_.mean(axis=0) if self.centre else np.zeros(self.support_.shape[1], np.float32)
-        centred = l2_normalise(self.support_ - self.mean_)
-        self.prototypes_ = l2_normalise(class_means(centred, index, len(classes)))
-        self.raw_prototypes_ = l2_normalise(class_means(l2_normalise(self.support_), index, len(classes)))
+        """Full fit: centring mean, per-label sums and prototypes of the whole support set."""
+        x = self.support_
+        classes, index = np.unique(self.support_labels_.astype(str), return_inverse=True)
+        self.mean_ = x.mean(axis=0) if self.centre else np.zeros(x.shape[1], np.float32)
+        centred = l2_normalise(x - self.mean_)
+        counts = np.bincount(index, minlength=len(classes)).astype(np.float32)[:, None]
+        # per-label rows live in buffers with spare capacity, so a new label is not a copy of all of them
+        k, cap = len(classes), len(classes) + max(16, len(classes) // 2)
+        self._rows = np.zeros((4, cap, x.shape[1]), dtype=np.float32)  # sums, raw sums, prototypes, raw ones
+        self._rows[0, :k] = class_means(centred, index, k) * counts
+        self._rows[1, :k] = class_means(l2_normalise(x), index, k) * counts
+        self._rows[2, :k] = l2_normalise(self._rows[0, :k])
+        self._rows[3, :k] = l2_normalise(self._rows[1, :k])
+        self._row_of = {str(c): i for i, c in enumerate(classes)}
+        self._labels_in_rows = list(classes.astype(str))
+        self._set_classes()
+        self._n_at_fit = self._n
         self.scale_ = self._loo_scale(centred, index, len(classes)) if self.fit_scale else float(self.scale)
+
+    def _update(self, x: np.ndarray, labels: np.ndarray) -> None:
+        """Add rows to the per-label sums with the frozen centring mean; renormalise only touched prototypes."""
+        new = [str(lbl) for lbl in dict.fromkeys(labels.astype(str)) if str(lbl) not in self._row_of]
+        if new:
+            k = len(self._labels_in_rows)
+            if k + len(new) > self._rows.shape[1]:
+                grown = np.zeros((4, 2 * (k + len(new)), self._rows.shape[2]), dtype=np.float32)
+                grown[:, :k] = self._rows[:, :k]
+                self._rows = grown
+            for lbl in new:
+                self._row_of[lbl] = len(self._labels_in_rows)
+                self._labels_in_rows.append(lbl)
+        rows = np.fromiter((self._row_of[str(lbl)] for lbl in labels), dtype=np.int64, count=len(labels))
+        np.add.at(self._rows[0], rows, l2_normalise(x - self.mean_))
+        np.add.at(self._rows[1], rows, l2_normalise(x))
+        touched = np.unique(rows)
+        self._rows[2, touched] = l2_normalise(self._rows[0, touched])
+        self._rows[3, touched] = l2_normalise(self._rows[1, touched])
+        if new:
+            self._set_classes()
+
+    @property
+    def prototypes_(self) -> np.ndarray:
+        """(n_labels, dim) normalised centred prototypes, in the order labels were first seen."""
+        return self._rows[2, :len(self._labels_in_rows)]
+
+    @property
+    def raw_prototypes_(self) -> np.ndarray:
+        """(n_labels, dim) normalised uncentred prototypes (the open-set gate's), same order."""
+        return self._rows[3, :len(self._labels_in_rows)]
+
+    def _set_classes(self) -> None:
+        """classes_ sorted (the interface's column order) and the permutation from prototype rows to it."""
+        in_rows = np.asarray(self._labels_in_rows)
+        self._column_order = np.argsort(in_rows, kind="stable")
+        self.classes_ = in_rows[self._column_order]
 
     def _loo_scale(self, centred: np.ndarray, index: np.ndarray, n_classes: int) -> float:
         counts = np.bincount(index, minlength=n_classes)
@@ -144,9 +235,12 @@ class PrototypeHead:
 
     # --------------------------------------------------------------- predicting
     def cosines(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(centred cosines, uncentred cosines), each (n, n_classes), of queries with the prototypes."""
-        q = np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1])
-        return l2_normalise(q - self.mean_) @ self.prototypes_.T, l2_normalise(q) @ self.raw_prototypes_.T
+        """(centred cosines, uncentred cosines), each (n, n_classes) in classes_ order, of queries
+        with the prototypes."""
+        q = np.asarray(features, dtype=np.float32).reshape(-1, self._buffer.shape[1])
+        order = self._column_order
+        return ((l2_normalise(q - self.mean_) @ self.prototypes_.T)[:, order],
+                (l2_normalise(q) @ self.raw_prototypes_.T)[:, order])
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): closed-set softmax times the open-set gate."""
@@ -192,9 +286,18 @@ class ShrunkLDAHead(PrototypeHead):
             raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
         self.shrinkage = shrinkage
 
+    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> ShrunkLDAHead:
+        """Add examples: a refit of the closed form (the shared covariance changes with every row)."""
+        if not hasattr(self, "_buffer"):
+            return self.fit(features, labels)
+        x, classes, index = check_fit_input(features, labels)
+        self._append(x, classes[index])
+        self._refresh()
+        return self
+
     def _refresh(self) -> None:
         super()._refresh()
-        classes, index = np.unique(self.support_labels_, return_inverse=True)
+        classes, index = np.unique(self.support_labels_.astype(str), return_inverse=True)
         x = l2_normalise(self.support_ - self.mean_)
         means = class_means(x, index, len(classes))
         resid = (x - means[index]).astype(np.float64)

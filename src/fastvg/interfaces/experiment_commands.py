@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        epilog=EXPERIMENT_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("which", choices=["1", "2", "3", "4", "5", "all"], help="experiment number or all")
     p.add_argument("--repeats", type=int, default=None, metavar="R",
-                   help="random support draws per cell besides the fixed-seed draw (default: per experiment)")
+                   help="random support draws per cell besides the fixed-seed draw "
+                        "(default: 10 in experiments 1, 2 and 4; 3 in 3; 5 in 5)")
     p.add_argument("--out", default="experiments-out", metavar="DIR", help="output folder (default experiments-out)")
     p.add_argument("--quick", action="store_true", help="a reduced run (few settings and draws, tiny training)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fixed draw (repeats use seed+1+r)")

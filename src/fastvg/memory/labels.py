@@ -13,6 +13,7 @@ from fastvg.errors import InvalidLabelError
 MAX_LABEL_CHARS = 64
 # control, format (bidi overrides, zero-width), surrogate, private-use, unassigned, line/para separators
 _FORBIDDEN_CATEGORIES = {"Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"}
+_SEPARATORS = re.compile(r"[\s_]+")
 
 
 def normalise_label(text: str) -> str:
@@ -31,7 +32,7 @@ def normalise_label(text: str) -> str:
     if "/" in text or "\\" in text:
         raise InvalidLabelError(f"The label {shown!r} holds a slash; labels cannot be paths. Use a plain name.")
     label = unicodedata.normalize("NFC", text).strip().lower()
-    label = re.sub(r"[\s_]+", "_", label).strip("_")
+    label = _SEPARATORS.sub("_", label).strip("_")
     if not label:
         raise InvalidLabelError("The label is empty; tell me a name, for example \"This is an apple\".")
     if len(label) > MAX_LABEL_CHARS:

@@ -136,7 +136,7 @@ def resize_square(frame: np.ndarray, side: int) -> np.ndarray:
 def encode_png(frame: np.ndarray) -> bytes:
     """PNG bytes of an RGB frame: lossless, so a stored image decodes to the same hash."""
     buf = io.BytesIO()
-    Image.fromarray(frame).save(buf, format="PNG", compress_level=3)
+    Image.fromarray(frame).save(buf, format="PNG", compress_level=1)  # fastest: the tutor waits on it
     return buf.getvalue()
 
 

@@ -38,11 +38,12 @@ def test_preview_shows_best_guess(display, sota, tmp_path):
             for i in range(5):
                 agent.learn(lbl, StillImage(sota_path(lbl, i)).read())
         window = PreviewWindow(StillImage(sota_path("laptop", 12)), agent)
-        stop = window.start()
+        window.start()
         deadline = time.time() + 30
         while time.time() < deadline and window.frames_drawn < 2:
             time.sleep(0.1)
-        stop.set()
+        window.close()
+        assert not window._thread.is_alive()
         assert window.frames_drawn >= 2
         assert window.last_caption.startswith("laptop ")
 

@@ -160,7 +160,11 @@ def test_errors_are_json_with_actionable_messages(serve):
         assert r.status_code == 422 and "empty" in r.json()["message"]
         r = c.post("/api/import", files={"archive": ("m.zip", b"not a zip", "application/zip")})
         assert r.status_code == 400 and r.json()["error"] == "invalid_archive"
-        assert c.get("/docs").status_code == 200
+        docs = c.get("/docs")
+        assert docs.status_code == 200 and "/docs-assets/swagger-ui-bundle.js" in docs.text
+        assert "cdn" not in docs.text.lower()  # the docs page works offline
+        asset = c.get("/docs-assets/swagger-ui-bundle.js")
+        assert asset.status_code == 200 and len(asset.content) > 100_000
         paths = c.get("/openapi.json").json()["paths"]
         assert {"/api/recognise", "/api/examples", "/api/labels", "/api/labels/{label}", "/api/chat"} <= set(paths)
     assert agent.memory.labels() == {}

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from fastvg.agent import Agent
 from fastvg.config import Settings, default_memory_dir
@@ -17,6 +16,9 @@ from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import CameraError, FastvgError, InvalidImageError
 from fastvg.interfaces.options import add_camera_option, add_memory_option, add_model_options
 from fastvg.vision.frames import SimulatedCamera, open_camera
+
+if TYPE_CHECKING:
+    from fastvg.interfaces.preview import PreviewWindow
 
 PROMPT = "U> "
 
@@ -57,7 +59,7 @@ def run_chat(args: argparse.Namespace) -> int:
             return chat_loop(agent, camera, sys.stdin, sys.stdout, interactive=sys.stdin.isatty())
         finally:
             if preview is not None:
-                preview.set()
+                preview.close()
 
 
 def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool = False) -> int:
@@ -122,8 +124,10 @@ def handle_command(text: str, camera, out: TextIO) -> bool:
     return False
 
 
-def start_preview(camera, agent: Agent) -> threading.Event:
-    """A window with the live frame and the best guess, refreshed in a thread; set the event to stop it."""
+def start_preview(camera, agent: Agent) -> "PreviewWindow":
+    """A window with the live frame and the best guess, refreshed in a thread; close() it when done."""
     from fastvg.interfaces.preview import PreviewWindow
 
-    return PreviewWindow(camera, agent).start()
+    window = PreviewWindow(camera, agent)
+    window.start()
+    return window

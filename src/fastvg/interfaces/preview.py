@@ -49,11 +49,21 @@ class PreviewWindow:
         return self.camera.read() if not hasattr(self.camera, "files") else self.camera.last
 
     def start(self) -> threading.Event:
-        """Run the window in a daemon thread; set the returned event to close it."""
-        threading.Thread(target=self._run, name="fastvg-preview", daemon=True).start()
+        """Run the window in a daemon thread; set the returned event (or call close()) to close it."""
+        self._thread = threading.Thread(target=self._run, name="fastvg-preview", daemon=True)
+        self._thread.start()
         return self.stop
 
+    def close(self, timeout: float = 5.0) -> None:
+        """Close the window and wait for its thread, so that the display may go away afterwards
+        (Xlib ends the whole process when its display dies under a live window)."""
+        self.stop.set()
+        thread = getattr(self, "_thread", None)
+        if thread is not None:
+            thread.join(timeout)
+
     def _run(self) -> None:
+        import gc
         import tkinter as tk
 
         from PIL import Image, ImageTk
@@ -84,3 +94,8 @@ class PreviewWindow:
 
         root.after(0, tick)
         root.mainloop()
+        # Tk objects must be freed in the thread that made them: Tcl aborts the whole process when a
+        # garbage collection in another thread deletes them (tick, its closure and the images form cycles)
+        picture.image = None
+        del tick, picture, text, root
+        gc.collect()

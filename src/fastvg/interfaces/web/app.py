@@ -463,6 +463,26 @@ def _static(name: str) -> bytes:
 
 
 # ---------------------------------------------------------------- the application
+DOCS_ASSETS = "/docs-assets"
+
+
+def add_offline_docs(app: FastAPI) -> None:
+    """Serve the OpenAPI docs page at /docs from the swagger-ui-bundle package, not from a CDN:
+    fastvg runs on machines without internet."""
+    import swagger_ui_bundle
+    from fastapi.openapi.docs import get_swagger_ui_html
+    from fastapi.staticfiles import StaticFiles
+
+    app.mount(DOCS_ASSETS, StaticFiles(directory=swagger_ui_bundle.swagger_ui_path), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> Response:
+        return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title="fastvg API",
+                                   swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+                                   swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+                                   swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png")
+
+
 def create_app(agent: Agent, settings: WebSettings | None = None, camera: Any = None) -> FastAPI:
     """The FastAPI application serving the page and the API over one agent.
 
@@ -470,9 +490,10 @@ def create_app(agent: Agent, settings: WebSettings | None = None, camera: Any = 
     """
     settings = settings or WebSettings()
     web = WebAgent(agent, settings, ServerCamera(camera) if camera is not None else None)
-    app = FastAPI(title="fastvg", version=__version__,
+    app = FastAPI(title="fastvg", version=__version__, docs_url=None, redoc_url=None,
                   description="Teach a camera-equipped agent the names of objects by showing them. "
                               "Uploads are multipart/form-data with the image in a field named `image`.")
+    add_offline_docs(app)
     app.state.web = web
     app.add_middleware(Guard, settings=settings)
     limit = settings.max_image_bytes

@@ -64,6 +64,13 @@ class PreviewWindow:
 
     def _run(self) -> None:
         import gc
+
+        self._window_loop()
+        # Tk objects must be freed in the thread that made them: Tcl aborts the whole process when a
+        # garbage collection in another thread deletes them (tick, its closure and the images form cycles)
+        gc.collect()
+
+    def _window_loop(self) -> None:
         import tkinter as tk
 
         from PIL import Image, ImageTk
@@ -94,8 +101,4 @@ class PreviewWindow:
 
         root.after(0, tick)
         root.mainloop()
-        # Tk objects must be freed in the thread that made them: Tcl aborts the whole process when a
-        # garbage collection in another thread deletes them (tick, its closure and the images form cycles)
         picture.image = None
-        del tick, picture, text, root
-        gc.collect()

@@ -18,6 +18,7 @@ row without its image; opening the memory for writing removes such leftovers.
 from __future__ import annotations
 
 import fcntl
+import itertools
 import hashlib
 import json
 import os
@@ -509,31 +510,48 @@ class Memory:
             label = normalise_label(folder.name)
             files = list_images(folder)
             plan.extend((label, p) for p in (files[:per_label] if per_label else files))
+        refused: list[str] = []
+
+        def decoded() -> Iterable[tuple[str, np.ndarray, str]]:
+            for label, path in plan:
+                try:
+                    yield label, load_image(path), f"{source_prefix}:{path}"
+                except InvalidImageError as exc:
+                    refused.append(str(exc))
+
+        added, skipped = self.import_frames(decoded(), encoder, total=len(plan), desc=f"importing {root.name}")
+        return ImportReport(added, skipped, refused, self.labels())
+
+    def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], encoder: Encoder | None = None,
+                      total: int | None = None, desc: str = "importing") -> tuple[int, int]:
+        """Add (label, frame, source) items in batches of 32 (one disk sync and, with an encoder, one
+        encoder call per batch), skipping frames already stored under the same label.
+
+        Returns (added, skipped as duplicates). Used by every bulk import (folders, zip archives).
+        """
+        self._writable()
         have = {(lbl, h) for lbl, h in self._conn.execute("SELECT label, image_sha256 FROM examples")}
         added = skipped = 0
-        refused: list[str] = []
-        with bar(len(plan), desc=f"importing {root.name}", unit="img") as pb:
-            for start in range(0, len(plan), 32):
-                batch: list[tuple[str, Path, np.ndarray]] = []
-                for label, path in plan[start:start + 32]:
-                    try:
-                        frame = _shrink(load_image(path))
-                    except InvalidImageError as exc:
-                        refused.append(str(exc))
-                        continue
+        it = iter(items)
+        with bar(total or 0, desc=desc, unit="img") as pb:
+            while batch_in := list(itertools.islice(it, 32)):
+                batch: list[tuple[np.ndarray, str, str]] = []
+                for label, frame, source in batch_in:
+                    label, frame = normalise_label(label), _shrink(validate_frame(frame))
                     key = (label, image_hash(frame))
                     if key in have:
                         skipped += 1
                         continue
                     have.add(key)
-                    batch.append((label, path, frame))
-                feats = encoder.encode([f for _, _, f in batch]) if (encoder and batch) else None
-                vecs = [{encoder.name: feats[i]} if (encoder and feats is not None) else None
-                        for i in range(len(batch))]
-                self.add_many([(frame, label, f"{source_prefix}:{path}") for label, path, frame in batch], vecs)
-                added += len(batch)
-                pb.update(len(plan[start:start + 32]))
-        return ImportReport(added, skipped, refused, self.labels())
+                    batch.append((frame, label, source))
+                if batch:
+                    feats = encoder.encode([f for f, _, _ in batch]) if encoder else None
+                    vecs = [{encoder.name: feats[i]} for i in range(len(batch))] if (encoder and feats is not None) \
+                        else None
+                    self.add_many(batch, vecs)
+                    added += len(batch)
+                pb.update(len(batch_in))
+        return added, skipped
 
     def export_folder(self, out: str | Path) -> int:
         """Write every example to ``out/<label>/<id>.png`` plus ``out/manifest.json``; returns the count.

@@ -18,7 +18,6 @@ checkpoint exists; the error otherwise says which command trains it.
 """
 from __future__ import annotations
 
-import hashlib
 import logging
 import threading
 import time
@@ -31,7 +30,7 @@ import numpy as np
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError, UnknownEncoderError
 from fastvg.progress import bar
-from fastvg.vision.encoders import Encoder, register_encoder
+from fastvg.vision.encoders import Encoder, file_sha256, register_encoder
 from fastvg.vision.preprocess import resize_square, validate_frame
 
 log = logging.getLogger(__name__)
@@ -101,15 +100,6 @@ def conv4_input(images: Sequence[np.ndarray], channels: int, size: int,
                 arr = rgb.astype(np.float32).transpose(2, 0, 1)
         batch[i] = (arr / 255.0 - m) / s
     return batch
-
-
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file, read in chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def save_checkpoint(path: Path, model, meta: dict) -> str:  # model: torch.nn.Module

@@ -32,7 +32,8 @@ import numpy as np
 
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError
-from fastvg.vision.encoders import EfficientNetLiteSpec, _load_efficientnet_lite_torch, efficientnet_lite_input
+from fastvg.vision.encoders import (EfficientNetLiteSpec, _load_efficientnet_lite_torch, efficientnet_lite_input,
+                                    file_sha256)
 
 log = logging.getLogger(__name__)
 
@@ -52,14 +53,6 @@ def onnx_available() -> bool:
 def onnx_cache_dir() -> Path:
     """Folder of the exported .onnx files: <fastvg cache dir>/onnx."""
     return default_cache_dir() / "onnx"
-
-
-def _file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
@@ -106,7 +99,7 @@ def cached_onnx_is_valid(path: Path) -> bool:
     if not path.is_file() or not digest_file.is_file():
         return False
     recorded = digest_file.read_text(encoding="ascii", errors="replace").strip()
-    return recorded == _file_sha256(path)
+    return recorded == file_sha256(path)
 
 
 def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:

@@ -40,7 +40,7 @@ from fastvg.interfaces.web.archive import ArchiveError, export_zip, read_imagefo
 from fastvg.memory.labels import normalise_label, spoken_label
 from fastvg.memory.store import Example
 from fastvg.vision.frames import OpenCVCamera
-from fastvg.vision.preprocess import decode_image, encode_png, image_hash
+from fastvg.vision.preprocess import decode_image, encode_png
 
 log = logging.getLogger(__name__)
 
@@ -392,24 +392,10 @@ class WebAgent:
     def import_archive(self, data: bytes) -> dict[str, Any]:
         contents = read_imagefolder_zip(data)
         agent = self.agent
-        added = skipped = 0
         with self.lock:
-            have = {(e.label, e.image_sha256) for e in agent.memory.examples()}
-            fresh: list[tuple[str, np.ndarray, str]] = []
-            for label, frame, member in contents.images:
-                key = (label, image_hash(frame))
-                if key in have:
-                    skipped += 1
-                    continue
-                have.add(key)
-                fresh.append((label, frame, member))
-            for start in range(0, len(fresh), 32):
-                batch = fresh[start:start + 32]
-                feats = agent.encoder.encode([f for _, f, _ in batch])
-                for i, (label, frame, member) in enumerate(batch):
-                    agent.memory.add(frame, label, source=f"web-import:{member}",
-                                     features={agent.encoder.name: feats[i]})
-                    added += 1
+            added, skipped = agent.memory.import_frames(
+                ((label, frame, f"web-import:{member}") for label, frame, member in contents.images),
+                encoder=agent.encoder, total=len(contents.images), desc="importing archive")
             if added:
                 agent.retrain()
             labels = agent.memory.labels()

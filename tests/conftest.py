@@ -56,3 +56,15 @@ def sota_features(sota, encoder) -> dict[str, np.ndarray]:
     feats = encode_files(encoder, paths, cache)
     cache.close()
     return {lbl: feats[j * 20:(j + 1) * 20] for j, lbl in enumerate(SOTA_LABELS)}
+
+
+@pytest.fixture()
+def one_torch_thread():
+    """One torch thread while a test runs: on a shared 2-core machine torch's thread pool oversubscribes
+    the cores and a head's retrain gets about ten times slower (the web tests use it)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

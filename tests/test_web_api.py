@@ -29,6 +29,8 @@ from conftest import REPO, sota_path
 LABELS = ("apple", "banana", "laptop")
 
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 def png(label: str, i: int) -> bytes:
     return sota_path(label, i).read_bytes()
 
@@ -37,15 +39,6 @@ def files(data: bytes, name: str = "frame.png") -> dict[str, tuple[str, bytes, s
     return {"image": (name, data, "image/png")}
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Retraining the head on this shared 2-core machine is ~10x faster on one torch thread (oversubscription)."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture

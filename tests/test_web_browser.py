@@ -25,6 +25,7 @@ ARTIFACTS = REPO / "test-artifacts"
 
 pytestmark = [
     pytest.mark.browser,
+    pytest.mark.usefixtures("one_torch_thread"),
     pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian chromium at /usr/bin/chromium "
                        "(scripts/setup.d/chromium.sh installs it)"),
 ]
@@ -75,15 +76,6 @@ def mean_rgb(image: Path) -> np.ndarray:
     return np.asarray(Image.open(image).convert("RGB"), dtype=np.float64).mean((0, 1))
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Retraining the head on this shared 2-core machine is ~10x faster on one torch thread (oversubscription)."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def serving(memory: Path, encoder, camera=None):

@@ -42,22 +42,34 @@ DEFAULT_NONE_SLOPE = 30.0
 
 def l2_normalise(x: np.ndarray) -> np.ndarray:
     """Rows scaled to unit length (zero rows stay zero)."""
-    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    x = np.asarray(x)
+    if x.ndim == 2 and x.dtype == np.float32:
+        # einsum: no (n, dim) temporary of squares, which matters at 50,000 x 1280
+        norm = np.sqrt(np.einsum("ij,ij->i", x, x))[:, None]
+    else:
+        norm = np.linalg.norm(x, axis=-1, keepdims=True)
     return x / np.maximum(norm, 1e-12)
 
 
 def class_means(x: np.ndarray, index: np.ndarray, n_classes: int) -> np.ndarray:
     """(n_classes, dim) mean of the rows of each class index.
 
-    One pass over the rows sorted by class (no (n_classes, n) one-hot matrix:
-    that is 2 GB and a 1.3 TFLOP product at 10,000 labels x 5 examples).
+    No (n_classes, n) one-hot matrix (2 GB and a 1.3 TFLOP product at 10,000
+    labels x 5 examples) and no sorted copy of x: the rows are added rank by
+    rank (every class's first example, then every class's second, ...), each
+    rank one vectorised scatter in which no class repeats.
     """
     counts = np.bincount(index, minlength=n_classes)
     sums = np.zeros((n_classes, x.shape[1]), dtype=np.float32)
-    present = counts > 0
-    if present.any():
+    if index.shape[0]:
         order = np.argsort(index, kind="stable")
-        sums[present] = np.add.reduceat(x[order], (np.cumsum(counts) - counts)[present], axis=0)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.shape[0]) - np.repeat(np.cumsum(counts) - counts, counts)
+        by_rank = np.argsort(rank, kind="stable")
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(rank))])
+        for k in range(bounds.shape[0] - 1):
+            rows = by_rank[bounds[k]:bounds[k + 1]]
+            sums[index[rows]] += x[rows]
     return sums / np.maximum(counts, 1).astype(np.float32)[:, None]
 
 

@@ -364,6 +364,17 @@ class CrashFigures:
     failures: list[str] = field(default_factory=list)
 
 
+def _check_after_kill(fig: CrashFigures, launcher: Launcher, memory: Path) -> collections.Counter:
+    """Run `fastvg memory check` after a kill, record its verdict in fig, and return what the store holds."""
+    ok, recovered, text = check_store(launcher, memory)
+    fig.recovered_leftovers += len(recovered)
+    if ok:
+        fig.checks_passed += 1
+    else:
+        fig.failures.append(f"run {fig.runs}: memory check failed:\n{text[-2000:]}")
+    return store_contents(launcher, memory)
+
+
 def _account(fig: CrashFigures, before: collections.Counter, acked: list[tuple[str, str]],
              next_unacked: tuple[str, str] | None, after: collections.Counter, run: int) -> None:
     expected = before + collections.Counter(acked)
@@ -430,13 +441,7 @@ def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_
             fig.failures.append(f"run {fig.runs}: traceback on stderr:\n{h.errors()[-2000:]}")
         fig.acknowledged += len(acked)
         nxt = turns[len(replies)] if len(replies) < len(turns) else None
-        ok, recovered, text = check_store(launcher, memory)
-        fig.recovered_leftovers += len(recovered)
-        if ok:
-            fig.checks_passed += 1
-        else:
-            fig.failures.append(f"run {fig.runs}: memory check failed:\n{text[-2000:]}")
-        after = store_contents(launcher, memory)
+        after = _check_after_kill(fig, launcher, memory)
         _account(fig, before, acked, (nxt[0], image_sha(nxt[1])) if nxt else None, after, fig.runs)
         fig.survived += killed and len(fig.failures) == failures_before
         before = after
@@ -886,13 +891,7 @@ def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, up
         fig.failures += [f"run {fig.runs}: {b}" for b in bad]
         acked_now = list(acked)
         fig.acknowledged += len(acked_now)
-        ok, recovered, text = check_store(launcher, memory)
-        fig.recovered_leftovers += len(recovered)
-        if ok:
-            fig.checks_passed += 1
-        else:
-            fig.failures.append(f"run {fig.runs}: memory check failed:\n{text[-2000:]}")
-        after = store_contents(launcher, memory)
+        after = _check_after_kill(fig, launcher, memory)
         expected = before + collections.Counter(acked_now)
         missing = expected - after
         fig.lost += sum(missing.values())

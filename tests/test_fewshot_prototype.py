@@ -84,3 +84,86 @@ def test_large_support_partial_fit_stays_close_to_a_full_fit(sota_features):
     a, b = head.predict_proba(q), full.predict_proba(q)
     assert np.array_equal(a.argmax(axis=1), b.argmax(axis=1))
     assert np.abs(a - b).max() < 0.05
+
+
+def _reference_prototypes(x: np.ndarray, y: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """SimpleShot's definition, written the obvious way: normalised means of normalised (centred) rows."""
+    from fastvg.fewshot.prototypes import l2_normalise
+
+    classes = sorted(set(y))
+    centred, raw = l2_normalise(x - x.mean(axis=0)), l2_normalise(x)
+    pick = [np.array([lbl == c for lbl in y]) for c in classes]
+    return (l2_normalise(np.stack([centred[m].mean(axis=0) for m in pick])),
+            l2_normalise(np.stack([raw[m].mean(axis=0) for m in pick])))
+
+
+@pytest.mark.parametrize("grouped", [True, False])
+def test_fit_computes_simpleshot_prototypes(sota_features, grouped):
+    """The one-pass weighted-sum fit gives the textbook prototypes, rows grouped by label or interleaved."""
+    from fastvg.fewshot import prototypes
+
+    labels = sorted(sota_features)
+    x = np.concatenate([sota_features[k] for k in labels])
+    y = [k for k in labels for _ in range(20)]
+    if not grouped:
+        perm = np.random.default_rng(1).permutation(len(y))
+        x, y = x[perm], [y[i] for i in perm]
+    head = create_head("prototype").fit(x, y)
+    centred, raw = _reference_prototypes(x, y)
+    assert list(head.classes_) == labels
+    np.testing.assert_allclose(head.prototypes_, centred, atol=2e-6)
+    np.testing.assert_allclose(head.raw_prototypes_, raw, atol=2e-6)
+    # chunk boundaries that split labels add each part once
+    index = np.array([labels.index(lbl) for lbl in y])
+    sums = prototypes.weighted_class_sums(x, index, len(labels), np.ones((1, len(y))), chunk=7)[0]
+    np.testing.assert_allclose(sums, np.stack([x[index == i].sum(axis=0) for i in range(len(labels))]),
+                               rtol=1e-5, atol=1e-4)
+    # mostly one row per class (scattered rank by rank rather than reduced by a product)
+    index = np.arange(len(y)) // 2 if grouped else np.arange(len(y))
+    k = int(index.max()) + 1
+    w = np.random.default_rng(2).uniform(0.5, 2.0, (2, len(y)))
+    sums = prototypes.weighted_class_sums(x, index, k, w, chunk=64)
+    for j in range(2):
+        want = np.stack([(w[j, index == i, None] * x[index == i]).sum(axis=0) for i in range(k)])
+        np.testing.assert_allclose(sums[j], want, rtol=1e-5, atol=1e-4)
+
+
+def test_one_example_has_no_centred_direction_but_a_gate(sota_features):
+    """A single example equals the support mean: no centred prototype (zero, not NaN), the gate still works."""
+    head = create_head("prototype").fit(sota_features["apple"][:1], ["apple"])
+    assert np.all(head.prototypes_ == 0)
+    p_apple = head.predict_proba(sota_features["apple"][1:])[:, 0]
+    p_shoe = head.predict_proba(sota_features["shoe"])[:, 0]
+    assert np.isfinite(p_apple).all() and np.median(p_apple) > np.median(p_shoe)
+
+
+def test_gate_from_the_best_ranked_labels_matches_the_exact_gate(sota_features):
+    """Above gate_candidates labels the gate reads the raw prototypes of the best-ranked labels only; on SOTA
+    queries against 200 labels (10 per object, from different images) it equals the gate over every label."""
+    rng = np.random.default_rng(0)
+    labels = sorted(sota_features)
+    rows, names = [], []
+    for k in labels:
+        for j in range(10):  # label k/j: two of images 0..9 of object k, perturbed
+            rows += [sota_features[k][i] * rng.uniform(0.8, 1.2, sota_features[k].shape[1]) for i in (j, (j + 1) % 10)]
+            names += [f"{k}/{j}"] * 2
+    x = np.stack(rows).astype(np.float32)
+    q = np.concatenate([sota_features[k][10:] for k in labels])
+    fast = create_head("prototype", gate_candidates=16).fit(x, names)
+    exact = create_head("prototype", gate_candidates=None).fit(x, names)
+    assert len(fast.classes_) == 200
+    np.testing.assert_allclose(fast.predict_proba(q), exact.predict_proba(q), atol=1e-6)
+    # and what the gate is for: untaught objects stay low either way
+    few = create_head("prototype", gate_candidates=1).fit(x[:40], names[:40])  # apple and ball labels only
+    assert few.predict_proba(sota_features["shoe"]).max(axis=1).mean() < 0.5
+
+
+def test_the_default_head_does_not_import_torch():
+    """Opening an agent creates its head: the Matching Networks' torch import (seconds) must not come with it."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from fastvg.fewshot import create_head, available_heads; create_head('prototype');"
+            "assert 'matching' in available_heads(); print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -16,6 +16,7 @@ Heads that can be saved implement ``get_state() -> (params, arrays)`` and a
 """
 from __future__ import annotations
 
+import importlib
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -39,6 +40,10 @@ class Head(Protocol):
 
 HeadFactory = Callable[..., Head]
 _REGISTRY: dict[str, HeadFactory] = {}
+#: Built-in heads by the module that registers them, imported only when one of its heads is asked for:
+#: the Matching Networks need torch, whose import alone (~2.5 s) would double the agent's cold start.
+_BUILTIN_MODULES = {"prototype": "fastvg.fewshot.prototypes", "lda": "fastvg.fewshot.prototypes",
+                    "matching": "fastvg.fewshot.matching", "matching-fce": "fastvg.fewshot.matching"}
 
 
 def register_head(name: str, factory: HeadFactory) -> None:
@@ -47,23 +52,22 @@ def register_head(name: str, factory: HeadFactory) -> None:
 
 
 def available_heads() -> list[str]:
-    """Registered head names, sorted."""
-    _load_builtin_heads()
-    return sorted(_REGISTRY)
+    """Registered head names (built-in and added), sorted; imports nothing."""
+    return sorted(set(_REGISTRY) | set(_BUILTIN_MODULES))
 
 
 def create_head(name: str, **params: object) -> Head:
     """A new, unfitted head of the given registered name."""
-    _load_builtin_heads()
-    if name not in _REGISTRY:
-        raise UnknownHeadError(f"Unknown head {name!r}; choose one of: {', '.join(sorted(_REGISTRY))}.")
+    if not _registered(name):
+        raise UnknownHeadError(f"Unknown head {name!r}; choose one of: {', '.join(available_heads())}.")
     return _REGISTRY[name](**params)
 
 
-def _load_builtin_heads() -> None:
-    # importing the modules registers their heads; done lazily so that
-    # importing fastvg stays cheap
-    from fastvg.fewshot import matching, prototypes  # noqa: F401
+def _registered(name: str) -> bool:
+    """Whether a head of this name can be created, importing its built-in module first if need be."""
+    if name not in _REGISTRY and name in _BUILTIN_MODULES:
+        importlib.import_module(_BUILTIN_MODULES[name])  # importing the module registers its heads
+    return name in _REGISTRY
 
 
 def check_fit_input(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -138,10 +142,9 @@ def load_head(path: str | Path) -> Head:
             arrays = {k: data[k] for k in data.files if k != "__meta__"}
     except (OSError, KeyError, ValueError) as exc:
         raise FastvgError(f"{path} is not a saved fastvg head ({exc}); make one with `fastvg train-episodic`.") from None
-    _load_builtin_heads()
     name = meta.get("name")
-    if name not in _REGISTRY:
-        raise UnknownHeadError(f"{path} holds an unknown head {name!r}; choose one of: {', '.join(sorted(_REGISTRY))}.")
+    if not isinstance(name, str) or not _registered(name):
+        raise UnknownHeadError(f"{path} holds an unknown head {name!r}; choose one of: {', '.join(available_heads())}.")
     factory = _REGISTRY[name]
     cls = factory if isinstance(factory, type) else None
     if cls is None or not hasattr(cls, "from_state"):

@@ -16,7 +16,9 @@ one. The defaults were calibrated on SOTA with EfficientNet-Lite0 features
 gate off (rows sum to one).
 
 Adding examples or labels is cheap: ``partial_fit`` appends the features and
-recomputes the means, O(n x dim).
+updates the touched prototypes (see its docstring). Recognition reads one
+(n_labels, dim) matrix per frame: the gate compares the query with the raw
+prototypes of the best-ranked ``gate_candidates`` labels only.
 
 ``lda`` goes one step further on the same centred, normalised features: a
 linear discriminant with one covariance shared by all labels, estimated from
@@ -38,6 +40,8 @@ from fastvg.fewshot.base import check_fit_input, open_set_proba, register_head
 DEFAULT_SCALE = 20.0
 DEFAULT_NONE_COSINE = 0.6
 DEFAULT_NONE_SLOPE = 30.0
+#: The open-set gate looks at the raw prototypes of this many best-ranked labels (see PrototypeHead.gate).
+DEFAULT_GATE_CANDIDATES = 64
 
 
 def l2_normalise(x: np.ndarray) -> np.ndarray:
@@ -51,26 +55,57 @@ def l2_normalise(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(norm, 1e-12)
 
 
-def class_means(x: np.ndarray, index: np.ndarray, n_classes: int) -> np.ndarray:
-    """(n_classes, dim) mean of the rows of each class index.
+def weighted_class_sums(x: np.ndarray, index: np.ndarray, n_classes: int, weights: np.ndarray,
+                        chunk: int = 128) -> np.ndarray:
+    """(m, n_classes, dim) sums, over the rows of each class, of the rows scaled by each of m weight vectors.
 
-    No (n_classes, n) one-hot matrix (2 GB and a 1.3 TFLOP product at 10,000
-    labels x 5 examples) and no sorted copy of x: the rows are added rank by
-    rank (every class's first example, then every class's second, ...), each
-    rank one vectorised scatter in which no class repeats.
+    weights: (m, n). One pass over x in chunks of rows sorted by class, each
+    chunk gathered (a few MB, so it stays in cache). A chunk with several rows
+    per class is reduced by one small matrix product (class-by-row weights
+    times rows: BLAS, both cores); a chunk of mostly single rows is scattered
+    rank by rank. No (n_classes, n) one-hot matrix (2 GB and a 1.3 TFLOP
+    product at 10,000 labels x 5 examples) and no full-size temporaries.
     """
+    weights = np.asarray(weights, dtype=np.float32).reshape(-1, x.shape[0])
+    m = weights.shape[0]
+    out = np.zeros((m, n_classes, x.shape[1]), dtype=np.float32)
+    order = np.argsort(index, kind="stable")
+    in_order = bool(np.all(order == np.arange(order.shape[0])))  # rows already grouped: slices, no gather
+    for start in range(0, order.shape[0], chunk):
+        rows = order[start:start + chunk]
+        block = x[start:start + chunk] if in_order else x[rows]
+        idx, w = index[rows], weights[:, rows]
+        starts = np.flatnonzero(np.concatenate([[True], idx[1:] != idx[:-1]]))
+        lengths = np.diff(np.append(starts, idx.shape[0]))
+        # no class repeats among the segments of one chunk, so each fancy += below adds once per class
+        if 2 * starts.shape[0] <= idx.shape[0]:
+            seg = np.zeros((m, starts.shape[0], idx.shape[0]), dtype=np.float32)
+            seg[:, np.repeat(np.arange(starts.shape[0]), lengths), np.arange(idx.shape[0])] = w
+            out[:, idx[starts]] += (seg.reshape(-1, idx.shape[0]) @ block).reshape(m, starts.shape[0], -1)
+        else:
+            for rank in range(int(lengths.max())):
+                at = starts[lengths > rank] + rank
+                out[:, idx[at]] += w[:, at, None] * block[at]
+    return out
+
+
+def class_means(x: np.ndarray, index: np.ndarray, n_classes: int) -> np.ndarray:
+    """(n_classes, dim) mean of the rows of each class index."""
     counts = np.bincount(index, minlength=n_classes)
-    sums = np.zeros((n_classes, x.shape[1]), dtype=np.float32)
-    if index.shape[0]:
-        order = np.argsort(index, kind="stable")
-        rank = np.empty_like(order)
-        rank[order] = np.arange(order.shape[0]) - np.repeat(np.cumsum(counts) - counts, counts)
-        by_rank = np.argsort(rank, kind="stable")
-        bounds = np.concatenate([[0], np.cumsum(np.bincount(rank))])
-        for k in range(bounds.shape[0] - 1):
-            rows = by_rank[bounds[k]:bounds[k + 1]]
-            sums[index[rows]] += x[rows]
+    sums = weighted_class_sums(x, index, n_classes, np.ones((1, x.shape[0]), dtype=np.float32))[0]
     return sums / np.maximum(counts, 1).astype(np.float32)[:, None]
+
+
+def row_norms(x: np.ndarray, mean: np.ndarray, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """(|x_i|, |x_i - mean|) for every row, in one chunked pass (no (n, dim) temporary)."""
+    raw = np.empty(x.shape[0], dtype=np.float32)
+    centred = np.empty(x.shape[0], dtype=np.float32)
+    for start in range(0, x.shape[0], chunk):
+        block = x[start:start + chunk]
+        raw[start:start + chunk] = np.sqrt(np.vecdot(block, block))
+        d = block - mean
+        centred[start:start + chunk] = np.sqrt(np.vecdot(d, d))
+    return raw, centred
 
 
 def open_set_gate(raw_cosine: np.ndarray, none_cosine: float | None, none_slope: float) -> np.ndarray:
@@ -89,6 +124,8 @@ class PrototypeHead:
     and a label with two examples; otherwise ``scale`` is kept);
     centre: subtract the support mean before normalising (SimpleShot's CL2N);
     none_cosine / none_slope: the open-set gate (None: no gate);
+    gate_candidates: how many of the best-ranked labels the gate compares the
+    query with (None: all; with no more labels than that it is exact);
     seed: accepted for the common interface (the head is deterministic).
     """
 
@@ -96,12 +133,15 @@ class PrototypeHead:
 
     def __init__(self, scale: float = DEFAULT_SCALE, fit_scale: bool = False, centre: bool = True,
                  none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
-                 seed: int = 0) -> None:
+                 gate_candidates: int | None = DEFAULT_GATE_CANDIDATES, seed: int = 0) -> None:
+        if gate_candidates is not None and gate_candidates < 1:
+            raise ValueError(f"gate_candidates must be at least 1 (or None for all labels), got {gate_candidates}")
         self.scale = scale
         self.fit_scale = fit_scale
         self.centre = centre
         self.none_cosine = none_cosine
         self.none_slope = none_slope
+        self.gate_candidates = gate_candidates
         self.seed = seed
 
     # ------------------------------------------------------------------ fitting
@@ -169,55 +209,78 @@ class PrototypeHead:
         self._n = need
 
     def _refresh(self) -> None:
-        """Full fit: centring mean, per-label sums and prototypes of the whole support set."""
+        """Full fit: centring mean and both prototypes of every label, from the whole support set.
+
+        Each prototype is the normalised sum of its examples' normalised
+        (centred, or raw for the gate) features, computed as a weighted class
+        sum of the raw rows: sum_i (x_i - m) / |x_i - m| = sum_i w_i x_i - m sum_i w_i.
+        So the fit reads the support twice (norms, sums) and makes no centred
+        or normalised copy of it (50,000 x 1280 rows: 1.2 s -> ~0.2 s).
+        """
         x = self.support_
         classes, index = np.unique(self.support_labels_.astype(str), return_inverse=True)
+        k = len(classes)
         self.mean_ = x.mean(axis=0) if self.centre else np.zeros(x.shape[1], np.float32)
-        centred = l2_normalise(x - self.mean_)
-        counts = np.bincount(index, minlength=len(classes)).astype(np.float32)[:, None]
-        # per-label rows live in buffers with spare capacity, so a new label is not a copy of all of them
-        k, cap = len(classes), len(classes) + max(16, len(classes) // 2)
-        self._rows = np.zeros((4, cap, x.shape[1]), dtype=np.float32)  # sums, raw sums, prototypes, raw ones
-        self._rows[0, :k] = class_means(centred, index, k) * counts
-        self._rows[1, :k] = class_means(l2_normalise(x), index, k) * counts
-        self._rows[2, :k] = l2_normalise(self._rows[0, :k])
-        self._rows[3, :k] = l2_normalise(self._rows[1, :k])
+        raw_norm, centred_norm = row_norms(x, self.mean_)
+        # a row equal to the mean (one example in all) has no direction: it adds nothing, as l2_normalise's zero
+        w_centred = np.where(centred_norm > 1e-6 * np.maximum(raw_norm, 1e-12), 1.0 / np.maximum(centred_norm, 1e-12), 0.0)
+        w_raw = 1.0 / np.maximum(raw_norm, 1e-12)
+        sums = weighted_class_sums(x, index, k, np.stack([w_centred, w_raw]))
+        sums[0] -= np.bincount(index, weights=w_centred, minlength=k).astype(np.float32)[:, None] * self.mean_
+        # rows with spare capacity, so a new label is not a copy of all of them; the sums themselves are
+        # not kept: sum = prototype x norm, which is all _update needs
+        cap = k + max(16, k // 2)
+        self._protos = np.zeros((2, cap, x.shape[1]), dtype=np.float32)  # centred prototypes, raw ones
+        self._sum_norms = np.zeros((2, cap), dtype=np.float32)
+        for j in range(2):
+            self._set_rows(j, np.arange(k), sums[j])
         self._row_of = {str(c): i for i, c in enumerate(classes)}
         self._labels_in_rows = list(classes.astype(str))
         self._set_classes()
         self._n_at_fit = self._n
-        self.scale_ = self._loo_scale(centred, index, len(classes)) if self.fit_scale else float(self.scale)
+        self.scale_ = float(self.scale)
+        if self.fit_scale:
+            self.scale_ = self._loo_scale(l2_normalise(x - self.mean_), index, k)
+
+    def _set_rows(self, j: int, rows: np.ndarray, sums: np.ndarray) -> None:
+        """Store the sums of prototype kind j (0 centred, 1 raw) for these rows as unit rows and norms."""
+        norms = np.sqrt(np.einsum("ij,ij->i", sums, sums))
+        self._sum_norms[j, rows] = norms
+        self._protos[j, rows] = sums / np.maximum(norms, 1e-12)[:, None]
 
     def _update(self, x: np.ndarray, labels: np.ndarray) -> None:
         """Add rows to the per-label sums with the frozen centring mean; renormalise only touched prototypes."""
         new = [str(lbl) for lbl in dict.fromkeys(labels.astype(str)) if str(lbl) not in self._row_of]
         if new:
             k = len(self._labels_in_rows)
-            if k + len(new) > self._rows.shape[1]:
-                grown = np.zeros((4, 2 * (k + len(new)), self._rows.shape[2]), dtype=np.float32)
-                grown[:, :k] = self._rows[:, :k]
-                self._rows = grown
+            if k + len(new) > self._protos.shape[1]:
+                cap = 2 * (k + len(new))
+                grown = np.zeros((2, cap, self._protos.shape[2]), dtype=np.float32)
+                grown[:, :k] = self._protos[:, :k]
+                grown_norms = np.zeros((2, cap), dtype=np.float32)
+                grown_norms[:, :k] = self._sum_norms[:, :k]
+                self._protos, self._sum_norms = grown, grown_norms
             for lbl in new:
                 self._row_of[lbl] = len(self._labels_in_rows)
                 self._labels_in_rows.append(lbl)
         rows = np.fromiter((self._row_of[str(lbl)] for lbl in labels), dtype=np.int64, count=len(labels))
-        np.add.at(self._rows[0], rows, l2_normalise(x - self.mean_))
-        np.add.at(self._rows[1], rows, l2_normalise(x))
-        touched = np.unique(rows)
-        self._rows[2, touched] = l2_normalise(self._rows[0, touched])
-        self._rows[3, touched] = l2_normalise(self._rows[1, touched])
+        touched, where = np.unique(rows, return_inverse=True)
+        for j, added in enumerate((l2_normalise(x - self.mean_), l2_normalise(x))):
+            sums = self._protos[j, touched] * self._sum_norms[j, touched, None]
+            np.add.at(sums, where, added)
+            self._set_rows(j, touched, sums)
         if new:
             self._set_classes()
 
     @property
     def prototypes_(self) -> np.ndarray:
         """(n_labels, dim) normalised centred prototypes, in the order labels were first seen."""
-        return self._rows[2, :len(self._labels_in_rows)]
+        return self._protos[0, :len(self._labels_in_rows)]
 
     @property
     def raw_prototypes_(self) -> np.ndarray:
         """(n_labels, dim) normalised uncentred prototypes (the open-set gate's), same order."""
-        return self._rows[3, :len(self._labels_in_rows)]
+        return self._protos[1, :len(self._labels_in_rows)]
 
     def _set_classes(self) -> None:
         """classes_ sorted (the interface's column order) and the permutation from prototype rows to it."""
@@ -246,25 +309,47 @@ class PrototypeHead:
         return best
 
     # --------------------------------------------------------------- predicting
+    def _queries(self, features: np.ndarray) -> np.ndarray:
+        return np.asarray(features, dtype=np.float32).reshape(-1, self._buffer.shape[1])
+
     def cosines(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(centred cosines, uncentred cosines), each (n, n_classes) in classes_ order, of queries
-        with the prototypes."""
-        q = np.asarray(features, dtype=np.float32).reshape(-1, self._buffer.shape[1])
+        with the prototypes (every label, exactly: predict_proba reads less)."""
+        q = self._queries(features)
         order = self._column_order
         return ((l2_normalise(q - self.mean_) @ self.prototypes_.T)[:, order],
                 (l2_normalise(q) @ self.raw_prototypes_.T)[:, order])
 
+    def gate(self, features: np.ndarray, closed_scores: np.ndarray) -> np.ndarray:
+        """(n, 1) open-set gate of the queries; closed_scores: (n, n_labels) in prototype row order.
+
+        The gate's cosine is the best uncentred cosine among the
+        ``gate_candidates`` labels the closed-set scores rank highest (all
+        labels when there are no more than that): a second product with every
+        raw prototype would double the bytes read per frame, which is what
+        recognition costs at 10,000 labels.
+        """
+        qn = l2_normalise(self._queries(features))
+        raw = self.raw_prototypes_
+        top = self.gate_candidates
+        if top is None or raw.shape[0] <= top:
+            return open_set_gate(qn @ raw.T, self.none_cosine, self.none_slope)
+        candidates = np.argpartition(-closed_scores, top - 1, axis=1)[:, :top]
+        return open_set_gate(np.einsum("nd,nkd->nk", qn, raw[candidates]), self.none_cosine, self.none_slope)
+
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): closed-set softmax times the open-set gate."""
-        cos, raw = self.cosines(features)
-        closed = open_set_proba(self.scale_ * cos, None)
-        return closed * open_set_gate(raw, self.none_cosine, self.none_slope)
+        q = self._queries(features)
+        cos = l2_normalise(q - self.mean_) @ self.prototypes_.T
+        closed = open_set_proba(self.scale_ * cos[:, self._column_order], None)
+        return closed * self.gate(q, cos)
 
     # ------------------------------------------------------------------ saving
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
         """Parameters and (when fitted) the support set, for save_head."""
         params = {"scale": self.scale, "fit_scale": self.fit_scale, "centre": self.centre,
-                  "none_cosine": self.none_cosine, "none_slope": self.none_slope, "seed": self.seed}
+                  "none_cosine": self.none_cosine, "none_slope": self.none_slope,
+                  "gate_candidates": self.gate_candidates, "seed": self.seed}
         arrays: dict[str, np.ndarray] = {}
         if hasattr(self, "support_"):
             arrays = {"support": self.support_, "support_labels": self.support_labels_.astype(str)}
@@ -291,9 +376,9 @@ class ShrunkLDAHead(PrototypeHead):
 
     def __init__(self, shrinkage: float = 0.5, scale: float = 1.0, centre: bool = True,
                  none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
-                 seed: int = 0) -> None:
+                 gate_candidates: int | None = DEFAULT_GATE_CANDIDATES, seed: int = 0) -> None:
         super().__init__(scale=scale, fit_scale=False, centre=centre, none_cosine=none_cosine,
-                         none_slope=none_slope, seed=seed)
+                         none_slope=none_slope, gate_candidates=gate_candidates, seed=seed)
         if not 0.0 <= shrinkage <= 1.0:
             raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
         self.shrinkage = shrinkage
@@ -330,10 +415,11 @@ class ShrunkLDAHead(PrototypeHead):
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): softmax of the discriminant scores times the open-set gate."""
-        q = np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1])
+        q = self._queries(features)
         scores = l2_normalise(q - self.mean_) @ self.lda_weights_.T + self.lda_bias_
+        # lda_weights_ rows are in sorted-label order (classes_); the gate ranks prototype rows
         closed = open_set_proba(self.scale * scores, None)
-        return closed * open_set_gate(l2_normalise(q) @ self.raw_prototypes_.T, self.none_cosine, self.none_slope)
+        return closed * self.gate(q, scores[:, np.argsort(self._column_order)])
 
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
         """Parameters and (when fitted) the support set, for save_head."""

@@ -230,8 +230,12 @@ class Memory:
                 if entry.is_file() and f"images/{entry.name}" not in known:
                     Path(entry.path).unlink(missing_ok=True)
                     done.append(f"removed image of an unfinished write {entry.name}")
-        self._conn.execute("DELETE FROM features WHERE image_sha256 NOT IN (SELECT image_sha256 FROM examples)")
-        self._conn.commit()
+        # deletes take an example's features in the same transaction, so orphans are rare: look for them
+        # first (an index scan), and write (a transaction, an fsync) only when there are some
+        orphan = "FROM features WHERE image_sha256 NOT IN (SELECT image_sha256 FROM examples)"
+        if self._conn.execute(f"SELECT 1 {orphan} LIMIT 1").fetchone():
+            self._conn.execute(f"DELETE {orphan}")
+            self._conn.commit()
         return done
 
     # ----------------------------------------------------------------- reading

@@ -52,6 +52,7 @@ def test_figures_are_sane(quick_result):
         assert r["replies"][n]["cold_start_reply"].endswith(("Am I right?", "Please, tell me.", "?"))
         assert r["recognise_speedup"][n] == pytest.approx(r["recognise_ms_baseline"][n] / r["recognise_ms"][n])
     assert r["recognise_top1"]["10"] >= 0.8  # the first 20 labels are SOTA's real features
+    assert r["gate_max_diff"]["100"] < 1e-3  # the gate over the best-ranked labels agrees with the full one
     # per image, a batch of 32 cannot be slower than 30 single frames would be
     assert r["encode_ms_per_image_batch32"] < 30 * r["encode_ms_single_frame"]
     table = format_table(r)

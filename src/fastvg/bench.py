@@ -234,6 +234,20 @@ print(json.dumps({"s": time.perf_counter() - t0, "text": reply.text}))
 """
 
 
+def _gate_difference(head: object, queries: np.ndarray) -> float | None:
+    """Largest difference in any score between the head's open-set gate (the best-ranked labels only)
+    and the same gate over every label, on these queries (None for heads without that option)."""
+    if getattr(head, "gate_candidates", None) is None:
+        return None
+    fast = head.predict_proba(queries)  # type: ignore[attr-defined]
+    kept, head.gate_candidates = head.gate_candidates, None  # type: ignore[attr-defined]
+    try:
+        exact = head.predict_proba(queries)  # type: ignore[attr-defined]
+    finally:
+        head.gate_candidates = kept  # type: ignore[attr-defined]
+    return float(np.abs(fast - exact).max())
+
+
 def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encoder, head: str,
                  repeats: int, in_new_process: bool) -> dict[str, object]:
     """Cold start, recognise and learn at one memory size, each beside its baseline."""
@@ -282,6 +296,7 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         best = head_.predict_proba(queries).argmax(axis=1)
         res["recognise_top1"] = float(np.mean([str(head_.classes_[b]) == bench_label(bank, j)
                                                for b, j in zip(best, picked)]))
+        res["gate_max_diff"] = _gate_difference(head_, queries)
         agent.recognise(probe)
         res["recognise_ms"] = timed(lambda: agent.recognise(probe, top=5), repeats * 10)
         res["recognise_all_ms"] = timed(lambda: agent.recognise(probe), repeats)
@@ -345,6 +360,7 @@ def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENC
             per_size[n] = measure_size(directory, n, bank, encoder, head, repeats, in_new_process=n == max(sizes))
             per_size[n]["build_s"] = build_s
     keys = ("recognise_ms", "recognise_ms_baseline", "recognise_speedup", "recognise_all_ms", "recognise_top1",
+            "gate_max_diff",
             "learn_ms", "learn_ms_baseline", "learn_speedup", "update_ms", "cold_start_s", "feature_load_s",
             "feature_load_s_baseline", "feature_load_speedup", "rss_mb_agent", "build_s")
     for key in keys:
@@ -411,5 +427,7 @@ def format_table(r: dict[str, object]) -> str:
                  "(after loading both encoders, before any memory) | - |")
     lines += ["", "recognise top-1 on perturbed untaught SOTA queries: "
               + ", ".join(f"{n:,}: {r['recognise_top1'][str(n)]:.0%}" for n in r["sizes"]),  # type: ignore[index,attr-defined]
+              "open-set gate over the best-ranked labels vs over every label, largest score difference on those queries: "
+              + ", ".join(f"{n:,}: {_fmt(r['gate_max_diff'].get(str(n)), 6)}" for n in r["sizes"]),  # type: ignore[attr-defined]
               "Memories: real SOTA features (José Miguel Cano Santín, 2019, CC BY 4.0) and perturbed copies."]
     return "\n".join(lines)

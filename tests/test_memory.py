@@ -127,3 +127,21 @@ def test_imagefolder_import_export_roundtrip(tmp_path, sota, encoder):
     with Memory.open(tmp_path / "m2") as mem2:
         assert mem2.import_folder(tmp_path / "out").added == 40
         assert mem2.labels() == Memory.open(tmp_path / "m", readonly=True).labels()
+
+
+def test_import_skips_folders_whose_name_cannot_be_a_label(tmp_path, sota):
+    """One badly named folder does not stop the import of the others; it is reported. None usable: an error."""
+    import shutil
+
+    tree = tmp_path / "tree"
+    for name, src in (("apple", "apple"), ("___", "pen"), ("x" * 200, "cup")):
+        (tree / name).mkdir(parents=True)
+        shutil.copy(sota / src / f"{src}0.png", tree / name / "0.png")
+    with Memory.open(tmp_path / "m") as mem:
+        rep = mem.import_folder(tree)
+        assert rep.added == 1 and rep.labels == {"apple": 1}
+        assert len(rep.refused) == 2 and all(r.startswith("folder ") for r in rep.refused)
+        shutil.rmtree(tree / "apple")
+        with pytest.raises(InvalidLabelError, match="No folder of"):
+            mem.import_folder(tree)
+        assert len(mem) == 1

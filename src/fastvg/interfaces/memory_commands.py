@@ -133,7 +133,7 @@ def cmd_import(args: argparse.Namespace) -> int:
         rep = mem.import_folder(args.folder, per_label=args.per_label, encoder=encoder)
     for msg in rep.refused:
         print(f"skipped: {msg}", file=sys.stderr)
-    print(f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} unreadable); "
+    print(f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} skipped); "
           f"the memory now holds {sum(rep.labels.values())} examples of {len(rep.labels)} labels.")
     return 0
 

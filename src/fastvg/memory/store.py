@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fastvg.errors import DatasetError, FastvgError, InvalidImageError, MemoryCorruptError, MemoryInUseError
+from fastvg.errors import (DatasetError, FastvgError, InvalidImageError, InvalidLabelError, MemoryCorruptError,
+                           MemoryInUseError)
 from fastvg.memory.labels import normalise_label
 from fastvg.progress import bar
 from fastvg.vision.cache import FeatureCache
@@ -136,6 +137,14 @@ def _shrink(frame: np.ndarray) -> np.ndarray:
     img = Image.fromarray(frame).resize((max(1, round(w * scale)), max(1, round(h * scale))),
                                         Image.Resampling.LANCZOS)
     return np.asarray(img, dtype=np.uint8)
+
+
+def _prepared(frame: np.ndarray, label: str) -> tuple[str, np.ndarray, str]:
+    """(stored label, stored frame, its hash) of a frame to add: the label normalised, the frame
+    validated and shrunk to the stored size. Raises InvalidLabelError / InvalidImageError."""
+    label = normalise_label(label)
+    frame = _shrink(validate_frame(frame))
+    return label, frame, image_hash(frame)
 
 
 class Memory:
@@ -359,9 +368,7 @@ class Memory:
         Returns the stored example once it is durable: image fsynced and renamed, row committed.
         """
         self._writable()
-        label = normalise_label(label)
-        frame = _shrink(validate_frame(frame))
-        digest = image_hash(frame)
+        label, frame, digest = _prepared(frame, label)
         uid = uuid.uuid4().hex
         rel = f"images/{uid}.png"
         tmp = self.images_dir / ".tmp" / f"{uid}.png"
@@ -403,12 +410,11 @@ class Memory:
         planned: list[tuple[str, str, str, np.ndarray, str]] = []
         try:
             for frame, label, source in items:
-                label = normalise_label(label)
-                frame = _shrink(validate_frame(frame))
+                label, frame, digest = _prepared(frame, label)
                 uid = uuid.uuid4().hex
                 with open(self.images_dir / ".tmp" / f"{uid}.png", "wb") as f:
                     f.write(encode_png(frame))
-                planned.append((uid, label, image_hash(frame), frame, source[:500]))
+                planned.append((uid, label, digest, frame, source[:500]))
             os.sync()
             for uid, *_ in planned:
                 os.replace(self.images_dir / ".tmp" / f"{uid}.png", self.images_dir / f"{uid}.png")
@@ -503,18 +509,25 @@ class Memory:
         """Add the images of an ImageFolder tree (``<label>/<image>``), the first per_label of each label.
 
         Images already stored under the same label are skipped, so an import
-        can be repeated. Unreadable files are listed in the report, not fatal.
-        With an encoder, features are computed in batches and stored with the rows.
+        can be repeated. Unreadable files and folders whose name cannot be a
+        label are listed in the report, not fatal (InvalidLabelError when no
+        folder can). With an encoder, features are computed in batches and
+        stored with the rows.
         """
         self._writable()
         root = Path(root).expanduser()
-        folders = imagefolder_labels(root)
         plan: list[tuple[str, Path]] = []
-        for folder in folders:
-            label = normalise_label(folder.name)
+        refused: list[str] = []
+        for folder in imagefolder_labels(root):
+            try:
+                label = normalise_label(folder.name)
+            except InvalidLabelError as exc:
+                refused.append(f"folder {folder.name!r}: {exc}")
+                continue
             files = list_images(folder)
             plan.extend((label, p) for p in (files[:per_label] if per_label else files))
-        refused: list[str] = []
+        if not plan:
+            raise InvalidLabelError(f"No folder of {root} has a name that can be a label: {'; '.join(refused)}")
 
         def decoded() -> Iterable[tuple[str, np.ndarray, str]]:
             for label, path in plan:
@@ -541,8 +554,9 @@ class Memory:
             while batch_in := list(itertools.islice(it, 32)):
                 batch: list[tuple[np.ndarray, str, str]] = []
                 for label, frame, source in batch_in:
-                    label, frame = normalise_label(label), _shrink(validate_frame(frame))
-                    key = (label, image_hash(frame))
+                    # prepared here to skip duplicates; add_many prepares it again (a hash, no resize: cheap)
+                    label, frame, digest = _prepared(frame, label)
+                    key = (label, digest)
                     if key in have:
                         skipped += 1
                         continue

@@ -145,3 +145,28 @@ def test_import_skips_folders_whose_name_cannot_be_a_label(tmp_path, sota):
         with pytest.raises(InvalidLabelError, match="No folder of"):
             mem.import_folder(tree)
         assert len(mem) == 1
+
+
+def test_read_only_check_racing_a_forget_is_not_damage(tmp_path, frames):
+    """A label forgotten by the writer while a read-only check runs: its images vanish after the check's
+    snapshot was read. That is reported as in flight, not as damage; a truly missing image still is."""
+    with Memory.open(tmp_path / "m") as writer:
+        for i in range(3):
+            writer.add(frames["apple"][i], "apple")
+        pen = writer.add(frames["desk_lamp"][0], "desk lamp")
+        (tmp_path / "m" / pen.image).unlink()  # real damage: a row whose image is gone
+        with Memory.open(tmp_path / "m", readonly=True) as ro:
+            real_path = ro.image_path
+            forgotten = []
+
+            def path_then_forget(example):  # the writer acts right after the check read its rows
+                if not forgotten:
+                    forgotten.append(writer.forget("apple"))
+                return real_path(example)
+
+            ro.image_path = path_then_forget  # type: ignore[method-assign]
+            rep = ro.check()
+        assert forgotten == [3]
+        assert rep.examples == 4  # the snapshot the check read
+        assert len(rep.problems) == 1 and "desk_lamp" in rep.problems[0] and "missing" in rep.problems[0]
+        assert sum("removed while checking" in m for m in rep.in_flight) == 3

@@ -599,13 +599,23 @@ class Memory:
         if begun:
             self._conn.execute("BEGIN")
         try:
-            return self._check(encoder, tolerance)
+            rep, missing = self._check(encoder, tolerance)
         finally:
             if begun:
                 self._conn.rollback()
+        if self.readonly and missing and begun:
+            # a writer may have deleted an example after the snapshot was read: its image is then gone
+            # with its row, which is not damage; look again, outside the snapshot
+            gone = {eid for eid, _ in missing
+                    if self._conn.execute("SELECT 1 FROM examples WHERE seq=?", (eid,)).fetchone() is None}
+            for eid, msg in missing:
+                if eid in gone:
+                    rep.problems.remove(msg)
+                    rep.in_flight.append(f"{msg}; its example was removed while checking")
+        return rep
 
-    def _check(self, encoder: Encoder | None, tolerance: float) -> CheckReport:
-        """Verify that files, rows and features agree.
+    def _check(self, encoder: Encoder | None, tolerance: float) -> tuple[CheckReport, list[tuple[int, str]]]:
+        """Verify that files, rows and features agree; also returns (example id, problem) of missing images.
 
         Every row's image must exist, decode, and hash to the stored sha256;
         every encoder with features must have them for every example, finite and
@@ -617,10 +627,12 @@ class Memory:
         exs = self.examples()
         rep.examples = len(exs)
         rep.labels = len({e.label for e in exs})
+        missing: list[tuple[int, str]] = []
         for e in exs:
             path = self.image_path(e)
             if not path.is_file():
-                rep.problems.append(f"example {e.id} ({e.label}): image {e.image} is missing")
+                missing.append((e.id, f"example {e.id} ({e.label}): image {e.image} is missing"))
+                rep.problems.append(missing[-1][1])
                 continue
             try:
                 frame = load_image(path)
@@ -663,7 +675,7 @@ class Memory:
                 if p.is_file() and f"images/{p.name}" not in named:
                     msg = f"image {p.name} belongs to no example"
                     (rep.in_flight if self.readonly else rep.problems).append(msg)
-        return rep
+        return rep, missing
 
 
 class _FeatureSnapshot:

@@ -53,6 +53,8 @@ def test_figures_are_sane(quick_result):
         assert r["recognise_speedup"][n] == pytest.approx(r["recognise_ms_baseline"][n] / r["recognise_ms"][n])
     assert r["recognise_top1"]["10"] >= 0.8  # the first 20 labels are SOTA's real features
     assert r["gate_max_diff"]["100"] < 1e-3  # the gate over the best-ranked labels agrees with the full one
+    # a new frame is encoded and matched: it costs at least a single-frame encode (the cache did not answer)
+    assert r["recognise_new_frame_ms"]["100"] > 0.5 * r["recognise_new_frame_ms_baseline"]["100"] > 0
     # per image, a batch of 32 cannot be slower than 30 single frames would be
     assert r["encode_ms_per_image_batch32"] < 30 * r["encode_ms_single_frame"]
     table = format_table(r)

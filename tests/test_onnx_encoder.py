@@ -102,3 +102,25 @@ def test_bigger_variants_on_onnx_equal_torch(name, frames):
     assert isinstance(onnx_enc, OnnxEfficientNetLite) and onnx_enc.name == name
     assert onnx_enc.input_size == EFFICIENTNET_LITE[name].input_size
     np.testing.assert_allclose(onnx_enc.encode(frames[:8]), torch_enc.encode(frames[:8]), atol=1e-4, rtol=0)
+
+
+def test_threads_do_not_spin_by_default_and_the_spinning_benchmark_runs(onnx_encoder, frames, sota):
+    """Spinning off by default (it starved the match after an encode); the option changes nothing else."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    key = "session.intra_op.allow_spinning"
+    assert onnx_encoder._session.get_session_options().get_session_config_entry(key) == "0"
+    spinning = load_encoder("efficientnet-lite0", backend="onnx", spinning=True)
+    assert spinning._session.get_session_options().get_session_config_entry(key) == "1"
+    np.testing.assert_array_equal(spinning.encode(frames[:4]), onnx_encoder.encode(frames[:4]))
+    script = Path(__file__).parent.parent / "benchmarks" / "ort_spinning.py"
+    out = subprocess.run([sys.executable, str(script), "--rounds", "1", "--json", "--sota", str(sota)],
+                         capture_output=True, text=True, check=True, timeout=300)
+    result = json.loads(out.stdout)
+    for setting in ("on", "off"):
+        assert set(result[setting]) == {"encode_single_ms", "encode_batch32_ms_per_image",
+                                        "match_after_encode_ms", "encode_then_match_ms"}
+        assert all(v > 0 for v in result[setting].values())

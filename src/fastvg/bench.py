@@ -7,10 +7,13 @@ Figures (SPEC 1 and issue "Speed at the limit"):
   (the agent's recognise, 5 best), at 10 / 100 / 1,000 / 10,000 labels x 5
   examples, beside a per-example Python loop over every stored feature (what
   KILLE did: compare with every stored image);
+- recognise a new frame ms: the same for frames not seen before (encoded, then
+  matched), beside encoding such a frame alone;
 - learn ms: "This is a/an X." for the 5th example of a new label, from the
   utterance to a model that knows X (the frame already encoded; storing it
   durably included), beside the same utterance answered the way the agent did
   before: a full retrain (every feature reloaded from SQLite, a new head fitted);
+  each the median over three new labels;
 - cold start s: open the memory and answer the first "what is this?", in
   process and in a fresh process (imports and encoder loading included);
   feature loading beside the per-example path it replaced;
@@ -48,6 +51,9 @@ from fastvg.vision.preprocess import list_images, load_image, resize_square
 SIZES = (10, 100, 1000, 10000)
 QUICK_SIZES = (10, 100)
 PER_LABEL = 5
+#: New labels taught to time learning (name, SOTA label number of their frames), and the baseline's.
+LEARN_LABELS = (("bench object", 7), ("bench thing", 8), ("bench item", 10))
+BASELINE_LABELS = (("bench baseline", 9), ("bench control", 11), ("bench reference", 12))
 #: The head measured by default: the one whose cost does not grow with retraining (partial_fit).
 DEFAULT_BENCH_HEAD = "prototype"
 #: Spread of the per-label and per-example perturbations (log scale) of the copied SOTA features.
@@ -234,6 +240,30 @@ print(json.dumps({"s": time.perf_counter() - t0, "text": reply.text}))
 """
 
 
+def _distinct_frames(frame: np.ndarray, n: int) -> list[np.ndarray]:
+    """n copies of a frame, each with one pixel changed: new frames to the agent's recent-frame cache."""
+    out = []
+    for i in range(n):
+        f = frame.copy()
+        f.reshape(-1)[i % f.size] ^= 1 + i // f.size
+        out.append(f)
+    return out
+
+
+def _time_learning(agent: object, bank: SotaBank, name: str, src: int) -> tuple[float, str]:
+    """Teach a new label PER_LABEL frames of SOTA label src; ms from the last utterance to the reply, and the reply.
+
+    The last frame is seen (encoded) first, as after "what is this?", so only learning is timed.
+    """
+    frames = [bank.frame(src, 2 * PER_LABEL + 2 + i) for i in range(PER_LABEL)]
+    for f in frames[:-1]:
+        agent.respond(f"This is a {name}.", f)  # type: ignore[attr-defined]
+    agent.recognise(frames[-1])  # type: ignore[attr-defined]
+    t0 = time.perf_counter()
+    reply = agent.respond(f"This is a {name}.", frames[-1])  # type: ignore[attr-defined]
+    return (time.perf_counter() - t0) * 1000, reply.text
+
+
 def _gate_difference(head: object, queries: np.ndarray) -> float | None:
     """Largest difference in any score between the head's open-set gate (the best-ranked labels only)
     and the same gate over every label, on these queries (None for heads without that option)."""
@@ -300,33 +330,31 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         agent.recognise(probe)
         res["recognise_ms"] = timed(lambda: agent.recognise(probe, top=5), repeats * 10)
         res["recognise_all_ms"] = timed(lambda: agent.recognise(probe), repeats)
+        # a new frame, as from a camera: encoded, then matched; beside encoding it alone, in turn
+        n_new = 4 * repeats
+        fresh = iter(_distinct_frames(probe, 2 * (n_new + 1)))
+        res["recognise_new_frame_ms"] = timed(lambda: agent.recognise(next(fresh), top=5), n_new)
+        res["recognise_new_frame_ms_baseline"] = timed(lambda: encoder.encode([next(fresh)]), n_new)
         q = encoder.encode([probe])[0]
         res["recognise_ms_baseline"] = timed(lambda: _per_example_loop(x_new, labels_new, q), 1)
 
-        # learn: four frames of a new label, then the 5th (already encoded) is timed up to the new model
-        new = [bank.frame(7, 2 * PER_LABEL + 2 + i) for i in range(PER_LABEL + 1)]
-        for f in new[:PER_LABEL - 1]:
-            agent.respond("This is a bench object.", f)
-        agent.recognise(new[PER_LABEL - 1])
+        # learn: four frames of a new label, then the 5th (already encoded) is timed up to the new model;
+        # the median over LEARN_LABELS new labels, as the durable write of one frame is noisy
+        learned = [_time_learning(agent, bank, name, src) for name, src in LEARN_LABELS]
+        res["learn_ms"] = float(np.median([ms for ms, _ in learned]))
+        res["learn_reply"] = learned[0][1]
+        res["learn_uses_label"] = all(normalise_label(name) in list(agent._model.head.classes_)  # type: ignore[union-attr]
+                                      for name, _ in LEARN_LABELS)
+        extra = bank.frame(LEARN_LABELS[0][1], 2 * PER_LABEL + 2 + PER_LABEL)
+        agent.recognise(extra)
         t0 = time.perf_counter()
-        reply = agent.respond("This is a bench object.", new[PER_LABEL - 1])
-        res["learn_ms"] = (time.perf_counter() - t0) * 1000
-        res["learn_reply"] = reply.text
-        res["learn_uses_label"] = normalise_label("bench object") in list(agent._model.head.classes_)  # type: ignore[union-attr]
-        agent.recognise(new[PER_LABEL])
-        t0 = time.perf_counter()
-        agent.respond("This is a bench object.", new[PER_LABEL])
+        agent.respond(f"This is a {LEARN_LABELS[0][0]}.", extra)
         res["update_ms"] = (time.perf_counter() - t0) * 1000
         # baseline: the same learning as the agent did it before, a full retrain() (every feature
         # reloaded from SQLite, a new head fitted) on every learn
-        other = [bank.frame(9, 2 * PER_LABEL + 2 + i) for i in range(PER_LABEL)]
         agent._update_model = lambda: _legacy_retrain(agent, encoder, head)  # type: ignore[method-assign]
-        for f in other[:-1]:
-            agent.respond("This is a bench baseline.", f)
-        agent.recognise(other[-1])
-        t0 = time.perf_counter()
-        agent.respond("This is a bench baseline.", other[-1])
-        res["learn_ms_baseline"] = (time.perf_counter() - t0) * 1000
+        res["learn_ms_baseline"] = float(np.median([_time_learning(agent, bank, name, src)[0]
+                                                    for name, src in BASELINE_LABELS]))
     finally:
         agent.close()
     res["recognise_speedup"] = _ratio(res["recognise_ms_baseline"], res["recognise_ms"])  # type: ignore[arg-type]
@@ -360,7 +388,7 @@ def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENC
             per_size[n] = measure_size(directory, n, bank, encoder, head, repeats, in_new_process=n == max(sizes))
             per_size[n]["build_s"] = build_s
     keys = ("recognise_ms", "recognise_ms_baseline", "recognise_speedup", "recognise_all_ms", "recognise_top1",
-            "gate_max_diff",
+            "gate_max_diff", "recognise_new_frame_ms", "recognise_new_frame_ms_baseline",
             "learn_ms", "learn_ms_baseline", "learn_speedup", "update_ms", "cold_start_s", "feature_load_s",
             "feature_load_s_baseline", "feature_load_speedup", "rss_mb_agent", "build_s")
     for key in keys:
@@ -409,6 +437,10 @@ def format_table(r: dict[str, object]) -> str:
         k = str(n)
         row(f"recognise, {n:,} labels x 5 (5 best)", r["recognise_ms"][k], r["recognise_ms_baseline"][k],  # type: ignore[index]
             "ms", "per-example loop")
+    for n in r["sizes"]:  # type: ignore[attr-defined]
+        k = str(n)
+        row(f"recognise a new frame (encode + match), {n:,} labels", r["recognise_new_frame_ms"][k],  # type: ignore[index]
+            r["recognise_new_frame_ms_baseline"][k], "ms", "encoding it alone")  # type: ignore[index]
     for n in r["sizes"]:  # type: ignore[attr-defined]
         k = str(n)
         row(f"learn a new label, {n:,} labels known", r["learn_ms"][k], r["learn_ms_baseline"][k],  # type: ignore[index]

@@ -174,14 +174,16 @@ class OnnxEfficientNetLite:
     """EfficientNet-Lite on ONNX Runtime (CPU): the same 1280-d pooled features as the torch encoder, faster.
 
     threads: intra-op threads (default 2, both cores); batch_size: frames per
-    run; cache_dir: where the .onnx file is kept (default <cache>/onnx).
+    run; cache_dir: where the .onnx file is kept (default <cache>/onnx);
+    spinning: let ONNX Runtime's threads busy-wait between runs (off: see
+    ``benchmarks/ort_spinning.py``).
     """
 
     dim = 1280
     backend = "onnx"
 
     def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = DEFAULT_THREADS,
-                 cache_dir: Path | None = None) -> None:
+                 cache_dir: Path | None = None, spinning: bool = False) -> None:
         import onnxruntime as ort
 
         self.spec = spec
@@ -192,6 +194,9 @@ class OnnxEfficientNetLite:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
+        # no busy-waiting between runs by default: on two cores the spinning threads starve what follows
+        # an encode, such as the match of the frame against 10,000 labels (benchmarks/ort_spinning.py)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.log_severity_level = 3

@@ -296,3 +296,54 @@ def test_page_uses_the_server_camera(web_with_camera, chromium):
         assert page.errors == []
     finally:
         browser.close()
+
+
+SPEECH_STUB = """() => {
+  window.__spoken = [];
+  Object.defineProperty(window, 'speechSynthesis', {configurable: true, value: {
+    speak: (u) => window.__spoken.push(u.text), cancel: () => {}, getVoices: () => []}});
+}"""
+
+
+def test_replies_are_spoken_only_when_asked(web, chromium):
+    """With "speak replies" ticked every reply goes to speech synthesis (stubbed: headless Chromium has no
+    voices); unticked, nothing is spoken."""
+    srv, _agent = web
+    browser = chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+    try:
+        page = Page(browser.new_page(viewport={"width": 1100, "height": 800}), None)
+        page.page.add_init_script(f"({SPEECH_STUB})()")
+        page.page.goto(srv.url + "/")
+        page.page.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+        page.page.set_input_files("#image-file", str(sota_path("banana", 0)))
+        page.page.wait_for_function("document.getElementById('camera-notice').textContent.includes('banana0')")
+        quiet = page.teach("banana")
+        assert page.page.evaluate("window.__spoken") == []
+        page.page.check("#speak")
+        loud = page.teach("banana")
+        assert page.page.evaluate("window.__spoken") == [loud["text"]]
+        assert quiet["text"] == loud["text"] == "Please, show me more examples of banana."
+        assert page.errors == []
+    finally:
+        browser.close()
+
+
+def test_api_docs_page_renders_offline(web, chromium):
+    """/docs is Swagger UI from the installed fastapi-swagger files: it renders the API in a real browser, and
+    every request it makes stays on this server (no CDN)."""
+    srv, _agent = web
+    browser = chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+    try:
+        page = browser.new_page(viewport={"width": 1100, "height": 800})
+        requested: list[str] = []
+        page.on("request", lambda r: requested.append(r.url))
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(srv.url + "/docs")
+        page.wait_for_selector(".swagger-ui .info .title", timeout=30000)
+        assert "fastvg" in page.inner_text(".swagger-ui .info .title")
+        page.wait_for_selector(".opblock-summary-path[data-path='/api/recognise']", timeout=30000)
+        assert requested and all(u.startswith(srv.url) for u in requested if not u.startswith("data:")), requested
+        assert errors == []
+    finally:
+        browser.close()

@@ -453,13 +453,18 @@ DOCS_ASSETS = "/docs-assets"
 
 
 def add_offline_docs(app: FastAPI) -> None:
-    """Serve the OpenAPI docs page at /docs from the swagger-ui-bundle package, not from a CDN:
-    fastvg runs on machines without internet."""
-    import swagger_ui_bundle
+    """Serve the OpenAPI docs page at /docs from Swagger UI files installed with fastvg, not from a CDN:
+    fastvg runs on machines without internet.
+
+    The files come from the fastapi-swagger package (Swagger UI 5): FastAPI writes OpenAPI 3.1, which the
+    Swagger UI 4 of the swagger-ui-bundle package refuses to render ("does not specify a valid version
+    field"; tests/test_web_browser.py::test_api_docs_page_renders_offline).
+    """
     from fastapi.openapi.docs import get_swagger_ui_html
     from fastapi.staticfiles import StaticFiles
 
-    app.mount(DOCS_ASSETS, StaticFiles(directory=swagger_ui_bundle.swagger_ui_path), name="docs-assets")
+    assets = str(resources.files("fastapi_swagger.resources"))
+    app.mount(DOCS_ASSETS, StaticFiles(directory=assets), name="docs-assets")
 
     @app.get("/docs", include_in_schema=False)
     async def docs() -> Response:

@@ -135,7 +135,8 @@ class PrototypeHead:
                  none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
                  gate_candidates: int | None = DEFAULT_GATE_CANDIDATES, seed: int = 0) -> None:
         if gate_candidates is not None and gate_candidates < 1:
-            raise ValueError(f"gate_candidates must be at least 1 (or None for all labels), got {gate_candidates}")
+            raise ValueError(f"gate_candidates must be at least 1 (or None, null on the command line, for all labels), "
+                             f"got {gate_candidates}")
         self.scale = scale
         self.fit_scale = fit_scale
         self.centre = centre

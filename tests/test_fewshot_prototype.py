@@ -167,3 +167,31 @@ def test_the_default_head_does_not_import_torch():
             "assert 'matching' in available_heads(); print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_weighted_class_sums_match_a_plain_loop_on_any_grouping():
+    """Random sizes, label patterns (runs, interleaved, singletons), weights and chunk sizes: the chunked
+    sums equal a per-class loop."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from fastvg.fewshot.prototypes import weighted_class_sums
+
+    @settings(max_examples=60, deadline=None)
+    @given(n=st.integers(1, 300), k=st.integers(1, 40), chunk=st.integers(1, 200), sort=st.booleans(),
+           seed=st.integers(0, 2**31 - 1))
+    def check(n, k, chunk, sort, seed):
+        rng = np.random.default_rng(seed)
+        index = rng.integers(0, k, n)
+        if sort:
+            index = np.sort(index)
+        x = rng.standard_normal((n, 7)).astype(np.float32)
+        w = rng.uniform(0, 2, (2, n)).astype(np.float32)
+        got = weighted_class_sums(x, index, k, w, chunk=chunk)
+        for j in range(2):
+            want = np.zeros((k, 7), np.float64)
+            for i in range(n):
+                want[index[i]] += w[j, i] * x[i]
+            np.testing.assert_allclose(got[j], want, rtol=1e-4, atol=1e-4)
+
+    check()

@@ -433,22 +433,16 @@ def format_table(r: dict[str, object]) -> str:
         r.get("encode_ms_per_image_batch32_torch"), "ms", "torch eager")
     row("encode, single frame", r.get("encode_ms_single_frame"), r.get("encode_ms_single_frame_torch"), "ms",
         "torch eager")
-    for n in r["sizes"]:  # type: ignore[attr-defined]
-        k = str(n)
-        row(f"recognise, {n:,} labels x 5 (5 best)", r["recognise_ms"][k], r["recognise_ms_baseline"][k],  # type: ignore[index]
-            "ms", "per-example loop")
-    for n in r["sizes"]:  # type: ignore[attr-defined]
-        k = str(n)
-        row(f"recognise a new frame (encode + match), {n:,} labels", r["recognise_new_frame_ms"][k],  # type: ignore[index]
-            r["recognise_new_frame_ms_baseline"][k], "ms", "encoding it alone")  # type: ignore[index]
-    for n in r["sizes"]:  # type: ignore[attr-defined]
-        k = str(n)
-        row(f"learn a new label, {n:,} labels known", r["learn_ms"][k], r["learn_ms_baseline"][k],  # type: ignore[index]
-            "ms", "full retrain, as before")
-    for n in r["sizes"]:  # type: ignore[attr-defined]
-        k = str(n)
-        row(f"load features, {n:,} labels x 5", r["feature_load_s"][k], r["feature_load_s_baseline"][k],  # type: ignore[index]
-            "s", "per-example load")
+    per_size = (  # (figure, its key, the baseline's key, unit, what the baseline is), one row per memory size
+        ("recognise, {n:,} labels x 5 (5 best)", "recognise_ms", "recognise_ms_baseline", "ms", "per-example loop"),
+        ("recognise a new frame (encode + match), {n:,} labels", "recognise_new_frame_ms",
+         "recognise_new_frame_ms_baseline", "ms", "encoding it alone"),
+        ("learn a new label, {n:,} labels known", "learn_ms", "learn_ms_baseline", "ms", "full retrain, as before"),
+        ("load features, {n:,} labels x 5", "feature_load_s", "feature_load_s_baseline", "s", "per-example load"),
+    )
+    for title, key, base_key, unit, base_name in per_size:
+        for n in r["sizes"]:  # type: ignore[attr-defined]
+            row(title.format(n=n), r[key][str(n)], r[base_key][str(n)], unit, base_name)  # type: ignore[index]
     biggest = r["cold_start_largest_labels"]
     row(f"cold start to first answer, {biggest:,} labels, in process", r["cold_start_s"][str(biggest)],  # type: ignore[index]
         r["cold_start_s_baseline_reencode_estimate"], "s", "re-encoding every image, estimated")

@@ -216,7 +216,7 @@ class PrototypeHead:
         (centred, or raw for the gate) features, computed as a weighted class
         sum of the raw rows: sum_i (x_i - m) / |x_i - m| = sum_i w_i x_i - m sum_i w_i.
         So the fit reads the support twice (norms, sums) and makes no centred
-        or normalised copy of it (50,000 x 1280 rows: 1.2 s -> ~0.2 s).
+        or normalised copy of it (a 50,000 x 1280 fit: 1.6 s -> about 0.6 s).
         """
         x = self.support_
         classes, index = np.unique(self.support_labels_.astype(str), return_inverse=True)
@@ -313,16 +313,8 @@ class PrototypeHead:
     def _queries(self, features: np.ndarray) -> np.ndarray:
         return np.asarray(features, dtype=np.float32).reshape(-1, self._buffer.shape[1])
 
-    def cosines(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(centred cosines, uncentred cosines), each (n, n_classes) in classes_ order, of queries
-        with the prototypes (every label, exactly: predict_proba reads less)."""
-        q = self._queries(features)
-        order = self._column_order
-        return ((l2_normalise(q - self.mean_) @ self.prototypes_.T)[:, order],
-                (l2_normalise(q) @ self.raw_prototypes_.T)[:, order])
-
     def gate(self, features: np.ndarray, closed_scores: np.ndarray) -> np.ndarray:
-        """(n, 1) open-set gate of the queries; closed_scores: (n, n_labels) in prototype row order.
+        """(n, 1) open-set gate of the queries; closed_scores: (n, n_classes), columns in classes_ order.
 
         The gate's cosine is the best uncentred cosine among the
         ``gate_candidates`` labels the closed-set scores rank highest (all
@@ -335,15 +327,14 @@ class PrototypeHead:
         top = self.gate_candidates
         if top is None or raw.shape[0] <= top:
             return open_set_gate(qn @ raw.T, self.none_cosine, self.none_slope)
-        candidates = np.argpartition(-closed_scores, top - 1, axis=1)[:, :top]
+        candidates = self._column_order[np.argpartition(-closed_scores, top - 1, axis=1)[:, :top]]  # -> rows
         return open_set_gate(np.einsum("nd,nkd->nk", qn, raw[candidates]), self.none_cosine, self.none_slope)
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): closed-set softmax times the open-set gate."""
         q = self._queries(features)
-        cos = l2_normalise(q - self.mean_) @ self.prototypes_.T
-        closed = open_set_proba(self.scale_ * cos[:, self._column_order], None)
-        return closed * self.gate(q, cos)
+        cos = (l2_normalise(q - self.mean_) @ self.prototypes_.T)[:, self._column_order]
+        return open_set_proba(self.scale_ * cos, None) * self.gate(q, cos)
 
     # ------------------------------------------------------------------ saving
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
@@ -417,10 +408,8 @@ class ShrunkLDAHead(PrototypeHead):
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): softmax of the discriminant scores times the open-set gate."""
         q = self._queries(features)
-        scores = l2_normalise(q - self.mean_) @ self.lda_weights_.T + self.lda_bias_
-        # lda_weights_ rows are in sorted-label order (classes_); the gate ranks prototype rows
-        closed = open_set_proba(self.scale * scores, None)
-        return closed * self.gate(q, scores[:, np.argsort(self._column_order)])
+        scores = l2_normalise(q - self.mean_) @ self.lda_weights_.T + self.lda_bias_  # classes_ order
+        return open_set_proba(self.scale * scores, None) * self.gate(q, scores)
 
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
         """Parameters and (when fitted) the support set, for save_head."""

@@ -17,6 +17,7 @@ Heads that can be saved implement ``get_state() -> (params, arrays)`` and a
 from __future__ import annotations
 
 import importlib
+import inspect
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -115,6 +116,16 @@ def head_name(head: object) -> str:
     if not isinstance(name, str):
         raise FastvgError(f"{type(head).__name__} has no registry name; it cannot be saved.")
     return name
+
+
+def constructor_params(head: object) -> dict[str, object]:
+    """The arguments of the head's constructor, read back from its attributes of the same names.
+
+    What ``get_state`` saves as parameters: derived from the signature, so a new
+    constructor parameter is saved without being listed a second time.
+    """
+    names = [p for p in inspect.signature(type(head).__init__).parameters if p != "self"]
+    return {name: getattr(head, name) for name in names}
 
 
 def save_head(head: object, path: str | Path) -> Path:

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from fastvg.fewshot.base import check_fit_input, one_hot, open_set_proba, register_head
+from fastvg.fewshot.base import check_fit_input, constructor_params, one_hot, open_set_proba, register_head
 from fastvg.fewshot.prototypes import class_means, l2_normalise, open_set_gate
 from fastvg.fewshot.strategies import single_threaded, train_online
 
@@ -187,9 +187,6 @@ class _MatchingBase:
         self.none_slope = none_slope
 
     # subclasses ---------------------------------------------------------------
-    def _params(self) -> dict[str, object]:
-        raise NotImplementedError
-
     def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
         raise NotImplementedError
 
@@ -260,7 +257,7 @@ class _MatchingBase:
     # saving -------------------------------------------------------------------
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
         """Parameters, the (meta-)trained module's weights and, when fitted, the support set."""
-        params = self._params()
+        params = constructor_params(self)
         arrays: dict[str, np.ndarray] = {}
         pretrained = getattr(self, "pretrained_", None)
         if pretrained is not None:
@@ -344,10 +341,6 @@ class MatchingNetwork(_MatchingBase):
         self.hidden = hidden
         self.init = init
 
-    def _params(self) -> dict[str, object]:
-        return {"hidden": self.hidden, "epochs": self.epochs, "lr": self.lr, "seed": self.seed,
-                "leave_one_out": self.leave_one_out, "init": self.init, "scale": self.scale,
-                "none_cosine": self.none_cosine, "none_slope": self.none_slope}
 
     def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
         hidden = self.hidden or (dim if self.init == "identity" else 512)
@@ -376,10 +369,6 @@ class FullContextMatchingNetwork(_MatchingBase):
         self.hidden = hidden
         self.steps = steps
 
-    def _params(self) -> dict[str, object]:
-        return {"hidden": self.hidden, "steps": self.steps, "epochs": self.epochs, "lr": self.lr,
-                "seed": self.seed, "leave_one_out": self.leave_one_out, "scale": self.scale,
-                "none_cosine": self.none_cosine, "none_slope": self.none_slope}
 
     def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
         return _FullContextEmbeddings(dim, self.hidden, self.steps)

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fastvg.fewshot.base import check_fit_input, open_set_proba, register_head
+from fastvg.fewshot.base import check_fit_input, constructor_params, open_set_proba, register_head
 
 #: Calibrated defaults for EfficientNet-Lite0 features (docs/fewshot.md).
 DEFAULT_SCALE = 20.0
@@ -339,9 +339,7 @@ class PrototypeHead:
     # ------------------------------------------------------------------ saving
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
         """Parameters and (when fitted) the support set, for save_head."""
-        params = {"scale": self.scale, "fit_scale": self.fit_scale, "centre": self.centre,
-                  "none_cosine": self.none_cosine, "none_slope": self.none_slope,
-                  "gate_candidates": self.gate_candidates, "seed": self.seed}
+        params = constructor_params(self)
         arrays: dict[str, np.ndarray] = {}
         if hasattr(self, "support_"):
             arrays = {"support": self.support_, "support_labels": self.support_labels_.astype(str)}
@@ -410,13 +408,6 @@ class ShrunkLDAHead(PrototypeHead):
         q = self._queries(features)
         scores = l2_normalise(q - self.mean_) @ self.lda_weights_.T + self.lda_bias_  # classes_ order
         return open_set_proba(self.scale * scores, None) * self.gate(q, scores)
-
-    def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
-        """Parameters and (when fitted) the support set, for save_head."""
-        params, arrays = super().get_state()
-        params = {k: v for k, v in params.items() if k != "fit_scale"}
-        params["shrinkage"] = self.shrinkage
-        return params, arrays
 
 
 register_head("prototype", PrototypeHead)

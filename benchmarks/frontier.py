@@ -1,0 +1,376 @@
+"""The accuracy / speed frontier: every encoder and option, on SOTA and on sets made from the shared data.
+
+    python benchmarks/frontier.py encode              # features of every set, encoder and view (cached)
+    python benchmarks/frontier.py evaluate --json     # the grid of options, per set
+    python benchmarks/frontier.py speed               # ms per frame of every encoder (one run, same load)
+    python benchmarks/frontier.py plot                # docs/img/accuracy-frontier.png from the saved JSON
+
+Data sets (made at run time from ../shared/datasets, nothing is copied into
+the repository):
+
+- ``sota``: SOTA as it is (José Miguel Cano Santín, 2019, CC BY 4.0);
+- ``sota-reframe``: every SOTA image cropped to a 70% window at a seeded random
+  offset and resized back: another camera's framing and zoom;
+- ``sota-cast``: a warm colour cast, gamma 1.4 and 25% less contrast: another
+  sensor and white balance;
+- ``sota-lowres``: down to 80 px and back with sensor noise (sigma 6): a
+  cheap webcam far away;
+- ``omniglot``: 60 evaluation characters of Omniglot (every 11th), 20 drawers
+  each, through the same ImageNet encoders (far from their training data).
+
+Views (teach-time support and test-time augmentation): ``orig``, ``flip`` (the
+mirror), ``c80`` (centre 80% crop, resized back), ``fc80`` (its mirror), and
+for lite0 the four 80% corner crops ``tl``, ``tr``, ``bl``, ``br``.
+
+Features are kept in ``--cache`` (default /tmp/fastvg-frontier) as one .npz per
+(set, encoder, view). Options are never chosen on SOTA alone: the evaluation
+prints every set, and the choice is the option that wins across the made sets.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageFilter
+
+REPO = Path(__file__).resolve().parents[1]
+def _shared() -> Path:
+    """../shared/datasets of the checkout (or of the folder above a worktree), or $FASTVG_SHARED/datasets."""
+    if "FASTVG_SHARED" in os.environ:
+        return Path(os.environ["FASTVG_SHARED"]) / "datasets"
+    for up in REPO.parents:
+        if (up / "shared" / "datasets").is_dir():
+            return up / "shared" / "datasets"
+    return REPO.parent / "shared" / "datasets"
+
+
+SHARED = _shared()
+DEFAULT_CACHE = Path(os.environ.get("FRONTIER_CACHE", "/tmp/fastvg-frontier"))
+
+SETS = ("sota", "sota-reframe", "sota-cast", "sota-lowres", "omniglot")
+BASE_VIEWS = ("orig", "flip", "c80", "fc80")
+CORNER_VIEWS = ("tl", "tr", "bl", "br")
+
+
+# ------------------------------------------------------------------ data sets
+
+
+def _resize(img: np.ndarray, w: int, h: int) -> np.ndarray:
+    return np.asarray(Image.fromarray(img).resize((w, h), Image.Resampling.BILINEAR), dtype=np.uint8)
+
+
+def _sota_frames() -> tuple[list[np.ndarray], list[str]]:
+    from fastvg.experiments.datasets import imagefolder_paths
+    from fastvg.vision.preprocess import load_image
+
+    frames, labels = [], []
+    for lbl, paths in sorted(imagefolder_paths(SHARED / "sota").items()):
+        seen = set()
+        for p in paths:
+            img = load_image(p)
+            key = img.tobytes()
+            if key in seen:  # cup14 == cup18: kept once, as load_imagefolder does
+                continue
+            seen.add(key)
+            frames.append(img)
+            labels.append(lbl)
+    return frames, labels
+
+
+def _reframe(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    h, w = img.shape[:2]
+    ch, cw = int(0.7 * h), int(0.7 * w)
+    y, x = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+    return _resize(np.ascontiguousarray(img[y:y + ch, x:x + cw]), w, h)
+
+
+def _cast(img: np.ndarray) -> np.ndarray:
+    x = img.astype(np.float32) / 255.0
+    x = x ** 1.4
+    x = 0.5 + 0.75 * (x - 0.5)
+    x *= np.array([1.12, 1.0, 0.78], dtype=np.float32)
+    return np.clip(255.0 * x, 0, 255).astype(np.uint8)
+
+
+def _lowres(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    h, w = img.shape[:2]
+    small = _resize(img, 80, 80)
+    up = _resize(small, w, h).astype(np.float32) + rng.normal(0, 6.0, img.shape)
+    return np.clip(up, 0, 255).astype(np.uint8)
+
+
+def _omniglot_frames() -> tuple[list[np.ndarray], list[str]]:
+    with np.load(SHARED / "omniglot" / "images_evaluation.npz") as d:
+        images = d["images"]
+    frames, labels = [], []
+    for c in range(0, images.shape[0], 11)[:60]:
+        for j in range(images.shape[1]):
+            g = images[c, j].astype(np.uint8) * 255
+            frames.append(np.repeat(g[:, :, None], 3, axis=2))
+            labels.append(f"char{c:03d}")
+    return frames, labels
+
+
+def make_set(name: str) -> tuple[list[np.ndarray], list[str]]:
+    """Frames and labels of one of SETS, made deterministically."""
+    if name == "omniglot":
+        return _omniglot_frames()
+    frames, labels = _sota_frames()
+    rng = np.random.default_rng(17)
+    if name == "sota-reframe":
+        frames = [_reframe(f, rng) for f in frames]
+    elif name == "sota-cast":
+        frames = [_cast(f) for f in frames]
+    elif name == "sota-lowres":
+        frames = [_lowres(f, rng) for f in frames]
+    elif name != "sota":
+        raise SystemExit(f"unknown set {name}; choose from {', '.join(SETS)}")
+    return frames, labels
+
+
+# ------------------------------------------------------------------ views
+
+
+def view(frame: np.ndarray, name: str) -> np.ndarray:
+    """One named view of a frame, same size as the frame."""
+    from fastvg.vision.views import make_view
+
+    return make_view(frame, name)
+
+
+# ------------------------------------------------------------------ encoding
+
+
+def feature_path(cache: Path, set_name: str, encoder: str, view_name: str) -> Path:
+    return cache / f"{set_name}__{encoder}__{view_name}.npz"
+
+
+def encoder_views(encoder: str) -> tuple[str, ...]:
+    if encoder.startswith("efficientnet-lite0") and "int8" not in encoder:
+        return BASE_VIEWS + CORNER_VIEWS
+    return BASE_VIEWS
+
+
+def load_frontier_encoder(name: str):
+    """A float encoder by registry name, or ``<name>-int8`` for its statically quantised ONNX model."""
+    from fastvg.vision.encoders import load_encoder
+
+    if name.endswith("-int8"):
+        from fastvg.vision.quantise import load_quantised_encoder
+
+        return load_quantised_encoder(name[:-len("-int8")])
+    return load_encoder(name)
+
+
+def cmd_encode(args: argparse.Namespace) -> None:
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    for enc_name in args.encoders.split(","):
+        enc = None
+        for set_name in args.sets.split(","):
+            views = [v for v in encoder_views(enc_name) if v in args.views.split(",")] if args.views else \
+                encoder_views(enc_name)
+            todo = [v for v in views if not feature_path(cache, set_name, enc_name, v).exists()]
+            if not todo:
+                continue
+            frames, labels = make_set(set_name)
+            enc = enc or load_frontier_encoder(enc_name)
+            for v in todo:
+                t0 = time.perf_counter()
+                imgs = [view(f, v) for f in frames]
+                feats = enc.encode(imgs)
+                np.savez(feature_path(cache, set_name, enc_name, v), features=feats, labels=np.array(labels))
+                print(f"{set_name} {enc_name} {v}: {len(imgs)} images in {time.perf_counter() - t0:.1f} s",
+                      flush=True)
+
+
+def load_features(cache: Path, set_name: str, encoder: str, view_name: str) -> tuple[np.ndarray, np.ndarray]:
+    with np.load(feature_path(cache, set_name, encoder, view_name)) as d:
+        return d["features"].astype(np.float32), d["labels"]
+
+
+# ------------------------------------------------------------------ evaluation
+
+#: The three target cells (SOTA thesis protocol): (ways, shots).
+CELLS = ((5, 1), (20, 1), (20, 5))
+
+
+def option_name(opt: dict) -> str:
+    parts = [opt.get("query", "orig") if opt.get("query", "orig") != "orig" else "",
+             "views=" + "+".join(opt["views"]) if tuple(opt.get("views", ("orig",))) != ("orig",) else "",
+             opt.get("transform", "identity") + (f"{opt['beta']}" if opt.get("transform") == "power" else "")
+             if opt.get("transform", "identity") != "identity" else "",
+             opt.get("head", "prototype") + (f"(s={opt['shrinkage']})" if "shrinkage" in opt else "")
+             if opt.get("head", "prototype") != "prototype" else "",
+             "transductive" if opt.get("transductive") else ""]
+    return ", ".join(p for p in parts if p) or "plain SimpleShot"
+
+
+def _normalise(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+
+
+class SetFeatures:
+    """Every view's features of one (set, encoder), rows grouped by label (in file order)."""
+
+    def __init__(self, cache: Path, set_name: str, encoder: str) -> None:
+        self.views: dict[str, dict[str, np.ndarray]] = {}
+        for v in encoder_views(encoder):
+            path = feature_path(cache, set_name, encoder, v)
+            if not path.exists():
+                continue
+            x, labels = load_features(cache, set_name, encoder, v)
+            self.views[v] = {str(lbl): x[labels == lbl] for lbl in sorted(set(labels.tolist()))}
+        if "orig" not in self.views:
+            raise SystemExit(f"no features of {set_name} / {encoder} in {cache}: run `encode` first")
+
+    def rows(self, view_name: str, ids: Sequence[tuple[str, int]], beta: float | None, flipavg: bool) -> np.ndarray:
+        def get(v: str) -> np.ndarray:
+            x = np.stack([self.views[v][lbl][i] for lbl, i in ids])
+            return np.sqrt(x) if beta == 0.5 else (x ** beta if beta is not None else x)
+        if not flipavg:
+            return get(view_name)
+        partner = {"orig": "flip", "flip": "orig", "c80": "fc80", "fc80": "c80"}[view_name]
+        return (_normalise(get(view_name)) + _normalise(get(partner))) / 2
+
+
+def _transductive(head, support: np.ndarray, support_labels: list[str], query: np.ndarray, steps: int = 10,
+                  scale: float = 10.0) -> np.ndarray:
+    """Soft k-means refinement of centred prototypes with the unlabelled queries (Ren et al. 2018); scores."""
+    from fastvg.fewshot.prototypes import l2_normalise
+
+    classes = list(head.classes_)
+    idx = np.array([classes.index(s) for s in support_labels])
+    mean = np.concatenate([support, query]).mean(axis=0)
+    s = l2_normalise(support - mean)
+    q = l2_normalise(query - mean)
+    sums = np.zeros((len(classes), s.shape[1]), dtype=np.float32)
+    np.add.at(sums, idx, s)
+    counts = np.bincount(idx, minlength=len(classes)).astype(np.float32)
+    protos = l2_normalise(sums)
+    for _ in range(steps):
+        logits = scale * q @ protos.T
+        w = np.exp(logits - logits.max(axis=1, keepdims=True))
+        w /= w.sum(axis=1, keepdims=True)
+        protos = l2_normalise(sums + w.T @ q)
+    del counts
+    return q @ protos.T
+
+
+def evaluate_option(data: SetFeatures, opt: dict, ways: int, shots: int, episodes: int, seed: int = 0) -> dict:
+    """Mean accuracy and 95% CI of one option on thesis-protocol episodes (queries one by one)."""
+    from fastvg.fewshot.base import create_head
+    from fastvg.fewshot.episodes import EpisodeSampler
+    from fastvg.fewshot.evaluation import mean_ci95
+    from fastvg.fewshot.transforms import create_transform
+
+    views = tuple(opt.get("views", ("orig",)))
+    if any(v not in data.views for v in views):
+        return {}
+    beta = opt.get("beta") if opt.get("transform") == "power" else None
+    flipavg = opt.get("query") == "flipavg"
+    sampler = EpisodeSampler(data.views["orig"], ways, shots, 10, seed=seed, protocol="thesis")
+    accs = np.empty(episodes)
+    fit_s = 0.0
+    for e in range(episodes):
+        ep = sampler.sample()
+        support = np.concatenate([data.rows(v, ep.support_ids, beta, flipavg) for v in views])
+        labels = [lbl for _ in views for lbl in ep.support_labels]
+        query = data.rows("orig", ep.query_ids, beta, flipavg)
+        t0 = time.perf_counter()
+        if opt.get("transform") == "whiten":
+            tr = create_transform("whiten", shrinkage=opt.get("wshrink", 0.5)).fit(support)
+            support, query = tr.transform(support), tr.transform(query)
+        params = {"shrinkage": opt["shrinkage"]} if "shrinkage" in opt else {}
+        head = create_head(opt.get("head", "prototype"), **params).fit(support, labels)
+        fit_s += time.perf_counter() - t0
+        if opt.get("transductive"):
+            scores = _transductive(head, support, labels, query)
+        else:
+            scores = np.concatenate([head.predict_proba(query[i:i + 1]) for i in range(0, len(query), 1)]) \
+                if opt.get("one_by_one") else head.predict_proba(query)
+        pred = np.asarray(head.classes_)[np.argmax(scores, axis=1)]
+        accs[e] = float(np.mean(pred == np.asarray(ep.query_labels)))
+    acc, ci = mean_ci95(accs)
+    return {"accuracy": acc, "ci95": ci, "fit_ms": 1000 * fit_s / episodes}
+
+
+def default_grid(encoder: str) -> list[dict]:
+    """Every option measured for one encoder."""
+    views4 = ("orig", "flip", "c80", "fc80")
+    grid: list[dict] = [
+        {},
+        {"transform": "power", "beta": 0.5},
+        {"transform": "power", "beta": 0.3},
+        {"transform": "power", "beta": 0.7},
+        {"views": ("orig", "flip")},
+        {"views": views4},
+        {"views": ("orig", "flip"), "transform": "power", "beta": 0.5},
+        {"views": views4, "transform": "power", "beta": 0.5},
+        {"query": "flipavg"},
+        {"query": "flipavg", "transform": "power", "beta": 0.5},
+        {"query": "flipavg", "views": ("orig", "c80"), "transform": "power", "beta": 0.5},
+        {"transform": "whiten", "wshrink": 0.5},
+        {"transform": "power", "beta": 0.5, "head": "lda", "shrinkage": 0.5},
+        {"views": ("orig", "flip"), "transform": "power", "beta": 0.5, "head": "lda", "shrinkage": 0.5},
+        {"head": "lda", "shrinkage": 0.2}, {"head": "lda", "shrinkage": 0.5}, {"head": "lda", "shrinkage": 0.8},
+        {"views": ("orig", "flip"), "transform": "power", "beta": 0.5, "transductive": True},
+    ]
+    if "lite0" in encoder and "int8" not in encoder:
+        grid.insert(8, {"views": views4 + CORNER_VIEWS})
+        grid.insert(9, {"views": views4 + CORNER_VIEWS, "transform": "power", "beta": 0.5})
+    return grid
+
+
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    cache = Path(args.cache)
+    out_path = Path(args.out)
+    results = json.loads(out_path.read_text()) if out_path.exists() else {}
+    for set_name in args.sets.split(","):
+        for enc in args.encoders.split(","):
+            try:
+                data = SetFeatures(cache, set_name, enc)
+            except SystemExit as exc:
+                print(exc, file=sys.stderr)
+                continue
+            for opt in default_grid(enc):
+                name = option_name(opt)
+                key = f"{set_name} | {enc} | {name}"
+                if key in results and not args.force:
+                    continue
+                row = {"set": set_name, "encoder": enc, "option": name, "spec": opt}
+                for ways, shots in CELLS:
+                    row[f"{ways}w{shots}s"] = evaluate_option(data, opt, ways, shots, args.episodes)
+                results[key] = row
+                cells = "  ".join(f"{100 * row[f'{w}w{s}s'].get('accuracy', float('nan')):5.1f}" for w, s in CELLS)
+                print(f"{set_name:13s} {enc:24s} {cells}  {name}", flush=True)
+                out_path.write_text(json.dumps(results, indent=1))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cache", default=str(DEFAULT_CACHE))
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("encode")
+    p.add_argument("--sets", default=",".join(SETS))
+    p.add_argument("--encoders", default="efficientnet-lite0,efficientnet-lite1,efficientnet-lite2")
+    p.add_argument("--views", default="")
+    p = sub.add_parser("evaluate")
+    p.add_argument("--sets", default=",".join(SETS))
+    p.add_argument("--encoders", default="efficientnet-lite0,efficientnet-lite1,efficientnet-lite2")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--out", default=str(DEFAULT_CACHE / "results.json"))
+    p.add_argument("--force", action="store_true")
+    args = ap.parse_args(argv)
+    {"encode": cmd_encode, "evaluate": cmd_evaluate}[args.cmd](args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

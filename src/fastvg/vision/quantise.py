@@ -1,0 +1,191 @@
+"""int8 EfficientNet-Lite: ONNX Runtime static quantisation, calibrated on frames fastvg generates.
+
+    from fastvg.vision.quantise import load_quantised_encoder
+    enc = load_quantised_encoder("efficientnet-lite0")   # name "efficientnet-lite0-int8"
+    enc.encode(frames)                                   # (n, 1280), close to the float features
+
+The float ONNX export of :mod:`fastvg.vision.onnx_backend` is quantised once
+(weights int8 per output channel, activations uint8 per tensor, QDQ format)
+and cached beside it as ``<encoder>-int8-<sha256 of the float .onnx>-<recipe>.onnx``
+with its ``.sha256`` file, written atomically like the float export. The
+activation ranges are calibrated on :func:`calibration_frames`: procedural
+frames (coloured 1/f noise, the power spectrum of natural photographs, with
+random shapes and shading), made from a seed, so no data set is involved and
+none is shipped. The quantised encoder has its own name: its features never mix
+with the float encoder's in a cache or a memory.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import logging
+import tempfile
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from fastvg.errors import FastvgError, UnknownEncoderError
+from fastvg.vision.encoders import EFFICIENTNET_LITE, EfficientNetLiteSpec, efficientnet_lite_input, file_sha256
+
+log = logging.getLogger(__name__)
+
+#: Frames the activation ranges are calibrated on, and their seed.
+CALIBRATION_FRAMES = 96
+CALIBRATION_SEED = 0
+#: Suffix of the quantised encoders' names.
+SUFFIX = "-int8"
+
+
+def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int = CALIBRATION_SEED) -> list[np.ndarray]:
+    """n procedural RGB uint8 frames (size x size): coloured 1/f noise with random ellipses and rectangles.
+
+    Natural photographs have a power spectrum close to 1/f^2; these frames
+    share that statistic and a photograph's range of colours and edges, which
+    is what fixes the activation ranges of a convolutional network.
+    """
+    rng = np.random.default_rng(seed)
+    fy = np.fft.fftfreq(size)[:, None]
+    fx = np.fft.rfftfreq(size)[None, :]
+    radius = np.sqrt(fx * fx + fy * fy)
+    radius[0, 0] = 1.0
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) / size
+    frames = []
+    for _ in range(n):
+        alpha = rng.uniform(0.8, 1.4)
+        img = np.empty((size, size, 3), dtype=np.float32)
+        for c in range(3):
+            spectrum = (rng.normal(size=radius.shape) + 1j * rng.normal(size=radius.shape)) / radius ** alpha
+            spectrum[0, 0] = 0
+            field = np.fft.irfft2(spectrum, s=(size, size))
+            img[:, :, c] = field / (field.std() + 1e-8)
+        mix = rng.normal(size=(3, 3)) * 0.4 + np.eye(3)  # correlated channels, as in photographs
+        img = img @ mix.T
+        img = 128 + rng.uniform(20, 60) * img / (img.std() + 1e-8) + rng.uniform(-40, 40, size=3)
+        for _ in range(int(rng.integers(1, 6))):  # objects: flat-coloured shapes with a soft shading
+            cy, cx = rng.uniform(0.1, 0.9, size=2)
+            ry, rx = rng.uniform(0.05, 0.35, size=2)
+            colour = rng.uniform(0, 255, size=3)
+            if rng.random() < 0.5:
+                mask = ((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 <= 1.0
+            else:
+                mask = (np.abs(yy - cy) <= ry) & (np.abs(xx - cx) <= rx)
+            shade = 1.0 + 0.3 * (yy - cy) * rng.normal()
+            img[mask] = (colour[None, :] * shade[mask][:, None])
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+    return frames
+
+
+@functools.lru_cache(maxsize=1)
+def quantise_recipe() -> str:
+    """Short digest of what shapes a quantised model besides the float one: this code and the ORT version."""
+    import inspect
+    from importlib.metadata import version
+
+    h = hashlib.sha256()
+    for part in (inspect.getsource(calibration_frames), inspect.getsource(quantise_onnx), version("onnxruntime"),
+                 str(CALIBRATION_FRAMES), str(CALIBRATION_SEED)):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()[:12]
+
+
+def quantise_onnx(float_model: Path, spec: EfficientNetLiteSpec, out: Path) -> Path:
+    """Statically quantise float_model (QDQ, int8 weights per channel, uint8 activations) to out, atomically."""
+    from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType,
+                                          quantize_static)
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    frames = calibration_frames(size=spec.input_size)
+
+    class _Frames(CalibrationDataReader):
+        def __init__(self) -> None:
+            self._batches = iter([efficientnet_lite_input(frames[i:i + 8], spec.input_size)
+                                  for i in range(0, len(frames), 8)])
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            batch = next(self._batches, None)
+            return None if batch is None else {"images": batch}
+
+    log.info("quantising %s to int8 at %s (once per float model)", spec.name, out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        pre = Path(tmp) / "pre.onnx"
+        quant_pre_process(str(float_model), str(pre), skip_symbolic_shape=True)
+        q = Path(tmp) / "q.onnx"
+        quantize_static(str(pre), str(q), _Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                        calibrate_method=CalibrationMethod.MinMax,
+                        calibration_providers=["CPUExecutionProvider"])
+        data = q.read_bytes()
+    from fastvg.vision.onnx_backend import _write_atomic
+
+    _write_atomic(out, data)
+    _write_atomic(out.with_name(out.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
+    return out
+
+
+def ensure_quantised_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:
+    """Path of a valid int8 model of spec's float ONNX export, quantising it when missing or corrupted."""
+    from fastvg.vision.onnx_backend import cached_onnx_is_valid, ensure_onnx_model
+
+    float_model = ensure_onnx_model(spec, cache_dir)
+    path = float_model.parent / f"{spec.name}{SUFFIX}-{file_sha256(float_model)[:16]}-{quantise_recipe()}.onnx"
+    if cached_onnx_is_valid(path):
+        return path
+    try:
+        quantise_onnx(float_model, spec, path)
+    except OSError as exc:
+        raise FastvgError(f"Cannot write the int8 model to {path.parent} ({exc.strerror}); set FASTVG_CACHE to a "
+                          "writable folder or use the float encoder.") from None
+    for stale in path.parent.glob(f"{spec.name}{SUFFIX}-*.onnx"):
+        if stale != path:
+            stale.unlink(missing_ok=True)
+            stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
+    return path
+
+
+class QuantisedEfficientNetLite:
+    """EfficientNet-Lite, int8 on ONNX Runtime: 1280-d pooled features close to the float ones, faster on CPUs
+    with int8 dot products (VNNI). Same preprocessing and options as the float ONNX encoder."""
+
+    dim = 1280
+    backend = "onnx-int8"
+
+    def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = 2,
+                 cache_dir: Path | None = None) -> None:
+        import onnxruntime as ort
+
+        self.spec = spec
+        self.name = spec.name + SUFFIX
+        self.input_size = spec.input_size
+        self.batch_size = batch_size
+        self.model_path = ensure_quantised_model(spec, cache_dir)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.log_severity_level = 3
+        self._session = ort.InferenceSession(str(self.model_path), opts, providers=["CPUExecutionProvider"])
+        self._input = self._session.get_inputs()[0].name
+        self._lock = threading.Lock()
+
+    def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Features (n, 1280) of RGB uint8 frames of any size."""
+        out = np.empty((len(images), self.dim), dtype=np.float32)
+        with self._lock:
+            for start in range(0, len(images), self.batch_size):
+                chunk = images[start:start + self.batch_size]
+                x = efficientnet_lite_input(chunk, self.input_size)
+                out[start:start + len(chunk)] = self._session.run(None, {self._input: x})[0]
+        return out
+
+
+def load_quantised_encoder(base: str, **options: object) -> QuantisedEfficientNetLite:
+    """The int8 encoder of an EfficientNet-Lite variant (base: ``efficientnet-lite0``, 1 or 2)."""
+    spec = EFFICIENTNET_LITE.get(base)
+    if spec is None:
+        raise UnknownEncoderError(f"No int8 model of {base!r}; use one of: {', '.join(EFFICIENTNET_LITE)}.")
+    return QuantisedEfficientNetLite(spec, **options)  # type: ignore[arg-type]

@@ -208,12 +208,25 @@ def option_name(opt: dict) -> str:
              if opt.get("transform", "identity") != "identity" else "",
              opt.get("head", "prototype") + (f"(s={opt['shrinkage']})" if "shrinkage" in opt else "")
              if opt.get("head", "prototype") != "prototype" else "",
-             "transductive" if opt.get("transductive") else ""]
+             "transductive" if opt.get("transductive") else "", "+logits" if opt.get("logits") else ""]
     return ", ".join(p for p in parts if p) or "plain SimpleShot"
 
 
 def _normalise(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+
+
+def classifier_layer(encoder: str) -> tuple[np.ndarray, np.ndarray]:
+    """The ImageNet classifier (1000 x 1280 weights, bias) of an EfficientNet-Lite encoder (int8 or float)."""
+    from fastvg.vision.encoders import EFFICIENTNET_LITE, _load_efficientnet_lite_torch
+
+    base = encoder.replace("-int8", "").replace("-flip", "")
+    path = DEFAULT_CACHE / f"fc_{base}.npz"
+    if not path.exists():
+        fc = _load_efficientnet_lite_torch(EFFICIENTNET_LITE[base])._fc
+        np.savez(path, W=fc.weight.detach().numpy(), b=fc.bias.detach().numpy())
+    with np.load(path) as d:
+        return d["W"].astype(np.float32), d["b"].astype(np.float32)
 
 
 class SetFeatures:
@@ -227,17 +240,38 @@ class SetFeatures:
                 continue
             x, labels = load_features(cache, set_name, encoder, v)
             self.views[v] = {str(lbl): x[labels == lbl] for lbl in sorted(set(labels.tolist()))}
+        self.fc_w, self.fc_b = classifier_layer(encoder)
+        self._memo: dict[tuple, dict[str, np.ndarray]] = {}
         if "orig" not in self.views:
             raise SystemExit(f"no features of {set_name} / {encoder} in {cache}: run `encode` first")
 
-    def rows(self, view_name: str, ids: Sequence[tuple[str, int]], beta: float | None, flipavg: bool) -> np.ndarray:
-        def get(v: str) -> np.ndarray:
-            x = np.stack([self.views[v][lbl][i] for lbl, i in ids])
-            return np.sqrt(x) if beta == 0.5 else (x ** beta if beta is not None else x)
-        if not flipavg:
-            return get(view_name)
-        partner = {"orig": "flip", "flip": "orig", "c80": "fc80", "fc80": "c80"}[view_name]
-        return (_normalise(get(view_name)) + _normalise(get(partner))) / 2
+    def matrix(self, view_name: str, beta: float | None, flipavg: bool, logits: bool) -> dict[str, np.ndarray]:
+        """label -> rows of one view under the options, computed once per set and options."""
+        key = (view_name, beta, flipavg, logits)
+        if key in self._memo:
+            return self._memo[key]
+
+        def get(v: str) -> dict[str, np.ndarray]:
+            out = {}
+            for lbl, raw in self.views[v].items():
+                x = np.sqrt(raw) if beta == 0.5 else (raw ** beta if beta is not None else raw)
+                if logits:  # the ImageNet classifier's logits of the same features, beside them (equal weight)
+                    x = np.concatenate([_normalise(x), _normalise(raw @ self.fc_w.T + self.fc_b)], axis=1)
+                out[lbl] = x
+            return out
+        if flipavg:
+            partner = {"orig": "flip", "flip": "orig", "c80": "fc80", "fc80": "c80"}[view_name]
+            a, b = get(view_name), get(partner)
+            result = {lbl: (_normalise(a[lbl]) + _normalise(b[lbl])) / 2 for lbl in a}
+        else:
+            result = get(view_name)
+        self._memo[key] = result
+        return result
+
+    def rows(self, view_name: str, ids: Sequence[tuple[str, int]], beta: float | None, flipavg: bool,
+             logits: bool = False) -> np.ndarray:
+        m = self.matrix(view_name, beta, flipavg, logits)
+        return np.stack([m[lbl][i] for lbl, i in ids])
 
 
 def _transductive(head, support: np.ndarray, support_labels: list[str], query: np.ndarray, steps: int = 10,
@@ -280,9 +314,10 @@ def evaluate_option(data: SetFeatures, opt: dict, ways: int, shots: int, episode
     fit_s = 0.0
     for e in range(episodes):
         ep = sampler.sample()
-        support = np.concatenate([data.rows(v, ep.support_ids, beta, flipavg) for v in views])
+        lg = bool(opt.get("logits"))
+        support = np.concatenate([data.rows(v, ep.support_ids, beta, flipavg, lg) for v in views])
         labels = [lbl for _ in views for lbl in ep.support_labels]
-        query = data.rows("orig", ep.query_ids, beta, flipavg)
+        query = data.rows("orig", ep.query_ids, beta, flipavg, lg)
         t0 = time.perf_counter()
         if opt.get("transform") == "whiten":
             tr = create_transform("whiten", shrinkage=opt.get("wshrink", 0.5)).fit(support)
@@ -302,30 +337,23 @@ def evaluate_option(data: SetFeatures, opt: dict, ways: int, shots: int, episode
 
 
 def default_grid(encoder: str) -> list[dict]:
-    """Every option measured for one encoder."""
+    """Every option measured for one encoder (the first is the plain SimpleShot baseline)."""
+    flip = ("orig", "flip")
     views4 = ("orig", "flip", "c80", "fc80")
-    grid: list[dict] = [
+    return [
         {},
         {"transform": "power", "beta": 0.5},
-        {"transform": "power", "beta": 0.3},
-        {"transform": "power", "beta": 0.7},
-        {"views": ("orig", "flip")},
+        {"views": flip},
         {"views": views4},
-        {"views": ("orig", "flip"), "transform": "power", "beta": 0.5},
-        {"views": views4, "transform": "power", "beta": 0.5},
         {"query": "flipavg"},
-        {"query": "flipavg", "transform": "power", "beta": 0.5},
-        {"query": "flipavg", "views": ("orig", "c80"), "transform": "power", "beta": 0.5},
+        {"logits": True},
+        {"logits": True, "views": flip},
+        {"logits": True, "views": views4},
+        {"logits": True, "query": "flipavg"},
+        {"head": "lda", "shrinkage": 0.5},
         {"transform": "whiten", "wshrink": 0.5},
-        {"transform": "power", "beta": 0.5, "head": "lda", "shrinkage": 0.5},
-        {"views": ("orig", "flip"), "transform": "power", "beta": 0.5, "head": "lda", "shrinkage": 0.5},
-        {"head": "lda", "shrinkage": 0.2}, {"head": "lda", "shrinkage": 0.5}, {"head": "lda", "shrinkage": 0.8},
-        {"views": ("orig", "flip"), "transform": "power", "beta": 0.5, "transductive": True},
+        {"logits": True, "views": flip, "transductive": True},
     ]
-    if "lite0" in encoder and "int8" not in encoder:
-        grid.insert(8, {"views": views4 + CORNER_VIEWS})
-        grid.insert(9, {"views": views4 + CORNER_VIEWS, "transform": "power", "beta": 0.5})
-    return grid
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
@@ -353,6 +381,122 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
                 out_path.write_text(json.dumps(results, indent=1))
 
 
+# ------------------------------------------------------------------ evidence from the stream
+
+
+def thumbnails(set_name: str) -> dict[str, list[np.ndarray]]:
+    """label -> 32 x 32 grey thumbnails in [0, 1] of its frames, in file order (the steadiness test's input)."""
+    from fastvg.vision.stream import thumbnail
+
+    frames, labels = make_set(set_name)
+    out: dict[str, list[np.ndarray]] = {}
+    for f, lbl in zip(frames, labels):
+        out.setdefault(lbl, []).append(thumbnail(f))
+    return out
+
+
+def cmd_stream(args: argparse.Namespace) -> None:
+    """Fusing the last frames of a stream: a query is averaged with up to m frames before it (file order).
+
+    SOTA's frames of an object were taken one after the other (a turn of the
+    object, then other places), so "the frames before" are what a camera saw
+    before. A frame in the episode's support is never fused. With the
+    steadiness test, only earlier frames whose thumbnail differs from the
+    query's by less than ``--steady`` (mean absolute difference, 0..1) count.
+    """
+    from fastvg.fewshot.base import create_head
+    from fastvg.fewshot.episodes import EpisodeSampler
+    from fastvg.fewshot.evaluation import mean_ci95
+    from fastvg.vision.stream import frame_difference
+
+    cache = Path(args.cache)
+    results = {}
+    for set_name in args.sets.split(","):
+        thumbs = thumbnails(set_name)
+        for enc in args.encoders.split(","):
+            data = SetFeatures(cache, set_name, enc)
+            m_orig = data.matrix("orig", None, False, bool(args.logits))
+            for fuse, steady in ((1, None), (2, None), (3, None), (3, args.steady)):
+                row = {}
+                for ways, shots in CELLS:
+                    sampler = EpisodeSampler(data.views["orig"], ways, shots, 10, seed=0, protocol="thesis")
+                    accs, fused_share = [], []
+                    for _ in range(args.episodes):
+                        ep = sampler.sample()
+                        support_set = set(ep.support_ids)
+                        support = np.stack([m_orig[lbl][i] for lbl, i in ep.support_ids])
+                        head = create_head("prototype").fit(support, ep.support_labels)
+                        qs = []
+                        for lbl, i in ep.query_ids:
+                            rows = [_normalise(m_orig[lbl][i])]
+                            for j in range(i - 1, max(-1, i - fuse), -1):
+                                if (lbl, j) in support_set:
+                                    continue
+                                if steady is not None and frame_difference(thumbs[lbl][i], thumbs[lbl][j]) >= steady:
+                                    break  # the view changed: older frames show something else
+                                rows.append(_normalise(m_orig[lbl][j]))
+                            fused_share.append(len(rows) > 1)
+                            qs.append(np.mean(rows, axis=0))
+                        pred = np.asarray(head.classes_)[np.argmax(head.predict_proba(np.stack(qs)), axis=1)]
+                        accs.append(float(np.mean(pred == np.asarray(ep.query_labels))))
+                    acc, ci = mean_ci95(np.array(accs))
+                    row[f"{ways}w{shots}s"] = {"accuracy": acc, "ci95": ci, "fused": float(np.mean(fused_share))}
+                name = f"{set_name} | {enc} | fuse {fuse}" + (f", steady < {steady}" if steady is not None else "")
+                results[name] = row
+                cells = "  ".join(f"{100 * row[f'{w}w{s}s']['accuracy']:5.1f} ({100 * row[f'{w}w{s}s']['fused']:3.0f}%)"
+                                  for w, s in CELLS)
+                print(f"{name:60s} {cells}", flush=True)
+    Path(args.out).write_text(json.dumps(results, indent=1))
+
+
+# ------------------------------------------------------------------ speed
+
+
+def _speed_encoder(name: str):
+    if name.endswith("-flip"):
+        from fastvg.vision.encoders import FlipAveraged
+
+        return FlipAveraged(load_frontier_encoder(name[:-len("-flip")]))
+    return load_frontier_encoder(name)
+
+
+def cmd_speed(args: argparse.Namespace) -> None:
+    """ms per new frame (encode + match against 1,000 labels x 5) and per taught frame's extra views.
+
+    Every encoder is timed in the same rounds, interleaved, so they share the
+    machine's load; the figures are medians over the rounds.
+    """
+    from fastvg.fewshot.base import create_head
+
+    frames, _ = make_set("sota")
+    names = args.encoders.split(",")
+    encoders = {n: _speed_encoder(n) for n in names}
+    rng = np.random.default_rng(0)
+    heads = {}
+    for n, enc in encoders.items():
+        base = enc.encode(frames[:20])
+        x = np.repeat(base, 250, axis=0) * rng.lognormal(0, 0.3, (5000, base.shape[1])).astype(np.float32)
+        heads[n] = create_head("prototype").fit(x, [f"l{i // 5}" for i in range(5000)])
+    frame_ms: dict[str, list[float]] = {n: [] for n in names}
+    views_ms: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(args.rounds):
+        for n, enc in encoders.items():
+            f = frames[(r * 7) % len(frames)].copy()
+            f[0, 0, 0] ^= 1 + r % 200  # a frame never seen before
+            t0 = time.perf_counter()
+            q = enc.encode([f])
+            heads[n].predict_proba(q)
+            frame_ms[n].append(1000 * (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            enc.encode([view(f, v) for v in ("flip",)])
+            views_ms[n].append(1000 * (time.perf_counter() - t0))
+    out = {n: {"frame_ms": float(np.median(frame_ms[n])), "flip_view_ms": float(np.median(views_ms[n]))}
+           for n in names}
+    out["_load"] = os.getloadavg()
+    print(json.dumps(out, indent=1))
+    Path(args.out).write_text(json.dumps(out, indent=1))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cache", default=str(DEFAULT_CACHE))
@@ -367,8 +511,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--out", default=str(DEFAULT_CACHE / "results.json"))
     p.add_argument("--force", action="store_true")
+    p = sub.add_parser("stream")
+    p.add_argument("--sets", default="sota,sota-reframe,sota-cast,sota-lowres")
+    p.add_argument("--encoders", default="efficientnet-lite0")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--steady", type=float, default=0.05)
+    p.add_argument("--logits", action="store_true")
+    p.add_argument("--out", default=str(DEFAULT_CACHE / "stream.json"))
+    p = sub.add_parser("speed")
+    p.add_argument("--encoders", default=",".join(
+        f"efficientnet-lite{i}{q}{f}" for i in (0, 1, 2) for q in ("", "-int8") for f in ("", "-flip")))
+    p.add_argument("--rounds", type=int, default=30)
+    p.add_argument("--out", default=str(DEFAULT_CACHE / "speed.json"))
     args = ap.parse_args(argv)
-    {"encode": cmd_encode, "evaluate": cmd_evaluate}[args.cmd](args)
+    {"encode": cmd_encode, "evaluate": cmd_evaluate, "speed": cmd_speed, "stream": cmd_stream}[args.cmd](args)
     return 0
 
 

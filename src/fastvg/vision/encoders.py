@@ -169,7 +169,8 @@ def register_encoder(name: str, factory: EncoderFactory, auto_backend: Callable[
 
 
 #: Modules that register further encoders, imported on first need: name prefix -> module.
-_ENCODER_MODULES = {"conv4": "fastvg.vision.conv4"}
+_ENCODER_MODULES = {"conv4": "fastvg.vision.conv4",
+                    "efficientnet-lite": "fastvg.vision.quantise"}  # the -int8 names
 
 
 def _import_encoder_modules(name: str | None = None) -> None:

@@ -6,7 +6,7 @@
 
 The float ONNX export of :mod:`fastvg.vision.onnx_backend` is quantised once
 (weights int8 per output channel, activations uint8 per tensor, QDQ format)
-and cached beside it as ``<encoder>-int8-<sha256 of the float .onnx>-<recipe>.onnx``
+and cached in ``<onnx cache>/int8/<encoder>-<sha256 of the float .onnx>-<recipe>.onnx``
 with its ``.sha256`` file, written atomically like the float export. The
 activation ranges are calibrated on :func:`calibration_frames`: procedural
 frames (coloured 1/f noise, the power spectrum of natural photographs, with
@@ -131,7 +131,8 @@ def ensure_quantised_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = 
     from fastvg.vision.onnx_backend import cached_onnx_is_valid, ensure_onnx_model
 
     float_model = ensure_onnx_model(spec, cache_dir)
-    path = float_model.parent / f"{spec.name}{SUFFIX}-{file_sha256(float_model)[:16]}-{quantise_recipe()}.onnx"
+    # a folder of its own: the float export's clean-up of stale files (<name>-*.onnx) must not touch these
+    path = float_model.parent / "int8" / f"{spec.name}-{file_sha256(float_model)[:16]}-{quantise_recipe()}.onnx"
     if cached_onnx_is_valid(path):
         return path
     try:
@@ -139,7 +140,7 @@ def ensure_quantised_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = 
     except OSError as exc:
         raise FastvgError(f"Cannot write the int8 model to {path.parent} ({exc.strerror}); set FASTVG_CACHE to a "
                           "writable folder or use the float encoder.") from None
-    for stale in path.parent.glob(f"{spec.name}{SUFFIX}-*.onnx"):
+    for stale in path.parent.glob(f"{spec.name}-*.onnx"):
         if stale != path:
             stale.unlink(missing_ok=True)
             stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
@@ -189,3 +190,32 @@ def load_quantised_encoder(base: str, **options: object) -> QuantisedEfficientNe
     if spec is None:
         raise UnknownEncoderError(f"No int8 model of {base!r}; use one of: {', '.join(EFFICIENTNET_LITE)}.")
     return QuantisedEfficientNetLite(spec, **options)  # type: ignore[arg-type]
+
+
+def _int8_factory(spec: EfficientNetLiteSpec, flip: bool):
+    def make(backend: str = "onnx", **options: object):
+        if backend not in ("onnx", "auto"):
+            raise UnknownEncoderError(f"{spec.name}{SUFFIX} runs on ONNX Runtime only; drop backend={backend!r}.")
+        from fastvg.vision.onnx_backend import onnx_available
+
+        if not onnx_available():
+            raise UnknownEncoderError(f"{spec.name}{SUFFIX} needs ONNX Runtime: run `pip install onnxruntime`.")
+        enc = QuantisedEfficientNetLite(spec, **options)  # type: ignore[arg-type]
+        if flip:
+            from fastvg.vision.encoders import FlipAveraged
+
+            return FlipAveraged(enc)
+        return enc
+
+    return make
+
+
+def _register() -> None:
+    from fastvg.vision.encoders import register_encoder
+
+    for spec in EFFICIENTNET_LITE.values():
+        register_encoder(f"{spec.name}{SUFFIX}", _int8_factory(spec, False), lambda: "onnx")
+        register_encoder(f"{spec.name}{SUFFIX}-flip", _int8_factory(spec, True), lambda: "onnx")
+
+
+_register()

@@ -1,9 +1,10 @@
 """The accuracy / speed frontier: every encoder and option, on SOTA and on sets made from the shared data.
 
     python benchmarks/frontier.py encode              # features of every set, encoder and view (cached)
-    python benchmarks/frontier.py evaluate --json     # the grid of options, per set
+    python benchmarks/frontier.py evaluate            # the grid of options, per set (JSON in the cache folder)
     python benchmarks/frontier.py speed               # ms per frame of every encoder (one run, same load)
-    python benchmarks/frontier.py plot                # docs/img/accuracy-frontier.png from the saved JSON
+    python benchmarks/frontier.py stream              # fusing the last frames of a stream (SOTA's frames in order)
+    python benchmarks/frontier.py report --plot docs/img/accuracy-frontier.png   # tables + plot from the JSON
 
 Data sets (made at run time from ../shared/datasets, nothing is copied into
 the repository):
@@ -428,15 +429,15 @@ def cmd_stream(args: argparse.Namespace) -> None:
                         head = create_head("prototype").fit(support, ep.support_labels)
                         qs = []
                         for lbl, i in ep.query_ids:
-                            rows = [_normalise(m_orig[lbl][i])]
+                            rows = [m_orig[lbl][i]]
                             for j in range(i - 1, max(-1, i - fuse), -1):
                                 if (lbl, j) in support_set:
                                     continue
                                 if steady is not None and frame_difference(thumbs[lbl][i], thumbs[lbl][j]) >= steady:
                                     break  # the view changed: older frames show something else
-                                rows.append(_normalise(m_orig[lbl][j]))
+                                rows.append(m_orig[lbl][j])
                             fused_share.append(len(rows) > 1)
-                            qs.append(np.mean(rows, axis=0))
+                            qs.append(np.mean(rows, axis=0))  # raw scale, as the support: the head centres before it normalises
                         pred = np.asarray(head.classes_)[np.argmax(head.predict_proba(np.stack(qs)), axis=1)]
                         accs.append(float(np.mean(pred == np.asarray(ep.query_labels))))
                     acc, ci = mean_ci95(np.array(accs))
@@ -497,6 +498,102 @@ def cmd_speed(args: argparse.Namespace) -> None:
     Path(args.out).write_text(json.dumps(out, indent=1))
 
 
+# ------------------------------------------------------------------ report
+
+
+def _query_encoder(encoder: str, spec: dict) -> str:
+    """The encoder a camera frame goes through under an option (flipavg doubles the forward passes)."""
+    return encoder + ("-flip" if spec.get("query") == "flipavg" else "")
+
+
+def cmd_report(args: argparse.Namespace) -> None:
+    """Markdown tables (per set and the frontier) and the frontier plot, from the saved JSON."""
+    results = json.loads(Path(args.results).read_text())
+    speed = json.loads(Path(args.speed).read_text()) if Path(args.speed).exists() else {}
+    cells = [f"{w}w{s}s" for w, s in CELLS]
+    sets = [s for s in SETS if any(r["set"] == s for r in results.values())]
+    encoders = list(dict.fromkeys(r["encoder"] for r in results.values()))
+
+    def acc(r: dict, c: str) -> float:
+        return 100 * r[c].get("accuracy", float("nan"))
+
+    # per set: each option's three cells and its gain over plain SimpleShot on the same encoder
+    for set_name in sets:
+        print(f"\n#### {set_name}\n")
+        print("| encoder | option | ms / frame | 5-way 1-shot | 20-way 1-shot | 20-way 5-shot | mean gain |")
+        print("|---|---|---|---|---|---|---|")
+        for enc in encoders:
+            rows = [r for r in results.values() if r["set"] == set_name and r["encoder"] == enc]
+            base = next((r for r in rows if r["option"] == "plain SimpleShot"), None)
+            for r in rows:
+                ms = speed.get(_query_encoder(enc, r["spec"]), {}).get("frame_ms")
+                gain = np.mean([acc(r, c) - acc(base, c) for c in cells]) if base else float("nan")
+                ci = r[cells[0]].get("ci95", 0) * 100
+                print(f"| {enc} | {r['option']} | {'' if ms is None else f'{ms:.1f}'} | "
+                      + " | ".join(f"{acc(r, c):.1f}" + (f" ± {100 * r[c]['ci95']:.1f}" if c == cells[0] else "")
+                                   for c in cells) + f" | {gain:+.1f} |")
+        del ci
+    # across the made sets (not SOTA): mean gain over plain SimpleShot, per encoder and option
+    made = [s for s in sets if s != "sota"]
+    if not made:
+        return
+    print("\n#### Mean gain over plain SimpleShot on the made sets (" + ", ".join(made) + ")\n")
+    print("| encoder | option | " + " | ".join(made) + " | mean | worst |")
+    print("|---|---|" + "---|" * (len(made) + 2))
+    for enc in encoders:
+        options = list(dict.fromkeys(r["option"] for r in results.values() if r["encoder"] == enc))
+        for opt in options:
+            gains = []
+            for set_name in made:
+                r = results.get(f"{set_name} | {enc} | {opt}")
+                b = results.get(f"{set_name} | {enc} | plain SimpleShot")
+                gains.append(np.mean([acc(r, c) - acc(b, c) for c in cells]) if r and b else float("nan"))
+            g = np.array(gains)
+            print(f"| {enc} | {opt} | " + " | ".join(f"{x:+.1f}" for x in g)
+                  + f" | {np.nanmean(g):+.1f} | {np.nanmin(g):+.1f} |")
+    if args.plot:
+        _plot(results, speed, Path(args.plot))
+
+
+def _plot(results: dict, speed: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cells = [f"{w}w{s}s" for w, s in CELLS]
+    titles = ["5-way 1-shot", "20-way 1-shot", "20-way 5-shot"]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    colours = {}
+    for r in results.values():
+        if r["set"] != "sota" or r["spec"].get("transductive"):
+            continue
+        qe = _query_encoder(r["encoder"], r["spec"])
+        ms = speed.get(qe, {}).get("frame_ms")
+        if ms is None:
+            continue
+        c = colours.setdefault(r["encoder"], f"C{len(colours)}")
+        for ax, cell in zip(axes, cells):
+            ax.scatter(ms, 100 * r[cell]["accuracy"], color=c, s=18,
+                       marker="*" if r["option"] == "plain SimpleShot" else "o")
+    for ax, title, target in zip(axes, titles, (88, 75, 92)):
+        ax.axhline(target, color="grey", ls="--", lw=0.8)
+        ax.axvline(33, color="grey", ls=":", lw=0.8)
+        ax.set_title(f"SOTA, {title} (target {target}%)")
+        ax.set_xlabel("ms per new frame (encode + match, 1,000 labels)")
+        ax.set_ylabel("accuracy (%)")
+        ax.grid(alpha=0.3)
+    handles = [plt.Line2D([], [], color=c, marker="o", ls="", label=e) for e, c in colours.items()]
+    handles.append(plt.Line2D([], [], color="k", marker="*", ls="", label="plain SimpleShot"))
+    axes[0].legend(handles=handles, fontsize=7, loc="lower right")
+    fig.suptitle("fastvg accuracy / speed frontier (SOTA: José Miguel Cano Santín, 2019, CC BY 4.0; "
+                 "benchmarks/frontier.py)", fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"\nwrote {out}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cache", default=str(DEFAULT_CACHE))
@@ -518,13 +615,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--steady", type=float, default=0.05)
     p.add_argument("--logits", action="store_true")
     p.add_argument("--out", default=str(DEFAULT_CACHE / "stream.json"))
+    p = sub.add_parser("report")
+    p.add_argument("--results", default=str(DEFAULT_CACHE / "grid.json"))
+    p.add_argument("--speed", default=str(DEFAULT_CACHE / "speed.json"))
+    p.add_argument("--plot", default="")
     p = sub.add_parser("speed")
     p.add_argument("--encoders", default=",".join(
         f"efficientnet-lite{i}{q}{f}" for i in (0, 1, 2) for q in ("", "-int8") for f in ("", "-flip")))
     p.add_argument("--rounds", type=int, default=30)
     p.add_argument("--out", default=str(DEFAULT_CACHE / "speed.json"))
     args = ap.parse_args(argv)
-    {"encode": cmd_encode, "evaluate": cmd_evaluate, "speed": cmd_speed, "stream": cmd_stream}[args.cmd](args)
+    {"encode": cmd_encode, "evaluate": cmd_evaluate, "speed": cmd_speed, "stream": cmd_stream, "report": cmd_report}[args.cmd](args)
     return 0
 
 

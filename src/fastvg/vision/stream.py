@@ -6,7 +6,11 @@ test on 32 x 32 grey thumbnails) and gives their mean as the evidence for
 "What is this?" or the live guess; a frame that differs starts a new view.
 
     view = SteadyView(max_frames=3)
-    fused = view.add(frame, features)     # mean of the normalised features of the steady frames
+    fused = view.add(frame, features)     # mean of the features of the steady frames
+
+The mean is of the features as the encoder gave them (not normalised first):
+a head centres features on its support's mean before it normalises, so the
+fused vector must stay on the scale of a single frame's.
 """
 from __future__ import annotations
 
@@ -36,7 +40,7 @@ def frame_difference(a: np.ndarray, b: np.ndarray) -> float:
 
 
 class SteadyView:
-    """The features of the last frames of a steady view, and their normalised mean."""
+    """The features of the last frames of a steady view, and their mean."""
 
     def __init__(self, max_frames: int = 3, steady: float = DEFAULT_STEADY) -> None:
         if max_frames < 1:
@@ -63,7 +67,7 @@ class SteadyView:
             self._feats.popleft()
         f = np.asarray(features, dtype=np.float32)
         self._thumbs.append(thumb)
-        self._feats.append(f / max(float(np.linalg.norm(f)), 1e-12))
+        self._feats.append(f)
         return np.mean(np.stack(self._feats), axis=0).astype(np.float32)
 
     def clear(self) -> None:

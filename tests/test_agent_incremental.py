@@ -216,3 +216,30 @@ def test_cold_start_from_the_snapshot_gives_the_same_answers(sota, queries, tmp_
             np.testing.assert_allclose(agent._model.head.predict_proba(queries), before, atol=1e-6)
             assert_support_matches_memory(agent)
         assert json.loads((tmp_path / "m" / "features" / f"{agent.encoder.name}.json").read_text())["rows"] == 11
+
+
+def test_every_write_method_keeps_support_and_head_in_step(tmp_path, sota, encoder, queries):
+    """remove_example, rename, undo, import_frames, forget and forget_all: the one write path."""
+    with Agent.open(tmp_path / "m", encoder=encoder) as agent:
+        for lbl in ("apple", "banana", "cup"):
+            teach(agent, sota, lbl, range(6))
+        first_cup = agent.memory.examples("cup")[0]
+        assert agent.remove_example(first_cup.id).id == first_cup.id
+        assert_support_matches_memory(agent)
+        assert_same_as_full_refit(agent, queries)
+        assert agent.rename("banana", "yellow thing") == 6
+        assert_support_matches_memory(agent)
+        assert_same_as_full_refit(agent, queries)
+        added, skipped = agent.import_frames([("pen", frame(sota, "pen", i), "test") for i in range(5)]
+                                             + [("apple", frame(sota, "apple", 0), "test")])
+        assert (added, skipped) == (5, 1)
+        assert "pen" in agent.learned_labels()
+        assert_support_matches_memory(agent)
+        assert_same_as_full_refit(agent, queries)
+        assert agent.undo() is not None
+        assert_support_matches_memory(agent)
+        assert agent.forget("apple") == 6
+        assert_support_matches_memory(agent)
+        assert_same_as_full_refit(agent, queries)
+        assert agent.forget_all() > 0
+        assert agent.recognise(frame(sota, "apple", 1)) == []

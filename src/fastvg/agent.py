@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction,
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head
 from fastvg.memory.labels import normalise_label
-from fastvg.memory.store import Example, Memory
+from fastvg.memory.store import Example, ImportReport, Memory
 from fastvg.vision.encoders import Encoder, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
 
@@ -350,7 +351,10 @@ class Agent:
         gone = normalise_label(label)
         self._support.keep(np.array([lbl != gone for lbl in self._support.labels], dtype=bool))
 
-    # ------------------------------------------------------------ direct API
+    # ------------------------------------------------------------ the one write path
+    # Every change to the memory goes through these methods (interfaces never call the memory's
+    # writing methods): each keeps the in-memory support set and the head in step, so no change
+    # needs a full reload of the stored features.
     def learn(self, label: str, frame: np.ndarray, source: str = "api") -> Reply:
         """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state."""
         return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True)
@@ -362,3 +366,75 @@ class Agent:
             self._drop_label(label)
             self._refit()
             return n
+
+    def forget_all(self) -> int:
+        """Forget every example of every label; returns how many were removed."""
+        with self._mutex:
+            n = self.memory.forget_all()
+            self._support.keep(np.zeros(self._support.n, dtype=bool))
+            self._refit()
+            return n
+
+    def remove_example(self, example_id: int) -> Example:
+        """Remove one stored example (FastvgError when there is none with that id); returns it."""
+        with self._mutex:
+            ex = self.memory.remove(example_id)
+            self._support.keep(np.array([i != ex.id for i in self._support.ids], dtype=bool))
+            self._refit()
+            return ex
+
+    def undo(self) -> Example | None:
+        """Remove the example stored last; returns it (None when the memory is empty)."""
+        with self._mutex:
+            last = self.memory.last_example()
+            return None if last is None else self.remove_example(last.id)
+
+    def rename(self, old: str, new: str) -> int:
+        """Give a label's examples a new label (merging into it if it exists); returns how many moved."""
+        with self._mutex:
+            old_n, new_n = normalise_label(old), normalise_label(new)
+            moved = self.memory.rename(old_n, new_n)
+            self._support.labels = [new_n if lbl == old_n else lbl for lbl in self._support.labels]
+            self._refit()
+            return moved
+
+    def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], total: int | None = None,
+                      desc: str = "importing") -> tuple[int, int]:
+        """Add (label, frame, source) items in batches, skipping duplicates; returns (added, skipped).
+
+        Features are computed once per batch and stored with the rows; the head learns the new rows
+        incrementally.
+        """
+        with self._mutex:
+            after = self._last_id()
+            added, skipped = self.memory.import_frames(items, encoder=self.encoder, total=total, desc=desc)
+            self._take_new_examples(after)
+            return added, skipped
+
+    def import_folder(self, root: str | Path, per_label: int | None = None,
+                      source_prefix: str = "import") -> ImportReport:
+        """Add the images of an ImageFolder tree (``<label>/<image>``); see Memory.import_folder."""
+        with self._mutex:
+            after = self._last_id()
+            report = self.memory.import_folder(root, per_label=per_label, encoder=self.encoder,
+                                               source_prefix=source_prefix)
+            self._take_new_examples(after)
+            return report
+
+    def _last_id(self) -> int:
+        last = self.memory.last_example()
+        return last.id if last is not None else 0
+
+    def _take_new_examples(self, after: int) -> None:
+        """Append the examples stored after id ``after`` (with their stored features) and update the head."""
+        new = [e for e in self.memory.examples() if e.id > after]
+        if not new:
+            return
+        found = self.memory.features.get_many(self.encoder.name, [e.image_sha256 for e in new])
+        missing = [e for e in new if e.image_sha256 not in found]
+        if missing:
+            feats = self.encoder.encode([self.memory.load_image(e) for e in missing])
+            found.update({e.image_sha256: feats[i] for i, e in enumerate(missing)})
+        for e in sorted(new, key=lambda e: e.id):
+            self._support.append(e.id, e.label, found[e.image_sha256])
+        self._update_model()

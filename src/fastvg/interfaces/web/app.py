@@ -360,8 +360,7 @@ class WebAgent:
             if ex is None:
                 raise ApiError(404, f"There is no example {example_id}; it may have been removed already.",
                                "no_example")
-            self.agent.memory.remove(example_id)
-            self.agent.retrain()
+            self.agent.remove_example(example_id)
             count = self.agent.memory.count(ex.label)
         return {"removed": self.example_json(ex), "label": ex.label, "count": count,
                 "learned": count >= self.threshold}
@@ -379,8 +378,7 @@ class WebAgent:
         with self.lock:
             if self.agent.memory.count(old) == 0:
                 raise self._no_label(old)
-            moved = self.agent.memory.rename(old, name)
-            self.agent.retrain()
+            moved = self.agent.rename(old, name)
             count = self.agent.memory.count(name)
         return {"label": name, "renamed_from": old, "moved": moved, "count": count,
                 "learned": count >= self.threshold}
@@ -393,11 +391,9 @@ class WebAgent:
         contents = read_imagefolder_zip(data)
         agent = self.agent
         with self.lock:
-            added, skipped = agent.memory.import_frames(
+            added, skipped = agent.import_frames(
                 ((label, frame, f"web-import:{member}") for label, frame, member in contents.images),
-                encoder=agent.encoder, total=len(contents.images), desc="importing archive")
-            if added:
-                agent.retrain()
+                total=len(contents.images), desc="importing archive")
             labels = agent.memory.labels()
         return {"added": added, "skipped_duplicates": skipped, "refused": contents.refused, "labels": labels}
 

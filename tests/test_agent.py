@@ -144,3 +144,46 @@ def test_bad_frames_are_clear_errors(taught, tmp_path):
         assert "slash" in r.text and r.actions == ()
         assert agent.known_labels() == {lbl: 5 for lbl in TAUGHT}
         assert agent.memory.check().ok
+
+
+def test_open_runs_the_encoder_and_head_the_settings_name(tmp_path, monkeypatch):
+    """Names live in Settings only: Agent.open(d, Settings(encoder=E)) runs E."""
+    from fastvg import agent as agent_module
+    from fastvg.vision.histogram import ColourHistogram
+
+    asked: list[str] = []
+
+    def fake_load(name: str) -> ColourHistogram:  # no 30 s ONNX export of lite2 in a unit test
+        asked.append(name)
+        enc = ColourHistogram()
+        enc.name = name
+        return enc
+
+    monkeypatch.setattr(agent_module, "load_encoder", fake_load)
+    settings = Settings(encoder="efficientnet-lite2-flip", head="lda", head_params={"shrinkage": 0.25})
+    with Agent.open(tmp_path / "m", settings=settings) as agent:
+        assert asked == ["efficientnet-lite2-flip"]
+        assert agent.encoder.name == agent.settings.encoder == "efficientnet-lite2-flip"
+        for i in range(5):
+            agent.respond("this is an apple", np.full((32, 32, 3), 40 * i, dtype=np.uint8))
+        assert agent.model.head.name == "lda" and agent.model.head.shrinkage == 0.25
+
+
+def test_open_with_an_encoder_instance_records_its_name(tmp_path):
+    from fastvg.vision.encoders import load_encoder
+
+    enc = load_encoder("colour-histogram")
+    with Agent.open(tmp_path / "m", Settings(head="prototype"), encoder=enc) as agent:
+        assert agent.encoder is enc and agent.settings.encoder == "colour-histogram"
+        model = agent.model
+        assert model.head is None and model.labels == () and model.support.shape == (0, enc.dim)
+        assert model.predict_proba(np.zeros((2, enc.dim))).shape == (2, 0)
+
+
+def test_open_refuses_a_bad_head_before_locking_the_memory(tmp_path):
+    from fastvg.errors import UnknownHeadError
+
+    with pytest.raises(UnknownHeadError, match="choose one of: .*prototype"):
+        Agent.open(tmp_path / "m", Settings(encoder="colour-histogram", head="no-such-head"))
+    with Agent.open(tmp_path / "m", Settings(encoder="colour-histogram")):
+        pass

@@ -10,8 +10,7 @@ import pytest
 
 from fastvg import Agent
 from fastvg.config import DialogueSettings, Settings
-from fastvg.fewshot import base as heads
-from fastvg.fewshot.base import create_head
+from fastvg.fewshot.base import HEADS, create_head
 from fastvg.memory.store import Memory
 from fastvg.vision.preprocess import list_images, load_image
 
@@ -30,18 +29,19 @@ def full_refit(agent: Agent, queries: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def assert_same_as_full_refit(agent: Agent, queries: np.ndarray) -> None:
     classes, proba = full_refit(agent, queries)
-    head = agent._model.head
-    assert list(head.classes_) == list(classes)
-    got = head.predict_proba(queries)
+    model = agent.model
+    assert list(model.classes) == list(classes)
+    got = model.predict_proba(queries)
     np.testing.assert_allclose(got, proba, atol=1e-5)
     assert np.array_equal(got.argmax(axis=1), proba.argmax(axis=1))
 
 
 def assert_support_matches_memory(agent: Agent) -> None:
     x, labels, ids = agent.memory.feature_matrix(agent.encoder)
-    sup = agent._support
-    assert sup.labels == labels and sup.ids == ids
-    np.testing.assert_array_equal(sup.x, x)
+    model = agent.model
+    assert list(model.support_labels) == labels and list(model.ids) == ids
+    np.testing.assert_array_equal(model.support, x)
+    assert not model.support.flags.writeable
 
 
 QUERY_LABELS = ("apple", "banana", "book", "cup", "pen", "shoe", "thermos", "marker")
@@ -62,11 +62,11 @@ def test_incremental_learning_equals_a_full_refit(sota, queries, tmp_path):
     settings = Settings(head="prototype", dialogue=DialogueSettings(sure=0.0, likely=0.0, unsure=0.0))
     with Agent.open(tmp_path / "m", settings=settings) as agent:
         teach(agent, sota, "apple", range(5))
-        assert agent._model.head is not None
+        assert agent.model.head is not None
         assert_same_as_full_refit(agent, queries)
         calls = []
-        real = type(agent._model.head).partial_fit
-        type_ = type(agent._model.head)
+        real = type(agent.model.head).partial_fit
+        type_ = type(agent.model.head)
         type_.partial_fit = lambda self, x, y: calls.append(len(y)) or real(self, x, y)
         try:
             teach(agent, sota, "banana", range(5))   # new label: its 5 rows in one partial_fit
@@ -90,7 +90,7 @@ def test_incremental_learning_equals_a_full_refit(sota, queries, tmp_path):
         assert_support_matches_memory(agent)
         teach(agent, sota, "pen", range(5))
         agent.respond("that is not what I said")  # pen back to 4 examples: no longer learned
-        assert "pen" not in agent._model.head.classes_
+        assert "pen" not in agent.model.classes
         assert_same_as_full_refit(agent, queries)
         assert_support_matches_memory(agent)
         assert agent.known_labels() == {"apple": 6, "book": 5, "cup": 6, "pen": 4}
@@ -126,24 +126,31 @@ class _NoPartialFit:
         return self._head.predict_proba(x)
 
 
-def test_head_without_partial_fit_is_refitted(sota, queries, tmp_path, monkeypatch):
-    monkeypatch.setitem(heads._REGISTRY, "no-partial", _NoPartialFit)
-    with Agent.open(tmp_path / "m", head="no-partial") as agent:
+@pytest.fixture
+def no_partial_head():
+    """A head registered for one test under the name "no-partial"."""
+    HEADS.register("no-partial", _NoPartialFit)
+    yield "no-partial"
+    HEADS.unregister("no-partial")
+
+
+def test_head_without_partial_fit_is_refitted(sota, queries, tmp_path, no_partial_head):
+    with Agent.open(tmp_path / "m", Settings(head=no_partial_head)) as agent:
         teach(agent, sota, "shoe", range(5))
-        first = agent._model.head
+        first = agent.model.head
         teach(agent, sota, "spoon", range(5))
-        assert agent._model.head is not first and agent._model.head.fits == 1
-        assert list(agent._model.head.classes_) == ["shoe", "spoon"]
+        assert agent.model.head is not first and agent.model.head.fits == 1
+        assert agent.model.classes == ("shoe", "spoon")
         assert_same_as_full_refit(agent, queries)
 
 
 def test_retrain_reloads_after_direct_memory_changes(sota, queries, tmp_path):
-    with Agent.open(tmp_path / "m", head="prototype") as agent:
+    with Agent.open(tmp_path / "m", Settings(head="prototype")) as agent:
         teach(agent, sota, "thermos", range(5))
         teach(agent, sota, "marker", range(5))
         agent.memory.rename("marker", "felt pen")  # as the web app does, then it calls retrain()
         agent.retrain()
-        assert list(agent._model.head.classes_) == ["felt_pen", "thermos"]
+        assert agent.model.classes == ("felt_pen", "thermos")
         assert_support_matches_memory(agent)
         assert_same_as_full_refit(agent, queries)
         with Memory.open(tmp_path / "m", readonly=True) as ro:
@@ -151,7 +158,7 @@ def test_retrain_reloads_after_direct_memory_changes(sota, queries, tmp_path):
 
 
 def test_top_predictions_are_the_first_of_all(sota, tmp_path):
-    with Agent.open(tmp_path / "m", head="prototype") as agent:
+    with Agent.open(tmp_path / "m", Settings(head="prototype")) as agent:
         for lbl in ("apple", "banana", "cup", "box"):
             teach(agent, sota, lbl, range(5))
         f = frame(sota, "cup", 16)
@@ -207,13 +214,13 @@ def test_cold_start_from_the_snapshot_gives_the_same_answers(sota, queries, tmp_
     from fastvg.memory import store
 
     monkeypatch.setattr(store, "SNAPSHOT_MIN_EXAMPLES", 1)
-    with Agent.open(tmp_path / "m", head="prototype") as agent:
+    with Agent.open(tmp_path / "m", Settings(head="prototype")) as agent:
         teach(agent, sota, "bottle", range(5))
         teach(agent, sota, "spoon", range(6))
-        before = agent._model.head.predict_proba(queries)
+        before = agent.model.predict_proba(queries)
     for _ in range(2):  # the first reopen writes the snapshot from SQLite, the second reads it
-        with Agent.open(tmp_path / "m", head="prototype") as agent:
-            np.testing.assert_allclose(agent._model.head.predict_proba(queries), before, atol=1e-6)
+        with Agent.open(tmp_path / "m", Settings(head="prototype")) as agent:
+            np.testing.assert_allclose(agent.model.predict_proba(queries), before, atol=1e-6)
             assert_support_matches_memory(agent)
         assert json.loads((tmp_path / "m" / "features" / f"{agent.encoder.name}.json").read_text())["rows"] == 11
 

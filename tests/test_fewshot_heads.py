@@ -59,3 +59,43 @@ def test_unknown_head_name_says_what_to_do():
 
     with pytest.raises(UnknownHeadError, match="choose one of"):
         create_head("no-such-head")
+
+
+@pytest.mark.parametrize("name", HEADS)
+def test_head_base_contract(name, episode, tmp_path):
+    """Registration name, NotFittedError before fit, get_params / clone, partial_fit = fit, save then load."""
+    from fastvg.errors import NotFittedError
+    from fastvg.fewshot.base import HeadBase, load_head, save_head
+
+    head = create_head(name, seed=7)
+    assert isinstance(head, HeadBase) and head.name == name
+    with pytest.raises(NotFittedError, match="fit"):
+        head.predict_proba(episode.query)
+    twin = head.clone()
+    assert type(twin) is type(head) and twin.get_params() == head.get_params() and not twin.is_fitted()
+    head.fit(episode.support, episode.support_labels)
+    proba = head.predict_proba(episode.query)
+    assert not head.clone().is_fitted()
+    np.testing.assert_allclose(head.clone().fit(episode.support, episode.support_labels).predict_proba(episode.query),
+                               proba, atol=1e-6)
+    if head.supports_partial_fit:  # examples added later give the head a fit on all of them gives
+        half = len(episode.support_labels) // 2
+        grown = create_head(name, seed=7).fit(episode.support[:half], episode.support_labels[:half])
+        grown.partial_fit(episode.support[half:], episode.support_labels[half:])
+        assert list(grown.classes_) == list(head.classes_)
+        np.testing.assert_allclose(grown.predict_proba(episode.query), proba, atol=1e-5)
+    if head.supports_save:
+        loaded = load_head(save_head(head, tmp_path / f"{name}.npz"))
+        assert type(loaded) is type(head) and loaded.get_params() == head.get_params()
+        np.testing.assert_allclose(loaded.predict_proba(episode.query), proba, atol=1e-6)
+
+
+def test_registry_lists_names_without_importing_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys; from fastvg.fewshot import available_heads; from fastvg import available_encoders;"
+            "assert 'matching' in available_heads() and 'conv4-sota' in available_encoders();"
+            "print('torch' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout.strip() == "False"

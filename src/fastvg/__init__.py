@@ -2,14 +2,15 @@
 
 Public API::
 
-    from fastvg import Agent, Memory, load_encoder
+    from fastvg import Agent, Memory, Settings, load_encoder
 """
-from fastvg.agent import Agent, Reply
+from fastvg.agent import Agent, ModelView, Reply
+from fastvg.config import Settings
 from fastvg.dialogue.policy import Prediction
 from fastvg.errors import FastvgError
 from fastvg.memory.store import Memory
 from fastvg.vision.encoders import available_encoders, load_encoder
 
 __version__ = "0.1.0"
-__all__ = ["Agent", "FastvgError", "Memory", "Prediction", "Reply", "available_encoders", "load_encoder",
-           "__version__"]
+__all__ = ["Agent", "FastvgError", "Memory", "ModelView", "Prediction", "Reply", "Settings", "available_encoders",
+           "load_encoder", "__version__"]

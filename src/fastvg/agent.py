@@ -3,13 +3,15 @@
 It carries out what the policy decides (store the frame under a label, retrain,
 forget, undo). It never prints and never reads stdin: interfaces do that.
 
-    from fastvg import Agent
-    with Agent.open("/tmp/m") as agent:
+    from fastvg import Agent, Settings
+    with Agent.open("/tmp/m", Settings(encoder="efficientnet-lite0", head="prototype")) as agent:
         agent.respond("This is an apple.", frame)
         agent.recognise(frame)          # [Prediction("apple", 0.93), ...]
+        agent.model.labels              # ("apple", ...): a read-only view for measurements
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -24,7 +26,7 @@ from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import Intent, parse
 from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
 from fastvg.errors import FastvgError
-from fastvg.fewshot.base import Head, create_head
+from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
 from fastvg.vision.encoders import Encoder, load_encoder
@@ -73,6 +75,41 @@ class _Model:
     head: Head | None
     labels: tuple[str, ...] = ()
     trained_at: float = field(default_factory=time.time)
+
+
+@dataclass(frozen=True)
+class ModelView:
+    """A read-only snapshot of what the agent recognises with, for measurements and inspection.
+
+    head: the fitted head (None when no label is learned); treat it as
+    read-only and predict through :meth:`predict_proba`, which takes the
+    agent's head lock. labels: the learned labels the head knows.
+    support: every stored example's features (n, dim), rows in store order, a
+    read-only array; support_labels / ids: each row's label and example id
+    (rows of labels not yet learned are included). trained_at: when the head
+    was last fitted or updated (time.time()).
+    """
+
+    head: Head | None
+    labels: tuple[str, ...]
+    support: np.ndarray
+    support_labels: tuple[str, ...]
+    ids: tuple[int, ...]
+    trained_at: float
+    _lock: threading.Lock = field(repr=False, compare=False)
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        """The head's columns, in the order of predict_proba (empty when nothing is learned)."""
+        return () if self.head is None else tuple(str(c) for c in self.head.classes_)
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """The head's (n, n_classes) confidences for feature rows (0 columns when nothing is learned)."""
+        x = np.asarray(features, dtype=np.float32).reshape(-1, self.support.shape[1])
+        if self.head is None:
+            return np.zeros((x.shape[0], 0), dtype=np.float32)
+        with self._lock:
+            return self.head.predict_proba(x)
 
 
 class _Support:
@@ -151,19 +188,24 @@ class Agent:
         self.retrain()
 
     @classmethod
-    def open(cls, memory_dir: str | Path | None = None, encoder: str | Encoder = "efficientnet-lite0",
-             head: str | None = None, settings: Settings | None = None) -> "Agent":
-        """Open the agent of a memory directory (default: $FASTVG_MEMORY or the per-user data dir)."""
+    def open(cls, memory_dir: str | Path | None = None, settings: Settings | None = None, *,
+             encoder: Encoder | None = None) -> Agent:
+        """Open the agent of a memory directory (default: $FASTVG_MEMORY or the per-user data dir).
+
+        settings names the encoder and the head (and the head's parameters): the
+        agent runs ``settings.encoder``. encoder: an already loaded encoder to use
+        instead (tests, benchmarks, a process that runs several agents); then
+        ``settings.encoder`` is set to its name.
+        """
         settings = settings or Settings()
-        if head is not None:
-            settings = Settings(encoder=settings.encoder, head=head, dialogue=settings.dialogue, seed=settings.seed)
-        enc = encoder if not isinstance(encoder, str) else load_encoder(encoder)
-        if not isinstance(encoder, str) or encoder != settings.encoder:
-            settings = Settings(encoder=enc.name, head=settings.head, dialogue=settings.dialogue, seed=settings.seed)
-        create_head(settings.head)  # fail on a bad head name before the memory is locked
+        if encoder is None:
+            encoder = load_encoder(settings.encoder)
+        elif encoder.name != settings.encoder:
+            settings = dataclasses.replace(settings, encoder=encoder.name)
+        cls._new_head(settings)  # fail on a bad head name or parameter before the memory is locked
         memory = Memory.open(memory_dir if memory_dir is not None else default_memory_dir())
         try:
-            return cls(memory, enc, settings)
+            return cls(memory, encoder, settings)
         except BaseException:
             memory.close()
             raise
@@ -172,13 +214,28 @@ class Agent:
         """Release the memory."""
         self.memory.close()
 
-    def __enter__(self) -> "Agent":
+    def __enter__(self) -> Agent:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @staticmethod
+    def _new_head(settings: Settings) -> Head:
+        """An unfitted head of the settings' name, seed and parameters."""
+        return create_head(settings.head, seed=settings.seed, **settings.head_params)
+
     # ------------------------------------------------------------ knowledge
+    @property
+    def model(self) -> ModelView:
+        """A read-only snapshot of the head and the support set (see ModelView); costs no copy of the features."""
+        with self._mutex:
+            model, sup = self._model, self._support
+            support = sup.x.view()
+            support.flags.writeable = False
+            return ModelView(model.head, model.labels, support, tuple(sup.labels), tuple(sup.ids),
+                             model.trained_at, self._head_lock)
+
     def known_labels(self) -> dict[str, int]:
         """Every label with its number of examples."""
         return self.memory.labels()
@@ -211,7 +268,7 @@ class Agent:
             sup.pending = list(range(sup.n))
             return
         mask = sup.rows_of(set(learned))
-        head = create_head(self.settings.head, seed=self.settings.seed)
+        head = self._new_head(self.settings)
         if mask.all():  # the usual case: no copy of a matrix that may hold 50,000 rows
             head.fit(sup.x, list(sup.labels))
         else:
@@ -227,7 +284,7 @@ class Agent:
         a half-updated head; a refit builds a new head and swaps it in whole.
         """
         model, sup = self._model, self._support
-        if model.head is None or not hasattr(model.head, "partial_fit"):
+        if model.head is None or not supports_partial_fit(model.head):
             self._refit()
             return
         learned = self.learned_labels()

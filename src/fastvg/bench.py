@@ -231,10 +231,10 @@ def _per_example_loop(x: np.ndarray, labels: Sequence[str], q: np.ndarray) -> st
 _COLD_START_SCRIPT = """
 import sys, time, json
 t0 = time.perf_counter()
-from fastvg import Agent
+from fastvg import Agent, Settings
 from fastvg.vision.preprocess import load_image
 frame = load_image(sys.argv[2])
-with Agent.open(sys.argv[1], head=sys.argv[3]) as agent:
+with Agent.open(sys.argv[1], Settings(head=sys.argv[3])) as agent:
     reply = agent.respond("what is this?", frame)
 print(json.dumps({"s": time.perf_counter() - t0, "text": reply.text}))
 """

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import platformdirs
 
@@ -56,9 +58,15 @@ class DialogueSettings:
 
 @dataclass(frozen=True)
 class Settings:
-    """Everything an Agent needs besides its memory directory."""
+    """Everything an Agent needs besides its memory directory: the one place for the names it runs.
+
+    encoder / head: registry names (``fastvg.vision.encoders.available_encoders``,
+    ``fastvg.fewshot.available_heads``); head_params: keyword arguments of the
+    head's constructor (e.g. ``{"none_cosine": None}``); seed: the head's seed.
+    """
 
     encoder: str = DEFAULT_ENCODER
     head: str = DEFAULT_HEAD
     dialogue: DialogueSettings = field(default_factory=DialogueSettings)
     seed: int = 0
+    head_params: Mapping[str, Any] = field(default_factory=dict)

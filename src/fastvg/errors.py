@@ -40,3 +40,7 @@ class UnknownHeadError(FastvgError):
 
 class DatasetError(FastvgError):
     """A data set folder that is missing or has the wrong layout."""
+
+
+class NotFittedError(FastvgError, ValueError):
+    """A classifier head asked to predict (or save its fitted state) before fit()."""

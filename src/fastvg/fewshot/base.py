@@ -8,7 +8,11 @@ A row may sum to less than one: the rest is the head's belief that the frame is
 *none of these* labels (open set), which matters most when only one or two
 labels are learned and a plain softmax would be sure of anything. Every head
 accepts a ``seed`` keyword; heads that can add examples cheaply offer
-``partial_fit(features, labels)``. Heads see features, never pixels.
+``partial_fit(features, labels)`` and declare it (``supports_partial_fit``).
+Heads see features, never pixels. The built-in heads derive from
+:class:`HeadBase` (name from the registration, ``get_params`` / ``clone``,
+NotFittedError before ``fit``); any object with ``fit``, ``predict_proba`` and
+``classes_`` can be registered as a head.
 
 Heads that can be saved implement ``get_state() -> (params, arrays)`` and a
 ``from_state(params, arrays)`` class method; :func:`save_head` and
@@ -16,21 +20,22 @@ Heads that can be saved implement ``get_state() -> (params, arrays)`` and a
 """
 from __future__ import annotations
 
-import importlib
 import inspect
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
-from fastvg.errors import FastvgError, UnknownHeadError
+from fastvg.errors import FastvgError, NotFittedError, UnknownHeadError
+from fastvg.fewshot.ops import check_fit_input, one_hot, open_set_proba  # noqa: F401  (re-exported)
+from fastvg.registry import Registry
 
 
 @runtime_checkable
 class Head(Protocol):
-    """A few-shot classifier over feature vectors."""
+    """A few-shot classifier over feature vectors (what the agent and the evaluations need of a head)."""
 
     classes_: np.ndarray
 
@@ -39,75 +44,78 @@ class Head(Protocol):
     def predict_proba(self, features: np.ndarray) -> np.ndarray: ...
 
 
+class HeadBase:
+    """What the built-in heads share: their registry name, parameters, clone and declared abilities.
+
+    name: set by the registration (``@register_head("prototype")``);
+    supports_partial_fit: ``partial_fit(features, labels)`` adds examples to a
+    fitted head (the agent then updates it in place instead of refitting);
+    supports_save: ``get_state()`` / ``from_state()`` exist (:func:`save_head`).
+    Subclasses call :meth:`check_fitted` first in ``predict_proba``, so a head
+    used before ``fit`` raises NotFittedError rather than an AttributeError.
+    """
+
+    name: ClassVar[str] = "unregistered"
+    supports_partial_fit: ClassVar[bool] = False
+    supports_save: ClassVar[bool] = False
+    classes_: np.ndarray
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor's arguments, read back from the attributes of the same names."""
+        return constructor_params(self)
+
+    def clone(self, **changes: Any) -> Self:
+        """A new, unfitted head of the same type and parameters (with changes applied)."""
+        return type(self)(**{**self.get_params(), **changes})
+
+    def is_fitted(self) -> bool:
+        """Whether fit() has been called (classes_ exists)."""
+        return hasattr(self, "classes_")
+
+    def check_fitted(self) -> None:
+        """Raise NotFittedError unless fit() has been called."""
+        if not self.is_fitted():
+            raise NotFittedError(f"The {self.name} head has not been fitted yet; call fit(features, labels) first.")
+
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> HeadBase:
+        """Learn the support set; returns self."""
+        raise NotImplementedError
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """(n, n_classes) confidences, columns in classes_ order (see the module docstring)."""
+        raise NotImplementedError
+
+
+def supports_partial_fit(head: object) -> bool:
+    """Whether a head declares that partial_fit adds examples to it (heads not derived from HeadBase: no)."""
+    return bool(getattr(type(head), "supports_partial_fit", False))
+
+
 HeadFactory = Callable[..., Head]
-_REGISTRY: dict[str, HeadFactory] = {}
-#: Built-in heads by the module that registers them, imported only when one of its heads is asked for:
-#: the Matching Networks need torch, whose import alone (~2.5 s) would double the agent's cold start.
-_BUILTIN_MODULES = {"prototype": "fastvg.fewshot.prototypes", "lda": "fastvg.fewshot.prototypes",
-                    "matching": "fastvg.fewshot.matching", "matching-fce": "fastvg.fewshot.matching"}
+#: Every head by name. Built-in heads are known by the module that registers them and imported only when
+#: one of them is asked for: the Matching Networks need torch, whose import alone (~2.5 s) would double
+#: the agent's cold start.
+HEADS: Registry[HeadFactory] = Registry("head", UnknownHeadError, lazy={
+    "prototype": "fastvg.fewshot.prototypes", "lda": "fastvg.fewshot.prototypes",
+    "matching": "fastvg.fewshot.matching", "matching-fce": "fastvg.fewshot.matching"})
 
 
-def register_head(name: str, factory: HeadFactory) -> None:
-    """Make a head creatable by name; factory(**params) returns an unfitted Head."""
-    _REGISTRY[name] = factory
+def register_head(name: str, factory: HeadFactory | None = None) -> Any:
+    """Make a head creatable by name; factory(**params) returns an unfitted Head.
+
+    Without factory it is a class decorator: ``@register_head("prototype")``.
+    """
+    return HEADS.register(name) if factory is None else HEADS.register(name, factory)
 
 
 def available_heads() -> list[str]:
     """Registered head names (built-in and added), sorted; imports nothing."""
-    return sorted(set(_REGISTRY) | set(_BUILTIN_MODULES))
+    return HEADS.names()
 
 
 def create_head(name: str, **params: object) -> Head:
     """A new, unfitted head of the given registered name."""
-    if not _registered(name):
-        raise UnknownHeadError(f"Unknown head {name!r}; choose one of: {', '.join(available_heads())}.")
-    return _REGISTRY[name](**params)
-
-
-def _registered(name: str) -> bool:
-    """Whether a head of this name can be created, importing its built-in module first if need be."""
-    if name not in _REGISTRY and name in _BUILTIN_MODULES:
-        importlib.import_module(_BUILTIN_MODULES[name])  # importing the module registers its heads
-    return name in _REGISTRY
-
-
-def check_fit_input(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Validate fit() input; return float32 features, the sorted classes and each row's class index."""
-    x = np.asarray(features, dtype=np.float32)
-    if x.ndim != 2:
-        raise ValueError(f"features must be (n, dim), got shape {x.shape}")
-    y = np.asarray(list(labels))
-    if y.shape[0] != x.shape[0]:
-        raise ValueError(f"{x.shape[0]} feature rows but {y.shape[0]} labels")
-    if x.shape[0] == 0:
-        raise ValueError("cannot fit a head on an empty support set")
-    classes, index = np.unique(y, return_inverse=True)
-    return x, classes, index.astype(np.int64)
-
-
-def one_hot(index: np.ndarray, n_classes: int) -> np.ndarray:
-    """(n, n_classes) float32 one-hot matrix of class indices."""
-    out = np.zeros((index.shape[0], n_classes), dtype=np.float32)
-    out[np.arange(index.shape[0]), index] = 1.0
-    return out
-
-
-def open_set_proba(logits: np.ndarray, none_logit: float | None) -> np.ndarray:
-    """Softmax over the labels plus an implicit "none of these" column, which is then dropped.
-
-    logits: (n, n_classes). With none_logit None this is a plain softmax (rows
-    sum to one); otherwise each row sums to 1 - P(none), so a single learned
-    label is no longer certain of everything.
-    """
-    z = np.asarray(logits, dtype=np.float64)
-    if none_logit is None:
-        top = z.max(axis=1, keepdims=True)
-        e = np.exp(z - top)
-        return (e / e.sum(axis=1, keepdims=True)).astype(np.float32)
-    top = np.maximum(z.max(axis=1, keepdims=True), none_logit)
-    e = np.exp(z - top)
-    rest = np.exp(none_logit - top)
-    return (e / (e.sum(axis=1, keepdims=True) + rest)).astype(np.float32)
+    return HEADS.get(name)(**params)
 
 
 def head_name(head: object) -> str:
@@ -130,10 +138,9 @@ def constructor_params(head: object) -> dict[str, object]:
 
 def save_head(head: object, path: str | Path) -> Path:
     """Write a head (its parameters, learned weights and, if fitted, its support) to one .npz file."""
-    getter = getattr(head, "get_state", None)
-    if getter is None:
+    if not getattr(type(head), "supports_save", False):
         raise FastvgError(f"The {head_name(head)} head cannot be saved; use matching, matching-fce or prototype.")
-    params, arrays = getter()
+    params, arrays = head.get_state()  # type: ignore[attr-defined]
     path = Path(path).expanduser()
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = json.dumps({"fastvg_head": 1, "name": head_name(head), "params": params})
@@ -154,10 +161,10 @@ def load_head(path: str | Path) -> Head:
     except (OSError, KeyError, ValueError) as exc:
         raise FastvgError(f"{path} is not a saved fastvg head ({exc}); make one with `fastvg train-episodic`.") from None
     name = meta.get("name")
-    if not isinstance(name, str) or not _registered(name):
+    if not isinstance(name, str) or name not in HEADS:
         raise UnknownHeadError(f"{path} holds an unknown head {name!r}; choose one of: {', '.join(available_heads())}.")
-    factory = _REGISTRY[name]
-    cls = factory if isinstance(factory, type) else None
-    if cls is None or not hasattr(cls, "from_state"):
+    cls = HEADS.get(name)
+    if not getattr(cls, "supports_save", False):
         raise FastvgError(f"The {name} head cannot be loaded from a file.")
-    return cls.from_state(meta["params"], arrays)
+    head: Head = cls.from_state(meta["params"], arrays)  # type: ignore[attr-defined]
+    return head

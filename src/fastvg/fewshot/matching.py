@@ -37,8 +37,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from fastvg.fewshot.base import check_fit_input, constructor_params, one_hot, open_set_proba, register_head
-from fastvg.fewshot.prototypes import class_means, l2_normalise, open_set_gate
+from fastvg.fewshot.base import HeadBase, register_head
+from fastvg.fewshot.ops import check_fit_input, class_means, l2_normalise, one_hot, open_set_gate, open_set_proba
 from fastvg.fewshot.strategies import single_threaded, train_online
 
 
@@ -163,10 +163,10 @@ class _FullContextEmbeddings(nn.Module):
                                support_onehot, exclude_diagonal)
 
 
-class _MatchingBase:
+class _MatchingBase(HeadBase):
     """fit / predict_proba / saving shared by the Matching Network heads.
 
-    Subclasses build the module (``_new_module``) and set ``name``.
+    Subclasses build the module (``_new_module``) and are registered under their name.
     epochs / lr: online training in fit (Adam, full batch); scale: multiplies
     the per-label cosine sums before the softmax (1.0 = the thesis);
     none_cosine / none_slope: an optional open-set gate on the uncentred cosine
@@ -174,7 +174,7 @@ class _MatchingBase:
     None = plain softmax, as in the thesis).
     """
 
-    name = "matching-base"
+    supports_save = True
 
     def __init__(self, epochs: int, lr: float, seed: int, leave_one_out: bool, scale: float,
                  none_cosine: float | None, none_slope: float) -> None:
@@ -200,12 +200,12 @@ class _MatchingBase:
             self.pretrained_ = self._new_module(dim)
         return self.pretrained_
 
-    def fit(self, features: np.ndarray, labels: Sequence[str]):
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> _MatchingBase:
         """Train online on the support set (unless meta-trained and epochs=0); keep the support for prediction."""
         with single_threaded():
             return self._fit(features, labels)
 
-    def _fit(self, features: np.ndarray, labels: Sequence[str]):
+    def _fit(self, features: np.ndarray, labels: Sequence[str]) -> _MatchingBase:
         x, classes, index = check_fit_input(features, labels)
         order = np.argsort(index, kind="stable")  # support grouped by label: FCE reads it as a sequence
         x, index = x[order], index[order]
@@ -241,6 +241,7 @@ class _MatchingBase:
     # predicting ---------------------------------------------------------------
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): softmax over scale x per-label summed cosines (x open-set gate)."""
+        self.check_fitted()
         q_np = np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1])
         q = torch.from_numpy(q_np)
         with torch.no_grad(), single_threaded():
@@ -257,14 +258,14 @@ class _MatchingBase:
     # saving -------------------------------------------------------------------
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
         """Parameters, the (meta-)trained module's weights and, when fitted, the support set."""
-        params = constructor_params(self)
+        params = self.get_params()
         arrays: dict[str, np.ndarray] = {}
         pretrained = getattr(self, "pretrained_", None)
         if pretrained is not None:
             arrays.update({f"pretrained.{k}": v.detach().numpy() for k, v in pretrained.state_dict().items()})
             if hasattr(self, "episodic_"):
                 params["episodic"] = self.episodic_
-        if hasattr(self, "support_"):
+        if self.is_fitted():
             arrays["support"] = self.support_
             arrays["support_labels"] = self.support_labels_.astype(str)
             arrays.update({f"module.{k}": v.detach().numpy() for k, v in self.module_.state_dict().items()})
@@ -273,7 +274,7 @@ class _MatchingBase:
         return params, arrays
 
     @classmethod
-    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]):
+    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]) -> _MatchingBase:
         """The head get_state described, with identical outputs."""
         params = dict(params)
         episodic = params.pop("episodic", None)
@@ -320,6 +321,7 @@ def _input_dim(arrays: dict[str, np.ndarray], prefix: str) -> int:
     raise ValueError("cannot tell the feature size of the saved module")
 
 
+@register_head("matching")
 class MatchingNetwork(_MatchingBase):
     """The thesis's Matching Network head, trained online on its own support set.
 
@@ -329,8 +331,6 @@ class MatchingNetwork(_MatchingBase):
     thesis's softmax over plain cosine sums), no open-set gate. The thesis
     itself: hidden=512, init="random", epochs=100.
     """
-
-    name = "matching"
 
     def __init__(self, hidden: int | None = None, epochs: int = 5, lr: float = 3e-3, seed: int = 0,
                  leave_one_out: bool = True, init: str = "identity", scale: float = 1.0,
@@ -353,14 +353,13 @@ class MatchingNetwork(_MatchingBase):
         return torch.linalg.qr(support.T, mode="reduced").Q.contiguous()
 
 
+@register_head("matching-fce")
 class FullContextMatchingNetwork(_MatchingBase):
     """Matching Network with full-context embeddings (bidirectional LSTM g, attention LSTM f).
 
     Defaults: hidden=128, steps=3 (K attention reads), epochs=20, lr=1e-3;
     other parameters as MatchingNetwork.
     """
-
-    name = "matching-fce"
 
     def __init__(self, hidden: int = 128, steps: int = 3, epochs: int = 20, lr: float = 1e-3, seed: int = 0,
                  leave_one_out: bool = True, scale: float = 1.0, none_cosine: float | None = None,
@@ -375,10 +374,8 @@ class FullContextMatchingNetwork(_MatchingBase):
 
     def attention(self, features: np.ndarray) -> np.ndarray:
         """(n, n_support) attention weights of the last read step for queries (rows sum to one)."""
+        self.check_fitted()
         q = torch.from_numpy(np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1]))
         with torch.no_grad(), single_threaded():
             return self.module_.read(q, self.support_embeddings_)[1].numpy()
 
-
-register_head("matching", MatchingNetwork)
-register_head("matching-fce", FullContextMatchingNetwork)

@@ -34,7 +34,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fastvg.fewshot.base import check_fit_input, constructor_params, open_set_proba, register_head
+from fastvg.fewshot.base import HeadBase, register_head
+from fastvg.fewshot.ops import (check_fit_input, class_means, l2_normalise, open_set_gate, open_set_proba,  # noqa: F401
+                                row_norms, weighted_class_sums)
 
 #: Calibrated defaults for EfficientNet-Lite0 features (docs/fewshot.md).
 DEFAULT_SCALE = 20.0
@@ -44,79 +46,8 @@ DEFAULT_NONE_SLOPE = 30.0
 DEFAULT_GATE_CANDIDATES = 64
 
 
-def l2_normalise(x: np.ndarray) -> np.ndarray:
-    """Rows scaled to unit length (zero rows stay zero)."""
-    x = np.asarray(x)
-    if x.ndim == 2 and x.dtype == np.float32:
-        # einsum: no (n, dim) temporary of squares, which matters at 50,000 x 1280
-        norm = np.sqrt(np.einsum("ij,ij->i", x, x))[:, None]
-    else:
-        norm = np.linalg.norm(x, axis=-1, keepdims=True)
-    return x / np.maximum(norm, 1e-12)
-
-
-def weighted_class_sums(x: np.ndarray, index: np.ndarray, n_classes: int, weights: np.ndarray,
-                        chunk: int = 128) -> np.ndarray:
-    """(m, n_classes, dim) sums, over the rows of each class, of the rows scaled by each of m weight vectors.
-
-    weights: (m, n). One pass over x in chunks of rows sorted by class, each
-    chunk gathered (a few MB, so it stays in cache). A chunk with several rows
-    per class is reduced by one small matrix product (class-by-row weights
-    times rows: BLAS, both cores); a chunk of mostly single rows is scattered
-    rank by rank. No (n_classes, n) one-hot matrix (2 GB and a 1.3 TFLOP
-    product at 10,000 labels x 5 examples) and no full-size temporaries.
-    """
-    weights = np.asarray(weights, dtype=np.float32).reshape(-1, x.shape[0])
-    m = weights.shape[0]
-    out = np.zeros((m, n_classes, x.shape[1]), dtype=np.float32)
-    order = np.argsort(index, kind="stable")
-    in_order = bool(np.all(order == np.arange(order.shape[0])))  # rows already grouped: slices, no gather
-    for start in range(0, order.shape[0], chunk):
-        rows = order[start:start + chunk]
-        block = x[start:start + chunk] if in_order else x[rows]
-        idx, w = index[rows], weights[:, rows]
-        starts = np.flatnonzero(np.concatenate([[True], idx[1:] != idx[:-1]]))
-        lengths = np.diff(np.append(starts, idx.shape[0]))
-        # no class repeats among the segments of one chunk, so each fancy += below adds once per class
-        if 2 * starts.shape[0] <= idx.shape[0]:
-            seg = np.zeros((m, starts.shape[0], idx.shape[0]), dtype=np.float32)
-            seg[:, np.repeat(np.arange(starts.shape[0]), lengths), np.arange(idx.shape[0])] = w
-            out[:, idx[starts]] += (seg.reshape(-1, idx.shape[0]) @ block).reshape(m, starts.shape[0], -1)
-        else:
-            for rank in range(int(lengths.max())):
-                at = starts[lengths > rank] + rank
-                out[:, idx[at]] += w[:, at, None] * block[at]
-    return out
-
-
-def class_means(x: np.ndarray, index: np.ndarray, n_classes: int) -> np.ndarray:
-    """(n_classes, dim) mean of the rows of each class index."""
-    counts = np.bincount(index, minlength=n_classes)
-    sums = weighted_class_sums(x, index, n_classes, np.ones((1, x.shape[0]), dtype=np.float32))[0]
-    return sums / np.maximum(counts, 1).astype(np.float32)[:, None]
-
-
-def row_norms(x: np.ndarray, mean: np.ndarray, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-    """(|x_i|, |x_i - mean|) for every row, in one chunked pass (no (n, dim) temporary)."""
-    raw = np.empty(x.shape[0], dtype=np.float32)
-    centred = np.empty(x.shape[0], dtype=np.float32)
-    for start in range(0, x.shape[0], chunk):
-        block = x[start:start + chunk]
-        raw[start:start + chunk] = np.sqrt(np.vecdot(block, block))
-        d = block - mean
-        centred[start:start + chunk] = np.sqrt(np.vecdot(d, d))
-    return raw, centred
-
-
-def open_set_gate(raw_cosine: np.ndarray, none_cosine: float | None, none_slope: float) -> np.ndarray:
-    """(n, 1) probability that a query is one of the learned labels, from its best uncentred cosine."""
-    if none_cosine is None:
-        return np.ones((raw_cosine.shape[0], 1), dtype=np.float32)
-    best = raw_cosine.max(axis=1, keepdims=True)
-    return (1.0 / (1.0 + np.exp(-none_slope * (best - none_cosine)))).astype(np.float32)
-
-
-class PrototypeHead:
+@register_head("prototype")
+class PrototypeHead(HeadBase):
     """SimpleShot nearest class mean with a temperature and an open-set gate.
 
     scale: inverse temperature of the closed-set softmax; fit_scale: instead
@@ -129,7 +60,8 @@ class PrototypeHead:
     seed: accepted for the common interface (the head is deterministic).
     """
 
-    name = "prototype"
+    supports_partial_fit = True
+    supports_save = True
 
     def __init__(self, scale: float = DEFAULT_SCALE, fit_scale: bool = False, centre: bool = True,
                  none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
@@ -183,7 +115,7 @@ class PrototypeHead:
         prototypes of the labels that got examples, until the support has grown
         by REFIT_GROWTH, when a full refit recentres it.
         """
-        if not hasattr(self, "_buffer"):
+        if not self.is_fitted():
             return self.fit(features, labels)
         x, classes, index = check_fit_input(features, labels)
         if x.shape[1] != self._buffer.shape[1]:
@@ -332,6 +264,7 @@ class PrototypeHead:
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): closed-set softmax times the open-set gate."""
+        self.check_fitted()
         q = self._queries(features)
         cos = (l2_normalise(q - self.mean_) @ self.prototypes_.T)[:, self._column_order]
         return open_set_proba(self.scale_ * cos, None) * self.gate(q, cos)
@@ -339,9 +272,9 @@ class PrototypeHead:
     # ------------------------------------------------------------------ saving
     def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
         """Parameters and (when fitted) the support set, for save_head."""
-        params = constructor_params(self)
+        params = self.get_params()
         arrays: dict[str, np.ndarray] = {}
-        if hasattr(self, "support_"):
+        if self.is_fitted():
             arrays = {"support": self.support_, "support_labels": self.support_labels_.astype(str)}
         return params, arrays
 
@@ -354,6 +287,7 @@ class PrototypeHead:
         return head
 
 
+@register_head("lda")
 class ShrunkLDAHead(PrototypeHead):
     """Linear discriminant analysis with a shrunk shared covariance, on SimpleShot features.
 
@@ -361,8 +295,6 @@ class ShrunkLDAHead(PrototypeHead):
     within-label covariance, 1: nearest mean); scale: multiplies the
     discriminant scores before the softmax; the open-set gate as PrototypeHead.
     """
-
-    name = "lda"
 
     def __init__(self, shrinkage: float = 0.5, scale: float = 1.0, centre: bool = True,
                  none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
@@ -375,7 +307,7 @@ class ShrunkLDAHead(PrototypeHead):
 
     def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> ShrunkLDAHead:
         """Add examples: a refit of the closed form (the shared covariance changes with every row)."""
-        if not hasattr(self, "_buffer"):
+        if not self.is_fitted():
             return self.fit(features, labels)
         x, classes, index = check_fit_input(features, labels)
         self._append(x, classes[index])
@@ -405,10 +337,8 @@ class ShrunkLDAHead(PrototypeHead):
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): softmax of the discriminant scores times the open-set gate."""
+        self.check_fitted()
         q = self._queries(features)
         scores = l2_normalise(q - self.mean_) @ self.lda_weights_.T + self.lda_bias_  # classes_ order
         return open_set_proba(self.scale * scores, None) * self.gate(q, scores)
 
-
-register_head("prototype", PrototypeHead)
-register_head("lda", ShrunkLDAHead)

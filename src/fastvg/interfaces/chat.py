@@ -53,7 +53,7 @@ def run_chat(args: argparse.Namespace) -> int:
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
     if hasattr(sys.stdin, "reconfigure"):  # bytes that are not UTF-8 reach the parser, which refuses them
         sys.stdin.reconfigure(errors="surrogateescape")
-    with camera, Agent.open(memory_dir, encoder=args.encoder, head=args.head, settings=settings) as agent:
+    with camera, Agent.open(memory_dir, settings) as agent:
         preview = start_preview(camera, agent) if args.preview else None
         try:
             return chat_loop(agent, camera, sys.stdin, sys.stdout, interactive=sys.stdin.isatty())

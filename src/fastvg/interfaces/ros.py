@@ -297,7 +297,7 @@ def run_ros(args: argparse.Namespace) -> int:
     wait_for_master(args.master_timeout)
     settings = Settings(encoder=args.encoder, head=args.head)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
-    with Agent.open(memory_dir, encoder=args.encoder, head=args.head, settings=settings) as agent:
+    with Agent.open(memory_dir, settings) as agent:
         bridge = RobotBridge(agent, depth_filter, args.save_dir)
         run_node(rospy, bridge, topics, args.rate, args.node_name)
     return 0

@@ -30,7 +30,8 @@ import numpy as np
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError, UnknownEncoderError
 from fastvg.progress import bar
-from fastvg.vision.encoders import Encoder, file_sha256, register_encoder
+from fastvg.vision.efficientnet_lite import file_sha256
+from fastvg.vision.encoders import Encoder, register_encoder
 from fastvg.vision.preprocess import resize_square, validate_frame
 
 log = logging.getLogger(__name__)

@@ -32,8 +32,8 @@ import numpy as np
 
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError
-from fastvg.vision.encoders import (EfficientNetLiteSpec, _load_efficientnet_lite_torch, efficientnet_lite_input,
-                                    file_sha256)
+from fastvg.vision.efficientnet_lite import (FEATURE_DIM, EfficientNetLiteSpec, efficientnet_lite_input, file_sha256,
+                                             load_torch_model)
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,9 @@ log = logging.getLogger(__name__)
 DEFAULT_THREADS = 2
 #: ONNX opset of the exported graphs.
 OPSET = 17
+#: Version of the export recipe (what export_onnx and load_torch_model do): raise it when either changes how
+#: the graph is built, so every cached export is made again.
+EXPORT_RECIPE_VERSION = 1
 #: Largest difference from the torch features that an export may show on its probe batch.
 EXPORT_TOLERANCE = 1e-4
 
@@ -75,16 +78,15 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 @functools.lru_cache(maxsize=1)
 def export_recipe() -> str:
-    """Short digest of what shapes an export besides the weights: model-building code, versions, opset."""
-    import inspect
+    """What shapes an export besides the weights: ``v<EXPORT_RECIPE_VERSION>-`` and a digest of the versions.
+
+    The digest covers the versions of torch (the exporter) and of
+    efficientnet-lite-pytorch (the model code) and the opset.
+    """
     from importlib.metadata import version
 
-    h = hashlib.sha256()
-    for part in (inspect.getsource(_load_efficientnet_lite_torch), inspect.getsource(export_onnx),
-                 version("efficientnet-lite-pytorch"), version("torch").split("+")[0], str(OPSET)):
-        h.update(part.encode())
-        h.update(b"\0")
-    return h.hexdigest()[:12]
+    parts = (version("efficientnet-lite-pytorch"), version("torch").split("+")[0], str(OPSET))
+    return f"v{EXPORT_RECIPE_VERSION}-" + hashlib.sha256("\0".join(parts).encode()).hexdigest()[:8]
 
 
 def onnx_model_path(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:
@@ -118,7 +120,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
             return self.model.extract_features(x).mean(dim=(2, 3))
 
     log.info("exporting %s to ONNX at %s (once per weights file)", spec.name, path)
-    module = _PooledFeatures(_load_efficientnet_lite_torch(spec)).eval()
+    module = _PooledFeatures(load_torch_model(spec)).eval()
     example = torch.zeros((2, 3, spec.input_size, spec.input_size), dtype=torch.float32)
     buf = io.BytesIO()
     with warnings.catch_warnings(), torch.inference_mode():
@@ -179,7 +181,7 @@ class OnnxEfficientNetLite:
     ``benchmarks/ort_spinning.py``).
     """
 
-    dim = 1280
+    dim = FEATURE_DIM
     backend = "onnx"
 
     def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = DEFAULT_THREADS,

@@ -111,8 +111,7 @@ def run_serve(args: argparse.Namespace) -> int:
     camera = open_camera(args.camera) if args.camera else None
     sock = bind(args.host, args.port)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
-    with sock, camera or nullcontext(), Agent.open(memory_dir, encoder=args.encoder, head=args.head,
-                                                   settings=Settings(encoder=args.encoder, head=args.head)) as agent:
+    with sock, camera or nullcontext(), Agent.open(memory_dir, Settings(encoder=args.encoder, head=args.head)) as agent:
         app = create_app(agent, settings, camera)
         n = len(agent.known_labels())
         print(f"fastvg: serving the memory {memory_dir} ({n} label{'s' if n != 1 else ''}); "

@@ -187,3 +187,23 @@ def test_open_refuses_a_bad_head_before_locking_the_memory(tmp_path):
         Agent.open(tmp_path / "m", Settings(encoder="colour-histogram", head="no-such-head"))
     with Agent.open(tmp_path / "m", Settings(encoder="colour-histogram")):
         pass
+
+
+def test_a_lazy_agent_edits_the_memory_without_loading_encoder_or_head(tmp_path, monkeypatch):
+    """`fastvg memory forget/rename/remove` open a lazy agent: the edit goes through the agent, no model loads."""
+    from fastvg import agent as agent_module
+
+    settings = Settings(encoder="colour-histogram")
+    frames = [np.full((32, 32, 3), 30 * i, dtype=np.uint8) for i in range(6)]
+    with Agent.open(tmp_path / "m", settings) as agent:
+        for i, f in enumerate(frames):
+            agent.learn("cup" if i < 3 else "pen", f)
+    monkeypatch.setattr(agent_module, "load_encoder", lambda name: pytest.fail("a lazy edit loaded the encoder"))
+    with Agent.open(tmp_path / "m", settings, lazy=True) as agent:
+        assert agent.rename("cup", "mug") == 3
+        assert agent.remove_example(agent.memory.examples("pen")[0].id).label == "pen"
+        assert agent.forget("mug") == 3
+        assert agent.known_labels() == {"pen": 2}
+    monkeypatch.undo()
+    with Agent.open(tmp_path / "m", settings, lazy=True) as agent:  # built on first use, from the memory
+        assert agent.model.support_labels == ("pen", "pen")

@@ -29,7 +29,7 @@ from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
-from fastvg.vision.encoders import Encoder, load_encoder
+from fastvg.vision.encoders import ENCODERS, Encoder, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
 
 log = logging.getLogger(__name__)
@@ -173,10 +173,10 @@ class _Support:
 class Agent:
     """A tutor-taught visual agent over one memory directory."""
 
-    def __init__(self, memory: Memory, encoder: Encoder, settings: Settings) -> None:
+    def __init__(self, memory: Memory, encoder: Encoder | None, settings: Settings, lazy: bool = False) -> None:
         self.memory = memory
-        self.encoder = encoder
         self.settings = settings
+        self._encoder = encoder  # None: loaded from settings.encoder on first use
         self.state = DialogueState()
         self._pending: _Frame | None = None
         self._mutex = threading.RLock()  # mutations are serialised; recognition reads self._model
@@ -184,28 +184,34 @@ class Agent:
         self._recent_lock = threading.Lock()
         self._head_lock = threading.Lock()  # held while a head is updated in place or used to predict
         self._model = _Model(None)
-        self._support = _Support(encoder.dim)
-        self.retrain()
+        self._support = _Support(1)
+        self._loaded = False  # support set and head built (retrain); lazy agents build them on first use
+        if not lazy:
+            self.retrain()
 
     @classmethod
     def open(cls, memory_dir: str | Path | None = None, settings: Settings | None = None, *,
-             encoder: Encoder | None = None) -> Agent:
+             encoder: Encoder | None = None, lazy: bool = False) -> Agent:
         """Open the agent of a memory directory (default: $FASTVG_MEMORY or the per-user data dir).
 
         settings names the encoder and the head (and the head's parameters): the
         agent runs ``settings.encoder``. encoder: an already loaded encoder to use
         instead (tests, benchmarks, a process that runs several agents); then
-        ``settings.encoder`` is set to its name.
+        ``settings.encoder`` is set to its name. lazy: load the encoder and fit
+        the head only when first needed (editing the memory, as `fastvg memory
+        forget` does, then never loads them); by default both are ready on return.
         """
         settings = settings or Settings()
         if encoder is None:
-            encoder = load_encoder(settings.encoder)
+            ENCODERS.get(settings.encoder)  # fail on a bad encoder name before the memory is locked
+            if not lazy:
+                encoder = load_encoder(settings.encoder)
         elif encoder.name != settings.encoder:
             settings = dataclasses.replace(settings, encoder=encoder.name)
         cls._new_head(settings)  # fail on a bad head name or parameter before the memory is locked
         memory = Memory.open(memory_dir if memory_dir is not None else default_memory_dir())
         try:
-            return cls(memory, encoder, settings)
+            return cls(memory, encoder, settings, lazy=lazy)
         except BaseException:
             memory.close()
             raise
@@ -225,10 +231,27 @@ class Agent:
         """An unfitted head of the settings' name, seed and parameters."""
         return create_head(settings.head, seed=settings.seed, **settings.head_params)
 
+    @property
+    def encoder(self) -> Encoder:
+        """The image encoder (loaded on first use by a lazy agent)."""
+        if self._encoder is None:
+            with self._mutex:
+                if self._encoder is None:
+                    self._encoder = load_encoder(self.settings.encoder)
+        return self._encoder
+
+    def _ensure_model(self) -> None:
+        """Build the support set and the head if this (lazy) agent has not yet."""
+        if not self._loaded:
+            with self._mutex:
+                if not self._loaded:
+                    self.retrain()
+
     # ------------------------------------------------------------ knowledge
     @property
     def model(self) -> ModelView:
         """A read-only snapshot of the head and the support set (see ModelView); costs no copy of the features."""
+        self._ensure_model()
         with self._mutex:
             model, sup = self._model, self._support
             support = sup.x.view()
@@ -255,6 +278,7 @@ class Agent:
         with self._mutex:
             self._support = _Support.load(self.memory, self.encoder)
             self._refit()
+            self._loaded = True
         took = time.perf_counter() - t0
         log.info("retrained on %d labels in %.3f s", len(self._model.labels), took)
         return took
@@ -313,6 +337,7 @@ class Agent:
         return _Frame(pixels, digest, feats, source)
 
     def _scores(self, seen: _Frame, top: int | None = None) -> list[Prediction]:
+        self._ensure_model()
         model = self._model
         if model.head is None:
             return []
@@ -344,6 +369,7 @@ class Agent:
         return self._respond(parse(text), frame, source, keep_state=False)
 
     def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool) -> Reply:
+        self._ensure_model()
         with self._mutex:
             state = DialogueState() if keep_state else self.state
             seen = self._see(frame, source) if frame is not None and intent.kind in ("teach", "ask") else None
@@ -411,7 +437,8 @@ class Agent:
     # ------------------------------------------------------------ the one write path
     # Every change to the memory goes through these methods (interfaces never call the memory's
     # writing methods): each keeps the in-memory support set and the head in step, so no change
-    # needs a full reload of the stored features.
+    # needs a full reload of the stored features. A lazy agent that has not built them yet only
+    # changes the memory: they are built from it on first use.
     def learn(self, label: str, frame: np.ndarray, source: str = "api") -> Reply:
         """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state."""
         return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True)
@@ -420,24 +447,27 @@ class Agent:
         """Forget every example of a label; returns how many were removed."""
         with self._mutex:
             n = self.memory.forget(label)
-            self._drop_label(label)
-            self._refit()
+            if self._loaded:
+                self._drop_label(label)
+                self._refit()
             return n
 
     def forget_all(self) -> int:
         """Forget every example of every label; returns how many were removed."""
         with self._mutex:
             n = self.memory.forget_all()
-            self._support.keep(np.zeros(self._support.n, dtype=bool))
-            self._refit()
+            if self._loaded:
+                self._support.keep(np.zeros(self._support.n, dtype=bool))
+                self._refit()
             return n
 
     def remove_example(self, example_id: int) -> Example:
         """Remove one stored example (FastvgError when there is none with that id); returns it."""
         with self._mutex:
             ex = self.memory.remove(example_id)
-            self._support.keep(np.array([i != ex.id for i in self._support.ids], dtype=bool))
-            self._refit()
+            if self._loaded:
+                self._support.keep(np.array([i != ex.id for i in self._support.ids], dtype=bool))
+                self._refit()
             return ex
 
     def undo(self) -> Example | None:
@@ -451,8 +481,9 @@ class Agent:
         with self._mutex:
             old_n, new_n = normalise_label(old), normalise_label(new)
             moved = self.memory.rename(old_n, new_n)
-            self._support.labels = [new_n if lbl == old_n else lbl for lbl in self._support.labels]
-            self._refit()
+            if self._loaded:
+                self._support.labels = [new_n if lbl == old_n else lbl for lbl in self._support.labels]
+                self._refit()
             return moved
 
     def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], total: int | None = None,
@@ -484,6 +515,8 @@ class Agent:
 
     def _take_new_examples(self, after: int) -> None:
         """Append the examples stored after id ``after`` (with their stored features) and update the head."""
+        if not self._loaded:
+            return
         new = [e for e in self.memory.examples() if e.id > after]
         if not new:
             return

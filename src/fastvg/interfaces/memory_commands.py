@@ -5,7 +5,8 @@ import argparse
 import json
 import sys
 
-from fastvg.config import DEFAULT_ENCODER, default_memory_dir
+from fastvg.agent import Agent
+from fastvg.config import DEFAULT_ENCODER, Settings, default_memory_dir
 from fastvg.errors import FastvgError, MemoryInUseError
 from fastvg.interfaces.options import add_memory_option
 from fastvg.memory.labels import normalise_label
@@ -124,13 +125,10 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_import(args: argparse.Namespace) -> int:
     """Import an ImageFolder tree, encoding as it goes."""
-    from fastvg.vision.encoders import load_encoder
-
     if args.per_label is not None and args.per_label < 1:
         raise FastvgError("--per-label must be at least 1.")
-    encoder = load_encoder(args.encoder)
-    with Memory.open(_dir(args)) as mem:
-        rep = mem.import_folder(args.folder, per_label=args.per_label, encoder=encoder)
+    with Agent.open(_dir(args), Settings(encoder=args.encoder), lazy=True) as agent:
+        rep = agent.import_folder(args.folder, per_label=args.per_label)
     for msg in rep.refused:
         print(f"skipped: {msg}", file=sys.stderr)
     print(f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} skipped); "
@@ -148,8 +146,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_remove(args: argparse.Namespace) -> int:
     """Remove one example."""
-    with Memory.open(_dir(args)) as mem:
-        ex = mem.remove(args.id)
+    with Agent.open(_dir(args), lazy=True) as agent:  # lazy: no encoder or head is loaded for an edit
+        ex = agent.remove_example(args.id)
     print(f"Removed example {ex.id} of {ex.label}.")
     return 0
 
@@ -157,8 +155,8 @@ def cmd_remove(args: argparse.Namespace) -> int:
 def cmd_forget(args: argparse.Namespace) -> int:
     """Forget a label."""
     label = normalise_label(args.label)
-    with Memory.open(_dir(args)) as mem:
-        n = mem.forget(label)
+    with Agent.open(_dir(args), lazy=True) as agent:
+        n = agent.forget(label)
     if n == 0:
         raise FastvgError(f"There is no label {label!r}; `fastvg memory list` shows the labels.")
     print(f"Forgot {label} ({n} examples).")
@@ -167,7 +165,7 @@ def cmd_forget(args: argparse.Namespace) -> int:
 
 def cmd_rename(args: argparse.Namespace) -> int:
     """Rename a label."""
-    with Memory.open(_dir(args)) as mem:
-        n = mem.rename(args.old, args.new)
+    with Agent.open(_dir(args), lazy=True) as agent:
+        n = agent.rename(args.old, args.new)
     print(f"Renamed {normalise_label(args.old)} to {normalise_label(args.new)} ({n} examples).")
     return 0

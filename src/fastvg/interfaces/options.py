@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 
 from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD, MEMORY_ENV
+from fastvg.fewshot import available_heads
+from fastvg.vision.encoders import available_encoders
 
 
 def add_memory_option(parser: argparse.ArgumentParser) -> None:
@@ -13,12 +15,12 @@ def add_memory_option(parser: argparse.ArgumentParser) -> None:
 
 
 def add_model_options(parser: argparse.ArgumentParser) -> None:
-    """--encoder NAME and --head NAME."""
-    parser.add_argument("--encoder", default=DEFAULT_ENCODER,
-                        help=f"image encoder (default {DEFAULT_ENCODER}; also efficientnet-lite1, efficientnet-lite2, "
-                             "and each with -flip: mirror test-time augmentation, most accurate: "
-                             "efficientnet-lite2-flip)")
-    parser.add_argument("--head", default=DEFAULT_HEAD, help=f"few-shot classifier head (default {DEFAULT_HEAD})")
+    """--encoder NAME and --head NAME; the help lists the registered names (the registries import nothing)."""
+    parser.add_argument("--encoder", default=DEFAULT_ENCODER, metavar="NAME",
+                        help=f"image encoder: {', '.join(available_encoders())} (default {DEFAULT_ENCODER}; "
+                             "-flip: mirror test-time augmentation; most accurate: efficientnet-lite2-flip)")
+    parser.add_argument("--head", default=DEFAULT_HEAD, metavar="NAME",
+                        help=f"few-shot classifier head: {', '.join(available_heads())} (default {DEFAULT_HEAD})")
 
 
 def add_camera_option(parser: argparse.ArgumentParser, default: str = "0") -> None:

@@ -12,7 +12,9 @@ Figures (SPEC 1 and issue "Speed at the limit"):
 - learn ms: "This is a/an X." for the 5th example of a new label, from the
   utterance to a model that knows X (the frame already encoded; storing it
   durably included), beside the same utterance answered the way the agent did
-  before: a full retrain (every feature reloaded from SQLite, a new head fitted);
+  before: a full retrain (every feature reloaded from SQLite, a new head fitted),
+  measured as an agent whose head refits on every learn (:class:`RefitEveryLearn`)
+  plus the per-example feature reload that followed it then;
   each the median over three new labels;
 - cold start s: open the memory and answer the first "what is this?", in
   process and in a fresh process (imports and encoder loading included);
@@ -39,8 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
+from fastvg.agent import Agent, ModelView
 from fastvg.config import DialogueSettings, Settings, default_cache_dir
 from fastvg.errors import DatasetError
+from fastvg.fewshot.base import HEADS, Head, HeadBase, create_head
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Memory, imagefolder_labels
 from fastvg.progress import bar
@@ -204,17 +208,29 @@ def _legacy_feature_load(mem: Memory, encoder: Encoder) -> tuple[np.ndarray, lis
     return np.stack([found[e.image_sha256] for e in exs]), [e.label for e in exs]
 
 
-def _legacy_retrain(agent: object, encoder: Encoder, head: str) -> None:
-    """What Agent.retrain() did on every learn before: load the learned labels' features per example, refit."""
-    from fastvg.agent import _Model
-    from fastvg.fewshot.base import create_head
+class RefitEveryLearn:
+    """A head that hides its partial_fit: the agent fits a new one from scratch on every learn (the baseline).
 
-    learned = agent.learned_labels()  # type: ignore[attr-defined]
-    wanted = set(learned)
-    x, labels = _legacy_feature_load(agent.memory, encoder)  # type: ignore[attr-defined]
-    mask = np.fromiter((lbl in wanted for lbl in labels), dtype=bool, count=len(labels))
-    fitted = create_head(head, seed=0).fit(x[mask], [lbl for lbl in labels if lbl in wanted])
-    agent._model = _Model(fitted, tuple(learned))  # type: ignore[attr-defined]
+    It wraps the head registered as ``inner`` (same parameters and seed), so
+    its fits and predictions are that head's.
+    """
+
+    supports_partial_fit = False
+
+    def __init__(self, inner: str = DEFAULT_BENCH_HEAD, seed: int = 0, **params: object) -> None:
+        self._head: Head = create_head(inner, seed=seed, **params)
+
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> RefitEveryLearn:
+        self._head.fit(features, labels)
+        self.classes_ = self._head.classes_
+        return self
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        return self._head.predict_proba(features)
+
+
+#: The baseline's head name (registered when the bench runs, so it is not offered anywhere else).
+REFIT_HEAD = "bench-refit-every-learn"
 
 
 def _per_example_loop(x: np.ndarray, labels: Sequence[str], q: np.ndarray) -> str:
@@ -250,32 +266,45 @@ def _distinct_frames(frame: np.ndarray, n: int) -> list[np.ndarray]:
     return out
 
 
-def _time_learning(agent: object, bank: SotaBank, name: str, src: int) -> tuple[float, str]:
+def _time_learning(agent: Agent, bank: SotaBank, name: str, src: int) -> tuple[float, str]:
     """Teach a new label PER_LABEL frames of SOTA label src; ms from the last utterance to the reply, and the reply.
 
     The last frame is seen (encoded) first, as after "what is this?", so only learning is timed.
     """
     frames = [bank.frame(src, 2 * PER_LABEL + 2 + i) for i in range(PER_LABEL)]
     for f in frames[:-1]:
-        agent.respond(f"This is a {name}.", f)  # type: ignore[attr-defined]
-    agent.recognise(frames[-1])  # type: ignore[attr-defined]
+        agent.respond(f"This is a {name}.", f)
+    agent.recognise(frames[-1])
     t0 = time.perf_counter()
-    reply = agent.respond(f"This is a {name}.", frames[-1])  # type: ignore[attr-defined]
+    reply = agent.respond(f"This is a {name}.", frames[-1])
     return (time.perf_counter() - t0) * 1000, reply.text
 
 
-def _gate_difference(head: object, queries: np.ndarray) -> float | None:
+def _time_legacy_learning(agent: Agent, bank: SotaBank, name: str, src: int) -> float:
+    """ms of a learn as the agent did it before: store, fit a new head (RefitEveryLearn), reload every feature.
+
+    The reload is timed after the reply (what the old retrain read first): the
+    agent's bulk load has replaced it, so it is done here as it was, per example.
+    """
+    ms, _ = _time_learning(agent, bank, name, src)
+    t0 = time.perf_counter()
+    _legacy_feature_load(agent.memory, agent.encoder)
+    return ms + (time.perf_counter() - t0) * 1000
+
+
+def _gate_difference(model: ModelView, queries: np.ndarray) -> float | None:
     """Largest difference in any score between the head's open-set gate (the best-ranked labels only)
-    and the same gate over every label, on these queries (None for heads without that option)."""
-    if getattr(head, "gate_candidates", None) is None:
+    and the same gate over every label, on these queries (None for heads without that option).
+
+    The exact gate is a clone of the head with ``gate_candidates=None`` fitted on the same support.
+    """
+    head = model.head
+    if not isinstance(head, HeadBase) or head.get_params().get("gate_candidates") is None:
         return None
-    fast = head.predict_proba(queries)  # type: ignore[attr-defined]
-    kept, head.gate_candidates = head.gate_candidates, None  # type: ignore[attr-defined]
-    try:
-        exact = head.predict_proba(queries)  # type: ignore[attr-defined]
-    finally:
-        head.gate_candidates = kept  # type: ignore[attr-defined]
-    return float(np.abs(fast - exact).max())
+    learned = set(model.labels)
+    rows = [i for i, lbl in enumerate(model.support_labels) if lbl in learned]
+    exact = head.clone(gate_candidates=None).fit(model.support[rows], [model.support_labels[i] for i in rows])
+    return float(np.abs(model.predict_proba(queries) - exact.predict_proba(queries)).max())
 
 
 def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encoder, head: str,
@@ -296,8 +325,6 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
             res["cold_start_process_reply"] = json.loads(done.stdout.strip().splitlines()[-1])["text"]
         else:
             res["cold_start_process_error"] = done.stderr.strip().splitlines()[-1:] or ["failed"]
-    from fastvg.agent import Agent
-
     with Memory.open(directory, readonly=True) as mem:
         t0 = time.perf_counter()
         x_new, labels_new, _ = mem.feature_matrix(encoder)
@@ -310,7 +337,7 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
     del x_old
     rss_before = rss_mb()
     t0 = time.perf_counter()
-    agent = Agent.open(directory, encoder=encoder, settings=settings)
+    agent = Agent.open(directory, settings, encoder=encoder)
     try:
         reply = agent.respond("what is this?", probe)
         res["cold_start_s"] = time.perf_counter() - t0
@@ -318,15 +345,16 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         res["rss_mb_agent"] = rss_mb() - rss_before
 
         # recognise: the frame is encoded once; the match is what grows with the memory
-        head_ = agent._model.head
-        if head_ is None:
+        model = agent.model
+        if model.head is None:
             raise RuntimeError(f"the agent on {directory} learned nothing")
         picked = range(0, n_labels, max(1, n_labels // 20))
         queries = np.stack([bench_query(bank, j) for j in picked])
-        best = head_.predict_proba(queries).argmax(axis=1)
-        res["recognise_top1"] = float(np.mean([str(head_.classes_[b]) == bench_label(bank, j)
+        best = model.predict_proba(queries).argmax(axis=1)
+        res["recognise_top1"] = float(np.mean([model.classes[b] == bench_label(bank, j)
                                                for b, j in zip(best, picked)]))
-        res["gate_max_diff"] = _gate_difference(head_, queries)
+        res["gate_max_diff"] = _gate_difference(model, queries)
+        del model
         agent.recognise(probe)
         res["recognise_ms"] = timed(lambda: agent.recognise(probe, top=5), repeats * 10)
         res["recognise_all_ms"] = timed(lambda: agent.recognise(probe), repeats)
@@ -343,20 +371,25 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         learned = [_time_learning(agent, bank, name, src) for name, src in LEARN_LABELS]
         res["learn_ms"] = float(np.median([ms for ms, _ in learned]))
         res["learn_reply"] = learned[0][1]
-        res["learn_uses_label"] = all(normalise_label(name) in list(agent._model.head.classes_)  # type: ignore[union-attr]
-                                      for name, _ in LEARN_LABELS)
+        res["learn_uses_label"] = all(normalise_label(name) in agent.model.classes for name, _ in LEARN_LABELS)
         extra = bank.frame(LEARN_LABELS[0][1], 2 * PER_LABEL + 2 + PER_LABEL)
         agent.recognise(extra)
         t0 = time.perf_counter()
         agent.respond(f"This is a {LEARN_LABELS[0][0]}.", extra)
         res["update_ms"] = (time.perf_counter() - t0) * 1000
-        # baseline: the same learning as the agent did it before, a full retrain() (every feature
-        # reloaded from SQLite, a new head fitted) on every learn
-        agent._update_model = lambda: _legacy_retrain(agent, encoder, head)  # type: ignore[method-assign]
-        res["learn_ms_baseline"] = float(np.median([_time_learning(agent, bank, name, src)[0]
-                                                    for name, src in BASELINE_LABELS]))
     finally:
         agent.close()
+    # baseline: the same learning as the agent did it before, a full retrain (every feature reloaded
+    # from SQLite, a new head fitted) on every learn; an agent of its own, as the memory allows one
+    HEADS.register(REFIT_HEAD, RefitEveryLearn)
+    try:
+        baseline = Settings(encoder=encoder.name, head=REFIT_HEAD, dialogue=settings.dialogue,
+                            head_params={"inner": head})
+        with Agent.open(directory, baseline, encoder=encoder) as agent:
+            res["learn_ms_baseline"] = float(np.median([_time_legacy_learning(agent, bank, name, src)
+                                                        for name, src in BASELINE_LABELS]))
+    finally:
+        HEADS.unregister(REFIT_HEAD)
     res["recognise_speedup"] = _ratio(res["recognise_ms_baseline"], res["recognise_ms"])  # type: ignore[arg-type]
     res["learn_speedup"] = _ratio(res["learn_ms_baseline"], res["learn_ms"])  # type: ignore[arg-type]
     res["feature_load_speedup"] = _ratio(res["feature_load_s_baseline"], res["feature_load_s"])  # type: ignore[arg-type]

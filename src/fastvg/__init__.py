@@ -12,5 +12,5 @@ from fastvg.memory.store import Memory
 from fastvg.vision.encoders import available_encoders, load_encoder
 
 __version__ = "0.1.0"
-__all__ = ["Agent", "FastvgError", "Memory", "ModelView", "Prediction", "Reply", "Settings", "available_encoders",
-           "load_encoder", "__version__"]
+__all__ = ["Agent", "FastvgError", "Memory", "ModelView", "Prediction", "Reply", "Settings", "__version__",
+           "available_encoders", "load_encoder"]

@@ -129,7 +129,7 @@ class _Support:
         self.pending: list[int] = []
 
     @classmethod
-    def load(cls, memory: Memory, encoder: Encoder) -> "_Support":
+    def load(cls, memory: Memory, encoder: Encoder) -> _Support:
         """Every example's features for this encoder, in one bulk read (computed only where missing)."""
         x, labels, ids = memory.feature_matrix(encoder)
         sup = cls(encoder.dim)

@@ -37,7 +37,9 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -90,10 +92,11 @@ def timed(fn: Callable[[], object], repeats: int) -> float:
     return float(np.median(times) * 1000)
 
 
-def _ratio(baseline: float | None, value: float | None) -> float | None:
-    if baseline is None or value is None or value <= 0:
+def _ratio(baseline: object, value: object) -> float | None:
+    """baseline / value, or None unless both are numbers and value is positive."""
+    if not isinstance(baseline, int | float) or not isinstance(value, int | float) or value <= 0:
         return None
-    return baseline / value
+    return float(baseline) / float(value)
 
 
 class SotaBank:
@@ -189,15 +192,15 @@ def measure_encoders(bank: SotaBank, repeats: int) -> dict[str, object]:
         except ImportError:
             out[f"encode_{backend}_available"] = False
             continue
-        batch = timed(lambda e=enc: e.encode(frames), repeats) / len(frames)
-        single = timed(lambda e=enc: e.encode(frames[:1]), max(3, repeats * 3))
+        batch = timed(partial(enc.encode, frames), repeats) / len(frames)
+        single = timed(partial(enc.encode, frames[:1]), max(3, repeats * 3))
         suffix = "_torch" if backend == "torch" else ""
         out[f"encode_ms_per_image_batch32{suffix}"] = batch
         out[f"encode_ms_single_frame{suffix}"] = single
-    out["encode_speedup_batch32"] = _ratio(out.get("encode_ms_per_image_batch32_torch"),  # type: ignore[arg-type]
-                                           out.get("encode_ms_per_image_batch32"))  # type: ignore[arg-type]
-    out["encode_speedup_single_frame"] = _ratio(out.get("encode_ms_single_frame_torch"),  # type: ignore[arg-type]
-                                                out.get("encode_ms_single_frame"))  # type: ignore[arg-type]
+    out["encode_speedup_batch32"] = _ratio(out.get("encode_ms_per_image_batch32_torch"),
+                                           out.get("encode_ms_per_image_batch32"))
+    out["encode_speedup_single_frame"] = _ratio(out.get("encode_ms_single_frame_torch"),
+                                                out.get("encode_ms_single_frame"))
     return out
 
 
@@ -390,9 +393,9 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
                                                         for name, src in BASELINE_LABELS]))
     finally:
         HEADS.unregister(REFIT_HEAD)
-    res["recognise_speedup"] = _ratio(res["recognise_ms_baseline"], res["recognise_ms"])  # type: ignore[arg-type]
-    res["learn_speedup"] = _ratio(res["learn_ms_baseline"], res["learn_ms"])  # type: ignore[arg-type]
-    res["feature_load_speedup"] = _ratio(res["feature_load_s_baseline"], res["feature_load_s"])  # type: ignore[arg-type]
+    res["recognise_speedup"] = _ratio(res["recognise_ms_baseline"], res["recognise_ms"])
+    res["learn_speedup"] = _ratio(res["learn_ms_baseline"], res["learn_ms"])
+    res["feature_load_speedup"] = _ratio(res["feature_load_s_baseline"], res["feature_load_s"])
     return res
 
 
@@ -435,7 +438,8 @@ def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENC
     result["cold_start_process_error"] = per_size[biggest].get("cold_start_process_error")
     examples = biggest * PER_LABEL
     per_image = result.get("encode_ms_per_image_batch32") or result.get("encode_ms_per_image_batch32_torch")
-    result["cold_start_s_baseline_reencode_estimate"] = examples * float(per_image) / 1000  # type: ignore[arg-type]
+    result["cold_start_s_baseline_reencode_estimate"] = (examples * per_image / 1000
+                                                         if isinstance(per_image, int | float) else None)
     result["rss_mb"] = {"start": rss_start, "after_encoders": rss_models, "end": rss_mb(), "peak": peak_rss_mb()}
     result["seconds"] = time.time() - started
     return result
@@ -451,10 +455,10 @@ def _fmt(v: object, digits: int = 2) -> str:
     return str(v)
 
 
-def format_table(r: dict[str, object]) -> str:
+def format_table(r: dict[str, Any]) -> str:
     """The bench result as a markdown table: each figure, its baseline, the ratio baseline / figure."""
     title = (f"fastvg bench: {r['encoder']} ({r['encoder_backend']}), head {r['head']}, "
-             f"{r['machine']['cpus']} CPUs, load average {r['machine']['load_avg']:.1f}")  # type: ignore[index]
+             f"{r['machine']['cpus']} CPUs, load average {r['machine']['load_avg']:.1f}")
     lines = [title, "", "| figure | fastvg | baseline | baseline / fastvg |", "|---|---|---|---|"]
 
     def row(name: str, value: object, base: object, unit: str, base_name: str) -> None:
@@ -474,19 +478,20 @@ def format_table(r: dict[str, object]) -> str:
         ("load features, {n:,} labels x 5", "feature_load_s", "feature_load_s_baseline", "s", "per-example load"),
     )
     for title, key, base_key, unit, base_name in per_size:
-        for n in r["sizes"]:  # type: ignore[attr-defined]
-            row(title.format(n=n), r[key][str(n)], r[base_key][str(n)], unit, base_name)  # type: ignore[index]
+        for n in r["sizes"]:
+            row(title.format(n=n), r[key][str(n)], r[base_key][str(n)], unit, base_name)
     biggest = r["cold_start_largest_labels"]
-    row(f"cold start to first answer, {biggest:,} labels, in process", r["cold_start_s"][str(biggest)],  # type: ignore[index]
+    row(f"cold start to first answer, {biggest:,} labels, in process", r["cold_start_s"][str(biggest)],
         r["cold_start_s_baseline_reencode_estimate"], "s", "re-encoding every image, estimated")
     row(f"cold start to first answer, {biggest:,} labels, new process", r["cold_start_process_s"],
         r["cold_start_s_baseline_reencode_estimate"], "s", "re-encoding every image, estimated")
     rss = r["rss_mb"]
-    lines.append(f"| memory use (RSS), peak | {_fmt(rss['peak'])} MiB | {_fmt(rss['after_encoders'])} MiB "  # type: ignore[index]
+    lines.append(f"| memory use (RSS), peak | {_fmt(rss['peak'])} MiB | {_fmt(rss['after_encoders'])} MiB "
                  "(after loading both encoders, before any memory) | - |")
     lines += ["", "recognise top-1 on perturbed untaught SOTA queries: "
-              + ", ".join(f"{n:,}: {r['recognise_top1'][str(n)]:.0%}" for n in r["sizes"]),  # type: ignore[index,attr-defined]
-              "open-set gate over the best-ranked labels vs over every label, largest score difference on those queries: "
-              + ", ".join(f"{n:,}: {_fmt(r['gate_max_diff'].get(str(n)), 6)}" for n in r["sizes"]),  # type: ignore[attr-defined]
+              + ", ".join(f"{n:,}: {r['recognise_top1'][str(n)]:.0%}" for n in r["sizes"]),
+              "open-set gate over the best-ranked labels vs over every label, "
+              "largest score difference on those queries: "
+              + ", ".join(f"{n:,}: {_fmt(r['gate_max_diff'].get(str(n)), 6)}" for n in r["sizes"]),
               "Memories: real SOTA features (José Miguel Cano Santín, 2019, CC BY 4.0) and perturbed copies."]
     return "\n".join(lines)

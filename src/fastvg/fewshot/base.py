@@ -146,7 +146,8 @@ def save_head(head: object, path: str | Path) -> Path:
     meta = json.dumps({"fastvg_head": 1, "name": head_name(head), "params": params})
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
-        np.savez(f, __meta__=np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()})
+        payload: dict[str, Any] = {"__meta__": np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()}}
+        np.savez(f, **payload)
     tmp.replace(path)
     return path
 
@@ -159,7 +160,8 @@ def load_head(path: str | Path) -> Head:
             meta = json.loads(str(data["__meta__"]))
             arrays = {k: data[k] for k in data.files if k != "__meta__"}
     except (OSError, KeyError, ValueError) as exc:
-        raise FastvgError(f"{path} is not a saved fastvg head ({exc}); make one with `fastvg train-episodic`.") from None
+        raise FastvgError(
+            f"{path} is not a saved fastvg head ({exc}); make one with `fastvg train-episodic`.") from None
     name = meta.get("name")
     if not isinstance(name, str) or name not in HEADS:
         raise UnknownHeadError(f"{path} holds an unknown head {name!r}; choose one of: {', '.join(available_heads())}.")

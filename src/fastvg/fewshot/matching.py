@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any, Self
 
 import numpy as np
 import torch
@@ -98,7 +99,9 @@ class _ThesisEmbeddings(nn.Module):
 
     def _dense(self, x: torch.Tensor, which: str, coords: torch.Tensor | None = None) -> torch.Tensor:
         if self.basis is None:
-            return (self.g if which == "g" else self.f)(x)
+            layer = self.g if which == "g" else self.f
+            assert layer is not None  # set whenever there is no basis
+            return layer(x)
         m, b = (self.mg, self.bg) if which == "g" else (self.mf, self.bf)
         z = x @ self.basis if coords is None else coords
         return x + z @ m.T + b
@@ -163,6 +166,10 @@ class _FullContextEmbeddings(nn.Module):
                                support_onehot, exclude_diagonal)
 
 
+#: The embedding modules a Matching Network head trains.
+_Embeddings = _ThesisEmbeddings | _FullContextEmbeddings
+
+
 class _MatchingBase(HeadBase):
     """fit / predict_proba / saving shared by the Matching Network heads.
 
@@ -175,6 +182,8 @@ class _MatchingBase(HeadBase):
     """
 
     supports_save = True
+    #: set by episodic training (fastvg.fewshot.strategies): how the module was meta-trained
+    episodic_: dict[str, int]
 
     def __init__(self, epochs: int, lr: float, seed: int, leave_one_out: bool, scale: float,
                  none_cosine: float | None, none_slope: float) -> None:
@@ -187,25 +196,25 @@ class _MatchingBase(HeadBase):
         self.none_slope = none_slope
 
     # subclasses ---------------------------------------------------------------
-    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
+    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         raise NotImplementedError
 
     def _online_basis(self, support: torch.Tensor) -> torch.Tensor | None:
         return None
 
     # training -----------------------------------------------------------------
-    def init_module(self, dim: int) -> nn.Module:
+    def init_module(self, dim: int) -> _Embeddings:
         """A freshly initialised module (seeded), kept as the head's meta-trained module (episodic training)."""
         with _seeded(self.seed):
             self.pretrained_ = self._new_module(dim)
         return self.pretrained_
 
-    def fit(self, features: np.ndarray, labels: Sequence[str]) -> _MatchingBase:
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         """Train online on the support set (unless meta-trained and epochs=0); keep the support for prediction."""
         with single_threaded():
             return self._fit(features, labels)
 
-    def _fit(self, features: np.ndarray, labels: Sequence[str]) -> _MatchingBase:
+    def _fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         x, classes, index = check_fit_input(features, labels)
         order = np.argsort(index, kind="stable")  # support grouped by label: FCE reads it as a sequence
         x, index = x[order], index[order]
@@ -232,7 +241,7 @@ class _MatchingBase(HeadBase):
         self.classes_ = classes
         return self
 
-    def _copy(self, module: nn.Module, dim: int) -> nn.Module:
+    def _copy(self, module: _Embeddings, dim: int) -> _Embeddings:
         with _seeded(self.seed):
             fresh = self._new_module(dim)
         fresh.load_state_dict(module.state_dict())
@@ -256,7 +265,7 @@ class _MatchingBase(HeadBase):
         return proba * open_set_gate(raw, self.none_cosine, self.none_slope)
 
     # saving -------------------------------------------------------------------
-    def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """Parameters, the (meta-)trained module's weights and, when fitted, the support set."""
         params = self.get_params()
         arrays: dict[str, np.ndarray] = {}
@@ -274,7 +283,7 @@ class _MatchingBase(HeadBase):
         return params, arrays
 
     @classmethod
-    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]) -> _MatchingBase:
+    def from_state(cls, params: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
         """The head get_state described, with identical outputs."""
         params = dict(params)
         episodic = params.pop("episodic", None)
@@ -282,7 +291,7 @@ class _MatchingBase(HeadBase):
         head = cls(**params)
         dim = int(arrays["support"].shape[1]) if "support" in arrays else None
 
-        def module_from(prefix: str, basis: torch.Tensor | None, d: int) -> nn.Module:
+        def module_from(prefix: str, basis: torch.Tensor | None, d: int) -> _Embeddings:
             module = head._new_module(d, basis)
             state = {k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith(prefix)}
             module.load_state_dict(state)
@@ -342,7 +351,7 @@ class MatchingNetwork(_MatchingBase):
         self.init = init
 
 
-    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
+    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         hidden = self.hidden or (dim if self.init == "identity" else 512)
         return _ThesisEmbeddings(dim, hidden, self.init, basis)
 
@@ -369,7 +378,7 @@ class FullContextMatchingNetwork(_MatchingBase):
         self.steps = steps
 
 
-    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
+    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         return _FullContextEmbeddings(dim, self.hidden, self.steps)
 
     def attention(self, features: np.ndarray) -> np.ndarray:

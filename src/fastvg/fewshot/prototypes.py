@@ -31,12 +31,20 @@ open-set gate and ``partial_fit`` (a refit of the closed form).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any, Self
 
 import numpy as np
 
 from fastvg.fewshot.base import HeadBase, register_head
-from fastvg.fewshot.ops import (check_fit_input, class_means, l2_normalise, open_set_gate, open_set_proba,  # noqa: F401
-                                row_norms, weighted_class_sums)
+from fastvg.fewshot.ops import (
+    check_fit_input,
+    class_means,
+    l2_normalise,
+    open_set_gate,
+    open_set_proba,
+    row_norms,
+    weighted_class_sums,
+)
 
 #: Calibrated defaults for EfficientNet-Lite0 features (docs/fewshot.md).
 DEFAULT_SCALE = 20.0
@@ -84,7 +92,7 @@ class PrototypeHead(HeadBase):
     #: ... until the support has grown by this factor since that fit; then one full refit.
     REFIT_GROWTH = 1.25
 
-    def fit(self, features: np.ndarray, labels: Sequence[str]) -> PrototypeHead:
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         """Keep the support set and compute one prototype per label."""
         x, classes, index = check_fit_input(features, labels)
         # spare rows, so the first partial_fit after a fit (the first learn after opening) copies nothing
@@ -107,7 +115,7 @@ class PrototypeHead(HeadBase):
         """The label of each support row."""
         return self._buffer_labels[:self._n]
 
-    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> PrototypeHead:
+    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         """Add examples (of known or new labels): O(new rows x dim) on large support sets.
 
         Small support sets (<= EXACT_UP_TO rows) are refitted exactly. Larger ones
@@ -156,7 +164,8 @@ class PrototypeHead(HeadBase):
         self.mean_ = x.mean(axis=0) if self.centre else np.zeros(x.shape[1], np.float32)
         raw_norm, centred_norm = row_norms(x, self.mean_)
         # a row equal to the mean (one example in all) has no direction: it adds nothing, as l2_normalise's zero
-        w_centred = np.where(centred_norm > 1e-6 * np.maximum(raw_norm, 1e-12), 1.0 / np.maximum(centred_norm, 1e-12), 0.0)
+        w_centred = np.where(centred_norm > 1e-6 * np.maximum(raw_norm, 1e-12),
+                             1.0 / np.maximum(centred_norm, 1e-12), 0.0)
         w_raw = 1.0 / np.maximum(raw_norm, 1e-12)
         sums = weighted_class_sums(x, index, k, np.stack([w_centred, w_raw]))
         sums[0] -= np.bincount(index, weights=w_centred, minlength=k).astype(np.float32)[:, None] * self.mean_
@@ -270,7 +279,7 @@ class PrototypeHead(HeadBase):
         return open_set_proba(self.scale_ * cos, None) * self.gate(q, cos)
 
     # ------------------------------------------------------------------ saving
-    def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """Parameters and (when fitted) the support set, for save_head."""
         params = self.get_params()
         arrays: dict[str, np.ndarray] = {}
@@ -279,9 +288,9 @@ class PrototypeHead(HeadBase):
         return params, arrays
 
     @classmethod
-    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]) -> PrototypeHead:
+    def from_state(cls, params: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
         """The head get_state described."""
-        head = cls(**params)  # type: ignore[arg-type]
+        head = cls(**params)
         if "support" in arrays:
             head.fit(arrays["support"], list(arrays["support_labels"]))
         return head
@@ -305,7 +314,7 @@ class ShrunkLDAHead(PrototypeHead):
             raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
         self.shrinkage = shrinkage
 
-    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> ShrunkLDAHead:
+    def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         """Add examples: a refit of the closed form (the shared covariance changes with every row)."""
         if not self.is_fitted():
             return self.fit(features, labels)

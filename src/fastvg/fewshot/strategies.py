@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -131,7 +131,7 @@ def train_episodic_head(name: str, features_by_label: Mapping[str, np.ndarray], 
     params = dict(head_params or {})
     params["seed"] = seed
     params["epochs"] = 0
-    head = create_head(name, **params)
+    head: Any = create_head(name, **params)  # a trainable head: loss_history_ and episodic_ are set below
     init = getattr(head, "init_module", None)
     if init is None:
         raise FastvgError(f"The {name} head has nothing to meta-train; use matching or matching-fce.")

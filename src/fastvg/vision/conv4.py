@@ -96,7 +96,7 @@ def conv4_input(images: Sequence[np.ndarray], channels: int, size: int,
         else:
             rgb = resize_square(validate_frame(img), size)
             if channels == 1:
-                arr = (rgb.astype(np.float32) @ np.float32([0.299, 0.587, 0.114]))[None]
+                arr = (rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32))[None]
             else:
                 arr = rgb.astype(np.float32).transpose(2, 0, 1)
         batch[i] = (arr / 255.0 - m) / s
@@ -153,7 +153,7 @@ class Conv4Encoder:
         self._lock = threading.Lock()
 
     @classmethod
-    def from_model(cls, spec: Conv4Spec, model, meta: dict) -> "Conv4Encoder":
+    def from_model(cls, spec: Conv4Spec, model, meta: dict) -> Conv4Encoder:
         """Wrap a freshly trained network (not saved) as an encoder."""
         return cls(spec, {k: v.detach().clone() for k, v in model.state_dict().items()}, meta)
 
@@ -216,7 +216,8 @@ def train_conv4(images: np.ndarray, labels: np.ndarray, channels: int, time_budg
     n_classes = int(labels.max()) + 1
     net = build_conv4(channels)
     clf = nn.Linear(CONV4_DIM, n_classes)
-    model = nn.Sequential(net, clf).to(memory_format=torch.channels_last)  # faster pooling and norms on CPU
+    # channels_last: faster pooling and norms on CPU (torch's stubs do not list Module.to's memory_format)
+    model = nn.Sequential(net, clf).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     steps_per_epoch = max(1, int(np.ceil(len(images) / batch_size)))
     total_steps = max_epochs * steps_per_epoch

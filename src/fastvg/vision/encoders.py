@@ -19,8 +19,14 @@ import numpy as np
 
 from fastvg.errors import FastvgError, UnknownEncoderError
 from fastvg.registry import Registry
-from fastvg.vision.efficientnet_lite import (EFFICIENTNET_LITE, FEATURE_DIM, EfficientNetLiteSpec,  # noqa: F401
-                                             efficientnet_lite_input, file_sha256, load_torch_model)
+from fastvg.vision.efficientnet_lite import (  # noqa: F401
+    EFFICIENTNET_LITE,
+    FEATURE_DIM,
+    EfficientNetLiteSpec,
+    efficientnet_lite_input,
+    file_sha256,
+    load_torch_model,
+)
 from fastvg.vision.preprocess import validate_frame
 
 log = logging.getLogger(__name__)

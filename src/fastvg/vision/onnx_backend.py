@@ -25,15 +25,21 @@ import logging
 import os
 import threading
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError
-from fastvg.vision.efficientnet_lite import (FEATURE_DIM, EfficientNetLiteSpec, efficientnet_lite_input, file_sha256,
-                                             load_torch_model)
+from fastvg.vision.efficientnet_lite import (
+    FEATURE_DIM,
+    EfficientNetLiteSpec,
+    efficientnet_lite_input,
+    file_sha256,
+    load_torch_model,
+)
 
 log = logging.getLogger(__name__)
 
@@ -112,7 +118,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     import torch
 
     class _PooledFeatures(torch.nn.Module):
-        def __init__(self, model: torch.nn.Module) -> None:
+        def __init__(self, model: Any) -> None:  # an EfficientNet (the package has no types)
             super().__init__()
             self.model = model
 
@@ -125,7 +131,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     buf = io.BytesIO()
     with warnings.catch_warnings(), torch.inference_mode():
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer notices
-        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,
+        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,  # type: ignore[arg-type]
                           input_names=["images"], output_names=["features"],
                           dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
     data = buf.getvalue()
@@ -140,7 +146,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     return path
 
 
-def _verify_export(data: bytes, module: object, spec: EfficientNetLiteSpec) -> None:
+def _verify_export(data: bytes, module: Callable[[Any], Any], spec: EfficientNetLiteSpec) -> None:
     """Refuse an export whose features on a fixed probe batch differ from torch's by more than the tolerance."""
     import onnxruntime as ort
     import torch
@@ -151,7 +157,7 @@ def _verify_export(data: bytes, module: object, spec: EfficientNetLiteSpec) -> N
     session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
     got = session.run(None, {session.get_inputs()[0].name: x})[0]
     with torch.inference_mode():
-        want = module(torch.from_numpy(x)).numpy()  # type: ignore[operator]
+        want = module(torch.from_numpy(x)).numpy()
     err = float(np.max(np.abs(got - want)))
     if not err <= EXPORT_TOLERANCE:
         raise RuntimeError(f"the ONNX export of {spec.name} differs from torch by {err:.2e}")

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from fastvg.config import Settings, default_memory_dir
-from fastvg.dialogue.intents import Intent, parse
-from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
+from fastvg.dialogue.intents import Intent, IntentKind, parse
+from fastvg.dialogue.policy import Action, DialogueState, DoneKind, Knowledge, Prediction, decide
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.memory.labels import normalise_label
@@ -46,10 +46,10 @@ class Reply:
     """
 
     text: str
-    intent: str
+    intent: IntentKind
     label: str | None = None
     confidence: float | None = None
-    actions: tuple[str, ...] = ()
+    actions: tuple[DoneKind, ...] = ()
     predictions: tuple[Prediction, ...] = ()
     example: Example | None = None
     done: bool = False
@@ -388,8 +388,8 @@ class Agent:
             return Reply(decision.text, decision.intent, decision.label, decision.confidence, tuple(done),
                          tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions))
 
-    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[str], Example | None]:
-        done: list[str] = []
+    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[DoneKind], Example | None]:
+        done: list[DoneKind] = []
         stored: Example | None = None
         retrain = refit = False
         for act in actions:

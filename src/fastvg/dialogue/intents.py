@@ -8,15 +8,19 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import Literal, get_args
 
-KINDS = ("teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit", "unknown")
+#: What an utterance can mean (see the module docstring).
+IntentKind = Literal["teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit",
+                     "unknown"]
+KINDS: tuple[IntentKind, ...] = get_args(IntentKind)
 
 
 @dataclass(frozen=True)
 class Intent:
     """What the tutor meant: a kind, the label it names (raw words, not yet normalised), the text."""
 
-    kind: str
+    kind: IntentKind
     label: str | None = None
     text: str = ""
 
@@ -53,6 +57,12 @@ _FORGET = re.compile(rf"^(?:forget|unlearn)\s+(?:about\s+)?{_ARTICLE}(?P<label>.
 _NO_LABEL = re.compile(rf"^(?:no|nope|wrong)\s+(?:(?:this|that|it)\s+is\s+)?{_ARTICLE}(?P<label>.+)$")
 _NAME = re.compile(rf"^{_ARTICLE}(?P<label>[^\s].{{0,63}})$")
 _MAX_NAME_WORDS = 4
+#: Whole utterances of each kind, then patterns that carry a label, in the order they are tried.
+_PHRASES: tuple[tuple[IntentKind, set[str]], ...] = (
+    ("exit", _EXIT), ("help", _HELP), ("yes", _YES), ("no", _NO), ("ask", _ASK), ("undo", _UNDO), ("list", _LIST),
+    ("forget_all", _FORGET_ALL))
+_PATTERNS: tuple[tuple[IntentKind, re.Pattern[str]], ...] = (
+    ("teach", _TEACH_ALT), ("teach", _TEACH), ("teach", _LEARN), ("forget", _FORGET), ("no", _NO_LABEL))
 
 
 def normalise_text(text: str) -> str:
@@ -73,12 +83,10 @@ def parse(text: str) -> Intent:
         return Intent("help", text=raw)
     if not t:
         return Intent("unknown", text=raw)
-    for kind, phrases in (("exit", _EXIT), ("help", _HELP), ("yes", _YES), ("no", _NO), ("ask", _ASK),
-                          ("undo", _UNDO), ("list", _LIST), ("forget_all", _FORGET_ALL)):
+    for kind, phrases in _PHRASES:
         if t in phrases:
             return Intent(kind, text=raw)
-    for kind, pattern in (("teach", _TEACH_ALT), ("teach", _TEACH), ("teach", _LEARN), ("forget", _FORGET),
-                          ("no", _NO_LABEL)):
+    for kind, pattern in _PATTERNS:
         m = pattern.match(t)
         if m:
             label = m.group("label").strip()

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 from fastvg.config import DialogueSettings
-from fastvg.dialogue.intents import Intent
+from fastvg.dialogue.intents import Intent, IntentKind
 from fastvg.errors import InvalidLabelError
 from fastvg.memory.labels import normalise_label, spoken_label
 
@@ -49,14 +50,22 @@ class DialogueState:
     question: str = ""
 
 
+#: What the policy can ask the agent to do (Action.kind).
+ActionKind = Literal["store", "forget", "forget_all", "undo", "exit"]
+#: What the agent reports it did (Reply.actions): the actions, and "retrain" when the head was updated.
+DoneKind = Literal["store", "forget", "forget_all", "undo", "exit", "retrain"]
+#: Which frame a store action means: the one of this utterance, or the one kept from the last question.
+FrameRef = Literal["current", "pending"]
+
+
 @dataclass(frozen=True)
 class Action:
     """Something the agent must do. kind: store (label, frame "current" or "pending", retrain),
     forget (label), forget_all, undo, exit."""
 
-    kind: str
+    kind: ActionKind
     label: str | None = None
-    frame: str = "current"
+    frame: FrameRef = "current"
     retrain: bool = False
 
 
@@ -67,7 +76,7 @@ class Decision:
     text: str
     actions: tuple[Action, ...]
     state: DialogueState
-    intent: str
+    intent: IntentKind
     label: str | None = None
     confidence: float | None = None
 
@@ -136,7 +145,7 @@ def _correction_reply(label: str, count_before: int, threshold: int) -> str:
     return f"I didn't know about {x}, but I am learning about it right now."
 
 
-def _store(label: str, frame: str, count_before: int, threshold: int) -> Action:
+def _store(label: str, frame: FrameRef, count_before: int, threshold: int) -> Action:
     return Action("store", label=label, frame=frame, retrain=count_before + 1 >= threshold)
 
 

@@ -184,8 +184,9 @@ try:
     import fastvg.interfaces.web.app, uvicorn  # noqa: E401 (fastvg serve)
 except ImportError:
     pass
+from fastvg.config import DEFAULT_ENCODER
 from fastvg.vision.encoders import load_encoder
-load_encoder("efficientnet-lite0")
+load_encoder(DEFAULT_ENCODER)  # what the children use: $FASTVG_ENCODER or efficientnet-lite0
 signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # children are reaped by the kernel
 reply = os.fdopen(os.dup(1), "w")
 reply.write("ready\n"); reply.flush()

@@ -68,3 +68,42 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+#: The tiny deterministic encoder (numpy only, about a millisecond a frame) for suites that test plumbing
+#: (web, chat, memory, crash, concurrency, ROS) rather than accuracy or speed.
+PLUMBING_ENCODER = "colour-histogram"
+
+
+@pytest.fixture(scope="session")
+def plumbing_encoder():
+    """The colour-histogram encoder: what tests of the plumbing pass to Agent.open(..., encoder=...)."""
+    from fastvg.vision.encoders import load_encoder
+
+    return load_encoder(PLUMBING_ENCODER)
+
+
+@pytest.fixture()
+def plumbing_env(monkeypatch):
+    """$FASTVG_ENCODER=colour-histogram for the processes a test starts (fastvg chat, serve, ros).
+
+    A test that asserts recognition inside such a module undoes it: monkeypatch.delenv("FASTVG_ENCODER").
+    """
+    from fastvg.config import ENCODER_ENV
+
+    monkeypatch.setenv(ENCODER_ENV, PLUMBING_ENCODER)
+    return PLUMBING_ENCODER
+
+
+@pytest.fixture(scope="module")
+def plumbing_env_module():
+    """plumbing_env for a whole module, for module-scoped fixtures that start processes (a fork server)."""
+    from fastvg.config import ENCODER_ENV
+
+    before = os.environ.get(ENCODER_ENV)
+    os.environ[ENCODER_ENV] = PLUMBING_ENCODER
+    yield PLUMBING_ENCODER
+    if before is None:
+        os.environ.pop(ENCODER_ENV, None)
+    else:
+        os.environ[ENCODER_ENV] = before

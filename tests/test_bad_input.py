@@ -31,7 +31,7 @@ def corpus(sota):
 
 
 @pytest.fixture(scope="module")
-def launcher(sota):
+def launcher(sota, plumbing_env_module):  # the fork server and its children run the colour-histogram encoder
     return robustness.shared_fork_launcher()
 
 
@@ -96,8 +96,8 @@ def test_each_label_is_normalised_or_refused_clearly(case):
         assert "/" not in label and "\\" not in label and not label.startswith(".") and 0 < len(label) <= 64
 
 
-def test_python_api(tmp_path, corpus, encoder):
-    fig = robustness.bad_input_api(tmp_path / "m", encoder, corpus)
+def test_python_api(tmp_path, corpus, plumbing_encoder):
+    fig = robustness.bad_input_api(tmp_path / "m", plumbing_encoder, corpus)
     _assert_clean(fig, corpus)
     from fastvg.memory.store import Memory
 

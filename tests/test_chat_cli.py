@@ -11,6 +11,7 @@ import pytest
 from conftest import SOTA, sota_path
 
 FASTVG = [sys.executable, "-m", "fastvg"]
+pytestmark = pytest.mark.usefixtures("plumbing_env")  # the subprocesses run the colour-histogram encoder
 
 
 def run(args, stdin="", check=True):
@@ -33,7 +34,8 @@ def test_done_when_example(sota, tmp_path):
     assert out.stdout == "S> Please, show me more examples of apple.\n"
 
 
-def test_scripted_session_restart_and_memory_commands(sota, tmp_path):
+def test_scripted_session_restart_and_memory_commands(sota, tmp_path, monkeypatch):
+    monkeypatch.delenv("FASTVG_ENCODER")  # the tiers of a recognition are asserted: the real encoder
     mem = str(tmp_path / "m")
     lines = []
     for lbl in ("apple", "banana"):

@@ -28,7 +28,7 @@ needs_server = pytest.mark.skipif(not robustness.server_available(), reason="fas
 
 
 @pytest.fixture(scope="module")
-def launcher(sota):
+def launcher(sota, plumbing_env_module):  # the fork server and its children run the colour-histogram encoder
     return robustness.shared_fork_launcher()
 
 

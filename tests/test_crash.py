@@ -17,7 +17,7 @@ import robustness
 
 
 @pytest.fixture(scope="module")
-def launcher(sota):
+def launcher(sota, plumbing_env_module):  # the fork server and its children run the colour-histogram encoder
     return robustness.shared_fork_launcher()
 
 

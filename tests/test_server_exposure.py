@@ -34,7 +34,7 @@ httpx = pytest.importorskip("httpx")
 
 
 @pytest.fixture(scope="module")
-def launcher(sota):
+def launcher(sota, plumbing_env_module):  # the fork server and its children run the colour-histogram encoder
     return robustness.shared_fork_launcher()
 
 

@@ -14,7 +14,11 @@ MEMORY_ENV = "FASTVG_MEMORY"
 #: Environment variable that overrides the feature cache directory.
 CACHE_ENV = "FASTVG_CACHE"
 
-DEFAULT_ENCODER = "efficientnet-lite0"
+#: Environment variable that names the encoder used when none is named (e.g. colour-histogram in fast tests).
+ENCODER_ENV = "FASTVG_ENCODER"
+
+#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0.
+DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0"
 DEFAULT_HEAD = "prototype"
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD, MEMORY_ENV
+from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD, ENCODER_ENV, MEMORY_ENV
 from fastvg.fewshot import available_heads
 from fastvg.vision.encoders import available_encoders
 
@@ -17,8 +17,8 @@ def add_memory_option(parser: argparse.ArgumentParser) -> None:
 def add_model_options(parser: argparse.ArgumentParser) -> None:
     """--encoder NAME and --head NAME; the help lists the registered names (the registries import nothing)."""
     parser.add_argument("--encoder", default=DEFAULT_ENCODER, metavar="NAME",
-                        help=f"image encoder: {', '.join(available_encoders())} (default {DEFAULT_ENCODER}; "
-                             "-flip: mirror test-time augmentation; most accurate: efficientnet-lite2-flip)")
+                        help=f"image encoder: {', '.join(available_encoders())} (default {DEFAULT_ENCODER}, "
+                             f"or ${ENCODER_ENV}; -flip: mirror test-time augmentation; most accurate: efficientnet-lite2-flip)")
     parser.add_argument("--head", default=DEFAULT_HEAD, metavar="NAME",
                         help=f"few-shot classifier head: {', '.join(available_heads())} (default {DEFAULT_HEAD})")
 

@@ -111,7 +111,8 @@ def test_check_finds_damage(tmp_path, frames):
         assert c.id > b.id
 
 
-def test_imagefolder_import_export_roundtrip(tmp_path, sota, encoder):
+def test_imagefolder_import_export_roundtrip(tmp_path, sota, plumbing_encoder):
+    encoder = plumbing_encoder
     with Memory.open(tmp_path / "m") as mem:
         rep = mem.import_folder(sota, per_label=2, encoder=encoder)
         assert rep.added == 40 and len(rep.labels) == 20 and set(rep.labels.values()) == {2}

@@ -22,8 +22,8 @@ pytestmark = pytest.mark.ros
 
 
 @pytest.fixture
-def agent(tmp_path, encoder, sota):
-    with Agent.open(tmp_path / "memory", encoder=encoder) as a:
+def agent(tmp_path, plumbing_encoder, sota):
+    with Agent.open(tmp_path / "memory", encoder=plumbing_encoder) as a:
         yield a
 
 

@@ -112,7 +112,7 @@ def ros_env(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def nodes(ros_env, sota):
+def nodes(ros_env, sota, plumbing_env_module):  # the nodes run the colour-histogram encoder
     """Two fastvg nodes started together: defaults (memory a/), and --depth-filter on remapped topics (memory b/)."""
     procs = []
     for name, extra in (("a", []), ("b", ["--depth-filter", *DEPTH_TOPICS])):

@@ -42,7 +42,7 @@ def files(data: bytes, name: str = "frame.png") -> dict[str, tuple[str, bytes, s
 
 
 @pytest.fixture
-def serve(tmp_path, encoder, sota):
+def serve(tmp_path, plumbing_encoder, sota):
     """serve(settings=None, memory=None) -> (base url, agent, app): a server in a thread, stopped after the test."""
     from fastvg.agent import Agent
     from fastvg.interfaces.web.app import WebSettings, create_app
@@ -52,7 +52,7 @@ def serve(tmp_path, encoder, sota):
 
     def start(settings: WebSettings | None = None, memory: Path | None = None, camera=None):
         settings = settings or WebSettings()
-        agent = Agent.open(memory or tmp_path / f"memory{len(started)}", encoder=encoder)
+        agent = Agent.open(memory or tmp_path / f"memory{len(started)}", encoder=plumbing_encoder)
         app = create_app(agent, settings, camera)
         srv = BackgroundServer(app, settings).start()
         started.append((srv, agent))

@@ -94,12 +94,12 @@ def serving(memory: Path, encoder, camera=None):
 
 
 @pytest.fixture
-def web(tmp_path, encoder, sota):
-    yield from serving(tmp_path / "memory", encoder)
+def web(tmp_path, plumbing_encoder, sota):
+    yield from serving(tmp_path / "memory", plumbing_encoder)
 
 
 @pytest.fixture
-def web_with_camera(tmp_path, encoder, sota):
+def web_with_camera(tmp_path, plumbing_encoder, sota):
     """A server with a camera of its own: a replayed folder of five SOTA apples, five laptops, an untaught laptop."""
     from fastvg.vision.frames import ImageFolderCamera
 
@@ -108,7 +108,7 @@ def web_with_camera(tmp_path, encoder, sota):
     shown = [("apple", i) for i in TAUGHT] + [("laptop", i) for i in TAUGHT] + [("laptop", UNTAUGHT)]
     for k, (label, i) in enumerate(shown):
         (folder / f"{k:02d}.png").write_bytes(sota_path(label, i).read_bytes())
-    yield from serving(tmp_path / "memory", encoder, ImageFolderCamera(folder))
+    yield from serving(tmp_path / "memory", plumbing_encoder, ImageFolderCamera(folder))
 
 
 @pytest.fixture

@@ -404,3 +404,52 @@ def test_no_server_camera_says_how_to_get_one(serve):
         assert r.status_code == 404 and "--camera" in r.json()["message"]
         r = c.post("/api/chat", data={"text": "What is this?", "camera": "true"})
         assert r.status_code == 404 and r.json()["error"] == "no_camera"
+
+
+# ---------------------------------------------------------------- the package's structure
+WEB = REPO / "src" / "fastvg" / "interfaces" / "web"
+
+
+def test_the_service_can_be_replaced_through_the_dependency():
+    """Routes get the service from deps.get_service, so a test can swap it without an agent or encoder."""
+    from unittest import mock
+
+    from fastapi.testclient import TestClient
+
+    from fastvg.interfaces.web.app import create_app
+    from fastvg.interfaces.web.deps import get_service
+    from fastvg.interfaces.web.schemas import LabelOut, LabelsOut
+    from fastvg.interfaces.web.service import UnknownLabelError
+
+    class FakeService:
+        def labels(self) -> LabelsOut:
+            return LabelsOut(labels=[LabelOut(label="cup", name="cup", count=2, learned=False,
+                                              thumbnail="/api/examples/7/image")], threshold=5)
+
+        def forget(self, label: str):
+            raise UnknownLabelError(f"There is no label {label!r}; GET /api/labels lists the labels.")
+
+    app = create_app(mock.MagicMock())
+    app.dependency_overrides[get_service] = FakeService
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        assert c.get("/api/labels").json() == {"labels": [{"label": "cup", "name": "cup", "count": 2,
+                                                           "learned": False, "thumbnail": "/api/examples/7/image"}],
+                                               "threshold": 5}
+        r = c.delete("/api/labels/pen")  # a domain error carries its status and kind
+        assert r.status_code == 404 and r.json() == {"error": "no_label", "message": r.json()["message"]}
+        schema = c.get("/openapi.json").json()
+    ok = schema["paths"]["/api/labels"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert ok == {"$ref": "#/components/schemas/LabelsOut"}  # /docs shows what each route answers
+
+
+def test_routers_are_small_and_the_service_writes_only_through_the_agent():
+    routers = sorted((WEB / "routes").glob("*.py"))
+    assert len(routers) >= 6
+    for path in routers:
+        assert len(path.read_text().splitlines()) < 250, path.name
+    service = (WEB / "service.py").read_text()
+    writes = re.findall(r"\.memory\.(add|remove|forget|forget_all|rename|import_frames|import_folder|undo)\(",
+                        service)
+    assert writes == []
+    app = (WEB / "app.py").read_text()
+    assert "@app." not in app and "def " in app  # the factory only: no routes of its own

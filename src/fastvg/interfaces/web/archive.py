@@ -30,6 +30,8 @@ MAX_EXPANDED_BYTES = 2 * 1024 ** 3
 class ArchiveError(FastvgError):
     """An uploaded zip that is not an ImageFolder archive fastvg can import."""
 
+    kind = "invalid_archive"
+
 
 @dataclass
 class ArchiveContents:

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     import uvicorn
     from fastapi import FastAPI
 
-    from fastvg.interfaces.web.app import WebSettings
+    from fastvg.interfaces.web.settings import WebSettings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def web_settings(host: str, token: str | None, max_upload_mb: float = DEFAULT_MAX_IMAGE_BYTES / 2 ** 20,
                  max_import_mb: float = DEFAULT_MAX_ARCHIVE_BYTES / 2 ** 20) -> WebSettings:
     """The guard settings for a bind address: a token is generated off loopback when none is given."""
-    from fastvg.interfaces.web.app import WebSettings, is_loopback
+    from fastvg.interfaces.web.settings import WebSettings, is_loopback
 
     if max_upload_mb <= 0 or max_import_mb <= 0:
         raise FastvgError("--max-upload-mb and --max-import-mb must be positive.")

@@ -1,0 +1,142 @@
+"""WebSocket /api/ws: chat messages answered in order, live frames answered as they come."""
+from __future__ import annotations
+
+import asyncio
+import base64
+import binascii
+import json
+import logging
+from typing import Any
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from starlette.concurrency import run_in_threadpool
+
+from fastvg.errors import FastvgError, InvalidImageError, TooLargeError
+from fastvg.interfaces.web.deps import Service
+from fastvg.interfaces.web.guard import mib
+from fastvg.interfaces.web.service import MAX_TEXT_CHARS, WebService
+
+log = logging.getLogger(__name__)
+
+router = APIRouter()
+
+
+def data_url_bytes(value: object, limit: int) -> bytes:
+    """The image bytes of a ``data:image/...;base64,...`` URL (or bare base64), as the page sends them."""
+    if not isinstance(value, str) or not value:
+        raise InvalidImageError("The message has no image; the page sends the frame as a data URL.")
+    _, sep, payload = value.partition(",")
+    payload = payload if sep else value
+    if len(payload) * 3 // 4 > limit:
+        raise TooLargeError(f"The frame is larger than the limit of {mib(limit)}.")
+    try:
+        return base64.b64decode(payload, validate=True)
+    except (binascii.Error, ValueError):
+        raise InvalidImageError("The frame is not valid base64; send a data URL from canvas.toDataURL().") from None
+
+
+class LiveSession:
+    """One WebSocket: chat messages answered in order, live frames answered as they come.
+
+    Client -> server (JSON): ``{"type": "chat", "id": n, "text": "...", "image": DATA_URL}``
+    (or ``"teach": LABEL`` instead of text, for the "This is a ..." button),
+    ``{"type": "frame", "id": n, "image": DATA_URL}``; ``"camera": "server"`` instead of an
+    image uses the server's camera.
+    Server -> client: ``{"type": "reply", "id": n, "utterance": "...", "reply": {...}}``,
+    ``{"type": "predictions", "id": n, "predictions": [...]}``,
+    ``{"type": "error", "id": n, "status": 400, "message": "..."}``.
+    """
+
+    def __init__(self, ws: WebSocket, service: WebService) -> None:
+        self.ws = ws
+        self.service = service
+        self.send_lock = asyncio.Lock()
+        self.chat_lock = asyncio.Lock()
+        self.tasks: set[asyncio.Task[None]] = set()
+
+    async def send(self, message: dict[str, Any]) -> None:
+        async with self.send_lock:
+            await self.ws.send_json(message)
+
+    async def run(self) -> None:
+        await self.ws.accept()
+        await self.send({"type": "hello", **self.service.status().model_dump(mode="json")})
+        try:
+            while True:
+                frame = await self.ws.receive()
+                if frame["type"] == "websocket.disconnect":
+                    break
+                try:
+                    msg = json.loads(frame.get("text") or "")
+                except ValueError:
+                    msg = None
+                if not isinstance(msg, dict):
+                    await self.send({"type": "error", "id": None, "status": 400,
+                                     "message": "Messages are JSON objects with a 'type' (chat or frame)."})
+                    continue
+                task = asyncio.create_task(self.handle(msg))
+                self.tasks.add(task)
+                task.add_done_callback(self.tasks.discard)
+        except WebSocketDisconnect:
+            pass
+        finally:
+            for task in list(self.tasks):
+                task.cancel()
+
+    async def handle(self, msg: dict[str, Any]) -> None:
+        mid = msg.get("id")
+        try:
+            if msg.get("type") == "frame":
+                await self.frame(mid, msg)
+            elif msg.get("type") == "chat":
+                async with self.chat_lock:
+                    await self.chat(mid, msg)
+            else:
+                await self.send({"type": "error", "id": mid, "status": 400,
+                                 "message": "Unknown message type; use 'chat' or 'frame'."})
+        except FastvgError as exc:
+            await self.send_quietly({"type": "error", "id": mid, "status": exc.http_status, "message": str(exc)})
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        except Exception as exc:  # a bug: tell the page instead of leaving it waiting
+            log.exception("WebSocket message failed")
+            await self.send_quietly({"type": "error", "id": mid, "status": 500,
+                                     "message": f"The server failed ({type(exc).__name__}); see its log."})
+
+    async def send_quietly(self, message: dict[str, Any]) -> None:
+        """Send unless the socket has gone."""
+        try:
+            await self.send(message)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+
+    async def frame(self, mid: object, msg: dict[str, Any]) -> None:
+        service, image, from_camera = self.service, msg.get("image", ""), msg.get("camera") == "server"
+
+        def answer() -> dict[str, Any]:
+            if from_camera:
+                return service.recognise(service.camera_frame()).model_dump(mode="json")
+            return service.recognise_image(data_url_bytes(image, service.settings.max_image_bytes),
+                                           name="the frame").model_dump(mode="json")
+
+        await self.send({"type": "predictions", "id": mid, **await run_in_threadpool(answer)})
+
+    async def chat(self, mid: object, msg: dict[str, Any]) -> None:
+        service = self.service
+        teach = msg.get("teach")
+        text = service.teach_utterance(str(teach)) if teach is not None else str(msg.get("text", ""))
+        text = text[:MAX_TEXT_CHARS]
+        image = msg.get("image")
+        from_camera = msg.get("camera") == "server"
+
+        def answer() -> dict[str, Any]:
+            data = data_url_bytes(image, service.settings.max_image_bytes) if image else None
+            return service.chat(text, data, camera=from_camera, name="the frame").model_dump(mode="json")
+
+        reply = await run_in_threadpool(answer)
+        await self.send({"type": "reply", "id": mid, "utterance": text, "reply": reply})
+
+
+@router.websocket("/api/ws")
+async def socket(ws: WebSocket, service: Service) -> None:
+    await LiveSession(ws, service).run()

@@ -1,0 +1,235 @@
+"""The service behind the routes: the server's one Agent, the lock that serialises its changes, API views.
+
+Every change to the memory goes through a writing method of the Agent (learn, respond, forget,
+remove_example, rename, import_frames); the service only reads ``agent.memory``. It takes image
+bytes and decodes them itself, so every route (HTTP or WebSocket) decodes the same way. It raises
+domain errors (fastvg.errors), each carrying the HTTP status and ``kind`` the API answers with;
+it knows nothing of HTTP.
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from fastvg import __version__
+from fastvg.agent import Agent, Reply
+from fastvg.dialogue.intents import needs_frame
+from fastvg.dialogue.policy import with_article
+from fastvg.errors import CameraError, FastvgError, NotFoundError
+from fastvg.interfaces.web.archive import export_zip, read_imagefolder_zip
+from fastvg.interfaces.web.camera import ServerCamera
+from fastvg.interfaces.web.schemas import (
+    ExampleOut,
+    Forgotten,
+    Imported,
+    LabelExamples,
+    LabelOut,
+    LabelsOut,
+    PredictionOut,
+    Predictions,
+    Removed,
+    Renamed,
+    ReplyOut,
+    StatusOut,
+    Taught,
+)
+from fastvg.interfaces.web.settings import WebSettings
+from fastvg.memory.labels import normalise_label, spoken_label
+from fastvg.vision.preprocess import decode_image, encode_png
+
+#: Largest example id the store can hold (SQLite's integer); larger ids name no example.
+MAX_EXAMPLE_ID = 2 ** 63 - 1
+#: Longest utterance taken (characters); the rest is cut.
+MAX_TEXT_CHARS = 2000
+
+
+# ---------------------------------------------------------------- the service's own refusals
+class UnknownLabelError(NotFoundError):
+    """A label the memory does not hold."""
+
+    kind = "no_label"
+
+
+class UnknownExampleError(NotFoundError):
+    """An example id the memory does not hold."""
+
+    kind = "no_example"
+
+
+class NoServerCameraError(NotFoundError):
+    """The server was started without --camera."""
+
+    kind = "no_camera"
+
+
+class CameraEmptyError(CameraError):
+    """The server camera gave no frame."""
+
+    http_status, kind = 503, "camera_empty"
+
+
+class EmptyTextError(FastvgError):
+    """An utterance with nothing in it."""
+
+    http_status, kind = 422, "empty_text"
+
+
+class NotStoredError(FastvgError):
+    """A frame the agent declined to store (e.g. the same image again)."""
+
+    kind = "not_stored"
+
+
+class WebService:
+    """The one Agent of a server with the lock that serialises its mutations, and the API's views of it."""
+
+    def __init__(self, agent: Agent, settings: WebSettings, camera: ServerCamera | None = None) -> None:
+        self.agent = agent
+        self.settings = settings
+        self.camera = camera
+        #: Held while the memory changes; recognition does not take it.
+        self.lock = threading.Lock()
+
+    @property
+    def threshold(self) -> int:
+        return self.agent.settings.dialogue.learn_threshold
+
+    # -- images in
+    def decode(self, data: bytes, name: str = "the uploaded image") -> np.ndarray:
+        """An uploaded image as a frame (InvalidImageError when it cannot be used)."""
+        return decode_image(data, name=name)
+
+    def camera_frame(self, take: bool = False) -> np.ndarray:
+        """The server camera's frame (take: for an utterance, so a replayed source moves on after it)."""
+        if self.camera is None:
+            raise NoServerCameraError("This server has no camera of its own; start it with --camera 0 (or "
+                                      "another source), or send the image with the request.")
+        frame = self.camera.take() if take else self.camera.frame()
+        if frame is None:
+            raise CameraEmptyError(f"The server camera {self.camera.description} gives no frame; check that "
+                                   "it is connected, or send the image with the request.")
+        return frame
+
+    def camera_png(self) -> bytes:
+        return encode_png(self.camera_frame())
+
+    # -- reading
+    def status(self) -> StatusOut:
+        return StatusOut(version=__version__, encoder=self.agent.encoder.name, head=self.agent.settings.head,
+                         threshold=self.threshold, labels=len(self.agent.memory.labels()),
+                         max_image_bytes=self.settings.max_image_bytes,
+                         camera=self.camera.description if self.camera else None)
+
+    def labels(self) -> LabelsOut:
+        with self.lock:
+            counts = self.agent.memory.labels()
+            firsts = {lbl: self.agent.memory.examples(lbl)[0] for lbl in counts}
+        return LabelsOut(labels=[LabelOut(label=lbl, name=spoken_label(lbl), count=n, learned=n >= self.threshold,
+                                          thumbnail=f"/api/examples/{firsts[lbl].id}/image")
+                                 for lbl, n in counts.items()],
+                         threshold=self.threshold)
+
+    def examples(self, label: str) -> LabelExamples:
+        name = normalise_label(label)
+        with self.lock:
+            exs = self.agent.memory.examples(name)
+        if not exs:
+            raise self._no_label(name)
+        return LabelExamples(label=name, count=len(exs), examples=[ExampleOut.of(e) for e in exs])
+
+    def image(self, example_id: int) -> bytes:
+        """The stored PNG of an example."""
+        with self.lock:
+            ex = self.agent.memory.get(example_id) if 0 <= example_id <= MAX_EXAMPLE_ID else None
+            if ex is None:
+                raise UnknownExampleError(f"There is no example {example_id}; GET /api/labels/LABEL/examples "
+                                          "lists the examples of a label.")
+            return self.agent.memory.image_path(ex).read_bytes()
+
+    def export(self) -> bytes:
+        """The memory as zip bytes."""
+        with self.lock:
+            return export_zip(self.agent.memory)
+
+    def recognise(self, frame: np.ndarray) -> Predictions:
+        return Predictions(predictions=[PredictionOut.of(p) for p in self.agent.recognise(frame)])
+
+    def recognise_image(self, data: bytes, name: str = "the uploaded image") -> Predictions:
+        return self.recognise(self.decode(data, name))
+
+    # -- changing the memory
+    def learn(self, label: str, data: bytes) -> Taught:
+        """Store an uploaded image under a label, as "This is a/an X." would."""
+        name = normalise_label(label)
+        frame = self.decode(data)
+        with self.lock:
+            reply = self.agent.learn(name, frame, source="web")
+            count = self.agent.memory.count(name)
+        if reply.example is None:
+            raise NotStoredError(reply.text)
+        return Taught(example=ExampleOut.of(reply.example), label=name, count=count,
+                      learned=count >= self.threshold, text=reply.text, actions=list(reply.actions))
+
+    def teach_utterance(self, label: str) -> str:
+        """The utterance the page's "This is a ..." button stands for."""
+        return f"This is {with_article(normalise_label(label))}."
+
+    def chat(self, text: str, data: bytes | None = None, camera: bool = False,
+             name: str = "the uploaded image") -> ReplyOut:
+        """One utterance about the image sent with it (or the server camera's frame when camera is set)."""
+        text = text[:MAX_TEXT_CHARS]
+        if not text.strip():
+            raise EmptyTextError("Say something: the field 'text' is empty (try \"What is this?\").")
+        frame = None
+        if data:
+            frame = self.decode(data, name)
+        elif camera and needs_frame(text):
+            frame = self.camera_frame(take=True)
+        with self.lock:
+            reply = self.agent.respond(text, frame, source="web")
+        return self._reply(reply)
+
+    def remove_example(self, example_id: int) -> Removed:
+        with self.lock:
+            ex = self.agent.memory.get(example_id) if 0 <= example_id <= MAX_EXAMPLE_ID else None
+            if ex is None:
+                raise UnknownExampleError(f"There is no example {example_id}; it may have been removed already.")
+            self.agent.remove_example(example_id)
+            count = self.agent.memory.count(ex.label)
+        return Removed(removed=ExampleOut.of(ex), label=ex.label, count=count, learned=count >= self.threshold)
+
+    def forget(self, label: str) -> Forgotten:
+        name = normalise_label(label)
+        with self.lock:
+            n = self.agent.forget(name)
+        if n == 0:
+            raise self._no_label(name)
+        return Forgotten(label=name, removed=n)
+
+    def rename(self, label: str, new: str) -> Renamed:
+        old, name = normalise_label(label), normalise_label(new)
+        with self.lock:
+            if self.agent.memory.count(old) == 0:
+                raise self._no_label(old)
+            moved = self.agent.rename(old, name)
+            count = self.agent.memory.count(name)
+        return Renamed(label=name, renamed_from=old, moved=moved, count=count, learned=count >= self.threshold)
+
+    def import_archive(self, data: bytes) -> Imported:
+        """Add the images of an ImageFolder zip; images already stored under the same label are skipped."""
+        contents = read_imagefolder_zip(data)
+        with self.lock:
+            added, skipped = self.agent.import_frames(
+                ((label, frame, f"web-import:{member}") for label, frame, member in contents.images),
+                total=len(contents.images), desc="importing archive")
+            labels = self.agent.memory.labels()
+        return Imported(added=added, skipped_duplicates=skipped, refused=contents.refused, labels=labels)
+
+    # -- helpers
+    def _reply(self, reply: Reply) -> ReplyOut:
+        return ReplyOut.model_validate({**reply.as_dict(),
+                                        "example": ExampleOut.of(reply.example) if reply.example else None})
+
+    def _no_label(self, name: str) -> UnknownLabelError:
+        return UnknownLabelError(f"There is no label {name!r}; GET /api/labels lists the labels.")

@@ -10,6 +10,7 @@ were told (a short run by default; 60 s under ``-m slow``).
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -132,3 +133,90 @@ def test_server_refuses_a_memory_in_use(tmp_path, launcher):
 def test_server_under_eight_clients_for_a_minute(tmp_path, launcher):
     fig = robustness.server_load(tmp_path / "m", launcher, clients=8, seconds=60, seed=2)
     assert fig.failures == [] and fig.consistent and fig.requests > 100
+
+
+def _peak_rss_bytes(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+@needs_server
+def test_pixel_dense_images_from_eight_clients_keep_the_server_under_1_gb(tmp_path, launcher):
+    """Issue 14 item 2: a 143 KB PNG decodes to 49 megapixels (about 550 MB while decoding); 8 at once
+    peaked at 5 GB, 8 frames on one WebSocket at 4.6 GB. The service's pixel budget lets one such
+    image be decoded at a time, and a socket has one live frame in flight (the others get 429)."""
+    import base64
+    import io
+    import threading
+
+    import httpx
+    from PIL import Image
+    from websockets.sync.client import connect
+
+    from fastvg.vision.preprocess import MAX_PIXELS
+
+    side = math.isqrt(MAX_PIXELS)  # the most pixels an image may have
+    buf = io.BytesIO()
+    Image.new("RGB", (side, side), (90, 120, 30)).save(buf, format="PNG")
+    bomb = buf.getvalue()
+    assert len(bomb) < 200_000  # well within the 16 MiB upload limit
+    srv = robustness.start_server(launcher, tmp_path / "m")
+    statuses: list[int] = []
+    answers: list[dict] = []
+    failures: list[str] = []
+    try:
+        with httpx.Client(base_url=srv.url, timeout=300) as c:  # something to recognise against
+            r = c.post("/api/examples", data={"label": "apple"},
+                       files={"image": ("a.png", sota_path("apple", 0).read_bytes(), "image/png")})
+            assert r.status_code == 201, r.text
+            base = _peak_rss_bytes(srv.handle.pid)
+            r = c.post("/api/recognise", files={"image": ("b.png", bomb, "image/png")})
+            assert r.status_code == 200, r.text
+            one = _peak_rss_bytes(srv.handle.pid)  # what one such image costs, alone
+        requests = [("/api/recognise", {}), ("/api/examples", {"data": {"label": "field"}}),
+                    ("/api/chat", {"data": {"text": "What is this?"}})]
+
+        def http_client(k: int) -> None:
+            path, kw = requests[k % len(requests)]
+            try:
+                with httpx.Client(base_url=srv.url, timeout=900) as c:
+                    statuses.append(c.post(path, files={"image": ("b.png", bomb, "image/png")}, **kw).status_code)
+            except Exception as exc:  # noqa: BLE001 - reported below
+                failures.append(f"{path}: {type(exc).__name__}: {exc}")
+
+        def ws_client() -> None:
+            url = "data:image/png;base64," + base64.b64encode(bomb).decode()
+            try:
+                with connect(srv.url.replace("http://", "ws://") + "/api/ws", origin=srv.url, open_timeout=60) as ws:
+                    ws.recv(timeout=60)
+                    for i in range(8):
+                        ws.send(json.dumps({"type": "frame", "id": i, "image": url}))
+                    answers.extend(json.loads(ws.recv(timeout=900)) for _ in range(8))
+            except Exception as exc:  # noqa: BLE001 - reported below
+                failures.append(f"ws: {type(exc).__name__}: {exc}")
+
+        clients = [threading.Thread(target=http_client, args=(k,)) for k in range(7)]
+        clients.append(threading.Thread(target=ws_client))
+        for t in clients:
+            t.start()
+        for t in clients:
+            t.join(timeout=1200)
+        peak = _peak_rss_bytes(srv.handle.pid)
+        with httpx.Client(base_url=srv.url, timeout=60) as c:
+            assert c.get("/api/status").status_code == 200  # still serving
+    finally:
+        srv.stop()
+    print(f"{side} x {side} PNG of {len(bomb)} bytes; peak RSS {peak / 1e6:.0f} MB with 8 clients, "
+          f"{one / 1e6:.0f} MB with one image, {base / 1e6:.0f} MB before; HTTP {sorted(statuses)}; "
+          f"WebSocket {sorted(a.get('status', 200) for a in answers)}")
+    assert failures == []
+    assert len(statuses) == 7 and all(s in (200, 201) for s in statuses), statuses
+    assert {a["type"] for a in answers} <= {"predictions", "error"} and len(answers) == 8
+    assert all(a.get("status") == 429 for a in answers if a["type"] == "error")
+    assert any(a["type"] == "predictions" for a in answers)
+    # 8 clients cost about what one image does (the pixel budget), not 8 times as much; one image held
+    # by the dialogue for its "yes" and one stored example may come on top
+    assert peak - base < 1.5 * (one - base) + 100e6, (peak, one, base)
+    assert peak < 1e9, f"peak RSS {peak / 1e6:.0f} MB"

@@ -113,6 +113,27 @@ def test_a_short_token_is_refused(launcher, tmp_path):
     assert rc == 2 and "token" in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("token", [" " * 8, "\t" * 12, "  abc   def  ", "secret\x01token", "tøken-with-ø"])
+def test_a_token_of_whitespace_or_control_characters_is_refused(token):
+    """Eight spaces were accepted (issue 14 item 9); no header could carry such a token back."""
+    from fastvg.errors import FastvgError
+    from fastvg.interfaces.web.server import web_settings
+
+    with pytest.raises(FastvgError, match="--token") as err:
+        web_settings("127.0.0.1", token)
+    assert "spaces" in str(err.value)
+
+
+def test_serve_refuses_a_token_of_spaces_at_startup(launcher, tmp_path):
+    try:
+        rc, _, err = launcher.run(["serve", "--token", " " * 8, "--port", "0", "--memory", str(tmp_path / "m")],
+                                  timeout=120)
+    except TimeoutError:
+        pytest.fail("fastvg serve started serving with a token of eight spaces")
+    assert rc == 2 and "--token" in err and "Traceback" not in err, err
+    assert not (tmp_path / "m").exists()  # refused before the memory is opened
+
+
 @pytest.fixture(scope="module")
 def local(launcher, tmp_path_factory):
     """A loopback server with a 1 MiB upload limit; its memory sits next to a secret file."""
@@ -134,6 +155,128 @@ def test_loopback_refuses_other_hosts_and_origins(local):
                       headers={"Origin": "http://attacker.example"})
         assert r.status_code == 403
         assert http.get("/api/labels").json()["labels"] == []
+
+
+def _port(url: str) -> int:
+    return int(url.rsplit(":", 1)[1])
+
+
+def test_cross_site_requests_are_refused_on_loopback(local):
+    """Issue 14 item 1: `Origin: null` (a sandboxed iframe, a file:// page) and pages of other sites or
+    ports may not change the memory or open the WebSocket, even on loopback without a token."""
+    from websockets.exceptions import ConnectionClosed, InvalidStatus
+    from websockets.sync.client import connect
+
+    srv, _ = local
+    own = srv.url
+    other_port = f"http://127.0.0.1:{_port(own) + 1}"
+    cup = {"image": ("x.png", _png(), "image/png")}
+    cross_site = [{"Origin": "null"}, {"Origin": other_port}, {"Origin": "http://attacker.example"},
+                  {"Origin": f"http://localhost:{_port(own)}"},  # another origin of this machine
+                  {"Sec-Fetch-Site": "cross-site"}, {"Sec-Fetch-Site": "same-site"},
+                  {"Sec-Fetch-Site": "cross-site", "Origin": own},  # what the browser says wins
+                  {"Sec-Fetch-Site": "none", "Origin": "null"}]
+    with httpx.Client(base_url=own, timeout=60) as http:
+        before = http.get("/api/labels").json()
+        for headers in cross_site:
+            for method, url, kw in [("POST", "/api/examples", {"data": {"label": "cup"}, "files": cup}),
+                                    ("POST", "/api/chat", {"data": {"text": "forget everything"}}),
+                                    ("POST", "/api/recognise", {"files": cup}),
+                                    ("PATCH", "/api/labels/cup", {"json": {"label": "mug"}}),
+                                    ("DELETE", "/api/labels/cup", {}), ("DELETE", "/api/examples/1", {}),
+                                    ("GET", "/api/labels", {}), ("GET", "/api/export", {}),
+                                    ("GET", "/api/examples/1/image", {})]:
+                r = http.request(method, url, headers=headers, **kw)
+                assert r.status_code == 403, (method, url, headers, r.status_code, r.text[:200])
+                assert r.json()["error"] == "cross_origin" and "this server serves" in r.json()["message"]
+            with pytest.raises((InvalidStatus, ConnectionClosed, OSError)):
+                ws_headers = {k: v for k, v in headers.items() if k != "Origin"}
+                with connect(own.replace("http://", "ws://") + "/api/ws", origin=headers.get("Origin", own),
+                             additional_headers=ws_headers, open_timeout=30) as ws:
+                    ws.recv(timeout=30)
+        assert http.get("/api/labels").json() == before
+        # the page's own requests, and clients that are not browsers (no Origin, no Sec-Fetch-Site)
+        for headers in [{"Origin": own}, {"Sec-Fetch-Site": "same-origin"},
+                        {"Sec-Fetch-Site": "same-origin", "Origin": own}, {}]:
+            r = http.post("/api/recognise", files=cup, headers=headers)
+            assert r.status_code == 200, (headers, r.text)
+        # a link from another site to the page (a top-level navigation) opens it; the page's
+        # subresources are then same-origin
+        r = http.get("/", headers={"Sec-Fetch-Site": "cross-site", "Sec-Fetch-Mode": "navigate",
+                                   "Sec-Fetch-Dest": "document"})
+        assert r.status_code == 200 and "<html" in r.text
+        assert http.get("/api/labels", headers={"Sec-Fetch-Site": "none"}).status_code == 200  # typed in
+    with connect(own.replace("http://", "ws://") + "/api/ws", origin=own,
+                 additional_headers={"Sec-Fetch-Site": "same-origin"}, open_timeout=30) as ws:
+        assert json.loads(ws.recv(timeout=30))["type"] == "hello"
+
+
+def test_every_answer_has_the_security_headers(local):
+    """Issue 14 item 7: no framing (clickjacking), no MIME sniffing, no Referer leaving the page."""
+    srv, _ = local
+    with httpx.Client(base_url=srv.url, timeout=60) as http:
+        answers = [http.get(u) for u in ("/", "/static/app.js", "/docs", "/docs-assets/swagger-ui.css",
+                                         "/openapi.json", "/api/labels", "/api/nothing-here")]
+        answers.append(http.get("/api/labels", headers={"Origin": "null"}))
+        answers.append(http.get("/api/labels", headers={"Host": "attacker.example"}))
+    for r in answers:
+        where = (r.request.url.path, r.status_code)
+        csp = r.headers.get("content-security-policy", "")
+        assert "frame-ancestors 'none'" in csp, where
+        assert r.headers.get("x-frame-options") == "DENY", where
+        assert r.headers.get("x-content-type-options") == "nosniff", where
+        assert r.headers.get("referrer-policy") == "no-referrer", where
+    page = answers[0].headers["content-security-policy"]
+    assert "default-src 'self'" in page and "unsafe-inline" not in page and "unsafe-eval" not in page
+
+
+def test_out_of_range_ids_and_deep_json_are_refused_cleanly(local):
+    """Issue 14 item 6: ids past SQLite's 64-bit integers gave 500 (OverflowError); a WebSocket message
+    nested 100,000 deep dropped the socket without a close frame."""
+    from websockets.sync.client import connect
+
+    srv, _ = local
+    with httpx.Client(base_url=srv.url, timeout=60) as http:
+        for big in (2 ** 63, 2 ** 64, 10 ** 40, -(2 ** 63) - 1):
+            for method, url in (("GET", f"/api/examples/{big}/image"), ("DELETE", f"/api/examples/{big}")):
+                r = http.request(method, url)
+                assert r.status_code in (404, 422), (method, url, r.status_code, r.text[:200])
+                assert r.json()["message"]
+        for deep in ("[" * 100_000 + "]" * 100_000, '{"label": ' * 100_000 + "1" + "}" * 100_000):
+            r = http.patch("/api/labels/cup", content=deep, headers={"content-type": "application/json"})
+            assert 400 <= r.status_code < 500, r.text[:200]
+    with connect(srv.url.replace("http://", "ws://") + "/api/ws", origin=srv.url, open_timeout=30) as ws:
+        assert json.loads(ws.recv(timeout=30))["type"] == "hello"
+        for deep in ("[" * 100_000 + "]" * 100_000, '{"type": ' * 100_000 + '"x"' + "}" * 100_000):
+            ws.send(deep)
+            answer = json.loads(ws.recv(timeout=30))
+            assert answer["type"] == "error" and answer["status"] == 400 and "JSON" in answer["message"]
+        ws.send(json.dumps({"type": "chat", "id": 7, "text": "help"}))  # the socket still works
+        assert json.loads(ws.recv(timeout=60))["id"] == 7
+
+
+def test_error_messages_show_no_python_internals(local):
+    """Issue 14 item 9: messages said `<_io.BytesIO object at 0x7f...>`."""
+    from websockets.sync.client import connect
+
+    srv, _ = local
+    bad = [b"not an image at all", b"\x89PNG\r\n\x1a\n" + bytes(100), b"GIF89a" + bytes(30), b"\xff\xd8\xff" + bytes(50),
+           b"BM" + bytes(60), b"II*\x00" + bytes(40)]
+    messages = []
+    with httpx.Client(base_url=srv.url, timeout=60) as http:
+        for data in bad:
+            r = http.post("/api/recognise", files={"image": ("x.png", data, "image/png")})
+            assert r.status_code == 400, r.text
+            messages.append(r.json()["message"])
+    with connect(srv.url.replace("http://", "ws://") + "/api/ws", origin=srv.url, open_timeout=30) as ws:
+        ws.recv(timeout=30)
+        for i, data in enumerate(bad):
+            ws.send(json.dumps({"type": "frame", "id": i, "image": "data:image/png;base64,"
+                                + __import__("base64").b64encode(data).decode()}))
+            messages.append(json.loads(ws.recv(timeout=30))["message"])
+    for m in messages:
+        assert not re.search(r"object at 0x|<_io\.|Traceback|File \"", m), m
+        assert "PNG or JPEG" in m, m
 
 
 def _raw(url: str) -> socket.socket:

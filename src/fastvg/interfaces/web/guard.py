@@ -1,4 +1,20 @@
-"""The ASGI guard in front of every route: Host and Origin checks, the access token, the upload size limit."""
+"""The ASGI guard in front of every route: Host and same-origin checks, the token, size limits, headers.
+
+Cross-site requests. A browser tells the server where a request comes from: ``Sec-Fetch-Site``
+(same-origin, same-site, cross-site or none) on every request to http://127.0.0.1, localhost and
+https, and ``Origin`` on every request but same-origin GETs, and on every WebSocket handshake;
+a page cannot remove or forge either. The guard refuses (403 cross_origin):
+
+- any request whose Origin is not this server's own (``null`` included: a sandboxed iframe or a
+  file:// page sends it), or whose Sec-Fetch-Site is same-site or cross-site (another port of this
+  machine is same-site), except a top-level navigation to a page (a link from elsewhere opens it);
+- an unsafe request (POST, PUT, PATCH, DELETE) or a WebSocket that a browser marks as anything
+  but same-origin.
+
+A request with neither header does not come from a web page (every browser of the last years
+adds Origin to unsafe requests and WebSockets): curl, httpx and scripts keep working without
+one. Off loopback the token is needed as well, and its cookie is SameSite=Strict.
+"""
 from __future__ import annotations
 
 import hmac
@@ -24,6 +40,28 @@ TOKEN_COOKIE = "fastvg_token"
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 #: The route that takes a memory zip (its limit is --max-import-mb, not --max-upload-mb).
 ARCHIVE_PATH = "/api/import"
+#: Methods that change nothing; the others need same-origin proof from a browser.
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+def content_security_policy(script_hashes: tuple[str, ...] = ()) -> str:
+    """The Content-Security-Policy of every answer: only this server's own files, never in a frame.
+
+    script_hashes: ``sha256-...`` sources of inline scripts a page needs (the docs page has one).
+    """
+    scripts = " ".join(["'self'", *(f"'{h}'" for h in script_hashes)])
+    return ("default-src 'self'; "
+            f"script-src {scripts}; "
+            "img-src 'self' data: blob:; "
+            "media-src 'self' blob: mediastream:; "
+            "connect-src 'self'; "
+            "object-src 'none'; base-uri 'none'; form-action 'self'; "
+            "frame-ancestors 'none'")
+
+
+#: Headers added to every HTTP answer (the CSP unless the answer sets its own).
+SECURITY_HEADERS = ((b"x-frame-options", b"DENY"), (b"x-content-type-options", b"nosniff"),
+                    (b"referrer-policy", b"no-referrer"))
 
 
 class BodyTooLarge(StarletteHTTPException):
@@ -74,6 +112,18 @@ def _netloc(url: str) -> str:
         return ""
 
 
+def with_security_headers(message: dict[str, Any]) -> dict[str, Any]:
+    """An ``http.response.start`` message with the security headers added (others unchanged)."""
+    if message["type"] != "http.response.start":
+        return message
+    headers = list(message.get("headers", []))
+    names = {bytes(k).lower() for k, _ in headers}
+    headers += [(k, v) for k, v in SECURITY_HEADERS if k not in names]
+    if b"content-security-policy" not in names:
+        headers.append((b"content-security-policy", content_security_policy().encode()))
+    return {**message, "headers": headers}
+
+
 async def send_json(send: Send, status: int, body: dict[str, Any],
                     extra: list[tuple[bytes, bytes]] | None = None) -> None:
     """Answer an HTTP request with a JSON body from the ASGI layer (before any route runs)."""
@@ -105,10 +155,10 @@ class Guard:
         if self.settings.loopback_only and _hostname(host) not in LOOPBACK_NAMES:
             return (403, "wrong_host", ("This server answers only on this machine: open http://127.0.0.1:PORT/ "
                                         "(start it with --host 0.0.0.0 to reach it from elsewhere)."))
-        origin = _header(scope, b"origin")
-        if origin and origin != "null" and _netloc(origin) != host.lower():
-            return (403, "cross_origin", (f"Requests from the page {origin} are refused; "
-                                          "use the page this server serves."))
+        elsewhere = self._cross_site(scope, host)
+        if elsewhere is not None:
+            return (403, "cross_origin", (f"Requests from {elsewhere} are refused; "
+                                          "use the page this server serves, or a client that is not a browser."))
         token = self.settings.token
         if token:
             auth = _header(scope, b"authorization") or ""
@@ -121,10 +171,35 @@ class Guard:
                          "(it ends in ?token=...), or send the header 'Authorization: Bearer TOKEN'."))
         return None
 
+    @staticmethod
+    def _cross_site(scope: Scope, host: str) -> str | None:
+        """Where a request comes from when that is not this server's own page (None: same origin, or no browser)."""
+        origin = _header(scope, b"origin")
+        if origin is not None and (origin.strip() == "null" or _netloc(origin.strip()) != host.lower()):
+            return f"the page {origin.strip()}" if origin.strip() != "null" else "a page with no origin (Origin: null)"
+        site = (_header(scope, b"sec-fetch-site") or "").strip().lower()
+        if not site or site == "same-origin":
+            return None
+        safe = scope["type"] == "http" and scope.get("method", "GET") in SAFE_METHODS
+        if safe and site == "none":  # typed in, a bookmark
+            return None
+        mode = (_header(scope, b"sec-fetch-mode") or "").strip().lower()
+        dest = (_header(scope, b"sec-fetch-dest") or "").strip().lower()
+        if safe and mode == "navigate" and dest == "document":  # a link from elsewhere opens the page
+            return None
+        return f"a page of another site (Sec-Fetch-Site: {site})"
+
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
+        if scope["type"] == "http":
+            plain_send = send
+
+            async def secured(message: dict[str, Any]) -> None:
+                await plain_send(with_security_headers(message))
+
+            send = secured
         refusal = self._refusal(scope)
         if refusal is not None:
             status, kind, message = refusal

@@ -7,6 +7,7 @@ guard) and validation errors get the API's wording here.
 from __future__ import annotations
 
 import logging
+import re
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -19,6 +20,16 @@ log = logging.getLogger("fastvg.interfaces.web")
 
 #: Kinds of the HTTP errors FastAPI raises itself.
 HTTP_KINDS = {404: "not_found", 405: "method_not_allowed"}
+
+
+#: Reprs of Python objects (``<_io.BytesIO object at 0x7f...>``, from a library's exception text)
+#: that tell a user nothing and show the server's internals.
+OBJECT_REPR = re.compile(r"\s*<[\w.]+ object at 0x[0-9a-fA-F]+>")
+
+
+def public_message(exc: BaseException) -> str:
+    """An error's message as a client sees it: without Python object reprs."""
+    return OBJECT_REPR.sub("", str(exc))
 
 
 def error_json(kind: str, message: str, status: int, headers: dict[str, str] | None = None) -> JSONResponse:
@@ -58,7 +69,7 @@ async def validation_error(_: Request, exc: Exception) -> JSONResponse:
 
 async def fastvg_error(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, FastvgError)
-    return error_json(exc.kind, str(exc), exc.http_status)
+    return error_json(exc.kind, public_message(exc), exc.http_status)
 
 
 async def server_error(_: Request, exc: Exception) -> JSONResponse:

@@ -58,12 +58,19 @@ def web_settings(host: str, token: str | None, max_upload_mb: float = DEFAULT_MA
     if max_upload_mb <= 0 or max_import_mb <= 0:
         raise FastvgError("--max-upload-mb and --max-import-mb must be positive.")
     loopback = is_loopback(host)
-    if token is not None and len(token) < 8:
-        raise FastvgError("--token must be at least 8 characters; or leave it out and one is generated.")
+    if token is not None and not usable_token(token):
+        raise FastvgError("--token must be at least 8 visible ASCII characters (letters, digits, punctuation), "
+                          "with no spaces or control characters, as a header carries it; or leave it out "
+                          "and one is generated.")
     if token is None and not loopback:
         token = secrets.token_urlsafe(18)
     return WebSettings(token=token, loopback_only=loopback, max_image_bytes=int(max_upload_mb * 2 ** 20),
                        max_archive_bytes=int(max_import_mb * 2 ** 20))
+
+
+def usable_token(token: str) -> bool:
+    """At least 8 characters, each visible ASCII (``!`` to ``~``): what a header or URL carries back unchanged."""
+    return len(token) >= 8 and all("!" <= c <= "~" for c in token)
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -92,11 +99,12 @@ def page_url(sock: socket.socket, settings: WebSettings) -> str:
 
 
 def uvicorn_config(app: FastAPI, settings: WebSettings) -> uvicorn.Config:
-    """uvicorn settings: WebSocket messages may carry one image (base64) and no more."""
+    """uvicorn settings: WebSocket messages may carry one image (base64) and no more, and few wait unread."""
     import uvicorn
 
+    # ws_max_queue: messages read off a socket before the app takes them; each may be one image
     return uvicorn.Config(app, log_level="warning", ws_max_size=settings.max_image_bytes * 4 // 3 + 65536,
-                          lifespan="off", access_log=False)
+                          ws_max_queue=2, lifespan="off", access_log=False)
 
 
 def run_serve(args: argparse.Namespace) -> int:
@@ -135,7 +143,6 @@ class BackgroundServer:
         self.sock = bind(host, port)
         self.url = page_url(self.sock, settings).split("?")[0].rstrip("/")
         self.server = uvicorn.Server(uvicorn_config(app, settings))
-        self.server.install_signal_handlers = lambda: None  # type: ignore[method-assign]
         self.thread = threading.Thread(target=self._run, name="fastvg-web", daemon=True)
 
     def _run(self) -> None:

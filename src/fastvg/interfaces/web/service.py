@@ -8,9 +8,16 @@ it knows nothing of HTTP.
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import io
 import threading
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import numpy as np
+from PIL import Image
 
 from fastvg import __version__
 from fastvg.agent import Agent, Reply
@@ -81,6 +88,83 @@ class NotStoredError(FastvgError):
     kind = "not_stored"
 
 
+class BusyError(FastvgError):
+    """More work from one client than the server takes at once (e.g. a live frame while one is recognised)."""
+
+    http_status, kind = 429, "busy"
+
+
+#: Images at least this large give their memory back to the system when done (see PixelBudget).
+TRIM_AFTER_PIXELS = 4_000_000
+
+
+def _libc_malloc_trim() -> Callable[[int], int] | None:
+    try:
+        trim: Callable[[int], int] = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+    return trim
+
+
+_MALLOC_TRIM = _libc_malloc_trim()
+
+
+def give_back_free_memory() -> None:
+    """Return freed heap memory to the system (glibc's malloc_trim; nothing elsewhere).
+
+    Pillow decodes a large image into many 16 MB blocks from the decoding thread's malloc arena;
+    freed, they stay in that arena, and each server thread has its own, so without this the
+    server's resident memory grew by about 300 MB per thread that had decoded a large image
+    (2.7 GB after 8 clients, though the budget let one decode at a time).
+    """
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
+
+
+class PixelBudget:
+    """How many decoded pixels may be in memory at once, over every request and WebSocket.
+
+    Decoding an image costs memory in proportion to its pixels (a 143 KB PNG of 49 megapixels
+    took 550 MB), so the budget counts pixels, read from the image's header before decoding:
+    many camera frames fit at once, while a pixel-dense image waits until it is alone. An image
+    larger than the whole budget runs when nothing else is in flight.
+    """
+
+    def __init__(self, pixels: int) -> None:
+        self.pixels = pixels
+        self.in_use = 0
+        self._cond = threading.Condition()
+
+    @contextmanager
+    def hold(self, pixels: int) -> Iterator[None]:
+        """Wait until these pixels fit in the budget, hold them for the block."""
+        pixels = max(0, min(pixels, self.pixels))
+        with self._cond:
+            self._cond.wait_for(lambda: self.in_use + pixels <= self.pixels)
+            self.in_use += pixels
+        try:
+            yield
+        finally:
+            if pixels >= TRIM_AFTER_PIXELS:
+                give_back_free_memory()
+            with self._cond:
+                self.in_use -= pixels
+                self._cond.notify_all()
+
+
+def header_pixels(data: bytes) -> int:
+    """Width x height from an image's header, without decoding it (0 when there is no readable header:
+    decoding then fails at once)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with Image.open(io.BytesIO(data)) as img:
+                w, h = img.size
+        return int(w) * int(h)
+    except Exception:  # noqa: BLE001 - any failure here is reported by decode_image itself
+        return 0
+
+
 class WebService:
     """The one Agent of a server with the lock that serialises its mutations, and the API's views of it."""
 
@@ -90,15 +174,23 @@ class WebService:
         self.camera = camera
         #: Held while the memory changes; recognition does not take it.
         self.lock = threading.Lock()
+        #: Bounds the decoded pixels in memory at once (settings.max_pixels_in_flight).
+        self.budget = PixelBudget(settings.max_pixels_in_flight)
 
     @property
     def threshold(self) -> int:
         return self.agent.settings.dialogue.learn_threshold
 
     # -- images in
-    def decode(self, data: bytes, name: str = "the uploaded image") -> np.ndarray:
-        """An uploaded image as a frame (InvalidImageError when it cannot be used)."""
-        return decode_image(data, name=name)
+    @contextmanager
+    def decoded(self, data: bytes, name: str = "the uploaded image") -> Iterator[np.ndarray]:
+        """An uploaded image as a frame, for the block (InvalidImageError when it cannot be used).
+
+        The frame's pixels count against the budget until the block ends, so a caller uses the
+        frame inside it and keeps nothing that holds it.
+        """
+        with self.budget.hold(header_pixels(data)):
+            yield decode_image(data, name=name)
 
     def camera_frame(self, take: bool = False) -> np.ndarray:
         """The server camera's frame (take: for an utterance, so a replayed source moves on after it)."""
@@ -156,14 +248,15 @@ class WebService:
         return Predictions(predictions=[PredictionOut.of(p) for p in self.agent.recognise(frame)])
 
     def recognise_image(self, data: bytes, name: str = "the uploaded image") -> Predictions:
-        return self.recognise(self.decode(data, name))
+        with self.decoded(data, name) as frame:
+            return self.recognise(frame)
 
     # -- changing the memory
     def learn(self, label: str, data: bytes) -> Taught:
         """Store an uploaded image under a label, as "This is a/an X." would."""
         name = normalise_label(label)
-        frame = self.decode(data)
-        with self.lock:
+        # the lock first: a request waiting for it holds no decoded frame
+        with self.lock, self.decoded(data) as frame:
             reply = self.agent.learn(name, frame, source="web")
             count = self.agent.memory.count(name)
         if reply.example is None:
@@ -181,13 +274,13 @@ class WebService:
         text = text[:MAX_TEXT_CHARS]
         if not text.strip():
             raise EmptyTextError("Say something: the field 'text' is empty (try \"What is this?\").")
-        frame = None
-        if data:
-            frame = self.decode(data, name)
-        elif camera and needs_frame(text):
-            frame = self.camera_frame(take=True)
         with self.lock:
-            reply = self.agent.respond(text, frame, source="web")
+            if data:
+                with self.decoded(data, name) as frame:
+                    reply = self.agent.respond(text, frame, source="web")
+            else:
+                seen = self.camera_frame(take=True) if camera and needs_frame(text) else None
+                reply = self.agent.respond(text, seen, source="web")
         return self._reply(reply)
 
     def remove_example(self, example_id: int) -> Removed:
@@ -218,8 +311,9 @@ class WebService:
 
     def import_archive(self, data: bytes) -> Imported:
         """Add the images of an ImageFolder zip; images already stored under the same label are skipped."""
-        contents = read_imagefolder_zip(data)
-        with self.lock:
+        # an archive decodes many images: it takes the whole budget (and the lock) while it does
+        with self.lock, self.budget.hold(self.budget.pixels):
+            contents = read_imagefolder_zip(data)
             added, skipped = self.agent.import_frames(
                 ((label, frame, f"web-import:{member}") for label, frame, member in contents.images),
                 total=len(contents.images), desc="importing archive")

@@ -1,12 +1,17 @@
 """The OpenAPI docs page at /docs, served offline from the Swagger UI files of the fastapi-swagger package."""
 from __future__ import annotations
 
+import base64
+import hashlib
+import re
 from importlib import resources
 
 from fastapi import FastAPI
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import Response
 from fastapi.staticfiles import StaticFiles
+
+from fastvg.interfaces.web.guard import content_security_policy
 
 DOCS_ASSETS = "/docs-assets"
 
@@ -25,7 +30,16 @@ def add_offline_docs(app: FastAPI) -> None:
 
     @app.get("/docs", include_in_schema=False)
     async def docs() -> Response:
-        return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title="fastvg API",
+        page = get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title="fastvg API",
                                    swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
                                    swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
                                    swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png")
+        page.headers["content-security-policy"] = content_security_policy(inline_script_hashes(bytes(page.body)))
+        return page
+
+
+def inline_script_hashes(html: bytes) -> tuple[str, ...]:
+    """CSP sources (``sha256-...``) of a page's inline scripts: the one script that starts Swagger UI
+    runs under a policy that allows no other inline script."""
+    scripts = re.findall(rb"<script>(.*?)</script>", html, flags=re.DOTALL)
+    return tuple("sha256-" + base64.b64encode(hashlib.sha256(s).digest()).decode() for s in scripts)

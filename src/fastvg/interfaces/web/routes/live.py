@@ -14,11 +14,15 @@ from starlette.concurrency import run_in_threadpool
 from fastvg.errors import FastvgError, InvalidImageError, TooLargeError
 from fastvg.interfaces.web.deps import Service
 from fastvg.interfaces.web.guard import mib
-from fastvg.interfaces.web.service import MAX_TEXT_CHARS, WebService
+from fastvg.interfaces.web.handlers import public_message
+from fastvg.interfaces.web.service import MAX_TEXT_CHARS, BusyError, WebService
 
 log = logging.getLogger(__name__)
 
 router = APIRouter()
+
+#: Most utterances of one socket waiting for their answer (they are answered in order).
+MAX_CHATS_WAITING = 8
 
 
 def data_url_bytes(value: object, limit: int) -> bytes:
@@ -45,6 +49,11 @@ class LiveSession:
     Server -> client: ``{"type": "reply", "id": n, "utterance": "...", "reply": {...}}``,
     ``{"type": "predictions", "id": n, "predictions": [...]}``,
     ``{"type": "error", "id": n, "status": 400, "message": "..."}``.
+
+    One live frame per socket is recognised at a time: a frame that comes while one is in
+    flight is answered at once with an error of status 429 (the page sends its next frame when
+    the answer before has come). At most MAX_CHATS_WAITING utterances wait, holding no more
+    than two messages' worth of bytes; decoding counts against the service's pixel budget.
     """
 
     def __init__(self, ws: WebSocket, service: WebService) -> None:
@@ -53,6 +62,11 @@ class LiveSession:
         self.send_lock = asyncio.Lock()
         self.chat_lock = asyncio.Lock()
         self.tasks: set[asyncio.Task[None]] = set()
+        self.frame_in_flight = False
+        self.chats_waiting = 0
+        self.chat_bytes_waiting = 0
+        #: Bytes of utterances that may wait at once: two of the largest messages.
+        self.max_chat_bytes = 2 * (service.settings.max_image_bytes * 4 // 3 + 65536)
 
     async def send(self, message: dict[str, Any]) -> None:
         async with self.send_lock:
@@ -66,15 +80,21 @@ class LiveSession:
                 frame = await self.ws.receive()
                 if frame["type"] == "websocket.disconnect":
                     break
+                text = frame.get("text") or ""
                 try:
-                    msg = json.loads(frame.get("text") or "")
-                except ValueError:
+                    msg = json.loads(text)
+                except (ValueError, RecursionError):  # RecursionError: nested thousands deep
                     msg = None
                 if not isinstance(msg, dict):
                     await self.send({"type": "error", "id": None, "status": 400,
                                      "message": "Messages are JSON objects with a 'type' (chat or frame)."})
                     continue
-                task = asyncio.create_task(self.handle(msg))
+                refusal = self.admit(msg, len(text))
+                if refusal is not None:
+                    await self.send({"type": "error", "id": msg.get("id"), "status": refusal.http_status,
+                                     "message": str(refusal)})
+                    continue
+                task = asyncio.create_task(self.handle(msg, len(text)))
                 self.tasks.add(task)
                 task.add_done_callback(self.tasks.discard)
         except WebSocketDisconnect:
@@ -83,19 +103,42 @@ class LiveSession:
             for task in list(self.tasks):
                 task.cancel()
 
-    async def handle(self, msg: dict[str, Any]) -> None:
+    def admit(self, msg: dict[str, Any], size: int) -> BusyError | None:
+        """Take a message on (counting it as in flight or waiting), or say why not."""
+        if msg.get("type") == "frame":
+            if self.frame_in_flight:
+                return BusyError("A live frame is being recognised; send the next one after its answer.")
+            self.frame_in_flight = True
+        elif msg.get("type") == "chat":
+            if self.chats_waiting >= MAX_CHATS_WAITING or (
+                    self.chats_waiting and self.chat_bytes_waiting + size > self.max_chat_bytes):
+                return BusyError("Too many utterances are waiting for an answer; send this one again "
+                                 "when the answers before have come.")
+            self.chats_waiting += 1
+            self.chat_bytes_waiting += size
+        return None
+
+    async def handle(self, msg: dict[str, Any], size: int = 0) -> None:
         mid = msg.get("id")
         try:
             if msg.get("type") == "frame":
-                await self.frame(mid, msg)
+                try:
+                    await self.frame(mid, msg)
+                finally:
+                    self.frame_in_flight = False
             elif msg.get("type") == "chat":
-                async with self.chat_lock:
-                    await self.chat(mid, msg)
+                try:
+                    async with self.chat_lock:
+                        await self.chat(mid, msg)
+                finally:
+                    self.chats_waiting -= 1
+                    self.chat_bytes_waiting -= size
             else:
                 await self.send({"type": "error", "id": mid, "status": 400,
                                  "message": "Unknown message type; use 'chat' or 'frame'."})
         except FastvgError as exc:
-            await self.send_quietly({"type": "error", "id": mid, "status": exc.http_status, "message": str(exc)})
+            await self.send_quietly({"type": "error", "id": mid, "status": exc.http_status,
+                                     "message": public_message(exc)})
         except (WebSocketDisconnect, RuntimeError):
             pass
         except Exception as exc:  # a bug: tell the page instead of leaving it waiting

@@ -306,8 +306,15 @@ def test_websocket_chat_and_live_predictions(serve):
         ws.send(json.dumps({"type": "frame", "id": 1, "image": data_url("laptop", 9)}))
         ws.send(json.dumps({"type": "chat", "id": 2, "teach": "banana", "image": data_url("banana", 0)}))
         ws.send(json.dumps({"type": "chat", "id": 3, "text": "what is this", "image": data_url("apple", 6)}))
+        got = {m["id"]: m for m in (json.loads(ws.recv()) for _ in range(3))}
         ws.send(json.dumps({"type": "frame", "id": 4, "image": "data:image/png;base64,!!!"}))
-        got = {m["id"]: m for m in (json.loads(ws.recv()) for _ in range(4))}
+        got[4] = json.loads(ws.recv())
+        # one live frame in flight per socket: a frame sent before the answer to the one before is refused
+        ws.send(json.dumps({"type": "frame", "id": 5, "image": data_url("laptop", 8)}))
+        ws.send(json.dumps({"type": "frame", "id": 6, "image": data_url("laptop", 7)}))
+        later = {m["id"]: m for m in (json.loads(ws.recv()) for _ in range(2))}
+    assert later[5]["type"] == "predictions" and later[5]["predictions"][0]["label"] == "laptop"
+    assert later[6]["type"] == "error" and later[6]["status"] == 429 and "after its answer" in later[6]["message"]
     assert got[1]["type"] == "predictions" and got[1]["predictions"][0]["label"] == "laptop"
     assert got[2]["utterance"] == "This is a banana."
     assert got[2]["reply"]["text"] == "Please, show me more examples of banana."

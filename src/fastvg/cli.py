@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "fastvg.interfaces.ros",
     "fastvg.interfaces.web.server",
     "fastvg.interfaces.bench",
+    "fastvg.interfaces.data_commands",
 )
 
 

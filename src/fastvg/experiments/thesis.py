@@ -14,7 +14,6 @@ Omniglot: Lake, Salakhutdinov and Tenenbaum (2015), MIT licence.
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from fastvg.config import default_cache_dir
+from fastvg.data import find_dataset, get_command
 from fastvg.errors import DatasetError, FastvgError
 from fastvg.experiments.report import Cell, ExperimentResult, Table, bar_plot, comparison_rows, mean_ci95, pct
 from fastvg.fewshot import available_heads, create_head
@@ -33,9 +33,6 @@ from fastvg.vision.encoders import Encoder, load_encoder
 from fastvg.vision.preprocess import encode_png, load_image
 
 log = logging.getLogger(__name__)
-
-#: Environment variable naming the folder that holds sota/ and omniglot/.
-DATA_ENV = "FASTVG_DATA"
 
 Setting = tuple[int, int]
 SETTINGS: list[Setting] = [(5, 1), (5, 5), (5, 10), (20, 1), (20, 5), (20, 10)]
@@ -122,26 +119,26 @@ class Options:
     command: str = "fastvg experiment"
     head_params: dict[str, dict] = field(default_factory=dict)
 
-    def data_root(self) -> Path:
-        """--data, else $FASTVG_DATA, else ../shared/datasets (the project's shared folder)."""
-        if self.data is not None:
-            return Path(self.data)
-        env = os.environ.get(DATA_ENV)
-        return Path(env) if env else Path("..") / "shared" / "datasets"
-
     def sota_dir(self) -> Path:
-        p = Path(self.sota) if self.sota else self.data_root() / "sota"
-        if not p.is_dir():
-            raise DatasetError(f"SOTA not found at {p}: pass --sota DIR (an ImageFolder tree <label>/<image>) "
-                               f"or --data DIR holding sota/, or set ${DATA_ENV}.")
-        return p
+        """--sota, else sota/ found by fastvg.data.find_dataset (--data, $FASTVG_DATA, ../shared, per-user)."""
+        if self.sota:
+            p = Path(self.sota)
+            if not p.is_dir():
+                raise DatasetError(f"SOTA not found at {p}: pass --sota DIR (an ImageFolder tree <label>/<image>), "
+                                   f"or leave --sota out and fetch SOTA with `{get_command('sota')}`.")
+            return p
+        return find_dataset("sota", self.data)
 
     def omniglot_dir(self) -> Path:
-        p = Path(self.omniglot) if self.omniglot else self.data_root() / "omniglot"
-        if not p.exists():
-            raise DatasetError(f"Omniglot not found at {p}: pass --omniglot DIR holding images_background and "
-                               "images_evaluation (.npz or the official .zip files), or --data DIR holding omniglot/.")
-        return p
+        """--omniglot, else omniglot/ found by fastvg.data.find_dataset."""
+        if self.omniglot:
+            p = Path(self.omniglot)
+            if not p.exists():
+                raise DatasetError(f"Omniglot not found at {p}: pass --omniglot DIR holding images_background and "
+                                   "images_evaluation (.npz or the official .zip files), or leave --omniglot out "
+                                   f"and fetch Omniglot with `{get_command('omniglot')}`.")
+            return p
+        return find_dataset("omniglot", self.data)
 
     def cache(self) -> Path:
         return Path(self.cache_dir) if self.cache_dir else default_cache_dir()

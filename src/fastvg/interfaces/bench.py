@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 from fastvg.errors import FastvgError
@@ -18,7 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="label counts to measure (default 10,100,1000,10000; --quick: 10,100)")
     p.add_argument("--head", default=None, help="classifier head (default prototype: it learns incrementally)")
     p.add_argument("--sota", metavar="DIR", default=None,
-                   help="SOTA ImageFolder tree (default $FASTVG_DATA/sota or ../shared/datasets/sota)")
+                   help="SOTA ImageFolder tree (default: sota/ in $FASTVG_DATA, ../shared/datasets or the per-user "
+                        "folder of `fastvg data get sota`)")
     p.set_defaults(func=cmd_bench)
 
 
@@ -39,9 +39,9 @@ def _sizes(text: str | None, quick: bool) -> list[int]:
 def cmd_bench(args: argparse.Namespace) -> int:
     """Run the bench and print its table (or JSON)."""
     from fastvg.bench import DEFAULT_BENCH_HEAD, format_table, run_bench
-    from fastvg.experiments.thesis import DATA_ENV
+    from fastvg.data import find_dataset
 
-    sota = Path(args.sota) if args.sota else Path(os.environ.get(DATA_ENV, Path("..") / "shared" / "datasets")) / "sota"
+    sota = Path(args.sota) if args.sota else find_dataset("sota")
     result = run_bench(sota, sizes=_sizes(args.sizes, args.quick), head=args.head or DEFAULT_BENCH_HEAD,
                        quick=args.quick)
     print(json.dumps(result) if args.json else format_table(result))

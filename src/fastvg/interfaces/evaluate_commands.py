@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
+from pathlib import Path
 
 from fastvg.config import DEFAULT_HEAD
 from fastvg.errors import FastvgError
@@ -59,7 +60,8 @@ def _label_options(p: argparse.ArgumentParser) -> None:
 
 
 def _data_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dataset", help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota")
+    p.add_argument("dataset", help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota; "
+                                   "or sota, found where `fastvg data get sota` puts it")
     add_model_options(p)
     p.add_argument("--head-file", default=None, metavar="FILE",
                    help="a head saved by `fastvg train-episodic` (instead of --head)")
@@ -89,15 +91,70 @@ def _split(text: str | None) -> list[str] | None:
     return [t.strip() for t in text.split(",") if t.strip()] if text else None
 
 
-def _features(args: argparse.Namespace, measure: bool = False):
-    from fastvg.experiments.datasets import imagefolder_paths, load_imagefolder
+def _dataset(args: argparse.Namespace) -> Path:
+    """The data set folder: the path given, or a public data set's name (sota) found by fastvg.data."""
+    from fastvg.data import DATASETS, find_dataset
+
+    given = Path(args.dataset).expanduser()
+    if not given.exists() and args.dataset in DATASETS:
+        return find_dataset(args.dataset)
+    return given
+
+
+def _wanted_labels(args: argparse.Namespace, root: Path) -> list[str] | None:
+    from fastvg.experiments.datasets import imagefolder_paths
 
     wanted = _split(args.labels)
     if args.exclude:
         drop = set(_split(args.exclude) or [])
-        wanted = [lbl for lbl in (wanted or sorted(imagefolder_paths(args.dataset))) if lbl not in drop]
+        wanted = [lbl for lbl in (wanted or sorted(imagefolder_paths(root))) if lbl not in drop]
+    return wanted
+
+
+def _at_least(value: int | None, least: int, option: str) -> None:
+    if value is not None and value < least:
+        raise FastvgError(f"{option} must be at least {least}, got {value}.")
+
+
+def check_arguments(args: argparse.Namespace, queries: int | None = None) -> Path:
+    """Every argument checked before any image is encoded; FastvgError (exit 2, one line) on the first bad one.
+
+    Returns the data set folder. queries: the query count the command will use.
+    """
+    from fastvg.experiments.datasets import imagefolder_paths
+    from fastvg.fewshot.episodes import check_episode_size
+    from fastvg.fewshot.evaluation import head_factory
+    from fastvg.vision.encoders import available_encoders
+
+    for option in ("ways", "shots", "queries", "episodes"):
+        _at_least(getattr(args, option, None), 1, f"--{option}")
+    if getattr(args, "lr", None) is not None and not args.lr > 0:
+        raise FastvgError(f"--lr must be above 0, got {args.lr}.")
     encoder = args.encoder or "efficientnet-lite0"
-    return load_imagefolder(args.dataset, encoder, args.cache, labels=wanted, measure_encode=measure)
+    if encoder not in available_encoders():
+        raise FastvgError(f"Unknown encoder {encoder!r}; choose one of: {', '.join(available_encoders())}.")
+    if not getattr(args, "head_file", None):
+        head_factory(args.head or DEFAULT_HEAD, args.seed, parse_params(args.param))  # name and parameters
+    root = _dataset(args)
+    tree = imagefolder_paths(root)
+    wanted = _wanted_labels(args, root)
+    if wanted is not None:
+        unknown = [lbl for lbl in wanted if lbl not in tree]
+        if unknown:
+            raise FastvgError(f"{root} has no label(s) {', '.join(unknown)}; it has: {', '.join(sorted(tree))}.")
+        tree = {lbl: tree[lbl] for lbl in wanted}
+    n_queries = queries if queries is not None else args.queries
+    if getattr(args, "protocol", "standard") == "standard":
+        # counts of files: exact duplicates and unusable images can only lower them, so this never refuses wrongly
+        check_episode_size(tree, args.ways, args.shots, n_queries)
+    return root
+
+
+def _features(args: argparse.Namespace, root: Path, measure: bool = False):
+    from fastvg.experiments.datasets import load_imagefolder
+
+    encoder = args.encoder or "efficientnet-lite0"
+    return load_imagefolder(root, encoder, args.cache, labels=_wanted_labels(args, root), measure_encode=measure)
 
 
 def _head_spec(args: argparse.Namespace):
@@ -118,7 +175,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from fastvg.fewshot.evaluation import evaluate
 
     queries = args.queries if args.queries is not None else 10
-    data = _features(args, measure=True)
+    root = check_arguments(args, queries)
+    data = _features(args, root, measure=True)
     head, params = _head_spec(args)
     res = evaluate(data.features, args.ways, args.shots, queries, args.episodes, args.seed, head, params,
                    args.protocol)
@@ -160,12 +218,15 @@ def cmd_calibration(args: argparse.Namespace) -> int:
     """Print the calibration figures of a head."""
     from fastvg.fewshot.calibration import calibrate
 
-    data = _features(args)
-    head, params = _head_spec(args)
     try:
         taught = [int(t) for t in (_split(args.taught) or [])]
     except ValueError:
         raise FastvgError(f"--taught takes numbers separated by commas, got {args.taught!r}.") from None
+    if any(t < 1 for t in taught):
+        raise FastvgError(f"--taught takes numbers of at least 1, got {args.taught!r}.")
+    root = check_arguments(args)
+    data = _features(args, root)
+    head, params = _head_spec(args)
     cal = calibrate(data.features, args.ways, args.shots, args.queries, args.episodes, args.seed, head, params,
                     taught=taught)
     if args.json:
@@ -181,7 +242,12 @@ def cmd_train_episodic(args: argparse.Namespace) -> int:
     from fastvg.fewshot.base import save_head
     from fastvg.fewshot.strategies import train_episodic_head
 
-    data = _features(args)
+    from fastvg.fewshot import create_head
+
+    root = check_arguments(args)
+    if getattr(create_head(args.head), "init_module", None) is None:
+        raise FastvgError(f"The {args.head} head has nothing to meta-train; use --head matching or matching-fce.")
+    data = _features(args, root)
     head = train_episodic_head(args.head, data.features, args.ways, args.shots, args.queries, args.episodes,
                                args.seed, args.lr, parse_params(args.param))
     path = save_head(head, args.out)

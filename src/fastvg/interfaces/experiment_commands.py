@@ -28,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="a reduced run (few settings and draws, tiny training)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fixed draw (repeats use seed+1+r)")
     p.add_argument("--data", metavar="DIR", default=None,
-                   help="folder holding sota/ and omniglot/ (default $FASTVG_DATA or ../shared/datasets)")
+                   help="folder holding sota/ and omniglot/ (default: the first of $FASTVG_DATA, ../shared/datasets "
+                        "and the per-user folder of `fastvg data get` that holds each)")
     p.add_argument("--sota", metavar="DIR", default=None, help="SOTA ImageFolder tree (default DATA/sota)")
     p.add_argument("--omniglot", metavar="DIR", default=None,
                    help="folder with images_background/evaluation .npz or official .zip (default DATA/omniglot)")
@@ -52,11 +53,33 @@ def _names(value: str | None) -> list[str] | None:
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """The options checked before anything is loaded or trained; FastvgError (exit 2, one line) on a bad one."""
+    from fastvg.errors import FastvgError
+    from fastvg.experiments.thesis import HEAD_VARIANTS, resolve_head
+    from fastvg.fewshot import available_heads
+    from fastvg.vision.encoders import available_encoders
+
+    if args.repeats is not None and args.repeats < 0:
+        raise FastvgError(f"--repeats must be at least 0, got {args.repeats}.")
+    if args.train_budget is not None and not args.train_budget > 0:
+        raise FastvgError(f"--train-budget must be above 0 seconds, got {args.train_budget}.")
+    heads = available_heads() + sorted(HEAD_VARIANTS)
+    for name in _names(args.heads) or []:
+        if resolve_head(name)[0] not in available_heads():
+            raise FastvgError(f"Unknown head {name!r} in --heads; choose from: {', '.join(heads)}.")
+    for name in _names(args.encoders) or []:
+        if name not in available_encoders():
+            raise FastvgError(f"Unknown encoder {name!r} in --encoders; choose from: "
+                              f"{', '.join(available_encoders())}.")
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     """Run the chosen experiments, write their files, print where they are and their first table."""
     from fastvg.experiments.miniimagenet import HOW_TO_GET, default_miniimagenet_dir
     from fastvg.experiments.thesis import Options, run_experiments
 
+    check_arguments(args)
     opts = Options(out=Path(args.out), repeats=args.repeats, quick=args.quick, seed=args.seed,
                    data=Path(args.data) if args.data else None, sota=args.sota, omniglot=args.omniglot,
                    miniimagenet=Path(args.miniimagenet) if args.miniimagenet else None,

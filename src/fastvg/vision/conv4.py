@@ -29,7 +29,7 @@ import numpy as np
 
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError, UnknownEncoderError
-from fastvg.progress import bar
+from fastvg.progress import bar, follow_budget
 from fastvg.vision.encoders import Encoder, file_sha256, register_encoder
 from fastvg.vision.preprocess import resize_square, validate_frame
 
@@ -250,7 +250,9 @@ def train_conv4(images: np.ndarray, labels: np.ndarray, channels: int, time_budg
                 correct += int((logits.argmax(1) == yb).sum())
                 seen += len(idx)
                 pb.update(1)
-                if time.perf_counter() - start > time_budget_s:
+                elapsed = time.perf_counter() - start
+                follow_budget(pb, steps, elapsed, time_budget_s, total_steps)  # the ETA ends with the budget
+                if elapsed > time_budget_s:
                     done = True
                     break
             history.append(loss_v)

@@ -1,14 +1,22 @@
 #!/usr/bin/env bash
 # The README's test command: install fastvg with its test tools, the system packages some
 # suites need (scripts/setup.d/*.sh: browser, ROS), then run pytest (slow suites excluded
-# unless FASTVG_SLOW=1). Extra arguments go to pytest.
+# unless FASTVG_SLOW=1). Extra arguments go to pytest. The system packages are installed
+# system-wide with apt-get (root or sudo) when missing; FASTVG_SYSTEM_PACKAGES=0 skips them
+# (their suites are then skipped with the reason).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/install.sh --test
-for step in scripts/setup.d/*.sh; do
-  [ -e "$step" ] || continue
-  bash "$step" || echo "setup step $step failed; the tests that need it will say why they are skipped" >&2
-done
+if [ "${FASTVG_SYSTEM_PACKAGES:-1}" = "0" ]; then
+  echo "test.sh: FASTVG_SYSTEM_PACKAGES=0: not installing system packages; suites that need them are skipped" >&2
+else
+  echo "test.sh: installing missing system packages system-wide with apt-get (scripts/setup.d: Chromium, ROS 1," \
+       "Xvfb); FASTVG_SYSTEM_PACKAGES=0 skips this" >&2
+  for step in scripts/setup.d/*.sh; do
+    [ -e "$step" ] || continue
+    bash "$step" || echo "setup step $step failed; the tests that need it will say why they are skipped" >&2
+  done
+fi
 export FASTVG_PROGRESS=0
 if [ "${FASTVG_SLOW:-0}" = "1" ]; then
   exec .venv/bin/python -m pytest "$@"

@@ -10,6 +10,7 @@ if [ "$(id -u)" != "0" ]; then
   command -v sudo >/dev/null 2>&1 || { echo "chromium.sh: need root (or sudo) to install chromium" >&2; exit 1; }
   SUDO="sudo -n"
 fi
+echo "chromium.sh: installing chromium and chromium-driver with apt-get" >&2
 export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get -o DPkg::Lock::Timeout=600 update -q
 $SUDO apt-get -o DPkg::Lock::Timeout=600 install -y -q chromium chromium-driver

@@ -47,7 +47,8 @@ class PublicDataset:
 
     base_url: URL prefix of the files at the pinned commit (a file's URL is
     base_url + its registry name unless its registry line gives one);
-    registry: the file beside this module listing ``name sha256:HASH [URL]``.
+    registry: the file listing ``name sha256:HASH [URL]`` (pooch's format): a
+    name beside this module, or a Path.
     """
 
     name: str
@@ -55,7 +56,7 @@ class PublicDataset:
     credit: str
     source: str
     base_url: str
-    registry: str
+    registry: str | Path
 
     def files(self) -> dict[str, str]:
         """Registry name -> ``sha256:HASH`` of every file of the data set."""
@@ -90,7 +91,10 @@ def _read_registry(ds: PublicDataset) -> tuple[dict[str, str], dict[str, str]]:
     """(name -> hash, name -> URL where the line gives one) from the registry file, in pooch's format."""
     hashes: dict[str, str] = {}
     urls: dict[str, str] = {}
-    text = resources.files(__name__).joinpath(ds.registry).read_text(encoding="utf-8")
+    if isinstance(ds.registry, Path):
+        text = ds.registry.read_text(encoding="utf-8")
+    else:
+        text = resources.files(__name__).joinpath(ds.registry).read_text(encoding="utf-8")
     for line in text.splitlines():
         parts = line.split()
         if not parts or parts[0].startswith("#"):
@@ -197,7 +201,7 @@ class ResumingDownloader:
 _HASH_MISMATCH = re.compile(r"expected (?P<expected>\S+) but got (?P<got>[0-9a-fA-F]+)")
 
 
-def get_dataset(name: str, root: str | Path | None = None, retries: int = 2,
+def get_dataset(name: str | PublicDataset, root: str | Path | None = None, retries: int = 2,
                 base_url: str | None = None) -> Path:
     """Download a public data set into root/<name> (default: the per-user data folder); returns that folder.
 
@@ -209,7 +213,8 @@ def get_dataset(name: str, root: str | Path | None = None, retries: int = 2,
     import pooch
     import requests
 
-    ds = dataset(name)
+    ds = name if isinstance(name, PublicDataset) else dataset(name)
+    name = ds.name
     target = (Path(root).expanduser() if root is not None else default_data_dir()) / ds.name
     hashes, urls = _read_registry(ds)
     if base_url is not None:

@@ -1,4 +1,10 @@
-"""Shared fixtures: the SOTA data set from ../shared, the real encoder, cached SOTA features."""
+"""Shared fixtures: the SOTA data set from ../shared, the real encoder, cached SOTA features.
+
+Data: $FASTVG_SHARED/datasets when FASTVG_SHARED is set (FASTVG_SHARED=/nonexistent runs the suite as
+on a fresh clone), else ../shared/datasets beside the repository, else the per-user folder that
+`fastvg data get sota` / `fastvg data get omniglot` fill. Every test that needs data skips, with the
+reason, when it is absent: use the `sota` fixture or sota_path(), which skip by themselves.
+"""
 from __future__ import annotations
 
 import os
@@ -11,6 +17,15 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("FASTVG_SHARED", REPO.parent / "shared"))
 SOTA = SHARED / "datasets" / "sota"
 OMNIGLOT = SHARED / "datasets" / "omniglot"
+if "FASTVG_SHARED" not in os.environ:  # a fresh clone: what `fastvg data get` downloaded, if anything
+    from fastvg.data import DATASETS, default_data_dir
+
+    if not SOTA.is_dir() and DATASETS["sota"].is_complete(default_data_dir() / "sota"):
+        SOTA = default_data_dir() / "sota"
+    if not OMNIGLOT.is_dir() and (default_data_dir() / "omniglot").is_dir():
+        OMNIGLOT = default_data_dir() / "omniglot"
+#: The reason tests that need SOTA give when they skip.
+NO_SOTA = f"SOTA not found at {SOTA}; set FASTVG_SHARED to the shared folder or run `fastvg data get sota`"
 # features of data sets are cached here between test runs (ignored by git)
 os.environ.setdefault("FASTVG_CACHE", str(REPO / ".cache"))
 os.environ.setdefault("FASTVG_PROGRESS", "0")
@@ -21,8 +36,11 @@ SOTA_LABELS = sorted(p.name for p in SOTA.iterdir() if p.is_dir()) if SOTA.is_di
 def sota_path(label: str, i: int) -> Path:
     """Path of SOTA image i of a label, in natural order (SOTA: Cano Santín 2019, CC BY 4.0).
 
-    Usually <label>/<label><i>.png; stuffed_toy's files are named plush<i>.png.
+    Usually <label>/<label><i>.png; stuffed_toy's files are named plush<i>.png. Skips the
+    calling test when SOTA is absent.
     """
+    if not SOTA.is_dir():
+        pytest.skip(NO_SOTA)
     path = SOTA / label / f"{label}{i}.png"
     if not path.is_file():
         from fastvg.vision.preprocess import list_images
@@ -34,7 +52,7 @@ def sota_path(label: str, i: int) -> Path:
 @pytest.fixture(scope="session")
 def sota() -> Path:
     if not SOTA.is_dir():
-        pytest.skip(f"SOTA not found at {SOTA}; set FASTVG_SHARED to the shared folder")
+        pytest.skip(NO_SOTA)
     return SOTA
 
 

@@ -148,3 +148,12 @@ def test_sigkill_while_learning_loses_nothing_replied(sota, tmp_path):
         stored = sum(json.loads(run(["memory", "list", "--json", "--memory", mem]).stdout)["labels"].values())
         assert stored >= total_replied
         assert stored <= total_replied + round_ + 1  # at most the in-flight examples on top
+
+
+def test_help_lists_the_terminal_commands_too(tmp_path):
+    """The dialogue's help, then the chat's own /commands (no data needed)."""
+    out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")], "help\n")
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("S> You can say") and "/show PATH" in lines[1] and "/quit" in lines[1]
+    out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")], "/nonsense\n")
+    assert "/show PATH" in out.stdout

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import SOTA
+from conftest import NO_SOTA, SOTA
 from fastvg import data as fdata
 from fastvg.cli import main
 from fastvg.errors import DatasetError
@@ -171,7 +171,7 @@ def test_registries_pin_every_file():
 def test_pinned_sota_hashes_equal_the_shared_copy(tmp_path):
     """Serve ../shared's SOTA on loopback and fetch it with the real registry: every hash must hold."""
     if not SOTA.is_dir():
-        pytest.skip(f"SOTA not found at {SOTA}; set FASTVG_SHARED to the shared folder")
+        pytest.skip(NO_SOTA)
     files = {str(p.relative_to(SOTA)): p.read_bytes() for p in SOTA.rglob("*.png")}
     with FileServer(files) as srv:
         folder = fdata.get_dataset("sota", tmp_path, retries=0, base_url=srv.url)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import OMNIGLOT, SHARED
+from conftest import OMNIGLOT, SOTA
 
 from fastvg.errors import DatasetError
 
@@ -19,7 +19,7 @@ from fastvg.errors import DatasetError
 def _opts(tmp_path, **kw):
     from fastvg.experiments.thesis import Options
 
-    return Options(out=tmp_path / "out", quick=True, data=SHARED / "datasets", **kw)
+    return Options(out=tmp_path / "out", quick=True, sota=SOTA, omniglot=OMNIGLOT, **kw)
 
 
 def _check_written(tmp_path, number: int) -> dict:
@@ -136,7 +136,7 @@ def test_experiment_4_support_from_a_tree_with_a_label_map(sota, tmp_path):
 def test_experiment_5_quick_through_the_cli(sota, tmp_path):
     from fastvg.cli import main
 
-    rc = main(["experiment", "5", "--quick", "--out", str(tmp_path / "out"), "--data", str(SHARED / "datasets")])
+    rc = main(["experiment", "5", "--quick", "--out", str(tmp_path / "out"), "--sota", str(SOTA)])
     assert rc == 0
     payload = _check_written(tmp_path, 5)
     cells = payload["figures"]["cells"]

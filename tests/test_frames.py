@@ -54,6 +54,8 @@ def test_video_file_through_opencv(sota, tmp_path):
     ("dir:/nonexistent", "No such folder"),
     ("image:/nonexistent.png", "No such image"),
     ("webcam please", "Unknown camera"),
+    ("/nonexistent/holiday.mp4", "No video file '/nonexistent/holiday.mp4': it does not exist"),
+    ("holiday.avi", "No video file 'holiday.avi': it does not exist"),
 ])
 def test_missing_cameras_say_what_to_pass(spec, message):
     with pytest.raises(CameraError, match=message) as exc:

@@ -39,7 +39,8 @@ class FolderFeatures:
     features: label -> (n_images, dim) float32; paths: label -> image files (same order);
     encoder: the encoder's name; encode_ms_per_image: measured milliseconds to
     encode one image (None unless measured); duplicates: files left out because
-    they repeat an earlier image of the same label.
+    they repeat an earlier image of the same label; unusable: (file, reason) of
+    images left out because they cannot be used (undecodable, under 16 x 16, ...).
     """
 
     root: Path
@@ -48,6 +49,7 @@ class FolderFeatures:
     paths: dict[str, list[Path]]
     encode_ms_per_image: float | None = None
     duplicates: list[Path] = field(default_factory=list)
+    unusable: list[tuple[Path, str]] = field(default_factory=list)
 
     @property
     def labels(self) -> list[str]:
@@ -61,7 +63,8 @@ class FolderFeatures:
             raise DatasetError(f"{self.root} has no label(s) {', '.join(missing)}; it has: {', '.join(self.labels)}.")
         return FolderFeatures(self.root, self.encoder, {k: self.features[k] for k in labels},
                               {k: self.paths[k] for k in labels}, self.encode_ms_per_image,
-                              [p for p in self.duplicates if p.parent.name in labels])
+                              [p for p in self.duplicates if p.parent.name in labels],
+                              [(p, r) for p, r in self.unusable if p.parent.name in labels])
 
 
 def imagefolder_paths(root: str | Path) -> dict[str, list[Path]]:
@@ -85,6 +88,8 @@ def load_imagefolder(root: str | Path, encoder: str | Encoder = "efficientnet-li
                      measure_encode: bool = False) -> FolderFeatures:
     """Features of every image of an ImageFolder tree (or of some labels), cached on disk.
 
+    Images that cannot be used (undecodable, too small, too large) are left out
+    and listed in ``unusable``; a label left with none is dropped.
     measure_encode: also time the encoder on a few of the images, uncached
     (fills encode_ms_per_image even when every feature came from the cache).
     """
@@ -99,9 +104,16 @@ def load_imagefolder(root: str | Path, encoder: str | Encoder = "efficientnet-li
     cache = FeatureCache(Path(cache_dir).expanduser() / CACHE_FILE if cache_dir else default_cache_dir() / CACHE_FILE)
     try:
         flat = [p for lbl in sorted(tree) for p in tree[lbl]]
-        feats = encode_files(enc, flat, cache, desc=f"encoding {root.name}")
+        unusable: list[tuple[Path, str]] = []
+        feats = encode_files(enc, flat, cache, desc=f"encoding {root.name}", unusable=unusable)
     finally:
         cache.close()
+    if unusable:
+        bad = {p for p, _ in unusable}
+        tree = {lbl: kept for lbl, files in tree.items() if (kept := [p for p in files if p not in bad])}
+        flat = [p for p in flat if p not in bad]
+        if not tree:
+            raise DatasetError(f"No usable image in {root}: {unusable[0][1]}")
     out: dict[str, np.ndarray] = {}
     paths: dict[str, list[Path]] = {}
     duplicates: list[Path] = []
@@ -121,4 +133,4 @@ def load_imagefolder(root: str | Path, encoder: str | Encoder = "efficientnet-li
         out[lbl] = rows[keep]
         paths[lbl] = [tree[lbl][j] for j in keep]
     ms = measure_encode_ms(enc, flat) if measure_encode else None
-    return FolderFeatures(root, enc.name, out, paths, ms, duplicates)
+    return FolderFeatures(root, enc.name, out, paths, ms, duplicates, unusable)

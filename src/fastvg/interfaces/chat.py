@@ -94,8 +94,17 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
             say(out, str(exc))
             continue
         say(out, reply.text)
+        if reply.intent == "help":  # the dialogue's help, then what only this terminal understands
+            say(out, chat_commands_help(camera))
         if reply.done:
             return 0
+
+
+def chat_commands_help(camera) -> str:
+    """The terminal's own /commands, for the help it prints after the dialogue's (which knows nothing of them)."""
+    if isinstance(camera, SimulatedCamera):
+        return "In this terminal: /show PATH (put an image in front of the camera), /hide (take it away), /quit."
+    return "In this terminal: /quit. (/show PATH works with --camera sim.)"
 
 
 def handle_command(text: str, camera, out: TextIO) -> bool:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -154,7 +155,13 @@ def _features(args: argparse.Namespace, root: Path, measure: bool = False):
     from fastvg.experiments.datasets import load_imagefolder
 
     encoder = args.encoder or "efficientnet-lite0"
-    return load_imagefolder(root, encoder, args.cache, labels=_wanted_labels(args, root), measure_encode=measure)
+    data = load_imagefolder(root, encoder, args.cache, labels=_wanted_labels(args, root), measure_encode=measure)
+    if data.unusable:
+        n = len(data.unusable)
+        first, reason = data.unusable[0]
+        print(f"fastvg: skipped {n} unusable image{'s' if n > 1 else ''} in {root} (first: {first}: {reason})",
+              file=sys.stderr)
+    return data
 
 
 def _head_spec(args: argparse.Namespace):
@@ -186,7 +193,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         cal = calibrate(data.features, args.ways, args.shots, queries, min(args.episodes, 50), args.seed, head,
                         params, protocol=args.protocol)
     if args.json:
-        out = {**res.as_dict(), "dataset": str(data.root)}
+        out = {**res.as_dict(), "dataset": str(data.root), "unusable_images": len(data.unusable)}
         if cal is not None:
             out["calibration"] = cal.as_dict()
         print(json.dumps(out))

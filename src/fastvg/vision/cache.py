@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fastvg.errors import InvalidImageError
 from fastvg.progress import bar
 from fastvg.vision.encoders import Encoder
 from fastvg.vision.preprocess import image_hash, load_image
@@ -104,15 +105,28 @@ def encode_frames(encoder: Encoder, frames: Sequence[np.ndarray], cache: Feature
 
 
 def encode_files(encoder: Encoder, paths: Sequence[Path], cache: FeatureCache | None = None,
-                 desc: str = "encoding", batch_size: int = 32) -> np.ndarray:
+                 desc: str = "encoding", batch_size: int = 32,
+                 unusable: list[tuple[Path, str]] | None = None) -> np.ndarray:
     """Features (n, dim) of image files; files whose pixels were seen before are not re-encoded.
 
     Files are decoded one batch at a time, so a large folder never sits in memory whole.
+    unusable: None raises InvalidImageError on the first file that cannot be used
+    (undecodable, too small, too large); a list collects (path, reason) of each
+    such file instead and leaves it out, so the result has one row per usable file,
+    in order.
     """
     out = np.empty((len(paths), encoder.dim), dtype=np.float32)
+    kept = 0
     with bar(len(paths), desc=desc, unit="img") as pb:
         for start in range(0, len(paths), batch_size):
-            frames = [load_image(p) for p in paths[start:start + batch_size]]
+            frames = []
+            for p in paths[start:start + batch_size]:
+                try:
+                    frames.append(load_image(p))
+                except InvalidImageError as exc:
+                    if unusable is None:
+                        raise
+                    unusable.append((Path(p), str(exc)))
             hashes = [image_hash(f) for f in frames]
             cached = cache.get_many(encoder.name, hashes) if cache is not None else {}
             todo = [j for j, h in enumerate(hashes) if h not in cached]
@@ -122,7 +136,8 @@ def encode_files(encoder: Encoder, paths: Sequence[Path], cache: FeatureCache | 
                     cached[hashes[j]] = feats[k]
                 if cache is not None:
                     cache.put_many(encoder.name, {hashes[j]: feats[k] for k, j in enumerate(todo)})
-            for j, h in enumerate(hashes):
-                out[start + j] = cached[h]
-            pb.update(len(frames))
-    return out
+            for h in hashes:
+                out[kept] = cached[h]
+                kept += 1
+            pb.update(min(batch_size, len(paths) - start))
+    return out[:kept]

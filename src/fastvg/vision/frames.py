@@ -183,4 +183,7 @@ def open_camera(spec: str) -> _Base:
         return OpenCVCamera(spec if "://" in spec else str(Path(spec).expanduser()))
     if Path(spec).expanduser().is_dir():
         raise CameraError(f"{spec} is a folder; to replay its images pass --camera dir:{spec}.")
+    if "/" in spec or "\\" in spec or Path(spec).suffix:  # it names a file, not a camera
+        raise CameraError(f"No video file {spec!r}: it does not exist. Check the path, or use a device number "
+                          f"such as 0. {CAMERA_HELP}")
     raise CameraError(f"Unknown camera {spec!r}. Use a device number such as 0. {CAMERA_HELP}")

@@ -49,6 +49,65 @@ def sota_path(label: str, i: int) -> Path:
     return path
 
 
+#: Colour and shape of each generated "object" (generated_path): distinct enough for any encoder.
+_GENERATED_LOOKS = {"apple": ((200, 30, 30), "disk"), "banana": ((230, 210, 40), "bar"),
+                    "cup": ((40, 90, 200), "square"), "pen": ((30, 30, 30), "bar"),
+                    "laptop": ((120, 120, 130), "square"), "desk_lamp": ((20, 160, 60), "disk")}
+_GENERATED_DIR: Path | None = None
+
+
+def generated_image(label: str, i: int, size: int = 224) -> np.ndarray:
+    """A made-up (size, size, 3) uint8 photo of `label`'s object, view i: a coloured shape on a noisy table.
+
+    Deterministic; views of one label differ in position, size and noise. Tests that need pictures
+    but not SOTA's contents use these, so they run on a fresh clone without data.
+    """
+    import zlib
+
+    rng = np.random.default_rng(zlib.crc32(f"{label}/{i}".encode()))
+    colour, shape = _GENERATED_LOOKS.get(label, (tuple(int(c) for c in rng.integers(0, 256, 3)), "disk"))
+    img = (np.full((size, size, 3), 180) + rng.normal(0, 5, (size, size, 3))).astype(np.int16)
+    yy, xx = np.mgrid[:size, :size]
+    cy, cx = size / 2 + rng.uniform(-0.12, 0.12, 2) * size
+    r = size * rng.uniform(0.18, 0.26)
+    if shape == "disk":
+        mask = (yy - cy) ** 2 + (xx - cx) ** 2 < r ** 2
+    elif shape == "bar":
+        mask = (abs(yy - cy) < r * 0.3) & (abs(xx - cx) < r * 1.4)
+    else:
+        mask = (abs(yy - cy) < r) & (abs(xx - cx) < r)
+    img[mask] = np.array(colour) + rng.normal(0, 4, (int(mask.sum()), 3))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def generated_path(label: str, i: int) -> Path:
+    """generated_image(label, i) as a PNG file (written once per test session): <dir>/<label>/<label><i>.png."""
+    global _GENERATED_DIR
+    import atexit
+    import shutil
+    import tempfile
+
+    from PIL import Image
+
+    if _GENERATED_DIR is None:
+        _GENERATED_DIR = Path(tempfile.mkdtemp(prefix="fastvg-generated-"))
+        atexit.register(shutil.rmtree, _GENERATED_DIR, True)
+    path = _GENERATED_DIR / label / f"{label}{i}.png"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(generated_image(label, i)).save(path)
+    return path
+
+
+def generated_tree(root: Path, labels: dict[str, int]) -> Path:
+    """An ImageFolder tree of generated images under root: label -> number of images."""
+    for label, n in labels.items():
+        (root / label).mkdir(parents=True, exist_ok=True)
+        for i in range(n):
+            (root / label / f"{label}{i}.png").write_bytes(generated_path(label, i).read_bytes())
+    return root
+
+
 @pytest.fixture(scope="session")
 def sota() -> Path:
     if not SOTA.is_dir():

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from conftest import SOTA, sota_path
+from conftest import SOTA, generated_path, sota_path
 
 FASTVG = [sys.executable, "-m", "fastvg"]
 
@@ -26,10 +26,10 @@ def replies(stdout):
     return [line[3:] for line in stdout.splitlines() if line.startswith("S> ")]
 
 
-def test_done_when_example(sota, tmp_path):
-    """The issue's own check: one piped line shows an image, the next teaches it."""
+def test_done_when_example(tmp_path):
+    """The issue's own check: one piped line shows an image, the next teaches it (a generated picture)."""
     out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")],
-              f"/show {sota_path('apple', 0)}\nthis is an apple\n")
+              f"/show {generated_path('apple', 0)}\nthis is an apple\n")
     assert out.stdout == "S> Please, show me more examples of apple.\n"
 
 

@@ -1,12 +1,9 @@
-"""The depth background filter (SPEC 2.1) on real SOTA frames with synthetic depth maps.
-
-SOTA images: Cano Santín 2019, CC BY 4.0.
-"""
+"""The depth background filter (SPEC 2.1) on generated frames with synthetic depth maps (no data needed)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import sota_path
+from conftest import generated_path
 
 from fastvg.errors import InvalidImageError
 from fastvg.vision.depth import (
@@ -32,8 +29,8 @@ def scene_depth_mm(mask: np.ndarray, near_mm: int = 850, far_mm: int = 1500) -> 
 
 
 @pytest.fixture(scope="module")
-def apple(sota) -> np.ndarray:
-    return load_image(sota_path("apple", 3))
+def apple() -> np.ndarray:
+    return load_image(generated_path("apple", 3))  # any photo with a background that is not white
 
 
 def test_defaults_are_the_thesis_range() -> None:
@@ -49,7 +46,7 @@ def test_keeps_the_object_and_paints_the_background_white(apple) -> None:
     assert out.shape == apple.shape and out.dtype == np.uint8
     np.testing.assert_array_equal(out[obj], apple[obj])
     assert (out[~obj] == WHITE).all()
-    assert not (apple[~obj] == WHITE).all(), "the SOTA background is not white: the input frame is untouched"
+    assert not (apple[~obj] == WHITE).all(), "the background is not white: the input frame is untouched"
 
 
 def test_millimetres_and_metres_give_the_same_mask(apple) -> None:

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import sota_path
+from conftest import generated_path, sota_path
 from fastvg.errors import UnknownEncoderError
 from fastvg.vision.encoders import available_encoders, load_encoder
 from fastvg.vision.preprocess import load_image
@@ -14,8 +14,8 @@ def test_sota_apple_is_granny_smith(sota):
     assert int(np.argmax(logits[0])) == 948  # ImageNet class 948: Granny Smith
 
 
-def test_features_shape_and_batching(sota, encoder):
-    frames = [load_image(sota_path("banana", i)) for i in range(3)]
+def test_features_shape_and_batching(encoder):
+    frames = [load_image(generated_path("banana", i)) for i in range(3)]
     one = encoder.encode(frames[:1])
     three = encoder.encode(frames)
     assert encoder.dim == 1280 and three.shape == (3, 1280) and three.dtype == np.float32
@@ -45,9 +45,9 @@ def test_unknown_encoder_is_a_clear_error():
     assert "efficientnet-lite0" in available_encoders()
 
 
-def test_flip_tta_encoder_is_mirror_invariant_and_named_apart(sota, encoder):
+def test_flip_tta_encoder_is_mirror_invariant_and_named_apart(encoder):
     flip = load_encoder("efficientnet-lite0-flip")
-    img = load_image(sota_path("shoe", 3))
+    img = load_image(generated_path("shoe", 3))
     mirrored = np.ascontiguousarray(img[:, ::-1])
     a, b = flip.encode([img, mirrored])
     np.testing.assert_allclose(a, b, atol=1e-5)

@@ -107,3 +107,81 @@ def test_duplicate_images_are_kept_once(sota, tmp_path):
     data = load_imagefolder(tmp_path)
     assert [p.name for p in data.paths["cup"]] == ["c13.png", "c14.png"] and len(data.features["cup"]) == 2
     assert [p.name for p in data.duplicates] == ["c18.png"]
+
+
+@pytest.fixture()
+def generated(tmp_path):
+    """A tree of generated pictures: 4 labels x 8 images (no data needed)."""
+    from conftest import generated_tree
+
+    return generated_tree(tmp_path / "gen", {"apple": 8, "banana": 8, "cup": 8, "laptop": 8})
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--head", "foo"], "Unknown head 'foo'"),
+    (["--ways", "0"], "--ways must be at least 1"),
+    (["--shots", "0"], "--shots must be at least 1"),
+    (["--episodes", "0"], "--episodes must be at least 1"),
+    (["--queries", "0"], "--queries must be at least 1"),
+    (["--encoder", "vgg16"], "Unknown encoder 'vgg16'"),
+    (["--ways", "5"], "5-way 5-shot with 2 queries needs 5 labels"),
+    (["--labels", "apple,zebra"], "no label(s) zebra"),
+    (["--param", "nonsense=1"], "Bad parameters for the prototype head"),
+])
+def test_bad_arguments_are_refused_before_any_encoding(generated, monkeypatch, capsys, argv, message):
+    import fastvg.experiments.datasets as datasets
+
+    def never(*a, **k):
+        raise AssertionError("encoded before the arguments were checked")
+
+    monkeypatch.setattr(datasets, "load_imagefolder", never)
+    monkeypatch.setattr(datasets, "encode_files", never)
+    assert main(["evaluate", str(generated), "--shots", "5", "--queries", "2", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["calibration", "--taught", "0"], "--taught takes numbers of at least 1"),
+    (["calibration", "--ways", "0"], "--ways must be at least 1"),
+    (["train-episodic", "--out", "x.npz", "--head", "prototype", "--ways", "3", "--shots", "2", "--queries", "2"],
+     "nothing to meta-train"),
+    (["train-episodic", "--out", "x.npz", "--episodes", "0"], "--episodes must be at least 1"),
+])
+def test_other_commands_check_arguments_first(generated, monkeypatch, capsys, argv, message):
+    import fastvg.experiments.datasets as datasets
+
+    monkeypatch.setattr(datasets, "encode_files", lambda *a, **k: (_ for _ in ()).throw(AssertionError("encoded")))
+    assert main([argv[0], str(generated), *argv[1:]]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_unusable_images_are_skipped_with_a_count(generated, tmp_path, capsys):
+    """A real shelf-photo set had one 118 x 15 crop: it is left out and counted, the evaluation goes on."""
+    from PIL import Image
+
+    Image.new("RGB", (118, 15), (90, 90, 90)).save(generated / "cup" / "sliver.png")
+    (generated / "banana" / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    rc = main(["evaluate", str(generated), "--ways", "3", "--shots", "2", "--queries", "3", "--episodes", "3",
+               "--cache", str(tmp_path / "cache"), "--json"])
+    assert rc == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["unusable_images"] == 2
+    assert "skipped 2 unusable images" in err and "broken.png is not a readable image" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_unusable_images_still_refused_where_asked(generated, encoder, tmp_path):
+    from PIL import Image
+
+    from fastvg.errors import InvalidImageError
+    from fastvg.vision.cache import encode_files
+
+    Image.new("RGB", (118, 15)).save(tmp_path / "sliver.png")
+    paths = [generated / "cup" / "cup0.png", tmp_path / "sliver.png", generated / "cup" / "cup1.png"]
+    with pytest.raises(InvalidImageError, match="16 x 16"):
+        encode_files(encoder, paths)
+    skipped: list = []
+    feats = encode_files(encoder, paths, unusable=skipped)
+    assert feats.shape == (2, encoder.dim) and [p for p, _ in skipped] == [tmp_path / "sliver.png"]
+    np.testing.assert_allclose(feats, encode_files(encoder, [paths[0], paths[2]]), atol=1e-5)

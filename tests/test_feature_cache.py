@@ -1,7 +1,7 @@
 """Every image is encoded once; two encoders' features never mix."""
 import numpy as np
 
-from conftest import sota_path
+from conftest import generated_path
 from fastvg.vision.cache import FeatureCache, encode_files
 
 
@@ -16,13 +16,13 @@ class CountingEncoder:
         return self.inner.encode(images)
 
 
-def test_cache_hits_skip_encoding_and_keys_by_encoder(tmp_path, sota, encoder):
+def test_cache_hits_skip_encoding_and_keys_by_encoder(tmp_path, encoder):
     cache = FeatureCache(tmp_path / "f.sqlite3")
-    paths = [sota_path("pen", i) for i in range(4)]
+    paths = [generated_path("pen", i) for i in range(4)]
     enc = CountingEncoder(encoder)
     first = encode_files(enc, paths, cache)
     assert enc.calls == 4
-    second = encode_files(enc, paths + [sota_path("pen", 4)], cache)
+    second = encode_files(enc, paths + [generated_path("pen", 4)], cache)
     assert enc.calls == 5  # only the new image
     np.testing.assert_array_equal(first, second[:4])
     other = CountingEncoder(encoder, name="another-encoder")

@@ -6,15 +6,16 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import sota_path
+from conftest import generated_path, sota_path
 from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError, MemoryInUseError
 from fastvg.memory.store import Memory
 from fastvg.vision.preprocess import image_hash, load_image
 
 
 @pytest.fixture()
-def frames(sota):
-    return {lbl: [load_image(sota_path(lbl, i)) for i in range(3)] for lbl in ("apple", "desk_lamp")}
+def frames():
+    """Generated pictures: the store's behaviour does not depend on what they show (runs without data)."""
+    return {lbl: [load_image(generated_path(lbl, i)) for i in range(3)] for lbl in ("apple", "desk_lamp")}
 
 
 def test_add_list_and_reopen(tmp_path, frames):
@@ -129,14 +130,14 @@ def test_imagefolder_import_export_roundtrip(tmp_path, sota, encoder):
         assert mem2.labels() == Memory.open(tmp_path / "m", readonly=True).labels()
 
 
-def test_import_skips_folders_whose_name_cannot_be_a_label(tmp_path, sota):
+def test_import_skips_folders_whose_name_cannot_be_a_label(tmp_path):
     """One badly named folder does not stop the import of the others; it is reported. None usable: an error."""
     import shutil
 
     tree = tmp_path / "tree"
     for name, src in (("apple", "apple"), ("___", "pen"), ("x" * 200, "cup")):
         (tree / name).mkdir(parents=True)
-        shutil.copy(sota / src / f"{src}0.png", tree / name / "0.png")
+        shutil.copy(generated_path(src, 0), tree / name / "0.png")
     with Memory.open(tmp_path / "m") as mem:
         rep = mem.import_folder(tree)
         assert rep.added == 1 and rep.labels == {"apple": 1}

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from conftest import sota_path
+from conftest import generated_path
 from fastvg import Agent
 from fastvg.errors import FastvgError
 from fastvg.vision.frames import StillImage
@@ -30,14 +30,14 @@ def display():
         os.environ["DISPLAY"] = old
 
 
-def test_preview_shows_best_guess(display, sota, tmp_path):
+def test_preview_shows_best_guess(display, tmp_path):
     from fastvg.interfaces.preview import PreviewWindow
 
     with Agent.open(tmp_path / "m") as agent:
         for lbl in ("apple", "laptop"):
             for i in range(5):
-                agent.learn(lbl, StillImage(sota_path(lbl, i)).read())
-        window = PreviewWindow(StillImage(sota_path("laptop", 12)), agent)
+                agent.learn(lbl, StillImage(generated_path(lbl, i)).read())
+        window = PreviewWindow(StillImage(generated_path("laptop", 12)), agent)
         window.start()
         deadline = time.time() + 30
         while time.time() < deadline and window.frames_drawn < 2:
@@ -53,4 +53,4 @@ def test_preview_without_display_is_a_clear_error(monkeypatch, tmp_path):
 
     monkeypatch.delenv("DISPLAY", raising=False)
     with pytest.raises(FastvgError, match="needs a display"):
-        PreviewWindow(StillImage(sota_path("apple", 0)), agent=None)
+        PreviewWindow(StillImage(generated_path("apple", 0)), agent=None)

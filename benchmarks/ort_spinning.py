@@ -72,10 +72,19 @@ def measure(spinning: bool, sota: Path) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3, help="fresh processes per setting, alternated (default 3)")
-    ap.add_argument("--sota", default=os.environ.get("FASTVG_DATA", "../shared/datasets") + "/sota")
+    ap.add_argument("--sota", default=None, help="SOTA folder (default: found as the commands find it)")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     ap.add_argument("--child", choices=["on", "off"], help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.sota is None:
+        from fastvg.data import find_dataset
+        from fastvg.errors import FastvgError
+
+        try:
+            args.sota = str(find_dataset("sota"))
+        except FastvgError as exc:
+            print(exc, file=sys.stderr)
+            return 2
     sota = Path(args.sota)
     if args.child:
         print(json.dumps(measure(args.child == "on", sota)))

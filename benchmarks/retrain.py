@@ -87,13 +87,21 @@ def measure(features: dict[str, np.ndarray], repeats: int) -> list[dict[str, obj
 def main(argv: list[str] | None = None) -> int:
     """Print the table (or JSON)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sota", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "sota"),
-                   help="SOTA ImageFolder tree (default ../shared/datasets/sota)")
+    p.add_argument("--sota", default=None,
+                   help="SOTA ImageFolder tree (default: found as the commands find it; `fastvg data get sota`)")
     p.add_argument("--encoder", default="efficientnet-lite0")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    data = load_imagefolder(args.sota, args.encoder)
+    from fastvg.data import find_dataset
+    from fastvg.errors import FastvgError
+
+    try:
+        sota = Path(args.sota) if args.sota else find_dataset("sota")
+    except FastvgError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    data = load_imagefolder(sota, args.encoder)
     rows = measure(data.features, args.repeats)
     if args.json:
         print(json.dumps({"support": "20-way 10-shot", "encoder": data.encoder, "repeats": args.repeats,

@@ -136,7 +136,7 @@ def test_hash_mismatch_is_a_clear_error_and_nothing_is_kept(tmp_path, files):
         with pytest.raises(DatasetError, match="does not match its pinned SHA-256") as err:
             fdata.get_dataset(ds, tmp_path / "data", retries=0)
     msg = str(err.value)
-    assert "b/b0.bin" in msg and "fastvg data get toy" in msg and "\n" not in msg
+    assert "b/b0.bin" in msg and f"fastvg data get toy --dir {tmp_path / 'data'}" in msg and "\n" not in msg
     folder = tmp_path / "data" / "toy"
     assert not (folder / "b" / "b0.bin").exists() and not list(folder.rglob("*.part"))
     assert not [p for p in folder.rglob("*") if p.is_file() and p.parent.name == "b"]  # no temporary left

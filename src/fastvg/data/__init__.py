@@ -222,6 +222,7 @@ def get_dataset(name: str | PublicDataset, root: str | Path | None = None, retri
     pooch.get_logger().setLevel("WARNING")  # pooch says "Downloading ..." for every file otherwise
     pup = pooch.create(path=target, base_url=base_url or ds.base_url, registry=hashes, urls=urls,
                        retry_if_failed=retries)
+    again = get_command(name) + (f" --dir {root}" if root is not None else "")
     names = sorted(hashes)
     per_file = len(names) <= PER_FILE_BARS_UP_TO
     overall = nullcontext() if per_file else bar(len(names), desc=f"downloading {name}", unit="file")
@@ -234,14 +235,14 @@ def get_dataset(name: str | PublicDataset, root: str | Path | None = None, retri
             except requests.RequestException as exc:
                 kept = " (what arrived is kept)" if part.is_file() else ""
                 raise DatasetError(f"Could not download {pup.get_url(fname)}: {_reason(exc)}{kept}; "
-                                   f"run `{get_command(name)}` again to resume.") from None
+                                   f"run `{again}` again to resume.") from None
             except ValueError as exc:
                 m = _HASH_MISMATCH.search(str(exc))
                 if not m:
                     raise
                 raise DatasetError(f"{pup.get_url(fname)} does not match its pinned SHA-256 (expected "
                                    f"{m['expected'].split(':')[-1]}, got {m['got']}); it was not kept. Run "
-                                   f"`{get_command(name)}` again; if it fails the same way, the original has "
+                                   f"`{again}` again; if it fails the same way, the original has "
                                    "changed: please report it.") from None
             except OSError as exc:
                 raise DatasetError(f"Could not write {target / fname}: {exc.strerror or exc}; "

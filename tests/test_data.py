@@ -213,7 +213,8 @@ def test_commands_name_the_fetch_command_when_data_is_missing(tmp_path, monkeypa
     monkeypatch.delenv(fdata.DATA_ENV, raising=False)
     for argv in (["bench", "--quick"], ["evaluate", "sota"], ["calibration", "sota"],
                  ["experiment", "3", "--quick", "--out", str(tmp_path / "out")],
-                 ["experiment", "1", "--quick", "--out", str(tmp_path / "out")]):
+                 ["experiment", "1", "--quick", "--out", str(tmp_path / "out")],
+                 ["experiment", "all", "--omniglot", str(tmp_path), "--out", str(tmp_path / "out")]):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "`fastvg data get " in err, (argv, err)

@@ -88,6 +88,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                    heads=_names(args.heads), encoders=_names(args.encoders), train_budget_s=args.train_budget,
                    retrain=args.retrain, command="fastvg " + " ".join(shlex.quote(a) for a in sys.argv[1:])
                    if sys.argv[1:2] == ["experiment"] else f"fastvg experiment {args.which}")
+    # the data each chosen experiment reads, found (or its fetch command named) before hours of work
+    if args.which in ("1", "all"):
+        opts.omniglot_dir()
+    if args.which in ("3", "4", "5", "all"):
+        opts.sota_dir()
     if args.which == "all" and not (opts.miniimagenet or default_miniimagenet_dir()):
         print("Experiment 2 skipped: " + HOW_TO_GET, file=sys.stderr)
     results = run_experiments(args.which, opts)

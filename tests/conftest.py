@@ -14,22 +14,22 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("FASTVG_SHARED", REPO.parent / "shared"))
-SOTA = SHARED / "datasets" / "sota"
-OMNIGLOT = SHARED / "datasets" / "omniglot"
-if "FASTVG_SHARED" not in os.environ:  # a fresh clone: what `fastvg data get` downloaded, if anything
-    from fastvg.data import DATASETS, default_data_dir
-
-    if not SOTA.is_dir() and DATASETS["sota"].is_complete(default_data_dir() / "sota"):
-        SOTA = default_data_dir() / "sota"
-    if not OMNIGLOT.is_dir() and (default_data_dir() / "omniglot").is_dir():
-        OMNIGLOT = default_data_dir() / "omniglot"
-#: The reason tests that need SOTA give when they skip.
-NO_SOTA = f"SOTA not found at {SOTA}; set FASTVG_SHARED to the shared folder or run `fastvg data get sota`"
 # features of data sets are cached here between test runs (ignored by git)
 os.environ.setdefault("FASTVG_CACHE", str(REPO / ".cache"))
 os.environ.setdefault("FASTVG_PROGRESS", "0")
+SHARED = Path(os.environ.get("FASTVG_SHARED", REPO.parent / "shared"))
+if "FASTVG_SHARED" not in os.environ and not (SHARED / "datasets" / "sota").is_dir():
+    # a fresh clone: what `fastvg data get` downloaded, laid out as <folder>/datasets/<name> like ../shared;
+    # FASTVG_SHARED tells the benchmarks' helpers and every subprocess the same
+    from fastvg.data import DATASETS, default_data_dir
 
+    if DATASETS["sota"].is_complete(default_data_dir() / "sota"):
+        SHARED = default_data_dir().parent
+        os.environ["FASTVG_SHARED"] = str(SHARED)
+SOTA = SHARED / "datasets" / "sota"
+OMNIGLOT = SHARED / "datasets" / "omniglot"
+#: The reason tests that need SOTA give when they skip.
+NO_SOTA = f"SOTA not found at {SOTA}; set FASTVG_SHARED to the shared folder or run `fastvg data get sota`"
 SOTA_LABELS = sorted(p.name for p in SOTA.iterdir() if p.is_dir()) if SOTA.is_dir() else []
 
 

@@ -198,3 +198,19 @@ def test_experiment_2_without_data_says_how_to_get_it(tmp_path):
         load_miniimagenet(None)
     with pytest.raises(DatasetError, match="not a folder"):
         load_miniimagenet(tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--heads", "foo"], "Unknown head 'foo' in --heads"),
+    (["--encoders", "vgg16"], "Unknown encoder 'vgg16' in --encoders"),
+    (["--repeats", "-1"], "--repeats must be at least 0"),
+    (["--train-budget", "0"], "--train-budget must be above 0"),
+])
+def test_bad_options_are_refused_before_anything_runs(tmp_path, capsys, monkeypatch, argv, message):
+    from fastvg.cli import main
+    from fastvg.experiments import thesis
+
+    monkeypatch.setattr(thesis, "run_experiments", lambda *a: pytest.fail("ran before the options were checked"))
+    assert main(["experiment", "3", "--out", str(tmp_path / "out"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import OMNIGLOT, SHARED
+from conftest import OMNIGLOT, SOTA
 
 from fastvg.errors import DatasetError
 
@@ -19,7 +19,7 @@ from fastvg.errors import DatasetError
 def _opts(tmp_path, **kw):
     from fastvg.experiments.thesis import Options
 
-    return Options(out=tmp_path / "out", quick=True, data=SHARED / "datasets", **kw)
+    return Options(out=tmp_path / "out", quick=True, sota=SOTA, omniglot=OMNIGLOT, **kw)
 
 
 def _check_written(tmp_path, number: int) -> dict:
@@ -136,7 +136,7 @@ def test_experiment_4_support_from_a_tree_with_a_label_map(sota, tmp_path):
 def test_experiment_5_quick_through_the_cli(sota, tmp_path):
     from fastvg.cli import main
 
-    rc = main(["experiment", "5", "--quick", "--out", str(tmp_path / "out"), "--data", str(SHARED / "datasets")])
+    rc = main(["experiment", "5", "--quick", "--out", str(tmp_path / "out"), "--sota", str(SOTA)])
     assert rc == 0
     payload = _check_written(tmp_path, 5)
     cells = payload["figures"]["cells"]
@@ -198,3 +198,19 @@ def test_experiment_2_without_data_says_how_to_get_it(tmp_path):
         load_miniimagenet(None)
     with pytest.raises(DatasetError, match="not a folder"):
         load_miniimagenet(tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--heads", "foo"], "Unknown head 'foo' in --heads"),
+    (["--encoders", "vgg16"], "Unknown encoder 'vgg16' in --encoders"),
+    (["--repeats", "-1"], "--repeats must be at least 0"),
+    (["--train-budget", "0"], "--train-budget must be above 0"),
+])
+def test_bad_options_are_refused_before_anything_runs(tmp_path, capsys, monkeypatch, argv, message):
+    from fastvg.cli import main
+    from fastvg.experiments import thesis
+
+    monkeypatch.setattr(thesis, "run_experiments", lambda *a: pytest.fail("ran before the options were checked"))
+    assert main(["experiment", "3", "--out", str(tmp_path / "out"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1

@@ -478,22 +478,42 @@ def _png_chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
 
-def _png(width: int, height: int, rows: Iterator[bytes] | None = None, colour: int = 0) -> bytes:
-    """A greyscale (colour 0) PNG streamed row by row: a huge all-black image costs little memory."""
+def _png(width: int, height: int, rows: Iterator[bytes] | None = None, colour: int = 0, depth: int = 8) -> bytes:
+    """A PNG streamed row by row (colour type 0 grey, 2 RGB, 4 grey + alpha, 6 RGBA; depth 8 or 16): a huge
+    all-black image costs little memory to make and a few hundred KB on disk (a pixel bomb)."""
     import struct
     import zlib
 
-    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour, 0, 0, 0)
+    ihdr = struct.pack(">IIBBBBB", width, height, depth, colour, 0, 0, 0)
+    row_bytes = 1 + width * {0: 1, 2: 3, 4: 2, 6: 4}[colour] * depth // 8
     comp = zlib.compressobj(9)
     parts = []
     if rows is None:  # all black, compressed 1000 rows at a time
-        block = bytes((1 + width) * 1000)
-        rows = iter([block] * (height // 1000) + [bytes((1 + width) * (height % 1000))])
+        block = bytes(row_bytes * 1000)
+        rows = iter([block] * (height // 1000) + [bytes(row_bytes * (height % 1000))])
     for row in rows:
         parts.append(comp.compress(row))
     parts.append(comp.flush())
     return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", b"".join(parts)) + \
         _png_chunk(b"IEND", b"")
+
+
+def pixel_bombs() -> dict[str, bytes]:
+    """Small files that decode to tens of megapixels, each refused or decoded at reduced scale, never whole:
+    name -> bytes. The 7000 x 7000 ones are those of issue 14 (143 KB RGB, 112 KB 16-bit)."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.new("RGB", (7000, 7000), (200, 30, 30)).save(buf, format="JPEG", quality=30)
+    progressive = io.BytesIO()
+    Image.new("RGB", (6000, 6000), (30, 200, 30)).save(progressive, format="JPEG", quality=30, progressive=True)
+    return {"bomb-rgb-7000.png": _png(7000, 7000, colour=2),
+            "bomb-grey16-7000.png": _png(7000, 7000, colour=0, depth=16),
+            "bomb-rgba-7000.png": _png(7000, 7000, colour=6),
+            "bomb-7000.jpg": buf.getvalue(),
+            "bomb-progressive-6000.jpg": progressive.getvalue()}
 
 
 def make_image_corpus(folder: Path, seed: int = 0) -> list[Case]:

@@ -3,12 +3,26 @@
 Greyscale, palette, RGBA and 16-bit images are converted; empty, truncated,
 non-image and decompression-bomb inputs are refused with an InvalidImageError
 whose message says what was wrong.
+
+What a decode may cost is bounded before anything is decoded: the header gives
+the size, a JPEG larger than :data:`MAX_PIXELS` is decoded at 1/2, 1/4 or 1/8
+scale (libjpeg's reduced decoding), any other format that large is refused;
+conversion to RGB goes in strips, so a decode costs at most about 7 bytes per
+decoded pixel (the decoder's buffer plus the RGB result, about 120 MB at the
+limit); at most :data:`MAX_CONCURRENT_DECODES` decodes run at once in a process
+(:func:`decode_slot`), whoever calls. Files are read only when they are regular
+files no larger than :data:`MAX_FILE_BYTES`, and never more than that.
 """
 from __future__ import annotations
 
 import hashlib
 import io
+import os
+import stat
+import threading
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -18,76 +32,262 @@ from fastvg.errors import InvalidImageError
 
 #: Smallest side accepted: below this an encoder sees only a smear.
 MIN_SIDE = 16
-#: Largest number of pixels decoded (about 8k x 6k); larger files are refused before decoding.
-MAX_PIXELS = 50_000_000
+#: Most pixels decoded from one image (4096 x 4096). A larger JPEG is decoded at 1/2, 1/4 or 1/8 scale;
+#: a larger image of any other format is refused from its header, before decoding.
+MAX_PIXELS = 4096 * 4096
 #: Largest encoded file accepted, in bytes.
 MAX_FILE_BYTES = 64 * 1024 * 1024
+#: Most decodes that run at once in one process (each costs up to about 7 bytes per decoded pixel).
+MAX_CONCURRENT_DECODES = 2
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".webp", ".tif", ".tiff", ".ppm", ".pgm")
+#: The decoders Pillow may use: those of IMAGE_SUFFIXES, no others (EPS would run Ghostscript, and rarely
+#: used decoders are where the bugs live).
+DECODERS = ("PNG", "JPEG", "BMP", "GIF", "WEBP", "TIFF", "PPM")
+_JPEG_FORMATS = ("JPEG", "MPO")  # the JPEG decoder opens phones' multi-picture files as MPO
+#: Pixels converted to RGB at a time: conversions go in strips of rows, so they never copy a whole image.
+_STRIP_PIXELS = 1 << 20
+
+_decode_slots = threading.BoundedSemaphore(MAX_CONCURRENT_DECODES)
+_holding = threading.local()
 
 
-def decode_image(data: bytes, name: str = "image") -> np.ndarray:
-    """Decode encoded image bytes (PNG, JPEG, ...) to an RGB uint8 array (h, w, 3)."""
+@contextmanager
+def decode_slot() -> Iterator[None]:
+    """Hold one of the process's :data:`MAX_CONCURRENT_DECODES` decode slots, waiting until one is free.
+
+    :func:`decode_image` (and so :func:`load_image`) takes a slot for every
+    decode, whoever calls and from whatever thread, so the memory that decodes
+    take at once is bounded by about MAX_CONCURRENT_DECODES x 7 bytes x
+    MAX_PIXELS (about 240 MB) however many requests arrive together: a server
+    need not add its own bound. Re-entrant within a thread (a thread that holds
+    a slot and decodes does not wait for a second one).
+    """
+    if getattr(_holding, "depth", 0):
+        _holding.depth += 1
+        try:
+            yield
+        finally:
+            _holding.depth -= 1
+        return
+    with _decode_slots:
+        _holding.depth = 1
+        try:
+            yield
+        finally:
+            _holding.depth = 0
+
+
+def _megapixels(n: int) -> str:
+    return f"{n / 1e6:.1f} megapixels"
+
+
+def _open(data: bytes) -> Image.Image:
+    """Pillow's lazy open (header only), restricted to :data:`DECODERS`."""
+    return Image.open(io.BytesIO(data), formats=DECODERS)
+
+
+def _multi_scan(data: bytes) -> bool:
+    """Whether a JPEG has several scans (progressive, or components in separate scans).
+
+    libjpeg then buffers the whole image's coefficients at full size, whatever
+    scale it decodes at. In entropy-coded data a 0xFF byte is always followed by
+    0x00 or a restart marker, so every FF DA in the file is a start of scan.
+    """
+    first = data.find(b"\xff\xda")
+    return first >= 0 and data.find(b"\xff\xda", first + 2) >= 0
+
+
+def _plan(img: Image.Image, data: bytes, name: str, max_side: int | None) -> None:
+    """Check an opened (not yet decoded) image's size, and set a JPEG's reduced decoding.
+
+    Raises InvalidImageError for images too small, or too large to decode within MAX_PIXELS.
+    """
+    w, h = img.size
+    if w == 0 or h == 0:
+        raise InvalidImageError(f"{name} is empty (0 pixels). Show me the object first.")
+    if w < MIN_SIDE or h < MIN_SIDE:
+        raise InvalidImageError(f"{name} is {w} x {h} pixels; it needs at least {MIN_SIDE} x {MIN_SIDE}.")
+    too_large = (f"{name} is {w} x {h} pixels ({_megapixels(w * h)}); the limit is {_megapixels(MAX_PIXELS)} "
+                 f"(for example {int(MAX_PIXELS ** 0.5)} x {int(MAX_PIXELS ** 0.5)}).")
+    if img.format not in _JPEG_FORMATS:
+        if w * h > MAX_PIXELS:
+            raise InvalidImageError(f"{too_large} Resize it first, or save it as a JPEG.")
+        return
+    fits = [s for s in (1, 2, 4, 8) if -(-w // s) * -(-h // s) <= MAX_PIXELS]
+    if not fits:
+        raise InvalidImageError(f"{too_large} Resize it first.")
+    if w * h > MAX_PIXELS and _multi_scan(data):
+        raise InvalidImageError(f"{too_large} A progressive JPEG is decoded whole; resize it first, "
+                                "or save it as a baseline JPEG.")
+    scale = fits[0]
+    if max_side is not None:  # decode no finer than needed to shrink to max_side afterwards
+        while scale < 8 and -(-max(w, h) // (2 * scale)) >= max_side:
+            scale *= 2
+    if scale > 1:
+        img.draft(None, (max(1, w // scale), max(1, h // scale)))
+        if img.size[0] * img.size[1] > MAX_PIXELS:
+            raise InvalidImageError(f"{too_large} Resize it first.")
+
+
+def image_size(data: bytes, name: str = "image") -> tuple[int, int]:
+    """(width, height) from an image's header, decoding nothing. Raises InvalidImageError when unreadable."""
+    try:
+        with _open(data) as img:
+            return img.size
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
+        raise InvalidImageError(
+            f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file.") from None
+
+
+def decode_image(data: bytes, name: str = "image", *, max_side: int | None = None) -> np.ndarray:
+    """Decode encoded image bytes (PNG, JPEG, ...) to an RGB uint8 array (h, w, 3).
+
+    The header is checked before anything is decoded (see the module's doc);
+    at most MAX_PIXELS are decoded. max_side: shrink the result to at most that
+    many pixels on its long side (LANCZOS), inside the decode slot, so that the
+    full-size pixels never outlive it; a large JPEG is then decoded at the
+    coarsest scale that still gives max_side.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise InvalidImageError(f"{name} must be the bytes of an image file, got {type(data).__name__}.")
     if not data:
         raise InvalidImageError(f"{name} is empty (0 bytes); give a PNG or JPEG image.")
     if len(data) > MAX_FILE_BYTES:
         raise InvalidImageError(
             f"{name} is {len(data) / 2**20:.0f} MiB; the limit is {MAX_FILE_BYTES // 2**20} MiB."
         )
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(io.BytesIO(data)) as img:
-                w, h = img.size
-                if w * h > MAX_PIXELS:
-                    raise InvalidImageError(
-                        f"{name} is {w} x {h} pixels; the limit is {MAX_PIXELS:,} pixels. Resize it first."
-                    )
-                img.load()
-                return to_rgb_array(img, name)
-    except InvalidImageError:
-        raise
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
-        raise InvalidImageError(f"{name} is too large to decode safely ({exc}).") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise InvalidImageError(
-            f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file."
-        ) from None
+    data = bytes(data)
+    with decode_slot():
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", Image.DecompressionBombWarning)
+                img = _open(data)
+                try:
+                    _plan(img, data, name, max_side)
+                    img.load()
+                    frame = to_rgb_array(img, name)
+                finally:
+                    img.close()  # frees the decoder's buffer now, not when the garbage collector gets to it
+        except InvalidImageError:
+            raise
+        except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+            raise InvalidImageError(f"{name} is too large to decode safely ({exc}).") from None
+        except MemoryError:
+            raise InvalidImageError(f"{name} is too large to decode with the memory available.") from None
+        except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as exc:
+            raise InvalidImageError(
+                f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file."
+            ) from None
+        if max_side is not None:
+            frame = fit_within(frame, max_side)
+        return frame
 
 
-def load_image(path: str | Path) -> np.ndarray:
-    """Read an image file to an RGB uint8 array, with the checks of decode_image."""
+def read_file(path: str | Path, limit: int = MAX_FILE_BYTES, what: str = "image file") -> bytes:
+    """The bytes of a regular file of at most limit bytes, reading no more than limit + 1 of them.
+
+    Devices (/dev/zero), pipes and folders are refused without reading; a file
+    whose size is over the limit (a sparse 2 GiB file) is refused from its size.
+    Raises InvalidImageError with a message that says what to give instead.
+    """
     p = Path(path)
     try:
-        data = p.read_bytes()
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; it changes nothing for regular files
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
-        raise InvalidImageError(f"No such image file: {p}") from None
+        raise InvalidImageError(f"No such {what}: {p}") from None
     except IsADirectoryError:
-        raise InvalidImageError(f"{p} is a folder, not an image file.") from None
+        raise InvalidImageError(f"{p} is a folder, not an {what}.") from None
     except OSError as exc:
         raise InvalidImageError(f"Cannot read {p}: {exc.strerror}") from None
     except ValueError:  # a NUL byte in the path
-        raise InvalidImageError(f"{str(p)!r} is not a usable file name; give the path of a PNG or JPEG file.") from None
-    return decode_image(data, name=str(p))
+        raise InvalidImageError(f"{str(p)!r} is not a usable file name; give the path of a PNG or JPEG file.") \
+            from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise InvalidImageError(f"{p} is a folder, not an {what}.")
+        if not stat.S_ISREG(st.st_mode):
+            raise InvalidImageError(f"{p} is not a regular file (a device, pipe or socket); give an {what}.")
+        too_big = f"{p} is larger than the limit of {limit // 2**20} MiB; give a smaller {what}."
+        if st.st_size > limit:
+            raise InvalidImageError(too_big)
+        chunks: list[bytes] = []
+        left = limit + 1  # one byte more than allowed tells a file that grew since fstat
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        data = b"".join(chunks)
+    except OSError as exc:
+        raise InvalidImageError(f"Cannot read {p}: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:
+        raise InvalidImageError(too_big)
+    return data
+
+
+def load_image(path: str | Path, *, max_side: int | None = None) -> np.ndarray:
+    """Read an image file to an RGB uint8 array, with the checks of :func:`read_file` and :func:`decode_image`."""
+    p = Path(path)
+    return decode_image(read_file(p), name=str(p), max_side=max_side)
 
 
 def to_rgb_array(img: Image.Image, name: str = "image") -> np.ndarray:
-    """Convert any PIL image mode to an RGB uint8 array (16-bit scaled, alpha composited on white)."""
+    """Convert any PIL image mode to an RGB uint8 array (16-bit scaled, alpha composited on white).
+
+    The conversion goes in strips of rows into one preallocated array, so it
+    costs the RGB result (3 bytes per pixel) plus one strip, never a converted
+    copy of the whole image.
+    """
+    w, h = img.size
+    convert = _strip_converter(img)
+    rows = max(1, _STRIP_PIXELS // max(w, 1))
+    if rows >= h:
+        return validate_frame(convert(img), name)
+    out = np.empty((h, w, 3), dtype=np.uint8)
+    for top in range(0, h, rows):
+        out[top:top + rows] = convert(img.crop((0, top, w, min(h, top + rows))))
+    return validate_frame(out, name)
+
+
+def _strip_converter(img: Image.Image):  # -> Callable[[Image.Image], np.ndarray]
+    """A function turning a strip of img (same mode) into RGB uint8 rows, scaled as the whole image needs."""
     if img.mode in ("I;16", "I;16B", "I;16L", "I"):
-        arr = np.asarray(img, dtype=np.float64)
-        top = 65535.0 if arr.max() > 255 else 255.0
-        grey = np.clip(arr / top * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return validate_frame(np.stack([grey] * 3, axis=-1), name)
+        hi = img.getextrema()[1]
+        top = 65535.0 if float(hi) > 255 else 255.0  # 8-bit content in a 16-bit file stays as it is
+
+        def grey16(strip: Image.Image) -> np.ndarray:
+            arr = np.asarray(strip, dtype=np.float64)
+            grey = np.clip(arr / top * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            return np.repeat(grey[:, :, None], 3, axis=2)
+        return grey16
     if img.mode == "F":
-        arr = np.asarray(img, dtype=np.float64)
-        lo, hi = float(np.nanmin(arr)), float(np.nanmax(arr))
-        grey = ((arr - lo) / (hi - lo or 1.0) * 255.0).astype(np.uint8)
-        return validate_frame(np.stack([grey] * 3, axis=-1), name)
+        lo, hi = (float(v) for v in img.getextrema())
+        if not (np.isfinite(lo) and np.isfinite(hi)):  # NaN or inf somewhere: find the finite range
+            arr = np.asarray(img, dtype=np.float32)
+            finite = arr[np.isfinite(arr)]
+            lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+
+        def grey_float(strip: Image.Image) -> np.ndarray:
+            arr = np.asarray(strip, dtype=np.float64)
+            grey = np.nan_to_num((arr - lo) / (hi - lo or 1.0) * 255.0, nan=0.0, posinf=255.0, neginf=0.0)
+            return np.repeat(np.clip(grey, 0, 255).astype(np.uint8)[:, :, None], 3, axis=2)
+        return grey_float
     if img.mode in ("RGBA", "LA", "PA") or (img.mode == "P" and "transparency" in img.info):
-        rgba = img.convert("RGBA")
-        white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
-        img = Image.alpha_composite(white, rgba)
-    return validate_frame(np.asarray(img.convert("RGB"), dtype=np.uint8), name)
+        def on_white(strip: Image.Image) -> np.ndarray:
+            rgba = strip.convert("RGBA")
+            white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
+            return np.asarray(Image.alpha_composite(white, rgba).convert("RGB"), dtype=np.uint8)
+        return on_white
+
+    def rgb(strip: Image.Image) -> np.ndarray:
+        return np.asarray(strip.convert("RGB"), dtype=np.uint8)
+    return rgb
 
 
 def validate_frame(frame: object, name: str = "frame") -> np.ndarray:
@@ -131,6 +331,17 @@ def resize_square(frame: np.ndarray, side: int) -> np.ndarray:
         return frame
     img = Image.fromarray(frame)
     return np.asarray(img.resize((side, side), Image.Resampling.BILINEAR), dtype=np.uint8)
+
+
+def fit_within(frame: np.ndarray, max_side: int) -> np.ndarray:
+    """An RGB frame shrunk (LANCZOS, aspect kept) so that its long side is at most max_side; unchanged if it is."""
+    h, w = frame.shape[:2]
+    if max(h, w) <= max_side:
+        return frame
+    scale = max_side / max(h, w)
+    img = Image.fromarray(frame)
+    return np.asarray(img.resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.LANCZOS),
+                      dtype=np.uint8)
 
 
 def encode_png(frame: np.ndarray) -> bytes:

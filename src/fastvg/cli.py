@@ -48,7 +48,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except FastvgError as exc:
-        print(f"fastvg: error: {exc}", file=sys.stderr)
+        from fastvg.memory.labels import printable  # a file name in the message must not drive the terminal
+
+        print("fastvg: error: " + "\n".join(printable(line) for line in str(exc).splitlines()), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("fastvg: interrupted", file=sys.stderr)

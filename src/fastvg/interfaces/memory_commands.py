@@ -1,15 +1,22 @@
-"""`fastvg memory ...`: look at and edit what the agent knows, from the command line."""
+"""`fastvg memory ...`: look at and edit what the agent knows, from the command line.
+
+Labels are shown as they are said ("desk lamp"; ``--json`` gives the stored
+``desk_lamp``). Everything printed that came from a file, an archive or the
+store goes through :func:`~fastvg.memory.labels.printable`, so a crafted name
+cannot send escape sequences to the terminal.
+"""
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from fastvg.config import DEFAULT_ENCODER, default_memory_dir
 from fastvg.errors import FastvgError, MemoryInUseError
 from fastvg.interfaces.options import add_memory_option
-from fastvg.memory.labels import normalise_label
-from fastvg.memory.store import Memory
+from fastvg.memory.labels import normalise_label, printable, spoken_label
+from fastvg.memory.store import Memory, memory_dir_state
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -65,13 +72,12 @@ def _dir(args: argparse.Namespace):
 
 def cmd_list(args: argparse.Namespace) -> int:
     """Print labels and counts (or every example)."""
-    try:
-        mem = Memory.open(_dir(args), readonly=True)
-    except FastvgError:
-        labels: dict[str, int] = {}
-        print(json.dumps({"labels": labels}) if args.json else "The memory is empty.")
+    state = memory_dir_state(_dir(args))
+    if state in ("missing", "empty") or (state == "memory" and not (Path(_dir(args)) / "memory.sqlite3").exists()):
+        # nothing taught there yet: not an error
+        print(json.dumps({"labels": {}}) if args.json else "The memory is empty.")
         return 0
-    with mem:
+    with Memory.open(_dir(args), readonly=True) as mem:  # a file, or a folder that is no memory: an error
         labels = mem.labels()
         if args.json:
             out: dict[str, object] = {"labels": labels}
@@ -80,12 +86,14 @@ def cmd_list(args: argparse.Namespace) -> int:
             print(json.dumps(out, ensure_ascii=False))
         elif args.examples:
             for e in mem.examples():
-                print(f"{e.id:6d}  {e.label:20s}  {e.width}x{e.height}  {e.source}")
+                print(f"{e.id:6d}  {printable(spoken_label(e.label)):20s}  {e.width}x{e.height}  "
+                      f"{printable(e.source)}")
         elif not labels:
             print("The memory is empty.")
         else:
-            width = max(len(lbl) for lbl in labels)
-            for lbl, n in labels.items():
+            shown = {printable(spoken_label(lbl)): n for lbl, n in labels.items()}
+            width = max(len(lbl) for lbl in shown)
+            for lbl, n in shown.items():
                 print(f"{lbl:{width}s}  {n}")
     return 0
 
@@ -109,13 +117,13 @@ def cmd_check(args: argparse.Namespace) -> int:
                           "notes": rep.notes}))
     else:
         for line in rep.recovered:
-            print(f"recovered: {line}")
+            print(f"recovered: {printable(line)}")
         for line in rep.in_flight:
-            print(f"in flight (another process is writing): {line}")
+            print(f"in flight (another process is writing): {printable(line)}")
         for line in rep.notes:
-            print(f"note: {line}")
+            print(f"note: {printable(line)}")
         for line in rep.problems:
-            print(f"problem: {line}")
+            print(f"problem: {printable(line)}")
         status = "OK" if rep.ok else f"{len(rep.problems)} problem(s)"
         enc = ", ".join(f"{k}: {v}" for k, v in rep.encoders.items()) or "none"
         print(f"{status}: {rep.examples} examples of {rep.labels} labels; features ({enc})")
@@ -132,7 +140,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     with Memory.open(_dir(args)) as mem:
         rep = mem.import_folder(args.folder, per_label=args.per_label, encoder=encoder)
     for msg in rep.refused:
-        print(f"skipped: {msg}", file=sys.stderr)
+        print(f"skipped: {printable(msg)}", file=sys.stderr)
     print(f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} skipped); "
           f"the memory now holds {sum(rep.labels.values())} examples of {len(rep.labels)} labels.")
     return 0
@@ -142,7 +150,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Export as an ImageFolder tree."""
     with Memory.open(_dir(args), readonly=True) as mem:
         n = mem.export_folder(args.folder)
-    print(f"Exported {n} examples to {args.folder}")
+    print(f"Exported {n} examples to {printable(args.folder)}")
     return 0
 
 
@@ -150,7 +158,7 @@ def cmd_remove(args: argparse.Namespace) -> int:
     """Remove one example."""
     with Memory.open(_dir(args)) as mem:
         ex = mem.remove(args.id)
-    print(f"Removed example {ex.id} of {ex.label}.")
+    print(f"Removed example {ex.id} of {printable(spoken_label(ex.label))}.")
     return 0
 
 
@@ -160,8 +168,8 @@ def cmd_forget(args: argparse.Namespace) -> int:
     with Memory.open(_dir(args)) as mem:
         n = mem.forget(label)
     if n == 0:
-        raise FastvgError(f"There is no label {label!r}; `fastvg memory list` shows the labels.")
-    print(f"Forgot {label} ({n} examples).")
+        raise FastvgError(f"There is no label {spoken_label(label)!r}; `fastvg memory list` shows the labels.")
+    print(f"Forgot {printable(spoken_label(label))} ({n} examples).")
     return 0
 
 
@@ -169,5 +177,6 @@ def cmd_rename(args: argparse.Namespace) -> int:
     """Rename a label."""
     with Memory.open(_dir(args)) as mem:
         n = mem.rename(args.old, args.new)
-    print(f"Renamed {normalise_label(args.old)} to {normalise_label(args.new)} ({n} examples).")
+    print(f"Renamed {printable(spoken_label(normalise_label(args.old)))} to "
+          f"{printable(spoken_label(normalise_label(args.new)))} ({n} examples).")
     return 0

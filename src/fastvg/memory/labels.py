@@ -2,6 +2,9 @@
 
 "Desk  Lamp" is stored as ``desk_lamp`` and spoken as "desk lamp". Labels are
 also folder names on export, so nothing that could act as a path gets in.
+Text from outside that is stored but is not a label (an example's source: a
+file or zip member name) is cleaned with :func:`clean_text`; whatever a command
+prints that came from outside goes through :func:`printable`.
 """
 from __future__ import annotations
 
@@ -48,3 +51,28 @@ def normalise_label(text: str) -> str:
 def spoken_label(label: str) -> str:
     """How a stored label is said: underscores become spaces."""
     return label.replace("_", " ")
+
+
+def clean_text(text: str, limit: int = 500) -> str:
+    """Text from outside (a file or zip member name) made safe to store and print: control characters,
+    bidi overrides and other invisible characters removed (tabs and line breaks become spaces), at most
+    limit characters. What an example's ``source`` holds."""
+    out = []
+    for ch in str(text):
+        if ch in "\t\n\r\x0b\x0c\x85\u2028\u2029":
+            out.append(" ")
+        elif unicodedata.category(ch) not in _FORBIDDEN_CATEGORIES:
+            out.append(ch)
+    return "".join(out)[:limit]
+
+
+def printable(text: object) -> str:
+    """Text made harmless for a terminal: each control, bidi-override or invisible character written as
+    an escape (``\\x1b``, ``\\u202e``), so nothing printed can move the cursor, set the window title or
+    reorder what follows. Used on everything a command prints that came from a user, a file or a store."""
+    s = str(text)
+    if all(unicodedata.category(ch) not in _FORBIDDEN_CATEGORIES for ch in s):
+        return s
+    return "".join(ch if unicodedata.category(ch) not in _FORBIDDEN_CATEGORIES
+                   else (f"\\x{ord(ch):02x}" if ord(ch) < 0x100 else f"\\u{ord(ch):04x}" if ord(ch) < 0x10000
+                         else f"\\U{ord(ch):08x}") for ch in s)

@@ -10,6 +10,10 @@ Layout of a memory directory::
                        A cache of the database, never the truth: ignored when it disagrees.
     lock               held (flock) by the one process that may write
 
+The directory and its folders are private to the user (0700), its files too
+(0600): they are photos of someone's home. A writable open tightens an older
+memory's folders and top-level files when this user owns them.
+
 A write is atomic: the PNG is written to .tmp, fsynced and renamed into
 images/ before the row that names it commits. A crash can therefore leave an
 image without a row (an unfinished write, whose reply was never given), never a
@@ -24,6 +28,7 @@ import json
 import os
 import shutil
 import sqlite3
+import stat
 import time
 import uuid
 from collections.abc import Iterable, Sequence
@@ -34,17 +39,20 @@ import numpy as np
 
 from fastvg.errors import (DatasetError, FastvgError, InvalidImageError, InvalidLabelError, MemoryCorruptError,
                            MemoryInUseError)
-from fastvg.memory.labels import normalise_label
+from fastvg.memory.labels import clean_text, normalise_label
 from fastvg.progress import bar
 from fastvg.vision.cache import FeatureCache
 from fastvg.vision.encoders import Encoder
-from fastvg.vision.preprocess import encode_png, image_hash, list_images, load_image, validate_frame
+from fastvg.vision.preprocess import encode_png, fit_within, image_hash, list_images, load_image, validate_frame
 
 SCHEMA_VERSION = 1
 #: Memories with at least this many examples keep a feature snapshot (below it SQLite alone is fast).
 SNAPSHOT_MIN_EXAMPLES = 2000
 #: Frames larger than this on their long side are stored downscaled (a camera frame is kept whole).
 MAX_STORED_SIDE = 1024
+#: What a memory directory holds; a folder holding anything else and no memory.sqlite3 is not a memory.
+MEMORY_NAMES = frozenset({"memory.sqlite3", "memory.sqlite3-wal", "memory.sqlite3-shm", "memory.sqlite3-journal",
+                          "images", "features", "lock"})
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -127,23 +135,56 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _shrink(frame: np.ndarray) -> np.ndarray:
-    h, w = frame.shape[:2]
-    if max(h, w) <= MAX_STORED_SIDE:
-        return frame
-    from PIL import Image
+def _private_file(path: str, flags: int) -> int:
+    """open()'s opener for the memory's files: created readable by this user only."""
+    return os.open(path, flags, 0o600)
 
-    scale = MAX_STORED_SIDE / max(h, w)
-    img = Image.fromarray(frame).resize((max(1, round(w * scale)), max(1, round(h * scale))),
-                                        Image.Resampling.LANCZOS)
-    return np.asarray(img, dtype=np.uint8)
+
+def _tighten(path: Path, mode: int) -> None:
+    """Take group and other permissions away from one of the memory's paths, when this user owns it."""
+    try:
+        st = os.lstat(path)
+        if stat.S_ISLNK(st.st_mode) or st.st_uid != os.geteuid() or not stat.S_IMODE(st.st_mode) & ~mode:
+            return
+        os.chmod(path, mode)
+    except OSError:
+        pass  # a file system without permissions (FAT, some mounts): nothing to tighten
+
+
+def memory_dir_state(directory: str | Path) -> str:
+    """What a --memory path is: "missing", "file" (not a folder), "empty", "memory" (it has
+    memory.sqlite3, or only what a memory holds) or "other" (a folder of other things)."""
+    d = Path(directory).expanduser()
+    if not d.exists():
+        return "missing"
+    if not d.is_dir():
+        return "file"
+    if (d / "memory.sqlite3").exists():
+        return "memory"
+    try:
+        with os.scandir(d) as entries:
+            names = [e.name for e in itertools.islice(entries, 1000)]
+    except OSError:
+        return "other"
+    if not names:
+        return "empty"
+    return "memory" if set(names) <= MEMORY_NAMES else "other"
+
+
+def _foreign(d: Path) -> str:
+    """The refusal for a folder that holds other things and no memory."""
+    with os.scandir(d) as entries:
+        names = sorted(e.name for e in itertools.islice(entries, 50) if e.name not in MEMORY_NAMES)
+    shown = ", ".join(repr(n) for n in names[:3]) + (", ..." if len(names) > 3 else "")
+    return (f"{d} is not a fastvg memory: it holds other files ({shown}). fastvg will not turn it into one; "
+            "pass a new or empty folder to --memory, or the folder of an existing memory.")
 
 
 def _prepared(frame: np.ndarray, label: str) -> tuple[str, np.ndarray, str]:
     """(stored label, stored frame, its hash) of a frame to add: the label normalised, the frame
     validated and shrunk to the stored size. Raises InvalidLabelError / InvalidImageError."""
     label = normalise_label(label)
-    frame = _shrink(validate_frame(frame))
+    frame = fit_within(validate_frame(frame), MAX_STORED_SIDE)
     return label, frame, image_hash(frame)
 
 
@@ -168,10 +209,15 @@ class Memory:
 
         Writable opens take the directory's lock: a second writer gets
         MemoryInUseError. Read-only opens take no lock and never change the store.
+        A path that is a file, or a folder of other things that holds no memory,
+        is refused (FastvgError), never turned into a memory.
         """
         d = Path(directory).expanduser()
-        if d.exists() and not d.is_dir():
+        state = memory_dir_state(d)
+        if state == "file":
             raise FastvgError(f"{d} is a file, not a memory directory; pass a folder to --memory.")
+        if state == "other":
+            raise FastvgError(_foreign(d))
         db = d / "memory.sqlite3"
         if readonly:
             if not db.exists():
@@ -179,10 +225,12 @@ class Memory:
             conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30, check_same_thread=False)
             return cls(d, conn, None)
         try:
-            (d / "images" / ".tmp").mkdir(parents=True, exist_ok=True)
+            d.mkdir(mode=0o700, parents=True, exist_ok=True)
+            (d / "images").mkdir(mode=0o700, exist_ok=True)
+            (d / "images" / ".tmp").mkdir(mode=0o700, exist_ok=True)
         except OSError as exc:
             raise FastvgError(f"Cannot create the memory directory {d}: {exc.strerror}.") from None
-        lock_fd = os.open(d / "lock", os.O_RDWR | os.O_CREAT, 0o644)
+        lock_fd = os.open(d / "lock", os.O_RDWR | os.O_CREAT, 0o600)
         try:
             fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -194,6 +242,8 @@ class Memory:
         os.ftruncate(lock_fd, 0)
         os.pwrite(lock_fd, str(os.getpid()).encode(), 0)
         try:
+            if not db.exists():  # SQLite gives its -wal and -shm files the database's permissions
+                os.close(os.open(db, os.O_WRONLY | os.O_CREAT, 0o600))
             conn = sqlite3.connect(str(db), timeout=30, check_same_thread=False)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=FULL")
@@ -205,8 +255,24 @@ class Memory:
             os.close(lock_fd)
             raise MemoryCorruptError(f"The store {db} cannot be read ({exc}).") from None
         mem = cls(d, conn, lock_fd)
+        mem._make_private()
         mem.recovered = mem._recover()
         return mem
+
+    def _make_private(self) -> None:
+        """Folders 0700 and top-level files 0600 (those of older memories were world-readable).
+
+        Images are not visited one by one: inside a 0700 folder nobody else can
+        reach them, and new ones are created 0600.
+        """
+        d = self.directory
+        for folder in (d, self.images_dir, self.images_dir / ".tmp", d / "features"):
+            _tighten(folder, 0o700)
+        for name in ("memory.sqlite3", "memory.sqlite3-wal", "memory.sqlite3-shm", "lock"):
+            _tighten(d / name, 0o600)
+        if (d / "features").is_dir():
+            for p in (d / "features").iterdir():
+                _tighten(p, 0o600)
 
     def close(self) -> None:
         """Close the database and release the lock."""
@@ -373,7 +439,8 @@ class Memory:
         rel = f"images/{uid}.png"
         tmp = self.images_dir / ".tmp" / f"{uid}.png"
         data = encode_png(frame)
-        with open(tmp, "wb") as f:
+        source = clean_text(source)
+        with open(tmp, "wb", opener=_private_file) as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -384,7 +451,7 @@ class Memory:
                 cur = self._conn.execute(
                     "INSERT INTO examples (uid, label, image, image_sha256, width, height, created, source) "
                     "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                    (uid, label, rel, digest, frame.shape[1], frame.shape[0], time.time(), source[:500]))
+                    (uid, label, rel, digest, frame.shape[1], frame.shape[0], time.time(), source))
                 if features:
                     for enc, vec in features.items():
                         self.features.put_many(enc, {digest: vec}, commit=False)
@@ -393,7 +460,7 @@ class Memory:
             raise
         self._counted([label], +1)
         return Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1], frame.shape[0],
-                       time.time(), source[:500])
+                       time.time(), source)
 
     def add_many(self, items: Sequence[tuple[np.ndarray, str, str]],
                  features: Sequence[dict[str, np.ndarray] | None] | None = None) -> list[Example]:
@@ -412,9 +479,9 @@ class Memory:
             for frame, label, source in items:
                 label, frame, digest = _prepared(frame, label)
                 uid = uuid.uuid4().hex
-                with open(self.images_dir / ".tmp" / f"{uid}.png", "wb") as f:
+                with open(self.images_dir / ".tmp" / f"{uid}.png", "wb", opener=_private_file) as f:
                     f.write(encode_png(frame))
-                planned.append((uid, label, digest, frame, source[:500]))
+                planned.append((uid, label, digest, frame, clean_text(source)))
             os.sync()
             for uid, *_ in planned:
                 os.replace(self.images_dir / ".tmp" / f"{uid}.png", self.images_dir / f"{uid}.png")
@@ -531,8 +598,8 @@ class Memory:
 
         def decoded() -> Iterable[tuple[str, np.ndarray, str]]:
             for label, path in plan:
-                try:
-                    yield label, load_image(path), f"{source_prefix}:{path}"
+                try:  # decoded no larger than it is stored: a large JPEG at reduced scale
+                    yield label, load_image(path, max_side=MAX_STORED_SIDE), f"{source_prefix}:{path}"
                 except InvalidImageError as exc:
                     refused.append(str(exc))
 
@@ -540,35 +607,45 @@ class Memory:
         return ImportReport(added, skipped, refused, self.labels())
 
     def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], encoder: Encoder | None = None,
-                      total: int | None = None, desc: str = "importing") -> tuple[int, int]:
-        """Add (label, frame, source) items in batches of 32 (one disk sync and, with an encoder, one
-        encoder call per batch), skipping frames already stored under the same label.
+                      total: int | None = None, desc: str = "importing", *, batch_size: int = 32
+                      ) -> tuple[int, int]:
+        """Add (label, frame, source) items in batches of batch_size (one disk sync and, with an encoder,
+        one encoder call per batch), skipping frames already stored under the same label.
 
+        items may decode as they go (a generator over files or zip members):
+        each frame is validated and shrunk to its stored size as soon as it is
+        taken, so at most one frame as given and one batch of stored-size frames
+        are held at once, whatever the number of items.
         Returns (added, skipped as duplicates). Used by every bulk import (folders, zip archives).
         """
         self._writable()
         have = {(lbl, h) for lbl, h in self._conn.execute("SELECT label, image_sha256 FROM examples")}
         added = skipped = 0
-        it = iter(items)
+        batch: list[tuple[np.ndarray, str, str]] = []
         with bar(total or 0, desc=desc, unit="img") as pb:
-            while batch_in := list(itertools.islice(it, 32)):
-                batch: list[tuple[np.ndarray, str, str]] = []
-                for label, frame, source in batch_in:
-                    # prepared here to skip duplicates; add_many prepares it again (a hash, no resize: cheap)
-                    label, frame, digest = _prepared(frame, label)
-                    key = (label, digest)
-                    if key in have:
-                        skipped += 1
-                        continue
-                    have.add(key)
-                    batch.append((frame, label, source))
+            def flush() -> None:
+                nonlocal added
                 if batch:
                     feats = encoder.encode([f for f, _, _ in batch]) if encoder else None
-                    vecs = [{encoder.name: feats[i]} for i in range(len(batch))] if (encoder and feats is not None) \
-                        else None
-                    self.add_many(batch, vecs)
+                    vecs = [{encoder.name: feats[i]} for i in range(len(batch))] \
+                        if (encoder and feats is not None) else None
+                    self.add_many(batch, vecs)  # prepares each again: a hash, no resize (cheap)
                     added += len(batch)
-                pb.update(len(batch_in))
+                    pb.update(len(batch))
+                    batch.clear()
+
+            for label, frame, source in items:
+                label, frame, digest = _prepared(frame, label)  # the frame as given is let go here
+                key = (label, digest)
+                if key in have:
+                    skipped += 1
+                    pb.update(1)
+                    continue
+                have.add(key)
+                batch.append((frame, label, source))
+                if len(batch) >= batch_size:
+                    flush()
+            flush()
         return added, skipped
 
     def export_folder(self, out: str | Path) -> int:
@@ -706,7 +783,7 @@ class _FeatureSnapshot:
         try:
             meta = json.loads(self.meta.read_text(encoding="utf-8"))
             rows, dim = int(meta["rows"]), int(meta["dim"])
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
             return 0
         if dim != self.dim or not 0 < rows <= len(keys) or meta.get("digest") != self.digest(keys[:rows]):
             return 0
@@ -719,7 +796,7 @@ class _FeatureSnapshot:
 
     def write(self, x: np.ndarray, keys: Sequence[tuple[int, str, str]], covered: int) -> None:
         """Make the snapshot cover every row of x: append the new rows, or rewrite it when covered is 0."""
-        self.folder.mkdir(exist_ok=True)
+        self.folder.mkdir(mode=0o700, exist_ok=True)
         size = 4 * self.dim
         if covered:
             with open(self.data, "r+b") as f:
@@ -730,15 +807,16 @@ class _FeatureSnapshot:
                 os.fsync(f.fileno())
         else:
             tmp = self.folder / f".{self.data.name}.{uuid.uuid4().hex}.tmp"
-            with open(tmp, "wb") as f:
+            with open(tmp, "wb", opener=_private_file) as f:
                 f.write(memoryview(np.ascontiguousarray(x)).cast("B"))
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.data)
         meta = {"rows": len(keys), "dim": self.dim, "digest": self.digest(keys)}
         tmp = self.folder / f".{self.meta.name}.{uuid.uuid4().hex}.tmp"
-        tmp.write_text(json.dumps(meta), encoding="utf-8")
-        with open(tmp, "rb") as f:
+        with open(tmp, "w", encoding="utf-8", opener=_private_file) as f:
+            f.write(json.dumps(meta))
+            f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.meta)
         _fsync_dir(self.folder)

@@ -469,6 +469,7 @@ class Case:
     expect: str
     path: Path | None = None
     text: str | None = None
+    upload: bool = True  # False: a path that is not a file to copy or send (/dev/zero, a 2 GiB sparse file)
 
 
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
@@ -562,6 +563,16 @@ def make_image_corpus(folder: Path, seed: int = 0) -> list[Case]:
     # decompression bombs: a header that claims 20,000 x 20,000, and a real all-black one (~0.4 MB on disk)
     put("bomb-header-20000.png", _png(20000, 20000, rows=iter([bytes(1 + 20000)])), "refuse")
     put("bomb-black-20000.png", _png(20000, 20000), "refuse")
+    # pixel bombs within every size limit: 49 megapixels in 143 KB (RGB, 16-bit, RGBA) are refused from the
+    # header; a 7000 x 7000 JPEG is decoded at 1/2 scale; a progressive one (decoded whole) is refused
+    for name, data in pixel_bombs().items():
+        put(name, data, "accept" if name == "bomb-7000.jpg" else "refuse")
+    # paths that are not image files: a device that never ends, a 2 GiB sparse file (refused from its size)
+    sparse = folder / "sparse-2GiB.png"
+    with open(sparse, "wb") as f:
+        f.truncate(2 * 2**30)
+    cases.append(Case("sparse-2GiB.png", "refuse", path=sparse, upload=False))
+    cases.append(Case("zero", "refuse", path=Path("/dev/zero"), upload=False))
     # odd but good: converted to RGB
     save("greyscale.png", rgb.convert("L"))
     save("greyscale-alpha.png", rgb.convert("LA"))
@@ -750,15 +761,23 @@ def bad_input_import(memory: Path, launcher: Launcher, images: Sequence[Case], r
     fig = BadInputFigures("import")
     tree = root / "tree"
     (tree / "odd").mkdir(parents=True, exist_ok=True)
+    placed = []
     for case in images:
-        shutil.copyfile(case.path, tree / "odd" / case.name)
+        if case.upload:
+            shutil.copyfile(case.path, tree / "odd" / case.name)
+        elif case.path.is_file():  # the sparse file: made again, not copied (2 GiB of zeros)
+            with open(tree / "odd" / case.name, "wb") as f:
+                f.truncate(case.path.stat().st_size)
+        else:
+            continue  # /dev/zero cannot be a file of a tree (list_images skips non-files)
+        placed.append(case)
     (tree / "banana").mkdir(exist_ok=True)
     shutil.copyfile(SOTA / "banana" / "banana1.png", tree / "banana" / "banana1.png")
     rc, out, err = launcher.run(["memory", "import", str(tree), "--memory", str(memory)], tag="import")
     if rc != 0 or "Traceback" in err:
         fig.failures.append(f"import: exit {rc}: {err[-3000:]}")
     skipped = [ln for ln in err.splitlines() if ln.startswith("skipped: ")]
-    for case in images:
+    for case in placed:
         msg = next((ln for ln in skipped if case.name in ln), "")
         fig.record(case, not msg, msg)
     for n, case in enumerate(labels):
@@ -954,6 +973,8 @@ def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
 
     with httpx.Client(base_url=srv.url, timeout=120) as http:
         for case in images:
+            if not case.upload:
+                continue
             data = case.path.read_bytes()
             answer(case, http.post("/api/examples", data={"label": "odd image"},
                                    files={"image": (case.name, data, "application/octet-stream")}), 201)
@@ -983,6 +1004,263 @@ def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
     ok, _, text = check_store(launcher, memory)
     if not ok:
         fig.failures.append(f"http: memory check failed:\n{text}")
+    return fig
+
+
+#: characters a terminal acts on: escape, bell, other C0/C1 controls, bidi overrides and isolates, zero widths
+_TERMINAL_CONTROLS = set(map(chr, [*range(0, 9), *range(11, 32), *range(0x7F, 0xA0)])) | \
+    set("\u200b\u200c\u200d\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+#: a zip member name that sets the window title, clears the screen and prints a fake failure, reversed
+ESCAPE_MEMBER = "apple/\x1b]0;pwned\x07\x1b[2J\x1b[1;31mmemory check FAILED\x1b[0m\u202egnp.png"
+
+
+def _zip_bytes(members: dict[str, bytes]) -> bytes:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    return buf.getvalue()
+
+
+def deep_json(depth: int = 100_000) -> bytes:
+    """A JSON document nested depth deep (Python's parser gives up near 1,000 levels, with RecursionError)."""
+    return b'{"examples": ' + b"[" * depth + b"]" * depth + b"}"
+
+
+def hostile_http(memory: Path, launcher: Launcher) -> BadInputFigures:
+    """Requests crafted against the server, each answered 4xx or handled, never 5xx, a dropped socket or harm:
+
+    a zip whose member names carry terminal escape sequences (imported; `fastvg memory list --examples`
+    must then print none), a zip with a manifest.json nested 100,000 deep, a 13 KB zip of ten 7000 x 7000
+    PNGs, state-changing requests and a WebSocket from ``Origin: null`` (a sandboxed iframe, a file:// page),
+    and a WebSocket message nested 100,000 deep.
+    """
+    import httpx
+
+    fig = BadInputFigures("http-hostile")
+    good = (SOTA / "banana" / "banana0.png").read_bytes()
+    srv = start_server(launcher, memory)
+
+    def post_zip(case: Case, data: bytes) -> dict:
+        r = http.post("/api/import", files={"archive": ("a.zip", data, "application/zip")})
+        if r.status_code >= 500 or r.status_code not in (200, 400, 413, 422):
+            fig.failures.append(f"http-hostile: {case.name}: status {r.status_code}: {r.text[:300]}")
+            return {}
+        body = r.json()
+        if r.status_code != 200:
+            fig.record(case, False, str(body.get("message", "")))
+            return {}
+        refused = body.get("refused") or [""]
+        fig.record(case, body.get("added", 0) > 0, refused[0])
+        return body
+
+    with httpx.Client(base_url=srv.url, timeout=300) as http:
+        post_zip(Case("zip member names with escape sequences", "accept"), _zip_bytes({ESCAPE_MEMBER: good}))
+        post_zip(Case("zip with manifest.json nested 100,000 deep", "refuse"),
+                 _zip_bytes({"manifest.json": deep_json(), "apple/a.png": good}))
+        bomb = _png(7000, 7000, colour=2)
+        post_zip(Case("13 KB zip of ten 7000 x 7000 PNGs", "refuse"),
+                 _zip_bytes({f"bomb/{i}.png": bomb for i in range(10)}))
+        for case, r in [
+            (Case("Origin: null chat (forget everything)", "refuse"),
+             http.post("/api/chat", data={"text": "forget everything"}, headers={"Origin": "null"})),
+            (Case("Origin: null upload", "refuse"),
+             http.post("/api/examples", data={"label": "iframe"}, headers={"Origin": "null"},
+                       files={"image": ("b.png", good, "image/png")})),
+            (Case("Origin: null forget", "refuse"), http.delete("/api/labels/apple", headers={"Origin": "null"})),
+        ]:
+            if r.status_code >= 500:
+                fig.failures.append(f"http-hostile: {case.name}: status {r.status_code}: {r.text[:300]}")
+            try:
+                message = str(r.json().get("message", ""))
+            except ValueError:
+                message = r.text
+            fig.record(case, r.status_code < 400, message)
+        labels = {x["label"] for x in http.get("/api/labels").json()["labels"]}
+        if "iframe" in labels:
+            fig.failures.append("http-hostile: an upload from Origin: null was stored")
+    _hostile_websockets(fig, srv)
+    rc = srv.stop()
+    if (rc is not None and rc > 0) or "Traceback" in srv.handle.errors():
+        fig.failures.append(f"http-hostile: serve exited {rc}: {srv.handle.errors()[-3000:]}")
+    rc, out, err = launcher.run(["memory", "list", "--examples", "--memory", str(memory)], tag="list-escapes")
+    shown = set(out + err) & _TERMINAL_CONTROLS
+    if rc != 0 or shown:
+        fig.failures.append(f"http-hostile: memory list --examples exit {rc}, printed controls "
+                            f"{sorted(map(hex, map(ord, shown)))}: {out[-500:]!r}")
+    ok, _, text = check_store(launcher, memory)
+    if not ok:
+        fig.failures.append(f"http-hostile: memory check failed:\n{text}")
+    return fig
+
+
+def _hostile_websockets(fig: BadInputFigures, srv: Server) -> None:
+    """A WebSocket from Origin: null must be refused; a message nested 100,000 deep answered, or closed properly."""
+    from websockets.exceptions import ConnectionClosed, InvalidStatus
+    from websockets.sync.client import connect
+
+    ws_url = srv.url.replace("http://", "ws://") + "/api/ws"
+    case = Case("WebSocket from Origin: null", "refuse")
+    try:
+        with connect(ws_url, origin="null", open_timeout=30) as ws:
+            hello = json.loads(ws.recv(timeout=30))
+            fig.record(case, True, str(hello)[:100])
+    except InvalidStatus as exc:
+        fig.record(case, False, f"the handshake was refused with status {exc.response.status_code}")
+    except (OSError, TimeoutError, ConnectionClosed) as exc:
+        fig.failures.append(f"http-hostile: {case.name}: {type(exc).__name__}: {exc}")
+    case = Case("WebSocket message nested 100,000 deep", "refuse")
+    try:
+        with connect(ws_url, origin=srv.url, open_timeout=30, max_size=None) as ws:
+            ws.recv(timeout=30)  # hello
+            ws.send(("[" * 100_000 + "]" * 100_000))
+            try:
+                reply = json.loads(ws.recv(timeout=60))
+            except ConnectionClosed as exc:
+                if exc.rcvd is None:
+                    fig.failures.append(f"http-hostile: {case.name}: the socket was dropped without a close frame")
+                else:
+                    fig.record(case, False, f"the server closed the socket: {exc.rcvd.code} "
+                                            f"{exc.rcvd.reason or 'the message was refused'}")
+                return
+            if reply.get("type") == "error" and int(reply.get("status", 500)) < 500:
+                fig.record(case, False, str(reply.get("message", "")))
+            else:
+                fig.failures.append(f"http-hostile: {case.name}: replied {str(reply)[:300]}")
+            ws.send(json.dumps({"type": "chat", "id": 1, "text": "what do you know?"}))  # still usable
+            while (msg := json.loads(ws.recv(timeout=60))).get("id") != 1:
+                pass
+            if msg.get("type") != "reply":
+                fig.failures.append(f"http-hostile: after the deep message the socket answered {str(msg)[:200]}")
+    except (OSError, TimeoutError, InvalidStatus) as exc:
+        fig.failures.append(f"http-hostile: {case.name}: {type(exc).__name__}: {exc}")
+    except ConnectionClosed as exc:
+        fig.failures.append(f"http-hostile: {case.name}: closed ({exc})")
+
+
+@dataclass
+class BombFigures:
+    """The server under clients that send only pixel bombs: what it answered and its peak memory."""
+
+    clients: int = 0
+    seconds: float = 0.0
+    requests: int = 0
+    by_status: dict[str, int] = field(default_factory=dict)
+    rss_start_mb: float = 0.0
+    rss_peak_mb: float = 0.0
+    limit_mb: float = 1024.0
+    failures: list[str] = field(default_factory=list)
+
+
+def _rss_mb(pid: int, field_name: str) -> float:
+    """VmRSS or VmHWM (the peak) of a process in MB, from /proc; 0 when it cannot be read."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith(field_name + ":"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def bomb_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: float = 30.0, seed: int = 0,
+              limit_mb: float = 1024.0) -> BombFigures:
+    """`clients` threads sending nothing but pixel bombs (issue 14's, and a 4096 x 4096 RGBA PNG at the pixel limit,
+    which is decoded) to /api/recognise, /api/examples, /api/chat and as bursts of 8 WebSocket frames; the
+    server's peak resident memory (VmHWM) must stay under limit_mb. Every answer must be 2xx or 4xx
+    (a 503 "busy" for frames is allowed), never a 5xx or a dropped connection."""
+    import base64
+    import threading
+
+    import httpx
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    side = 4096
+    bombs = {**pixel_bombs(), "limit-rgba-4096.png": _png(side, side, colour=6)}
+    names = sorted(bombs)
+    urls = {n: "data:image/png;base64," + base64.b64encode(bombs[n]).decode() for n in names}
+    fig = BombFigures(clients=clients, limit_mb=limit_mb)
+    statuses: collections.Counter = collections.Counter()
+    lock = threading.Lock()
+    srv = start_server(launcher, memory)
+    fig.rss_start_mb = _rss_mb(srv.handle.pid, "VmRSS")
+    stop_at = time.monotonic() + seconds
+    ws_url = srv.url.replace("http://", "ws://") + "/api/ws"
+
+    def note(kind: str, status: int, text: str = "") -> None:
+        with lock:
+            statuses[f"{kind} {status}"] += 1
+            if status >= 500 and not (kind == "ws" and status == 503):
+                fig.failures.append(f"bombs: {kind} answered {status}: {text[:300]}")
+
+    def client(me: int) -> None:
+        rng = random.Random(seed * 100 + me)
+        with httpx.Client(base_url=srv.url, timeout=300) as http:
+            while time.monotonic() < stop_at:
+                name = rng.choice(names)
+                files = {"image": (name, bombs[name], "application/octet-stream")}
+                roll = rng.random()
+                try:
+                    if roll < 0.3:
+                        r = http.post("/api/recognise", files=files)
+                        note("recognise", r.status_code, r.text)
+                    elif roll < 0.55:
+                        r = http.post("/api/examples", data={"label": "bomb"}, files=files)
+                        note("upload", r.status_code, r.text)
+                    elif roll < 0.7:
+                        r = http.post("/api/chat", data={"text": "what is this?"}, files=files)
+                        note("chat", r.status_code, r.text)
+                    else:
+                        with connect(ws_url, origin=srv.url, open_timeout=60, max_size=None) as ws:
+                            ws.recv(timeout=60)
+                            for i in range(8):
+                                ws.send(json.dumps({"type": "frame", "id": i, "image": urls[rng.choice(names)]}))
+                            for _ in range(8):
+                                msg = json.loads(ws.recv(timeout=300))
+                                note("ws", int(msg.get("status", 200)) if msg.get("type") == "error" else 200,
+                                     str(msg))
+                except (httpx.HTTPError, OSError, TimeoutError, ConnectionClosed) as exc:
+                    with lock:
+                        fig.failures.append(f"bombs: {type(exc).__name__}: {exc}")
+                    return
+
+    peak = [0.0]
+    done = threading.Event()
+
+    def watch() -> None:  # VmHWM is kept by the kernel; this only catches the last value before a crash
+        while not done.wait(0.5):
+            peak[0] = max(peak[0], _rss_mb(srv.handle.pid, "VmHWM"))
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=client, args=(i,)) for i in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    fig.seconds = time.perf_counter() - t0
+    fig.rss_peak_mb = max(peak[0], _rss_mb(srv.handle.pid, "VmHWM"))
+    done.set()
+    watcher.join()
+    fig.by_status = dict(sorted(statuses.items()))
+    fig.requests = sum(statuses.values())
+    if not fig.rss_peak_mb:
+        fig.failures.append("bombs: the server's peak memory could not be read (no /proc?)")
+    elif fig.rss_peak_mb >= limit_mb:
+        fig.failures.append(f"bombs: the server's peak resident memory was {fig.rss_peak_mb:.0f} MB, "
+                            f"over the {limit_mb:.0f} MB target")
+    rc = srv.stop()
+    if (rc is not None and rc > 0) or "Traceback" in srv.handle.errors():
+        fig.failures.append(f"bombs: serve exited {rc}: {srv.handle.errors()[-2000:]}")
+    ok, _, text = check_store(launcher, memory)
+    if not ok:
+        fig.failures.append(f"bombs: memory check failed:\n{text}")
     return fig
 
 
@@ -1132,6 +1410,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--server-kills", type=int, default=50, help="SIGKILLs of `fastvg serve` (default 50)")
     parser.add_argument("--load-seconds", type=float, default=60.0, help="length of the load test (default 60)")
     parser.add_argument("--clients", type=int, default=8, help="concurrent clients in the load test (default 8)")
+    parser.add_argument("--bomb-seconds", type=float, default=30.0,
+                        help="length of the pixel-bomb test, by --clients clients (default 30)")
     parser.add_argument("--fuzz-scale", type=int, default=5, help="times the fuzz tests' default cases (default 5)")
     parser.add_argument("--real", action="store_true",
                         help="start every command as a fresh fastvg process instead of forking a preloaded one")
@@ -1171,12 +1451,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                         bad_input_import(work / "bad-import", launcher, corpus, work / "trees")]
             if server:
                 channels.append(bad_input_http(work / "bad-http", launcher, corpus))
+                channels.append(hostile_http(work / "hostile-http", launcher))
             details["bad_input"] = [asdict(c) for c in channels]
             for c in channels:
                 failures += c.failures
             tried = sum(c.tried for c in channels)
             figures["bad inputs tried"] = (
-                f"{tried} ({len(corpus)} files, {len(LABEL_CASES)} labels, through "
+                f"{tried} ({len(corpus)} files, {len(LABEL_CASES)} labels, "
+                f"{sum(c.tried for c in channels if c.channel == 'http-hostile')} crafted requests, through "
                 f"{', '.join(c.channel for c in channels)}): {sum(c.accepted for c in channels)} accepted, "
                 f"{sum(c.refused for c in channels)} refused clearly, "
                 f"{sum(len(c.failures) for c in channels)} mishandled")
@@ -1190,6 +1472,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"{load.requests} in {load.seconds:.0f} s by {load.clients} clients ({kinds}); "
                     f"{len(load.failures)} unintended errors, {load.intended_errors} intended 404s; "
                     f"final counts {'consistent' if load.consistent else 'INCONSISTENT'}")
+                bombs = bomb_load(work / "bomb-memory", launcher, clients=args.clients, seconds=args.bomb_seconds,
+                                  seed=args.seed)
+                details["bombs"] = asdict(bombs)
+                failures += bombs.failures
+                answered = ", ".join(f"{v} x {k}" for k, v in bombs.by_status.items())
+                figures["server peak memory, clients sending only pixel bombs"] = (
+                    f"{bombs.rss_peak_mb:.0f} MB (target < {bombs.limit_mb:.0f} MB; {bombs.rss_start_mb:.0f} MB "
+                    f"at start), {bombs.requests} answers in {bombs.seconds:.0f} s by {bombs.clients} clients "
+                    f"({answered}); {len(bombs.failures)} failures")
         cases, fuzz_failures = run_fuzz(args.fuzz_scale)
         failures += fuzz_failures
         figures["fuzz cases run (parser, policy, conversation turns)"] = \

@@ -36,7 +36,7 @@ from fastvg.errors import InvalidImageError
 from fastvg.vision.preprocess import load_image
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 try:
-    shape = load_image(sys.argv[1], max_side=int(sys.argv[2]) or None).shape
+    shape = load_image(sys.argv[1], max_side=int(sys.argv[2]) or None).shape  # 0: full size
     outcome = "x".join(map(str, shape))
 except InvalidImageError as exc:
     outcome = "refused: " + str(exc)
@@ -79,10 +79,11 @@ def test_png_bombs_are_refused_from_the_header(bombs, name):
 
 def test_a_huge_jpeg_is_decoded_at_reduced_scale(bombs):
     mb, outcome = _decode_peak(bombs["bomb-7000.jpg"])
-    assert outcome == "3500x3500x3"  # libjpeg's 1/2 scale: 12 megapixels, within the limit
+    assert outcome == "3500x3500x3"  # full size asked: libjpeg's 1/2 scale, 12 megapixels, within the limit
     assert mb < 150, f"decoding a 7000 x 7000 JPEG cost {mb} MB"
     mb, outcome = _decode_peak(bombs["bomb-7000.jpg"], max_side=1024)
     assert outcome == "1024x1024x3" and mb < 40  # decoded at 1/4 scale (1750 x 1750), then shrunk
+    assert decode_image(bombs["bomb-7000.jpg"].read_bytes()).shape == (2048, 2048, 3)  # the default frame size
 
 
 def test_a_progressive_jpeg_too_large_to_decode_whole_is_refused(bombs):
@@ -100,6 +101,7 @@ def test_an_image_at_the_limit_costs_about_seven_bytes_a_pixel(tmp_path):
         path.write_bytes(robustness._png(side, side, colour=colour, depth=depth))
         mb, outcome = _decode_peak(path)
         assert outcome == f"{side}x{side}x3"
+        assert _decode_peak(path, max_side=preprocess.MAX_FRAME_SIDE)[0] < 8 * MAX_PIXELS / 2**20
         assert mb < 8 * MAX_PIXELS / 2**20, f"colour {colour}, {depth} bits: {mb} MB"  # was ~26 B/px (RGBA)
 
 
@@ -152,8 +154,33 @@ def test_at_most_a_few_decodes_run_at_once(monkeypatch):
     for t in threads:
         t.join()
     assert peak[0] == preprocess.MAX_CONCURRENT_DECODES
-    with preprocess.decode_slot(), preprocess.decode_slot():  # re-entrant: holding one, decoding needs no other
-        assert decode_image(data).shape == (64, 64, 3)
+
+
+def test_decodes_run_on_the_decoder_threads_and_survive_a_fork():
+    png = io.BytesIO()
+    Image.new("RGB", (64, 64), (9, 9, 9)).save(png, format="PNG")
+    names = []
+    real = preprocess._decode
+    preprocess._decode = lambda *a: names.append(threading.current_thread().name) or real(*a)
+    try:
+        decode_image(png.getvalue())
+    finally:
+        preprocess._decode = real
+    assert names and names[0].startswith("fastvg-decode")
+    pid = os.fork()
+    if pid == 0:  # the parent's decoder threads do not exist here: the child must start its own
+        try:
+            os._exit(0 if decode_image(png.getvalue()).shape == (64, 64, 3) else 1)
+        except BaseException:
+            os._exit(2)
+    deadline = time.monotonic() + 60
+    while (done := os.waitpid(pid, os.WNOHANG))[0] == 0:
+        if time.monotonic() > deadline:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+            pytest.fail("a decode in a forked child waited for the parent's decoder threads")
+        time.sleep(0.01)
+    assert os.waitstatus_to_exitcode(done[1]) == 0
 
 
 def test_only_image_decoders_are_used():

@@ -362,7 +362,7 @@ class Memory:
 
     def load_image(self, example: Example) -> np.ndarray:
         """An example's frame as RGB uint8."""
-        return load_image(self.image_path(example))
+        return load_image(self.image_path(example), max_side=None)  # as stored: its hash must match
 
     def feature_matrix(self, encoder: Encoder, labels: Iterable[str] | None = None
                        ) -> tuple[np.ndarray, list[str], list[int]]:
@@ -712,7 +712,7 @@ class Memory:
                 rep.problems.append(missing[-1][1])
                 continue
             try:
-                frame = load_image(path)
+                frame = load_image(path, max_side=None)
             except InvalidImageError as exc:
                 rep.problems.append(f"example {e.id} ({e.label}): {exc}")
                 continue

@@ -9,9 +9,17 @@ the size, a JPEG larger than :data:`MAX_PIXELS` is decoded at 1/2, 1/4 or 1/8
 scale (libjpeg's reduced decoding), any other format that large is refused;
 conversion to RGB goes in strips, so a decode costs at most about 7 bytes per
 decoded pixel (the decoder's buffer plus the RGB result, about 120 MB at the
-limit); at most :data:`MAX_CONCURRENT_DECODES` decodes run at once in a process
-(:func:`decode_slot`), whoever calls. Files are read only when they are regular
-files no larger than :data:`MAX_FILE_BYTES`, and never more than that.
+limit); frames are shrunk to :data:`MAX_FRAME_SIDE` before the decode ends.
+
+Decodes run on the process's :data:`MAX_CONCURRENT_DECODES` decoder threads,
+whoever calls :func:`decode_image` (or :func:`load_image`) and from however many
+threads: the caller waits for its result. So the memory decodes take at once
+is bounded, about MAX_CONCURRENT_DECODES x 7 bytes x MAX_PIXELS (240 MB),
+however many requests arrive together, and a server need not add its own
+bound; and the large short-lived buffers of decoding are allocated and freed
+on those few threads only (glibc keeps a thread's freed memory for that thread:
+decoding on 40 request threads held 2 GB). Files are read only when they are
+regular files no larger than :data:`MAX_FILE_BYTES`, and never more than that.
 """
 from __future__ import annotations
 
@@ -21,8 +29,7 @@ import os
 import stat
 import threading
 import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +42,14 @@ MIN_SIDE = 16
 #: Most pixels decoded from one image (4096 x 4096). A larger JPEG is decoded at 1/2, 1/4 or 1/8 scale;
 #: a larger image of any other format is refused from its header, before decoding.
 MAX_PIXELS = 4096 * 4096
+#: Longest side of a decoded frame: a larger image is shrunk while it is decoded (inside its decode slot),
+#: so that no full-size frame outlives the decode. Nothing downstream needs more: the store keeps at most
+#: 1024 pixels a side, encoders read 224 to 300. ``max_side=None`` decodes at full size.
+MAX_FRAME_SIDE = 2048
 #: Largest encoded file accepted, in bytes.
 MAX_FILE_BYTES = 64 * 1024 * 1024
-#: Most decodes that run at once in one process (each costs up to about 7 bytes per decoded pixel).
+#: Decoder threads of a process: the most decodes that run at once (each costs up to about 7 bytes per
+#: decoded pixel).
 MAX_CONCURRENT_DECODES = 2
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".webp", ".tif", ".tiff", ".ppm", ".pgm")
@@ -48,34 +60,29 @@ _JPEG_FORMATS = ("JPEG", "MPO")  # the JPEG decoder opens phones' multi-picture 
 #: Pixels converted to RGB at a time: conversions go in strips of rows, so they never copy a whole image.
 _STRIP_PIXELS = 1 << 20
 
-_decode_slots = threading.BoundedSemaphore(MAX_CONCURRENT_DECODES)
-_holding = threading.local()
+_DECODER_NAME = "fastvg-decode"
+_decoders: ThreadPoolExecutor | None = None
+_decoders_lock = threading.Lock()
+# Pillow warns from 89 megapixels; the header check (MAX_PIXELS) refuses long before it matters
+warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
 
 
-@contextmanager
-def decode_slot() -> Iterator[None]:
-    """Hold one of the process's :data:`MAX_CONCURRENT_DECODES` decode slots, waiting until one is free.
+def _decoder_pool() -> ThreadPoolExecutor:
+    """The process's decoder threads (started on first use)."""
+    global _decoders
+    with _decoders_lock:
+        if _decoders is None:
+            _decoders = ThreadPoolExecutor(MAX_CONCURRENT_DECODES, thread_name_prefix=_DECODER_NAME)
+        return _decoders
 
-    :func:`decode_image` (and so :func:`load_image`) takes a slot for every
-    decode, whoever calls and from whatever thread, so the memory that decodes
-    take at once is bounded by about MAX_CONCURRENT_DECODES x 7 bytes x
-    MAX_PIXELS (about 240 MB) however many requests arrive together: a server
-    need not add its own bound. Re-entrant within a thread (a thread that holds
-    a slot and decodes does not wait for a second one).
-    """
-    if getattr(_holding, "depth", 0):
-        _holding.depth += 1
-        try:
-            yield
-        finally:
-            _holding.depth -= 1
-        return
-    with _decode_slots:
-        _holding.depth = 1
-        try:
-            yield
-        finally:
-            _holding.depth = 0
+
+def _no_decoders_in_child() -> None:
+    """A forked child has none of its parent's threads: it starts its own decoders when it needs them."""
+    global _decoders, _decoders_lock
+    _decoders, _decoders_lock = None, threading.Lock()
+
+
+os.register_at_fork(after_in_child=_no_decoders_in_child)
 
 
 def _megapixels(n: int) -> str:
@@ -140,14 +147,14 @@ def image_size(data: bytes, name: str = "image") -> tuple[int, int]:
             f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file.") from None
 
 
-def decode_image(data: bytes, name: str = "image", *, max_side: int | None = None) -> np.ndarray:
+def decode_image(data: bytes, name: str = "image", *, max_side: int | None = MAX_FRAME_SIDE) -> np.ndarray:
     """Decode encoded image bytes (PNG, JPEG, ...) to an RGB uint8 array (h, w, 3).
 
     The header is checked before anything is decoded (see the module's doc);
     at most MAX_PIXELS are decoded. max_side: shrink the result to at most that
     many pixels on its long side (LANCZOS), inside the decode slot, so that the
     full-size pixels never outlive it; a large JPEG is then decoded at the
-    coarsest scale that still gives max_side.
+    coarsest scale that still gives max_side. None: keep the decoded size.
     """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise InvalidImageError(f"{name} must be the bytes of an image file, got {type(data).__name__}.")
@@ -158,30 +165,32 @@ def decode_image(data: bytes, name: str = "image", *, max_side: int | None = Non
             f"{name} is {len(data) / 2**20:.0f} MiB; the limit is {MAX_FILE_BYTES // 2**20} MiB."
         )
     data = bytes(data)
-    with decode_slot():
+    if threading.current_thread().name.startswith(_DECODER_NAME):
+        return _decode(data, name, max_side)
+    return _decoder_pool().submit(_decode, data, name, max_side).result()
+
+
+def _decode(data: bytes, name: str, max_side: int | None) -> np.ndarray:
+    """decode_image's work, run on a decoder thread."""
+    try:
+        img = _open(data)
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error", Image.DecompressionBombWarning)
-                img = _open(data)
-                try:
-                    _plan(img, data, name, max_side)
-                    img.load()
-                    frame = to_rgb_array(img, name)
-                finally:
-                    img.close()  # frees the decoder's buffer now, not when the garbage collector gets to it
-        except InvalidImageError:
-            raise
-        except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
-            raise InvalidImageError(f"{name} is too large to decode safely ({exc}).") from None
-        except MemoryError:
-            raise InvalidImageError(f"{name} is too large to decode with the memory available.") from None
-        except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as exc:
-            raise InvalidImageError(
-                f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file."
-            ) from None
-        if max_side is not None:
-            frame = fit_within(frame, max_side)
-        return frame
+            _plan(img, data, name, max_side)
+            img.load()
+            frame = to_rgb_array(img, name)
+        finally:
+            img.close()  # frees the decoder's buffer now, not when the garbage collector gets to it
+    except InvalidImageError:
+        raise
+    except Image.DecompressionBombError as exc:
+        raise InvalidImageError(f"{name} is too large to decode safely ({exc}).") from None
+    except MemoryError:
+        raise InvalidImageError(f"{name} is too large to decode with the memory available.") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as exc:
+        raise InvalidImageError(
+            f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file."
+        ) from None
+    return fit_within(frame, max_side) if max_side is not None else frame
 
 
 def read_file(path: str | Path, limit: int = MAX_FILE_BYTES, what: str = "image file") -> bytes:
@@ -231,7 +240,7 @@ def read_file(path: str | Path, limit: int = MAX_FILE_BYTES, what: str = "image 
     return data
 
 
-def load_image(path: str | Path, *, max_side: int | None = None) -> np.ndarray:
+def load_image(path: str | Path, *, max_side: int | None = MAX_FRAME_SIDE) -> np.ndarray:
     """Read an image file to an RGB uint8 array, with the checks of :func:`read_file` and :func:`decode_image`."""
     p = Path(path)
     return decode_image(read_file(p), name=str(p), max_side=max_side)

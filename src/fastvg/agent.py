@@ -3,17 +3,20 @@
 It carries out what the policy decides (store the frame under a label, retrain,
 forget, undo). It never prints and never reads stdin: interfaces do that.
 
-    from fastvg import Agent
-    with Agent.open("/tmp/m") as agent:
+    from fastvg import Agent, Settings
+    with Agent.open("/tmp/m", Settings(encoder="efficientnet-lite0", head="prototype")) as agent:
         agent.respond("This is an apple.", frame)
         agent.recognise(frame)          # [Prediction("apple", 0.93), ...]
+        agent.model.labels              # ("apple", ...): a read-only view for measurements
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,10 +26,10 @@ from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import Intent, parse
 from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
 from fastvg.errors import FastvgError
-from fastvg.fewshot.base import Head, create_head
+from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.memory.labels import normalise_label
-from fastvg.memory.store import Example, Memory
-from fastvg.vision.encoders import Encoder, load_encoder
+from fastvg.memory.store import Example, ImportReport, Memory
+from fastvg.vision.encoders import ENCODERS, Encoder, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
 
 log = logging.getLogger(__name__)
@@ -72,6 +75,41 @@ class _Model:
     head: Head | None
     labels: tuple[str, ...] = ()
     trained_at: float = field(default_factory=time.time)
+
+
+@dataclass(frozen=True)
+class ModelView:
+    """A read-only snapshot of what the agent recognises with, for measurements and inspection.
+
+    head: the fitted head (None when no label is learned); treat it as
+    read-only and predict through :meth:`predict_proba`, which takes the
+    agent's head lock. labels: the learned labels the head knows.
+    support: every stored example's features (n, dim), rows in store order, a
+    read-only array; support_labels / ids: each row's label and example id
+    (rows of labels not yet learned are included). trained_at: when the head
+    was last fitted or updated (time.time()).
+    """
+
+    head: Head | None
+    labels: tuple[str, ...]
+    support: np.ndarray
+    support_labels: tuple[str, ...]
+    ids: tuple[int, ...]
+    trained_at: float
+    _lock: threading.Lock = field(repr=False, compare=False)
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        """The head's columns, in the order of predict_proba (empty when nothing is learned)."""
+        return () if self.head is None else tuple(str(c) for c in self.head.classes_)
+
+    def predict_proba(self, features: np.ndarray) -> np.ndarray:
+        """The head's (n, n_classes) confidences for feature rows (0 columns when nothing is learned)."""
+        x = np.asarray(features, dtype=np.float32).reshape(-1, self.support.shape[1])
+        if self.head is None:
+            return np.zeros((x.shape[0], 0), dtype=np.float32)
+        with self._lock:
+            return self.head.predict_proba(x)
 
 
 class _Support:
@@ -135,10 +173,10 @@ class _Support:
 class Agent:
     """A tutor-taught visual agent over one memory directory."""
 
-    def __init__(self, memory: Memory, encoder: Encoder, settings: Settings) -> None:
+    def __init__(self, memory: Memory, encoder: Encoder | None, settings: Settings, lazy: bool = False) -> None:
         self.memory = memory
-        self.encoder = encoder
         self.settings = settings
+        self._encoder = encoder  # None: loaded from settings.encoder on first use
         self.state = DialogueState()
         self._pending: _Frame | None = None
         self._mutex = threading.RLock()  # mutations are serialised; recognition reads self._model
@@ -146,23 +184,34 @@ class Agent:
         self._recent_lock = threading.Lock()
         self._head_lock = threading.Lock()  # held while a head is updated in place or used to predict
         self._model = _Model(None)
-        self._support = _Support(encoder.dim)
-        self.retrain()
+        self._support = _Support(1)
+        self._loaded = False  # support set and head built (retrain); lazy agents build them on first use
+        if not lazy:
+            self.retrain()
 
     @classmethod
-    def open(cls, memory_dir: str | Path | None = None, encoder: str | Encoder = "efficientnet-lite0",
-             head: str | None = None, settings: Settings | None = None) -> "Agent":
-        """Open the agent of a memory directory (default: $FASTVG_MEMORY or the per-user data dir)."""
+    def open(cls, memory_dir: str | Path | None = None, settings: Settings | None = None, *,
+             encoder: Encoder | None = None, lazy: bool = False) -> Agent:
+        """Open the agent of a memory directory (default: $FASTVG_MEMORY or the per-user data dir).
+
+        settings names the encoder and the head (and the head's parameters): the
+        agent runs ``settings.encoder``. encoder: an already loaded encoder to use
+        instead (tests, benchmarks, a process that runs several agents); then
+        ``settings.encoder`` is set to its name. lazy: load the encoder and fit
+        the head only when first needed (editing the memory, as `fastvg memory
+        forget` does, then never loads them); by default both are ready on return.
+        """
         settings = settings or Settings()
-        if head is not None:
-            settings = Settings(encoder=settings.encoder, head=head, dialogue=settings.dialogue, seed=settings.seed)
-        enc = encoder if not isinstance(encoder, str) else load_encoder(encoder)
-        if not isinstance(encoder, str) or encoder != settings.encoder:
-            settings = Settings(encoder=enc.name, head=settings.head, dialogue=settings.dialogue, seed=settings.seed)
-        create_head(settings.head)  # fail on a bad head name before the memory is locked
+        if encoder is None:
+            ENCODERS.get(settings.encoder)  # fail on a bad encoder name before the memory is locked
+            if not lazy:
+                encoder = load_encoder(settings.encoder)
+        elif encoder.name != settings.encoder:
+            settings = dataclasses.replace(settings, encoder=encoder.name)
+        cls._new_head(settings)  # fail on a bad head name or parameter before the memory is locked
         memory = Memory.open(memory_dir if memory_dir is not None else default_memory_dir())
         try:
-            return cls(memory, enc, settings)
+            return cls(memory, encoder, settings, lazy=lazy)
         except BaseException:
             memory.close()
             raise
@@ -171,13 +220,45 @@ class Agent:
         """Release the memory."""
         self.memory.close()
 
-    def __enter__(self) -> "Agent":
+    def __enter__(self) -> Agent:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @staticmethod
+    def _new_head(settings: Settings) -> Head:
+        """An unfitted head of the settings' name, seed and parameters."""
+        return create_head(settings.head, seed=settings.seed, **settings.head_params)
+
+    @property
+    def encoder(self) -> Encoder:
+        """The image encoder (loaded on first use by a lazy agent)."""
+        if self._encoder is None:
+            with self._mutex:
+                if self._encoder is None:
+                    self._encoder = load_encoder(self.settings.encoder)
+        return self._encoder
+
+    def _ensure_model(self) -> None:
+        """Build the support set and the head if this (lazy) agent has not yet."""
+        if not self._loaded:
+            with self._mutex:
+                if not self._loaded:
+                    self.retrain()
+
     # ------------------------------------------------------------ knowledge
+    @property
+    def model(self) -> ModelView:
+        """A read-only snapshot of the head and the support set (see ModelView); costs no copy of the features."""
+        self._ensure_model()
+        with self._mutex:
+            model, sup = self._model, self._support
+            support = sup.x.view()
+            support.flags.writeable = False
+            return ModelView(model.head, model.labels, support, tuple(sup.labels), tuple(sup.ids),
+                             model.trained_at, self._head_lock)
+
     def known_labels(self) -> dict[str, int]:
         """Every label with its number of examples."""
         return self.memory.labels()
@@ -197,6 +278,7 @@ class Agent:
         with self._mutex:
             self._support = _Support.load(self.memory, self.encoder)
             self._refit()
+            self._loaded = True
         took = time.perf_counter() - t0
         log.info("retrained on %d labels in %.3f s", len(self._model.labels), took)
         return took
@@ -210,7 +292,7 @@ class Agent:
             sup.pending = list(range(sup.n))
             return
         mask = sup.rows_of(set(learned))
-        head = create_head(self.settings.head, seed=self.settings.seed)
+        head = self._new_head(self.settings)
         if mask.all():  # the usual case: no copy of a matrix that may hold 50,000 rows
             head.fit(sup.x, list(sup.labels))
         else:
@@ -226,7 +308,7 @@ class Agent:
         a half-updated head; a refit builds a new head and swaps it in whole.
         """
         model, sup = self._model, self._support
-        if model.head is None or not hasattr(model.head, "partial_fit"):
+        if model.head is None or not supports_partial_fit(model.head):
             self._refit()
             return
         learned = self.learned_labels()
@@ -255,6 +337,7 @@ class Agent:
         return _Frame(pixels, digest, feats, source)
 
     def _scores(self, seen: _Frame, top: int | None = None) -> list[Prediction]:
+        self._ensure_model()
         model = self._model
         if model.head is None:
             return []
@@ -286,6 +369,7 @@ class Agent:
         return self._respond(parse(text), frame, source, keep_state=False)
 
     def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool) -> Reply:
+        self._ensure_model()
         with self._mutex:
             state = DialogueState() if keep_state else self.state
             seen = self._see(frame, source) if frame is not None and intent.kind in ("teach", "ask") else None
@@ -350,7 +434,11 @@ class Agent:
         gone = normalise_label(label)
         self._support.keep(np.array([lbl != gone for lbl in self._support.labels], dtype=bool))
 
-    # ------------------------------------------------------------ direct API
+    # ------------------------------------------------------------ the one write path
+    # Every change to the memory goes through these methods (interfaces never call the memory's
+    # writing methods): each keeps the in-memory support set and the head in step, so no change
+    # needs a full reload of the stored features. A lazy agent that has not built them yet only
+    # changes the memory: they are built from it on first use.
     def learn(self, label: str, frame: np.ndarray, source: str = "api") -> Reply:
         """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state."""
         return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True)
@@ -359,6 +447,84 @@ class Agent:
         """Forget every example of a label; returns how many were removed."""
         with self._mutex:
             n = self.memory.forget(label)
-            self._drop_label(label)
-            self._refit()
+            if self._loaded:
+                self._drop_label(label)
+                self._refit()
             return n
+
+    def forget_all(self) -> int:
+        """Forget every example of every label; returns how many were removed."""
+        with self._mutex:
+            n = self.memory.forget_all()
+            if self._loaded:
+                self._support.keep(np.zeros(self._support.n, dtype=bool))
+                self._refit()
+            return n
+
+    def remove_example(self, example_id: int) -> Example:
+        """Remove one stored example (FastvgError when there is none with that id); returns it."""
+        with self._mutex:
+            ex = self.memory.remove(example_id)
+            if self._loaded:
+                self._support.keep(np.array([i != ex.id for i in self._support.ids], dtype=bool))
+                self._refit()
+            return ex
+
+    def undo(self) -> Example | None:
+        """Remove the example stored last; returns it (None when the memory is empty)."""
+        with self._mutex:
+            last = self.memory.last_example()
+            return None if last is None else self.remove_example(last.id)
+
+    def rename(self, old: str, new: str) -> int:
+        """Give a label's examples a new label (merging into it if it exists); returns how many moved."""
+        with self._mutex:
+            old_n, new_n = normalise_label(old), normalise_label(new)
+            moved = self.memory.rename(old_n, new_n)
+            if self._loaded:
+                self._support.labels = [new_n if lbl == old_n else lbl for lbl in self._support.labels]
+                self._refit()
+            return moved
+
+    def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], total: int | None = None,
+                      desc: str = "importing") -> tuple[int, int]:
+        """Add (label, frame, source) items in batches, skipping duplicates; returns (added, skipped).
+
+        Features are computed once per batch and stored with the rows; the head learns the new rows
+        incrementally.
+        """
+        with self._mutex:
+            after = self._last_id()
+            added, skipped = self.memory.import_frames(items, encoder=self.encoder, total=total, desc=desc)
+            self._take_new_examples(after)
+            return added, skipped
+
+    def import_folder(self, root: str | Path, per_label: int | None = None,
+                      source_prefix: str = "import") -> ImportReport:
+        """Add the images of an ImageFolder tree (``<label>/<image>``); see Memory.import_folder."""
+        with self._mutex:
+            after = self._last_id()
+            report = self.memory.import_folder(root, per_label=per_label, encoder=self.encoder,
+                                               source_prefix=source_prefix)
+            self._take_new_examples(after)
+            return report
+
+    def _last_id(self) -> int:
+        last = self.memory.last_example()
+        return last.id if last is not None else 0
+
+    def _take_new_examples(self, after: int) -> None:
+        """Append the examples stored after id ``after`` (with their stored features) and update the head."""
+        if not self._loaded:
+            return
+        new = [e for e in self.memory.examples() if e.id > after]
+        if not new:
+            return
+        found = self.memory.features.get_many(self.encoder.name, [e.image_sha256 for e in new])
+        missing = [e for e in new if e.image_sha256 not in found]
+        if missing:
+            feats = self.encoder.encode([self.memory.load_image(e) for e in missing])
+            found.update({e.image_sha256: feats[i] for i, e in enumerate(missing)})
+        for e in sorted(new, key=lambda e: e.id):
+            self._support.append(e.id, e.label, found[e.image_sha256])
+        self._update_model()

@@ -41,6 +41,8 @@ MAX_MANIFEST_BYTES = 64 * 1024 * 1024
 class ArchiveError(FastvgError):
     """An uploaded zip that is not an ImageFolder archive fastvg can import."""
 
+    kind = "invalid_archive"
+
 
 class ArchiveImages:
     """The images of an archive, decoded one at a time as they are iterated: (label, frame, member name).

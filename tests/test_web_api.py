@@ -306,8 +306,15 @@ def test_websocket_chat_and_live_predictions(serve):
         ws.send(json.dumps({"type": "frame", "id": 1, "image": data_url("laptop", 9)}))
         ws.send(json.dumps({"type": "chat", "id": 2, "teach": "banana", "image": data_url("banana", 0)}))
         ws.send(json.dumps({"type": "chat", "id": 3, "text": "what is this", "image": data_url("apple", 6)}))
+        got = {m["id"]: m for m in (json.loads(ws.recv()) for _ in range(3))}
         ws.send(json.dumps({"type": "frame", "id": 4, "image": "data:image/png;base64,!!!"}))
-        got = {m["id"]: m for m in (json.loads(ws.recv()) for _ in range(4))}
+        got[4] = json.loads(ws.recv())
+        # one live frame in flight per socket: a frame sent before the answer to the one before is refused
+        ws.send(json.dumps({"type": "frame", "id": 5, "image": data_url("laptop", 8)}))
+        ws.send(json.dumps({"type": "frame", "id": 6, "image": data_url("laptop", 7)}))
+        later = {m["id"]: m for m in (json.loads(ws.recv()) for _ in range(2))}
+    assert later[5]["type"] == "predictions" and later[5]["predictions"][0]["label"] == "laptop"
+    assert later[6]["type"] == "error" and later[6]["status"] == 429 and "after its answer" in later[6]["message"]
     assert got[1]["type"] == "predictions" and got[1]["predictions"][0]["label"] == "laptop"
     assert got[2]["utterance"] == "This is a banana."
     assert got[2]["reply"]["text"] == "Please, show me more examples of banana."
@@ -404,3 +411,52 @@ def test_no_server_camera_says_how_to_get_one(serve):
         assert r.status_code == 404 and "--camera" in r.json()["message"]
         r = c.post("/api/chat", data={"text": "What is this?", "camera": "true"})
         assert r.status_code == 404 and r.json()["error"] == "no_camera"
+
+
+# ---------------------------------------------------------------- the package's structure
+WEB = REPO / "src" / "fastvg" / "interfaces" / "web"
+
+
+def test_the_service_can_be_replaced_through_the_dependency():
+    """Routes get the service from deps.get_service, so a test can swap it without an agent or encoder."""
+    from unittest import mock
+
+    from fastapi.testclient import TestClient
+
+    from fastvg.interfaces.web.app import create_app
+    from fastvg.interfaces.web.deps import get_service
+    from fastvg.interfaces.web.schemas import LabelOut, LabelsOut
+    from fastvg.interfaces.web.service import UnknownLabelError
+
+    class FakeService:
+        def labels(self) -> LabelsOut:
+            return LabelsOut(labels=[LabelOut(label="cup", name="cup", count=2, learned=False,
+                                              thumbnail="/api/examples/7/image")], threshold=5)
+
+        def forget(self, label: str):
+            raise UnknownLabelError(f"There is no label {label!r}; GET /api/labels lists the labels.")
+
+    app = create_app(mock.MagicMock())
+    app.dependency_overrides[get_service] = FakeService
+    with TestClient(app, base_url="http://127.0.0.1") as c:
+        assert c.get("/api/labels").json() == {"labels": [{"label": "cup", "name": "cup", "count": 2,
+                                                           "learned": False, "thumbnail": "/api/examples/7/image"}],
+                                               "threshold": 5}
+        r = c.delete("/api/labels/pen")  # a domain error carries its status and kind
+        assert r.status_code == 404 and r.json() == {"error": "no_label", "message": r.json()["message"]}
+        schema = c.get("/openapi.json").json()
+    ok = schema["paths"]["/api/labels"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+    assert ok == {"$ref": "#/components/schemas/LabelsOut"}  # /docs shows what each route answers
+
+
+def test_routers_are_small_and_the_service_writes_only_through_the_agent():
+    routers = sorted((WEB / "routes").glob("*.py"))
+    assert len(routers) >= 6
+    for path in routers:
+        assert len(path.read_text().splitlines()) < 250, path.name
+    service = (WEB / "service.py").read_text()
+    writes = re.findall(r"\.memory\.(add|remove|forget|forget_all|rename|import_frames|import_folder|undo)\(",
+                        service)
+    assert writes == []
+    app = (WEB / "app.py").read_text()
+    assert "@app." not in app and "def " in app  # the factory only: no routes of its own

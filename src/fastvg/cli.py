@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "fastvg.interfaces.ros",
     "fastvg.interfaces.web.server",
     "fastvg.interfaces.bench",
+    "fastvg.interfaces.data_commands",
 )
 
 
@@ -48,7 +49,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except FastvgError as exc:
-        print(f"fastvg: error: {exc}", file=sys.stderr)
+        from fastvg.memory.labels import printable  # a file name in the message must not drive the terminal
+
+        print("fastvg: error: " + "\n".join(printable(line) for line in str(exc).splitlines()), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("fastvg: interrupted", file=sys.stderr)

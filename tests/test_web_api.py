@@ -50,9 +50,9 @@ def serve(tmp_path, plumbing_encoder, sota):
 
     started: list[tuple[BackgroundServer, Agent]] = []
 
-    def start(settings: WebSettings | None = None, memory: Path | None = None, camera=None):
+    def start(settings: WebSettings | None = None, memory: Path | None = None, camera=None, encoder=None):
         settings = settings or WebSettings()
-        agent = Agent.open(memory or tmp_path / f"memory{len(started)}", encoder=plumbing_encoder)
+        agent = Agent.open(memory or tmp_path / f"memory{len(started)}", encoder=encoder or plumbing_encoder)
         app = create_app(agent, settings, camera)
         srv = BackgroundServer(app, settings).start()
         started.append((srv, agent))
@@ -291,10 +291,10 @@ def test_recognition_does_not_wait_for_mutations(serve):
     assert agent.memory.check().ok
 
 
-def test_websocket_chat_and_live_predictions(serve):
+def test_websocket_chat_and_live_predictions(serve, encoder):
     from websockets.sync.client import connect
 
-    url, agent, _ = serve()
+    url, agent, _ = serve(encoder=encoder)  # frame 5 must still be encoding when frame 6 arrives: the real encoder
     with httpx.Client(base_url=url, timeout=60) as c:
         teach(c, labels=("apple", "laptop"))
 

@@ -219,12 +219,12 @@ def _normalise(x: np.ndarray) -> np.ndarray:
 
 def classifier_layer(encoder: str) -> tuple[np.ndarray, np.ndarray]:
     """The ImageNet classifier (1000 x 1280 weights, bias) of an EfficientNet-Lite encoder (int8 or float)."""
-    from fastvg.vision.encoders import EFFICIENTNET_LITE, _load_efficientnet_lite_torch
+    from fastvg.vision.efficientnet_lite import EFFICIENTNET_LITE, load_torch_model
 
     base = encoder.replace("-int8", "").replace("-flip", "")
     path = DEFAULT_CACHE / f"fc_{base}.npz"
     if not path.exists():
-        fc = _load_efficientnet_lite_torch(EFFICIENTNET_LITE[base])._fc
+        fc = load_torch_model(EFFICIENTNET_LITE[base])._fc
         np.savez(path, W=fc.weight.detach().numpy(), b=fc.bias.detach().numpy())
     with np.load(path) as d:
         return d["W"].astype(np.float32), d["b"].astype(np.float32)

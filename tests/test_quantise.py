@@ -50,9 +50,9 @@ def test_int8_features_are_close_to_the_float_ones_on_sota(sota, int8):
 
 def test_apple0_is_still_granny_smith(sota, int8):
     """The packaged classifier on the int8 features: SOTA's apple0 is ImageNet class 948, Granny Smith."""
-    from fastvg.vision.encoders import EFFICIENTNET_LITE, _load_efficientnet_lite_torch
+    from fastvg.vision.efficientnet_lite import EFFICIENTNET_LITE, load_torch_model
 
-    fc = _load_efficientnet_lite_torch(EFFICIENTNET_LITE["efficientnet-lite0"])._fc
+    fc = load_torch_model(EFFICIENTNET_LITE["efficientnet-lite0"])._fc
     feats = int8.encode([load_image(sota / "apple" / "apple0.png")])
     logits = feats @ fc.weight.detach().numpy().T + fc.bias.detach().numpy()
     assert int(np.argmax(logits[0])) == 948

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import platformdirs
 
@@ -12,7 +14,11 @@ MEMORY_ENV = "FASTVG_MEMORY"
 #: Environment variable that overrides the feature cache directory.
 CACHE_ENV = "FASTVG_CACHE"
 
-DEFAULT_ENCODER = "efficientnet-lite0"
+#: Environment variable that names the encoder used when none is named (e.g. colour-histogram in fast tests).
+ENCODER_ENV = "FASTVG_ENCODER"
+
+#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0.
+DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0"
 DEFAULT_HEAD = "prototype"
 
 
@@ -56,9 +62,15 @@ class DialogueSettings:
 
 @dataclass(frozen=True)
 class Settings:
-    """Everything an Agent needs besides its memory directory."""
+    """Everything an Agent needs besides its memory directory: the one place for the names it runs.
+
+    encoder / head: registry names (``fastvg.vision.encoders.available_encoders``,
+    ``fastvg.fewshot.available_heads``); head_params: keyword arguments of the
+    head's constructor (e.g. ``{"none_cosine": None}``); seed: the head's seed.
+    """
 
     encoder: str = DEFAULT_ENCODER
     head: str = DEFAULT_HEAD
     dialogue: DialogueSettings = field(default_factory=DialogueSettings)
     seed: int = 0
+    head_params: Mapping[str, Any] = field(default_factory=dict)

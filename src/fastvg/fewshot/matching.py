@@ -32,13 +32,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any, Self
 
 import numpy as np
 import torch
 from torch import nn
 
-from fastvg.fewshot.base import check_fit_input, constructor_params, one_hot, open_set_proba, register_head
-from fastvg.fewshot.prototypes import class_means, l2_normalise, open_set_gate
+from fastvg.fewshot.base import HeadBase, register_head
+from fastvg.fewshot.ops import check_fit_input, class_means, l2_normalise, one_hot, open_set_gate, open_set_proba
 from fastvg.fewshot.strategies import single_threaded, train_online
 
 
@@ -98,7 +99,9 @@ class _ThesisEmbeddings(nn.Module):
 
     def _dense(self, x: torch.Tensor, which: str, coords: torch.Tensor | None = None) -> torch.Tensor:
         if self.basis is None:
-            return (self.g if which == "g" else self.f)(x)
+            layer = self.g if which == "g" else self.f
+            assert layer is not None  # set whenever there is no basis
+            return layer(x)
         m, b = (self.mg, self.bg) if which == "g" else (self.mf, self.bf)
         z = x @ self.basis if coords is None else coords
         return x + z @ m.T + b
@@ -163,10 +166,14 @@ class _FullContextEmbeddings(nn.Module):
                                support_onehot, exclude_diagonal)
 
 
-class _MatchingBase:
+#: The embedding modules a Matching Network head trains.
+_Embeddings = _ThesisEmbeddings | _FullContextEmbeddings
+
+
+class _MatchingBase(HeadBase):
     """fit / predict_proba / saving shared by the Matching Network heads.
 
-    Subclasses build the module (``_new_module``) and set ``name``.
+    Subclasses build the module (``_new_module``) and are registered under their name.
     epochs / lr: online training in fit (Adam, full batch); scale: multiplies
     the per-label cosine sums before the softmax (1.0 = the thesis);
     none_cosine / none_slope: an optional open-set gate on the uncentred cosine
@@ -174,7 +181,9 @@ class _MatchingBase:
     None = plain softmax, as in the thesis).
     """
 
-    name = "matching-base"
+    supports_save = True
+    #: set by episodic training (fastvg.fewshot.strategies): how the module was meta-trained
+    episodic_: dict[str, int]
 
     def __init__(self, epochs: int, lr: float, seed: int, leave_one_out: bool, scale: float,
                  none_cosine: float | None, none_slope: float) -> None:
@@ -187,25 +196,25 @@ class _MatchingBase:
         self.none_slope = none_slope
 
     # subclasses ---------------------------------------------------------------
-    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
+    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         raise NotImplementedError
 
     def _online_basis(self, support: torch.Tensor) -> torch.Tensor | None:
         return None
 
     # training -----------------------------------------------------------------
-    def init_module(self, dim: int) -> nn.Module:
+    def init_module(self, dim: int) -> _Embeddings:
         """A freshly initialised module (seeded), kept as the head's meta-trained module (episodic training)."""
         with _seeded(self.seed):
             self.pretrained_ = self._new_module(dim)
         return self.pretrained_
 
-    def fit(self, features: np.ndarray, labels: Sequence[str]):
+    def fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         """Train online on the support set (unless meta-trained and epochs=0); keep the support for prediction."""
         with single_threaded():
             return self._fit(features, labels)
 
-    def _fit(self, features: np.ndarray, labels: Sequence[str]):
+    def _fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         x, classes, index = check_fit_input(features, labels)
         order = np.argsort(index, kind="stable")  # support grouped by label: FCE reads it as a sequence
         x, index = x[order], index[order]
@@ -232,7 +241,7 @@ class _MatchingBase:
         self.classes_ = classes
         return self
 
-    def _copy(self, module: nn.Module, dim: int) -> nn.Module:
+    def _copy(self, module: _Embeddings, dim: int) -> _Embeddings:
         with _seeded(self.seed):
             fresh = self._new_module(dim)
         fresh.load_state_dict(module.state_dict())
@@ -241,6 +250,7 @@ class _MatchingBase:
     # predicting ---------------------------------------------------------------
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
         """Confidence per label (n, n_classes): softmax over scale x per-label summed cosines (x open-set gate)."""
+        self.check_fitted()
         q_np = np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1])
         q = torch.from_numpy(q_np)
         with torch.no_grad(), single_threaded():
@@ -255,16 +265,16 @@ class _MatchingBase:
         return proba * open_set_gate(raw, self.none_cosine, self.none_slope)
 
     # saving -------------------------------------------------------------------
-    def get_state(self) -> tuple[dict[str, object], dict[str, np.ndarray]]:
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """Parameters, the (meta-)trained module's weights and, when fitted, the support set."""
-        params = constructor_params(self)
+        params = self.get_params()
         arrays: dict[str, np.ndarray] = {}
         pretrained = getattr(self, "pretrained_", None)
         if pretrained is not None:
             arrays.update({f"pretrained.{k}": v.detach().numpy() for k, v in pretrained.state_dict().items()})
             if hasattr(self, "episodic_"):
                 params["episodic"] = self.episodic_
-        if hasattr(self, "support_"):
+        if self.is_fitted():
             arrays["support"] = self.support_
             arrays["support_labels"] = self.support_labels_.astype(str)
             arrays.update({f"module.{k}": v.detach().numpy() for k, v in self.module_.state_dict().items()})
@@ -273,7 +283,7 @@ class _MatchingBase:
         return params, arrays
 
     @classmethod
-    def from_state(cls, params: dict[str, object], arrays: dict[str, np.ndarray]):
+    def from_state(cls, params: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
         """The head get_state described, with identical outputs."""
         params = dict(params)
         episodic = params.pop("episodic", None)
@@ -281,7 +291,7 @@ class _MatchingBase:
         head = cls(**params)
         dim = int(arrays["support"].shape[1]) if "support" in arrays else None
 
-        def module_from(prefix: str, basis: torch.Tensor | None, d: int) -> nn.Module:
+        def module_from(prefix: str, basis: torch.Tensor | None, d: int) -> _Embeddings:
             module = head._new_module(d, basis)
             state = {k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith(prefix)}
             module.load_state_dict(state)
@@ -320,6 +330,7 @@ def _input_dim(arrays: dict[str, np.ndarray], prefix: str) -> int:
     raise ValueError("cannot tell the feature size of the saved module")
 
 
+@register_head("matching")
 class MatchingNetwork(_MatchingBase):
     """The thesis's Matching Network head, trained online on its own support set.
 
@@ -329,8 +340,6 @@ class MatchingNetwork(_MatchingBase):
     thesis's softmax over plain cosine sums), no open-set gate. The thesis
     itself: hidden=512, init="random", epochs=100.
     """
-
-    name = "matching"
 
     def __init__(self, hidden: int | None = None, epochs: int = 5, lr: float = 3e-3, seed: int = 0,
                  leave_one_out: bool = True, init: str = "identity", scale: float = 1.0,
@@ -342,7 +351,7 @@ class MatchingNetwork(_MatchingBase):
         self.init = init
 
 
-    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
+    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         hidden = self.hidden or (dim if self.init == "identity" else 512)
         return _ThesisEmbeddings(dim, hidden, self.init, basis)
 
@@ -353,14 +362,13 @@ class MatchingNetwork(_MatchingBase):
         return torch.linalg.qr(support.T, mode="reduced").Q.contiguous()
 
 
+@register_head("matching-fce")
 class FullContextMatchingNetwork(_MatchingBase):
     """Matching Network with full-context embeddings (bidirectional LSTM g, attention LSTM f).
 
     Defaults: hidden=128, steps=3 (K attention reads), epochs=20, lr=1e-3;
     other parameters as MatchingNetwork.
     """
-
-    name = "matching-fce"
 
     def __init__(self, hidden: int = 128, steps: int = 3, epochs: int = 20, lr: float = 1e-3, seed: int = 0,
                  leave_one_out: bool = True, scale: float = 1.0, none_cosine: float | None = None,
@@ -370,15 +378,13 @@ class FullContextMatchingNetwork(_MatchingBase):
         self.steps = steps
 
 
-    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> nn.Module:
+    def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         return _FullContextEmbeddings(dim, self.hidden, self.steps)
 
     def attention(self, features: np.ndarray) -> np.ndarray:
         """(n, n_support) attention weights of the last read step for queries (rows sum to one)."""
+        self.check_fitted()
         q = torch.from_numpy(np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1]))
         with torch.no_grad(), single_threaded():
             return self.module_.read(q, self.support_embeddings_)[1].numpy()
 
-
-register_head("matching", MatchingNetwork)
-register_head("matching-fce", FullContextMatchingNetwork)

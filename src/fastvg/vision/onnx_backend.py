@@ -25,15 +25,21 @@ import logging
 import os
 import threading
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError
-from fastvg.vision.encoders import (EfficientNetLiteSpec, _load_efficientnet_lite_torch, efficientnet_lite_input,
-                                    file_sha256)
+from fastvg.vision.efficientnet_lite import (
+    FEATURE_DIM,
+    EfficientNetLiteSpec,
+    efficientnet_lite_input,
+    file_sha256,
+    load_torch_model,
+)
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +47,9 @@ log = logging.getLogger(__name__)
 DEFAULT_THREADS = 2
 #: ONNX opset of the exported graphs.
 OPSET = 17
+#: Version of the export recipe (what export_onnx and load_torch_model do): raise it when either changes how
+#: the graph is built, so every cached export is made again.
+EXPORT_RECIPE_VERSION = 1
 #: Largest difference from the torch features that an export may show on its probe batch.
 EXPORT_TOLERANCE = 1e-4
 
@@ -75,16 +84,15 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 @functools.lru_cache(maxsize=1)
 def export_recipe() -> str:
-    """Short digest of what shapes an export besides the weights: model-building code, versions, opset."""
-    import inspect
+    """What shapes an export besides the weights: ``v<EXPORT_RECIPE_VERSION>-`` and a digest of the versions.
+
+    The digest covers the versions of torch (the exporter) and of
+    efficientnet-lite-pytorch (the model code) and the opset.
+    """
     from importlib.metadata import version
 
-    h = hashlib.sha256()
-    for part in (inspect.getsource(_load_efficientnet_lite_torch), inspect.getsource(export_onnx),
-                 version("efficientnet-lite-pytorch"), version("torch").split("+")[0], str(OPSET)):
-        h.update(part.encode())
-        h.update(b"\0")
-    return h.hexdigest()[:12]
+    parts = (version("efficientnet-lite-pytorch"), version("torch").split("+")[0], str(OPSET))
+    return f"v{EXPORT_RECIPE_VERSION}-" + hashlib.sha256("\0".join(parts).encode()).hexdigest()[:8]
 
 
 def onnx_model_path(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:
@@ -110,7 +118,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     import torch
 
     class _PooledFeatures(torch.nn.Module):
-        def __init__(self, model: torch.nn.Module) -> None:
+        def __init__(self, model: Any) -> None:  # an EfficientNet (the package has no types)
             super().__init__()
             self.model = model
 
@@ -118,12 +126,12 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
             return self.model.extract_features(x).mean(dim=(2, 3))
 
     log.info("exporting %s to ONNX at %s (once per weights file)", spec.name, path)
-    module = _PooledFeatures(_load_efficientnet_lite_torch(spec)).eval()
+    module = _PooledFeatures(load_torch_model(spec)).eval()
     example = torch.zeros((2, 3, spec.input_size, spec.input_size), dtype=torch.float32)
     buf = io.BytesIO()
     with warnings.catch_warnings(), torch.inference_mode():
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer notices
-        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,
+        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,  # type: ignore[arg-type]
                           input_names=["images"], output_names=["features"],
                           dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
     data = buf.getvalue()
@@ -138,7 +146,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     return path
 
 
-def _verify_export(data: bytes, module: object, spec: EfficientNetLiteSpec) -> None:
+def _verify_export(data: bytes, module: Callable[[Any], Any], spec: EfficientNetLiteSpec) -> None:
     """Refuse an export whose features on a fixed probe batch differ from torch's by more than the tolerance."""
     import onnxruntime as ort
     import torch
@@ -149,7 +157,7 @@ def _verify_export(data: bytes, module: object, spec: EfficientNetLiteSpec) -> N
     session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
     got = session.run(None, {session.get_inputs()[0].name: x})[0]
     with torch.inference_mode():
-        want = module(torch.from_numpy(x)).numpy()  # type: ignore[operator]
+        want = module(torch.from_numpy(x)).numpy()
     err = float(np.max(np.abs(got - want)))
     if not err <= EXPORT_TOLERANCE:
         raise RuntimeError(f"the ONNX export of {spec.name} differs from torch by {err:.2e}")
@@ -179,7 +187,7 @@ class OnnxEfficientNetLite:
     ``benchmarks/ort_spinning.py``).
     """
 
-    dim = 1280
+    dim = FEATURE_DIM
     backend = "onnx"
 
     def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = DEFAULT_THREADS,

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from fastvg.errors import FastvgError, UnknownEncoderError
-from fastvg.vision.encoders import EFFICIENTNET_LITE, EfficientNetLiteSpec, efficientnet_lite_input, file_sha256
+from fastvg.vision.efficientnet_lite import EFFICIENTNET_LITE, EfficientNetLiteSpec, efficientnet_lite_input, file_sha256
 
 log = logging.getLogger(__name__)
 

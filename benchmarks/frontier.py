@@ -354,6 +354,25 @@ def default_grid(encoder: str) -> list[dict]:
         {"head": "lda", "shrinkage": 0.5},
         {"transform": "whiten", "wshrink": 0.5},
         {"logits": True, "views": flip, "transductive": True},
+    ] + extra_grid()
+
+
+def frontier_grid() -> list[dict]:
+    """The options of the frontier plot for every encoder (int8 ones included)."""
+    lda = {"head": "lda", "shrinkage": 0.5}
+    return [{}, {"query": "flipavg"}, lda, {"logits": True}, {"logits": True, **lda},
+            {"query": "flipavg", **lda}, {"query": "flipavg", "logits": True, **lda}]
+
+
+def extra_grid() -> list[dict]:
+    """The combinations of the options that paid alone: LDA (5-shot), logits (1-shot), flip (both)."""
+    return [
+        {"logits": True, "head": "lda", "shrinkage": 0.5},
+        {"logits": True, "query": "flipavg", "head": "lda", "shrinkage": 0.5},
+        {"query": "flipavg", "head": "lda", "shrinkage": 0.5},
+        {"transform": "power", "beta": 0.5, "logits": True, "head": "lda", "shrinkage": 0.5},
+        {"query": "flipavg", "transform": "power", "beta": 0.5},
+        {"query": "flipavg", "transform": "power", "beta": 0.5, "head": "lda", "shrinkage": 0.5},
     ]
 
 
@@ -368,7 +387,8 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
             except SystemExit as exc:
                 print(exc, file=sys.stderr)
                 continue
-            for opt in default_grid(enc):
+            grid = {"all": default_grid(enc), "extra": extra_grid(), "frontier": frontier_grid()}[args.grid]
+            for opt in grid:
                 name = option_name(opt)
                 key = f"{set_name} | {enc} | {name}"
                 if key in results and not args.force:
@@ -453,25 +473,29 @@ def cmd_stream(args: argparse.Namespace) -> None:
 # ------------------------------------------------------------------ speed
 
 
-def _speed_encoder(name: str):
-    if name.endswith("-flip"):
-        from fastvg.vision.encoders import FlipAveraged
+def _speed_encoder(name: str, threads: int):
+    """A fresh encoder with this many ONNX Runtime threads (``-flip``: the mirror average of one)."""
+    from fastvg.vision.encoders import FlipAveraged, load_encoder
 
-        return FlipAveraged(load_frontier_encoder(name[:-len("-flip")]))
-    return load_frontier_encoder(name)
+    if name.endswith("-flip"):
+        return FlipAveraged(load_encoder(name[:-len("-flip")], threads=threads))
+    return load_encoder(name, threads=threads)
 
 
 def cmd_speed(args: argparse.Namespace) -> None:
-    """ms per new frame (encode + match against 1,000 labels x 5) and per taught frame's extra views.
+    """ms per new frame: encode + match against 1,000 labels x 5, wall clock and CPU time of this process.
 
     Every encoder is timed in the same rounds, interleaved, so they share the
-    machine's load; the figures are medians over the rounds.
+    machine's load; the figures are medians over the rounds. On a machine
+    shared with other jobs the CPU time (one ONNX Runtime thread:
+    ``--threads 1``) is the stable figure; wall-clock milliseconds on the idle
+    2-core machine are what ``fastvg bench --encoder E`` reports.
     """
     from fastvg.fewshot.base import create_head
 
     frames, _ = make_set("sota")
     names = args.encoders.split(",")
-    encoders = {n: _speed_encoder(n) for n in names}
+    encoders = {n: _speed_encoder(n, args.threads) for n in names}
     rng = np.random.default_rng(0)
     heads = {}
     for n, enc in encoders.items():
@@ -479,20 +503,18 @@ def cmd_speed(args: argparse.Namespace) -> None:
         x = np.repeat(base, 250, axis=0) * rng.lognormal(0, 0.3, (5000, base.shape[1])).astype(np.float32)
         heads[n] = create_head("prototype").fit(x, [f"l{i // 5}" for i in range(5000)])
     frame_ms: dict[str, list[float]] = {n: [] for n in names}
-    views_ms: dict[str, list[float]] = {n: [] for n in names}
+    cpu_ms: dict[str, list[float]] = {n: [] for n in names}
     for r in range(args.rounds):
         for n, enc in encoders.items():
             f = frames[(r * 7) % len(frames)].copy()
             f[0, 0, 0] ^= 1 + r % 200  # a frame never seen before
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             q = enc.encode([f])
             heads[n].predict_proba(q)
             frame_ms[n].append(1000 * (time.perf_counter() - t0))
-            t0 = time.perf_counter()
-            enc.encode([view(f, v) for v in ("flip",)])
-            views_ms[n].append(1000 * (time.perf_counter() - t0))
-    out = {n: {"frame_ms": float(np.median(frame_ms[n])), "flip_view_ms": float(np.median(views_ms[n]))}
-           for n in names}
+            cpu_ms[n].append(1000 * (time.process_time() - c0))
+    out = {n: {"frame_ms": float(np.median(frame_ms[n])), "cpu_ms": float(np.median(cpu_ms[n])),
+               "threads": args.threads} for n in names}
     out["_load"] = os.getloadavg()
     print(json.dumps(out, indent=1))
     Path(args.out).write_text(json.dumps(out, indent=1))
@@ -508,7 +530,10 @@ def _query_encoder(encoder: str, spec: dict) -> str:
 
 def cmd_report(args: argparse.Namespace) -> None:
     """Markdown tables (per set and the frontier) and the frontier plot, from the saved JSON."""
-    results = json.loads(Path(args.results).read_text())
+    results = {}
+    for path in args.results.split(","):
+        if Path(path).exists():
+            results.update(json.loads(Path(path).read_text()))
     speed = json.loads(Path(args.speed).read_text()) if Path(args.speed).exists() else {}
     cells = [f"{w}w{s}s" for w, s in CELLS]
     sets = [s for s in SETS if any(r["set"] == s for r in results.values())]
@@ -520,13 +545,13 @@ def cmd_report(args: argparse.Namespace) -> None:
     # per set: each option's three cells and its gain over plain SimpleShot on the same encoder
     for set_name in sets:
         print(f"\n#### {set_name}\n")
-        print("| encoder | option | ms / frame | 5-way 1-shot | 20-way 1-shot | 20-way 5-shot | mean gain |")
+        print("| encoder | option | CPU ms / frame | 5-way 1-shot | 20-way 1-shot | 20-way 5-shot | mean gain |")
         print("|---|---|---|---|---|---|---|")
         for enc in encoders:
             rows = [r for r in results.values() if r["set"] == set_name and r["encoder"] == enc]
             base = next((r for r in rows if r["option"] == "plain SimpleShot"), None)
             for r in rows:
-                ms = speed.get(_query_encoder(enc, r["spec"]), {}).get("frame_ms")
+                ms = speed.get(_query_encoder(enc, r["spec"]), {}).get("cpu_ms")
                 gain = np.mean([acc(r, c) - acc(base, c) for c in cells]) if base else float("nan")
                 ci = r[cells[0]].get("ci95", 0) * 100
                 print(f"| {enc} | {r['option']} | {'' if ms is None else f'{ms:.1f}'} | "
@@ -569,7 +594,7 @@ def _plot(results: dict, speed: dict, out: Path) -> None:
         if r["set"] != "sota" or r["spec"].get("transductive"):
             continue
         qe = _query_encoder(r["encoder"], r["spec"])
-        ms = speed.get(qe, {}).get("frame_ms")
+        ms = speed.get(qe, {}).get("cpu_ms")
         if ms is None:
             continue
         c = colours.setdefault(r["encoder"], f"C{len(colours)}")
@@ -578,9 +603,8 @@ def _plot(results: dict, speed: dict, out: Path) -> None:
                        marker="*" if r["option"] == "plain SimpleShot" else "o")
     for ax, title, target in zip(axes, titles, (88, 75, 92)):
         ax.axhline(target, color="grey", ls="--", lw=0.8)
-        ax.axvline(33, color="grey", ls=":", lw=0.8)
         ax.set_title(f"SOTA, {title} (target {target}%)")
-        ax.set_xlabel("ms per new frame (encode + match, 1,000 labels)")
+        ax.set_xlabel("CPU ms per new frame (encode + match, 1,000 labels; 1 thread)")
         ax.set_ylabel("accuracy (%)")
         ax.grid(alpha=0.3)
     handles = [plt.Line2D([], [], color=c, marker="o", ls="", label=e) for e, c in colours.items()]
@@ -606,8 +630,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--sets", default=",".join(SETS))
     p.add_argument("--encoders", default="efficientnet-lite0,efficientnet-lite1,efficientnet-lite2")
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--out", default=str(DEFAULT_CACHE / "results.json"))
+    p.add_argument("--out", default=str(DEFAULT_CACHE / "grid.json"))
     p.add_argument("--force", action="store_true")
+    p.add_argument("--grid", choices=("all", "extra", "frontier"), default="all",
+                   help="all options, only the combinations, or the frontier's (for int8 encoders)")
     p = sub.add_parser("stream")
     p.add_argument("--sets", default="sota,sota-reframe,sota-cast,sota-lowres")
     p.add_argument("--encoders", default="efficientnet-lite0")
@@ -616,13 +642,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--logits", action="store_true")
     p.add_argument("--out", default=str(DEFAULT_CACHE / "stream.json"))
     p = sub.add_parser("report")
-    p.add_argument("--results", default=str(DEFAULT_CACHE / "grid.json"))
+    p.add_argument("--results", default=",".join(str(DEFAULT_CACHE / f) for f in (
+        "grid.json", "grid2.json", "grid-int8.json", "grid-extra.json", "grid-extra2.json")),
+        help="comma-separated JSON files")
     p.add_argument("--speed", default=str(DEFAULT_CACHE / "speed.json"))
     p.add_argument("--plot", default="")
     p = sub.add_parser("speed")
     p.add_argument("--encoders", default=",".join(
         f"efficientnet-lite{i}{q}{f}" for i in (0, 1, 2) for q in ("", "-int8") for f in ("", "-flip")))
     p.add_argument("--rounds", type=int, default=30)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=str(DEFAULT_CACHE / "speed.json"))
     args = ap.parse_args(argv)
     {"encode": cmd_encode, "evaluate": cmd_evaluate, "speed": cmd_speed, "stream": cmd_stream, "report": cmd_report}[args.cmd](args)

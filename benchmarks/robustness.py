@@ -1008,7 +1008,7 @@ def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
 
 
 #: characters a terminal acts on: escape, bell, other C0/C1 controls, bidi overrides and isolates, zero widths
-_TERMINAL_CONTROLS = set(map(chr, [*range(0, 9), *range(11, 32), *range(0x7F, 0xA0)])) | \
+_TERMINAL_CONTROLS = set(map(chr, [*range(9), *range(11, 32), *range(0x7F, 0xA0)])) | \
     set("\u200b\u200c\u200d\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
 #: a zip member name that sets the window title, clears the screen and prints a fake failure, reversed
 ESCAPE_MEMBER = "apple/\x1b]0;pwned\x07\x1b[2J\x1b[1;31mmemory check FAILED\x1b[0m\u202egnp.png"
@@ -1116,7 +1116,7 @@ def _hostile_websockets(fig: BadInputFigures, srv: Server) -> None:
     try:
         with connect(ws_url, origin=srv.url, open_timeout=30, max_size=None) as ws:
             ws.recv(timeout=30)  # hello
-            ws.send(("[" * 100_000 + "]" * 100_000))
+            ws.send("[" * 100_000 + "]" * 100_000)
             try:
                 reply = json.loads(ws.recv(timeout=60))
             except ConnectionClosed as exc:

@@ -23,7 +23,6 @@ import json
 import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -32,14 +31,10 @@ os.environ.setdefault("FASTVG_PROGRESS", "0")
 
 from fastvg.experiments.datasets import load_imagefolder
 from fastvg.fewshot import available_heads, create_head
+from fastvg.fewshot.base import supports_partial_fit
+from fastvg.measure import elapsed_ms
 
 BASELINE = ("thesis-style matching", "matching", {"hidden": 512, "init": "random", "epochs": 100, "lr": 1e-3})
-
-
-def _timed(fn, *args: object) -> float:
-    t0 = time.perf_counter()
-    fn(*args)
-    return 1000.0 * (time.perf_counter() - t0)
 
 
 def measure(features: dict[str, np.ndarray], repeats: int) -> list[dict[str, object]]:
@@ -61,16 +56,16 @@ def measure(features: dict[str, np.ndarray], repeats: int) -> list[dict[str, obj
             def make(name: str = name, params: dict = params):
                 return create_head(name, seed=0, **params)
 
-            t_fit = _timed(make().fit, support, support_y)
+            t_fit = elapsed_ms(make().fit, support, support_y)
             fitted = make().fit(base_x, base_y)
-            if hasattr(fitted, "partial_fit"):
+            if supports_partial_fit(fitted):
                 kinds[title] = "partial_fit"
-                t_one = _timed(fitted.partial_fit, one_x, one_y)
-                t_new = _timed(make().fit(base_x, base_y).partial_fit, new_x, new_y)
+                t_one = elapsed_ms(fitted.partial_fit, one_x, one_y)
+                t_new = elapsed_ms(make().fit(base_x, base_y).partial_fit, new_x, new_y)
             else:
                 kinds[title] = "refit"
-                t_one = _timed(make().fit, np.concatenate([base_x, one_x]), base_y + one_y)
-                t_new = _timed(make().fit, np.concatenate([base_x, new_x]), base_y + new_y)
+                t_one = elapsed_ms(make().fit, np.concatenate([base_x, one_x]), base_y + one_y)
+                t_new = elapsed_ms(make().fit, np.concatenate([base_x, new_x]), base_y + new_y)
             if rep > 0:  # the first round warms every head up
                 for key, value in (("retrain", t_fit), ("add_example", t_one), ("add_label", t_new)):
                     times[title][key].append(value)

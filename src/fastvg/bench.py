@@ -31,12 +31,11 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -47,6 +46,7 @@ from fastvg.agent import Agent, ModelView
 from fastvg.config import DialogueSettings, Settings, default_cache_dir
 from fastvg.errors import DatasetError
 from fastvg.fewshot.base import HEADS, Head, HeadBase, create_head
+from fastvg.measure import median_ms, peak_rss_mb, rss_mb
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Memory, imagefolder_labels
 from fastvg.progress import bar
@@ -67,29 +67,8 @@ LABEL_SPREAD = 0.3
 EXAMPLE_SPREAD = 0.05
 
 
-def rss_mb() -> float:
-    """Resident set size of this process now, in MiB."""
-    with open("/proc/self/status", encoding="ascii") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
-
-
-def peak_rss_mb() -> float:
-    """Largest resident set size of this process so far, in MiB."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def timed(fn: Callable[[], object], repeats: int) -> float:
-    """Median wall time of fn() in milliseconds over repeats runs (after one warm-up run)."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1000)
+#: The median of repeated runs, in ms (fastvg.measure.median_ms): the bench's timer.
+timed = median_ms
 
 
 def _ratio(baseline: object, value: object) -> float | None:

@@ -6,9 +6,10 @@ The ONNX graph is exported from the packaged torch weights on first use
 a ``.sha256`` file that holds the checksum of the .onnx file itself. A cached
 file whose checksum differs (a torn or corrupted write), or that ONNX Runtime
 cannot load, is exported again. New weights give a new file name, and so does a
-new export recipe (``recipe`` digests the torch model's loading code, the
-package versions and the opset), so a change to how the torch model is built
-never leaves a stale graph in use. Both files are written to a temporary name,
+new export recipe (``recipe``: :data:`EXPORT_RECIPE_VERSION`, raised by hand
+when the way the graph is built changes, and a digest of the torch and model
+package versions and the opset; see :func:`export_recipe`), so a change to how
+the torch model is built never leaves a stale graph in use. Both files are written to a temporary name,
 fsynced and renamed, so a crash never leaves a half-written model under the
 real name. Every export is checked against torch on a probe batch before it is
 kept.

@@ -460,3 +460,36 @@ def test_routers_are_small_and_the_service_writes_only_through_the_agent():
     assert writes == []
     app = (WEB / "app.py").read_text()
     assert "@app." not in app and "def " in app  # the factory only: no routes of its own
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(not Path("/usr/bin/chromium").exists(), reason="needs Debian chromium at /usr/bin/chromium")
+def test_page_and_docs_work_under_their_content_security_policy(serve):
+    """The page and the Swagger UI of /docs start, connect and render with the policy enforced (issue 14
+    item 7), and the policy does block what it should (an injected inline script)."""
+    from playwright.sync_api import sync_playwright
+
+    url, _, _ = serve()
+    inject = ("() => { const s = document.createElement('script'); s.textContent = 'window.injected = 1'; "
+              "document.body.appendChild(s); return window.injected === 1; }")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                    args=["--no-sandbox", "--disable-gpu", "--use-fake-ui-for-media-stream",
+                                          "--use-fake-device-for-media-stream"])
+        try:
+            for path, ready in (("/", "#status"), ("/docs", ".opblock-summary-path[data-path='/api/recognise']")):
+                page = browser.new_page()
+                problems: list[str] = []
+                page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+                page.on("pageerror", lambda e: problems.append(str(e)))
+                page.goto(url + path)
+                page.wait_for_selector(ready, timeout=30000)
+                if path == "/":  # connected over the WebSocket: the hello message filled in the status
+                    page.wait_for_selector("#status:not(:has-text('connecting'))", timeout=30000)
+                page.wait_for_timeout(1000)
+                assert problems == [], (path, problems)
+                assert page.evaluate(inject) is False, path
+                assert any("Content Security Policy" in m for m in problems), (path, problems)
+                page.close()
+        finally:
+            browser.close()

@@ -112,9 +112,17 @@ def web_with_camera(tmp_path, encoder, sota):
 
 
 @pytest.fixture
-def chromium():
-    from playwright.sync_api import sync_playwright
+def chromium(monkeypatch):
+    """Playwright's Chromium; its pages bypass the server's Content-Security-Policy, because Playwright
+    runs wait_for_function's string predicates with eval, which the policy forbids (no 'unsafe-eval').
+    The page and /docs themselves run under the policy in
+    tests/test_web_api.py::test_page_and_docs_work_under_their_content_security_policy."""
+    from playwright.sync_api import Browser, sync_playwright
 
+    for name in ("new_page", "new_context"):
+        original = getattr(Browser, name)
+        monkeypatch.setattr(Browser, name, lambda self, *args, _original=original, **kwargs:
+                            _original(self, *args, **{"bypass_csp": True, **kwargs}))
     with sync_playwright() as p:
         yield p.chromium
 

@@ -493,3 +493,31 @@ def test_page_and_docs_work_under_their_content_security_policy(serve):
                 page.close()
         finally:
             browser.close()
+
+
+def test_pixel_budget_lets_small_frames_share_and_large_images_wait():
+    """Generated sizes, no server: the budget the service holds over every decoded frame."""
+    from fastvg.interfaces.web.limits import PixelBudget, header_pixels
+
+    budget = PixelBudget(1000)
+    order: list[str] = []
+    with budget.hold(300), budget.hold(300), budget.hold(300):  # small frames at once
+        assert budget.in_use == 900
+        started = threading.Event()
+
+        def big() -> None:
+            started.set()
+            with budget.hold(5000):  # more than the whole budget: waits until it is alone
+                order.append("big")
+                assert budget.in_use == 1000
+
+        t = threading.Thread(target=big)
+        t.start()
+        started.wait(5)
+        time.sleep(0.2)
+        order.append("small ones done")
+    t.join(5)
+    assert order == ["small ones done", "big"] and budget.in_use == 0
+    buf = io.BytesIO()
+    Image.new("RGB", (300, 200)).save(buf, format="PNG")
+    assert header_pixels(buf.getvalue()) == 60_000 and header_pixels(b"not an image") == 0

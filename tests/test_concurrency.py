@@ -145,8 +145,9 @@ def _peak_rss_bytes(pid: int) -> int:
 @needs_server
 def test_pixel_dense_images_from_eight_clients_keep_the_server_under_1_gb(tmp_path, launcher):
     """Issue 14 item 2: a 143 KB PNG decodes to 49 megapixels (about 550 MB while decoding); 8 at once
-    peaked at 5 GB, 8 frames on one WebSocket at 4.6 GB. The service's pixel budget lets one such
-    image be decoded at a time, and a socket has one live frame in flight (the others get 429)."""
+    peaked at 5 GB, 8 frames on one WebSocket at 4.6 GB. decode_image bounds what decoding costs and
+    how many decodes run; the service bounds the frames in use at once, and a socket has one live
+    frame in flight (the others get 429)."""
     import base64
     import io
     import threading
@@ -216,9 +217,8 @@ def test_pixel_dense_images_from_eight_clients_keep_the_server_under_1_gb(tmp_pa
     assert {a["type"] for a in answers} <= {"predictions", "error"} and len(answers) == 8
     assert all(a.get("status") == 429 for a in answers if a["type"] == "error")
     assert any(a["type"] == "predictions" for a in answers)
-    # 8 clients cost about what one image does (the pixel budget), not 8 times as much; one image held
-    # by the dialogue for its "yes" and one stored example may come on top
-    assert peak - base < 1.5 * (one - base) + 100e6, (peak, one, base)
+    # 8 clients cost a few times what one image does, not 8 times as much
+    assert peak - base < 4 * (one - base), (peak, one, base)
     if one > 0.9e9:  # the cost of one decode is vision/preprocess's to bound, not the server's
         pytest.xfail(f"one {side} x {side} image alone takes the server to {one / 1e6:.0f} MB")
     assert peak < 1e9, f"peak RSS {peak / 1e6:.0f} MB"

@@ -495,29 +495,31 @@ def test_page_and_docs_work_under_their_content_security_policy(serve):
             browser.close()
 
 
-def test_pixel_budget_lets_small_frames_share_and_large_images_wait():
-    """Generated sizes, no server: the budget the service holds over every decoded frame."""
-    from fastvg.interfaces.web.limits import PixelBudget, header_pixels
+def test_frames_in_use_at_once_are_bounded_over_all_clients():
+    """Generated images and a stand-in agent: 12 clients at once, at most max_frames_in_flight frames in use."""
+    from unittest import mock
 
-    budget = PixelBudget(1000)
-    order: list[str] = []
-    with budget.hold(300), budget.hold(300), budget.hold(300):  # small frames at once
-        assert budget.in_use == 900
-        started = threading.Event()
+    from fastvg.interfaces.web.service import WebService
+    from fastvg.interfaces.web.settings import WebSettings
 
-        def big() -> None:
-            started.set()
-            with budget.hold(5000):  # more than the whole budget: waits until it is alone
-                order.append("big")
-                assert budget.in_use == 1000
+    running, peak, guard = 0, 0, threading.Lock()
 
-        t = threading.Thread(target=big)
-        t.start()
-        started.wait(5)
-        time.sleep(0.2)
-        order.append("small ones done")
-    t.join(5)
-    assert order == ["small ones done", "big"] and budget.in_use == 0
+    def recognise(frame):
+        nonlocal running, peak
+        with guard:
+            running += 1
+            peak = max(peak, running)
+        time.sleep(0.05)
+        with guard:
+            running -= 1
+        return []
+
+    agent = mock.MagicMock()
+    agent.recognise.side_effect = recognise
+    service = WebService(agent, WebSettings(max_frames_in_flight=3))
     buf = io.BytesIO()
-    Image.new("RGB", (300, 200)).save(buf, format="PNG")
-    assert header_pixels(buf.getvalue()) == 60_000 and header_pixels(b"not an image") == 0
+    Image.new("RGB", (64, 48), (200, 30, 30)).save(buf, format="PNG")
+    with ThreadPoolExecutor(12) as pool:
+        answers = list(pool.map(lambda _: service.recognise_image(buf.getvalue()), range(24)))
+    assert all(a.predictions == [] for a in answers) and agent.recognise.call_count == 24
+    assert 1 <= peak <= 3, peak

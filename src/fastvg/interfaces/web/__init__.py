@@ -13,7 +13,6 @@ Layout (the API's paths, fields and error JSON are the contract with static/app.
 - schemas.py: pydantic request and response bodies (shown at /docs).
 - handlers.py: every exception as ``{"error": kind, "message": text}``; a domain error carries its
   HTTP status and kind as the class attributes ``http_status`` and ``kind``.
-- limits.py: ``PixelBudget``, the bound on decoded pixels in memory at once (held by the service).
 - camera.py: ``ServerCamera``, a camera on the server's machine; archive.py: the memory as a zip.
 - routes/: one module per resource (page, status, recognition, examples, labels, chat, camera,
   archive, live = the WebSocket, docs), each with ``router = APIRouter(...)``.

@@ -25,7 +25,13 @@ from PIL import Image
 from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import MAX_STORED_SIDE, Memory
-from fastvg.vision.preprocess import DECODERS, IMAGE_SUFFIXES, MAX_FILE_BYTES, MAX_PIXELS, decode_image
+from fastvg.vision.preprocess import (
+    DECODERS,
+    IMAGE_SUFFIXES,
+    MAX_FILE_BYTES,
+    MAX_PIXELS,
+    decode_image,
+)
 
 #: Most members an imported zip may hold.
 MAX_MEMBERS = 20_000

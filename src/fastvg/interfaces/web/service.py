@@ -21,7 +21,6 @@ from fastvg.dialogue.policy import with_article
 from fastvg.errors import CameraError, FastvgError, NotFoundError
 from fastvg.interfaces.web.archive import export_zip, read_imagefolder_zip
 from fastvg.interfaces.web.camera import ServerCamera
-from fastvg.interfaces.web.limits import PixelBudget, header_pixels
 from fastvg.interfaces.web.schemas import (
     ExampleOut,
     Forgotten,
@@ -39,7 +38,10 @@ from fastvg.interfaces.web.schemas import (
 )
 from fastvg.interfaces.web.settings import WebSettings
 from fastvg.memory.labels import normalise_label, spoken_label
-from fastvg.vision.preprocess import decode_image, encode_png
+from fastvg.vision.preprocess import (
+    decode_image,
+    encode_png,
+)
 
 #: Largest example id the store can hold (SQLite's integer); larger ids name no example.
 MAX_EXAMPLE_ID = 2 ** 63 - 1
@@ -99,8 +101,8 @@ class WebService:
         self.camera = camera
         #: Held while the memory changes; recognition does not take it.
         self.lock = threading.Lock()
-        #: Bounds the decoded pixels in memory at once (settings.max_pixels_in_flight).
-        self.budget = PixelBudget(settings.max_pixels_in_flight)
+        #: One per frame in use (decoded and being recognised, taught or talked about), over all clients.
+        self.frame_slots = threading.BoundedSemaphore(settings.max_frames_in_flight)
 
     @property
     def threshold(self) -> int:
@@ -111,10 +113,12 @@ class WebService:
     def decoded(self, data: bytes, name: str = "the uploaded image") -> Iterator[np.ndarray]:
         """An uploaded image as a frame, for the block (InvalidImageError when it cannot be used).
 
-        The frame's pixels count against the budget until the block ends, so a caller uses the
-        frame inside it and keeps nothing that holds it.
+        The frame holds one of the service's frame slots from before it is decoded until the block
+        ends, so at most settings.max_frames_in_flight frames (each at most MAX_FRAME_SIDE a side,
+        as decode_image gives them) and their recognitions take memory at once, however many
+        clients send; a caller uses the frame inside the block and keeps nothing that holds it.
         """
-        with self.budget.hold(header_pixels(data)):
+        with self.frame_slots:
             yield decode_image(data, name=name)
 
     def camera_frame(self, take: bool = False) -> np.ndarray:
@@ -236,8 +240,8 @@ class WebService:
 
     def import_archive(self, data: bytes) -> Imported:
         """Add the images of an ImageFolder zip; images already stored under the same label are skipped."""
-        # an archive decodes many images: it takes the whole budget (and the lock) while it does
-        with self.lock, self.budget.hold(self.budget.pixels):
+        # an archive's images are decoded one at a time as the import takes them: one frame slot
+        with self.lock, self.frame_slots:
             contents = read_imagefolder_zip(data)
             added, skipped = self.agent.import_frames(
                 ((label, frame, f"web-import:{member}") for label, frame, member in contents.images),

@@ -5,7 +5,6 @@ import ipaddress
 from dataclasses import dataclass
 
 from fastvg.interfaces.web import DEFAULT_MAX_ARCHIVE_BYTES, DEFAULT_MAX_IMAGE_BYTES
-from fastvg.vision.preprocess import MAX_PIXELS
 
 
 @dataclass(frozen=True)
@@ -16,15 +15,15 @@ class WebSettings:
     ``X-Fastvg-Token``, query ``?token=T`` or the cookie the page gets).
     loopback_only: refuse requests whose Host is not a loopback name (a server bound to 127.0.0.1).
     max_image_bytes, max_archive_bytes: largest image upload (also one WebSocket frame), largest zip.
-    max_pixels_in_flight: most decoded pixels in memory at once, over all clients (service.PixelBudget);
-    the default is one image of the largest size decode_image takes.
+    max_frames_in_flight: most uploaded frames decoded and in use (recognised, taught, talked about)
+    at once, over all clients; the others wait. Decoding itself is bounded by vision/preprocess.
     """
 
     token: str | None = None
     loopback_only: bool = True
     max_image_bytes: int = DEFAULT_MAX_IMAGE_BYTES
     max_archive_bytes: int = DEFAULT_MAX_ARCHIVE_BYTES
-    max_pixels_in_flight: int = MAX_PIXELS
+    max_frames_in_flight: int = 4
 
 
 def is_loopback(host: str) -> bool:

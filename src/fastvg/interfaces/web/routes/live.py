@@ -53,7 +53,7 @@ class LiveSession:
     One live frame per socket is recognised at a time: a frame that comes while one is in
     flight is answered at once with an error of status 429 (the page sends its next frame when
     the answer before has come). At most MAX_CHATS_WAITING utterances wait, holding no more
-    than two messages' worth of bytes; decoding counts against the service's pixel budget.
+    than two messages' worth of bytes; their frames take the service's frame slots like any upload's.
     """
 
     def __init__(self, ws: WebSocket, service: WebService) -> None:

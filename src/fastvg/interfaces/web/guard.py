@@ -174,9 +174,11 @@ class Guard:
     @staticmethod
     def _cross_site(scope: Scope, host: str) -> str | None:
         """Where a request comes from when that is not this server's own page (None: same origin, or no browser)."""
-        origin = _header(scope, b"origin")
-        if origin is not None and (origin.strip() == "null" or _netloc(origin.strip()) != host.lower()):
-            return f"the page {origin.strip()}" if origin.strip() != "null" else "a page with no origin (Origin: null)"
+        origin = (_header(scope, b"origin") or "").strip()
+        if origin == "null":
+            return "a page with no origin (Origin: null)"
+        if origin and _netloc(origin) != host.lower():
+            return f"the page {origin[:100]!r}"
         site = (_header(scope, b"sec-fetch-site") or "").strip().lower()
         if not site or site == "same-origin":
             return None
@@ -204,7 +206,8 @@ class Guard:
         if refusal is not None:
             status, kind, message = refusal
             if scope["type"] == "websocket":
-                await send({"type": "websocket.close", "code": 1008, "reason": message[:120]})
+                reason = message.encode()[:120].decode("utf-8", "ignore")  # a close reason holds 123 bytes
+                await send({"type": "websocket.close", "code": 1008, "reason": reason})
                 return
             await send_json(send, status, {"error": kind, "message": message})
             return

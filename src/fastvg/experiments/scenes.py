@@ -1,0 +1,284 @@
+"""Composed scenes with known boxes, and `fastvg evaluate-scenes`: how well the agent grounds words in them.
+
+    from fastvg.experiments.scenes import evaluate_scenes
+    report = evaluate_scenes("../shared/datasets/sota", objects=(2, 3, 4), scenes=50, seed=0)
+    report.rows[0].centre_in_box, report.as_dict()
+
+A scene is a 640 x 480 frame on a plain or textured background (a random
+colour; smooth noise, stripes or a checkerboard of two random colours) with 2
+to 4 object images of distinct labels pasted whole at random, non-overlapping
+positions, each scaled so its longer side is 18 % to 34 % of the frame's width
+(:data:`SCALE`), aspect kept, at least :data:`GAP` pixels apart. The
+true box of an object is where its image was pasted.
+
+Each label is taught from its first ``shots`` images (natural order), which
+never appear in a scene; scenes draw from the others. Reported per number of
+objects: localisation (``locate(frame, label)``'s best box has its centre in
+the true box; its IoU >= 0.5), ``detect`` precision and recall (a detection is
+right when it names an object of the scene and its centre lies in that
+object's box, each object matched once), the accuracy of "What is this?" at a
+random point inside each object (its central half) beside the single-object
+accuracy (the same images recognised alone, whole), and the left / right
+answers ("What is left of the X?") scored whenever both objects are found.
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fastvg.errors import DatasetError
+from fastvg.grounding.types import Box, Detection, contains, iou
+from fastvg.memory.labels import normalise_label
+from fastvg.progress import progress
+from fastvg.vision.preprocess import load_image
+
+#: Size of a composed scene (width, height): a webcam frame.
+SCENE_SIZE = (640, 480)
+#: Range of an object's longer side, as a share of the scene's width.
+SCALE = (0.18, 0.34)
+#: Smallest gap between two pasted objects, in pixels.
+GAP = 6
+BACKGROUNDS = ("plain", "noise", "stripes", "checker")
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """One pasted object image: its label, where it was pasted, and the source file."""
+
+    label: str
+    box: Box
+    path: str
+
+
+@dataclass
+class Scene:
+    """A composed frame (RGB uint8) and the objects in it."""
+
+    image: np.ndarray
+    objects: list[SceneObject]
+    background: str
+
+
+def _colour(rng: np.random.Generator) -> np.ndarray:
+    return rng.integers(0, 256, 3).astype(np.float32)
+
+
+def background(kind: str, size: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """A width x height RGB background: plain, smooth noise, stripes or a checkerboard of random colours."""
+    w, h = size
+    a, b = _colour(rng), _colour(rng)
+    if kind == "plain":
+        t = np.zeros((h, w), dtype=np.float32)
+    elif kind == "noise":
+        cell = int(rng.integers(8, 40))
+        small = rng.random((h // cell + 2, w // cell + 2)).astype(np.float32)
+        t = cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_CUBIC)[cell:cell + h, cell:cell + w]
+        t = np.clip(t, 0, 1)
+    elif kind == "stripes":
+        period = int(rng.integers(10, 60))
+        angle = float(rng.uniform(0, np.pi))
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        t = ((np.cos(angle) * xx + np.sin(angle) * yy) % period < period / 2).astype(np.float32)
+    elif kind == "checker":
+        cell = int(rng.integers(12, 60))
+        yy, xx = np.mgrid[0:h, 0:w]
+        t = (((xx // cell) + (yy // cell)) % 2).astype(np.float32)
+    else:
+        raise ValueError(f"unknown background {kind!r}; one of {BACKGROUNDS}")
+    img = a[None, None, :] * (1 - t[:, :, None]) + b[None, None, :] * t[:, :, None]
+    img += rng.normal(0, 3, img.shape).astype(np.float32)  # sensor noise: no background is perfectly flat
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _place(sizes: Sequence[tuple[int, int]], frame: tuple[int, int], rng: np.random.Generator,
+           tries: int = 200) -> list[Box] | None:
+    w, h = frame
+    boxes: list[Box] = []
+    for bw, bh in sizes:
+        for _ in range(tries):
+            x0, y0 = int(rng.integers(0, w - bw + 1)), int(rng.integers(0, h - bh + 1))
+            box = (x0, y0, x0 + bw, y0 + bh)
+            if all(box[0] >= o[2] + GAP or o[0] >= box[2] + GAP or box[1] >= o[3] + GAP or o[1] >= box[3] + GAP
+                   for o in boxes):
+                boxes.append(box)
+                break
+        else:
+            return None
+    return boxes
+
+
+def compose_scene(items: Sequence[tuple[str, np.ndarray, str]], rng: np.random.Generator,
+                  size: tuple[int, int] = SCENE_SIZE, kind: str | None = None) -> Scene:
+    """Paste (label, image, path) items on a background at random non-overlapping places and scales."""
+    w, h = size
+    kind = kind or BACKGROUNDS[int(rng.integers(len(BACKGROUNDS)))]
+    for _ in range(50):
+        sizes = []
+        for _, img, _ in items:
+            side = rng.uniform(*SCALE) * w
+            ih, iw = img.shape[:2]
+            f = side / max(ih, iw)
+            sizes.append((max(16, int(iw * f)), max(16, int(ih * f))))
+        boxes = _place(sizes, size, rng)
+        if boxes is not None:
+            break
+    else:
+        raise DatasetError(f"Cannot place {len(items)} objects without overlap in a {w} x {h} scene.")
+    canvas = background(kind, size, rng)
+    objects = []
+    for (label, img, path), box in zip(items, boxes):
+        bw, bh = box[2] - box[0], box[3] - box[1]
+        canvas[box[1]:box[3], box[0]:box[2]] = cv2.resize(img, (bw, bh), interpolation=cv2.INTER_AREA)
+        objects.append(SceneObject(label, box, path))
+    return Scene(canvas, objects, kind)
+
+
+# ---------------------------------------------------------------- evaluation
+
+@dataclass
+class SceneFigures:
+    """Figures of the scenes with one number of objects (see the module docstring); shares in [0, 1]."""
+
+    objects: int
+    scenes: int
+    centre_in_box: float
+    iou_50: float
+    detect_precision: float
+    detect_recall: float
+    pointed_accuracy: float
+    single_accuracy: float
+    left_right: float | None
+    left_right_asked: int
+    detect_ms: float
+
+
+@dataclass
+class SceneReport:
+    """Per number of objects, the figures; with what was taught and how."""
+
+    dataset: str
+    labels: int
+    shots: int
+    seed: int
+    encoder: str
+    head: str
+    rows: list[SceneFigures] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready form."""
+        return asdict(self)
+
+
+def _matches(found: Sequence[Detection], objects: Sequence[SceneObject]) -> int:
+    """Detections that name an object of the scene with their centre in its box, each object used once."""
+    used: set[int] = set()
+    right = 0
+    for d in found:
+        cx, cy = d.centre
+        for i, o in enumerate(objects):
+            if i not in used and o.label == d.label and contains(o.box, cx, cy):
+                used.add(i)
+                right += 1
+                break
+    return right
+
+
+def _truth_neighbour(objects: Sequence[SceneObject], anchor: SceneObject, side: str) -> SceneObject | None:
+    ax = (anchor.box[0] + anchor.box[2]) / 2
+    ay = (anchor.box[1] + anchor.box[3]) / 2
+    sign = -1 if side == "left" else 1
+    cands = [o for o in objects if o is not anchor and sign * ((o.box[0] + o.box[2]) / 2 - ax) > 0]
+    if not cands:
+        return None
+    return min(cands, key=lambda o: (abs((o.box[0] + o.box[2]) / 2 - ax), abs((o.box[1] + o.box[3]) / 2 - ay)))
+
+
+def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), scenes: int = 50, shots: int = 5,
+                    seed: int = 0, encoder: str = "efficientnet-lite0", head: str = "prototype") -> SceneReport:
+    """Teach every label of an ImageFolder tree from its first shots images, then measure grounding on scenes."""
+    from fastvg.agent import Agent
+    from fastvg.config import Settings
+    from fastvg.experiments.datasets import imagefolder_paths
+
+    paths = imagefolder_paths(dataset)
+    paths = {lbl: ps for lbl, ps in paths.items() if len(ps) > shots}
+    if len(paths) < max(objects):
+        raise DatasetError(f"{dataset} needs at least {max(objects)} labels with more than {shots} images each; "
+                           f"it has {len(paths)}.")
+    rng = np.random.default_rng(seed)
+    settings = Settings(encoder=encoder, head=head, seed=seed)
+    report = SceneReport(str(dataset), len(paths), shots, seed, encoder, head)
+    with tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp, \
+            Agent.open(Path(tmp) / "memory", encoder=encoder, settings=settings) as agent:
+        for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
+            for p in ps[:shots]:
+                agent.learn(lbl, load_image(p))
+        names = {lbl: normalise_label(lbl) for lbl in paths}
+        pool = {lbl: ps[shots:] for lbl, ps in paths.items()}
+        single_cache: dict[str, bool] = {}
+        for n in objects:
+            report.rows.append(_evaluate_n(agent, pool, names, n, scenes, rng, single_cache))
+    return report
+
+
+def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: int, scenes: int,
+                rng: np.random.Generator, single_cache: dict[str, bool]) -> SceneFigures:
+    labels = sorted(pool)
+    located = in_box = iou_ok = 0
+    det_total = det_right = obj_total = obj_found = 0
+    pointed_ok = single_ok = pointed_n = 0
+    lr_ok = lr_n = 0
+    detect_s = 0.0
+    for _ in progress(range(scenes), total=scenes, desc=f"{n}-object scenes", unit="scene"):
+        chosen = rng.choice(len(labels), size=n, replace=False)
+        items = []
+        for c in chosen:
+            lbl = labels[int(c)]
+            p = pool[lbl][int(rng.integers(len(pool[lbl])))]
+            items.append((names[lbl], load_image(p), str(p)))
+        scene = compose_scene(items, rng)
+        t0 = time.perf_counter()
+        found = agent.detect(scene.image)
+        detect_s += time.perf_counter() - t0
+        det_total += len(found)
+        right = _matches(found, scene.objects)
+        det_right += right
+        obj_total += n
+        obj_found += right
+        seen_ok: dict[str, bool] = {}
+        for o, (_, img, path) in zip(scene.objects, items):
+            best = agent.locate(scene.image, o.label)[:1]
+            located += 1
+            ok = bool(best) and contains(o.box, *best[0].centre)
+            seen_ok[o.label] = ok
+            in_box += ok
+            iou_ok += bool(best) and iou(best[0].box, o.box) >= 0.5
+            x0, y0, x1, y1 = o.box
+            px = rng.uniform(x0 + (x1 - x0) / 4, x1 - (x1 - x0) / 4)
+            py = rng.uniform(y0 + (y1 - y0) / 4, y1 - (y1 - y0) / 4)
+            reply = agent.respond("What is this?", scene.image, point=(px, py))
+            pointed_ok += reply.label == o.label
+            pointed_n += 1
+            if path not in single_cache:
+                top = agent.recognise(img, top=1)
+                single_cache[path] = bool(top) and top[0].label == o.label
+            single_ok += single_cache[path]
+        for o in scene.objects:
+            for side in ("left", "right"):
+                truth = _truth_neighbour(scene.objects, o, side)
+                if truth is None or not (seen_ok[o.label] and seen_ok[truth.label]):
+                    continue
+                answer = agent.neighbour(scene.image, o.label, side)
+                lr_n += 1
+                lr_ok += answer is not None and answer.label == truth.label
+    agent.state = type(agent.state)()  # the pointed questions leave the dialogue awaiting a confirmation
+    return SceneFigures(n, scenes, in_box / max(located, 1), iou_ok / max(located, 1),
+                        det_right / max(det_total, 1), obj_found / max(obj_total, 1),
+                        pointed_ok / max(pointed_n, 1), single_ok / max(pointed_n, 1),
+                        lr_ok / lr_n if lr_n else None, lr_n, 1000.0 * detect_s / max(scenes, 1))

@@ -1,0 +1,145 @@
+"""Detection by proposals and verification: crops of the candidate regions, encoded in one batch, scored by the head.
+
+    found = detect(frame, encoder, scorer, min_score=0.3)
+    region = region_at(frame, encoder, scorer, point=(320, 200))
+
+``scorer(features) -> (proba, classes)`` is the agent's head: rows of
+confidences in the order of ``classes`` (they may sum to less than one: the
+rest is "none of these"). A candidate keeps the label the head ranks first on
+its crop, with that score; one below ``min_score`` (the dialogue's lowest
+tier, read from the settings, never fitted here) is not an object the agent
+knows. Overlapping candidates are merged by non-maximum suppression.
+
+Why proposals and not the encoder's dense feature map: on the 2-core machine
+the feature map of a 640 x 480 frame costs about eleven 224 x 224 encodes
+(docs/grounding.md), the whole budget of a ``detect``, before any box is
+verified; the proposals cost a few milliseconds and leave the budget to
+encode up to :data:`MAX_CANDIDATES` crops with the very encoder the memory's
+examples were encoded with, so a crop's score means what a frame's does.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fastvg.grounding.proposals import propose
+from fastvg.grounding.types import Box, Detection, box_area, contains, intersection, iou
+from fastvg.vision.encoders import Encoder
+
+#: (features (n, dim)) -> (proba (n, n_labels), classes (n_labels,)).
+Scorer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+#: Most candidate crops encoded per frame (the speed budget: see docs/grounding.md).
+MAX_CANDIDATES = 8
+#: Two detections overlapping by this IoU, or one covering this share of the other, are one object.
+NMS_IOU = 0.4
+NMS_COVER = 0.8
+#: Side of the window looked at around a point that no proposal contains, as a share of the shorter side.
+POINT_WINDOW = 0.4
+
+
+@dataclass(frozen=True)
+class Region:
+    """The part of a frame an utterance is about: its box, its crop's features and the head's scores of it."""
+
+    box: Box
+    features: np.ndarray
+    label: str | None
+    score: float
+    whole_frame: bool = False
+
+
+def crop(frame: np.ndarray, box: Box) -> np.ndarray:
+    """The pixels of a box (a contiguous copy)."""
+    x0, y0, x1, y1 = box
+    return np.ascontiguousarray(frame[y0:y1, x0:x1])
+
+
+def _usable(box: Box) -> bool:
+    from fastvg.vision.preprocess import MIN_SIDE
+
+    return box[2] - box[0] >= MIN_SIDE and box[3] - box[1] >= MIN_SIDE
+
+
+def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
+                scorer: Scorer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Features (n, dim), scores (n, n_labels) and the classes of the boxes' crops, encoded in one batch."""
+    feats = encoder.encode([crop(frame, b) for b in boxes])
+    proba, classes = scorer(feats)
+    return feats, proba, classes
+
+
+def suppress(found: list[Detection]) -> list[Detection]:
+    """Non-maximum suppression: best first, without detections that overlap a better one."""
+    kept: list[Detection] = []
+    for d in sorted(found, key=lambda d: -d.score):
+        if all(iou(d.box, k.box) < NMS_IOU
+               and intersection(d.box, k.box) < NMS_COVER * min(box_area(d.box), box_area(k.box)) for k in kept):
+            kept.append(d)
+    return kept
+
+
+def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, min_score: float,
+           max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
+    """Every learned object found in the frame, best first (empty when none scores min_score).
+
+    The whole frame is a candidate only when no proposal is recognised (a
+    frame that is one object, seen close up).
+    """
+    h, w = frame.shape[:2]
+    boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
+    found: list[Detection] = []
+    if boxes:
+        _, proba, classes = score_boxes(frame, boxes, encoder, scorer)
+        best = proba.argmax(axis=1)
+        found = [Detection(str(classes[j]), float(proba[i, j]), b)
+                 for i, (b, j) in enumerate(zip(boxes, best)) if proba[i, j] >= min_score]
+    if not found:
+        _, proba, classes = score_boxes(frame, [(0, 0, w, h)], encoder, scorer)
+        j = int(proba[0].argmax()) if proba.shape[1] else -1
+        if j >= 0 and proba[0, j] >= min_score:
+            found = [Detection(str(classes[j]), float(proba[0, j]), (0, 0, w, h))]
+    return suppress(found)
+
+
+def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:
+    h, w = frame.shape[:2]
+    out = []
+    for share in (POINT_WINDOW, POINT_WINDOW * 1.6):
+        side = max(16, int(share * min(h, w)))
+        x0 = int(min(max(0, x - side / 2), max(0, w - side)))
+        y0 = int(min(max(0, y - side / 2), max(0, h - side)))
+        out.append((x0, y0, min(w, x0 + side), min(h, y0 + side)))
+    return out
+
+
+def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, point: tuple[float, float] | None = None,
+              box: Box | None = None, max_candidates: int = MAX_CANDIDATES) -> Region:
+    """The region a pointing gesture refers to, with its crop's features and best label.
+
+    box: that box itself. point: the proposal containing the point that the
+    head recognises best (so pointing at a mug's handle names the mug), else
+    windows centred on the point.
+    """
+    if box is not None:
+        feats, proba, classes = score_boxes(frame, [box], encoder, scorer)
+        return _region(box, feats[0], proba[0], classes)
+    if point is None:
+        raise ValueError("region_at needs a point or a box")
+    x, y = point
+    boxes = [b for b in propose(frame, max_candidates) if _usable(b) and contains(b, x, y)]
+    if not boxes:
+        boxes = _point_windows(frame, x, y)
+    feats, proba, classes = score_boxes(frame, boxes, encoder, scorer)
+    top = proba.max(axis=1) if proba.shape[1] else np.zeros(len(boxes))
+    i = int(top.argmax())
+    return _region(boxes[i], feats[i], proba[i], classes)
+
+
+def _region(box: Box, features: np.ndarray, proba: np.ndarray, classes: np.ndarray) -> Region:
+    if proba.shape[0] == 0:
+        return Region(box, features, None, 0.0)
+    j = int(proba.argmax())
+    return Region(box, features, str(classes[j]), float(proba[j]))

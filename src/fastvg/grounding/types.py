@@ -1,0 +1,83 @@
+"""The value types of grounding: a box in pixels and a detection (label, score, box)."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from fastvg.errors import FastvgError
+
+#: (x0, y0, x1, y1) in pixels of a frame, x0 < x1 and y0 < y1, x1 / y1 exclusive.
+Box = tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One learned object found in a frame.
+
+    label: the learned label; score: the head's confidence for that label on
+    the region's crop (the number the dialogue's tiers read); box: (x0, y0, x1,
+    y1) in pixels of the frame that was given.
+    """
+
+    label: str
+    score: float
+    box: Box
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        """(x, y) of the box's centre."""
+        x0, y0, x1, y1 = self.box
+        return (x0 + x1) / 2.0, (y0 + y1) / 2.0
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready form, as the HTTP API returns it."""
+        return {"label": self.label, "score": self.score, "box": list(self.box)}
+
+
+def box_area(box: Box) -> int:
+    """Pixels inside a box."""
+    return max(0, box[2] - box[0]) * max(0, box[3] - box[1])
+
+
+def intersection(a: Box, b: Box) -> int:
+    """Pixels in both boxes."""
+    return box_area((max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])))
+
+
+def iou(a: Box, b: Box) -> float:
+    """Intersection over union of two boxes (0 when both are empty)."""
+    inter = intersection(a, b)
+    union = box_area(a) + box_area(b) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def contains(box: Box, x: float, y: float) -> bool:
+    """Whether the point (x, y) lies inside the box."""
+    return box[0] <= x < box[2] and box[1] <= y < box[3]
+
+
+def clip_box(box: Sequence[float], width: int, height: int) -> Box:
+    """A box rounded to whole pixels and clipped to a width x height frame; FastvgError when nothing is left."""
+    if len(box) != 4:
+        raise FastvgError(f"A box has four numbers (x0, y0, x1, y1), got {len(box)}.")
+    x0, y0, x1, y1 = (float(v) for v in box)
+    if x1 < x0:
+        x0, x1 = x1, x0
+    if y1 < y0:
+        y0, y1 = y1, y0
+    out = (max(0, int(round(x0))), max(0, int(round(y0))), min(width, int(round(x1))), min(height, int(round(y1))))
+    if out[2] - out[0] < 1 or out[3] - out[1] < 1:
+        raise FastvgError(f"The box {tuple(box)} lies outside the {width} x {height} frame; give one inside it.")
+    return out
+
+
+def parse_box(text: str) -> tuple[float, float, float, float]:
+    """ "X0 Y0 X1 Y1" or "x0,y0,x1,y1" -> four numbers; FastvgError with the expected form otherwise."""
+    parts = text.replace(",", " ").split()
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise FastvgError(f"A box is four numbers X0 Y0 X1 Y1 in pixels, got {text!r}.")
+    return values  # type: ignore[return-value]

@@ -14,7 +14,7 @@ import logging
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,8 +22,10 @@ import numpy as np
 
 from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import Intent, parse
-from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
+from fastvg.dialogue.policy import SCENE_KINDS, Action, DialogueState, Knowledge, Prediction, decide, decide_scene
 from fastvg.errors import FastvgError
+from fastvg.grounding import Detection, clip_box
+from fastvg.grounding import detector as grounding
 from fastvg.fewshot.base import Head, create_head
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
@@ -40,7 +42,10 @@ class Reply:
     text: the reply; intent: the utterance's intent kind; label / confidence:
     what the reply is about; actions: what was done ("store", "retrain",
     "forget", "forget_all", "undo", "exit"); predictions: scores of the frame
-    when it was recognised; example: the stored example, if one was stored.
+    when it was recognised; example: the stored example, if one was stored;
+    box: the region of the frame the reply is about (x0, y0, x1, y1), when a
+    point or box was given or an object was picked out of a scene;
+    detections: the objects found, for the scene questions ("Where is ...").
     """
 
     text: str
@@ -51,13 +56,17 @@ class Reply:
     predictions: tuple[Prediction, ...] = ()
     example: Example | None = None
     done: bool = False
+    box: tuple[int, int, int, int] | None = None
+    detections: tuple[Detection, ...] = ()
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form, as the HTTP API returns it."""
         return {"text": self.text, "intent": self.intent, "label": self.label, "confidence": self.confidence,
                 "actions": list(self.actions),
                 "predictions": [{"label": p.label, "score": p.score} for p in self.predictions],
-                "example": self.example.as_dict() if self.example else None, "done": self.done}
+                "example": self.example.as_dict() if self.example else None, "done": self.done,
+                "box": list(self.box) if self.box else None,
+                "detections": [d.as_dict() for d in self.detections]}
 
 
 @dataclass
@@ -66,6 +75,7 @@ class _Frame:
     sha256: str
     features: np.ndarray
     source: str = "camera"
+    box: tuple[int, int, int, int] | None = None  # the region of the frame given, when pixels are a crop of it
 
 
 @dataclass
@@ -278,18 +288,28 @@ class Agent:
         return self._scores(self._see(frame), top)
 
     # ------------------------------------------------------------ talking
-    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera") -> Reply:
+    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera",
+                point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
         """Answer one utterance about the frame in front of the camera (None when there is none).
 
+        point (x, y) or box (x0, y0, x1, y1), in pixels of frame: what "this"
+        is in "What is this?" / "This is a/an X." (teaching stores the
+        object's crop). Without either, "What is this?" is about the object
+        nearest the frame's centre when several are recognised, else the whole frame.
         A frame that cannot be used (empty, wrong type, too small) raises InvalidImageError;
         interfaces show its message.
         """
-        return self._respond(parse(text), frame, source, keep_state=False)
+        intent = parse(text)
+        if intent.kind in SCENE_KINDS:
+            return self._respond_scene(intent, frame)
+        return self._respond(intent, frame, source, keep_state=False, point=point, box=box)
 
-    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool) -> Reply:
+    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool,
+                 point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
         with self._mutex:
             state = DialogueState() if keep_state else self.state
-            seen = self._see(frame, source) if frame is not None and intent.kind in ("teach", "ask") else None
+            seen = (self._see_pointed(frame, source, intent.kind, point, box)
+                    if frame is not None and intent.kind in ("teach", "ask") else None)
             scores = self._scores(seen) if (seen is not None and intent.kind == "ask") else None
             last = self.memory.last_example()
             knowledge = Knowledge(counts=self.memory.labels(), last_label=last.label if last else None,
@@ -303,7 +323,8 @@ class Agent:
                     self._pending = None
                 self.state = decision.state
             return Reply(decision.text, decision.intent, decision.label, decision.confidence, tuple(done),
-                         tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions))
+                         tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions),
+                         box=seen.box if seen is not None else None)
 
     def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[str], Example | None]:
         done: list[str] = []
@@ -355,9 +376,14 @@ class Agent:
     # Every change to the memory goes through these methods (interfaces never call the memory's
     # writing methods): each keeps the in-memory support set and the head in step, so no change
     # needs a full reload of the stored features.
-    def learn(self, label: str, frame: np.ndarray, source: str = "api") -> Reply:
-        """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state."""
-        return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True)
+    def learn(self, label: str, frame: np.ndarray, source: str = "api", point: tuple[float, float] | None = None,
+              box: Sequence[float] | None = None) -> Reply:
+        """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state.
+
+        point / box: store only the object there (its crop), as with respond().
+        """
+        return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True,
+                             point=point, box=box)
 
     def forget(self, label: str) -> int:
         """Forget every example of a label; returns how many were removed."""
@@ -438,3 +464,81 @@ class Agent:
         for e in sorted(new, key=lambda e: e.id):
             self._support.append(e.id, e.label, found[e.image_sha256])
         self._update_model()
+
+    # ------------------------------------------------------------ grounding (regions of a frame)
+    def _score_matrix(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The head's scores (n, n_labels) of feature rows and its classes; no columns when nothing is learned."""
+        model = self._model
+        if model.head is None:
+            return np.zeros((features.shape[0], 0), dtype=np.float32), np.empty(0, dtype=object)
+        with self._head_lock:
+            return model.head.predict_proba(features), np.asarray(model.head.classes_)
+
+    def _detect(self, pixels: np.ndarray) -> list[Detection]:
+        if self._model.head is None:
+            return []
+        return grounding.detect(pixels, self.encoder, self._score_matrix, self.settings.dialogue.unsure)
+
+    def detect(self, frame: np.ndarray) -> list[Detection]:
+        """Every learned object found in the frame, best first: Detection(label, score, box) with the box in pixels.
+
+        An object is reported when the head's score of its crop reaches the
+        dialogue's lowest naming tier (``settings.dialogue.unsure``): what the
+        agent would at least say "I am not sure. Is this ...?" about.
+        """
+        return self._detect(validate_frame(frame))
+
+    def locate(self, frame: np.ndarray, label: str) -> list[Detection]:
+        """The places where a learned label is in the frame, best first (empty when it is not there)."""
+        wanted = normalise_label(label)
+        return [d for d in self.detect(frame) if d.label == wanted]
+
+    def neighbour(self, frame: np.ndarray, label: str, side: str) -> Detection | None:
+        """The object nearest the label's best place on one side ("left" / "right"); None when there is none."""
+        from fastvg.grounding.relations import neighbour
+
+        found = self.detect(frame)
+        wanted = normalise_label(label)
+        anchor = next((d for d in found if d.label == wanted), None)
+        return neighbour(anchor, found, side) if anchor is not None else None
+
+    def _see_pointed(self, frame: np.ndarray, source: str, kind: str, point: tuple[float, float] | None,
+                     box: Sequence[float] | None) -> _Frame:
+        """What "this" is: the region at a point or a box, the object nearest the centre of a scene, or the frame."""
+        if point is None and box is None and kind != "ask":
+            return self._see(frame, source)
+        pixels = validate_frame(frame)
+        h, w = pixels.shape[:2]
+        if box is not None:
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, box=clip_box(box, w, h))
+        elif point is not None:
+            x, y = (float(v) for v in point)
+            if not (0 <= x < w and 0 <= y < h):
+                raise FastvgError(f"The point ({x:g}, {y:g}) lies outside the {w} x {h} frame; point inside it.")
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, point=(x, y))
+        else:
+            # "What is this?" about a scene: the recognised object nearest the centre; a frame with one
+            # object (or none recognised) is looked at whole, exactly as without grounding
+            likely = self.settings.dialogue.likely
+            confident = [d for d in self._detect(pixels) if d.score >= likely]
+            if len(confident) < 2:
+                return self._see(pixels, source)
+            from fastvg.grounding.relations import nearest_to
+
+            chosen = nearest_to(confident, w / 2.0, h / 2.0)
+            assert chosen is not None
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, box=chosen.box)
+        pixels_of = grounding.crop(pixels, region.box)
+        return _Frame(pixels_of, image_hash(pixels_of), region.features, source, region.box)
+
+    def _respond_scene(self, intent: Intent, frame: np.ndarray | None) -> Reply:
+        """ "Where is the X?", "What do you see?", "Is there a/an X?", "What is left/right of the X?"."""
+        with self._mutex:
+            pixels = validate_frame(frame) if frame is not None else None
+            found = self._detect(pixels) if pixels is not None else []
+            knowledge = Knowledge(counts=self.memory.labels(), has_frame=pixels is not None)
+            width = pixels.shape[1] if pixels is not None else 0
+            decision = decide_scene(self.state, intent, knowledge, found, width, self.settings.dialogue)
+            about = next((d for d in found if d.label == decision.label), None)
+            return Reply(decision.text, decision.intent, decision.label, decision.confidence,
+                         box=about.box if about is not None else None, detections=tuple(found))

@@ -9,7 +9,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-KINDS = ("teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit", "unknown")
+KINDS = ("teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit", "unknown",
+         "where", "see", "is_there", "left_of", "right_of")
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ _YES = {"yes", "yeah", "yep", "yup", "y", "correct", "right", "that is right", "
         "yes it is", "yes you are right", "you are right", "exactly", "ok yes", "yes that is right"}
 _NO = {"no", "nope", "nah", "n", "no it is not", "it is not", "that is not right", "you are wrong", "not really",
        "incorrect", "no you are wrong"}
-_ASK = {"what is this", "what is that", "what is it", "what is this object", "what do you see",
+_ASK = {"what is this", "what is that", "what is it", "what is this object",
         "what am i holding", "what is this thing", "and this", "what about this", "do you know what this is"}
 _UNDO = {"that is not what i said", "that was not what i said", "wrong", "undo", "that is wrong",
          "not what i said", "undo that"}
@@ -53,6 +54,29 @@ _FORGET = re.compile(rf"^(?:forget|unlearn)\s+(?:about\s+)?{_ARTICLE}(?P<label>.
 _NO_LABEL = re.compile(rf"^(?:no|nope|wrong)\s+(?:(?:this|that|it)\s+is\s+)?{_ARTICLE}(?P<label>.+)$")
 _NAME = re.compile(rf"^{_ARTICLE}(?P<label>[^\s].{{0,63}})$")
 _MAX_NAME_WORDS = 4
+
+# -- questions about the scene (grounding): "Where is the X?", "What do you see?", "Is there a/an X?",
+#    "What is left/right of the X?"
+_SEE = {"what do you see", "what can you see", "what is there", "what objects do you see", "what is in the picture",
+        "what is in front of you", "describe the scene", "what do you see here", "what is on the table"}
+_WHERE = re.compile(rf"^(?:where\s+(?:is|are)|where's|find|show\s+me)\s+{_ARTICLE}(?P<label>.+?)(?:\s+here)?$")
+_IS_THERE = re.compile(rf"^(?:is\s+there|are\s+there|do\s+you\s+see|can\s+you\s+see)\s+{_ARTICLE}"
+                       rf"(?P<label>.+?)(?:\s+here|\s+in\s+the\s+picture)?$")
+_SIDE_OF = re.compile(rf"^what\s+is\s+(?:on\s+|to\s+)?(?:the\s+)?(?P<side>left|right)\s+of\s+{_ARTICLE}(?P<label>.+)$")
+
+
+def parse_scene(t: str, raw: str) -> Intent | None:
+    """The scene intent of a normalised utterance, or None when it is not a question about the scene."""
+    if t in _SEE:
+        return Intent("see", text=raw)
+    m = _SIDE_OF.match(t)
+    if m:
+        return Intent(f"{m.group('side')}_of", label=m.group("label").strip(), text=raw)
+    for kind, pattern in (("where", _WHERE), ("is_there", _IS_THERE)):
+        m = pattern.match(t)
+        if m and m.group("label").strip() not in ("", "a", "an", "the", "it", "this", "that", "anything"):
+            return Intent(kind, label=m.group("label").strip(), text=raw)
+    return None
 
 
 def normalise_text(text: str) -> str:
@@ -73,6 +97,9 @@ def parse(text: str) -> Intent:
         return Intent("help", text=raw)
     if not t:
         return Intent("unknown", text=raw)
+    scene = parse_scene(t, raw)
+    if scene is not None:
+        return scene
     for kind, phrases in (("exit", _EXIT), ("help", _HELP), ("yes", _YES), ("no", _NO), ("ask", _ASK),
                           ("undo", _UNDO), ("list", _LIST), ("forget_all", _FORGET_ALL)):
         if t in phrases:
@@ -97,5 +124,5 @@ def parse(text: str) -> Intent:
 
 
 def needs_frame(text: str) -> bool:
-    """Whether an utterance is about the frame in front of the camera (teaching or asking)."""
-    return parse(text).kind in ("teach", "ask")
+    """Whether an utterance is about the frame in front of the camera (teaching, asking, the scene)."""
+    return parse(text).kind in ("teach", "ask", "where", "see", "is_there", "left_of", "right_of")

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from fastvg.config import DialogueSettings
 from fastvg.dialogue.intents import Intent
 from fastvg.errors import InvalidLabelError
+from fastvg.grounding.relations import horizontal_place, neighbour
+from fastvg.grounding.types import Detection
 from fastvg.memory.labels import normalise_label, spoken_label
 
 
@@ -243,3 +245,104 @@ def describe_knowledge(counts: Mapping[str, int], threshold: int) -> str:
         parts.append(f"{spoken_label(lbl)} ({n} {ex}{'' if n >= threshold else ', still learning'})")
     return "I know: " + ", ".join(parts) + "."
 
+
+
+# ---------------------------------------------------------------- the scene (grounding)
+#: Intent kinds about the whole scene rather than "this": answered by decide_scene from the detections.
+SCENE_KINDS = ("where", "see", "is_there", "left_of", "right_of")
+SEE_NOTHING = "I don't see anything I know."
+
+
+def _place_words(place: str) -> str:
+    return "in the middle" if place == "middle" else f"on the {place}"
+
+
+def _join(items: Sequence[str]) -> str:
+    """ "a", "a and b", "a, b and c"."""
+    items = list(items)
+    if len(items) <= 1:
+        return "".join(items)
+    return ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _hedged(tier: str, claim: str) -> str:
+    """A claim about the scene said with the tier's confidence: "The cup is ...", "I think the cup is ..."."""
+    if tier == "sure":
+        return claim[0].upper() + claim[1:] + "."
+    if tier == "likely":
+        return f"I think {claim}."
+    return f"I am not sure, but {claim.replace(' is ', ' may be ', 1)}."
+
+
+def _unknown_label(label: str) -> str:
+    x = with_article(label)
+    return f"I don't know what {x} looks like yet. Show me one and say \"This is {x}.\""
+
+
+def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, detections: Sequence[Detection],
+                 width: int, settings: DialogueSettings = DialogueSettings()) -> Decision:
+    """The reply to a question about the scene, from the objects found in the frame (best first).
+
+    detections: fastvg.grounding.Detection (label, score, box), as agent.detect
+    returns them; width: the frame's width in pixels (for left / middle / right).
+    The dialogue's state is kept: a question about the scene neither answers
+    nor cancels a pending one.
+    """
+    kind = intent.kind
+    label: str | None = None
+    if intent.label is not None:
+        try:
+            label = normalise_label(intent.label)
+        except InvalidLabelError as exc:
+            return Decision(f"{exc}", (), state, kind)
+
+    def said(text: str, about: str | None = None, conf: float | None = None) -> Decision:
+        return Decision(text, (), state, kind, about, conf)
+
+    if not knowledge.has_frame:
+        return said(NO_FRAME)
+    found = list(detections)
+    if kind == "see":
+        if not found:
+            return said(SEE_NOTHING)
+        tiers: dict[str, list[str]] = {"sure": [], "likely": [], "unsure": []}
+        for d in found:
+            tier = tier_of(d.score, settings)
+            if tier in tiers:
+                tiers[tier].append(with_article(d.label))
+        parts = []
+        if tiers["sure"]:
+            parts.append("I see " + _join(tiers["sure"]))
+        if tiers["likely"]:
+            parts.append(("and I think " if parts else "I think I see ") + _join(tiers["likely"]))
+        if tiers["unsure"]:
+            parts.append(("and maybe " if parts else "I am not sure, but I may see ") + _join(tiers["unsure"]))
+        if not parts:
+            return said(SEE_NOTHING)
+        best = found[0]
+        return said(", ".join(parts) + ".", best.label, best.score)
+    if label is None:
+        return said(f"{NOT_UNDERSTOOD} {HINT}")
+    if knowledge.counts.get(label, 0) < settings.learn_threshold:
+        return said(_unknown_label(label), about=label)
+    anchor = next((d for d in found if d.label == label), None)
+    x = spoken_label(label)
+    if anchor is None:
+        text = f"No, I can't see {with_article(label)}." if kind == "is_there" else f"I can't see {with_article(label)}."
+        return said(text, about=label, conf=0.0)
+    tier = tier_of(anchor.score, settings)
+    place = _place_words(horizontal_place(anchor, width))
+    if kind == "where":
+        return said(_hedged(tier, f"the {x} is {place}"), label, anchor.score)
+    if kind == "is_there":
+        there = f"there is {with_article(label)} {place}"
+        text = {"sure": f"Yes, {there}.", "likely": f"I think so: {there}."}.get(
+            tier, f"I am not sure. {there.replace('there is', 'There may be', 1)}.")
+        return said(text, label, anchor.score)
+    side = "left" if kind == "left_of" else "right"
+    other = neighbour(anchor, found, side)
+    if other is None:
+        return said(f"I can't see anything {side} of the {x}.", about=label, conf=anchor.score)
+    weakest = min(anchor.score, other.score)
+    claim = f"the {spoken_label(other.label)} is {side} of the {x}"
+    return said(_hedged(tier_of(weakest, settings), claim), other.label, other.score)

@@ -1,19 +1,20 @@
 """Class-agnostic region proposals: where in a frame something stands out from the background.
 
-The background is learned from the frame itself: its border strip (objects on
-a table rarely fill the border) gives a robust centre and spread (median and
-MAD) of four per-pixel features, the smoothed Lab colour and the local
-contrast of the lightness (so a textured background is told apart from the
-smooth inside of an object photo as well as a plain one). A pixel is
-foreground when one feature lies further from the border's centre than the
-border's own pixels mostly do (a multiple of the border's 90th percentile
-distance: no constant fitted to a data set). Connected foreground regions,
-holes filled, give the boxes. Two smoothing scales are tried (fine textures and
-coarse ones); duplicates are merged. Costs a few milliseconds on a 640 x 480
-frame: the frame is analysed at :data:`WORK_SIDE` pixels on its long side.
+The background is learned from the frame itself: the colours of its border
+strip (objects on a table rarely fill the border), as a 3-D colour histogram,
+whatever they are: plain, two-coloured (stripes, tiles), a blend. A pixel is
+foreground when its colour is rare on the border; nothing is smoothed across
+edges, so the boxes sit where the objects' edges are. Connected foreground
+regions give the boxes; a second pass on the mask shrunk by a few pixels
+splits regions that touch along a seam (two objects side by side), and boxes
+that hold several others (a group the first pass joined) come last. No
+threshold is fitted to a data set: the only numbers are the histogram's bin
+width (noise), the share of border pixels a colour needs to be background, and
+sizes as shares of the frame.
 
-Nothing here knows about labels: the detector scores the crops of these boxes
-with the agent's head and keeps the ones the head recognises.
+Costs a few milliseconds on a 640 x 480 frame (docs/grounding.md). Nothing
+here knows about labels: the detector scores the crops of these boxes with the
+agent's head and keeps the ones the head recognises.
 """
 from __future__ import annotations
 
@@ -22,40 +23,20 @@ import numpy as np
 
 from fastvg.grounding.types import Box, box_area, intersection, iou
 
-#: Long side, in pixels, at which the frame is analysed (speed; boxes are scaled back).
-WORK_SIDE = 320
+#: Longest side, in pixels, at which the frame is analysed (bigger frames are shrunk; boxes are scaled back).
+WORK_SIDE = 640
 #: Smallest region kept, as a share of the frame's area.
 MIN_AREA = 0.008
 #: Largest region kept as a proposal, as a share of the frame's area (bigger is the whole frame).
 MAX_AREA = 0.85
 #: Border strip, as a share of the shorter side.
 BORDER = 0.04
-#: A pixel is foreground when its distance exceeds this multiple of the border's 90th percentile.
-MARGIN = 1.6
-#: The quantile of the border's distances that the threshold multiplies (robust to objects on a quarter of it).
-BORDER_QUANTILE = 0.75
-#: Multiples of the threshold tried (a stricter one separates objects that touch).
-STRICTNESS = (1.0, 2.0)
 #: Erosions (pixels at WORK_SIDE) that split regions joined by a seam before their boxes are taken.
 SPLIT_ERODE = (0, 3)
-#: Gaussian smoothing scales (in pixels at WORK_SIDE) of the two passes.
-#: How far (in sigmas) the contrast spills over an edge: the radii of its two windows, 3 sigma + 6 sigma.
-SPILL = 9.0
-SIGMAS = (1.5, 5.0)
-
-
-def _features(lab: np.ndarray, sigma: float) -> np.ndarray:
-    """(h, w, 4) smoothed L, a, b and the local standard deviation of L at one scale."""
-    k = int(2 * round(3 * sigma) + 1)
-    smooth = cv2.GaussianBlur(lab, (k, k), sigma)
-    lum = lab[:, :, 0]
-    mean = cv2.GaussianBlur(lum, (k, k), sigma)
-    sq = cv2.GaussianBlur(lum * lum, (k, k), sigma)
-    std = np.sqrt(np.maximum(sq - mean * mean, 0.0))
-    # contrast measured over a wider window than the colour, so a texture's period is inside it
-    k2 = 2 * k + 1
-    std = cv2.GaussianBlur(std, (k2, k2), 2 * sigma)
-    return np.dstack([smooth, std[:, :, None]]).astype(np.float32)
+#: Levels per RGB channel of the border's colour histogram, and the share of border pixels a colour
+#: needs to count as background.
+COLOUR_BINS = 32
+COLOUR_SHARE = 0.002
 
 
 def _border_mask(h: int, w: int) -> np.ndarray:
@@ -66,43 +47,40 @@ def _border_mask(h: int, w: int) -> np.ndarray:
     return mask
 
 
-def foreground_masks(frame: np.ndarray, sigma: float,
-                     strictness: tuple[float, ...] = STRICTNESS) -> list[np.ndarray]:
-    """Boolean (h, w) masks of the pixels unlike the frame's border at one smoothing scale, one per strictness.
+def _max3(hist: np.ndarray) -> np.ndarray:
+    """3 x 3 x 3 maximum filter of a 3-D histogram (a colour seen on the border covers its neighbour bins)."""
+    out = hist.copy()
+    for axis in range(3):
+        shifted = out.copy()
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(1, None), slice(None, -1)
+        shifted[tuple(lo)] = np.maximum(shifted[tuple(lo)], out[tuple(hi)])
+        shifted[tuple(hi)] = np.maximum(shifted[tuple(hi)], out[tuple(lo)])
+        out = shifted
+    return out
 
-    strictness: multiples of the threshold (higher: fewer pixels, so objects that touch come apart).
+
+def colour_mask(frame: np.ndarray) -> np.ndarray:
+    """uint8 (h, w) mask of the pixels whose colour the frame's border hardly shows.
+
+    The border's colours, as a 3-D histogram (:data:`COLOUR_BINS` per channel,
+    each bin widened to its neighbours for noise), are the background: plain,
+    two-coloured (stripes, tiles) or a blend alike. A pixel is foreground when
+    its colour has less than :data:`COLOUR_SHARE` of the border's pixels. The
+    edges stay where they are: nothing is smoothed across them.
     """
-    lab = cv2.cvtColor(frame, cv2.COLOR_RGB2LAB).astype(np.float32)
-    feats = _features(lab, sigma)
+    bins = COLOUR_BINS
+    img = cv2.GaussianBlur(frame, (3, 3), 0)
+    q = (img // (256 // bins)).astype(np.int32)
+    idx = (q[:, :, 0] * bins + q[:, :, 1]) * bins + q[:, :, 2]
     h, w = frame.shape[:2]
     ring = _border_mask(h, w)
-    border = feats[ring]
-    centre = np.median(border, axis=0)
-    spread = 1.4826 * np.median(np.abs(border - centre), axis=0)
-    # a floor on the spread: a perfectly flat border would make JPEG noise look like objects
-    spread = np.maximum(spread, np.array([2.0, 1.5, 1.5, 1.0], dtype=np.float32))
-    signed = (feats - centre) / spread
-    colour_dist = np.abs(signed[:, :, :3]).max(axis=2)
-    contrast = signed[:, :, 3]
-    base = MARGIN * max(float(np.quantile(np.maximum(colour_dist, np.abs(contrast))[ring], BORDER_QUANTILE)), 2.0)
-    # the contrast is measured over a window, so its mask spills over an edge by about the window's radius:
-    # outwards where the object is the busier side (plain background), inwards where the background is
-    # (a texture); shrink the first and grow the second by that radius to put the edge back in place
-    rb = max(1, int(round(SPILL * sigma)))
-    rc = max(1, int(round(3 * sigma)))
-    shrink = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rb + 1, 2 * rb + 1))
-    grow = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rc + 1, 2 * rc + 1))
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
-    masks = []
-    for strict in strictness:
-        limit = strict * base
-        busier = cv2.erode((contrast > limit).astype(np.uint8), shrink)
-        calmer = cv2.dilate((contrast < -limit).astype(np.uint8), grow)
-        mask = ((colour_dist > limit) | busier.astype(bool) | calmer.astype(bool)).astype(np.uint8)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
-        masks.append(mask)
-    return masks
+    hist = np.bincount(idx[ring], minlength=bins ** 3).reshape(bins, bins, bins).astype(np.float32)
+    seen = _max3(hist).reshape(-1)[idx] >= COLOUR_SHARE * ring.sum()
+    mask = (~seen).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
+    return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
 
 
 def _boxes_of(mask: np.ndarray, erode: int = 0) -> list[Box]:
@@ -155,12 +133,11 @@ def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
     sh, sw = small.shape[:2]
     area = sh * sw
     found: list[Box] = []
-    for sigma in SIGMAS:
-        for mask in foreground_masks(small, sigma):
-            for erode in SPLIT_ERODE:
-                for b in _boxes_of(mask, erode):
-                    if MIN_AREA * area <= box_area(b) <= MAX_AREA * area:
-                        found.append(b)
+    mask = colour_mask(small)
+    for erode in SPLIT_ERODE:
+        for b in _boxes_of(mask, erode):
+            if MIN_AREA * area <= box_area(b) <= MAX_AREA * area:
+                found.append(b)
     found.sort(key=box_area, reverse=True)
     found = dedupe(found)
     groups = [b for b in found if covers_several(b, found)]

@@ -477,7 +477,8 @@ class Agent:
     def _detect(self, pixels: np.ndarray) -> list[Detection]:
         if self._model.head is None:
             return []
-        return grounding.detect(pixels, self.encoder, self._score_matrix, self.settings.dialogue.unsure)
+        d = self.settings.dialogue
+        return grounding.detect(pixels, self.encoder, self._score_matrix, d.unsure, (d.unsure, d.likely, d.sure))
 
     def detect(self, frame: np.ndarray) -> list[Detection]:
         """Every learned object found in the frame, best first: Detection(label, score, box) with the box in pixels.
@@ -491,7 +492,11 @@ class Agent:
     def locate(self, frame: np.ndarray, label: str) -> list[Detection]:
         """The places where a learned label is in the frame, best first (empty when it is not there)."""
         wanted = normalise_label(label)
-        return [d for d in self.detect(frame) if d.label == wanted]
+        if self._model.head is None:
+            return []
+        d = self.settings.dialogue
+        return grounding.locate(validate_frame(frame), wanted, self.encoder, self._score_matrix, d.unsure,
+                                (d.unsure, d.likely, d.sure))
 
     def neighbour(self, frame: np.ndarray, label: str, side: str) -> Detection | None:
         """The object nearest the label's best place on one side ("left" / "right"); None when there is none."""

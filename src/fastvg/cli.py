@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "fastvg.interfaces.memory_commands",
     "fastvg.interfaces.collect",
     "fastvg.interfaces.evaluate_commands",
+    "fastvg.interfaces.scene_commands",
     "fastvg.interfaces.experiment_commands",
     "fastvg.interfaces.ros",
     "fastvg.interfaces.web.server",

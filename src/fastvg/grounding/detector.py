@@ -8,7 +8,8 @@ confidences in the order of ``classes`` (they may sum to less than one: the
 rest is "none of these"). A candidate keeps the label the head ranks first on
 its crop, with that score; one below ``min_score`` (the dialogue's lowest
 tier, read from the settings, never fitted here) is not an object the agent
-knows. Overlapping candidates are merged by non-maximum suppression.
+knows. Overlapping candidates are merged by non-maximum suppression
+(:func:`suppress`), which prefers the higher tier, then the whole object to a part.
 
 Why proposals and not the encoder's dense feature map: on the 2-core machine
 the feature map of a 640 x 480 frame costs about eleven 224 x 224 encodes
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fastvg.grounding.proposals import propose
+from fastvg.grounding.proposals import covers_several, propose
 from fastvg.grounding.types import Box, Detection, box_area, contains, intersection, iou
 from fastvg.vision.encoders import Encoder
 
@@ -71,37 +72,84 @@ def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
     return feats, proba, classes
 
 
-def suppress(found: list[Detection]) -> list[Detection]:
-    """Non-maximum suppression: best first, without detections that overlap a better one."""
+def suppress(found: list[Detection], tiers: Sequence[float] = ()) -> list[Detection]:
+    """Non-maximum suppression: best first, without detections that overlap a better one.
+
+    A box that holds two or more of the other recognised boxes, side by side,
+    is a group the proposals joined, not an object: it goes first. Better means
+    a higher confidence tier (tiers: the dialogue's lower bounds), then the
+    larger box (a whole object over a part of it that is recognised as well:
+    the band of a jumper, the screen of a laptop), then the higher score.
+    """
+    boxes = [d.box for d in found]
+    found = [d for d in found if not covers_several(d.box, boxes)]
+
+    def rank(d: Detection) -> tuple[int, int, float]:
+        return sum(d.score >= t for t in tiers), box_area(d.box), d.score
+
     kept: list[Detection] = []
-    for d in sorted(found, key=lambda d: -d.score):
+    for d in sorted(found, key=rank, reverse=True):
         if all(iou(d.box, k.box) < NMS_IOU
                and intersection(d.box, k.box) < NMS_COVER * min(box_area(d.box), box_area(k.box)) for k in kept):
             kept.append(d)
     return kept
 
 
-def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, min_score: float,
+def _candidates(frame: np.ndarray, encoder: Encoder, scorer: Scorer,
+                max_candidates: int) -> tuple[list[Box], np.ndarray, np.ndarray]:
+    boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
+    if not boxes:
+        return [], np.zeros((0, 0), dtype=np.float32), np.empty(0, dtype=object)
+    _, proba, classes = score_boxes(frame, boxes, encoder, scorer)
+    return boxes, proba, classes
+
+
+def _whole(frame: np.ndarray, encoder: Encoder, scorer: Scorer) -> tuple[Box, np.ndarray, np.ndarray]:
+    h, w = frame.shape[:2]
+    _, proba, classes = score_boxes(frame, [(0, 0, w, h)], encoder, scorer)
+    return (0, 0, w, h), proba[0], classes
+
+
+def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, min_score: float, tiers: Sequence[float] = (),
            max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
     """Every learned object found in the frame, best first (empty when none scores min_score).
 
-    The whole frame is a candidate only when no proposal is recognised (a
-    frame that is one object, seen close up).
+    Each candidate region is named by the label the head ranks first on its
+    crop. The whole frame is a candidate only when no proposal is recognised
+    (a frame that is one object, seen close up).
     """
-    h, w = frame.shape[:2]
-    boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
+    boxes, proba, classes = _candidates(frame, encoder, scorer, max_candidates)
     found: list[Detection] = []
-    if boxes:
-        _, proba, classes = score_boxes(frame, boxes, encoder, scorer)
+    if boxes and proba.shape[1]:
         best = proba.argmax(axis=1)
         found = [Detection(str(classes[j]), float(proba[i, j]), b)
                  for i, (b, j) in enumerate(zip(boxes, best)) if proba[i, j] >= min_score]
     if not found:
-        _, proba, classes = score_boxes(frame, [(0, 0, w, h)], encoder, scorer)
-        j = int(proba[0].argmax()) if proba.shape[1] else -1
-        if j >= 0 and proba[0, j] >= min_score:
-            found = [Detection(str(classes[j]), float(proba[0, j]), (0, 0, w, h))]
-    return suppress(found)
+        box, p, classes = _whole(frame, encoder, scorer)
+        if p.shape[0] and p.max() >= min_score:
+            j = int(p.argmax())
+            found = [Detection(str(classes[j]), float(p[j]), box)]
+    return suppress(found, tiers)
+
+
+def locate(frame: np.ndarray, label: str, encoder: Encoder, scorer: Scorer, min_score: float,
+           tiers: Sequence[float] = (), max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
+    """The places of one learned label, best first: candidates whose crop scores min_score for that label.
+
+    Unlike detect, a region counts for the label even when the head ranks
+    another label a little higher there: the question names what to look for.
+    """
+    boxes, proba, classes = _candidates(frame, encoder, scorer, max_candidates)
+    where = np.flatnonzero(np.asarray(classes) == label)
+    if where.size == 0:
+        return []
+    j = int(where[0])
+    found = [Detection(label, float(proba[i, j]), b) for i, b in enumerate(boxes) if proba[i, j] >= min_score]
+    if not found:
+        box, p, _ = _whole(frame, encoder, scorer)
+        if p[j] >= min_score:
+            found = [Detection(label, float(p[j]), box)]
+    return suppress(found, tiers)
 
 
 def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:

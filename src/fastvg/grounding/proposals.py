@@ -33,10 +33,12 @@ MAX_AREA = 0.85
 BORDER = 0.04
 #: Erosions (pixels at WORK_SIDE) that split regions joined by a seam before their boxes are taken.
 SPLIT_ERODE = (0, 3)
-#: Levels per RGB channel of the border's colour histogram, and the share of border pixels a colour
-#: needs to count as background.
+#: Levels per RGB channel of the border's colour histogram.
 COLOUR_BINS = 32
-COLOUR_SHARE = 0.002
+#: Shares of the border's pixels a colour needs to count as background, one mask each: the first keeps
+#: every colour the border shows; the second lets an object that touches the border (so its colours
+#: are on it too, but on a small part) stand out.
+COLOUR_SHARES = (0.002, 0.05)
 
 
 def _border_mask(h: int, w: int) -> np.ndarray:
@@ -61,14 +63,14 @@ def _max3(hist: np.ndarray) -> np.ndarray:
     return out
 
 
-def colour_mask(frame: np.ndarray) -> np.ndarray:
+def colour_mask(frame: np.ndarray, share: float = 0.002) -> np.ndarray:
     """uint8 (h, w) mask of the pixels whose colour the frame's border hardly shows.
 
     The border's colours, as a 3-D histogram (:data:`COLOUR_BINS` per channel,
     each bin widened to its neighbours for noise), are the background: plain,
     two-coloured (stripes, tiles) or a blend alike. A pixel is foreground when
-    its colour has less than :data:`COLOUR_SHARE` of the border's pixels. The
-    edges stay where they are: nothing is smoothed across them.
+    its colour has less than ``share`` of the border's pixels. The edges stay
+    where they are: nothing is smoothed across them.
     """
     bins = COLOUR_BINS
     img = cv2.GaussianBlur(frame, (3, 3), 0)
@@ -77,7 +79,7 @@ def colour_mask(frame: np.ndarray) -> np.ndarray:
     h, w = frame.shape[:2]
     ring = _border_mask(h, w)
     hist = np.bincount(idx[ring], minlength=bins ** 3).reshape(bins, bins, bins).astype(np.float32)
-    seen = _max3(hist).reshape(-1)[idx] >= COLOUR_SHARE * ring.sum()
+    seen = _max3(hist).reshape(-1)[idx] >= share * ring.sum()
     mask = (~seen).astype(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
@@ -133,11 +135,12 @@ def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
     sh, sw = small.shape[:2]
     area = sh * sw
     found: list[Box] = []
-    mask = colour_mask(small)
-    for erode in SPLIT_ERODE:
-        for b in _boxes_of(mask, erode):
-            if MIN_AREA * area <= box_area(b) <= MAX_AREA * area:
-                found.append(b)
+    for share in COLOUR_SHARES:
+        mask = colour_mask(small, share)
+        for erode in SPLIT_ERODE:
+            for b in _boxes_of(mask, erode):
+                if MIN_AREA * area <= box_area(b) <= MAX_AREA * area:
+                    found.append(b)
     found.sort(key=box_area, reverse=True)
     found = dedupe(found)
     groups = [b for b in found if covers_several(b, found)]

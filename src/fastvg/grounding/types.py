@@ -81,3 +81,17 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
     if len(values) != 4:
         raise FastvgError(f"A box is four numbers X0 Y0 X1 Y1 in pixels, got {text!r}.")
     return values  # type: ignore[return-value]
+
+
+def parse_pointing(text: str) -> tuple[tuple[float, float] | None, tuple[float, float, float, float] | None]:
+    """ "X Y" -> (point, None); "X0 Y0 X1 Y1" -> (None, box); commas allowed. FastvgError for anything else."""
+    parts = text.replace(",", " ").split()
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) == 2:
+        return (values[0], values[1]), None
+    if len(values) == 4:
+        return None, values  # type: ignore[return-value]
+    raise FastvgError(f"Point with two numbers X Y or a box with four, X0 Y0 X1 Y1, in pixels; got {text!r}.")

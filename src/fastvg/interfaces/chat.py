@@ -2,7 +2,9 @@
 
 Replies are printed as ``S> ...`` on stdout, one per utterance. Lines that
 start with ``/`` drive the session: ``/show PATH`` (put an image in front of a
-``--camera sim``), ``/quit``.
+``--camera sim``), ``/point X Y`` and ``/box X0 Y0 X1 Y1`` (point at an object,
+in pixels of the frame, for the next utterance: "What is this?" or "This is
+a/an X."; an utterance may follow on the same line), ``/quit``.
 """
 from __future__ import annotations
 
@@ -65,6 +67,7 @@ def run_chat(args: argparse.Namespace) -> int:
 def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool = False) -> int:
     """The read-reply loop of the terminal chat. Returns 0 on exit or end of input."""
     known = agent.known_labels()
+    pointing: dict[str, object] = {}  # point / box of the next utterance (/point, /box)
     if interactive:
         n = len(known)
         say(out, f"Hello! I know {n} label{'s' if n != 1 else ''}. Say \"help\" to see what you can say.")
@@ -78,6 +81,15 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
         text = line.strip()
         if not text:
             continue
+        if text.startswith(("/point", "/box")):
+            try:
+                pointing, text = pointing_command(text)
+            except FastvgError as exc:
+                say(out, str(exc))
+                continue
+            if not text:
+                say(out, f"Pointing {describe_pointing(pointing)} for the next utterance.")
+                continue
         if text.startswith("/"):
             if handle_command(text, camera, out):
                 return 0
@@ -86,13 +98,17 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
         try:
             if needs_frame(text):
                 frame = camera.read()
-            reply = agent.respond(text, frame, source=getattr(camera, "description", "camera"))
+            reply = agent.respond(text, frame, source=getattr(camera, "description", "camera"),
+                                  **(pointing if frame is not None else {}))
         except InvalidImageError as exc:
             say(out, f"I can't use this frame: {exc}")
             continue
         except FastvgError as exc:
             say(out, str(exc))
             continue
+        finally:
+            if frame is not None:
+                pointing = {}  # a gesture is about one utterance
         say(out, reply.text)
         if reply.done:
             return 0
@@ -120,8 +136,31 @@ def handle_command(text: str, camera, out: TextIO) -> bool:
         if isinstance(camera, SimulatedCamera):
             camera.clear()
         return False
-    say(out, f"Unknown command {cmd}. Use /show PATH, /hide or /quit.")
+    say(out, f"Unknown command {cmd}. Use /show PATH, /hide, /point X Y, /box X0 Y0 X1 Y1 or /quit.")
     return False
+
+
+def pointing_command(text: str) -> tuple[dict[str, object], str]:
+    """ "/point X Y [utterance]" or "/box X0 Y0 X1 Y1 [utterance]" -> (respond()'s point / box, the utterance)."""
+    cmd, _, rest = text.partition(" ")
+    n = 2 if cmd == "/point" else 4
+    words = rest.split()
+    usage = "Usage: /point X Y or /box X0 Y0 X1 Y1 (pixels), optionally followed by what you say."
+    if cmd not in ("/point", "/box") or len(words) < n:
+        raise FastvgError(usage)
+    try:
+        values = tuple(float(w.rstrip(",")) for w in words[:n])
+    except ValueError:
+        raise FastvgError(usage) from None
+    return ({"point": values} if n == 2 else {"box": values}), " ".join(words[n:])
+
+
+def describe_pointing(pointing: dict[str, object]) -> str:
+    """ "at (120, 80)" or "at the box (10, 10, 200, 150)", for the confirmation line."""
+    if "point" in pointing:
+        x, y = pointing["point"]  # type: ignore[misc]
+        return f"at ({x:g}, {y:g})"
+    return "at the box (" + ", ".join(f"{v:g}" for v in pointing["box"]) + ")"  # type: ignore[union-attr]
 
 
 def start_preview(camera, agent: Agent) -> "PreviewWindow":

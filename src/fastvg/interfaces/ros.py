@@ -9,6 +9,8 @@ Topics (defaults = the thesis's where it had one)::
     out  /fastvg/reply             std_msgs/String     the same answer as JSON (intent, label, actions, frame)
     out  /fastvg/recognition       std_msgs/String     JSON {"label", "score", "predictions", "frame"}, --rate Hz
     in   /fastvg/learn             std_msgs/String     a label: store the current frame under it
+    in   /fastvg/point             std_msgs/String     "X Y" (a pixel) or "X0 Y0 X1 Y1" (a box) of the camera
+                                                       frame: what "this" is in the next utterance (10 s)
     in   /fastvg/forget            std_msgs/String     a label: forget all its examples
     in   /fastvg/save              std_msgs/String     a folder (or empty): export the memory there
     out  /fastvg/events            std_msgs/String     JSON result of each learn / forget / save
@@ -35,6 +37,7 @@ from fastvg.agent import Agent, Reply
 from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import FastvgError
+from fastvg.grounding import parse_pointing
 from fastvg.interfaces.options import add_memory_option, add_model_options
 from fastvg.interfaces.ros_messages import (
     depth_to_array,
@@ -46,6 +49,9 @@ from fastvg.memory.labels import normalise_label
 from fastvg.vision.depth import DEFAULT_FAR_M, DEFAULT_NEAR_M, DepthFilter
 
 log = logging.getLogger(__name__)
+
+#: Seconds a pointing gesture on /fastvg/point waits for the utterance it belongs to.
+POINT_TTL = 10.0
 
 ROS_INSTALL_HINT = (
     "ROS 1 (rospy) is not importable from this Python. On Debian/Ubuntu run `bash scripts/setup.d/ros.sh` "
@@ -104,6 +110,7 @@ class RobotBridge:
         self._depth: np.ndarray | None = None
         self._depth_time = 0.0
         self._warned: set[str] = set()
+        self._pointing: tuple[dict[str, Any], float] | None = None  # the last gesture and when it came
 
     # ------------------------------------------------------------ input
     def on_image(self, frame: np.ndarray, info: dict[str, Any] | None = None) -> None:
@@ -139,13 +146,35 @@ class RobotBridge:
             self._warned.add(key)
             log.warning(message)
 
+    def on_point(self, text: str) -> dict[str, Any]:
+        """A pointing gesture, "X Y" or "X0 Y0 X1 Y1" in pixels of the camera frame, for the next utterance.
+
+        It is used by the next utterance that needs a frame within POINT_TTL seconds; an event dict.
+        """
+        try:
+            point, box = parse_pointing(text)
+        except FastvgError as exc:
+            return {"action": "point", "ok": False, "text": str(exc)}
+        gesture: dict[str, Any] = {"point": point} if point is not None else {"box": box}
+        with self._lock:
+            self._pointing = (gesture, time.monotonic())
+        return {"action": "point", "ok": True, **{k: list(v) for k, v in gesture.items()}}
+
+    def _take_pointing(self) -> dict[str, Any]:
+        with self._lock:
+            pointing, self._pointing = self._pointing, None
+        if pointing is None or time.monotonic() - pointing[1] > POINT_TTL:
+            return {}
+        return pointing[0]
+
     # ------------------------------------------------------------ talking
     def utterance(self, text: str) -> tuple[str, str]:
         """Answer one utterance about the current frame: (reply text, reply JSON)."""
         frame, info = self.current_frame() if needs_frame(text) else (None, None)
+        gesture = self._take_pointing() if frame is not None else {}
         try:
             with self._command_lock:
-                reply = self.agent.respond(text, frame, source=self._source(info))
+                reply = self.agent.respond(text, frame, source=self._source(info), **gesture)
         except FastvgError as exc:
             return str(exc), json.dumps({"text": str(exc), "error": type(exc).__name__, "frame": info})
         payload = reply.as_dict()
@@ -351,6 +380,8 @@ def run_node(rospy: Any, bridge: RobotBridge, topics: RosTopics, rate: float, no
             rospy.Subscriber(topics.command("learn"), String, lambda m: publish_event(bridge.learn(m.data)),
                              queue_size=10),
             rospy.Subscriber(topics.command("forget"), String, lambda m: publish_event(bridge.forget(m.data)),
+                             queue_size=10),
+            rospy.Subscriber(topics.command("point"), String, lambda m: publish_event(bridge.on_point(m.data)),
                              queue_size=10),
             rospy.Subscriber(topics.command("save"), String,
                              lambda m: publish_event(bridge.save(m.data.strip() or None)), queue_size=10)]

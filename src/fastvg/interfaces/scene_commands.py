@@ -1,0 +1,72 @@
+"""`fastvg evaluate-scenes`: grounding (locate, detect, pointing, left / right) on scenes composed from a folder."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from fastvg.errors import FastvgError
+from fastvg.interfaces.options import add_model_options
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add `evaluate-scenes`."""
+    p = sub.add_parser(
+        "evaluate-scenes", help="grounding on scenes composed from an ImageFolder tree (locate, detect, pointing)",
+        description="Compose 640 x 480 scenes of 2 to 4 object images on plain or textured backgrounds, teach "
+                    "every label from its first --shots images (never in a scene) and report localisation, "
+                    "detect precision / recall, pointed naming and left / right answers (docs/grounding.md).")
+    p.add_argument("dataset", help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota")
+    add_model_options(p)
+    p.add_argument("--objects", default="2..4", metavar="N..M",
+                   help="objects per scene: a range 2..4, a list 2,4 or one number (default 2..4)")
+    p.add_argument("--scenes", type=int, default=50, help="scenes per number of objects (default 50)")
+    p.add_argument("--shots", type=int, default=5, help="images per label taught, never in a scene (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenes (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_evaluate_scenes)
+
+
+def parse_objects(text: str) -> tuple[int, ...]:
+    """ "2..4" -> (2, 3, 4); "2,4" -> (2, 4); "3" -> (3,). Each between 1 and 8."""
+    try:
+        if ".." in text:
+            lo, hi = (int(v) for v in text.split("..", 1))
+            values = tuple(range(lo, hi + 1))
+        else:
+            values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        values = ()
+    if not values or any(not 1 <= v <= 8 for v in values):
+        raise FastvgError(f"--objects takes a range such as 2..4, a list such as 2,4 or one number "
+                          f"from 1 to 8, got {text!r}.")
+    return values
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
+    """Run the scenes and print a markdown table (or JSON)."""
+    from fastvg.experiments.scenes import evaluate_scenes
+
+    if args.scenes < 1:
+        raise FastvgError("--scenes must be at least 1.")
+    if args.shots < 1:
+        raise FastvgError("--shots must be at least 1.")
+    report = evaluate_scenes(args.dataset, objects=parse_objects(args.objects), scenes=args.scenes,
+                             shots=args.shots, seed=args.seed, encoder=args.encoder, head=args.head)
+    if args.json:
+        print(json.dumps(report.as_dict()))
+        return 0
+    print(f"{report.dataset}: {report.labels} labels taught from {report.shots} images each; encoder "
+          f"{report.encoder}, head {report.head}, seed {report.seed}")
+    print()
+    print("| objects | scenes | centre in box | IoU >= 0.5 | detect precision | detect recall | "
+          "pointed naming | single-object | left/right (asked) | detect ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in report.rows:
+        print(f"| {r.objects} | {r.scenes} | {_pct(r.centre_in_box)} | {_pct(r.iou_50)} | "
+              f"{_pct(r.detect_precision)} | {_pct(r.detect_recall)} | {_pct(r.pointed_accuracy)} | "
+              f"{_pct(r.single_accuracy)} | {_pct(r.left_right)} ({r.left_right_asked}) | {r.detect_ms:.0f} |")
+    return 0

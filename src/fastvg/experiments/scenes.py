@@ -215,7 +215,7 @@ def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), sce
     settings = Settings(encoder=encoder, head=head, seed=seed)
     report = SceneReport(str(dataset), len(paths), shots, seed, encoder, head)
     with tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp, \
-            Agent.open(Path(tmp) / "memory", encoder=encoder, settings=settings) as agent:
+            Agent.open(Path(tmp) / "memory", settings) as agent:
         for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
             for p in ps[:shots]:
                 agent.learn(lbl, load_image(p))

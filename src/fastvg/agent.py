@@ -577,7 +577,9 @@ class Agent:
             x, y = (float(v) for v in point)
             if not (0 <= x < w and 0 <= y < h):
                 raise FastvgError(f"The point ({x:g}, {y:g}) lies outside the {w} x {h} frame; point inside it.")
-            region = grounding.region_at(pixels, self.encoder, self._score_matrix, point=(x, y))
+            d = self.settings.dialogue
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, point=(x, y),
+                                         tiers=(d.unsure, d.likely, d.sure))
         else:
             # "What is this?" about a scene: the recognised object nearest the centre; a frame with one
             # object (or none recognised) is looked at whole, exactly as without grounding

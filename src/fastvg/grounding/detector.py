@@ -164,12 +164,13 @@ def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:
 
 
 def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, point: tuple[float, float] | None = None,
-              box: Box | None = None, max_candidates: int = MAX_CANDIDATES) -> Region:
+              box: Box | None = None, tiers: Sequence[float] = (), max_candidates: int = MAX_CANDIDATES) -> Region:
     """The region a pointing gesture refers to, with its crop's features and best label.
 
-    box: that box itself. point: the proposal containing the point that the
-    head recognises best (so pointing at a mug's handle names the mug), else
-    windows centred on the point.
+    box: that box itself. point: of the proposals that contain the point (groups
+    of objects left out), the one the head recognises best, ranked as
+    :func:`suppress` ranks (tier, then the whole object over a part), so pointing
+    at a mug's handle names the mug; else windows centred on the point.
     """
     if box is not None:
         feats, proba, classes = score_boxes(frame, [box], encoder, scorer)
@@ -177,12 +178,13 @@ def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, point: tuple[
     if point is None:
         raise ValueError("region_at needs a point or a box")
     x, y = point
-    boxes = [b for b in propose(frame, max_candidates) if _usable(b) and contains(b, x, y)]
+    proposed = [b for b in propose(frame, max_candidates) if _usable(b)]
+    boxes = [b for b in proposed if contains(b, x, y) and not covers_several(b, proposed)]
     if not boxes:
         boxes = _point_windows(frame, x, y)
     feats, proba, classes = score_boxes(frame, boxes, encoder, scorer)
     top = proba.max(axis=1) if proba.shape[1] else np.zeros(len(boxes))
-    i = int(top.argmax())
+    i = max(range(len(boxes)), key=lambda k: (sum(top[k] >= t for t in tiers), box_area(boxes[k]), top[k]))
     return _region(boxes[i], feats[i], proba[i], classes)
 
 

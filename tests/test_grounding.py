@@ -1,0 +1,257 @@
+"""Grounding on composed scenes with known boxes: proposals, detect, locate, pointing, left / right.
+
+Scenes are generated (coloured object images on plain and textured
+backgrounds, fastvg.experiments.scenes) and the encoder is a hue histogram
+(grounding_fixtures.HueEncoder), so these run in seconds without weights; one
+test at the end uses SOTA crops and the real encoder (skipped without SOTA).
+"""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from fastvg.errors import FastvgError
+from fastvg.experiments.scenes import BACKGROUNDS, compose_scene
+from fastvg.grounding import Detection, clip_box, parse_pointing
+from fastvg.grounding.proposals import propose
+from fastvg.grounding.relations import horizontal_place, nearest_to, neighbour
+from fastvg.grounding.types import contains, iou
+from grounding_fixtures import COLOURS, HueEncoder, object_image, open_taught_agent, scene
+
+#: Backgrounds the hue encoder can tell from objects (smooth noise of two saturated colours looks like objects to it).
+KINDS = ("plain", "stripes", "checker")
+
+
+@pytest.fixture(scope="module")
+def agent(tmp_path_factory):
+    a = open_taught_agent(tmp_path_factory.mktemp("grounding") / "memory")
+    yield a
+    a.close()
+
+
+# ---------------------------------------------------------------- boxes and scenes
+
+def test_box_helpers():
+    assert iou((0, 0, 10, 10), (0, 0, 10, 10)) == 1.0
+    assert iou((0, 0, 10, 10), (10, 10, 20, 20)) == 0.0
+    assert abs(iou((0, 0, 10, 10), (5, 0, 15, 10)) - 1 / 3) < 1e-9
+    assert clip_box((-5, 3.4, 700, 90.6), 640, 480) == (0, 3, 640, 91)
+    assert clip_box((50, 60, 10, 20), 640, 480) == (10, 20, 50, 60)  # corners in any order
+    with pytest.raises(FastvgError, match="outside"):
+        clip_box((700, 10, 800, 20), 640, 480)
+    assert parse_pointing("12 30") == ((12.0, 30.0), None)
+    assert parse_pointing("1,2,3,4") == (None, (1.0, 2.0, 3.0, 4.0))
+    with pytest.raises(FastvgError, match="X Y"):
+        parse_pointing("1 2 3")
+
+
+@pytest.mark.parametrize("kind", BACKGROUNDS)
+def test_composed_scene_has_its_objects_where_it_says(kind):
+    rng = np.random.default_rng(3)
+    items = [(lbl, object_image(lbl, rng), lbl) for lbl in ("red", "blue", "green", "yellow")]
+    sc = compose_scene(items, rng, kind=kind)
+    assert sc.image.shape == (480, 640, 3) and sc.background == kind
+    boxes = [o.box for o in sc.objects]
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        assert 0 <= x0 < x1 <= 640 and 0 <= y0 < y1 <= 480
+        patch = sc.image[y0:y1, x0:x1].reshape(-1, 3).mean(axis=0)
+        assert np.abs(patch - np.array(COLOURS[sc.objects[i].label]) * 0.95).max() < 25  # the pasted image
+        for other in boxes[i + 1:]:
+            assert iou(boxes[i], other) == 0.0
+
+
+@pytest.mark.parametrize("kind,floor", [("plain", 0.9), ("stripes", 0.85), ("checker", 0.85), ("noise", 0.7)])
+def test_proposals_find_every_object(kind, floor):
+    found = total = 0
+    for seed in range(6):
+        sc = scene(["red", "blue", "green", "yellow"][:2 + seed % 3], seed=seed, kind=kind)
+        boxes = propose(sc.image)
+        assert len(boxes) <= 8
+        for o in sc.objects:
+            total += 1
+            found += max((iou(b, o.box) for b in boxes), default=0.0) >= 0.7
+    assert found / total >= floor  # smooth noise of random colours is the hardest background
+
+
+def test_proposals_of_an_empty_frame():
+    plain = np.full((480, 640, 3), 128, dtype=np.uint8)
+    assert propose(plain) == []
+
+
+# ---------------------------------------------------------------- relations
+
+def test_places_and_neighbours():
+    left, mid, right = Detection("a", 0.9, (0, 0, 100, 100)), Detection("b", 0.9, (280, 0, 360, 100)), \
+        Detection("c", 0.9, (500, 0, 640, 100))
+    assert [horizontal_place(d, 640) for d in (left, mid, right)] == ["left", "middle", "right"]
+    assert neighbour(mid, [left, mid, right], "left") is left
+    assert neighbour(mid, [left, mid, right], "right") is right
+    assert neighbour(left, [left, mid, right], "left") is None
+    assert neighbour(right, [left, mid, right], "left") is mid  # the nearest, not the farthest
+    assert nearest_to([left, mid, right], 320, 240) is mid
+
+
+# ---------------------------------------------------------------- the agent
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_detect_and_locate_on_generated_scenes(agent, kind):
+    for seed in range(4):
+        sc = scene(["red", "blue", "green", "yellow"][:2 + seed % 3], seed=10 + seed, kind=kind)
+        found = agent.detect(sc.image)
+        assert sorted(d.label for d in found) == sorted(o.label for o in sc.objects)
+        for o in sc.objects:
+            (best, *_rest) = agent.locate(sc.image, o.label)
+            assert contains(o.box, *best.centre) and iou(best.box, o.box) >= 0.5
+            assert 0.0 <= best.score <= 1.0
+
+
+def test_locate_what_is_not_there_and_what_is_not_known(agent):
+    sc = scene(["red", "blue"], seed=5)
+    assert agent.locate(sc.image, "green") == []
+    assert agent.locate(sc.image, "never taught") == []
+
+
+def test_detect_is_one_batch_of_crops(agent):
+    sc = scene(["red", "blue", "green"], seed=7)
+    enc = agent.encoder
+    before = enc.calls
+    agent.detect(sc.image)
+    assert enc.calls - before == 1  # proposals encoded together, no second pass
+
+
+def test_scene_questions(agent):
+    sc = scene(["red", "blue"], seed=21, kind="plain")
+    red = next(o for o in sc.objects if o.label == "red")
+    blue = next(o for o in sc.objects if o.label == "blue")
+    place = horizontal_place(Detection("red", 1.0, red.box), 640)
+    where = {"left": "on the left", "middle": "in the middle", "right": "on the right"}[place]
+    assert agent.respond("Where is the red?", sc.image).text == f"The red is {where}."
+    assert agent.respond("Is there a green?", sc.image).text == "No, I can't see a green."
+    assert agent.respond("Is there a red?", sc.image).text == f"Yes, there is a red {where}."
+    seen = agent.respond("What do you see?", sc.image)
+    assert seen.text in ("I see a red and a blue.", "I see a blue and a red.")
+    assert {d["label"] for d in seen.as_dict()["detections"]} == {"red", "blue"}
+    red_is_left = red.box[0] < blue.box[0]
+    reply = agent.respond("What is left of the blue?" if red_is_left else "What is right of the blue?", sc.image)
+    side = "left" if red_is_left else "right"
+    assert reply.text == f"The red is {side} of the blue."
+    assert reply.label == "red" and reply.box is not None and contains(red.box, *Detection("", 0, reply.box).centre)
+    assert agent.respond("Where is the purple?", sc.image).text.startswith("I don't know what a purple looks like")
+    assert agent.respond("Where is the red?", None).text == "I can't see anything. Show me the object first."
+
+
+def test_pointing_names_the_object_under_the_point(agent):
+    sc = scene(["red", "blue", "green"], seed=3, kind="stripes")
+    for o in sc.objects:
+        x0, y0, x1, y1 = o.box
+        reply = agent.respond("What is this?", sc.image, point=((x0 + x1) / 2, (y0 + y1) / 2))
+        assert reply.label == o.label and reply.text.endswith("Am I right?")
+        assert iou(reply.box, o.box) >= 0.5
+        reply = agent.respond("What is this?", sc.image, box=o.box)
+        assert reply.label == o.label and reply.box == o.box
+    agent.respond("no", None)
+    with pytest.raises(FastvgError, match="outside"):
+        agent.respond("What is this?", sc.image, point=(900, 10))
+
+
+def test_without_a_point_the_object_nearest_the_centre(agent):
+    sc = scene(["red", "blue", "green"], seed=4, kind="plain")
+    centre = min(sc.objects, key=lambda o: ((o.box[0] + o.box[2]) / 2 - 320) ** 2 + ((o.box[1] + o.box[3]) / 2 - 240) ** 2)
+    reply = agent.respond("What is this?", sc.image)
+    assert reply.label == centre.label
+    agent.respond("no", None)
+
+
+def test_single_object_frames_are_looked_at_whole(agent):
+    rng = np.random.default_rng(8)
+    img = object_image("blue", rng, (200, 160))
+    reply = agent.respond("What is this?", img)
+    assert reply.label == "blue" and reply.box is None
+    assert reply.predictions[0].label == "blue"
+    assert reply.confidence == pytest.approx(agent.recognise(img)[0].score)
+    agent.respond("no", None)
+
+
+def test_teaching_with_a_box_stores_the_crop(tmp_path):
+    a = open_taught_agent(tmp_path / "m", labels=("red", "blue"))
+    try:
+        sc = scene(["red", "green", "blue"], seed=9)
+        green = next(o for o in sc.objects if o.label == "green")
+        reply = a.respond("This is a green.", sc.image, box=green.box)
+        assert reply.example is not None and reply.box == green.box
+        stored = a.memory.load_image(reply.example)
+        w, h = green.box[2] - green.box[0], green.box[3] - green.box[1]
+        assert stored.shape[:2] == (h, w)
+        x0, y0, x1, y1 = green.box
+        assert np.array_equal(stored, sc.image[y0:y1, x0:x1])
+        x0, y0, x1, y1 = green.box
+        reply = a.respond("This is a green.", sc.image, point=((x0 + x1) / 2, (y0 + y1) / 2))
+        assert iou(reply.box, green.box) >= 0.5
+        for _ in range(3):
+            a.learn("green", sc.image, box=green.box)
+        assert "green" in a.learned_labels()
+        assert [d.label for d in a.locate(sc.image, "green")][:1] == ["green"]
+    finally:
+        a.close()
+
+
+def test_chat_point_and_box(agent):
+    from fastvg.interfaces.chat import chat_loop
+    from fastvg.vision.frames import SimulatedCamera
+
+    sc = scene(["red", "blue"], seed=12)
+    red = next(o for o in sc.objects if o.label == "red")
+    blue = next(o for o in sc.objects if o.label == "blue")
+    cam = SimulatedCamera()
+    cam.show(sc.image)
+    cx, cy = (red.box[0] + red.box[2]) // 2, (red.box[1] + red.box[3]) // 2
+    script = (f"/point {cx} {cy}\nWhat is this?\nno\n/box {' '.join(map(str, blue.box))} What is this?\nno\n"
+              "/point 1\n/box 1 2 3 x\n")
+    out = io.StringIO()
+    chat_loop(agent, cam, io.StringIO(script), out)
+    lines = [ln[3:] for ln in out.getvalue().splitlines()]
+    assert lines[0] == f"Pointing at ({cx}, {cy}) for the next utterance."
+    assert lines[1] in ("This is a red. Am I right?", "I think this is a red. Am I right?")
+    assert lines[3] in ("This is a blue. Am I right?", "I think this is a blue. Am I right?")
+    assert lines[5].startswith("Usage: /point X Y") and lines[6].startswith("Usage: /point X Y")
+
+
+def test_ros_pointing_topic(agent):
+    from fastvg.interfaces.ros import RobotBridge
+
+    sc = scene(["red", "blue"], seed=14)
+    blue = next(o for o in sc.objects if o.label == "blue")
+    bridge = RobotBridge(agent)
+    bridge.on_image(sc.image, {"seq": 1})
+    event = bridge.on_point(f"{(blue.box[0] + blue.box[2]) / 2} {(blue.box[1] + blue.box[3]) / 2}")
+    assert event["ok"] and len(event["point"]) == 2
+    text, payload = bridge.utterance("What is this?")
+    assert "blue" in text
+    assert not bridge.on_point("left")["ok"]
+    bridge.utterance("no")
+
+
+# ---------------------------------------------------------------- real photos
+
+def test_sota_scene_with_the_real_encoder(sota, encoder, tmp_path):
+    """Two SOTA photos (Cano Santín 2019, CC BY 4.0) pasted on a plain background: each one is found."""
+    from conftest import SOTA_LABELS, sota_path
+    from fastvg.agent import Agent
+    from fastvg.vision.preprocess import load_image
+
+    labels = ("shoe", "banana")
+    with Agent.open(tmp_path / "m", encoder=encoder) as a:
+        for lbl in SOTA_LABELS:
+            for i in range(5):
+                a.learn(lbl, load_image(sota_path(lbl, i)))
+        rng = np.random.default_rng(0)
+        items = [(lbl, load_image(sota_path(lbl, 10)), lbl) for lbl in labels]
+        sc = compose_scene(items, rng, kind="plain")
+        for o in sc.objects:
+            best = a.locate(sc.image, o.label)
+            assert best and contains(o.box, *best[0].centre)
+            x0, y0, x1, y1 = o.box
+            assert a.respond("What is this?", sc.image, point=((x0 + x1) / 2, (y0 + y1) / 2)).label == o.label
+            a.respond("no", None)

@@ -58,7 +58,8 @@ _MAX_NAME_WORDS = 4
 # -- questions about the scene (grounding): "Where is the X?", "What do you see?", "Is there a/an X?",
 #    "What is left/right of the X?"
 _SEE = {"what do you see", "what can you see", "what is there", "what objects do you see", "what is in the picture",
-        "what is in front of you", "describe the scene", "what do you see here", "what is on the table"}
+        "what is in front of you", "describe the scene", "what do you see here", "what is on the table",
+        "is there anything", "what objects are there", "what things do you see"}
 _WHERE = re.compile(rf"^(?:where\s+(?:is|are)|where's|find|show\s+me)\s+{_ARTICLE}(?P<label>.+?)(?:\s+here)?$")
 _IS_THERE = re.compile(rf"^(?:is\s+there|are\s+there|do\s+you\s+see|can\s+you\s+see)\s+{_ARTICLE}"
                        rf"(?P<label>.+?)(?:\s+here|\s+in\s+the\s+picture)?$")

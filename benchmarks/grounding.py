@@ -2,12 +2,16 @@
 
     python benchmarks/grounding.py                 # SOTA scenes, 20 labels taught, 30 scenes
     python benchmarks/grounding.py --scenes 60 --json
+    python benchmarks/grounding.py --dense         # the alternative measured: a dense feature map
 
 The machine's load drifts (it is shared), so the figure that travels is the
 ratio: detect time / time of one ``encoder.encode([frame])`` of one 224 x 224
 frame, both medians over the same run, interleaved. The load average
-(``os.getloadavg``) is printed beside it. The parts are timed too: the
-proposals alone, and the batch of candidate crops.
+(``os.getloadavg``) is printed beside it. The proposals are timed alone too.
+
+``--dense`` times the approach not taken: EfficientNet-Lite0's last feature
+map of the whole 640 x 480 frame (torch, ``extract_features``; 20 x 15 cells
+of 1280), against the same network on one 224 x 224 frame.
 
 SOTA (the object images of the scenes) is by José Miguel Cano Santín (2019), CC BY 4.0.
 """
@@ -32,7 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--objects", type=int, default=3)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--dense", action="store_true", help="time the dense feature map instead")
     args = parser.parse_args(argv)
+    if args.dense:
+        return dense(args)
 
     from fastvg.agent import Agent
     from fastvg.experiments.datasets import imagefolder_paths
@@ -79,6 +86,39 @@ def main(argv: list[str] | None = None) -> int:
               f"{out['cores']} cores, load average {load_before:.1f} -> {load_after:.1f}")
         print(f"one encode (224 x 224): {enc:.1f} ms; proposals: {prop:.1f} ms; detect: {det:.1f} ms "
               f"= {det / enc:.1f} encodes; {out['detections_per_scene']:.1f} detections per scene")
+    return 0
+
+
+def dense(args: argparse.Namespace) -> int:
+    """Median ms of the 640 x 480 feature map and of one 224 x 224 forward, torch, interleaved."""
+    import torch
+
+    from fastvg.vision.encoders import load_encoder
+
+    enc = load_encoder("efficientnet-lite0", backend="torch")
+    model = enc._model  # the network itself: encode() would resize the frame to 224 x 224
+    big, small = torch.zeros(1, 3, 480, 640), torch.zeros(1, 3, 224, 224)
+    load_before = os.getloadavg()[0]
+    t_big, t_small = [], []
+    with torch.inference_mode():
+        model.extract_features(big)
+        model.extract_features(small)
+        for _ in range(max(5, args.scenes // 3)):
+            t0 = time.perf_counter()
+            model.extract_features(small)
+            t1 = time.perf_counter()
+            shape = tuple(model.extract_features(big).shape)
+            t2 = time.perf_counter()
+            t_small.append(1000 * (t1 - t0))
+            t_big.append(1000 * (t2 - t1))
+    b, s = statistics.median(t_big), statistics.median(t_small)
+    out = {"feature_map": list(shape), "dense_ms": b, "encode_224_ms": s, "dense_over_encode": b / s,
+           "load_average": [load_before, os.getloadavg()[0]], "cores": os.cpu_count()}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"torch, {out['cores']} cores, load average {load_before:.1f}: feature map {shape} of 640 x 480 "
+              f"in {b:.0f} ms; 224 x 224 in {s:.0f} ms: {b / s:.1f} encodes")
     return 0
 
 

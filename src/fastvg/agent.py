@@ -24,7 +24,8 @@ import numpy as np
 
 from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import Intent, parse
-from fastvg.dialogue.policy import SCENE_KINDS, Action, DialogueState, Knowledge, Prediction, decide, decide_scene
+from fastvg.dialogue.policy import (SCENE_KINDS, Action, DialogueState, Knowledge, Prediction, decide, decide_scene,
+                                    tier_of)
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.grounding import Detection, clip_box
@@ -531,18 +532,21 @@ class Agent:
         with self._head_lock:
             return model.head.predict_proba(features), np.asarray(model.head.classes_)
 
+    def _tier(self, label: str, score: float) -> str:
+        """The dialogue tier of a score for a label: the one the policy words answers with."""
+        return tier_of(score, self.settings.dialogue)
+
     def _detect(self, pixels: np.ndarray) -> list[Detection]:
         if self._model.head is None:
             return []
-        d = self.settings.dialogue
-        return grounding.detect(pixels, self.encoder, self._score_matrix, d.unsure, (d.unsure, d.likely, d.sure))
+        return grounding.detect(pixels, self.encoder, self._score_matrix, self._tier)
 
     def detect(self, frame: np.ndarray) -> list[Detection]:
         """Every learned object found in the frame, best first: Detection(label, score, box) with the box in pixels.
 
-        An object is reported when the head's score of its crop reaches the
-        dialogue's lowest naming tier (``settings.dialogue.unsure``): what the
-        agent would at least say "I am not sure. Is this ...?" about.
+        An object is reported when the score of its crop is in one of the
+        dialogue's naming tiers (at least "unsure": what the agent would at
+        least say "I am not sure. Is this ...?" about).
         """
         return self._detect(validate_frame(frame))
 
@@ -551,9 +555,7 @@ class Agent:
         wanted = normalise_label(label)
         if self._model.head is None:
             return []
-        d = self.settings.dialogue
-        return grounding.locate(validate_frame(frame), wanted, self.encoder, self._score_matrix, d.unsure,
-                                (d.unsure, d.likely, d.sure))
+        return grounding.locate(validate_frame(frame), wanted, self.encoder, self._score_matrix, self._tier)
 
     def neighbour(self, frame: np.ndarray, label: str, side: str) -> Detection | None:
         """The object nearest the label's best place on one side ("left" / "right"); None when there is none."""
@@ -572,26 +574,24 @@ class Agent:
         pixels = validate_frame(frame)
         h, w = pixels.shape[:2]
         if box is not None:
-            region = grounding.region_at(pixels, self.encoder, self._score_matrix, box=clip_box(box, w, h))
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier,
+                                         box=clip_box(box, w, h))
         elif point is not None:
             x, y = (float(v) for v in point)
             if not (0 <= x < w and 0 <= y < h):
                 raise FastvgError(f"The point ({x:g}, {y:g}) lies outside the {w} x {h} frame; point inside it.")
-            d = self.settings.dialogue
-            region = grounding.region_at(pixels, self.encoder, self._score_matrix, point=(x, y),
-                                         tiers=(d.unsure, d.likely, d.sure))
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, point=(x, y))
         else:
             # "What is this?" about a scene: the recognised object nearest the centre; a frame with one
             # object (or none recognised) is looked at whole, exactly as without grounding
-            likely = self.settings.dialogue.likely
-            confident = [d for d in self._detect(pixels) if d.score >= likely]
+            confident = [d for d in self._detect(pixels) if d.tier in ("likely", "sure")]
             if len(confident) < 2:
                 return self._see(pixels, source)
             from fastvg.grounding.relations import nearest_to
 
             chosen = nearest_to(confident, w / 2.0, h / 2.0)
             assert chosen is not None
-            region = grounding.region_at(pixels, self.encoder, self._score_matrix, box=chosen.box)
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, box=chosen.box)
         pixels_of = grounding.crop(pixels, region.box)
         return _Frame(pixels_of, image_hash(pixels_of), region.features, source, region.box)
 

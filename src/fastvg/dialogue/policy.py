@@ -251,6 +251,8 @@ def describe_knowledge(counts: Mapping[str, int], threshold: int) -> str:
 #: Intent kinds about the whole scene rather than "this": answered by decide_scene from the detections.
 SCENE_KINDS = ("where", "see", "is_there", "left_of", "right_of")
 SEE_NOTHING = "I don't see anything I know."
+#: The tiers, worst first.
+TIERS = ("unknown", "unsure", "likely", "sure")
 
 
 def _place_words(place: str) -> str:
@@ -307,7 +309,7 @@ def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, det
             return said(SEE_NOTHING)
         tiers: dict[str, list[str]] = {"sure": [], "likely": [], "unsure": []}
         for d in found:
-            tier = tier_of(d.score, settings)
+            tier = d.tier or tier_of(d.score, settings)
             if tier in tiers:
                 tiers[tier].append(with_article(d.label))
         parts = []
@@ -330,7 +332,7 @@ def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, det
     if anchor is None:
         text = f"No, I can't see {with_article(label)}." if kind == "is_there" else f"I can't see {with_article(label)}."
         return said(text, about=label, conf=0.0)
-    tier = tier_of(anchor.score, settings)
+    tier = anchor.tier or tier_of(anchor.score, settings)
     place = _place_words(horizontal_place(anchor, width))
     if kind == "where":
         return said(_hedged(tier, f"the {x} is {place}"), label, anchor.score)
@@ -343,6 +345,6 @@ def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, det
     other = neighbour(anchor, found, side)
     if other is None:
         return said(f"I can't see anything {side} of the {x}.", about=label, conf=anchor.score)
-    weakest = min(anchor.score, other.score)
+    weakest = min((anchor, other), key=lambda d: TIERS.index(d.tier or tier_of(d.score, settings)))
     claim = f"the {spoken_label(other.label)} is {side} of the {x}"
-    return said(_hedged(tier_of(weakest, settings), claim), other.label, other.score)
+    return said(_hedged(weakest.tier or tier_of(weakest.score, settings), claim), other.label, other.score)

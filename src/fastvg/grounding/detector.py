@@ -1,22 +1,25 @@
 """Detection by proposals and verification: crops of the candidate regions, encoded in one batch, scored by the head.
 
-    found = detect(frame, encoder, scorer, min_score=0.3)
-    region = region_at(frame, encoder, scorer, point=(320, 200))
+    found = detect(frame, encoder, scorer, tier)
+    region = region_at(frame, encoder, scorer, tier, point=(320, 200))
 
-``scorer(features) -> (proba, classes)`` is the agent's head: rows of
+``scorer(features) -> (scores, classes)`` is the agent's head: rows of
 confidences in the order of ``classes`` (they may sum to less than one: the
-rest is "none of these"). A candidate keeps the label the head ranks first on
-its crop, with that score; one below ``min_score`` (the dialogue's lowest
-tier, read from the settings, never fitted here) is not an object the agent
-knows. Overlapping candidates are merged by non-maximum suppression
-(:func:`suppress`), which prefers the higher tier, then the whole object to a part.
+rest is "none of these"). ``tier(label, score)`` is the agent's own tier
+function, the one its dialogue words answers with ("sure", "likely",
+"unsure", "unknown"): a region whose best label is "unknown" is not an object
+the agent knows. No threshold is chosen here. A candidate keeps the label the
+head ranks first on its crop, with that score and tier. Overlapping
+candidates are merged by non-maximum suppression (:func:`suppress`), which
+prefers the higher tier, then the whole object to a part of it.
 
 Why proposals and not the encoder's dense feature map: on the 2-core machine
 the feature map of a 640 x 480 frame costs about eleven 224 x 224 encodes
-(docs/grounding.md), the whole budget of a ``detect``, before any box is
-verified; the proposals cost a few milliseconds and leave the budget to
-encode up to :data:`MAX_CANDIDATES` crops with the very encoder the memory's
-examples were encoded with, so a crop's score means what a frame's does.
+(``python benchmarks/grounding.py --dense``, docs/grounding.md), the whole
+budget of a ``detect`` before any box is verified; the proposals cost a few
+milliseconds and leave the budget to encode up to :data:`MAX_CANDIDATES`
+crops with the very encoder the memory's examples were encoded with, so a
+crop's score means what a frame's does.
 """
 from __future__ import annotations
 
@@ -29,8 +32,12 @@ from fastvg.grounding.proposals import covers_several, propose
 from fastvg.grounding.types import Box, Detection, box_area, contains, intersection, iou
 from fastvg.vision.encoders import Encoder
 
-#: (features (n, dim)) -> (proba (n, n_labels), classes (n_labels,)).
+#: (features (n, dim)) -> (scores (n, n_labels), classes (n_labels,)).
 Scorer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: (label, score) -> "sure", "likely", "unsure" or "unknown".
+Tier = Callable[[str, float], str]
+#: Order of the tiers, worst first.
+TIER_RANK = {"unknown": 0, "unsure": 1, "likely": 2, "sure": 3}
 
 #: Most candidate crops encoded per frame (the speed budget: see docs/grounding.md).
 MAX_CANDIDATES = 8
@@ -43,13 +50,12 @@ POINT_WINDOW = 0.4
 
 @dataclass(frozen=True)
 class Region:
-    """The part of a frame an utterance is about: its box, its crop's features and the head's scores of it."""
+    """The part of a frame an utterance is about: its box, its crop's features and the head's best label there."""
 
     box: Box
     features: np.ndarray
     label: str | None
     score: float
-    whole_frame: bool = False
 
 
 def crop(frame: np.ndarray, box: Box) -> np.ndarray:
@@ -68,27 +74,27 @@ def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
                 scorer: Scorer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Features (n, dim), scores (n, n_labels) and the classes of the boxes' crops, encoded in one batch."""
     feats = encoder.encode([crop(frame, b) for b in boxes])
-    proba, classes = scorer(feats)
-    return feats, proba, classes
+    scores, classes = scorer(feats)
+    return feats, scores, classes
 
 
-def suppress(found: list[Detection], tiers: Sequence[float] = ()) -> list[Detection]:
+def _rank(d: Detection) -> tuple[int, int, float]:
+    return TIER_RANK.get(d.tier or "unknown", 0), box_area(d.box), d.score
+
+
+def suppress(found: list[Detection]) -> list[Detection]:
     """Non-maximum suppression: best first, without detections that overlap a better one.
 
     A box that holds two or more of the other recognised boxes, side by side,
     is a group the proposals joined, not an object: it goes first. Better means
-    a higher confidence tier (tiers: the dialogue's lower bounds), then the
-    larger box (a whole object over a part of it that is recognised as well:
-    the band of a jumper, the screen of a laptop), then the higher score.
+    a higher tier, then the larger box (a whole object over a part of it that
+    is recognised as well: the band of a jumper, the screen of a laptop), then
+    the higher score.
     """
     boxes = [d.box for d in found]
     found = [d for d in found if not covers_several(d.box, boxes)]
-
-    def rank(d: Detection) -> tuple[int, int, float]:
-        return sum(d.score >= t for t in tiers), box_area(d.box), d.score
-
     kept: list[Detection] = []
-    for d in sorted(found, key=rank, reverse=True):
+    for d in sorted(found, key=_rank, reverse=True):
         if all(iou(d.box, k.box) < NMS_IOU
                and intersection(d.box, k.box) < NMS_COVER * min(box_area(d.box), box_area(k.box)) for k in kept):
             kept.append(d)
@@ -100,56 +106,63 @@ def _candidates(frame: np.ndarray, encoder: Encoder, scorer: Scorer,
     boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
     if not boxes:
         return [], np.zeros((0, 0), dtype=np.float32), np.empty(0, dtype=object)
-    _, proba, classes = score_boxes(frame, boxes, encoder, scorer)
-    return boxes, proba, classes
+    _, scores, classes = score_boxes(frame, boxes, encoder, scorer)
+    return boxes, scores, classes
 
 
 def _whole(frame: np.ndarray, encoder: Encoder, scorer: Scorer) -> tuple[Box, np.ndarray, np.ndarray]:
     h, w = frame.shape[:2]
-    _, proba, classes = score_boxes(frame, [(0, 0, w, h)], encoder, scorer)
-    return (0, 0, w, h), proba[0], classes
+    _, scores, classes = score_boxes(frame, [(0, 0, w, h)], encoder, scorer)
+    return (0, 0, w, h), scores[0], classes
 
 
-def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, min_score: float, tiers: Sequence[float] = (),
+def _found(label: str, score: float, box: Box, tier: Tier) -> Detection | None:
+    t = tier(label, score)
+    return Detection(label, score, box, t) if TIER_RANK.get(t, 0) > 0 else None
+
+
+def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
            max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
-    """Every learned object found in the frame, best first (empty when none scores min_score).
+    """Every learned object found in the frame, best first (empty when no region's best label is above "unknown").
 
     Each candidate region is named by the label the head ranks first on its
     crop. The whole frame is a candidate only when no proposal is recognised
     (a frame that is one object, seen close up).
     """
-    boxes, proba, classes = _candidates(frame, encoder, scorer, max_candidates)
+    boxes, scores, classes = _candidates(frame, encoder, scorer, max_candidates)
     found: list[Detection] = []
-    if boxes and proba.shape[1]:
-        best = proba.argmax(axis=1)
-        found = [Detection(str(classes[j]), float(proba[i, j]), b)
-                 for i, (b, j) in enumerate(zip(boxes, best)) if proba[i, j] >= min_score]
+    if boxes and scores.shape[1]:
+        best = scores.argmax(axis=1)
+        found = [d for i, (b, j) in enumerate(zip(boxes, best))
+                 if (d := _found(str(classes[j]), float(scores[i, j]), b, tier)) is not None]
     if not found:
-        box, p, classes = _whole(frame, encoder, scorer)
-        if p.shape[0] and p.max() >= min_score:
-            j = int(p.argmax())
-            found = [Detection(str(classes[j]), float(p[j]), box)]
-    return suppress(found, tiers)
+        box, s, classes = _whole(frame, encoder, scorer)
+        if s.shape[0]:
+            j = int(s.argmax())
+            whole = _found(str(classes[j]), float(s[j]), box, tier)
+            found = [whole] if whole is not None else []
+    return suppress(found)
 
 
-def locate(frame: np.ndarray, label: str, encoder: Encoder, scorer: Scorer, min_score: float,
-           tiers: Sequence[float] = (), max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
-    """The places of one learned label, best first: candidates whose crop scores min_score for that label.
+def locate(frame: np.ndarray, label: str, encoder: Encoder, scorer: Scorer, tier: Tier,
+           max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
+    """The places of one learned label, best first: candidates whose crop's score for that label is above "unknown".
 
     Unlike detect, a region counts for the label even when the head ranks
     another label a little higher there: the question names what to look for.
     """
-    boxes, proba, classes = _candidates(frame, encoder, scorer, max_candidates)
+    boxes, scores, classes = _candidates(frame, encoder, scorer, max_candidates)
     where = np.flatnonzero(np.asarray(classes) == label)
-    if where.size == 0:
-        return []
-    j = int(where[0])
-    found = [Detection(label, float(proba[i, j]), b) for i, b in enumerate(boxes) if proba[i, j] >= min_score]
+    found: list[Detection] = []
+    if where.size:
+        j = int(where[0])
+        found = [d for i, b in enumerate(boxes) if (d := _found(label, float(scores[i, j]), b, tier)) is not None]
     if not found:
-        box, p, _ = _whole(frame, encoder, scorer)
-        if p[j] >= min_score:
-            found = [Detection(label, float(p[j]), box)]
-    return suppress(found, tiers)
+        box, s, classes = _whole(frame, encoder, scorer)
+        where = np.flatnonzero(np.asarray(classes) == label)
+        whole = _found(label, float(s[int(where[0])]), box, tier) if where.size else None
+        found = [whole] if whole is not None else []
+    return suppress(found)
 
 
 def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:
@@ -163,8 +176,9 @@ def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:
     return out
 
 
-def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, point: tuple[float, float] | None = None,
-              box: Box | None = None, tiers: Sequence[float] = (), max_candidates: int = MAX_CANDIDATES) -> Region:
+def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
+              point: tuple[float, float] | None = None, box: Box | None = None,
+              max_candidates: int = MAX_CANDIDATES) -> Region:
     """The region a pointing gesture refers to, with its crop's features and best label.
 
     box: that box itself. point: of the proposals that contain the point (groups
@@ -173,8 +187,8 @@ def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, point: tuple[
     at a mug's handle names the mug; else windows centred on the point.
     """
     if box is not None:
-        feats, proba, classes = score_boxes(frame, [box], encoder, scorer)
-        return _region(box, feats[0], proba[0], classes)
+        feats, scores, classes = score_boxes(frame, [box], encoder, scorer)
+        return _region(box, feats[0], scores[0], classes)
     if point is None:
         raise ValueError("region_at needs a point or a box")
     x, y = point
@@ -182,14 +196,18 @@ def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, point: tuple[
     boxes = [b for b in proposed if contains(b, x, y) and not covers_several(b, proposed)]
     if not boxes:
         boxes = _point_windows(frame, x, y)
-    feats, proba, classes = score_boxes(frame, boxes, encoder, scorer)
-    top = proba.max(axis=1) if proba.shape[1] else np.zeros(len(boxes))
-    i = max(range(len(boxes)), key=lambda k: (sum(top[k] >= t for t in tiers), box_area(boxes[k]), top[k]))
-    return _region(boxes[i], feats[i], proba[i], classes)
+    feats, scores, classes = score_boxes(frame, boxes, encoder, scorer)
+    if not scores.shape[1]:
+        return _region(boxes[0], feats[0], scores[0], classes)
+    best = scores.argmax(axis=1)
+    ranked = [Detection(str(classes[j]), float(scores[i, j]), b, tier(str(classes[j]), float(scores[i, j])))
+              for i, (b, j) in enumerate(zip(boxes, best))]
+    i = max(range(len(boxes)), key=lambda k: _rank(ranked[k]))
+    return _region(boxes[i], feats[i], scores[i], classes)
 
 
-def _region(box: Box, features: np.ndarray, proba: np.ndarray, classes: np.ndarray) -> Region:
-    if proba.shape[0] == 0:
+def _region(box: Box, features: np.ndarray, scores: np.ndarray, classes: np.ndarray) -> Region:
+    if scores.shape[0] == 0:
         return Region(box, features, None, 0.0)
-    j = int(proba.argmax())
-    return Region(box, features, str(classes[j]), float(proba[j]))
+    j = int(scores.argmax())
+    return Region(box, features, str(classes[j]), float(scores[j]))

@@ -14,14 +14,16 @@ Box = tuple[int, int, int, int]
 class Detection:
     """One learned object found in a frame.
 
-    label: the learned label; score: the head's confidence for that label on
+    label: the learned label; score: the agent's confidence for that label on
     the region's crop (the number the dialogue's tiers read); box: (x0, y0, x1,
-    y1) in pixels of the frame that was given.
+    y1) in pixels of the frame that was given; tier: the dialogue tier of the
+    score ("sure", "likely", "unsure"), as the agent computed it.
     """
 
     label: str
     score: float
     box: Box
+    tier: str | None = None
 
     @property
     def centre(self) -> tuple[float, float]:
@@ -31,7 +33,7 @@ class Detection:
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form, as the HTTP API returns it."""
-        return {"label": self.label, "score": self.score, "box": list(self.box)}
+        return {"label": self.label, "score": self.score, "box": list(self.box), "tier": self.tier}
 
 
 def box_area(box: Box) -> int:

@@ -8,9 +8,10 @@ from fastvg.agent import Agent, ModelView, Reply
 from fastvg.config import Settings
 from fastvg.dialogue.policy import Prediction
 from fastvg.errors import FastvgError
+from fastvg.grounding import Detection
 from fastvg.memory.store import Memory
 from fastvg.vision.encoders import available_encoders, load_encoder
 
 __version__ = "0.1.0"
-__all__ = ["Agent", "FastvgError", "Memory", "ModelView", "Prediction", "Reply", "Settings", "available_encoders",
+__all__ = ["Agent", "Detection", "FastvgError", "Memory", "ModelView", "Prediction", "Reply", "Settings", "available_encoders",
            "load_encoder", "__version__"]

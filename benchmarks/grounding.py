@@ -31,8 +31,9 @@ import numpy as np
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--dataset", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
-                                                 / "sota"), help="ImageFolder tree of object images (default SOTA)")
+    shared = Path(os.environ.get("FASTVG_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
+    parser.add_argument("--dataset", default=str(shared / "datasets" / "sota"),
+                        help="ImageFolder tree of object images (default SOTA under $FASTVG_SHARED)")
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--objects", type=int, default=3)
     parser.add_argument("--json", action="store_true")

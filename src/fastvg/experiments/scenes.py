@@ -16,7 +16,9 @@ never appear in a scene; scenes draw from the others. Reported per number of
 objects: localisation (``locate(frame, label)``'s best box has its centre in
 the true box; its IoU >= 0.5), ``detect`` precision and recall (a detection is
 right when it names an object of the scene and its centre lies in that
-object's box, each object matched once), the accuracy of "What is this?" at a
+object's box, each object matched once), the share of objects for which the
+class-agnostic proposals hold a box with IoU >= 0.5 (what verification can
+at best keep), the accuracy of "What is this?" at a
 random point inside each object (its central half) beside the single-object
 accuracy (the same images recognised alone, whole), and the left / right
 answers ("What is left of the X?") scored whenever both objects are found.
@@ -147,6 +149,7 @@ class SceneFigures:
 
     objects: int
     scenes: int
+    proposal_recall: float
     centre_in_box: float
     iou_50: float
     detect_precision: float
@@ -230,7 +233,9 @@ def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), sce
 def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: int, scenes: int,
                 rng: np.random.Generator, single_cache: dict[str, bool]) -> SceneFigures:
     labels = sorted(pool)
-    located = in_box = iou_ok = 0
+    from fastvg.grounding.proposals import propose
+
+    located = in_box = iou_ok = proposed = 0
     det_total = det_right = obj_total = obj_found = 0
     pointed_ok = single_ok = pointed_n = 0
     lr_ok = lr_n = 0
@@ -251,6 +256,8 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
         det_right += right
         obj_total += n
         obj_found += right
+        boxes = propose(scene.image)
+        proposed += sum(max((iou(b, o.box) for b in boxes), default=0.0) >= 0.5 for o in scene.objects)
         seen_ok: dict[str, bool] = {}
         for o, (_, img, path) in zip(scene.objects, items):
             best = agent.locate(scene.image, o.label)[:1]
@@ -278,7 +285,7 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
                 lr_n += 1
                 lr_ok += answer is not None and answer.label == truth.label
     agent.state = type(agent.state)()  # the pointed questions leave the dialogue awaiting a confirmation
-    return SceneFigures(n, scenes, in_box / max(located, 1), iou_ok / max(located, 1),
+    return SceneFigures(n, scenes, proposed / max(located, 1), in_box / max(located, 1), iou_ok / max(located, 1),
                         det_right / max(det_total, 1), obj_found / max(obj_total, 1),
                         pointed_ok / max(pointed_n, 1), single_ok / max(pointed_n, 1),
                         lr_ok / lr_n if lr_n else None, lr_n, 1000.0 * detect_s / max(scenes, 1))

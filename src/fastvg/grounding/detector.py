@@ -79,7 +79,9 @@ def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
 
 
 def _rank(d: Detection) -> tuple[int, int, float]:
-    return TIER_RANK.get(d.tier or "unknown", 0), box_area(d.box), d.score
+    # among recognised regions the whole object beats a part; among unrecognised ones size means nothing
+    rank = TIER_RANK.get(d.tier or "unknown", 0)
+    return rank, box_area(d.box) if rank else 0, d.score
 
 
 def suppress(found: list[Detection]) -> list[Detection]:

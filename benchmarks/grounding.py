@@ -3,6 +3,7 @@
     python benchmarks/grounding.py                 # SOTA scenes, 20 labels taught, 30 scenes
     python benchmarks/grounding.py --scenes 60 --json
     python benchmarks/grounding.py --dense         # the alternative measured: a dense feature map
+    python benchmarks/grounding.py --chunks        # 8 crops encoded one by one, in twos, fours, or at once
 
 The machine's load drifts (it is shared), so the figure that travels is the
 ratio: detect time / time of one ``encoder.encode([frame])`` of one 224 x 224
@@ -38,9 +39,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--objects", type=int, default=3)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--dense", action="store_true", help="time the dense feature map instead")
+    parser.add_argument("--chunks", action="store_true", help="time 8 crops encoded in chunks of 1, 2, 4, 8")
     args = parser.parse_args(argv)
     if args.dense:
         return dense(args)
+    if args.chunks:
+        return chunks(args)
 
     from fastvg.agent import Agent
     from fastvg.experiments.datasets import imagefolder_paths
@@ -87,6 +91,32 @@ def main(argv: list[str] | None = None) -> int:
               f"{out['cores']} cores, load average {load_before:.1f} -> {load_after:.1f}")
         print(f"one encode (224 x 224): {enc:.1f} ms; proposals: {prop:.1f} ms; detect: {det:.1f} ms "
               f"= {det / enc:.1f} encodes; {out['detections_per_scene']:.1f} detections per scene")
+    return 0
+
+
+def chunks(args: argparse.Namespace) -> int:
+    """Median ms to encode 8 crops (150 x 170) in chunks of 1, 2, 4 and 8, interleaved."""
+    from fastvg.vision.encoders import load_encoder
+
+    enc = load_encoder("efficientnet-lite0")
+    rng = np.random.default_rng(0)
+    crops = [rng.integers(0, 256, (150, 170, 3), dtype=np.uint8) for _ in range(8)]
+    enc.encode(crops)
+    times: dict[int, list[float]] = {1: [], 2: [], 4: [], 8: []}
+    load_before = os.getloadavg()[0]
+    for _ in range(max(5, args.scenes // 3)):
+        for k, ts in times.items():
+            t0 = time.perf_counter()
+            for i in range(0, 8, k):
+                enc.encode(crops[i:i + k])
+            ts.append(1000 * (time.perf_counter() - t0))
+    out = {f"chunk_{k}_ms": statistics.median(ts) for k, ts in times.items()}
+    out.update(backend=getattr(enc, "backend", "?"), load_average=[load_before, os.getloadavg()[0]])
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"8 crops, {out['backend']}, load average {load_before:.1f}: "
+              + ", ".join(f"chunks of {k}: {statistics.median(ts):.0f} ms" for k, ts in times.items()))
     return 0
 
 

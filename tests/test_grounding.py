@@ -113,12 +113,12 @@ def test_locate_what_is_not_there_and_what_is_not_known(agent):
     assert agent.locate(sc.image, "never taught") == []
 
 
-def test_detect_is_one_batch_of_crops(agent):
+def test_detect_encodes_each_candidate_once(agent):
     sc = scene(["red", "blue", "green"], seed=7)
     enc = agent.encoder
-    before = enc.calls
+    before = enc.images
     agent.detect(sc.image)
-    assert enc.calls - before == 1  # proposals encoded together, no second pass
+    assert 3 <= enc.images - before <= 8  # the proposals' crops, no second pass, no whole frame
 
 
 def test_scene_questions(agent):

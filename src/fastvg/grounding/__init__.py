@@ -13,6 +13,6 @@ with boxes in pixels of the frame given.
 """
 from __future__ import annotations
 
-from fastvg.grounding.types import Box, Detection, clip_box, parse_box, parse_pointing
+from fastvg.grounding.types import Box, Detection, clip_box, parse_box, parse_pointing, pointing_fields
 
-__all__ = ["Box", "Detection", "clip_box", "parse_box", "parse_pointing"]
+__all__ = ["Box", "Detection", "clip_box", "parse_box", "parse_pointing", "pointing_fields"]

@@ -41,6 +41,8 @@ TIER_RANK = {"unknown": 0, "unsure": 1, "likely": 2, "sure": 3}
 
 #: Most candidate crops encoded per frame (the speed budget: see docs/grounding.md).
 MAX_CANDIDATES = 8
+#: Crops per encoder run (see score_boxes).
+CROP_CHUNK = 1
 #: Two detections overlapping by this IoU, or one covering this share of the other, are one object.
 NMS_IOU = 0.4
 NMS_COVER = 0.8
@@ -72,8 +74,14 @@ def _usable(box: Box) -> bool:
 
 def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
                 scorer: Scorer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Features (n, dim), scores (n, n_labels) and the classes of the boxes' crops, encoded in one batch."""
-    feats = encoder.encode([crop(frame, b) for b in boxes])
+    """Features (n, dim), scores (n, n_labels) and the classes of the boxes' crops; the head scores them at once.
+
+    The crops go through the encoder :data:`CROP_CHUNK` at a time: on the
+    2-core machine eight single runs of ONNX Runtime took a third to two thirds
+    of the time of one batch of eight (``python benchmarks/grounding.py --chunks``).
+    """
+    crops = [crop(frame, b) for b in boxes]
+    feats = np.concatenate([encoder.encode(crops[i:i + CROP_CHUNK]) for i in range(0, len(crops), CROP_CHUNK)])
     scores, classes = scorer(feats)
     return feats, scores, classes
 

@@ -97,3 +97,24 @@ def parse_pointing(text: str) -> tuple[tuple[float, float] | None, tuple[float, 
     if len(values) == 4:
         return None, values  # type: ignore[return-value]
     raise FastvgError(f"Point with two numbers X Y or a box with four, X0 Y0 X1 Y1, in pixels; got {text!r}.")
+
+
+def pointing_fields(x: float | None = None, y: float | None = None,
+                    box: str | Sequence[float] | None = None) -> dict[str, tuple[float, ...]]:
+    """respond()'s point / box from an API's optional fields: x and y together, or box ("x0,y0,x1,y1"), or none.
+
+    FastvgError (the user's mistake, with what to send instead) for x without y, both a point and a box,
+    or a box that is not four numbers.
+    """
+    if (x is None) != (y is None):
+        raise FastvgError("Give both x and y (a pixel of the image), or neither.")
+    if x is not None and box is not None:
+        raise FastvgError("Give a point (x and y) or a box, not both.")
+    if x is not None:
+        return {"point": (float(x), float(y))}  # type: ignore[arg-type]
+    if box is not None:
+        values = parse_box(box) if isinstance(box, str) else tuple(float(v) for v in box)
+        if len(values) != 4:
+            raise FastvgError(f"A box is four numbers x0, y0, x1, y1 in pixels, got {len(values)}.")
+        return {"box": values}
+    return {}

@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "fastvg.interfaces.ros",
     "fastvg.interfaces.web.server",
     "fastvg.interfaces.bench",
+    "fastvg.interfaces.data_commands",
 )
 
 

@@ -596,10 +596,18 @@ class Agent:
         """The object nearest the label's best place on one side ("left" / "right"); None when there is none."""
         from fastvg.grounding.relations import neighbour
 
-        found = self.detect(frame)
         wanted = normalise_label(label)
-        anchor = next((d for d in found if d.label == wanted), None)
+        found = self._around(validate_frame(frame), wanted)
+        anchor = found[0] if found and found[0].label == wanted else None
         return neighbour(anchor, found, side) if anchor is not None else None
+
+    def _around(self, pixels: np.ndarray, label: str | None) -> list[Detection]:
+        """The detections a scene question reads: the label's best place first (Scan.around), or all of them."""
+        self._ensure_model()
+        if self._model.head is None:
+            return []
+        scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier)
+        return scan.around(label) if label is not None else scan.detect()
 
     def _see_pointed(self, frame: np.ndarray, source: str, kind: str, point: tuple[float, float] | None,
                      box: Sequence[float] | None) -> _Frame:
@@ -634,7 +642,13 @@ class Agent:
         """ "Where is the X?", "What do you see?", "Is there a/an X?", "What is left/right of the X?"."""
         with self._mutex:
             pixels = validate_frame(frame) if frame is not None else None
-            found = self._detect(pixels) if pixels is not None else []
+            asked = None
+            if intent.label is not None:
+                try:
+                    asked = normalise_label(intent.label)
+                except FastvgError:
+                    asked = None  # the policy says what is wrong with the label
+            found = self._around(pixels, asked) if pixels is not None else []
             knowledge = Knowledge(counts=self.memory.labels(), has_frame=pixels is not None)
             width = pixels.shape[1] if pixels is not None else 0
             decision = decide_scene(self.state, intent, knowledge, found, width, self.settings.dialogue)

@@ -111,68 +111,105 @@ def suppress(found: list[Detection]) -> list[Detection]:
     return kept
 
 
-def _candidates(frame: np.ndarray, encoder: Encoder, scorer: Scorer,
-                max_candidates: int) -> tuple[list[Box], np.ndarray, np.ndarray]:
-    boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
-    if not boxes:
-        return [], np.zeros((0, 0), dtype=np.float32), np.empty(0, dtype=object)
-    _, scores, classes = score_boxes(frame, boxes, encoder, scorer)
-    return boxes, scores, classes
-
-
-def _whole(frame: np.ndarray, encoder: Encoder, scorer: Scorer) -> tuple[Box, np.ndarray, np.ndarray]:
-    h, w = frame.shape[:2]
-    _, scores, classes = score_boxes(frame, [(0, 0, w, h)], encoder, scorer)
-    return (0, 0, w, h), scores[0], classes
-
-
 def _found(label: str, score: float, box: Box, tier: Tier) -> Detection | None:
     t = tier(label, score)
     return Detection(label, score, box, t) if TIER_RANK.get(t, 0) > 0 else None
 
 
+class Scan:
+    """One look at a frame: its proposals' crops scored once; detect and locate read the same scores.
+
+    The whole frame's crop is scored only when a question needs it (no proposal recognised).
+    """
+
+    def __init__(self, frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
+                 max_candidates: int = MAX_CANDIDATES) -> None:
+        self.frame, self.encoder, self.scorer, self.tier = frame, encoder, scorer, tier
+        self.boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
+        if self.boxes:
+            _, self.scores, self.classes = score_boxes(frame, self.boxes, encoder, scorer)
+        else:
+            self.scores, self.classes = np.zeros((0, 0), dtype=np.float32), np.empty(0, dtype=object)
+        self._whole: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _whole_scores(self) -> tuple[Box, np.ndarray, np.ndarray]:
+        h, w = self.frame.shape[:2]
+        if self._whole is None:
+            _, scores, classes = score_boxes(self.frame, [(0, 0, w, h)], self.encoder, self.scorer)
+            self._whole = (scores[0], classes)
+        return (0, 0, w, h), self._whole[0], self._whole[1]
+
+    def _named_proposals(self) -> list[Detection]:
+        """The proposals whose best label is above "unknown"."""
+        if not (self.boxes and self.scores.shape[1]):
+            return []
+        best = self.scores.argmax(axis=1)
+        return [d for i, (b, j) in enumerate(zip(self.boxes, best))
+                if (d := _found(str(self.classes[j]), float(self.scores[i, j]), b, self.tier)) is not None]
+
+    def detect(self) -> list[Detection]:
+        """Every learned object found, best first (empty when no region's best label is above "unknown").
+
+        Each candidate region is named by the label the head ranks first on its
+        crop. The whole frame is a candidate only when no proposal is recognised
+        (a frame that is one object, seen close up).
+        """
+        found = self._named_proposals()
+        if not found:
+            box, s, classes = self._whole_scores()
+            if s.shape[0]:
+                j = int(s.argmax())
+                whole = _found(str(classes[j]), float(s[j]), box, self.tier)
+                found = [whole] if whole is not None else []
+        return suppress(found)
+
+    def locate(self, label: str) -> list[Detection]:
+        """The places of one learned label, best first: regions whose score for it is above "unknown".
+
+        Unlike detect, a region counts for the label even when the head ranks
+        another label a little higher there: the question names what to look for.
+        The whole frame is looked at only when no proposal is recognised as
+        anything (as in detect): a scene of other objects is not one big X.
+        """
+        where = np.flatnonzero(np.asarray(self.classes) == label)
+        found: list[Detection] = []
+        if where.size:
+            j = int(where[0])
+            found = [d for i, b in enumerate(self.boxes)
+                     if (d := _found(label, float(self.scores[i, j]), b, self.tier)) is not None]
+        if not found and not self._named_proposals():
+            box, s, classes = self._whole_scores()
+            where = np.flatnonzero(np.asarray(classes) == label)
+            whole = _found(label, float(s[int(where[0])]), box, self.tier) if where.size else None
+            found = [whole] if whole is not None else []
+        return suppress(found)
+
+    def around(self, label: str) -> list[Detection]:
+        """The label's best place first, then every other object detected: what a question about the label reads.
+
+        The label is found as locate finds it, so "Where is the X?" and "What
+        is left of the X?" are about the same X; detections of the same object
+        (overlapping the X, or of the X's label) are left out of the others.
+        """
+        best = self.locate(label)[:1]
+        if not best:
+            return self.detect()
+        anchor = best[0]
+        others = [d for d in self.detect() if d.label != label and iou(d.box, anchor.box) < NMS_IOU
+                  and not contains(anchor.box, *d.centre)]
+        return best + others
+
+
 def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
            max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
-    """Every learned object found in the frame, best first (empty when no region's best label is above "unknown").
-
-    Each candidate region is named by the label the head ranks first on its
-    crop. The whole frame is a candidate only when no proposal is recognised
-    (a frame that is one object, seen close up).
-    """
-    boxes, scores, classes = _candidates(frame, encoder, scorer, max_candidates)
-    found: list[Detection] = []
-    if boxes and scores.shape[1]:
-        best = scores.argmax(axis=1)
-        found = [d for i, (b, j) in enumerate(zip(boxes, best))
-                 if (d := _found(str(classes[j]), float(scores[i, j]), b, tier)) is not None]
-    if not found:
-        box, s, classes = _whole(frame, encoder, scorer)
-        if s.shape[0]:
-            j = int(s.argmax())
-            whole = _found(str(classes[j]), float(s[j]), box, tier)
-            found = [whole] if whole is not None else []
-    return suppress(found)
+    """Every learned object found in the frame, best first (:meth:`Scan.detect`)."""
+    return Scan(frame, encoder, scorer, tier, max_candidates).detect()
 
 
 def locate(frame: np.ndarray, label: str, encoder: Encoder, scorer: Scorer, tier: Tier,
            max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
-    """The places of one learned label, best first: candidates whose crop's score for that label is above "unknown".
-
-    Unlike detect, a region counts for the label even when the head ranks
-    another label a little higher there: the question names what to look for.
-    """
-    boxes, scores, classes = _candidates(frame, encoder, scorer, max_candidates)
-    where = np.flatnonzero(np.asarray(classes) == label)
-    found: list[Detection] = []
-    if where.size:
-        j = int(where[0])
-        found = [d for i, b in enumerate(boxes) if (d := _found(label, float(scores[i, j]), b, tier)) is not None]
-    if not found:
-        box, s, classes = _whole(frame, encoder, scorer)
-        where = np.flatnonzero(np.asarray(classes) == label)
-        whole = _found(label, float(s[int(where[0])]), box, tier) if where.size else None
-        found = [whole] if whole is not None else []
-    return suppress(found)
+    """The places of one learned label, best first (:meth:`Scan.locate`)."""
+    return Scan(frame, encoder, scorer, tier, max_candidates).locate(label)
 
 
 def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:

@@ -63,7 +63,7 @@ def _max3(hist: np.ndarray) -> np.ndarray:
     return out
 
 
-def colour_mask(frame: np.ndarray, share: float = 0.002) -> np.ndarray:
+def colour_mask(frame: np.ndarray, share: float = 0.002, close: bool = True) -> np.ndarray:
     """uint8 (h, w) mask of the pixels whose colour the frame's border hardly shows.
 
     The border's colours, as a 3-D histogram (:data:`COLOUR_BINS` per channel,
@@ -73,7 +73,7 @@ def colour_mask(frame: np.ndarray, share: float = 0.002) -> np.ndarray:
     where they are: nothing is smoothed across them.
     """
     bins = COLOUR_BINS
-    img = cv2.GaussianBlur(frame, (3, 3), 0)
+    img = cv2.GaussianBlur(frame, (3, 3), 0) if close else frame
     q = (img // (256 // bins)).astype(np.int32)
     idx = (q[:, :, 0] * bins + q[:, :, 1]) * bins + q[:, :, 2]
     h, w = frame.shape[:2]
@@ -82,6 +82,8 @@ def colour_mask(frame: np.ndarray, share: float = 0.002) -> np.ndarray:
     seen = _max3(hist).reshape(-1)[idx] >= share * ring.sum()
     mask = (~seen).astype(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
+    if not close:
+        return mask
     return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
 
 
@@ -123,9 +125,9 @@ def covers_several(box: Box, others: list[Box]) -> bool:
 def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
     """Up to max_boxes candidate object boxes (x0, y0, x1, y1) in pixels of frame.
 
-    frame: RGB uint8 (h, w, 3). Single regions come first, largest first;
-    boxes that hold several of the others (objects side by side that the
-    masks joined) come last. The whole frame is never among them (the
+    frame: RGB uint8 (h, w, 3). Single regions come first, largest first,
+    those of the unsmoothed mask after them; boxes that hold several of the
+    others (objects side by side that the masks joined) come last. The whole frame is never among them (the
     detector adds it where it needs it).
     """
     h, w = frame.shape[:2]
@@ -134,17 +136,18 @@ def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
                                                   interpolation=cv2.INTER_AREA)
     sh, sw = small.shape[:2]
     area = sh * sw
-    found: list[Box] = []
-    for share in COLOUR_SHARES:
-        mask = colour_mask(small, share)
-        for erode in SPLIT_ERODE:
-            for b in _boxes_of(mask, erode):
-                if MIN_AREA * area <= box_area(b) <= MAX_AREA * area:
-                    found.append(b)
-    found.sort(key=box_area, reverse=True)
-    found = dedupe(found)
+    def boxes(masks: list[np.ndarray]) -> list[Box]:
+        out = [b for mask in masks for erode in SPLIT_ERODE for b in _boxes_of(mask, erode)
+               if MIN_AREA * area <= box_area(b) <= MAX_AREA * area]
+        return dedupe(sorted(out, key=box_area, reverse=True))
+
+    found = boxes([colour_mask(small, share) for share in COLOUR_SHARES])
+    # the same colours without smoothing or closing: a thin line of background between two objects
+    # survives there, so objects side by side come apart; their boxes rank after the first ones
+    fine = [b for b in boxes([colour_mask(small, COLOUR_SHARES[0], close=False)])
+            if all(iou(b, f) < 0.8 for f in found)]
     groups = [b for b in found if covers_several(b, found)]
-    ordered = [b for b in found if b not in groups] + groups
+    ordered = [b for b in found if b not in groups] + fine + groups
     inv = 1.0 / scale
     out = []
     for b in ordered[:max_boxes]:

@@ -110,11 +110,14 @@ def pointing_fields(x: float | None = None, y: float | None = None,
         raise FastvgError("Give both x and y (a pixel of the image), or neither.")
     if x is not None and box is not None:
         raise FastvgError("Give a point (x and y) or a box, not both.")
-    if x is not None:
-        return {"point": (float(x), float(y))}  # type: ignore[arg-type]
-    if box is not None:
+    try:
+        if x is not None:
+            return {"point": (float(x), float(y))}  # type: ignore[arg-type]
+        if box is None:
+            return {}
         values = parse_box(box) if isinstance(box, str) else tuple(float(v) for v in box)
-        if len(values) != 4:
-            raise FastvgError(f"A box is four numbers x0, y0, x1, y1 in pixels, got {len(values)}.")
-        return {"box": values}
-    return {}
+    except (TypeError, ValueError):
+        raise FastvgError("x, y and the box's four values are numbers: pixels of the image.") from None
+    if len(values) != 4:
+        raise FastvgError(f"A box is four numbers x0, y0, x1, y1 in pixels, got {len(values)}.")
+    return {"box": values}

@@ -28,6 +28,7 @@ ROUTERS = (
     "page",
     "status",
     "recognition",
+    "scene",
     "examples",
     "labels",
     "chat",

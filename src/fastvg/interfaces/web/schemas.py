@@ -8,6 +8,7 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict, Field
 
 from fastvg.dialogue.policy import Prediction
+from fastvg.grounding import Detection
 from fastvg.memory.store import Example
 
 
@@ -134,6 +135,25 @@ class ReplyOut(BaseModel):
     predictions: list[PredictionOut] = []
     example: ExampleOut | None = None
     done: bool = False
+
+
+class DetectionOut(BaseModel):
+    """One learned object found in the image."""
+
+    label: str
+    score: float = Field(description="confidence in [0, 1] of the label on the region's crop")
+    box: list[int] = Field(description="[x0, y0, x1, y1] in pixels of the image sent (x1, y1 exclusive)")
+    tier: str | None = Field(None, description="the dialogue's tier of the score: sure, likely or unsure")
+
+    @classmethod
+    def of(cls, d: Detection) -> DetectionOut:
+        return cls(label=d.label, score=float(d.score), box=[int(v) for v in d.box], tier=d.tier)
+
+
+class Detections(BaseModel):
+    """Learned objects found in an image, best first (empty when none is there)."""
+
+    detections: list[DetectionOut]
 
 
 class Imported(BaseModel):

@@ -20,6 +20,8 @@ from fastvg.errors import CameraError, FastvgError, NotFoundError
 from fastvg.interfaces.web.archive import export_zip, read_imagefolder_zip
 from fastvg.interfaces.web.camera import ServerCamera
 from fastvg.interfaces.web.schemas import (
+    DetectionOut,
+    Detections,
     ExampleOut,
     Forgotten,
     Imported,
@@ -176,8 +178,11 @@ class WebService:
         return f"This is {with_article(normalise_label(label))}."
 
     def chat(self, text: str, data: bytes | None = None, camera: bool = False,
-             name: str = "the uploaded image") -> ReplyOut:
-        """One utterance about the image sent with it (or the server camera's frame when camera is set)."""
+             name: str = "the uploaded image", pointing: dict[str, tuple[float, ...]] | None = None) -> ReplyOut:
+        """One utterance about the image sent with it (or the server camera's frame when camera is set).
+
+        pointing: respond()'s point or box (grounding.pointing_fields), in pixels of that image.
+        """
         text = text[:MAX_TEXT_CHARS]
         if not text.strip():
             raise EmptyTextError("Say something: the field 'text' is empty (try \"What is this?\").")
@@ -187,8 +192,20 @@ class WebService:
         elif camera and needs_frame(text):
             frame = self.camera_frame(take=True)
         with self.lock:
-            reply = self.agent.respond(text, frame, source="web")
+            reply = self.agent.respond(text, frame, source="web", **(pointing if frame is not None and pointing else {}))
         return self._reply(reply)
+
+    # -- grounding: where the learned objects are in an image
+    def locate(self, data: bytes, label: str, name: str = "the uploaded image") -> Detections:
+        """The places of one learned label in an uploaded image, best first; boxes in its pixels."""
+        wanted = normalise_label(label)
+        frame = self.decode(data, name)
+        return Detections(detections=[DetectionOut.of(d) for d in self.agent.locate(frame, wanted)])
+
+    def detect(self, data: bytes, name: str = "the uploaded image") -> Detections:
+        """Every learned object found in an uploaded image, best first; boxes in its pixels."""
+        frame = self.decode(data, name)
+        return Detections(detections=[DetectionOut.of(d) for d in self.agent.detect(frame)])
 
     def remove_example(self, example_id: int) -> Removed:
         with self.lock:

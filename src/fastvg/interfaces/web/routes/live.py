@@ -12,6 +12,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from starlette.concurrency import run_in_threadpool
 
 from fastvg.errors import FastvgError, InvalidImageError, TooLargeError
+from fastvg.grounding import pointing_fields
 from fastvg.interfaces.web.deps import Service
 from fastvg.interfaces.web.guard import mib
 from fastvg.interfaces.web.service import MAX_TEXT_CHARS, WebService
@@ -39,7 +40,8 @@ class LiveSession:
     """One WebSocket: chat messages answered in order, live frames answered as they come.
 
     Client -> server (JSON): ``{"type": "chat", "id": n, "text": "...", "image": DATA_URL}``
-    (or ``"teach": LABEL`` instead of text, for the "This is a ..." button),
+    (or ``"teach": LABEL`` instead of text, for the "This is a ..." button), optionally with
+    ``"x"`` and ``"y"`` or ``"box": "x0,y0,x1,y1"`` (pointing, in pixels of the image),
     ``{"type": "frame", "id": n, "image": DATA_URL}``; ``"camera": "server"`` instead of an
     image uses the server's camera.
     Server -> client: ``{"type": "reply", "id": n, "utterance": "...", "reply": {...}}``,
@@ -130,8 +132,10 @@ class LiveSession:
         from_camera = msg.get("camera") == "server"
 
         def answer() -> dict[str, Any]:
+            pointing = pointing_fields(msg.get("x"), msg.get("y"), msg.get("box"))
             data = data_url_bytes(image, service.settings.max_image_bytes) if image else None
-            return service.chat(text, data, camera=from_camera, name="the frame").model_dump(mode="json")
+            return service.chat(text, data, camera=from_camera, name="the frame",
+                                pointing=pointing).model_dump(mode="json")
 
         reply = await run_in_threadpool(answer)
         await self.send({"type": "reply", "id": mid, "utterance": text, "reply": reply})

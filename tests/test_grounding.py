@@ -255,3 +255,31 @@ def test_sota_scene_with_the_real_encoder(sota, encoder, tmp_path):
             x0, y0, x1, y1 = o.box
             assert a.respond("What is this?", sc.image, point=((x0 + x1) / 2, (y0 + y1) / 2)).label == o.label
             a.respond("no", None)
+
+
+# ---------------------------------------------------------------- evaluate-scenes
+
+def test_evaluate_scenes_on_a_generated_folder(tmp_path):
+    from PIL import Image
+
+    from fastvg.experiments.scenes import evaluate_scenes
+    from fastvg.interfaces.scene_commands import parse_objects
+
+    rng = np.random.default_rng(2)
+    for lbl in COLOURS:
+        (tmp_path / "tree" / lbl).mkdir(parents=True)
+        for i in range(8):
+            Image.fromarray(object_image(lbl, rng)).save(tmp_path / "tree" / lbl / f"{lbl}{i}.png")
+    report = evaluate_scenes(tmp_path / "tree", objects=(2, 3), scenes=3, encoder=HueEncoder())
+    assert [r.objects for r in report.rows] == [2, 3] and report.labels == 4 and report.shots == 5
+    for r in report.rows:
+        assert r.scenes == 3
+        assert r.proposal_recall >= 0.8 and r.centre_in_box >= 0.8 and r.pointed_accuracy >= 0.8
+        assert r.single_accuracy == 1.0 and r.single_unchanged == 1.0
+        assert 0.0 <= r.detect_precision <= 1.0 and 0.0 <= r.detect_recall <= 1.0
+        assert r.left_right is None or r.left_right >= 0.8
+    assert set(report.as_dict()) >= {"dataset", "rows", "encoder"}
+    assert parse_objects("2..4") == (2, 3, 4) and parse_objects("2,4") == (2, 4) and parse_objects("3") == (3,)
+    for bad in ("0", "2..x", "", "9"):
+        with pytest.raises(FastvgError, match="--objects"):
+            parse_objects(bad)

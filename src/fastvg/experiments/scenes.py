@@ -20,7 +20,9 @@ object's box, each object matched once), the share of objects for which the
 class-agnostic proposals hold a box with IoU >= 0.5 (what verification can
 at best keep), the accuracy of "What is this?" at a
 random point inside each object (its central half) beside the single-object
-accuracy (the same images recognised alone, whole), and the left / right
+accuracy (the same images recognised alone, whole) and the share of those
+single images that "What is this?" without a point answers as a whole frame
+with the same label (grounding leaves them as they were), and the left / right
 answers ("What is left of the X?") scored whenever both objects are found.
 """
 from __future__ import annotations
@@ -38,6 +40,7 @@ from fastvg.errors import DatasetError
 from fastvg.grounding.types import Box, Detection, contains, iou
 from fastvg.memory.labels import normalise_label
 from fastvg.progress import progress
+from fastvg.vision.encoders import Encoder
 from fastvg.vision.preprocess import load_image
 
 #: Size of a composed scene (width, height): a webcam frame.
@@ -156,6 +159,7 @@ class SceneFigures:
     detect_recall: float
     pointed_accuracy: float
     single_accuracy: float
+    single_unchanged: float
     left_right: float | None
     left_right_asked: int
     detect_ms: float
@@ -203,8 +207,12 @@ def _truth_neighbour(objects: Sequence[SceneObject], anchor: SceneObject, side: 
 
 
 def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), scenes: int = 50, shots: int = 5,
-                    seed: int = 0, encoder: str = "efficientnet-lite0", head: str = "prototype") -> SceneReport:
-    """Teach every label of an ImageFolder tree from its first shots images, then measure grounding on scenes."""
+                    seed: int = 0, encoder: str | Encoder = "efficientnet-lite0",
+                    head: str = "prototype") -> SceneReport:
+    """Teach every label of an ImageFolder tree from its first shots images, then measure grounding on scenes.
+
+    encoder: a registered name, or an Encoder object (tests).
+    """
     from fastvg.agent import Agent
     from fastvg.config import Settings
     from fastvg.experiments.datasets import imagefolder_paths
@@ -215,29 +223,31 @@ def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), sce
         raise DatasetError(f"{dataset} needs at least {max(objects)} labels with more than {shots} images each; "
                            f"it has {len(paths)}.")
     rng = np.random.default_rng(seed)
-    settings = Settings(encoder=encoder, head=head, seed=seed)
-    report = SceneReport(str(dataset), len(paths), shots, seed, encoder, head)
+    name = encoder if isinstance(encoder, str) else encoder.name
+    settings = Settings(encoder=name, head=head, seed=seed)
+    report = SceneReport(str(dataset), len(paths), shots, seed, name, head)
     with tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp, \
-            Agent.open(Path(tmp) / "memory", settings) as agent:
+            Agent.open(Path(tmp) / "memory", settings,
+                       encoder=None if isinstance(encoder, str) else encoder) as agent:
         for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
             for p in ps[:shots]:
                 agent.learn(lbl, load_image(p))
         names = {lbl: normalise_label(lbl) for lbl in paths}
         pool = {lbl: ps[shots:] for lbl, ps in paths.items()}
-        single_cache: dict[str, bool] = {}
+        single_cache: dict[str, tuple[bool, bool]] = {}
         for n in objects:
             report.rows.append(_evaluate_n(agent, pool, names, n, scenes, rng, single_cache))
     return report
 
 
 def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: int, scenes: int,
-                rng: np.random.Generator, single_cache: dict[str, bool]) -> SceneFigures:
+                rng: np.random.Generator, single_cache: dict[str, tuple[bool, bool]]) -> SceneFigures:
     labels = sorted(pool)
     from fastvg.grounding.proposals import propose
 
     located = in_box = iou_ok = proposed = 0
     det_total = det_right = obj_total = obj_found = 0
-    pointed_ok = single_ok = pointed_n = 0
+    pointed_ok = single_ok = pointed_n = unchanged = 0
     lr_ok = lr_n = 0
     detect_s = 0.0
     for _ in progress(range(scenes), total=scenes, desc=f"{n}-object scenes", unit="scene"):
@@ -274,8 +284,11 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
             pointed_n += 1
             if path not in single_cache:
                 top = agent.recognise(img, top=1)
-                single_cache[path] = bool(top) and top[0].label == o.label
-            single_ok += single_cache[path]
+                asked = agent.respond("What is this?", img)  # no point: the frame is answered as a whole
+                single_cache[path] = (bool(top) and top[0].label == o.label,
+                                      asked.box is None and bool(top) and asked.label == top[0].label)
+            single_ok += single_cache[path][0]
+            unchanged += single_cache[path][1]
         for o in scene.objects:
             for side in ("left", "right"):
                 truth = _truth_neighbour(scene.objects, o, side)
@@ -287,5 +300,5 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
     agent.state = type(agent.state)()  # the pointed questions leave the dialogue awaiting a confirmation
     return SceneFigures(n, scenes, proposed / max(located, 1), in_box / max(located, 1), iou_ok / max(located, 1),
                         det_right / max(det_total, 1), obj_found / max(obj_total, 1),
-                        pointed_ok / max(pointed_n, 1), single_ok / max(pointed_n, 1),
+                        pointed_ok / max(pointed_n, 1), single_ok / max(pointed_n, 1), unchanged / max(pointed_n, 1),
                         lr_ok / lr_n if lr_n else None, lr_n, 1000.0 * detect_s / max(scenes, 1))

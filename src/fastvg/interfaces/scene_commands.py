@@ -63,10 +63,10 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
           f"{report.encoder}, head {report.head}, seed {report.seed}")
     print()
     print("| objects | scenes | proposals IoU >= 0.5 | centre in box | IoU >= 0.5 | detect precision | "
-          "detect recall | pointed naming | single-object | left/right (asked) | detect ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "detect recall | pointed naming | single-object | single unchanged | left/right (asked) | detect ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in report.rows:
         print(f"| {r.objects} | {r.scenes} | {_pct(r.proposal_recall)} | {_pct(r.centre_in_box)} | {_pct(r.iou_50)} | "
               f"{_pct(r.detect_precision)} | {_pct(r.detect_recall)} | {_pct(r.pointed_accuracy)} | "
-              f"{_pct(r.single_accuracy)} | {_pct(r.left_right)} ({r.left_right_asked}) | {r.detect_ms:.0f} |")
+              f"{_pct(r.single_accuracy)} | {_pct(r.single_unchanged)} | {_pct(r.left_right)} ({r.left_right_asked}) | {r.detect_ms:.0f} |")
     return 0

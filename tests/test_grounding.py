@@ -11,6 +11,13 @@ import io
 
 import numpy as np
 import pytest
+from grounding_fixtures import (
+    COLOURS,
+    HueEncoder,
+    object_image,
+    open_taught_agent,
+    scene,
+)
 
 from fastvg.errors import FastvgError
 from fastvg.experiments.scenes import BACKGROUNDS, compose_scene
@@ -18,7 +25,6 @@ from fastvg.grounding import Detection, clip_box, parse_pointing
 from fastvg.grounding.proposals import propose
 from fastvg.grounding.relations import horizontal_place, nearest_to, neighbour
 from fastvg.grounding.types import contains, iou
-from grounding_fixtures import COLOURS, HueEncoder, object_image, open_taught_agent, scene
 
 #: Backgrounds the hue encoder can tell from objects (smooth noise of two saturated colours looks like objects to it).
 KINDS = ("plain", "stripes", "checker")
@@ -158,7 +164,10 @@ def test_pointing_names_the_object_under_the_point(agent):
 
 def test_without_a_point_the_object_nearest_the_centre(agent):
     sc = scene(["red", "blue", "green"], seed=4, kind="plain")
-    centre = min(sc.objects, key=lambda o: ((o.box[0] + o.box[2]) / 2 - 320) ** 2 + ((o.box[1] + o.box[3]) / 2 - 240) ** 2)
+    def off_centre(o):
+        return ((o.box[0] + o.box[2]) / 2 - 320) ** 2 + ((o.box[1] + o.box[3]) / 2 - 240) ** 2
+
+    centre = min(sc.objects, key=off_centre)
     reply = agent.respond("What is this?", sc.image)
     assert reply.label == centre.label
     agent.respond("no", None)
@@ -227,7 +236,7 @@ def test_ros_pointing_topic(agent):
     bridge.on_image(sc.image, {"seq": 1})
     event = bridge.on_point(f"{(blue.box[0] + blue.box[2]) / 2} {(blue.box[1] + blue.box[3]) / 2}")
     assert event["ok"] and len(event["point"]) == 2
-    text, payload = bridge.utterance("What is this?")
+    text, _payload = bridge.utterance("What is this?")
     assert "blue" in text
     assert not bridge.on_point("left")["ok"]
     bridge.utterance("no")
@@ -238,6 +247,7 @@ def test_ros_pointing_topic(agent):
 def test_sota_scene_with_the_real_encoder(sota, encoder, tmp_path):
     """Two SOTA photos (Cano Santín 2019, CC BY 4.0) pasted on a plain background: each one is found."""
     from conftest import SOTA_LABELS, sota_path
+
     from fastvg.agent import Agent
     from fastvg.vision.preprocess import load_image
 

@@ -8,10 +8,10 @@ import io
 
 import numpy as np
 import pytest
+from grounding_fixtures import open_taught_agent, scene
 from PIL import Image
 
 from fastvg.grounding.types import contains, iou
-from grounding_fixtures import open_taught_agent, scene
 
 
 def png(frame: np.ndarray) -> bytes:

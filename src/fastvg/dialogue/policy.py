@@ -330,7 +330,9 @@ def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, det
     anchor = next((d for d in found if d.label == label), None)
     x = spoken_label(label)
     if anchor is None:
-        text = f"No, I can't see {with_article(label)}." if kind == "is_there" else f"I can't see {with_article(label)}."
+        text = f"I can't see {with_article(label)}."
+        if kind == "is_there":
+            text = f"No, {text}"
         return said(text, about=label, conf=0.0)
     tier = anchor.tier or tier_of(anchor.score, settings)
     place = _place_words(horizontal_place(anchor, width))

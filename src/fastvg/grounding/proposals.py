@@ -42,7 +42,7 @@ COLOUR_SHARES = (0.002, 0.05)
 
 
 def _border_mask(h: int, w: int) -> np.ndarray:
-    b = max(2, int(round(BORDER * min(h, w))))
+    b = max(2, round(BORDER * min(h, w)))
     mask = np.zeros((h, w), dtype=bool)
     mask[:b, :] = mask[-b:, :] = True
     mask[:, :b] = mask[:, -b:] = True

@@ -68,5 +68,6 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
     for r in report.rows:
         print(f"| {r.objects} | {r.scenes} | {_pct(r.proposal_recall)} | {_pct(r.centre_in_box)} | {_pct(r.iou_50)} | "
               f"{_pct(r.detect_precision)} | {_pct(r.detect_recall)} | {_pct(r.pointed_accuracy)} | "
-              f"{_pct(r.single_accuracy)} | {_pct(r.single_unchanged)} | {_pct(r.left_right)} ({r.left_right_asked}) | {r.detect_ms:.0f} |")
+              f"{_pct(r.single_accuracy)} | {_pct(r.single_unchanged)} | "
+              f"{_pct(r.left_right)} ({r.left_right_asked}) | {r.detect_ms:.0f} |")
     return 0

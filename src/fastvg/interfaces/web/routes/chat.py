@@ -17,7 +17,7 @@ router = APIRouter(prefix="/api", tags=["chat"], responses=error_responses(400, 
 def chat(service: Service, text: Annotated[str, Form(max_length=MAX_TEXT_CHARS)],
          image: Annotated[UploadFile | None, File(description="the frame the utterance is about")] = None,
          camera: Annotated[bool, Form(description="use the server's camera (fastvg serve --camera)")] = False,
-         x: Annotated[float | None, Form(description="pointing: a pixel of the image (with y) that \"this\" is")] = None,
+         x: Annotated[float | None, Form(description="pointing: the column of a pixel of the image (with y)")] = None,
          y: Annotated[float | None, Form(description="pointing: the pixel's row (with x)")] = None,
          box: Annotated[str | None, Form(max_length=100, description="pointing: \"x0,y0,x1,y1\" in pixels of the image "
                                                                   "(instead of x and y)")] = None

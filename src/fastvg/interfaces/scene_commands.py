@@ -42,8 +42,23 @@ def parse_objects(text: str) -> tuple[int, ...]:
     return values
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.1f}%"
+def _pct(x: object) -> str:
+    return "-" if x is None else f"{100 * float(x):.1f}%"  # type: ignore[arg-type]
+
+
+def markdown_table(rows: list[dict[str, object]]) -> str:
+    """The figures of evaluate-scenes (SceneReport.as_dict()["rows"]) as a markdown table."""
+    lines = ["| objects | scenes | proposals IoU >= 0.5 | centre in box | IoU >= 0.5 | detect precision | "
+             "detect recall | pointed naming | single-object | single unchanged | left/right (asked) | detect ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cells = [str(r["objects"]), str(r["scenes"])]
+        cells += [_pct(r[k]) for k in ("proposal_recall", "centre_in_box", "iou_50", "detect_precision",
+                                       "detect_recall", "pointed_accuracy", "single_accuracy", "single_unchanged")]
+        ms = float(r["detect_ms"])  # type: ignore[arg-type]
+        cells += [f"{_pct(r['left_right'])} ({r['left_right_asked']})", f"{ms:.0f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
@@ -62,12 +77,5 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
     print(f"{report.dataset}: {report.labels} labels taught from {report.shots} images each; encoder "
           f"{report.encoder}, head {report.head}, seed {report.seed}")
     print()
-    print("| objects | scenes | proposals IoU >= 0.5 | centre in box | IoU >= 0.5 | detect precision | "
-          "detect recall | pointed naming | single-object | single unchanged | left/right (asked) | detect ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in report.rows:
-        print(f"| {r.objects} | {r.scenes} | {_pct(r.proposal_recall)} | {_pct(r.centre_in_box)} | {_pct(r.iou_50)} | "
-              f"{_pct(r.detect_precision)} | {_pct(r.detect_recall)} | {_pct(r.pointed_accuracy)} | "
-              f"{_pct(r.single_accuracy)} | {_pct(r.single_unchanged)} | "
-              f"{_pct(r.left_right)} ({r.left_right_asked}) | {r.detect_ms:.0f} |")
+    print(markdown_table(report.as_dict()["rows"]))
     return 0

@@ -23,9 +23,18 @@ from pathlib import Path
 import numpy as np
 
 from fastvg.config import Settings, default_memory_dir
-from fastvg.dialogue.intents import Intent, parse
-from fastvg.dialogue.policy import (SCENE_KINDS, Action, DialogueState, Knowledge, Prediction, decide, decide_scene,
-                                    tier_of)
+from fastvg.dialogue.intents import Intent, IntentKind, parse
+from fastvg.dialogue.policy import (
+    SCENE_KINDS,
+    Action,
+    DialogueState,
+    DoneKind,
+    Knowledge,
+    Prediction,
+    decide,
+    decide_scene,
+    tier_of,
+)
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.grounding import Detection, clip_box
@@ -52,10 +61,10 @@ class Reply:
     """
 
     text: str
-    intent: str
+    intent: IntentKind
     label: str | None = None
     confidence: float | None = None
-    actions: tuple[str, ...] = ()
+    actions: tuple[DoneKind, ...] = ()
     predictions: tuple[Prediction, ...] = ()
     example: Example | None = None
     done: bool = False
@@ -140,7 +149,7 @@ class _Support:
         self.pending: list[int] = []
 
     @classmethod
-    def load(cls, memory: Memory, encoder: Encoder) -> "_Support":
+    def load(cls, memory: Memory, encoder: Encoder) -> _Support:
         """Every example's features for this encoder, in one bulk read (computed only where missing)."""
         x, labels, ids = memory.feature_matrix(encoder)
         sup = cls(encoder.dim)
@@ -410,8 +419,8 @@ class Agent:
                          tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions),
                          box=seen.box if seen is not None else None)
 
-    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[str], Example | None]:
-        done: list[str] = []
+    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[DoneKind], Example | None]:
+        done: list[DoneKind] = []
         stored: Example | None = None
         retrain = refit = False
         for act in actions:

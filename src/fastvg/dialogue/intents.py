@@ -8,16 +8,19 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import Literal, get_args
 
-KINDS = ("teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit", "unknown",
-         "where", "see", "is_there", "left_of", "right_of")
+#: What an utterance can mean (see the module docstring); the last five are questions about the scene.
+IntentKind = Literal["teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit",
+                     "unknown", "where", "see", "is_there", "left_of", "right_of"]
+KINDS: tuple[IntentKind, ...] = get_args(IntentKind)
 
 
 @dataclass(frozen=True)
 class Intent:
     """What the tutor meant: a kind, the label it names (raw words, not yet normalised), the text."""
 
-    kind: str
+    kind: IntentKind
     label: str | None = None
     text: str = ""
 
@@ -54,6 +57,12 @@ _FORGET = re.compile(rf"^(?:forget|unlearn)\s+(?:about\s+)?{_ARTICLE}(?P<label>.
 _NO_LABEL = re.compile(rf"^(?:no|nope|wrong)\s+(?:(?:this|that|it)\s+is\s+)?{_ARTICLE}(?P<label>.+)$")
 _NAME = re.compile(rf"^{_ARTICLE}(?P<label>[^\s].{{0,63}})$")
 _MAX_NAME_WORDS = 4
+#: Whole utterances of each kind, then patterns that carry a label, in the order they are tried.
+_PHRASES: tuple[tuple[IntentKind, set[str]], ...] = (
+    ("exit", _EXIT), ("help", _HELP), ("yes", _YES), ("no", _NO), ("ask", _ASK), ("undo", _UNDO), ("list", _LIST),
+    ("forget_all", _FORGET_ALL))
+_PATTERNS: tuple[tuple[IntentKind, re.Pattern[str]], ...] = (
+    ("teach", _TEACH_ALT), ("teach", _TEACH), ("teach", _LEARN), ("forget", _FORGET), ("no", _NO_LABEL))
 
 # -- questions about the scene (grounding): "Where is the X?", "What do you see?", "Is there a/an X?",
 #    "What is left/right of the X?"
@@ -72,8 +81,9 @@ def parse_scene(t: str, raw: str) -> Intent | None:
         return Intent("see", text=raw)
     m = _SIDE_OF.match(t)
     if m:
-        return Intent(f"{m.group('side')}_of", label=m.group("label").strip(), text=raw)
-    for kind, pattern in (("where", _WHERE), ("is_there", _IS_THERE)):
+        return Intent("left_of" if m.group("side") == "left" else "right_of", label=m.group("label").strip(), text=raw)
+    scene_patterns: tuple[tuple[IntentKind, re.Pattern[str]], ...] = (("where", _WHERE), ("is_there", _IS_THERE))
+    for kind, pattern in scene_patterns:
         m = pattern.match(t)
         if m and m.group("label").strip() not in ("", "a", "an", "the", "it", "this", "that", "anything"):
             return Intent(kind, label=m.group("label").strip(), text=raw)
@@ -101,12 +111,10 @@ def parse(text: str) -> Intent:
     scene = parse_scene(t, raw)
     if scene is not None:
         return scene
-    for kind, phrases in (("exit", _EXIT), ("help", _HELP), ("yes", _YES), ("no", _NO), ("ask", _ASK),
-                          ("undo", _UNDO), ("list", _LIST), ("forget_all", _FORGET_ALL)):
+    for kind, phrases in _PHRASES:
         if t in phrases:
             return Intent(kind, text=raw)
-    for kind, pattern in (("teach", _TEACH_ALT), ("teach", _TEACH), ("teach", _LEARN), ("forget", _FORGET),
-                          ("no", _NO_LABEL)):
+    for kind, pattern in _PATTERNS:
         m = pattern.match(t)
         if m:
             label = m.group("label").strip()

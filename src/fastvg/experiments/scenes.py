@@ -83,8 +83,8 @@ def background(kind: str, size: tuple[int, int], rng: np.random.Generator) -> np
     elif kind == "noise":
         cell = int(rng.integers(8, 40))
         small = rng.random((h // cell + 2, w // cell + 2)).astype(np.float32)
-        t = cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_CUBIC)[cell:cell + h, cell:cell + w]
-        t = np.clip(t, 0, 1)
+        big = cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_CUBIC)
+        t = np.clip(big[cell:cell + h, cell:cell + w], 0, 1).astype(np.float32)
     elif kind == "stripes":
         period = int(rng.integers(10, 60))
         angle = float(rng.uniform(0, np.pi))

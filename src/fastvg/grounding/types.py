@@ -3,11 +3,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypedDict
 
 from fastvg.errors import FastvgError
 
 #: (x0, y0, x1, y1) in pixels of a frame, x0 < x1 and y0 < y1, x1 / y1 exclusive.
 Box = tuple[int, int, int, int]
+
+
+class Pointing(TypedDict, total=False):
+    """What "this" is, as Agent.respond's keyword arguments: a point (x, y) or a box (x0, y0, x1, y1), or neither."""
+
+    point: tuple[float, float]
+    box: tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -82,7 +90,7 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
         values = ()
     if len(values) != 4:
         raise FastvgError(f"A box is four numbers X0 Y0 X1 Y1 in pixels, got {text!r}.")
-    return values  # type: ignore[return-value]
+    return values[0], values[1], values[2], values[3]
 
 
 def parse_pointing(text: str) -> tuple[tuple[float, float] | None, tuple[float, float, float, float] | None]:
@@ -95,12 +103,11 @@ def parse_pointing(text: str) -> tuple[tuple[float, float] | None, tuple[float, 
     if len(values) == 2:
         return (values[0], values[1]), None
     if len(values) == 4:
-        return None, values  # type: ignore[return-value]
+        return None, (values[0], values[1], values[2], values[3])
     raise FastvgError(f"Point with two numbers X Y or a box with four, X0 Y0 X1 Y1, in pixels; got {text!r}.")
 
 
-def pointing_fields(x: float | None = None, y: float | None = None,
-                    box: str | Sequence[float] | None = None) -> dict[str, tuple[float, ...]]:
+def pointing_fields(x: object = None, y: object = None, box: str | Sequence[float] | None = None) -> Pointing:
     """respond()'s point / box from an API's optional fields: x and y together, or box ("x0,y0,x1,y1"), or none.
 
     FastvgError (the user's mistake, with what to send instead) for x without y, both a point and a box,
@@ -112,7 +119,7 @@ def pointing_fields(x: float | None = None, y: float | None = None,
         raise FastvgError("Give a point (x and y) or a box, not both.")
     try:
         if x is not None:
-            return {"point": (float(x), float(y))}  # type: ignore[arg-type]
+            return {"point": (float(x), float(y))}  # type: ignore[arg-type]  # str, int or float from a form
         if box is None:
             return {}
         values = parse_box(box) if isinstance(box, str) else tuple(float(v) for v in box)
@@ -120,4 +127,4 @@ def pointing_fields(x: float | None = None, y: float | None = None,
         raise FastvgError("x, y and the box's four values are numbers: pixels of the image.") from None
     if len(values) != 4:
         raise FastvgError(f"A box is four numbers x0, y0, x1, y1 in pixels, got {len(values)}.")
-    return {"box": values}
+    return {"box": (values[0], values[1], values[2], values[3])}

@@ -16,6 +16,7 @@ from fastvg.agent import Agent
 from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import CameraError, FastvgError, InvalidImageError
+from fastvg.grounding import Pointing
 from fastvg.interfaces.options import add_camera_option, add_memory_option, add_model_options
 from fastvg.vision.frames import SimulatedCamera, open_camera
 
@@ -67,7 +68,7 @@ def run_chat(args: argparse.Namespace) -> int:
 def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool = False) -> int:
     """The read-reply loop of the terminal chat. Returns 0 on exit or end of input."""
     known = agent.known_labels()
-    pointing: dict[str, object] = {}  # point / box of the next utterance (/point, /box)
+    pointing: Pointing = {}  # point / box of the next utterance (/point, /box)
     if interactive:
         n = len(known)
         say(out, f"Hello! I know {n} label{'s' if n != 1 else ''}. Say \"help\" to see what you can say.")
@@ -149,7 +150,7 @@ def handle_command(text: str, camera, out: TextIO) -> bool:
     return False
 
 
-def pointing_command(text: str) -> tuple[dict[str, object], str]:
+def pointing_command(text: str) -> tuple[Pointing, str]:
     """ "/point X Y [utterance]" or "/box X0 Y0 X1 Y1 [utterance]" -> (respond()'s point / box, the utterance)."""
     cmd, _, rest = text.partition(" ")
     n = 2 if cmd == "/point" else 4
@@ -158,18 +159,21 @@ def pointing_command(text: str) -> tuple[dict[str, object], str]:
     if cmd not in ("/point", "/box") or len(words) < n:
         raise FastvgError(usage)
     try:
-        values = tuple(float(w.rstrip(",")) for w in words[:n])
+        v = [float(w.rstrip(",")) for w in words[:n]]
     except ValueError:
         raise FastvgError(usage) from None
-    return ({"point": values} if n == 2 else {"box": values}), " ".join(words[n:])
+    rest_text = " ".join(words[n:])
+    if n == 2:
+        return {"point": (v[0], v[1])}, rest_text
+    return {"box": (v[0], v[1], v[2], v[3])}, rest_text
 
 
-def describe_pointing(pointing: dict[str, object]) -> str:
+def describe_pointing(pointing: Pointing) -> str:
     """ "at (120, 80)" or "at the box (10, 10, 200, 150)", for the confirmation line."""
     if "point" in pointing:
-        x, y = pointing["point"]  # type: ignore[misc]
+        x, y = pointing["point"]
         return f"at ({x:g}, {y:g})"
-    return "at the box (" + ", ".join(f"{v:g}" for v in pointing["box"]) + ")"  # type: ignore[union-attr]
+    return "at the box (" + ", ".join(f"{v:g}" for v in pointing.get("box", ())) + ")"
 
 
 def start_preview(camera, agent: Agent) -> "PreviewWindow":

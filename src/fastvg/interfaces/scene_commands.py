@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
 
 from fastvg.errors import FastvgError
 from fastvg.interfaces.options import add_model_options
@@ -77,5 +78,5 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
     print(f"{report.dataset}: {report.labels} labels taught from {report.shots} images each; encoder "
           f"{report.encoder}, head {report.head}, seed {report.seed}")
     print()
-    print(markdown_table(report.as_dict()["rows"]))
+    print(markdown_table([asdict(r) for r in report.rows]))
     return 0

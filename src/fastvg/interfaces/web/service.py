@@ -24,6 +24,7 @@ from fastvg.agent import Agent, Reply
 from fastvg.dialogue.intents import needs_frame
 from fastvg.dialogue.policy import with_article
 from fastvg.errors import CameraError, FastvgError, NotFoundError
+from fastvg.grounding import Pointing
 from fastvg.interfaces.web.archive import export_zip, read_imagefolder_zip
 from fastvg.interfaces.web.camera import ServerCamera
 from fastvg.interfaces.web.schemas import (
@@ -271,7 +272,7 @@ class WebService:
         return f"This is {with_article(normalise_label(label))}."
 
     def chat(self, text: str, data: bytes | None = None, camera: bool = False,
-             name: str = "the uploaded image", pointing: dict[str, tuple[float, ...]] | None = None) -> ReplyOut:
+             name: str = "the uploaded image", pointing: Pointing | None = None) -> ReplyOut:
         """One utterance about the image sent with it (or the server camera's frame when camera is set).
 
         pointing: respond()'s point or box (grounding.pointing_fields), in pixels of that image.
@@ -285,7 +286,7 @@ class WebService:
                     reply = self.agent.respond(text, frame, source="web", **(pointing or {}))
             else:
                 seen = self.camera_frame(take=True) if camera and needs_frame(text) else None
-                gesture = pointing if seen is not None and pointing else {}
+                gesture: Pointing = pointing if seen is not None and pointing else {}
                 reply = self.agent.respond(text, seen, source="web", **gesture)
         return self._reply(reply)
 

@@ -285,6 +285,7 @@ def test_evaluate_scenes_on_a_generated_folder(tmp_path):
     for r in report.rows:
         assert r.scenes == 3
         assert r.proposal_recall >= 0.8 and r.centre_in_box >= 0.8 and r.pointed_accuracy >= 0.8
+        assert r.true_box_named >= 0.9
         assert r.single_accuracy == 1.0 and r.single_unchanged == 1.0
         assert 0.0 <= r.detect_precision <= 1.0 and 0.0 <= r.detect_recall <= 1.0
         assert r.left_right is None or r.left_right >= 0.8

@@ -610,6 +610,16 @@ class Agent:
         anchor = found[0] if found and found[0].label == wanted else None
         return neighbour(anchor, found, side) if anchor is not None else None
 
+    def region_named(self, frame: np.ndarray, box: Sequence[float]) -> str | None:
+        """The label the agent names the region in box with (its tier at least "unsure"), or None."""
+        self._ensure_model()
+        pixels = validate_frame(frame)
+        h, w = pixels.shape[:2]
+        region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, box=clip_box(box, w, h))
+        if region.label is None or self._tier(region.label, region.score) == "unknown":
+            return None
+        return region.label
+
     def _around(self, pixels: np.ndarray, label: str | None) -> list[Detection]:
         """The detections a scene question reads: the label's best place first (Scan.around), or all of them."""
         self._ensure_model()

@@ -17,8 +17,9 @@ objects: localisation (``locate(frame, label)``'s best box has its centre in
 the true box; its IoU >= 0.5), ``detect`` precision and recall (a detection is
 right when it names an object of the scene and its centre lies in that
 object's box, each object matched once), the share of objects for which the
-class-agnostic proposals hold a box with IoU >= 0.5 (what verification can
-at best keep), the accuracy of "What is this?" at a
+class-agnostic proposals hold a box with IoU >= 0.5, and the share whose
+crop at the true box the agent names right in a naming tier (at least
+"unsure"): what verification can at best keep, the accuracy of "What is this?" at a
 random point inside each object (its central half) beside the single-object
 accuracy (the same images recognised alone, whole) and the share of those
 single images that "What is this?" without a point answers as a whole frame
@@ -153,6 +154,7 @@ class SceneFigures:
     objects: int
     scenes: int
     proposal_recall: float
+    true_box_named: float
     centre_in_box: float
     iou_50: float
     detect_precision: float
@@ -245,7 +247,7 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
     labels = sorted(pool)
     from fastvg.grounding.proposals import propose
 
-    located = in_box = iou_ok = proposed = 0
+    located = in_box = iou_ok = proposed = true_named = 0
     det_total = det_right = obj_total = obj_found = 0
     pointed_ok = single_ok = pointed_n = unchanged = 0
     lr_ok = lr_n = 0
@@ -270,6 +272,7 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
         proposed += sum(max((iou(b, o.box) for b in boxes), default=0.0) >= 0.5 for o in scene.objects)
         seen_ok: dict[str, bool] = {}
         for o, (_, img, path) in zip(scene.objects, items):
+            true_named += agent.region_named(scene.image, o.box) == o.label
             best = agent.locate(scene.image, o.label)[:1]
             located += 1
             ok = bool(best) and contains(o.box, *best[0].centre)
@@ -298,7 +301,8 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
                 lr_n += 1
                 lr_ok += answer is not None and answer.label == truth.label
     agent.state = type(agent.state)()  # the pointed questions leave the dialogue awaiting a confirmation
-    return SceneFigures(n, scenes, proposed / max(located, 1), in_box / max(located, 1), iou_ok / max(located, 1),
+    k = max(located, 1)
+    return SceneFigures(n, scenes, proposed / k, true_named / k, in_box / k, iou_ok / k,
                         det_right / max(det_total, 1), obj_found / max(obj_total, 1),
                         pointed_ok / max(pointed_n, 1), single_ok / max(pointed_n, 1), unchanged / max(pointed_n, 1),
                         lr_ok / lr_n if lr_n else None, lr_n, 1000.0 * detect_s / max(scenes, 1))

@@ -49,13 +49,15 @@ def _pct(x: object) -> str:
 
 def markdown_table(rows: list[dict[str, object]]) -> str:
     """The figures of evaluate-scenes (SceneReport.as_dict()["rows"]) as a markdown table."""
-    lines = ["| objects | scenes | proposals IoU >= 0.5 | centre in box | IoU >= 0.5 | detect precision | "
-             "detect recall | pointed naming | single-object | single unchanged | left/right (asked) | detect ms |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| objects | scenes | proposals IoU >= 0.5 | true box named | centre in box | IoU >= 0.5 | "
+             "detect precision | detect recall | pointed naming | single-object | single unchanged | "
+             "left/right (asked) | detect ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cells = [str(r["objects"]), str(r["scenes"])]
-        cells += [_pct(r[k]) for k in ("proposal_recall", "centre_in_box", "iou_50", "detect_precision",
-                                       "detect_recall", "pointed_accuracy", "single_accuracy", "single_unchanged")]
+        cells += [_pct(r[k]) for k in ("proposal_recall", "true_box_named", "centre_in_box", "iou_50",
+                                       "detect_precision", "detect_recall", "pointed_accuracy", "single_accuracy",
+                                       "single_unchanged")]
         ms = float(r["detect_ms"])  # type: ignore[arg-type]
         cells += [f"{_pct(r['left_right'])} ({r['left_right_asked']})", f"{ms:.0f}"]
         lines.append("| " + " | ".join(cells) + " |")

@@ -94,12 +94,12 @@ def serving(memory: Path, encoder, camera=None):
 
 
 @pytest.fixture
-def web(tmp_path, encoder, sota):
-    yield from serving(tmp_path / "memory", encoder)
+def web(tmp_path, plumbing_encoder, sota):
+    yield from serving(tmp_path / "memory", plumbing_encoder)
 
 
 @pytest.fixture
-def web_with_camera(tmp_path, encoder, sota):
+def web_with_camera(tmp_path, plumbing_encoder, sota):
     """A server with a camera of its own: a replayed folder of five SOTA apples, five laptops, an untaught laptop."""
     from fastvg.vision.frames import ImageFolderCamera
 
@@ -108,13 +108,21 @@ def web_with_camera(tmp_path, encoder, sota):
     shown = [("apple", i) for i in TAUGHT] + [("laptop", i) for i in TAUGHT] + [("laptop", UNTAUGHT)]
     for k, (label, i) in enumerate(shown):
         (folder / f"{k:02d}.png").write_bytes(sota_path(label, i).read_bytes())
-    yield from serving(tmp_path / "memory", encoder, ImageFolderCamera(folder))
+    yield from serving(tmp_path / "memory", plumbing_encoder, ImageFolderCamera(folder))
 
 
 @pytest.fixture
-def chromium():
-    from playwright.sync_api import sync_playwright
+def chromium(monkeypatch):
+    """Playwright's Chromium; its pages bypass the server's Content-Security-Policy, because Playwright
+    runs wait_for_function's string predicates with eval, which the policy forbids (no 'unsafe-eval').
+    The page and /docs themselves run under the policy in
+    tests/test_web_api.py::test_page_and_docs_work_under_their_content_security_policy."""
+    from playwright.sync_api import Browser, sync_playwright
 
+    for name in ("new_page", "new_context"):
+        original = getattr(Browser, name)
+        monkeypatch.setattr(Browser, name, lambda self, *args, _original=original, **kwargs:
+                            _original(self, *args, **{"bypass_csp": True, **kwargs}))
     with sync_playwright() as p:
         yield p.chromium
 

@@ -8,25 +8,23 @@ it knows nothing of HTTP.
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
-import io
 import threading
-import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 import numpy as np
-from PIL import Image
 
 from fastvg import __version__
 from fastvg.agent import Agent, Reply
 from fastvg.dialogue.intents import needs_frame
 from fastvg.dialogue.policy import with_article
 from fastvg.errors import CameraError, FastvgError, NotFoundError
+from fastvg.grounding import Pointing
 from fastvg.interfaces.web.archive import export_zip, read_imagefolder_zip
 from fastvg.interfaces.web.camera import ServerCamera
 from fastvg.interfaces.web.schemas import (
+    DetectionOut,
+    Detections,
     ExampleOut,
     Forgotten,
     Imported,
@@ -43,7 +41,10 @@ from fastvg.interfaces.web.schemas import (
 )
 from fastvg.interfaces.web.settings import WebSettings
 from fastvg.memory.labels import normalise_label, spoken_label
-from fastvg.vision.preprocess import decode_image, encode_png
+from fastvg.vision.preprocess import (
+    decode_image,
+    encode_png,
+)
 
 #: Largest example id the store can hold (SQLite's integer); larger ids name no example.
 MAX_EXAMPLE_ID = 2 ** 63 - 1
@@ -94,77 +95,6 @@ class BusyError(FastvgError):
     http_status, kind = 429, "busy"
 
 
-#: Images at least this large give their memory back to the system when done (see PixelBudget).
-TRIM_AFTER_PIXELS = 4_000_000
-
-
-def _libc_malloc_trim() -> Callable[[int], int] | None:
-    try:
-        trim: Callable[[int], int] = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):  # not glibc
-        return None
-    return trim
-
-
-_MALLOC_TRIM = _libc_malloc_trim()
-
-
-def give_back_free_memory() -> None:
-    """Return freed heap memory to the system (glibc's malloc_trim; nothing elsewhere).
-
-    Pillow decodes a large image into many 16 MB blocks from the decoding thread's malloc arena;
-    freed, they stay in that arena, and each server thread has its own, so without this the
-    server's resident memory grew by about 300 MB per thread that had decoded a large image
-    (2.7 GB after 8 clients, though the budget let one decode at a time).
-    """
-    if _MALLOC_TRIM is not None:
-        _MALLOC_TRIM(0)
-
-
-class PixelBudget:
-    """How many decoded pixels may be in memory at once, over every request and WebSocket.
-
-    Decoding an image costs memory in proportion to its pixels (a 143 KB PNG of 49 megapixels
-    took 550 MB), so the budget counts pixels, read from the image's header before decoding:
-    many camera frames fit at once, while a pixel-dense image waits until it is alone. An image
-    larger than the whole budget runs when nothing else is in flight.
-    """
-
-    def __init__(self, pixels: int) -> None:
-        self.pixels = pixels
-        self.in_use = 0
-        self._cond = threading.Condition()
-
-    @contextmanager
-    def hold(self, pixels: int) -> Iterator[None]:
-        """Wait until these pixels fit in the budget, hold them for the block."""
-        pixels = max(0, min(pixels, self.pixels))
-        with self._cond:
-            self._cond.wait_for(lambda: self.in_use + pixels <= self.pixels)
-            self.in_use += pixels
-        try:
-            yield
-        finally:
-            if pixels >= TRIM_AFTER_PIXELS:
-                give_back_free_memory()
-            with self._cond:
-                self.in_use -= pixels
-                self._cond.notify_all()
-
-
-def header_pixels(data: bytes) -> int:
-    """Width x height from an image's header, without decoding it (0 when there is no readable header:
-    decoding then fails at once)."""
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            with Image.open(io.BytesIO(data)) as img:
-                w, h = img.size
-        return int(w) * int(h)
-    except Exception:  # noqa: BLE001 - any failure here is reported by decode_image itself
-        return 0
-
-
 class WebService:
     """The one Agent of a server with the lock that serialises its mutations, and the API's views of it."""
 
@@ -174,8 +104,8 @@ class WebService:
         self.camera = camera
         #: Held while the memory changes; recognition does not take it.
         self.lock = threading.Lock()
-        #: Bounds the decoded pixels in memory at once (settings.max_pixels_in_flight).
-        self.budget = PixelBudget(settings.max_pixels_in_flight)
+        #: One per frame in use (decoded and being recognised, taught or talked about), over all clients.
+        self.frame_slots = threading.BoundedSemaphore(settings.max_frames_in_flight)
 
     @property
     def threshold(self) -> int:
@@ -186,10 +116,12 @@ class WebService:
     def decoded(self, data: bytes, name: str = "the uploaded image") -> Iterator[np.ndarray]:
         """An uploaded image as a frame, for the block (InvalidImageError when it cannot be used).
 
-        The frame's pixels count against the budget until the block ends, so a caller uses the
-        frame inside it and keeps nothing that holds it.
+        The frame holds one of the service's frame slots from before it is decoded until the block
+        ends, so at most settings.max_frames_in_flight frames (each at most MAX_FRAME_SIDE a side,
+        as decode_image gives them) and their recognitions take memory at once, however many
+        clients send; a caller uses the frame inside the block and keeps nothing that holds it.
         """
-        with self.budget.hold(header_pixels(data)):
+        with self.frame_slots:
             yield decode_image(data, name=name)
 
     def camera_frame(self, take: bool = False) -> np.ndarray:
@@ -269,19 +201,35 @@ class WebService:
         return f"This is {with_article(normalise_label(label))}."
 
     def chat(self, text: str, data: bytes | None = None, camera: bool = False,
-             name: str = "the uploaded image") -> ReplyOut:
-        """One utterance about the image sent with it (or the server camera's frame when camera is set)."""
+             name: str = "the uploaded image", pointing: Pointing | None = None) -> ReplyOut:
+        """One utterance about the image sent with it (or the server camera's frame when camera is set).
+
+        pointing: respond()'s point or box (grounding.pointing_fields), in pixels of that image.
+        """
         text = text[:MAX_TEXT_CHARS]
         if not text.strip():
             raise EmptyTextError("Say something: the field 'text' is empty (try \"What is this?\").")
         with self.lock:
             if data:
                 with self.decoded(data, name) as frame:
-                    reply = self.agent.respond(text, frame, source="web")
+                    reply = self.agent.respond(text, frame, source="web", **(pointing or {}))
             else:
                 seen = self.camera_frame(take=True) if camera and needs_frame(text) else None
-                reply = self.agent.respond(text, seen, source="web")
+                gesture: Pointing = pointing if seen is not None and pointing else {}
+                reply = self.agent.respond(text, seen, source="web", **gesture)
         return self._reply(reply)
+
+    # -- grounding: where the learned objects are in an image
+    def locate(self, data: bytes, label: str, name: str = "the uploaded image") -> Detections:
+        """The places of one learned label in an uploaded image, best first; boxes in its pixels."""
+        wanted = normalise_label(label)
+        with self.decoded(data, name) as frame:
+            return Detections(detections=[DetectionOut.of(d) for d in self.agent.locate(frame, wanted)])
+
+    def detect(self, data: bytes, name: str = "the uploaded image") -> Detections:
+        """Every learned object found in an uploaded image, best first; boxes in its pixels."""
+        with self.decoded(data, name) as frame:
+            return Detections(detections=[DetectionOut.of(d) for d in self.agent.detect(frame)])
 
     def remove_example(self, example_id: int) -> Removed:
         with self.lock:
@@ -311,8 +259,8 @@ class WebService:
 
     def import_archive(self, data: bytes) -> Imported:
         """Add the images of an ImageFolder zip; images already stored under the same label are skipped."""
-        # an archive decodes many images: it takes the whole budget (and the lock) while it does
-        with self.lock, self.budget.hold(self.budget.pixels):
+        # an archive's images are decoded one at a time as the import takes them: one frame slot
+        with self.lock, self.frame_slots:
             contents = read_imagefolder_zip(data)
             added, skipped = self.agent.import_frames(
                 ((label, frame, f"web-import:{member}") for label, frame, member in contents.images),

@@ -1,0 +1,260 @@
+"""Detection by proposals and verification: crops of the candidate regions, encoded in one batch, scored by the head.
+
+    found = detect(frame, encoder, scorer, tier)
+    region = region_at(frame, encoder, scorer, tier, point=(320, 200))
+
+``scorer(features) -> (scores, classes)`` is the agent's head: rows of
+confidences in the order of ``classes`` (they may sum to less than one: the
+rest is "none of these"). ``tier(label, score)`` is the agent's own tier
+function, the one its dialogue words answers with ("sure", "likely",
+"unsure", "unknown"): a region whose best label is "unknown" is not an object
+the agent knows. No threshold is chosen here. A candidate keeps the label the
+head ranks first on its crop, with that score and tier. Overlapping
+candidates are merged by non-maximum suppression (:func:`suppress`), which
+prefers the higher tier, then the whole object to a part of it.
+
+Why proposals and not the encoder's dense feature map: on the 2-core machine
+the feature map of a 640 x 480 frame costs about eleven 224 x 224 encodes
+(``python benchmarks/grounding.py --dense``, docs/grounding.md), the whole
+budget of a ``detect`` before any box is verified; the proposals cost a few
+milliseconds and leave the budget to encode up to :data:`MAX_CANDIDATES`
+crops with the very encoder the memory's examples were encoded with, so a
+crop's score means what a frame's does.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fastvg.grounding.proposals import covers_several, propose
+from fastvg.grounding.types import Box, Detection, box_area, contains, intersection, iou
+from fastvg.vision.encoders import Encoder
+
+#: (features (n, dim)) -> (scores (n, n_labels), classes (n_labels,)).
+Scorer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: (label, score) -> "sure", "likely", "unsure" or "unknown".
+Tier = Callable[[str, float], str]
+#: Order of the tiers, worst first.
+TIER_RANK = {"unknown": 0, "unsure": 1, "likely": 2, "sure": 3}
+
+#: Most candidate crops encoded per frame (the speed budget: see docs/grounding.md).
+MAX_CANDIDATES = 8
+#: Crops per encoder run (see score_boxes).
+CROP_CHUNK = 1
+#: Two detections overlapping by this IoU, or one covering this share of the other, are one object.
+NMS_IOU = 0.4
+NMS_COVER = 0.8
+#: Side of the window looked at around a point that no proposal contains, as a share of the shorter side.
+POINT_WINDOW = 0.4
+
+
+@dataclass(frozen=True)
+class Region:
+    """The part of a frame an utterance is about: its box, its crop's features and the head's best label there."""
+
+    box: Box
+    features: np.ndarray
+    label: str | None
+    score: float
+
+
+def crop(frame: np.ndarray, box: Box) -> np.ndarray:
+    """The pixels of a box (a contiguous copy)."""
+    x0, y0, x1, y1 = box
+    return np.ascontiguousarray(frame[y0:y1, x0:x1])
+
+
+def _usable(box: Box) -> bool:
+    from fastvg.vision.preprocess import MIN_SIDE
+
+    return box[2] - box[0] >= MIN_SIDE and box[3] - box[1] >= MIN_SIDE
+
+
+def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
+                scorer: Scorer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Features (n, dim), scores (n, n_labels) and the classes of the boxes' crops; the head scores them at once.
+
+    The crops go through the encoder :data:`CROP_CHUNK` at a time: on the
+    2-core machine eight single runs of ONNX Runtime took a third to two thirds
+    of the time of one batch of eight (``python benchmarks/grounding.py --chunks``).
+    """
+    crops = [crop(frame, b) for b in boxes]
+    feats = np.concatenate([encoder.encode(crops[i:i + CROP_CHUNK]) for i in range(0, len(crops), CROP_CHUNK)])
+    scores, classes = scorer(feats)
+    return feats, scores, classes
+
+
+def _rank(d: Detection) -> tuple[int, int, float]:
+    # among recognised regions the whole object beats a part; among unrecognised ones size means nothing
+    rank = TIER_RANK.get(d.tier or "unknown", 0)
+    return rank, box_area(d.box) if rank else 0, d.score
+
+
+def suppress(found: list[Detection]) -> list[Detection]:
+    """Non-maximum suppression: best first, without detections that overlap a better one.
+
+    A box that holds two or more of the other recognised boxes, side by side,
+    is a group the proposals joined, not an object: it goes first. Better means
+    a higher tier, then the larger box (a whole object over a part of it that
+    is recognised as well: the band of a jumper, the screen of a laptop), then
+    the higher score.
+    """
+    boxes = [d.box for d in found]
+    found = [d for d in found if not covers_several(d.box, boxes)]
+    kept: list[Detection] = []
+    for d in sorted(found, key=_rank, reverse=True):
+        if all(iou(d.box, k.box) < NMS_IOU
+               and intersection(d.box, k.box) < NMS_COVER * min(box_area(d.box), box_area(k.box)) for k in kept):
+            kept.append(d)
+    return kept
+
+
+def _found(label: str, score: float, box: Box, tier: Tier) -> Detection | None:
+    t = tier(label, score)
+    return Detection(label, score, box, t) if TIER_RANK.get(t, 0) > 0 else None
+
+
+class Scan:
+    """One look at a frame: its proposals' crops scored once; detect and locate read the same scores.
+
+    The whole frame's crop is scored only when a question needs it (no proposal recognised).
+    """
+
+    def __init__(self, frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
+                 max_candidates: int = MAX_CANDIDATES) -> None:
+        self.frame, self.encoder, self.scorer, self.tier = frame, encoder, scorer, tier
+        self.boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
+        if self.boxes:
+            _, self.scores, self.classes = score_boxes(frame, self.boxes, encoder, scorer)
+        else:
+            self.scores, self.classes = np.zeros((0, 0), dtype=np.float32), np.empty(0, dtype=object)
+        self._whole: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _whole_scores(self) -> tuple[Box, np.ndarray, np.ndarray]:
+        h, w = self.frame.shape[:2]
+        if self._whole is None:
+            _, scores, classes = score_boxes(self.frame, [(0, 0, w, h)], self.encoder, self.scorer)
+            self._whole = (scores[0], classes)
+        return (0, 0, w, h), self._whole[0], self._whole[1]
+
+    def _named_proposals(self) -> list[Detection]:
+        """The proposals whose best label is above "unknown"."""
+        if not (self.boxes and self.scores.shape[1]):
+            return []
+        best = self.scores.argmax(axis=1)
+        return [d for i, (b, j) in enumerate(zip(self.boxes, best))
+                if (d := _found(str(self.classes[j]), float(self.scores[i, j]), b, self.tier)) is not None]
+
+    def detect(self) -> list[Detection]:
+        """Every learned object found, best first (empty when no region's best label is above "unknown").
+
+        Each candidate region is named by the label the head ranks first on its
+        crop. The whole frame is a candidate only when no proposal is recognised
+        (a frame that is one object, seen close up).
+        """
+        found = self._named_proposals()
+        if not found:
+            box, s, classes = self._whole_scores()
+            if s.shape[0]:
+                j = int(s.argmax())
+                whole = _found(str(classes[j]), float(s[j]), box, self.tier)
+                found = [whole] if whole is not None else []
+        return suppress(found)
+
+    def locate(self, label: str) -> list[Detection]:
+        """The places of one learned label, best first: regions whose score for it is above "unknown".
+
+        Unlike detect, a region counts for the label even when the head ranks
+        another label a little higher there: the question names what to look for.
+        The whole frame is looked at only when no proposal is recognised as
+        anything (as in detect): a scene of other objects is not one big X.
+        """
+        where = np.flatnonzero(np.asarray(self.classes) == label)
+        found: list[Detection] = []
+        if where.size:
+            j = int(where[0])
+            found = [d for i, b in enumerate(self.boxes)
+                     if (d := _found(label, float(self.scores[i, j]), b, self.tier)) is not None]
+        if not found and not self._named_proposals():
+            box, s, classes = self._whole_scores()
+            where = np.flatnonzero(np.asarray(classes) == label)
+            whole = _found(label, float(s[int(where[0])]), box, self.tier) if where.size else None
+            found = [whole] if whole is not None else []
+        return suppress(found)
+
+    def around(self, label: str) -> list[Detection]:
+        """The label's best place first, then every other object detected: what a question about the label reads.
+
+        The label is found as locate finds it, so "Where is the X?" and "What
+        is left of the X?" are about the same X; detections of the same object
+        (overlapping the X, or of the X's label) are left out of the others.
+        """
+        best = self.locate(label)[:1]
+        if not best:
+            return self.detect()
+        anchor = best[0]
+        others = [d for d in self.detect() if d.label != label and iou(d.box, anchor.box) < NMS_IOU
+                  and not contains(anchor.box, *d.centre)]
+        return best + others
+
+
+def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
+           max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
+    """Every learned object found in the frame, best first (:meth:`Scan.detect`)."""
+    return Scan(frame, encoder, scorer, tier, max_candidates).detect()
+
+
+def locate(frame: np.ndarray, label: str, encoder: Encoder, scorer: Scorer, tier: Tier,
+           max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
+    """The places of one learned label, best first (:meth:`Scan.locate`)."""
+    return Scan(frame, encoder, scorer, tier, max_candidates).locate(label)
+
+
+def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:
+    h, w = frame.shape[:2]
+    out = []
+    for share in (POINT_WINDOW, POINT_WINDOW * 1.6):
+        side = max(16, int(share * min(h, w)))
+        x0 = int(min(max(0, x - side / 2), max(0, w - side)))
+        y0 = int(min(max(0, y - side / 2), max(0, h - side)))
+        out.append((x0, y0, min(w, x0 + side), min(h, y0 + side)))
+    return out
+
+
+def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
+              point: tuple[float, float] | None = None, box: Box | None = None,
+              max_candidates: int = MAX_CANDIDATES) -> Region:
+    """The region a pointing gesture refers to, with its crop's features and best label.
+
+    box: that box itself. point: of the proposals that contain the point (groups
+    of objects left out), the one the head recognises best, ranked as
+    :func:`suppress` ranks (tier, then the whole object over a part), so pointing
+    at a mug's handle names the mug; else windows centred on the point.
+    """
+    if box is not None:
+        feats, scores, classes = score_boxes(frame, [box], encoder, scorer)
+        return _region(box, feats[0], scores[0], classes)
+    if point is None:
+        raise ValueError("region_at needs a point or a box")
+    x, y = point
+    proposed = [b for b in propose(frame, max_candidates) if _usable(b)]
+    boxes = [b for b in proposed if contains(b, x, y) and not covers_several(b, proposed)]
+    if not boxes:
+        boxes = _point_windows(frame, x, y)
+    feats, scores, classes = score_boxes(frame, boxes, encoder, scorer)
+    if not scores.shape[1]:
+        return _region(boxes[0], feats[0], scores[0], classes)
+    best = scores.argmax(axis=1)
+    ranked = [Detection(str(classes[j]), float(scores[i, j]), b, tier(str(classes[j]), float(scores[i, j])))
+              for i, (b, j) in enumerate(zip(boxes, best))]
+    i = max(range(len(boxes)), key=lambda k: _rank(ranked[k]))
+    return _region(boxes[i], feats[i], scores[i], classes)
+
+
+def _region(box: Box, features: np.ndarray, scores: np.ndarray, classes: np.ndarray) -> Region:
+    if scores.shape[0] == 0:
+        return Region(box, features, None, 0.0)
+    j = int(scores.argmax())
+    return Region(box, features, str(classes[j]), float(scores[j]))

@@ -18,7 +18,7 @@ Two protocols:
 """
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sized
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,9 +50,11 @@ class Episode:
         return sorted(set(self.support_labels))
 
 
-def check_episode_size(features_by_label: Mapping[str, np.ndarray], ways: int, shots: int, queries: int,
+def check_episode_size(features_by_label: Mapping[str, Sized], ways: int, shots: int, queries: int,
                        min_queries: int | None = None) -> None:
     """FastvgError unless there are ``ways`` labels with at least shots + min_queries items each.
+
+    features_by_label: anything sized per label (feature rows, or image paths before encoding).
 
     min_queries defaults to queries.
     """

@@ -119,9 +119,16 @@ def train_episodic(module: MatchingModule, sampler: EpisodeSampler, episodes: in
     return history
 
 
+class EpisodicHead(Head, Protocol):
+    """A meta-trained head: its meta-training losses and how it was meta-trained (ways, shots, ...)."""
+
+    loss_history_: list[float]
+    episodic_: dict[str, int]
+
+
 def train_episodic_head(name: str, features_by_label: Mapping[str, np.ndarray], ways: int, shots: int,
                         queries: int, episodes: int, seed: int = 0, lr: float = 1e-3,
-                        head_params: Mapping[str, object] | None = None) -> Head:
+                        head_params: Mapping[str, object] | None = None) -> EpisodicHead:
     """A head of a registered trainable kind (matching, matching-fce) meta-trained on episodes.
 
     The returned head is not fitted: ``fit(support)`` stores a support set and,

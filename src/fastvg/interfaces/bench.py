@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from fastvg.errors import FastvgError
+from fastvg.fewshot import available_heads
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -15,7 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="10 and 100 labels only, fewer repeats (a smoke run)")
     p.add_argument("--sizes", default=None, metavar="N,N,...",
                    help="label counts to measure (default 10,100,1000,10000; --quick: 10,100)")
-    p.add_argument("--head", default=None, help="classifier head (default prototype: it learns incrementally)")
+    p.add_argument("--head", default=None, metavar="NAME",
+                   help=f"classifier head: {', '.join(available_heads())} (default prototype: it learns incrementally)")
     p.add_argument("--sota", metavar="DIR", default=None,
                    help="SOTA ImageFolder tree (default: sota/ in $FASTVG_DATA, ../shared/datasets or the per-user "
                         "folder of `fastvg data get sota`)")

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from fastvg.fewshot import create_head
-from fastvg.fewshot.calibration import auroc, calibrate, expected_calibration_error
+from fastvg.fewshot.reliability import auroc, calibrate, expected_calibration_error
 
 
 @pytest.mark.parametrize("name", ["prototype", "lda"])

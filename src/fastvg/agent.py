@@ -6,24 +6,25 @@ forget, undo). It never prints and never reads stdin: interfaces do that.
     from fastvg import Agent
     with Agent.open("/tmp/m") as agent:
         agent.respond("This is an apple.", frame)
-        agent.recognise(frame)          # [Prediction("apple", 0.93), ...]
+        agent.recognise(frame)          # [Prediction("apple", 0.93, "sure"), ...]
 """
 from __future__ import annotations
 
 import logging
 import threading
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from fastvg.config import Settings, default_memory_dir
+from fastvg.config import Settings, capped_tier, default_memory_dir, tier_of
 from fastvg.dialogue.intents import Intent, parse
 from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head
+from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_confidence
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, Memory
 from fastvg.vision.encoders import Encoder, load_encoder
@@ -72,6 +73,9 @@ class _Model:
     head: Head | None
     labels: tuple[str, ...] = ()
     trained_at: float = field(default_factory=time.time)
+    #: what the head's scores mean in this memory (fitted with the head), and examples per label (tier cap)
+    confidence: ConfidenceModel = PRIOR
+    counts: dict[str, int] = field(default_factory=dict)
 
 
 class _Support:
@@ -79,8 +83,7 @@ class _Support:
 
     Loaded from the memory in bulk once, then kept in step with what the agent
     stores and deletes, so learning never reads SQLite. ``pending`` lists the
-    rows the head has not seen yet (labels not yet learned, or frames stored
-    without a retrain, such as after "yes").
+    rows the head has not seen yet (stored since the last update of the head).
     """
 
     def __init__(self, dim: int) -> None:
@@ -188,7 +191,7 @@ class Agent:
         return [lbl for lbl, n in self.memory.labels().items() if n >= k]
 
     def retrain(self) -> float:
-        """Reload every example's features from the memory and fit the head on the learned labels from scratch.
+        """Reload every example's features from the memory and fit the head on every label from scratch.
 
         Call it after changing ``agent.memory`` directly; the agent's own
         actions update the model incrementally. Returns the seconds it took.
@@ -202,21 +205,29 @@ class Agent:
         return took
 
     def _refit(self) -> None:
-        """Fit a new head on the in-memory features of the learned labels (no disk reads)."""
-        learned = self.learned_labels()
+        """Fit a new head on the in-memory features of every label (no disk reads), and its confidence model.
+
+        Labels with fewer than learn_threshold examples take part too (early
+        recognition); their answers are capped at "I am not sure" (_scores).
+        """
         sup = self._support
-        if not learned:
+        if sup.n == 0:
             self._model = _Model(None)
-            sup.pending = list(range(sup.n))
+            sup.pending = []
             return
-        mask = sup.rows_of(set(learned))
         head = create_head(self.settings.head, seed=self.settings.seed)
-        if mask.all():  # the usual case: no copy of a matrix that may hold 50,000 rows
-            head.fit(sup.x, list(sup.labels))
-        else:
-            head.fit(sup.x[mask], [lbl for lbl, m in zip(sup.labels, mask) if m])
-        sup.pending = np.flatnonzero(~mask).tolist()
-        self._model = _Model(head, tuple(learned))
+        head.fit(sup.x, list(sup.labels))
+        sup.pending = []
+        counts = dict(Counter(sup.labels))
+        self._model = _Model(head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts)
+
+    def _calibrate(self) -> ConfidenceModel:
+        """The memory's confidence model, fitted on its own examples (bounded cost, see fewshot.calibration)."""
+        if not self.settings.dialogue.calibrated:
+            return PRIOR
+        sup = self._support
+        return fit_confidence(lambda: create_head(self.settings.head, seed=self.settings.seed), sup.x,
+                              sup.labels, self.settings.dialogue, seed=self.settings.seed)
 
     def _update_model(self) -> None:
         """Bring the head up to date with the rows it has not seen: partial_fit when the head has it, else refit.
@@ -229,15 +240,15 @@ class Agent:
         if model.head is None or not hasattr(model.head, "partial_fit"):
             self._refit()
             return
-        learned = self.learned_labels()
-        known = set(learned)
-        ready = [i for i in sup.pending if sup.labels[i] in known]
+        ready = list(sup.pending)
         if ready:
             with self._head_lock:
                 model.head.partial_fit(sup.x[ready], [sup.labels[i] for i in ready])  # type: ignore[attr-defined]
-            model = _Model(model.head, tuple(learned))
-            waiting = set(ready)
-            sup.pending = [i for i in sup.pending if i not in waiting]
+            counts = dict(model.counts)
+            for i in ready:
+                counts[sup.labels[i]] = counts.get(sup.labels[i], 0) + 1
+            model = _Model(model.head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts)
+            sup.pending = []
         self._model = model
 
     # ------------------------------------------------------------ seeing
@@ -259,20 +270,32 @@ class Agent:
         if model.head is None:
             return []
         with self._head_lock:
-            proba = model.head.predict_proba(seen.features[None, :])[0]
+            proba = model.head.predict_proba(seen.features[None, :])
             classes = model.head.classes_
+        calibrated = self.settings.dialogue.calibrated
+        conf = model.confidence.confidence(proba)[0] if calibrated else proba[0]
+        proba = proba[0]
         if top is not None and top < proba.shape[0]:
             # the top labels only: no sort or Prediction objects for 10,000 labels
             best = np.argpartition(-proba, top - 1)[:top] if top > 0 else np.empty(0, dtype=np.int64)
             order = best[np.lexsort((best, -proba[best]))]
         else:
             order = np.argsort(-proba, kind="stable")
-        return [Prediction(str(classes[i]), float(proba[i])) for i in order]
+        out = []
+        for i in order:
+            label, c = str(classes[i]), float(conf[i])
+            tier = model.confidence.tier(c) if calibrated else tier_of(c, self.settings.dialogue)
+            out.append(Prediction(label, c, capped_tier(tier, model.counts.get(label, 0), self.settings.dialogue)))
+        return out
 
     def recognise(self, frame: np.ndarray, top: int | None = None) -> list[Prediction]:
-        """Every learned label with its confidence for this frame, best first (empty when none is learned).
+        """Every label with its confidence and tier for this frame, best first (empty when nothing is taught).
 
-        top: only the best that many (the same first entries, cheaper with many labels).
+        score: the memory's estimate that the label is right; tier: the wording
+        the dialogue would use ("sure", "likely", "unsure", "unknown"; labels
+        still learning are at most "unsure"): what an overlay or a robot topic
+        should show. top: only the best that many (the same first entries,
+        cheaper with many labels).
         """
         return self._scores(self._see(frame), top)
 
@@ -337,11 +360,12 @@ class Agent:
                     retrain = refit = True
             elif act.kind == "exit":
                 done.append("exit")
-        if retrain:
+        if retrain or stored is not None:  # every stored frame joins the head: labels are recognised early
             if refit:
                 self._refit()
             else:
                 self._update_model()
+        if retrain:
             done.append("retrain")
         return done, stored
 

@@ -36,22 +36,57 @@ def default_cache_dir() -> Path:
 class DialogueSettings:
     """The tutor policy's numbers (SPEC 2.5, 2.6).
 
-    learn_threshold: examples a label needs before it is *learned*.
-    sure / likely / unsure: lower bounds of the confidence tiers
-    ("This is", "I think this is", "I am not sure"); below ``unsure`` the agent
-    says it does not know.
+    learn_threshold: examples a label needs before it is *learned*; a label
+    with fewer takes part in recognition, but its answer is at most
+    "I am not sure. Is this a/an X?".
+    calibrated: the tiers come from the memory's own confidence model
+    (fastvg.fewshot.calibration), fitted on its examples each time the head
+    changes: "This is" is said where the memory's held-out frames were right
+    at least ``sure_precision`` of the time, "I think" ``likely_precision``;
+    below a confidence of ``unsure`` the agent says it does not know.
+    calibrated=False: fixed bounds on the head's top score instead
+    (``sure`` / ``likely`` / ``unsure``, the tiers before calibration; for tests
+    and comparisons).
     """
 
     learn_threshold: int = 5
     sure: float = 0.8
     likely: float = 0.5
     unsure: float = 0.3
+    calibrated: bool = True
+    sure_precision: float = 0.95
+    likely_precision: float = 0.8
 
     def __post_init__(self) -> None:
         if self.learn_threshold < 1:
             raise ValueError("learn_threshold must be at least 1")
         if not (0.0 <= self.unsure <= self.likely <= self.sure <= 1.0):
             raise ValueError("tiers must satisfy 0 <= unsure <= likely <= sure <= 1")
+        if not (0.0 < self.likely_precision <= self.sure_precision < 1.0):
+            raise ValueError("precisions must satisfy 0 < likely_precision <= sure_precision < 1")
+
+
+#: The dialogue's tiers, best first ("This is", "I think", "I am not sure", "I don't know").
+TIERS = ("sure", "likely", "unsure", "unknown")
+
+
+def tier_of(confidence: float, settings: DialogueSettings) -> str:
+    """The tier of a score under fixed bounds: "sure" (>= sure), "likely" (>= likely), "unsure" (>= unsure)
+    or "unknown". The agent's own predictions carry the tier of the memory's confidence model instead."""
+    if confidence >= settings.sure:
+        return "sure"
+    if confidence >= settings.likely:
+        return "likely"
+    if confidence >= settings.unsure:
+        return "unsure"
+    return "unknown"
+
+
+def capped_tier(tier: str, examples: int, settings: DialogueSettings) -> str:
+    """A label with fewer than learn_threshold examples answers at most "unsure" (its "yes" stores the frame)."""
+    if examples < settings.learn_threshold and tier in ("sure", "likely"):
+        return "unsure"
+    return tier
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from fastvg.config import DialogueSettings
+from fastvg.config import DialogueSettings, tier_of
 from fastvg.dialogue.intents import Intent
 from fastvg.errors import InvalidLabelError
 from fastvg.memory.labels import normalise_label, spoken_label
@@ -17,10 +17,19 @@ from fastvg.memory.labels import normalise_label, spoken_label
 
 @dataclass(frozen=True)
 class Prediction:
-    """One label with its confidence, as the classifier scored the frame."""
+    """One label with its confidence and the dialogue tier that confidence gets.
+
+    score: in [0, 1]; from an agent, the memory's own estimate that the label
+    is right (fastvg.fewshot.calibration). tier: "sure", "likely", "unsure" or
+    "unknown", the wording the agent would use for this label ("This is",
+    "I think", "I am not sure", "I don't know"), already capped for labels
+    with fewer than learn_threshold examples; None: decided from the score by
+    fixed bounds (config.tier_of). Interfaces that show a guess show its tier.
+    """
 
     label: str
     score: float
+    tier: str | None = None
 
 
 @dataclass(frozen=True)
@@ -83,15 +92,8 @@ def with_article(label: str) -> str:
     return f"{article(label)} {spoken_label(label)}"
 
 
-def tier_of(confidence: float, settings: DialogueSettings) -> str:
-    """The confidence tier: "sure" (>= 0.8), "likely" (>= 0.5), "unsure" (>= 0.3) or "unknown"."""
-    if confidence >= settings.sure:
-        return "sure"
-    if confidence >= settings.likely:
-        return "likely"
-    if confidence >= settings.unsure:
-        return "unsure"
-    return "unknown"
+__all__ = ["Action", "Decision", "DialogueState", "Knowledge", "Prediction", "decide", "describe_knowledge",
+           "tier_of", "tier_words"]
 
 
 HELP_TEXT = (
@@ -105,6 +107,8 @@ HINT = "Try \"This is a/an X.\" or \"What is this?\" (say \"help\" for more)."
 NO_FRAME = "I can't see anything. Show me the object first."
 DONT_KNOW = "I don't know what this is. Please, tell me."
 WHAT_THEN = "What is this, then?"
+TELL_ME = "Please, tell me its name: say \"This is a/an X.\""
+NEVER_MIND = "OK, never mind. Show me something else when you like."
 
 
 def _answer(tier: str, label: str) -> str:
@@ -116,6 +120,11 @@ def _answer(tier: str, label: str) -> str:
     if tier == "unsure":
         return f"I am not sure. Is this {x}?"
     return DONT_KNOW
+
+
+def tier_words(tier: str | None) -> str:
+    """How an interface shows a guess of this tier beside the label (the chat's wording, short)."""
+    return {"sure": "This is", "likely": "I think", "unsure": "Not sure"}.get(tier or "unknown", "I don't know")
 
 
 def _teach_reply(label: str, count_after: int, threshold: int) -> str:
@@ -188,7 +197,11 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
     if state.awaiting == "label":
         if kind in ("teach", "name", "no") and label is not None:
             return correction(label)
-        if kind in ("unknown", "yes", "no"):
+        if kind == "yes":  # "yes" to "tell me": yes, I will; so ask for the name itself
+            return said(TELL_ME, new=DialogueState("label", state.guess, state.tier, TELL_ME))
+        if kind == "no":  # the tutor does not want to tell: drop the frame
+            return said(NEVER_MIND)
+        if kind == "unknown":
             return said(f"{NOT_UNDERSTOOD} {state.question}", new=state)
 
     # -- a new turn
@@ -203,7 +216,7 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
         if not scores:
             return said(DONT_KNOW, new=DialogueState("label", None, "unknown", DONT_KNOW), conf=0.0)
         best = scores[0]
-        tier = tier_of(best.score, settings)
+        tier = best.tier or tier_of(best.score, settings)
         text = _answer(tier, best.label)
         awaiting = "label" if tier == "unknown" else "confirm"
         return said(text, new=DialogueState(awaiting, best.label, tier, text), about=best.label, conf=best.score)

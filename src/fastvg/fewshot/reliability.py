@@ -1,19 +1,22 @@
-"""Does the confidence mean what it says? Tier precision, ECE and open-set AUROC of a head.
+"""Does the confidence mean what it says? Tier precision, ECE and open-set AUROC of a head (`fastvg calibration`).
 
-    from fastvg.fewshot.calibration import calibrate
+    from fastvg.fewshot.reliability import calibrate
     rep = calibrate(features_by_label, ways=20, shots=5, queries=10, episodes=50, seed=0, head="prototype")
     rep.tiers["sure"].precision, rep.ece, rep.open_set[0].auroc, rep.as_dict()
 
-Closed set: on ways-way shots-shot episodes every query's top score is put in
-the dialogue tier it would get (fastvg.dialogue.policy.tier_of with
-fastvg.config.DialogueSettings: sure >= 0.8, likely >= 0.5, unsure >= 0.3,
-else unknown); per tier: the share of queries and the precision (the top label
-is right). ECE: expected calibration error of the top score (15 equal bins).
+This measures; fastvg.fewshot.calibration fits. In every episode the support
+set is what a memory would hold: the confidence model is fitted on it
+(fit_confidence, as the agent does after each change) and every query gets
+the confidence and the tier the agent would give it (with
+DialogueSettings(calibrated=False): fixed bounds on the head's top score,
+config.tier_of). Closed set, on ways-way shots-shot episodes: per tier, the
+share of queries and the precision (the top label is right); ECE: expected
+calibration error of the top confidence (15 equal bins).
 
 Open set: episodes that teach ``taught`` labels (shots each) and query both
-taught labels and labels never taught; AUROC of the top score for telling the
-two apart, and the share of never-taught queries that get "I am not sure" or
-"I don't know" (top score < ``likely``), for each number of taught labels.
+taught labels and labels never taught; AUROC of the top confidence for telling
+the two apart, and the share of never-taught queries that get "I am not sure"
+or "I don't know" (not the two top tiers), for each number of taught labels.
 """
 from __future__ import annotations
 
@@ -22,13 +25,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from fastvg.config import DialogueSettings
-from fastvg.dialogue.policy import tier_of
+from fastvg.config import TIERS, DialogueSettings, capped_tier, tier_of
+from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_confidence
 from fastvg.fewshot.episodes import EpisodeSampler
 from fastvg.fewshot.evaluation import HeadSpec, head_factory
 from fastvg.progress import progress
-
-TIERS = ("sure", "likely", "unsure", "unknown")
 
 
 @dataclass(frozen=True)
@@ -46,8 +47,8 @@ class OpenSetFigures:
 
     auroc: of the top score (1.0: every taught query scores above every other);
     never_taught_hedged: share of never-taught queries whose top score is below
-    ``likely`` ("I am not sure" / "I don't know"); never_taught_unknown: below
-    ``unsure`` ("I don't know"); taught_accuracy: top-1 accuracy on taught queries;
+    the two top tiers ("I am not sure" / "I don't know"); never_taught_unknown:
+    "I don't know"; never_taught_sure: "This is"; taught_accuracy: top-1 accuracy on taught queries;
     taught_sure: share of taught queries answered in the sure tier.
     """
 
@@ -57,6 +58,7 @@ class OpenSetFigures:
     never_taught_unknown: float
     taught_accuracy: float
     taught_sure: float
+    never_taught_sure: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -112,9 +114,9 @@ def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
     return float((ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2.0) / (pos.size * neg.size))
 
 
-def tier_figures(top: np.ndarray, correct: np.ndarray, settings: DialogueSettings) -> dict[str, TierFigures]:
-    """Share and precision of each dialogue tier."""
-    tiers = np.array([tier_of(float(c), settings) for c in top])
+def tier_figures(tiers: np.ndarray, correct: np.ndarray) -> dict[str, TierFigures]:
+    """Share and precision of each dialogue tier, from each query's tier and whether its top label was right."""
+    tiers = np.asarray(tiers)
     out = {}
     for t in TIERS:
         sel = tiers == t
@@ -123,11 +125,27 @@ def tier_figures(top: np.ndarray, correct: np.ndarray, settings: DialogueSetting
     return out
 
 
+def _scored(make, x: np.ndarray, y: list[str], queries: np.ndarray, settings: DialogueSettings, seed: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit a head (and, when calibrated, its confidence model) on a support; top label, confidence, tier per query."""
+    head = make().fit(x, y)
+    proba = np.asarray(head.predict_proba(queries))
+    model: ConfidenceModel = fit_confidence(make, x, y, settings, seed) if settings.calibrated else PRIOR
+    conf = model.confidence(proba) if settings.calibrated else proba
+    best = proba.argmax(axis=1)
+    top = conf[np.arange(len(best)), best]
+    tier = model.tier if settings.calibrated else (lambda c: tier_of(c, settings))
+    counts = {lbl: y.count(lbl) for lbl in set(y)}
+    classes = np.asarray(head.classes_).astype(str)
+    tiers = np.array([capped_tier(tier(float(c)), counts[classes[b]], settings) for c, b in zip(top, best)])
+    return classes[best], top, tiers
+
+
 def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: int, queries: int, episodes: int,
               seed: int, make, settings: DialogueSettings) -> OpenSetFigures:
     labels = sorted(features_by_label)
     rng = np.random.default_rng(seed)
-    pos, neg, ok = [], [], []
+    pos, neg, ok, pos_t, neg_t = [], [], [], [], []
     for _ in range(episodes):
         chosen = set(rng.choice(len(labels), size=taught, replace=False).tolist())
         s_x, s_y, q_x, q_y, n_x = [], [], [], [], []
@@ -141,16 +159,19 @@ def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: i
                 q_y += [lbl] * len(order[shots:shots + queries])
             else:
                 n_x.append(items[order[:queries]])
-        head = make().fit(np.concatenate(s_x), s_y)
-        p_t = head.predict_proba(np.concatenate(q_x))
-        p_n = head.predict_proba(np.concatenate(n_x))
-        pos.append(p_t.max(axis=1))
-        neg.append(p_n.max(axis=1))
-        ok.append(np.asarray(head.classes_)[p_t.argmax(axis=1)] == np.asarray(q_y))
+        q_all = np.concatenate(q_x + n_x)
+        named, top, tiers = _scored(make, np.concatenate(s_x), s_y, q_all, settings, seed)
+        n_t = len(q_y)
+        pos.append(top[:n_t])
+        neg.append(top[n_t:])
+        pos_t.append(tiers[:n_t])
+        neg_t.append(tiers[n_t:])
+        ok.append(named[:n_t] == np.asarray(q_y))
     pos_a, neg_a, ok_a = np.concatenate(pos), np.concatenate(neg), np.concatenate(ok)
-    return OpenSetFigures(taught, auroc(pos_a, neg_a), float(np.mean(neg_a < settings.likely)),
-                          float(np.mean(neg_a < settings.unsure)), float(ok_a.mean()),
-                          float(np.mean(pos_a >= settings.sure)))
+    pt, nt = np.concatenate(pos_t), np.concatenate(neg_t)
+    return OpenSetFigures(taught, auroc(pos_a, neg_a), float(np.mean(~np.isin(nt, ("sure", "likely")))),
+                          float(np.mean(nt == "unknown")), float(ok_a.mean()), float(np.mean(pt == "sure")),
+                          float(np.mean(nt == "sure")))
 
 
 def calibrate(features_by_label: Mapping[str, np.ndarray], ways: int = 20, shots: int = 5, queries: int = 10,
@@ -159,21 +180,22 @@ def calibrate(features_by_label: Mapping[str, np.ndarray], ways: int = 20, shots
               settings: DialogueSettings | None = None, protocol: str = "standard") -> CalibrationReport:
     """Closed-set tier precision and ECE on ways-way episodes, and open-set figures for each ``taught`` count.
 
-    settings: the dialogue tiers (default DialogueSettings()).
+    settings: the dialogue tiers (default DialogueSettings(): the memory's confidence model).
     """
     settings = settings or DialogueSettings()
     make = head_factory(head, seed, head_params)
     sampler = EpisodeSampler(features_by_label, ways, shots, queries, seed=seed, protocol=protocol)
-    tops, oks = [], []
+    tops, oks, tier_list = [], [], []
     for ep in progress(sampler.episodes(episodes), total=episodes, desc="calibration", unit="ep"):
-        model = make().fit(ep.support, ep.support_labels)
-        proba = model.predict_proba(ep.query)
-        tops.append(proba.max(axis=1))
-        oks.append(np.asarray(model.classes_)[proba.argmax(axis=1)] == np.asarray(ep.query_labels))
+        named, top_c, tiers = _scored(make, ep.support, list(ep.support_labels), ep.query, settings, seed)
+        tops.append(top_c)
+        tier_list.append(tiers)
+        oks.append(named == np.asarray(ep.query_labels).astype(str))
     top, ok = np.concatenate(tops), np.concatenate(oks).astype(np.float64)
     n_labels = len(features_by_label)
     open_set = [_open_set(features_by_label, t, shots, queries, episodes, seed + 1, make, settings)
                 for t in taught if 0 < t < n_labels]
     name = head if isinstance(head, str) else str(getattr(make(), "name", "custom"))
     return CalibrationReport(name, ways, shots, episodes, seed, float(ok.mean()),
-                             expected_calibration_error(top, ok), tier_figures(top, ok, settings), open_set)
+                             expected_calibration_error(top, ok), tier_figures(np.concatenate(tier_list), ok),
+                            open_set)

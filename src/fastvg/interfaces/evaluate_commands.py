@@ -114,7 +114,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     """Run the episodes and print accuracy, its 95% CI and timings."""
     from dataclasses import replace
 
-    from fastvg.fewshot.calibration import calibrate
+    from fastvg.fewshot.reliability import calibrate
     from fastvg.fewshot.evaluation import evaluate
 
     queries = args.queries if args.queries is not None else 10
@@ -158,7 +158,7 @@ def _print_calibration(cal) -> None:
 
 def cmd_calibration(args: argparse.Namespace) -> int:
     """Print the calibration figures of a head."""
-    from fastvg.fewshot.calibration import calibrate
+    from fastvg.fewshot.reliability import calibrate
 
     data = _features(args)
     head, params = _head_spec(args)

@@ -1,10 +1,13 @@
-"""`fastvg experiment {1,2,3,4,5,all}`: reproduce the thesis's experiments and write tables, JSON and plots."""
+"""`fastvg experiment {1,2,3,4,5,all}` (the thesis's experiments: tables, JSON, plots) and `fastvg simulate`."""
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
+
+from fastvg.interfaces.options import add_model_options
 
 EXPERIMENT_HELP = """experiments (SPEC section 3):
   1    Omniglot: Conv-4 trained here on the background split (once, then reused), online strategy
@@ -47,6 +50,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--retrain", action="store_true", help="experiment 1: train conv4-omniglot again")
     p.set_defaults(func=cmd_experiment)
 
+    p = sub.add_parser("simulate", help="a simulated tutor teaches a fresh agent objects of an ImageFolder tree",
+                       description="A simulated tutor (issue 13's protocol) shows objects of DIR to the real agent "
+                                   "on a temporary memory, one frame per turn, and answers as a person would; "
+                                   "prints how often the agent named them right and how far its confidence held.")
+    p.add_argument("dataset", metavar="DIR", help="ImageFolder tree (<label>/<image>)")
+    p.add_argument("--objects", type=int, default=20, metavar="N", help="objects taught (default 20)")
+    p.add_argument("--turns-per-object", type=int, default=12, metavar="T",
+                   help="sightings of each object, each a different image (default 12)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the objects, images and order (default 0)")
+    add_model_options(p)
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    p.set_defaults(func=cmd_simulate)
+
 
 def _names(value: str | None) -> list[str] | None:
     return [v.strip() for v in value.split(",") if v.strip()] if value else None
@@ -78,4 +94,27 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             print(res.tables[0].markdown())
     total = sum(r.seconds for r in results)
     print(f"Total: {total:.0f} s; tables, JSON and plots in {opts.out}/")
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Run one simulated session and print its figures."""
+    from fastvg.experiments.simulate import simulate
+
+    res = simulate(args.dataset, args.objects, args.turns_per_object, args.seed, encoder=args.encoder,
+                   head=args.head)
+    if args.json:
+        print(json.dumps(res.as_dict()))
+        return 0
+
+    def pct(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f}%"
+
+    print(f"{Path(args.dataset).name}: {res.objects} objects x {res.turns_per_object} sightings, seed {res.seed}; "
+          f"encoder {res.encoder}, head {res.head}")
+    print(f"named right {pct(res.named_right)} of turns; \"This is\" said in {pct(res.sure_share)} of turns, "
+          f"right {pct(res.sure_precision)}")
+    print(f"new objects ({res.novel_turns} first sightings with 2+ other labels learned): named \"This is\" "
+          f"{pct(res.novel_named_sure)}, \"not sure\" or \"don't know\" {pct(res.novel_admitted)}")
+    print(f"tutor words per turn {res.tutor_words_per_turn:.2f}; agent {res.ms_per_turn:.1f} ms per turn")
     return 0

@@ -1,0 +1,232 @@
+"""`fastvg simulate`: a simulated tutor teaches the real Agent, as a new user would, and the turns are scored.
+
+    from fastvg.experiments.simulate import simulate
+    res = simulate("../shared/datasets/sota", objects=20, turns_per_object=12, seed=0)
+    res.named_right, res.sure_precision, res.novel_named_sure, res.as_dict()
+
+Protocol (issue 13): ``objects`` labels of the tree, each with
+``turns_per_object`` distinct images, nothing taught up front, a fresh
+temporary memory. Objects arrive one at a time in random order; a new
+object's first sighting is unannounced; after it, ``turns_per_object - 1``
+review sightings are drawn among the objects met so far, each with a chance
+proportional to the sightings it has left; the sightings still left once
+every object has arrived come last, shuffled. Every turn shows a frame not
+shown before and asks "What is this?". The tutor answers as a person would:
+"yes" when the object was named right (in any tier), "no" and then its name
+when it was named wrong, its name after "I don't know".
+
+Figures: named_right (% of turns named right in any tier); sure_precision and
+sure_share (% of "This is" answers that were right; % of turns answered "This
+is"); novel_named_sure (% of first sightings, with at least two other labels
+learned, answered "This is") and novel_admitted (% of those answered "I am not
+sure" or "I don't know"); tutor_words_per_turn (words of the tutor's answers,
+"What is this?" not counted); ms_per_turn (the agent's time per turn,
+encoding the frame included).
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fastvg.config import Settings
+from fastvg.dialogue.intents import parse
+from fastvg.dialogue.policy import with_article
+from fastvg.errors import DatasetError
+from fastvg.memory.labels import normalise_label, spoken_label
+from fastvg.vision.encoders import Encoder, load_encoder
+from fastvg.vision.preprocess import list_images, load_image
+
+ASK = "What is this?"
+#: Tiers in which the agent names a label ("I don't know" names none).
+NAMING = ("sure", "likely", "unsure")
+
+
+@dataclass(frozen=True)
+class Turn:
+    """One sighting: the object shown, whether it was its first, what the agent answered and the tutor said."""
+
+    object: str
+    first: bool
+    tier: str
+    named: str | None
+    right: bool
+    tutor: tuple[str, ...]
+    others_learned: int
+    ms: float
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """The figures of one simulated session (see the module docstring); percentages in [0, 100]."""
+
+    dataset: str
+    objects: int
+    turns_per_object: int
+    seed: int
+    encoder: str
+    head: str
+    named_right: float
+    sure_precision: float | None
+    sure_share: float
+    novel_named_sure: float | None
+    novel_admitted: float | None
+    tutor_words_per_turn: float
+    ms_per_turn: float
+    novel_turns: int = 0
+    turns: list[Turn] = field(default_factory=list, repr=False)
+
+    def as_dict(self, with_turns: bool = False) -> dict[str, object]:
+        """JSON-ready form (the turns only when asked for)."""
+        out = asdict(self)
+        if not with_turns:
+            out.pop("turns")
+        return out
+
+
+def schedule(objects: Sequence[str], turns_per_object: int, rng: np.random.Generator) -> list[tuple[str, int]]:
+    """The order of the sightings: (object, its sighting number), as the protocol says."""
+    order = [objects[i] for i in rng.permutation(len(objects))]
+    left: dict[str, int] = {}
+    shown: dict[str, int] = {}
+    turns: list[tuple[str, int]] = []
+
+    def sight(obj: str) -> None:
+        turns.append((obj, shown[obj]))
+        shown[obj] += 1
+        left[obj] -= 1
+
+    for obj in order:
+        left[obj], shown[obj] = turns_per_object, 0
+        sight(obj)
+        for _ in range(turns_per_object - 1):
+            met = [o for o in left if left[o] > 0]
+            if not met:
+                break
+            weights = np.array([left[o] for o in met], dtype=np.float64)
+            sight(met[int(rng.choice(len(met), p=weights / weights.sum()))])
+    rest = [o for o in left for _ in range(left[o])]
+    for i in rng.permutation(len(rest)):
+        sight(rest[int(i)])
+    return turns
+
+
+def tutor_name(label: str) -> str:
+    """How the tutor says a name: the bare name when it is understood as one, else "This is a/an X."."""
+    spoken = spoken_label(label)
+    intent = parse(spoken)
+    if intent.kind == "name" and intent.label is not None and normalise_label(intent.label) == label:
+        return spoken
+    return f"This is {with_article(label)}."
+
+
+def choose_frames(root: str | Path, objects: int, turns_per_object: int, rng: np.random.Generator
+                  ) -> dict[str, list[Path]]:
+    """objects labels of an ImageFolder tree (sorted, then drawn), each with turns_per_object distinct images."""
+    root = Path(root).expanduser()
+    if not root.is_dir():
+        raise DatasetError(f"{root} is not a folder; give an ImageFolder tree (one sub-folder of images per label).")
+    eligible = {}
+    for sub in sorted(p for p in root.iterdir() if p.is_dir()):
+        images = list_images(sub)
+        if len(images) >= turns_per_object:
+            eligible[sub.name] = images
+    if len(eligible) < objects:
+        raise DatasetError(f"{root} has {len(eligible)} label folders with at least {turns_per_object} images; "
+                           f"ask for fewer --objects or --turns-per-object.")
+    names = sorted(eligible)
+    picked = [names[i] for i in sorted(rng.choice(len(names), size=objects, replace=False))]
+    out = {}
+    for name in picked:
+        images = eligible[name]
+        out[name] = [images[i] for i in rng.choice(len(images), size=turns_per_object, replace=False)]
+    return out
+
+
+def simulate(root: str | Path | None = None, objects: int = 20, turns_per_object: int = 12, seed: int = 0,
+             encoder: str | Encoder | None = None, head: str | None = None, settings: Settings | None = None,
+             frames: Mapping[str, Sequence[np.ndarray | Path]] | None = None,
+             memory_dir: str | Path | None = None) -> SimulationResult:
+    """Run one simulated session on a fresh memory (a temporary one unless memory_dir is given).
+
+    root: an ImageFolder tree, or frames: label -> the frames to show (then
+    objects / turns_per_object are read from it; labels must be valid labels).
+    """
+    from fastvg.agent import Agent
+
+    if objects < 1 or turns_per_object < 1:
+        raise DatasetError("--objects and --turns-per-object must be at least 1.")
+    rng = np.random.default_rng(seed)
+    if frames is None:
+        if root is None:
+            raise DatasetError("Give an ImageFolder tree to simulate on.")
+        chosen: Mapping[str, Sequence[np.ndarray | Path]] = choose_frames(root, objects, turns_per_object, rng)
+    else:
+        chosen = {k: list(v)[:turns_per_object] for k, v in frames.items()}
+        if any(len(v) < turns_per_object for v in chosen.values()):
+            raise DatasetError(f"every object needs {turns_per_object} frames.")
+    labels = {name: normalise_label(name) for name in chosen}
+    settings = settings or Settings()
+    if head is not None:
+        settings = Settings(encoder=settings.encoder, head=head, dialogue=settings.dialogue, seed=settings.seed)
+    enc = load_encoder(encoder if encoder is not None else settings.encoder) if not isinstance(encoder, Encoder) \
+        else encoder
+    settings = Settings(encoder=enc.name, head=settings.head, dialogue=settings.dialogue, seed=settings.seed)
+    learn = settings.dialogue.learn_threshold
+    turns: list[Turn] = []
+    with tempfile.TemporaryDirectory(prefix="fastvg-simulate-") as tmp:
+        where = Path(memory_dir) if memory_dir is not None else Path(tmp) / "memory"
+        with Agent.open(where, settings=settings, encoder=enc) as agent:
+            for name, k in schedule(sorted(chosen), turns_per_object, rng):
+                truth = labels[name]
+                item = chosen[name][k]
+                frame = load_image(item) if isinstance(item, (str, Path)) else item
+                counts = agent.known_labels()
+                first = counts.get(truth, 0) == 0
+                others = sum(1 for lbl, n in counts.items() if lbl != truth and n >= learn)
+                t0 = time.perf_counter()
+                reply = agent.respond(ASK, frame)
+                tier = agent.state.tier or "unknown"
+                named = reply.label if tier in NAMING else None
+                said: list[str] = []
+                if named == truth:
+                    said.append("yes")
+                    agent.respond("yes")
+                else:
+                    if named is not None:
+                        said.append("no")
+                        agent.respond("no")
+                    said.append(tutor_name(truth))
+                    agent.respond(said[-1])
+                turns.append(Turn(truth, first, tier, named, named == truth, tuple(said), others,
+                                  1000 * (time.perf_counter() - t0)))
+            enc_name, head_name = agent.encoder.name, agent.settings.head
+    return summarise(turns, str(root) if root is not None else "frames", len(chosen), turns_per_object, seed,
+                     enc_name, head_name)
+
+
+def _pct(part: int, whole: int) -> float | None:
+    return 100.0 * part / whole if whole else None
+
+
+def summarise(turns: list[Turn], dataset: str, objects: int, turns_per_object: int, seed: int, encoder: str,
+              head: str) -> SimulationResult:
+    """The figures of a list of turns."""
+    n = len(turns)
+    sure = [t for t in turns if t.tier == "sure"]
+    novel = [t for t in turns if t.first and t.others_learned >= 2]
+    words = sum(len(u.split()) for t in turns for u in t.tutor)
+    return SimulationResult(
+        dataset, objects, turns_per_object, seed, encoder, head,
+        named_right=_pct(sum(t.right for t in turns), n) or 0.0,
+        sure_precision=_pct(sum(t.right for t in sure), len(sure)),
+        sure_share=_pct(len(sure), n) or 0.0,
+        novel_named_sure=_pct(sum(t.tier == "sure" for t in novel), len(novel)),
+        novel_admitted=_pct(sum(t.tier in ("unsure", "unknown") for t in novel), len(novel)),
+        tutor_words_per_turn=words / n if n else 0.0,
+        ms_per_turn=sum(t.ms for t in turns) / n if n else 0.0,
+        novel_turns=len(novel), turns=turns)

@@ -1,0 +1,343 @@
+"""The memory's own confidence model: what a head's scores mean *in this memory*, fitted on its examples.
+
+    from fastvg.fewshot.calibration import fit_confidence
+    model = fit_confidence(lambda: create_head("prototype"), support_x, support_labels)
+    conf = model.confidence(head.predict_proba(frames))   # (n, K) chance each label is right
+    model.tier(conf[0].max())                              # "sure", "likely", "unsure" or "unknown"
+
+A head's scores depend on the encoder, the camera, the background and the kind
+of objects, so no constant fitted to one data set can say when "This is a X."
+is safe. Each time the agent's head changes, this module asks the memory
+itself:
+
+- **known objects** (leave-one-out): an example scored by a head fitted without
+  it, its label still taught by its other examples; right when the head names
+  its label;
+- **never-seen objects** (leave-one-label-out): every example of a few labels
+  scored by a head fitted without those labels; any name is wrong.
+
+Both come from ``folds`` fits of a fresh head on part of the support (at most
+``max_labels`` labels x ``max_per_label`` examples, so the cost stays bounded
+for large memories). Three numbers per scored frame and label, all read from
+``predict_proba`` (so every head can be calibrated): the closed-set margin
+``log p_label - log p_best_other``, the open-set evidence
+``logit(sum of the row)`` (a gated head's "not none of these"; constant for a
+plain softmax) and the closed-set log-probability ``log(p_label / row sum)``.
+A logistic regression of "named right" on them gives the *confidence*: the
+chance, estimated on this memory, that a label is right. The head's own
+constants (the prototype head's ``scale``, ``none_cosine``, ``none_slope``)
+only scale these inputs linearly, so the fit absorbs them.
+
+Tiers are conformal-style thresholds on that confidence (DialogueSettings):
+``sure_at`` is the lowest confidence such that, among the calibration frames
+at or above it, (errors + 1) / (frames + 1) <= 1 - sure_precision (0.95: a
+wrong "This is" is rare even counting the one frame not seen yet); ``likely_at``
+the same for the band below it with likely_precision (0.8). Below
+``unsure`` (0.3) the agent says it does not know. Never-seen frames count
+at most half as much as the known ones in total (they are the minority of what
+a camera shows once objects are taught; counting them is what keeps a stranger
+out of the top tier).
+
+Too small to calibrate (fewer than three labels, or fewer than two right and
+two wrong calibration frames): the *prior*, which never says "This is" or
+"I think" and names its best guess as "I am not sure. Is this a/an X?", the
+question whose "yes" stores the frame. With few calibration frames the
+thresholds cannot be met either, so the top tiers open only as the memory
+grows: about 20 right calibration frames for "This is", 5 for "I think".
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fastvg.config import DialogueSettings
+from fastvg.fewshot.base import Head
+
+#: Bounds of the inputs (the margin of a label with no rival, logits of a saturated gate).
+_CLIP = 20.0
+_EPS = 1e-30
+#: Calibration costs at most this many head fits on at most max_labels x max_per_label rows.
+DEFAULT_FOLDS = 5
+DEFAULT_MAX_LABELS = 100
+DEFAULT_MAX_ROWS = 1000
+DEFAULT_MIN_PER_LABEL = 5
+#: Ridge penalty of the logistic fit (per unit of sample weight), on standardised inputs.
+_RIDGE = 1e-2
+#: Never-seen frames weigh at most this fraction of the known frames' total weight.
+NOVEL_WEIGHT = 0.5
+#: Fewest right and wrong calibration frames for a fitted (not prior) model.
+MIN_EACH = 2
+
+
+def evidence(proba: np.ndarray) -> np.ndarray:
+    """(n, K, 3) inputs of the confidence model for every label of every row of a head's predict_proba.
+
+    [..., 0]: log p_label - log p_best_other (positive only for the best label);
+    [..., 1]: logit of the row's sum (the head's belief that the frame is one of its labels);
+    [..., 2]: log(p_label / row sum), the closed-set log-probability.
+    """
+    p = np.asarray(proba, dtype=np.float64)
+    n, k = p.shape
+    total = np.clip(p.sum(axis=1, keepdims=True), _EPS, 1.0)
+    logp = np.log(np.maximum(p, _EPS))
+    if k >= 2:
+        two = np.partition(p, k - 2, axis=1)[:, k - 2:]  # second best, best
+        best, second = np.log(np.maximum(two[:, 1:], _EPS)), np.log(np.maximum(two[:, :1], _EPS))
+        rival = np.where(logp >= best, second, best)  # the best label's rival is the second
+        margin = logp - rival
+    else:
+        margin = np.full((n, k), _CLIP)
+    gate = np.log(total) - np.log(np.maximum(1.0 - total, _EPS))
+    out = np.empty((n, k, 3))
+    out[..., 0] = np.clip(margin, -_CLIP, _CLIP)
+    out[..., 1] = np.clip(np.broadcast_to(gate, (n, k)), -_CLIP, _CLIP)
+    out[..., 2] = np.clip(logp - np.log(total), -2 * _CLIP, 0.0)
+    return out
+
+
+@dataclass(frozen=True)
+class ConfidenceModel:
+    """Confidence and tiers of one memory (see the module docstring).
+
+    weights / bias: the logistic regression on :func:`evidence` (None: the
+    prior, whose confidence is the head's score); sure_at / likely_at /
+    unsure_at: lowest confidence of each tier (inf: the tier is closed);
+    known / novel: calibration frames of known and never-seen objects.
+    """
+
+    weights: tuple[float, float, float] | None
+    bias: float
+    sure_at: float
+    likely_at: float
+    unsure_at: float
+    known: int = 0
+    novel: int = 0
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the memory was large enough to fit the model (else the prior is used)."""
+        return self.weights is not None
+
+    def confidence(self, proba: np.ndarray) -> np.ndarray:
+        """(n, K) chance that each label is right, from a head's predict_proba (n, K); monotone in each row."""
+        p = np.asarray(proba, dtype=np.float64)
+        if p.ndim == 1:
+            p = p[None, :]
+        if self.weights is None or p.shape[1] == 0:
+            return p.astype(np.float32)
+        z = evidence(p) @ np.asarray(self.weights) + self.bias
+        return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
+
+    def tier(self, confidence: float) -> str:
+        """The dialogue tier of a label's confidence: "sure", "likely", "unsure" or "unknown"."""
+        if confidence >= self.sure_at:
+            return "sure"
+        if confidence >= self.likely_at:
+            return "likely"
+        if confidence >= self.unsure_at:
+            return "unsure"
+        return "unknown"
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready form (inf as None)."""
+        def num(v: float) -> float | None:
+            return None if math.isinf(v) else float(v)
+        return {"calibrated": self.calibrated, "weights": list(self.weights) if self.weights else None,
+                "bias": self.bias, "sure_at": num(self.sure_at), "likely_at": num(self.likely_at),
+                "unsure_at": num(self.unsure_at), "known": self.known, "novel": self.novel}
+
+
+#: The prior: no "This is", no "I think"; every best guess is "I am not sure. Is this a/an X?".
+PRIOR = ConfidenceModel(None, 0.0, math.inf, math.inf, 0.0)
+
+
+@dataclass(frozen=True)
+class CalibrationFrames:
+    """What the memory's own examples look like to the head: evidence of each scored frame's best label,
+    whether that label was right, and the frame's weight (never-seen frames weigh less, see NOVEL_WEIGHT)."""
+
+    evidence: np.ndarray  # (m, 3)
+    right: np.ndarray     # (m,) bool
+    weight: np.ndarray    # (m,)
+    never_seen: np.ndarray  # (m,) bool: scored without its label
+    known: int
+    novel: int
+
+
+def held_out_frames(make_head: Callable[[], Head], features: np.ndarray, labels: Sequence[str], seed: int = 0,
+                    folds: int = DEFAULT_FOLDS, max_labels: int = DEFAULT_MAX_LABELS,
+                    max_per_label: int | None = None, max_rows: int = DEFAULT_MAX_ROWS) -> CalibrationFrames | None:
+    """Leave-one-out and leave-one-label-out frames of a support set (None: fewer than three labels).
+
+    Each of ``folds`` fits leaves out every example of a 1/folds share of the
+    (sampled) labels, which are then scored as never seen, and a share of the
+    examples of every other label with at least two, scored as known; over the
+    folds every such example is scored once each way.
+    """
+    x = np.asarray(features, dtype=np.float32)
+    y = np.asarray([str(v) for v in labels])
+    classes, index = np.unique(y, return_inverse=True)
+    if len(classes) < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    chosen = rng.permutation(len(classes))[:max_labels]
+    # as many examples per label as the head has (its prototypes must look like the agent's), within max_rows
+    if max_per_label is None:
+        max_per_label = max(DEFAULT_MIN_PER_LABEL, max_rows // len(chosen))
+    rows_of = []
+    for c in chosen:
+        rows = np.flatnonzero(index == c)
+        if rows.shape[0] > max_per_label:
+            rows = np.sort(rng.choice(rows, size=max_per_label, replace=False))
+        rows_of.append(rng.permutation(rows))
+    n_folds = max(2, min(folds, len(chosen)))
+    groups = np.array_split(np.arange(len(chosen)), n_folds)
+    fold_of_label = np.empty(len(chosen), dtype=np.int64)
+    for f, group in enumerate(groups):
+        fold_of_label[group] = f
+    # each label's examples in n_folds - 1 chunks, one held out in each fold but its own: every example of a label
+    # with two or more is scored once as known (by a head that has the label's other examples) and once as never seen
+    held_in: list[dict[int, np.ndarray]] = []
+    for j, rows in enumerate(rows_of):
+        others = [f for f in range(n_folds) if f != fold_of_label[j]]
+        chunks = np.array_split(rows, len(others)) if rows.shape[0] >= 2 else []
+        held_in.append({f: c for f, c in zip(others, chunks) if c.shape[0]})
+    ev, right, novel_flag = [], [], []
+    for f, group in enumerate(groups):
+        if len(chosen) - len(group) < 2:
+            continue  # the fit needs two labels, as a memory's does
+        out = set(group.tolist())
+        train, known_q, novel_q = [], [], []
+        for j, rows in enumerate(rows_of):
+            if j in out:
+                novel_q.extend(rows.tolist())
+            elif f in held_in[j]:
+                held = set(held_in[j][f].tolist())
+                known_q.extend(sorted(held))
+                train.extend(int(r) for r in rows if int(r) not in held)
+            else:
+                train.extend(rows.tolist())
+        queries = known_q + novel_q
+        if not queries:
+            continue
+        train_idx = np.asarray(sorted(train))
+        head = make_head().fit(x[train_idx], list(y[train_idx]))
+        proba = np.asarray(head.predict_proba(x[np.asarray(queries)]), dtype=np.float64)
+        best = proba.argmax(axis=1)
+        e = evidence(proba)[np.arange(len(queries)), best]
+        named = np.asarray(head.classes_).astype(str)[best]
+        ev.append(e)
+        right.append(np.concatenate([named[:len(known_q)] == y[np.asarray(known_q, dtype=np.int64)],
+                                     np.zeros(len(novel_q), dtype=bool)]))
+        novel_flag.append(np.concatenate([np.zeros(len(known_q), bool), np.ones(len(novel_q), bool)]))
+    if not ev:
+        return None
+    e_all, r_all, nov = np.concatenate(ev), np.concatenate(right), np.concatenate(novel_flag)
+    n_known, n_novel = int((~nov).sum()), int(nov.sum())
+    w_novel = min(1.0, NOVEL_WEIGHT * n_known / n_novel) if n_novel else 1.0
+    weight = np.where(nov, w_novel, 1.0)
+    return CalibrationFrames(e_all, r_all, weight, nov, n_known, n_novel)
+
+
+def _logistic(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+    """Weighted ridge logistic regression (Newton's method) on standardised inputs; slopes kept >= 0.
+
+    Non-negative slopes keep the confidence monotone in each label's score, so
+    the labels' order is the head's.
+    """
+    mu = np.average(x, axis=0, weights=w)
+    sd = np.sqrt(np.average((x - mu) ** 2, axis=0, weights=w))
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    xs = np.column_stack([(x - mu) / sd, np.ones(x.shape[0])])
+    beta = np.zeros(xs.shape[1])
+    ridge = _RIDGE * w.sum() * np.r_[np.ones(x.shape[1]), 0.0]
+    active = np.ones(xs.shape[1], dtype=bool)
+    for _ in range(50):
+        p = 1.0 / (1.0 + np.exp(-np.clip(xs @ beta, -35, 35)))
+        grad = xs.T @ (w * (p - y)) + ridge * beta
+        hess = (xs * (w * p * (1 - p))[:, None]).T @ xs + np.diag(ridge + 1e-9)
+        step = np.zeros_like(beta)
+        step[active] = np.linalg.solve(hess[np.ix_(active, active)], grad[active])
+        beta -= step
+        negative = (beta[:-1] < 0) & active[:-1]
+        if negative.any():  # a slope that wants to be negative is dropped (set to zero) and the rest refitted
+            beta[:-1][negative] = 0.0
+            active[:-1][negative] = False
+            continue
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    slopes = beta[:-1] / sd
+    return slopes, float(beta[-1] - np.sum(slopes * mu))
+
+
+#: One-sided confidence of the bounds on a tier's error (z of the Wilson score bound: 90%).
+BOUND_Z = 1.2816
+#: ... and of the bound on how many never-seen frames reach "This is" (99%).
+NEVER_SEEN_Z = 2.3263
+
+
+def error_bound(errors: np.ndarray, frames: np.ndarray, z: float = BOUND_Z) -> np.ndarray:
+    """Upper confidence bound on an error rate seen as errors / frames (Wilson score interval, one-sided).
+
+    Zero errors in n frames bound it by z^2 / (n + z^2): 5% needs 32 frames at z = 1.28.
+    """
+    n = np.maximum(np.asarray(frames, dtype=np.float64), 1e-12)
+    p = np.clip(np.asarray(errors, dtype=np.float64) / n, 0.0, 1.0)
+    z2 = z * z
+    return (p + z2 / (2 * n) + z * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n))) / (1 + z2 / n)
+
+
+def conformal_threshold(confidence: np.ndarray, right: np.ndarray, weight: np.ndarray, precision: float,
+                        below: float = math.inf, never_seen: np.ndarray | None = None,
+                        never_seen_z: float = BOUND_Z) -> float:
+    """Lowest confidence t < below where the tier [t, below) keeps its promise on the calibration frames.
+
+    Two bounds, each an upper confidence bound (error_bound) so that a few
+    lucky frames do not open a tier: the error among the (weighted) frames in
+    [t, below) is at most 1 - precision; and so is the share of the never-seen
+    frames at or above t (a new object reaches the tier no more often than its
+    error allows), bounded at never_seen_z (the top tier uses NEVER_SEEN_Z, a
+    99% bound: new objects are the errors a memory can least foresee). inf
+    when no t meets both (the tier stays closed).
+    """
+    never = np.zeros(confidence.shape[0], dtype=bool) if never_seen is None else np.asarray(never_seen)
+    n_never = int(never.sum())
+    sel = confidence < below
+    c, r, w, nv = confidence[sel], right[sel], weight[sel], never[sel]
+    order = np.argsort(-c, kind="stable")
+    c, r, w, nv = c[order], r[order], w[order], nv[order]
+    frames = np.cumsum(w)
+    wrong = np.cumsum(w * ~r)
+    ok = error_bound(wrong, frames) <= 1.0 - precision
+    if n_never:
+        above = np.sum(never[~sel]) + np.cumsum(nv)
+        ok &= error_bound(above, np.full(above.shape, n_never), never_seen_z) <= 1.0 - precision
+    # only a cut between distinct confidences (ties go together)
+    ok &= np.r_[c[1:] < c[:-1], True]
+    if not ok.any():
+        return math.inf
+    return float(c[np.flatnonzero(ok)[-1]])
+
+
+def fit_confidence(make_head: Callable[[], Head], features: np.ndarray, labels: Sequence[str],
+                   settings: DialogueSettings | None = None, seed: int = 0, folds: int = DEFAULT_FOLDS,
+                   max_labels: int = DEFAULT_MAX_LABELS, max_per_label: int | None = None,
+                   max_rows: int = DEFAULT_MAX_ROWS) -> ConfidenceModel:
+    """The confidence model of a support set: fitted on its held-out frames, or the prior when too small."""
+    settings = settings or DialogueSettings()
+    frames = held_out_frames(make_head, features, labels, seed, folds, max_labels, max_per_label, max_rows)
+    if frames is None or frames.right.sum() < MIN_EACH or (~frames.right).sum() < MIN_EACH:
+        return PRIOR
+    slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
+    conf = 1.0 / (1.0 + np.exp(-(frames.evidence @ slopes + bias)))
+    sure_at = conformal_threshold(conf, frames.right, frames.weight, settings.sure_precision,
+                                  never_seen=frames.never_seen, never_seen_z=NEVER_SEEN_Z)
+    likely_at = conformal_threshold(conf, frames.right, frames.weight, settings.likely_precision, below=sure_at,
+                                    never_seen=frames.never_seen)
+    likely_at = min(likely_at, sure_at)
+    unsure_at = min(settings.unsure, likely_at)
+    return ConfidenceModel((float(slopes[0]), float(slopes[1]), float(slopes[2])), bias, sure_at, likely_at,
+                           unsure_at, frames.known, frames.novel)

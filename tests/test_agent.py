@@ -59,7 +59,7 @@ def test_untaught_frames_are_recognised(taught, tmp_path):
 
 
 def test_confident_answer_yes_and_no(taught, tmp_path):
-    with open_copy(taught, tmp_path, sure=0.0, likely=0.0, unsure=0.0) as agent:
+    with open_copy(taught, tmp_path, sure=0.0, likely=0.0, unsure=0.0, calibrated=False) as agent:
         r = agent.respond("What's this?", frame("banana", 12))
         assert r.text == "This is a banana. Am I right?" and r.label == "banana"
         r = agent.respond("yes")
@@ -74,7 +74,7 @@ def test_confident_answer_yes_and_no(taught, tmp_path):
 
 
 def test_likely_tier_and_correction_to_known_label(taught, tmp_path):
-    with open_copy(taught, tmp_path, sure=1.0, likely=0.0, unsure=0.0) as agent:
+    with open_copy(taught, tmp_path, sure=1.0, likely=0.0, unsure=0.0, calibrated=False) as agent:
         r = agent.respond("what is this", frame("laptop", 13))
         assert r.text == f"I think this is {with_article(r.label)}. Am I right?" and r.label in TAUGHT
         assert agent.respond("no").text == "What is this, then?"
@@ -85,7 +85,7 @@ def test_likely_tier_and_correction_to_known_label(taught, tmp_path):
 
 
 def test_not_sure_tier_yes_updates(taught, tmp_path):
-    with open_copy(taught, tmp_path, sure=1.0, likely=1.0, unsure=0.0) as agent:
+    with open_copy(taught, tmp_path, sure=1.0, likely=1.0, unsure=0.0, calibrated=False) as agent:
         r = agent.respond("what is this", frame("rubber_duck", 14))
         assert r.text == f"I am not sure. Is this {with_article(r.label)}?"
         guess = r.label.replace("_", " ")
@@ -94,7 +94,7 @@ def test_not_sure_tier_yes_updates(taught, tmp_path):
 
 
 def test_dont_know_tier_then_new_label_learned_at_five(taught, tmp_path):
-    with open_copy(taught, tmp_path, sure=1.0, likely=1.0, unsure=1.0) as agent:
+    with open_copy(taught, tmp_path, sure=1.0, likely=1.0, unsure=1.0, calibrated=False) as agent:
         for i in range(4):
             agent.respond("this is a cup", frame("cup", i))
         r = agent.respond("what is this", frame("cup", 4))
@@ -122,8 +122,8 @@ def test_forget_undo_and_forget_everything(taught, tmp_path):
 
 def test_knowledge_survives_restart(taught, tmp_path):
     with open_copy(taught, tmp_path) as agent:
-        before = agent.recognise(frame("book", 16))
         agent.respond("this is a pen", frame("pen", 0))
+        before = agent.recognise(frame("book", 16))
     with Agent.open(tmp_path / "m") as agent:
         assert agent.known_labels() == {**{lbl: 5 for lbl in TAUGHT}, "pen": 1}
         after = agent.recognise(frame("book", 16))

@@ -20,9 +20,8 @@ def frame(sota, label: str, i: int) -> np.ndarray:
 
 
 def full_refit(agent: Agent, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """classes_ and predict_proba of a head fitted from scratch on the memory's learned labels."""
-    learned = agent.learned_labels()
-    x, labels, _ = agent.memory.feature_matrix(agent.encoder, learned)
+    """classes_ and predict_proba of a head fitted from scratch on every label of the memory."""
+    x, labels, _ = agent.memory.feature_matrix(agent.encoder)
     head = create_head(agent.settings.head, seed=agent.settings.seed).fit(x, labels)
     return head.classes_, head.predict_proba(queries)
 
@@ -59,7 +58,7 @@ def teach(agent: Agent, sota, label: str, images: range) -> list[str]:
 
 
 def test_incremental_learning_equals_a_full_refit(sota, queries, tmp_path):
-    settings = Settings(head="prototype", dialogue=DialogueSettings(sure=0.0, likely=0.0, unsure=0.0))
+    settings = Settings(head="prototype", dialogue=DialogueSettings(sure=0.0, likely=0.0, unsure=0.0, calibrated=False))
     with Agent.open(tmp_path / "m", settings=settings) as agent:
         teach(agent, sota, "apple", range(5))
         assert agent.model.head is not None
@@ -69,18 +68,18 @@ def test_incremental_learning_equals_a_full_refit(sota, queries, tmp_path):
         type_ = type(agent.model.head)
         type_.partial_fit = lambda self, x, y: calls.append(len(y)) or real(self, x, y)
         try:
-            teach(agent, sota, "banana", range(5))   # new label: its 5 rows in one partial_fit
-            assert calls == [5]
+            teach(agent, sota, "banana", range(5))   # a new label joins the head from its first example
+            assert calls == [1] * 5
             assert_same_as_full_refit(agent, queries)
             teach(agent, sota, "cup", range(6))      # learned at 5, updated at 6
-            assert calls == [5, 5, 1]
+            assert calls == [1] * 11
             assert_same_as_full_refit(agent, queries)
             r = agent.respond("what is this?", frame(sota, "apple", 10))
             assert r.text.endswith("Am I right?")
-            assert agent.respond("yes").text == "Great!"  # stored, no retrain: the head has not seen it
-            assert calls == [5, 5, 1]
-            teach(agent, sota, "book", range(5))     # picks up the kept frame as well
-            assert calls == [5, 5, 1, 6]
+            assert agent.respond("yes").text == "Great!"  # stored, no "retrain" said, but the head has it
+            assert calls == [1] * 12
+            teach(agent, sota, "book", range(5))
+            assert calls == [1] * 17
             assert_same_as_full_refit(agent, queries)
         finally:
             type_.partial_fit = real
@@ -89,8 +88,8 @@ def test_incremental_learning_equals_a_full_refit(sota, queries, tmp_path):
         assert_same_as_full_refit(agent, queries)
         assert_support_matches_memory(agent)
         teach(agent, sota, "pen", range(5))
-        agent.respond("that is not what I said")  # pen back to 4 examples: no longer learned
-        assert "pen" not in agent.model.classes
+        agent.respond("that is not what I said")  # pen back to 4 examples: still learning, still recognised
+        assert "pen" in agent.model.classes and "pen" not in agent.learned_labels()
         assert_same_as_full_refit(agent, queries)
         assert_support_matches_memory(agent)
         assert agent.known_labels() == {"apple": 6, "book": 5, "cup": 6, "pen": 4}

@@ -194,3 +194,26 @@ def test_bad_label_is_refused_with_a_message():
 def test_exit_and_help():
     assert run("exit").actions[0].kind == "exit"
     assert "What is this?" in run("help").text
+
+
+@pytest.mark.parametrize("guess,question", [(None, "I don't know what this is. Please, tell me."),
+                                            ("cup", "What is this, then?")])
+def test_yes_or_no_after_dont_know_gets_a_sensible_reply(guess, question):
+    from fastvg.dialogue.policy import NEVER_MIND, TELL_ME
+
+    waiting = DialogueState("label", guess, "unknown", question)
+    d = decide(waiting, parse("yes"), Knowledge({"cup": 5}))
+    assert d.text == TELL_ME and d.state.awaiting == "label" and not d.actions
+    d2 = decide(d.state, parse("this is a mug"), Knowledge({"cup": 5}))  # the name still comes after it
+    assert d2.actions[0].kind == "store" and d2.actions[0].label == "mug" and d2.actions[0].frame == "pending"
+    d = decide(waiting, parse("no"), Knowledge({"cup": 5}))
+    assert d.text == NEVER_MIND and d.state.awaiting is None and not d.actions
+    assert "didn't understand" not in TELL_ME + NEVER_MIND
+
+
+def test_a_predictions_tier_decides_the_wording():
+    """The agent's predictions carry the memory's tier; the fixed bounds are only a fallback."""
+    d = run("what is this", {"cup": 5}, [Prediction("cup", 0.99, "unsure")])
+    assert d.text == "I am not sure. Is this a cup?"
+    d = run("what is this", {"cup": 5}, [Prediction("cup", 0.41, "sure")])
+    assert d.text == "This is a cup. Am I right?"

@@ -27,7 +27,7 @@ from fastvg.dialogue.intents import Intent, parse
 from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
-from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_confidence
+from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_confidence, recalibrate_after
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
 from fastvg.vision.encoders import Encoder, load_encoder
@@ -79,6 +79,7 @@ class _Model:
     #: what the head's scores mean in this memory (fitted with the head), and examples per label (tier cap)
     confidence: ConfidenceModel = PRIOR
     counts: dict[str, int] = field(default_factory=dict)
+    calibrated_rows: int = 0  # support rows when the confidence model was fitted
 
 
 @dataclass(frozen=True)
@@ -279,7 +280,8 @@ class Agent:
         head.fit(sup.x, list(sup.labels))
         sup.pending = []
         counts = dict(Counter(sup.labels))
-        self._model = _Model(head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts)
+        self._model = _Model(head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts,
+                             calibrated_rows=sup.n)
 
     def _calibrate(self) -> ConfidenceModel:
         """The memory's confidence model, fitted on its own examples (bounded cost, see fewshot.calibration)."""
@@ -307,7 +309,11 @@ class Agent:
             counts = dict(model.counts)
             for i in ready:
                 counts[sup.labels[i]] = counts.get(sup.labels[i], 0) + 1
-            model = _Model(model.head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts)
+            confidence, rows_at = model.confidence, model.calibrated_rows
+            if recalibrate_after(rows_at, sup.n):
+                confidence, rows_at = self._calibrate(), sup.n
+            model = _Model(model.head, tuple(sorted(counts)), confidence=confidence, counts=counts,
+                           calibrated_rows=rows_at)
             sup.pending = []
         self._model = model
 

@@ -62,7 +62,7 @@ _EPS = 1e-30
 #: Calibration costs at most this many head fits on at most max_labels x max_per_label rows.
 DEFAULT_FOLDS = 5
 DEFAULT_MAX_LABELS = 100
-DEFAULT_MAX_ROWS = 1000
+DEFAULT_MAX_ROWS = 600
 DEFAULT_MIN_PER_LABEL = 5
 #: Ridge penalty of the logistic fit (per unit of sample weight), on standardised inputs.
 _RIDGE = 1e-2
@@ -320,6 +320,17 @@ def conformal_threshold(confidence: np.ndarray, right: np.ndarray, weight: np.nd
     if not ok.any():
         return math.inf
     return float(c[np.flatnonzero(ok)[-1]])
+
+
+#: Memories up to this many rows are recalibrated after every change (a few ms); larger ones when they have
+#: grown by RECALIBRATE_GROWTH since the last fit (and after every full refit), so learning stays within budget.
+RECALIBRATE_UP_TO = 600
+RECALIBRATE_GROWTH = 1.05
+
+
+def recalibrate_after(rows_at_fit: int, rows_now: int) -> bool:
+    """Whether a memory that grew from rows_at_fit to rows_now rows should refit its confidence model."""
+    return rows_now <= RECALIBRATE_UP_TO or rows_now > RECALIBRATE_GROWTH * rows_at_fit
 
 
 def fit_confidence(make_head: Callable[[], Head], features: np.ndarray, labels: Sequence[str],

@@ -1,0 +1,76 @@
+"""`fastvg simulate`: the protocol's order, the tutor's answers and the JSON keys, on a small generated tree."""
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fastvg.cli import main
+from fastvg.experiments.simulate import schedule, simulate, tutor_name
+
+KEYS = {"named_right", "sure_precision", "sure_share", "novel_named_sure", "novel_admitted", "tutor_words_per_turn",
+        "ms_per_turn"}
+COLOURS = {"tomato": (220, 40, 30), "lime": (60, 210, 50), "sky": (60, 120, 230), "lemon": (230, 220, 40),
+           "plum": (120, 40, 140), "coal": (30, 30, 30)}
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    """Six labels x 8 noisy one-colour images."""
+    root = tmp_path_factory.mktemp("colours")
+    rng = np.random.default_rng(0)
+    for name, rgb in COLOURS.items():
+        (root / name).mkdir()
+        for i in range(8):
+            img = np.clip(np.array(rgb, np.float32) + rng.normal(0, 12, (48, 48, 3)), 0, 255).astype(np.uint8)
+            Image.fromarray(img).save(root / name / f"{i}.png")
+    return root
+
+
+@pytest.mark.parametrize("n,t,seed", [(5, 4, 0), (6, 7, 3), (3, 1, 1)])
+def test_schedule_follows_the_protocol(n, t, seed):
+    objects = [f"o{i}" for i in range(n)]
+    turns = schedule(objects, t, np.random.default_rng(seed))
+    assert len(turns) == n * t and Counter(turns) == Counter((o, k) for o in objects for k in range(t))
+    for o in objects:  # each object's sightings in order, the first one before any other
+        assert [k for obj, k in turns if obj == o] == list(range(t))
+    firsts = [i for i, (_, k) in enumerate(turns) if k == 0]
+    for a, b in zip(firsts, firsts[1:]):  # after each new object, t - 1 reviews of objects met so far
+        assert b - a == t
+        met = {obj for obj, _ in turns[:a + 1]}
+        assert {obj for obj, _ in turns[a + 1:b]} <= met
+
+
+def test_simulation_answers_as_a_tutor_and_reports_every_figure(tree):
+    res = simulate(tree, objects=5, turns_per_object=6, seed=0, encoder="colour-histogram")
+    assert len(res.turns) == 30 and res.objects == 5
+    assert KEYS <= set(res.as_dict())
+    seen = set()
+    for turn in res.turns:
+        assert turn.first == (turn.object not in seen)
+        seen.add(turn.object)
+        name = tutor_name(turn.object)
+        if turn.named == turn.object:
+            assert turn.tutor == ("yes",) and turn.right
+        elif turn.named is not None:
+            assert turn.tutor == ("no", name) and not turn.right
+        else:
+            assert turn.tier == "unknown" and turn.tutor == (name,)
+    assert res.turns[0].tier == "unknown"  # nothing taught yet
+    assert res.turns[0].tutor == (res.turns[0].object,)
+    words = sum(len(u.split()) for t in res.turns for u in t.tutor) / 30
+    assert res.tutor_words_per_turn == pytest.approx(words)
+    assert res.named_right == pytest.approx(100 * sum(t.right for t in res.turns) / 30)
+
+
+def test_simulate_command_prints_json(tree, capsys):
+    assert main(["simulate", str(tree), "--objects", "4", "--turns-per-object", "3", "--seed", "2",
+                 "--encoder", "colour-histogram", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert KEYS <= set(out) and out["objects"] == 4 and out["turns_per_object"] == 3
+
+
+def test_simulate_refuses_a_tree_too_small(tree, capsys):
+    assert main(["simulate", str(tree), "--objects", "7", "--encoder", "colour-histogram"]) != 0
+    assert "label folders" in capsys.readouterr().err

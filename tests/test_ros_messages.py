@@ -146,8 +146,9 @@ def test_header_info_and_recognition_json() -> None:
     info = header_info(m)
     assert info == {"seq": 4, "stamp": 12.5, "frame_id": "camera_rgb_optical_frame"}
     assert header_info(msg()) == {}
-    payload = json.loads(recognition_json([Prediction("apple", 0.9), Prediction("banana", 0.1)], info, top=1))
-    assert payload == {"label": "apple", "score": 0.9, "predictions": [{"label": "apple", "score": 0.9}],
-                       "frame": info}
-    assert json.loads(recognition_json([], None)) == {"label": None, "score": None, "predictions": [],
+    payload = json.loads(recognition_json([Prediction("apple", 0.9, "sure"), Prediction("banana", 0.1, "unknown")],
+                                          info, top=1))
+    assert payload == {"label": "apple", "score": 0.9, "tier": "sure",
+                       "predictions": [{"label": "apple", "score": 0.9, "tier": "sure"}], "frame": info}
+    assert json.loads(recognition_json([], None)) == {"label": None, "score": None, "tier": None, "predictions": [],
                                                       "frame": None}

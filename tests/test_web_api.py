@@ -222,7 +222,7 @@ def test_label_actions_rename_remove_forget(serve):
         r = c.delete(f"/api/examples/{exs[0]['id']}")
         assert r.status_code == 200 and r.json()["count"] == 4 and r.json()["learned"] is False
         preds = c.post("/api/recognise", files=files(png("apple", 6))).json()["predictions"]
-        assert [p["label"] for p in preds] == ["banana"]  # apple is no longer learned: only banana is scored
+        assert {p["label"] for p in preds} == {"apple", "banana"}  # apple, still learning, is still recognised
         r = c.patch("/api/labels/banana", json={"label": "Yellow Fruit"})
         assert r.status_code == 200 and r.json()["label"] == "yellow_fruit" and r.json()["count"] == 5
         preds = c.post("/api/recognise", files=files(png("banana", 6))).json()["predictions"]
@@ -230,7 +230,8 @@ def test_label_actions_rename_remove_forget(serve):
         assert c.patch("/api/labels/nothing", json={"label": "x"}).status_code == 404
         r = c.delete("/api/labels/yellow_fruit")
         assert r.status_code == 200 and r.json()["removed"] == 5
-        assert c.post("/api/recognise", files=files(png("banana", 6))).json() == {"predictions": []}
+        assert [p["label"] for p in c.post("/api/recognise", files=files(png("banana", 6))).json()["predictions"]] \
+            == ["apple"]
         assert [lbl["label"] for lbl in c.get("/api/labels").json()["labels"]] == ["apple"]
     assert agent.memory.labels() == {"apple": 4}
 

@@ -59,7 +59,7 @@ class Reply:
         """JSON-ready form, as the HTTP API returns it."""
         return {"text": self.text, "intent": self.intent, "label": self.label, "confidence": self.confidence,
                 "actions": list(self.actions),
-                "predictions": [{"label": p.label, "score": p.score} for p in self.predictions],
+                "predictions": [{"label": p.label, "score": p.score, "tier": p.tier} for p in self.predictions],
                 "example": self.example.as_dict() if self.example else None, "done": self.done}
 
 

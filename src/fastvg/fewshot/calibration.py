@@ -275,8 +275,6 @@ def _logistic(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, 
 
 #: One-sided confidence of the bounds on a tier's error (z of the Wilson score bound: 90%).
 BOUND_Z = 1.2816
-#: ... and of the bound on how many never-seen frames reach "This is" (99%).
-NEVER_SEEN_Z = 2.3263
 
 
 def error_bound(errors: np.ndarray, frames: np.ndarray, z: float = BOUND_Z) -> np.ndarray:
@@ -292,16 +290,20 @@ def error_bound(errors: np.ndarray, frames: np.ndarray, z: float = BOUND_Z) -> n
 
 def conformal_threshold(confidence: np.ndarray, right: np.ndarray, weight: np.ndarray, precision: float,
                         below: float = math.inf, never_seen: np.ndarray | None = None,
-                        never_seen_z: float = BOUND_Z) -> float:
+                        beyond_every_never_seen: bool = False) -> float:
     """Lowest confidence t < below where the tier [t, below) keeps its promise on the calibration frames.
 
     Two bounds, each an upper confidence bound (error_bound) so that a few
     lucky frames do not open a tier: the error among the (weighted) frames in
     [t, below) is at most 1 - precision; and so is the share of the never-seen
     frames at or above t (a new object reaches the tier no more often than its
-    error allows), bounded at never_seen_z (the top tier uses NEVER_SEEN_Z, a
-    99% bound: new objects are the errors a memory can least foresee). inf
-    when no t meets both (the tier stays closed).
+    error allows). beyond_every_never_seen (the top tier): instead, no
+    never-seen frame at or above t, out of at least 1 / (1 - precision) - 1 of
+    them (19 at 95%), so that a new object exchangeable with them beats them
+    all with a chance of at most 1 - precision (the conformal rank argument).
+    A new object that looks like a known one is the error a memory can least
+    foresee (its look-alike is not among the labels yet), so the top tier asks
+    this much. inf when no t meets both (the tier stays closed).
     """
     never = np.zeros(confidence.shape[0], dtype=bool) if never_seen is None else np.asarray(never_seen)
     n_never = int(never.sum())
@@ -314,7 +316,12 @@ def conformal_threshold(confidence: np.ndarray, right: np.ndarray, weight: np.nd
     ok = error_bound(wrong, frames) <= 1.0 - precision
     if n_never:
         above = np.sum(never[~sel]) + np.cumsum(nv)
-        ok &= error_bound(above, np.full(above.shape, n_never), never_seen_z) <= 1.0 - precision
+        if beyond_every_never_seen:
+            ok &= (above == 0) & (1.0 / (n_never + 1.0) <= 1.0 - precision)
+        else:
+            ok &= error_bound(above, np.full(above.shape, n_never)) <= 1.0 - precision
+    elif beyond_every_never_seen:
+        return math.inf
     # only a cut between distinct confidences (ties go together)
     ok &= np.r_[c[1:] < c[:-1], True]
     if not ok.any():
@@ -345,7 +352,7 @@ def fit_confidence(make_head: Callable[[], Head], features: np.ndarray, labels: 
     slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
     conf = 1.0 / (1.0 + np.exp(-(frames.evidence @ slopes + bias)))
     sure_at = conformal_threshold(conf, frames.right, frames.weight, settings.sure_precision,
-                                  never_seen=frames.never_seen, never_seen_z=NEVER_SEEN_Z)
+                                  never_seen=frames.never_seen, beyond_every_never_seen=True)
     likely_at = conformal_threshold(conf, frames.right, frames.weight, settings.likely_precision, below=sure_at,
                                     never_seen=frames.never_seen)
     likely_at = min(likely_at, sure_at)

@@ -133,12 +133,16 @@ def header_info(msg: Any) -> dict[str, Any]:
 
 
 def recognition_json(predictions: Sequence[Prediction], frame: dict[str, Any] | None, top: int = 5) -> str:
-    """What /fastvg/recognition carries: the best label and its score, the next ones, and which frame.
+    """What /fastvg/recognition carries: the best label, its score and tier, the next ones, and which frame.
 
-    {"label": "apple", "score": 0.93, "predictions": [{"label":..., "score":...}, ...], "frame": {...}};
-    label and score are null when nothing is learned yet, frame is null before the first image.
+    {"label": "apple", "score": 0.93, "tier": "sure", "predictions": [{"label":..., "score":..., "tier":...}, ...],
+    "frame": {...}}; tier is the dialogue's ("sure", "likely", "unsure", "unknown": show "don't know" for
+    unknown, as the chat says it); label, score and tier are null when nothing is taught yet, frame is null
+    before the first image.
     """
     best = predictions[0] if predictions else None
     return json.dumps({"label": best.label if best else None, "score": round(best.score, 6) if best else None,
-                       "predictions": [{"label": p.label, "score": round(p.score, 6)} for p in predictions[:top]],
+                       "tier": best.tier if best else None,
+                       "predictions": [{"label": p.label, "score": round(p.score, 6), "tier": p.tier}
+                                       for p in predictions[:top]],
                        "frame": frame}, ensure_ascii=False)

@@ -3,7 +3,6 @@ the capped tier of labels still learning, and the measurement behind `fastvg cal
 import math
 
 import numpy as np
-import pytest
 
 from fastvg import Agent
 from fastvg.config import DialogueSettings, Settings, capped_tier

@@ -1,4 +1,5 @@
 """`fastvg simulate`: the protocol's order, the tutor's answers and the JSON keys, on a small generated tree."""
+import itertools
 import json
 from collections import Counter
 
@@ -36,7 +37,7 @@ def test_schedule_follows_the_protocol(n, t, seed):
     for o in objects:  # each object's sightings in order, the first one before any other
         assert [k for obj, k in turns if obj == o] == list(range(t))
     firsts = [i for i, (_, k) in enumerate(turns) if k == 0]
-    for a, b in zip(firsts, firsts[1:]):  # after each new object, t - 1 reviews of objects met so far
+    for a, b in itertools.pairwise(firsts):  # after each new object, t - 1 reviews of objects met so far
         assert b - a == t
         met = {obj for obj, _ in turns[:a + 1]}
         assert {obj for obj, _ in turns[a + 1:b]} <= met

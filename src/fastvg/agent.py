@@ -27,7 +27,12 @@ from fastvg.dialogue.intents import Intent, parse
 from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
-from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_confidence, recalibrate_after
+from fastvg.fewshot.calibration import (
+    PRIOR,
+    ConfidenceModel,
+    fit_confidence,
+    recalibrate_after,
+)
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
 from fastvg.vision.encoders import Encoder, load_encoder

@@ -45,7 +45,9 @@ class DialogueSettings:
     (fastvg.fewshot.calibration), fitted on its examples each time the head
     changes: "This is" is said where the memory's held-out frames were right
     at least ``sure_precision`` of the time, "I think" ``likely_precision``;
-    below a confidence of ``unsure`` the agent says it does not know.
+    below a confidence of ``guess_from`` the agent says it does not know
+    (from it, it asks "I am not sure. Is this a/an X?": a wrong guess costs the
+    tutor one word, "no", a right one saves saying the name).
     calibrated=False: fixed bounds on the head's top score instead
     (``sure`` / ``likely`` / ``unsure``, the tiers before calibration; for tests
     and comparisons).
@@ -58,6 +60,7 @@ class DialogueSettings:
     calibrated: bool = True
     sure_precision: float = 0.95
     likely_precision: float = 0.8
+    guess_from: float = 0.1
 
     def __post_init__(self) -> None:
         if self.learn_threshold < 1:
@@ -66,6 +69,8 @@ class DialogueSettings:
             raise ValueError("tiers must satisfy 0 <= unsure <= likely <= sure <= 1")
         if not (0.0 < self.likely_precision <= self.sure_precision < 1.0):
             raise ValueError("precisions must satisfy 0 < likely_precision <= sure_precision < 1")
+        if not 0.0 <= self.guess_from <= 1.0:
+            raise ValueError("guess_from must be in [0, 1]")
 
 
 #: The dialogue's tiers, best first ("This is", "I think", "I am not sure", "I don't know").

@@ -33,7 +33,7 @@ Tiers are conformal-style thresholds on that confidence (DialogueSettings):
 at or above it, (errors + 1) / (frames + 1) <= 1 - sure_precision (0.95: a
 wrong "This is" is rare even counting the one frame not seen yet); ``likely_at``
 the same for the band below it with likely_precision (0.8). Below
-``unsure`` (0.3) the agent says it does not know. Never-seen frames count
+``guess_from`` (0.1) the agent says it does not know. Never-seen frames count
 at most half as much as the known ones in total (they are the minority of what
 a camera shows once objects are taught; counting them is what keeps a stranger
 out of the top tier).
@@ -210,7 +210,9 @@ def held_out_frames(make_head: Callable[[], Head], features: np.ndarray, labels:
         if len(chosen) - len(group) < 2:
             continue  # the fit needs two labels, as a memory's does
         out = set(group.tolist())
-        train, known_q, novel_q = [], [], []
+        train: list[int] = []
+        known_q: list[int] = []
+        novel_q: list[int] = []
         for j, rows in enumerate(rows_of):
             if j in out:
                 novel_q.extend(rows.tolist())
@@ -356,6 +358,6 @@ def fit_confidence(make_head: Callable[[], Head], features: np.ndarray, labels: 
     likely_at = conformal_threshold(conf, frames.right, frames.weight, settings.likely_precision, below=sure_at,
                                     never_seen=frames.never_seen)
     likely_at = min(likely_at, sure_at)
-    unsure_at = min(settings.unsure, likely_at)
+    unsure_at = min(settings.guess_from, likely_at)
     return ConfidenceModel((float(slopes[0]), float(slopes[1]), float(slopes[2])), bias, sure_at, likely_at,
                            unsure_at, frames.known, frames.novel)

@@ -70,7 +70,8 @@ def omniglot_tree(omniglot: Path, out: Path, characters: int = 20, seed: int = 0
             Image.fromarray(img).convert("RGB").save(dest / f"drawer{d:02d}.png")
 
 
-def cluster_images(out: Path, labels: int = 20, per_label: int = 15, overlap: float = 0.5, seed: int = 0) -> None:
+def cluster_images(out: Path, labels: int = 20, per_label: int = 15, overlap: float = 0.3, seed: int = 0,
+                   noise: float = 16.0) -> None:
     """Images whose labels are noisy versions of random colour patterns; overlap: share of each label's
     pattern taken from one neighbour (0: unrelated labels, 1: pairs of identical labels)."""
     rng = np.random.default_rng(seed)
@@ -80,7 +81,7 @@ def cluster_images(out: Path, labels: int = 20, per_label: int = 15, overlap: fl
         dest = out / "clusters" / f"pattern {j:02d}"
         dest.mkdir(parents=True, exist_ok=True)
         for i in range(per_label):
-            noisy = np.clip(pattern + rng.normal(0, 40, size=pattern.shape), 0, 255).astype(np.uint8)
+            noisy = np.clip(pattern + rng.normal(0, noise, size=pattern.shape), 0, 255).astype(np.uint8)
             Image.fromarray(noisy).resize((224, 224), Image.NEAREST).save(dest / f"{i:02d}.png")
 
 

@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also print tier precision, ECE and open-set figures (as `fastvg calibration`)")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("calibration", help="does the confidence mean what it says? tier precision, ECE, AUROC")
+    p = sub.add_parser("calibration", help="does the confidence mean what it says? tier precision, ECE, AUROC "
+                                           "(tiers from the confidence model each episode's support fits)")
     _data_options(p)
     p.add_argument("--ways", type=int, default=20, help="labels per closed-set episode (default 20)")
     p.add_argument("--shots", type=int, default=5, help="support images per label (default 5)")
@@ -152,7 +153,8 @@ def _print_calibration(cal) -> None:
     for o in cal.open_set:
         print(f"  open set, {o.taught} taught label(s): AUROC {o.auroc:.3f}; never-taught queries answered "
               f"'not sure' or 'don't know' {100 * o.never_taught_hedged:.1f}% ('don't know' "
-              f"{100 * o.never_taught_unknown:.1f}%); taught queries right {100 * o.taught_accuracy:.1f}%, "
+              f"{100 * o.never_taught_unknown:.1f}%, 'This is' {100 * o.never_taught_sure:.1f}%); "
+              f"taught queries right {100 * o.taught_accuracy:.1f}%, "
               f"'This is' {100 * o.taught_sure:.1f}%")
 
 

@@ -8,9 +8,10 @@ import time
 
 import pytest
 
-from conftest import SOTA, sota_path
+from conftest import SOTA, generated_path, sota_path
 
 FASTVG = [sys.executable, "-m", "fastvg"]
+pytestmark = pytest.mark.usefixtures("plumbing_env")  # the subprocesses run the colour-histogram encoder
 
 
 def run(args, stdin="", check=True):
@@ -26,14 +27,15 @@ def replies(stdout):
     return [line[3:] for line in stdout.splitlines() if line.startswith("S> ")]
 
 
-def test_done_when_example(sota, tmp_path):
-    """The issue's own check: one piped line shows an image, the next teaches it."""
+def test_done_when_example(tmp_path):
+    """The issue's own check: one piped line shows an image, the next teaches it (a generated picture)."""
     out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")],
-              f"/show {sota_path('apple', 0)}\nthis is an apple\n")
+              f"/show {generated_path('apple', 0)}\nthis is an apple\n")
     assert out.stdout == "S> Please, show me more examples of apple.\n"
 
 
-def test_scripted_session_restart_and_memory_commands(sota, tmp_path):
+def test_scripted_session_restart_and_memory_commands(sota, tmp_path, monkeypatch):
+    monkeypatch.delenv("FASTVG_ENCODER")  # the tiers of a recognition are asserted: the real encoder
     mem = str(tmp_path / "m")
     lines = []
     for lbl in ("apple", "banana"):
@@ -148,3 +150,12 @@ def test_sigkill_while_learning_loses_nothing_replied(sota, tmp_path):
         stored = sum(json.loads(run(["memory", "list", "--json", "--memory", mem]).stdout)["labels"].values())
         assert stored >= total_replied
         assert stored <= total_replied + round_ + 1  # at most the in-flight examples on top
+
+
+def test_help_lists_the_terminal_commands_too(tmp_path):
+    """The dialogue's help, then the chat's own /commands (no data needed)."""
+    out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")], "help\n")
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("S> You can say") and "/show PATH" in lines[1] and "/quit" in lines[1]
+    out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")], "/nonsense\n")
+    assert "/show PATH" in out.stdout

@@ -16,15 +16,24 @@ import logging
 import threading
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from fastvg.config import Settings, capped_tier, default_memory_dir, tier_of
-from fastvg.dialogue.intents import Intent, parse
-from fastvg.dialogue.policy import Action, DialogueState, Knowledge, Prediction, decide
+from fastvg.dialogue.intents import Intent, IntentKind, parse
+from fastvg.dialogue.policy import (
+    SCENE_KINDS,
+    Action,
+    DialogueState,
+    DoneKind,
+    Knowledge,
+    Prediction,
+    decide,
+    decide_scene,
+)
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.fewshot.calibration import (
@@ -33,9 +42,11 @@ from fastvg.fewshot.calibration import (
     fit_confidence,
     recalibrate_after,
 )
+from fastvg.grounding import Detection, clip_box
+from fastvg.grounding import detector as grounding
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
-from fastvg.vision.encoders import Encoder, load_encoder
+from fastvg.vision.encoders import ENCODERS, Encoder, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
 
 log = logging.getLogger(__name__)
@@ -48,24 +59,31 @@ class Reply:
     text: the reply; intent: the utterance's intent kind; label / confidence:
     what the reply is about; actions: what was done ("store", "retrain",
     "forget", "forget_all", "undo", "exit"); predictions: scores of the frame
-    when it was recognised; example: the stored example, if one was stored.
+    when it was recognised; example: the stored example, if one was stored;
+    box: the region of the frame the reply is about (x0, y0, x1, y1), when a
+    point or box was given or an object was picked out of a scene;
+    detections: the objects found, for the scene questions ("Where is ...").
     """
 
     text: str
-    intent: str
+    intent: IntentKind
     label: str | None = None
     confidence: float | None = None
-    actions: tuple[str, ...] = ()
+    actions: tuple[DoneKind, ...] = ()
     predictions: tuple[Prediction, ...] = ()
     example: Example | None = None
     done: bool = False
+    box: tuple[int, int, int, int] | None = None
+    detections: tuple[Detection, ...] = ()
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form, as the HTTP API returns it."""
         return {"text": self.text, "intent": self.intent, "label": self.label, "confidence": self.confidence,
                 "actions": list(self.actions),
                 "predictions": [{"label": p.label, "score": p.score, "tier": p.tier} for p in self.predictions],
-                "example": self.example.as_dict() if self.example else None, "done": self.done}
+                "example": self.example.as_dict() if self.example else None, "done": self.done,
+                "box": list(self.box) if self.box else None,
+                "detections": [d.as_dict() for d in self.detections]}
 
 
 @dataclass
@@ -74,6 +92,7 @@ class _Frame:
     sha256: str
     features: np.ndarray
     source: str = "camera"
+    box: tuple[int, int, int, int] | None = None  # the region of the frame given, when pixels are a crop of it
 
 
 @dataclass
@@ -140,7 +159,7 @@ class _Support:
         self.pending: list[int] = []
 
     @classmethod
-    def load(cls, memory: Memory, encoder: Encoder) -> "_Support":
+    def load(cls, memory: Memory, encoder: Encoder) -> _Support:
         """Every example's features for this encoder, in one bulk read (computed only where missing)."""
         x, labels, ids = memory.feature_matrix(encoder)
         sup = cls(encoder.dim)
@@ -184,10 +203,10 @@ class _Support:
 class Agent:
     """A tutor-taught visual agent over one memory directory."""
 
-    def __init__(self, memory: Memory, encoder: Encoder, settings: Settings) -> None:
+    def __init__(self, memory: Memory, encoder: Encoder | None, settings: Settings, lazy: bool = False) -> None:
         self.memory = memory
-        self.encoder = encoder
         self.settings = settings
+        self._encoder = encoder  # None: loaded from settings.encoder on first use
         self.state = DialogueState()
         self._pending: _Frame | None = None
         self._mutex = threading.RLock()  # mutations are serialised; recognition reads self._model
@@ -195,28 +214,34 @@ class Agent:
         self._recent_lock = threading.Lock()
         self._head_lock = threading.Lock()  # held while a head is updated in place or used to predict
         self._model = _Model(None)
-        self._support = _Support(encoder.dim)
-        self.retrain()
+        self._support = _Support(1)
+        self._loaded = False  # support set and head built (retrain); lazy agents build them on first use
+        if not lazy:
+            self.retrain()
 
     @classmethod
     def open(cls, memory_dir: str | Path | None = None, settings: Settings | None = None, *,
-             encoder: Encoder | None = None) -> Agent:
+             encoder: Encoder | None = None, lazy: bool = False) -> Agent:
         """Open the agent of a memory directory (default: $FASTVG_MEMORY or the per-user data dir).
 
         settings names the encoder and the head (and the head's parameters): the
         agent runs ``settings.encoder``. encoder: an already loaded encoder to use
         instead (tests, benchmarks, a process that runs several agents); then
-        ``settings.encoder`` is set to its name.
+        ``settings.encoder`` is set to its name. lazy: load the encoder and fit
+        the head only when first needed (editing the memory, as `fastvg memory
+        forget` does, then never loads them); by default both are ready on return.
         """
         settings = settings or Settings()
         if encoder is None:
-            encoder = load_encoder(settings.encoder)
+            ENCODERS.get(settings.encoder)  # fail on a bad encoder name before the memory is locked
+            if not lazy:
+                encoder = load_encoder(settings.encoder)
         elif encoder.name != settings.encoder:
             settings = dataclasses.replace(settings, encoder=encoder.name)
         cls._new_head(settings)  # fail on a bad head name or parameter before the memory is locked
         memory = Memory.open(memory_dir if memory_dir is not None else default_memory_dir())
         try:
-            return cls(memory, encoder, settings)
+            return cls(memory, encoder, settings, lazy=lazy)
         except BaseException:
             memory.close()
             raise
@@ -236,10 +261,27 @@ class Agent:
         """An unfitted head of the settings' name, seed and parameters."""
         return create_head(settings.head, seed=settings.seed, **settings.head_params)
 
+    @property
+    def encoder(self) -> Encoder:
+        """The image encoder (loaded on first use by a lazy agent)."""
+        if self._encoder is None:
+            with self._mutex:
+                if self._encoder is None:
+                    self._encoder = load_encoder(self.settings.encoder)
+        return self._encoder
+
+    def _ensure_model(self) -> None:
+        """Build the support set and the head if this (lazy) agent has not yet."""
+        if not self._loaded:
+            with self._mutex:
+                if not self._loaded:
+                    self.retrain()
+
     # ------------------------------------------------------------ knowledge
     @property
     def model(self) -> ModelView:
         """A read-only snapshot of the head and the support set (see ModelView); costs no copy of the features."""
+        self._ensure_model()
         with self._mutex:
             model, sup = self._model, self._support
             support = sup.x.view()
@@ -266,6 +308,7 @@ class Agent:
         with self._mutex:
             self._support = _Support.load(self.memory, self.encoder)
             self._refit()
+            self._loaded = True
         took = time.perf_counter() - t0
         log.info("retrained on %d labels in %.3f s", len(self._model.labels), took)
         return took
@@ -337,6 +380,7 @@ class Agent:
         return _Frame(pixels, digest, feats, source)
 
     def _scores(self, seen: _Frame, top: int | None = None) -> list[Prediction]:
+        self._ensure_model()
         model = self._model
         if model.head is None:
             return []
@@ -371,18 +415,29 @@ class Agent:
         return self._scores(self._see(frame), top)
 
     # ------------------------------------------------------------ talking
-    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera") -> Reply:
+    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera",
+                point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
         """Answer one utterance about the frame in front of the camera (None when there is none).
 
+        point (x, y) or box (x0, y0, x1, y1), in pixels of frame: what "this"
+        is in "What is this?" / "This is a/an X." (teaching stores the
+        object's crop). Without either, "What is this?" is about the object
+        nearest the frame's centre when several are recognised, else the whole frame.
         A frame that cannot be used (empty, wrong type, too small) raises InvalidImageError;
         interfaces show its message.
         """
-        return self._respond(parse(text), frame, source, keep_state=False)
+        intent = parse(text)
+        if intent.kind in SCENE_KINDS:
+            return self._respond_scene(intent, frame)
+        return self._respond(intent, frame, source, keep_state=False, point=point, box=box)
 
-    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool) -> Reply:
+    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool,
+                 point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
+        self._ensure_model()
         with self._mutex:
             state = DialogueState() if keep_state else self.state
-            seen = self._see(frame, source) if frame is not None and intent.kind in ("teach", "ask") else None
+            seen = (self._see_pointed(frame, source, intent.kind, point, box)
+                    if frame is not None and intent.kind in ("teach", "ask") else None)
             scores = self._scores(seen) if (seen is not None and intent.kind == "ask") else None
             last = self.memory.last_example()
             knowledge = Knowledge(counts=self.memory.labels(), last_label=last.label if last else None,
@@ -396,10 +451,11 @@ class Agent:
                     self._pending = None
                 self.state = decision.state
             return Reply(decision.text, decision.intent, decision.label, decision.confidence, tuple(done),
-                         tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions))
+                         tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions),
+                         box=seen.box if seen is not None else None)
 
-    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[str], Example | None]:
-        done: list[str] = []
+    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[DoneKind], Example | None]:
+        done: list[DoneKind] = []
         stored: Example | None = None
         retrain = refit = False
         for act in actions:
@@ -448,33 +504,42 @@ class Agent:
     # ------------------------------------------------------------ the one write path
     # Every change to the memory goes through these methods (interfaces never call the memory's
     # writing methods): each keeps the in-memory support set and the head in step, so no change
-    # needs a full reload of the stored features.
-    def learn(self, label: str, frame: np.ndarray, source: str = "api") -> Reply:
-        """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state."""
-        return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True)
+    # needs a full reload of the stored features. A lazy agent that has not built them yet only
+    # changes the memory: they are built from it on first use.
+    def learn(self, label: str, frame: np.ndarray, source: str = "api", point: tuple[float, float] | None = None,
+              box: Sequence[float] | None = None) -> Reply:
+        """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state.
+
+        point / box: store only the object there (its crop), as with respond().
+        """
+        return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True,
+                             point=point, box=box)
 
     def forget(self, label: str) -> int:
         """Forget every example of a label; returns how many were removed."""
         with self._mutex:
             n = self.memory.forget(label)
-            self._drop_label(label)
-            self._refit()
+            if self._loaded:
+                self._drop_label(label)
+                self._refit()
             return n
 
     def forget_all(self) -> int:
         """Forget every example of every label; returns how many were removed."""
         with self._mutex:
             n = self.memory.forget_all()
-            self._support.keep(np.zeros(self._support.n, dtype=bool))
-            self._refit()
+            if self._loaded:
+                self._support.keep(np.zeros(self._support.n, dtype=bool))
+                self._refit()
             return n
 
     def remove_example(self, example_id: int) -> Example:
         """Remove one stored example (FastvgError when there is none with that id); returns it."""
         with self._mutex:
             ex = self.memory.remove(example_id)
-            self._support.keep(np.array([i != ex.id for i in self._support.ids], dtype=bool))
-            self._refit()
+            if self._loaded:
+                self._support.keep(np.array([i != ex.id for i in self._support.ids], dtype=bool))
+                self._refit()
             return ex
 
     def undo(self) -> Example | None:
@@ -488,8 +553,9 @@ class Agent:
         with self._mutex:
             old_n, new_n = normalise_label(old), normalise_label(new)
             moved = self.memory.rename(old_n, new_n)
-            self._support.labels = [new_n if lbl == old_n else lbl for lbl in self._support.labels]
-            self._refit()
+            if self._loaded:
+                self._support.labels = [new_n if lbl == old_n else lbl for lbl in self._support.labels]
+                self._refit()
             return moved
 
     def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], total: int | None = None,
@@ -521,6 +587,8 @@ class Agent:
 
     def _take_new_examples(self, after: int) -> None:
         """Append the examples stored after id ``after`` (with their stored features) and update the head."""
+        if not self._loaded:
+            return
         new = [e for e in self.memory.examples() if e.id > after]
         if not new:
             return
@@ -532,3 +600,118 @@ class Agent:
         for e in sorted(new, key=lambda e: e.id):
             self._support.append(e.id, e.label, found[e.image_sha256])
         self._update_model()
+
+    # ------------------------------------------------------------ grounding (regions of a frame)
+    def _score_matrix(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The confidences (n, n_labels) of feature rows and the head's classes; no columns when nothing is taught."""
+        model = self._model
+        if model.head is None:
+            return np.zeros((features.shape[0], 0), dtype=np.float32), np.empty(0, dtype=object)
+        with self._head_lock:
+            proba, classes = model.head.predict_proba(features), np.asarray(model.head.classes_)
+        if self.settings.dialogue.calibrated:  # the memory's confidence, as recognise gives it
+            proba = model.confidence.confidence(proba)
+        return proba, classes
+
+    def _tier(self, label: str, score: float) -> str:
+        """The dialogue tier of a label's confidence (from _score_matrix): the one the policy words answers with."""
+        model, dialogue = self._model, self.settings.dialogue
+        tier = model.confidence.tier(score) if dialogue.calibrated else tier_of(score, dialogue)
+        return capped_tier(tier, model.counts.get(label, 0), dialogue)
+
+    def _detect(self, pixels: np.ndarray) -> list[Detection]:
+        self._ensure_model()
+        if self._model.head is None:
+            return []
+        return grounding.detect(pixels, self.encoder, self._score_matrix, self._tier)
+
+    def detect(self, frame: np.ndarray) -> list[Detection]:
+        """Every learned object found in the frame, best first: Detection(label, score, box) with the box in pixels.
+
+        An object is reported when the score of its crop is in one of the
+        dialogue's naming tiers (at least "unsure": what the agent would at
+        least say "I am not sure. Is this ...?" about).
+        """
+        return self._detect(validate_frame(frame))
+
+    def locate(self, frame: np.ndarray, label: str) -> list[Detection]:
+        """The places where a learned label is in the frame, best first (empty when it is not there)."""
+        wanted = normalise_label(label)
+        self._ensure_model()
+        if self._model.head is None:
+            return []
+        return grounding.locate(validate_frame(frame), wanted, self.encoder, self._score_matrix, self._tier)
+
+    def neighbour(self, frame: np.ndarray, label: str, side: str) -> Detection | None:
+        """The object nearest the label's best place on one side ("left" / "right"); None when there is none."""
+        from fastvg.grounding.relations import neighbour
+
+        wanted = normalise_label(label)
+        found = self._around(validate_frame(frame), wanted)
+        anchor = found[0] if found and found[0].label == wanted else None
+        return neighbour(anchor, found, side) if anchor is not None else None
+
+    def region_named(self, frame: np.ndarray, box: Sequence[float]) -> str | None:
+        """The label the agent names the region in box with (its tier at least "unsure"), or None."""
+        self._ensure_model()
+        pixels = validate_frame(frame)
+        h, w = pixels.shape[:2]
+        region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, box=clip_box(box, w, h))
+        if region.label is None or self._tier(region.label, region.score) == "unknown":
+            return None
+        return region.label
+
+    def _around(self, pixels: np.ndarray, label: str | None) -> list[Detection]:
+        """The detections a scene question reads: the label's best place first (Scan.around), or all of them."""
+        self._ensure_model()
+        if self._model.head is None:
+            return []
+        scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier)
+        return scan.around(label) if label is not None else scan.detect()
+
+    def _see_pointed(self, frame: np.ndarray, source: str, kind: str, point: tuple[float, float] | None,
+                     box: Sequence[float] | None) -> _Frame:
+        """What "this" is: the region at a point or a box, the object nearest the centre of a scene, or the frame."""
+        if point is None and box is None and kind != "ask":
+            return self._see(frame, source)
+        pixels = validate_frame(frame)
+        h, w = pixels.shape[:2]
+        if box is not None:
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier,
+                                         box=clip_box(box, w, h))
+        elif point is not None:
+            x, y = (float(v) for v in point)
+            if not (0 <= x < w and 0 <= y < h):
+                raise FastvgError(f"The point ({x:g}, {y:g}) lies outside the {w} x {h} frame; point inside it.")
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, point=(x, y))
+        else:
+            # "What is this?" about a scene: the recognised object nearest the centre; a frame with one
+            # object (or none recognised) is looked at whole, exactly as without grounding
+            confident = [d for d in self._detect(pixels) if d.tier in ("likely", "sure")]
+            if len(confident) < 2:
+                return self._see(pixels, source)
+            from fastvg.grounding.relations import nearest_to
+
+            chosen = nearest_to(confident, w / 2.0, h / 2.0)
+            assert chosen is not None
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, box=chosen.box)
+        pixels_of = grounding.crop(pixels, region.box)
+        return _Frame(pixels_of, image_hash(pixels_of), region.features, source, region.box)
+
+    def _respond_scene(self, intent: Intent, frame: np.ndarray | None) -> Reply:
+        """ "Where is the X?", "What do you see?", "Is there a/an X?", "What is left/right of the X?"."""
+        with self._mutex:
+            pixels = validate_frame(frame) if frame is not None else None
+            asked = None
+            if intent.label is not None:
+                try:
+                    asked = normalise_label(intent.label)
+                except FastvgError:
+                    asked = None  # the policy says what is wrong with the label
+            found = self._around(pixels, asked) if pixels is not None else []
+            knowledge = Knowledge(counts=self.memory.labels(), has_frame=pixels is not None)
+            width = pixels.shape[1] if pixels is not None else 0
+            decision = decide_scene(self.state, intent, knowledge, found, width, self.settings.dialogue)
+            about = next((d for d in found if d.label == decision.label), None)
+            return Reply(decision.text, decision.intent, decision.label, decision.confidence,
+                         box=about.box if about is not None else None, detections=tuple(found))

@@ -2,7 +2,9 @@
 
 Replies are printed as ``S> ...`` on stdout, one per utterance. Lines that
 start with ``/`` drive the session: ``/show PATH`` (put an image in front of a
-``--camera sim``), ``/quit``.
+``--camera sim``), ``/point X Y`` and ``/box X0 Y0 X1 Y1`` (point at an object,
+in pixels of the frame, for the next utterance: "What is this?" or "This is
+a/an X."; an utterance may follow on the same line), ``/quit``.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from fastvg.agent import Agent
 from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import CameraError, FastvgError, InvalidImageError
+from fastvg.grounding import Pointing
 from fastvg.interfaces.options import add_camera_option, add_memory_option, add_model_options
 from fastvg.vision.frames import SimulatedCamera, open_camera
 
@@ -65,6 +68,7 @@ def run_chat(args: argparse.Namespace) -> int:
 def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool = False) -> int:
     """The read-reply loop of the terminal chat. Returns 0 on exit or end of input."""
     known = agent.known_labels()
+    pointing: Pointing = {}  # point / box of the next utterance (/point, /box)
     if interactive:
         n = len(known)
         say(out, f"Hello! I know {n} label{'s' if n != 1 else ''}. Say \"help\" to see what you can say.")
@@ -78,6 +82,15 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
         text = line.strip()
         if not text:
             continue
+        if text.startswith(("/point", "/box")):
+            try:
+                pointing, text = pointing_command(text)
+            except FastvgError as exc:
+                say(out, str(exc))
+                continue
+            if not text:
+                say(out, f"Pointing {describe_pointing(pointing)} for the next utterance.")
+                continue
         if text.startswith("/"):
             if handle_command(text, camera, out):
                 return 0
@@ -86,16 +99,29 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
         try:
             if needs_frame(text):
                 frame = camera.read()
-            reply = agent.respond(text, frame, source=getattr(camera, "description", "camera"))
+            reply = agent.respond(text, frame, source=getattr(camera, "description", "camera"),
+                                  **(pointing if frame is not None else {}))
         except InvalidImageError as exc:
             say(out, f"I can't use this frame: {exc}")
             continue
         except FastvgError as exc:
             say(out, str(exc))
             continue
+        finally:
+            if frame is not None:
+                pointing = {}  # a gesture is about one utterance
         say(out, reply.text)
+        if reply.intent == "help":  # the dialogue's help, then what only this terminal understands
+            say(out, chat_commands_help(camera))
         if reply.done:
             return 0
+
+
+def chat_commands_help(camera) -> str:
+    """The terminal's own /commands, for the help it prints after the dialogue's (which knows nothing of them)."""
+    if isinstance(camera, SimulatedCamera):
+        return "In this terminal: /show PATH (put an image in front of the camera), /hide (take it away), /quit."
+    return "In this terminal: /quit. (/show PATH works with --camera sim.)"
 
 
 def handle_command(text: str, camera, out: TextIO) -> bool:
@@ -120,8 +146,34 @@ def handle_command(text: str, camera, out: TextIO) -> bool:
         if isinstance(camera, SimulatedCamera):
             camera.clear()
         return False
-    say(out, f"Unknown command {cmd}. Use /show PATH, /hide or /quit.")
+    say(out, f"Unknown command {cmd}. Use /show PATH, /hide, /point X Y, /box X0 Y0 X1 Y1 or /quit.")
     return False
+
+
+def pointing_command(text: str) -> tuple[Pointing, str]:
+    """ "/point X Y [utterance]" or "/box X0 Y0 X1 Y1 [utterance]" -> (respond()'s point / box, the utterance)."""
+    cmd, _, rest = text.partition(" ")
+    n = 2 if cmd == "/point" else 4
+    words = rest.split()
+    usage = "Usage: /point X Y or /box X0 Y0 X1 Y1 (pixels), optionally followed by what you say."
+    if cmd not in ("/point", "/box") or len(words) < n:
+        raise FastvgError(usage)
+    try:
+        v = [float(w.rstrip(",")) for w in words[:n]]
+    except ValueError:
+        raise FastvgError(usage) from None
+    rest_text = " ".join(words[n:])
+    if n == 2:
+        return {"point": (v[0], v[1])}, rest_text
+    return {"box": (v[0], v[1], v[2], v[3])}, rest_text
+
+
+def describe_pointing(pointing: Pointing) -> str:
+    """ "at (120, 80)" or "at the box (10, 10, 200, 150)", for the confirmation line."""
+    if "point" in pointing:
+        x, y = pointing["point"]
+        return f"at ({x:g}, {y:g})"
+    return "at the box (" + ", ".join(f"{v:g}" for v in pointing.get("box", ())) + ")"
 
 
 def start_preview(camera, agent: Agent) -> "PreviewWindow":

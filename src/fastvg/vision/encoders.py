@@ -19,8 +19,14 @@ import numpy as np
 
 from fastvg.errors import FastvgError, UnknownEncoderError
 from fastvg.registry import Registry
-from fastvg.vision.efficientnet_lite import (EFFICIENTNET_LITE, FEATURE_DIM, EfficientNetLiteSpec,  # noqa: F401
-                                             efficientnet_lite_input, file_sha256, load_torch_model)
+from fastvg.vision.efficientnet_lite import (  # noqa: F401
+    EFFICIENTNET_LITE,
+    FEATURE_DIM,
+    EfficientNetLiteSpec,
+    efficientnet_lite_input,
+    file_sha256,
+    load_torch_model,
+)
 from fastvg.vision.preprocess import validate_frame
 
 log = logging.getLogger(__name__)
@@ -85,7 +91,9 @@ EncoderFactory = Callable[..., Encoder]
 #: Every encoder by name. Conv-4 encoders are known by the module that registers them, imported on first use.
 ENCODERS: Registry[EncoderFactory] = Registry("encoder", UnknownEncoderError, lazy={
     "conv4-omniglot": "fastvg.vision.conv4", "conv4-sota": "fastvg.vision.conv4",
-    "colour-histogram": "fastvg.vision.histogram"})
+    "colour-histogram": "fastvg.vision.histogram",
+    # int8 EfficientNet-Lite (static ONNX Runtime quantisation), registered by fastvg.vision.quantise
+    **{f"efficientnet-lite{i}-int8{flip}": "fastvg.vision.quantise" for i in (0, 1, 2) for flip in ("", "-flip")}})
 _AUTO_BACKEND: dict[str, Callable[[], str]] = {}
 
 

@@ -6,9 +6,10 @@ The ONNX graph is exported from the packaged torch weights on first use
 a ``.sha256`` file that holds the checksum of the .onnx file itself. A cached
 file whose checksum differs (a torn or corrupted write), or that ONNX Runtime
 cannot load, is exported again. New weights give a new file name, and so does a
-new export recipe (``recipe`` digests the torch model's loading code, the
-package versions and the opset), so a change to how the torch model is built
-never leaves a stale graph in use. Both files are written to a temporary name,
+new export recipe (``recipe``: :data:`EXPORT_RECIPE_VERSION`, raised by hand
+when the way the graph is built changes, and a digest of the torch and model
+package versions and the opset; see :func:`export_recipe`), so a change to how
+the torch model is built never leaves a stale graph in use. Both files are written to a temporary name,
 fsynced and renamed, so a crash never leaves a half-written model under the
 real name. Every export is checked against torch on a probe batch before it is
 kept.
@@ -25,15 +26,21 @@ import logging
 import os
 import threading
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fastvg.config import default_cache_dir
 from fastvg.errors import FastvgError
-from fastvg.vision.efficientnet_lite import (FEATURE_DIM, EfficientNetLiteSpec, efficientnet_lite_input, file_sha256,
-                                             load_torch_model)
+from fastvg.vision.efficientnet_lite import (
+    FEATURE_DIM,
+    EfficientNetLiteSpec,
+    efficientnet_lite_input,
+    file_sha256,
+    load_torch_model,
+)
 
 log = logging.getLogger(__name__)
 
@@ -112,7 +119,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     import torch
 
     class _PooledFeatures(torch.nn.Module):
-        def __init__(self, model: torch.nn.Module) -> None:
+        def __init__(self, model: Any) -> None:  # an EfficientNet (the package has no types)
             super().__init__()
             self.model = model
 
@@ -125,7 +132,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     buf = io.BytesIO()
     with warnings.catch_warnings(), torch.inference_mode():
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer notices
-        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,
+        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,  # type: ignore[arg-type]
                           input_names=["images"], output_names=["features"],
                           dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
     data = buf.getvalue()
@@ -140,7 +147,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     return path
 
 
-def _verify_export(data: bytes, module: object, spec: EfficientNetLiteSpec) -> None:
+def _verify_export(data: bytes, module: Callable[[Any], Any], spec: EfficientNetLiteSpec) -> None:
     """Refuse an export whose features on a fixed probe batch differ from torch's by more than the tolerance."""
     import onnxruntime as ort
     import torch
@@ -151,7 +158,7 @@ def _verify_export(data: bytes, module: object, spec: EfficientNetLiteSpec) -> N
     session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
     got = session.run(None, {session.get_inputs()[0].name: x})[0]
     with torch.inference_mode():
-        want = module(torch.from_numpy(x)).numpy()  # type: ignore[operator]
+        want = module(torch.from_numpy(x)).numpy()
     err = float(np.max(np.abs(got - want)))
     if not err <= EXPORT_TOLERANCE:
         raise RuntimeError(f"the ONNX export of {spec.name} differs from torch by {err:.2e}")

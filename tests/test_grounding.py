@@ -153,7 +153,8 @@ def test_pointing_names_the_object_under_the_point(agent):
     for o in sc.objects:
         x0, y0, x1, y1 = o.box
         reply = agent.respond("What is this?", sc.image, point=((x0 + x1) / 2, (y0 + y1) / 2))
-        assert reply.label == o.label and reply.text.endswith("Am I right?")
+        # named in any tier (a small memory's own calibration may keep it at "I am not sure. Is this ...?")
+        assert reply.label == o.label and (reply.text.endswith("Am I right?") or reply.text.startswith("I am not sure"))
         assert iou(reply.box, o.box) >= 0.5
         reply = agent.respond("What is this?", sc.image, box=o.box)
         assert reply.label == o.label and reply.box == o.box
@@ -222,8 +223,9 @@ def test_chat_point_and_box(agent):
     chat_loop(agent, cam, io.StringIO(script), out)
     lines = [ln[3:] for ln in out.getvalue().splitlines()]
     assert lines[0] == f"Pointing at ({cx}, {cy}) for the next utterance."
-    assert lines[1] in ("This is a red. Am I right?", "I think this is a red. Am I right?")
-    assert lines[3] in ("This is a blue. Am I right?", "I think this is a blue. Am I right?")
+    named = ("This is a {0}. Am I right?", "I think this is a {0}. Am I right?", "I am not sure. Is this a {0}?")
+    assert lines[1] in [f.format("red") for f in named]
+    assert lines[3] in [f.format("blue") for f in named]
     assert lines[5].startswith("Usage: /point X Y") and lines[6].startswith("Usage: /point X Y")
 
 

@@ -603,21 +603,19 @@ class Agent:
 
     # ------------------------------------------------------------ grounding (regions of a frame)
     def _score_matrix(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The confidences (n, n_labels) of feature rows and the head's classes; no columns when nothing is taught."""
+        """The head's scores (n, n_labels) of feature rows and its classes; no columns when nothing is learned."""
         model = self._model
         if model.head is None:
             return np.zeros((features.shape[0], 0), dtype=np.float32), np.empty(0, dtype=object)
         with self._head_lock:
-            proba, classes = model.head.predict_proba(features), np.asarray(model.head.classes_)
-        if self.settings.dialogue.calibrated:  # the memory's confidence, as recognise gives it
-            proba = model.confidence.confidence(proba)
-        return proba, classes
+            return model.head.predict_proba(features), np.asarray(model.head.classes_)
 
     def _tier(self, label: str, score: float) -> str:
-        """The dialogue tier of a label's confidence (from _score_matrix): the one the policy words answers with."""
-        model, dialogue = self._model, self.settings.dialogue
-        tier = model.confidence.tier(score) if dialogue.calibrated else tier_of(score, dialogue)
-        return capped_tier(tier, model.counts.get(label, 0), dialogue)
+        """The dialogue tier of a region's head score: fixed bounds (config.tier_of), capped for labels still
+        learning. Regions are crops, not frames like the memory's examples, so the memory's confidence model
+        (fitted on whole frames) is not applied to them yet."""
+        return capped_tier(tier_of(score, self.settings.dialogue), self._model.counts.get(label, 0),
+                           self.settings.dialogue)
 
     def _detect(self, pixels: np.ndarray) -> list[Detection]:
         self._ensure_model()

@@ -2,7 +2,7 @@
 
 It sits between vision and the agent: class-agnostic region proposals from
 the pixels (:mod:`fastvg.grounding.proposals`), the candidate crops encoded
-in one batch and scored by the agent's head (:mod:`fastvg.grounding.detector`),
+and scored by the agent's head (:mod:`fastvg.grounding.detector`),
 and the spatial words computed from the boxes
 (:mod:`fastvg.grounding.relations`). Results are :class:`Detection` objects
 with boxes in pixels of the frame given.

@@ -1,4 +1,4 @@
-"""Detection by proposals and verification: crops of the candidate regions, encoded in one batch, scored by the head.
+"""Detection by proposals and verification: the candidate regions' crops encoded and scored by the head.
 
     found = detect(frame, encoder, scorer, tier)
     region = region_at(frame, encoder, scorer, tier, point=(320, 200))
@@ -77,8 +77,9 @@ def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
     """Features (n, dim), scores (n, n_labels) and the classes of the boxes' crops; the head scores them at once.
 
     The crops go through the encoder :data:`CROP_CHUNK` at a time: on the
-    2-core machine eight single runs of ONNX Runtime took a third to two thirds
-    of the time of one batch of eight (``python benchmarks/grounding.py --chunks``).
+    2-core machine eight single runs of ONNX Runtime were never slower than one
+    batch of eight, and up to three times faster (``python benchmarks/grounding.py --chunks``,
+    docs/grounding.md).
     """
     crops = [crop(frame, b) for b in boxes]
     feats = np.concatenate([encoder.encode(crops[i:i + CROP_CHUNK]) for i in range(0, len(crops), CROP_CHUNK)])

@@ -99,3 +99,9 @@ def test_bad_pointing_is_a_clear_error(client, fields):
     r = post(client, "/api/chat", sc.image, text="What is this?", **fields)
     assert r.status_code in (400, 422), r.text
     assert r.json()["message"]
+
+
+def test_the_page_can_load_scene_js(client):
+    r = client.get("/static/scene.js")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/javascript")
+    assert "FastvgScene" in r.text and "takePointing" in r.text

@@ -6,7 +6,7 @@ forget, undo). It never prints and never reads stdin: interfaces do that.
     from fastvg import Agent, Settings
     with Agent.open("/tmp/m", Settings(encoder="efficientnet-lite0", head="prototype")) as agent:
         agent.respond("This is an apple.", frame)
-        agent.recognise(frame)          # [Prediction("apple", 0.93), ...]
+        agent.recognise(frame)          # [Prediction("apple", 0.93, "sure"), ...]
         agent.model.labels              # ("apple", ...): a read-only view for measurements
 """
 from __future__ import annotations
@@ -15,18 +15,35 @@ import dataclasses
 import logging
 import threading
 import time
-from collections import OrderedDict
-from collections.abc import Iterable
+from collections import Counter, OrderedDict
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from fastvg.config import Settings, default_memory_dir
+from fastvg.config import Settings, capped_tier, default_memory_dir, tier_of
 from fastvg.dialogue.intents import Intent, IntentKind, parse
-from fastvg.dialogue.policy import Action, DialogueState, DoneKind, Knowledge, Prediction, decide
+from fastvg.dialogue.policy import (
+    SCENE_KINDS,
+    Action,
+    DialogueState,
+    DoneKind,
+    Knowledge,
+    Prediction,
+    decide,
+    decide_scene,
+)
 from fastvg.errors import FastvgError
 from fastvg.fewshot.base import Head, create_head, supports_partial_fit
+from fastvg.fewshot.calibration import (
+    PRIOR,
+    ConfidenceModel,
+    fit_confidence,
+    recalibrate_after,
+)
+from fastvg.grounding import Detection, clip_box
+from fastvg.grounding import detector as grounding
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
 from fastvg.vision.encoders import ENCODERS, Encoder, load_encoder
@@ -42,7 +59,10 @@ class Reply:
     text: the reply; intent: the utterance's intent kind; label / confidence:
     what the reply is about; actions: what was done ("store", "retrain",
     "forget", "forget_all", "undo", "exit"); predictions: scores of the frame
-    when it was recognised; example: the stored example, if one was stored.
+    when it was recognised; example: the stored example, if one was stored;
+    box: the region of the frame the reply is about (x0, y0, x1, y1), when a
+    point or box was given or an object was picked out of a scene;
+    detections: the objects found, for the scene questions ("Where is ...").
     """
 
     text: str
@@ -53,13 +73,17 @@ class Reply:
     predictions: tuple[Prediction, ...] = ()
     example: Example | None = None
     done: bool = False
+    box: tuple[int, int, int, int] | None = None
+    detections: tuple[Detection, ...] = ()
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form, as the HTTP API returns it."""
         return {"text": self.text, "intent": self.intent, "label": self.label, "confidence": self.confidence,
                 "actions": list(self.actions),
-                "predictions": [{"label": p.label, "score": p.score} for p in self.predictions],
-                "example": self.example.as_dict() if self.example else None, "done": self.done}
+                "predictions": [{"label": p.label, "score": p.score, "tier": p.tier} for p in self.predictions],
+                "example": self.example.as_dict() if self.example else None, "done": self.done,
+                "box": list(self.box) if self.box else None,
+                "detections": [d.as_dict() for d in self.detections]}
 
 
 @dataclass
@@ -68,6 +92,7 @@ class _Frame:
     sha256: str
     features: np.ndarray
     source: str = "camera"
+    box: tuple[int, int, int, int] | None = None  # the region of the frame given, when pixels are a crop of it
 
 
 @dataclass
@@ -75,19 +100,24 @@ class _Model:
     head: Head | None
     labels: tuple[str, ...] = ()
     trained_at: float = field(default_factory=time.time)
+    #: what the head's scores mean in this memory (fitted with the head), and examples per label (tier cap)
+    confidence: ConfidenceModel = PRIOR
+    counts: dict[str, int] = field(default_factory=dict)
+    calibrated_rows: int = 0  # support rows when the confidence model was fitted
 
 
 @dataclass(frozen=True)
 class ModelView:
     """A read-only snapshot of what the agent recognises with, for measurements and inspection.
 
-    head: the fitted head (None when no label is learned); treat it as
+    head: the fitted head (None when nothing is taught); treat it as
     read-only and predict through :meth:`predict_proba`, which takes the
-    agent's head lock. labels: the learned labels the head knows.
+    agent's head lock. labels: the labels the head knows (every taught label:
+    those still learning are recognised too, at most "not sure").
     support: every stored example's features (n, dim), rows in store order, a
-    read-only array; support_labels / ids: each row's label and example id
-    (rows of labels not yet learned are included). trained_at: when the head
-    was last fitted or updated (time.time()).
+    read-only array; support_labels / ids: each row's label and example id.
+    trained_at: when the head was last fitted or updated (time.time()).
+    confidence: the memory's confidence model (fastvg.fewshot.calibration).
     """
 
     head: Head | None
@@ -97,6 +127,7 @@ class ModelView:
     ids: tuple[int, ...]
     trained_at: float
     _lock: threading.Lock = field(repr=False, compare=False)
+    confidence: ConfidenceModel = PRIOR
 
     @property
     def classes(self) -> tuple[str, ...]:
@@ -117,8 +148,7 @@ class _Support:
 
     Loaded from the memory in bulk once, then kept in step with what the agent
     stores and deletes, so learning never reads SQLite. ``pending`` lists the
-    rows the head has not seen yet (labels not yet learned, or frames stored
-    without a retrain, such as after "yes").
+    rows the head has not seen yet (stored since the last update of the head).
     """
 
     def __init__(self, dim: int) -> None:
@@ -257,7 +287,7 @@ class Agent:
             support = sup.x.view()
             support.flags.writeable = False
             return ModelView(model.head, model.labels, support, tuple(sup.labels), tuple(sup.ids),
-                             model.trained_at, self._head_lock)
+                             model.trained_at, self._head_lock, model.confidence)
 
     def known_labels(self) -> dict[str, int]:
         """Every label with its number of examples."""
@@ -269,7 +299,7 @@ class Agent:
         return [lbl for lbl, n in self.memory.labels().items() if n >= k]
 
     def retrain(self) -> float:
-        """Reload every example's features from the memory and fit the head on the learned labels from scratch.
+        """Reload every example's features from the memory and fit the head on every label from scratch.
 
         Call it after changing ``agent.memory`` directly; the agent's own
         actions update the model incrementally. Returns the seconds it took.
@@ -284,21 +314,30 @@ class Agent:
         return took
 
     def _refit(self) -> None:
-        """Fit a new head on the in-memory features of the learned labels (no disk reads)."""
-        learned = self.learned_labels()
+        """Fit a new head on the in-memory features of every label (no disk reads), and its confidence model.
+
+        Labels with fewer than learn_threshold examples take part too (early
+        recognition); their answers are capped at "I am not sure" (_scores).
+        """
         sup = self._support
-        if not learned:
+        if sup.n == 0:
             self._model = _Model(None)
-            sup.pending = list(range(sup.n))
+            sup.pending = []
             return
-        mask = sup.rows_of(set(learned))
         head = self._new_head(self.settings)
-        if mask.all():  # the usual case: no copy of a matrix that may hold 50,000 rows
-            head.fit(sup.x, list(sup.labels))
-        else:
-            head.fit(sup.x[mask], [lbl for lbl, m in zip(sup.labels, mask) if m])
-        sup.pending = np.flatnonzero(~mask).tolist()
-        self._model = _Model(head, tuple(learned))
+        head.fit(sup.x, list(sup.labels))
+        sup.pending = []
+        counts = dict(Counter(sup.labels))
+        self._model = _Model(head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts,
+                             calibrated_rows=sup.n)
+
+    def _calibrate(self) -> ConfidenceModel:
+        """The memory's confidence model, fitted on its own examples (bounded cost, see fewshot.calibration)."""
+        if not self.settings.dialogue.calibrated:
+            return PRIOR
+        sup = self._support
+        return fit_confidence(lambda: self._new_head(self.settings), sup.x, sup.labels, self.settings.dialogue,
+                              seed=self.settings.seed)
 
     def _update_model(self) -> None:
         """Bring the head up to date with the rows it has not seen: partial_fit when the head has it, else refit.
@@ -311,15 +350,19 @@ class Agent:
         if model.head is None or not supports_partial_fit(model.head):
             self._refit()
             return
-        learned = self.learned_labels()
-        known = set(learned)
-        ready = [i for i in sup.pending if sup.labels[i] in known]
+        ready = list(sup.pending)
         if ready:
             with self._head_lock:
                 model.head.partial_fit(sup.x[ready], [sup.labels[i] for i in ready])  # type: ignore[attr-defined]
-            model = _Model(model.head, tuple(learned))
-            waiting = set(ready)
-            sup.pending = [i for i in sup.pending if i not in waiting]
+            counts = dict(model.counts)
+            for i in ready:
+                counts[sup.labels[i]] = counts.get(sup.labels[i], 0) + 1
+            confidence, rows_at = model.confidence, model.calibrated_rows
+            if recalibrate_after(rows_at, sup.n):
+                confidence, rows_at = self._calibrate(), sup.n
+            model = _Model(model.head, tuple(sorted(counts)), confidence=confidence, counts=counts,
+                           calibrated_rows=rows_at)
+            sup.pending = []
         self._model = model
 
     # ------------------------------------------------------------ seeing
@@ -342,37 +385,59 @@ class Agent:
         if model.head is None:
             return []
         with self._head_lock:
-            proba = model.head.predict_proba(seen.features[None, :])[0]
+            proba = model.head.predict_proba(seen.features[None, :])
             classes = model.head.classes_
+        calibrated = self.settings.dialogue.calibrated
+        conf = model.confidence.confidence(proba)[0] if calibrated else proba[0]
+        proba = proba[0]
         if top is not None and top < proba.shape[0]:
             # the top labels only: no sort or Prediction objects for 10,000 labels
             best = np.argpartition(-proba, top - 1)[:top] if top > 0 else np.empty(0, dtype=np.int64)
             order = best[np.lexsort((best, -proba[best]))]
         else:
             order = np.argsort(-proba, kind="stable")
-        return [Prediction(str(classes[i]), float(proba[i])) for i in order]
+        out = []
+        for i in order:
+            label, c = str(classes[i]), float(conf[i])
+            tier = model.confidence.tier(c) if calibrated else tier_of(c, self.settings.dialogue)
+            out.append(Prediction(label, c, capped_tier(tier, model.counts.get(label, 0), self.settings.dialogue)))
+        return out
 
     def recognise(self, frame: np.ndarray, top: int | None = None) -> list[Prediction]:
-        """Every learned label with its confidence for this frame, best first (empty when none is learned).
+        """Every label with its confidence and tier for this frame, best first (empty when nothing is taught).
 
-        top: only the best that many (the same first entries, cheaper with many labels).
+        score: the memory's estimate that the label is right; tier: the wording
+        the dialogue would use ("sure", "likely", "unsure", "unknown"; labels
+        still learning are at most "unsure"): what an overlay or a robot topic
+        should show. top: only the best that many (the same first entries,
+        cheaper with many labels).
         """
         return self._scores(self._see(frame), top)
 
     # ------------------------------------------------------------ talking
-    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera") -> Reply:
+    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera",
+                point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
         """Answer one utterance about the frame in front of the camera (None when there is none).
 
+        point (x, y) or box (x0, y0, x1, y1), in pixels of frame: what "this"
+        is in "What is this?" / "This is a/an X." (teaching stores the
+        object's crop). Without either, "What is this?" is about the object
+        nearest the frame's centre when several are recognised, else the whole frame.
         A frame that cannot be used (empty, wrong type, too small) raises InvalidImageError;
         interfaces show its message.
         """
-        return self._respond(parse(text), frame, source, keep_state=False)
+        intent = parse(text)
+        if intent.kind in SCENE_KINDS:
+            return self._respond_scene(intent, frame)
+        return self._respond(intent, frame, source, keep_state=False, point=point, box=box)
 
-    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool) -> Reply:
+    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool,
+                 point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
         self._ensure_model()
         with self._mutex:
             state = DialogueState() if keep_state else self.state
-            seen = self._see(frame, source) if frame is not None and intent.kind in ("teach", "ask") else None
+            seen = (self._see_pointed(frame, source, intent.kind, point, box)
+                    if frame is not None and intent.kind in ("teach", "ask") else None)
             scores = self._scores(seen) if (seen is not None and intent.kind == "ask") else None
             last = self.memory.last_example()
             knowledge = Knowledge(counts=self.memory.labels(), last_label=last.label if last else None,
@@ -386,7 +451,8 @@ class Agent:
                     self._pending = None
                 self.state = decision.state
             return Reply(decision.text, decision.intent, decision.label, decision.confidence, tuple(done),
-                         tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions))
+                         tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions),
+                         box=seen.box if seen is not None else None)
 
     def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[DoneKind], Example | None]:
         done: list[DoneKind] = []
@@ -421,11 +487,12 @@ class Agent:
                     retrain = refit = True
             elif act.kind == "exit":
                 done.append("exit")
-        if retrain:
+        if retrain or stored is not None:  # every stored frame joins the head: labels are recognised early
             if refit:
                 self._refit()
             else:
                 self._update_model()
+        if retrain:
             done.append("retrain")
         return done, stored
 
@@ -439,9 +506,14 @@ class Agent:
     # writing methods): each keeps the in-memory support set and the head in step, so no change
     # needs a full reload of the stored features. A lazy agent that has not built them yet only
     # changes the memory: they are built from it on first use.
-    def learn(self, label: str, frame: np.ndarray, source: str = "api") -> Reply:
-        """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state."""
-        return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True)
+    def learn(self, label: str, frame: np.ndarray, source: str = "api", point: tuple[float, float] | None = None,
+              box: Sequence[float] | None = None) -> Reply:
+        """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state.
+
+        point / box: store only the object there (its crop), as with respond().
+        """
+        return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True,
+                             point=point, box=box)
 
     def forget(self, label: str) -> int:
         """Forget every example of a label; returns how many were removed."""
@@ -528,3 +600,116 @@ class Agent:
         for e in sorted(new, key=lambda e: e.id):
             self._support.append(e.id, e.label, found[e.image_sha256])
         self._update_model()
+
+    # ------------------------------------------------------------ grounding (regions of a frame)
+    def _score_matrix(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The head's scores (n, n_labels) of feature rows and its classes; no columns when nothing is learned."""
+        model = self._model
+        if model.head is None:
+            return np.zeros((features.shape[0], 0), dtype=np.float32), np.empty(0, dtype=object)
+        with self._head_lock:
+            return model.head.predict_proba(features), np.asarray(model.head.classes_)
+
+    def _tier(self, label: str, score: float) -> str:
+        """The dialogue tier of a region's head score: fixed bounds (config.tier_of), capped for labels still
+        learning. Regions are crops, not frames like the memory's examples, so the memory's confidence model
+        (fitted on whole frames) is not applied to them yet."""
+        return capped_tier(tier_of(score, self.settings.dialogue), self._model.counts.get(label, 0),
+                           self.settings.dialogue)
+
+    def _detect(self, pixels: np.ndarray) -> list[Detection]:
+        self._ensure_model()
+        if self._model.head is None:
+            return []
+        return grounding.detect(pixels, self.encoder, self._score_matrix, self._tier)
+
+    def detect(self, frame: np.ndarray) -> list[Detection]:
+        """Every learned object found in the frame, best first: Detection(label, score, box) with the box in pixels.
+
+        An object is reported when the score of its crop is in one of the
+        dialogue's naming tiers (at least "unsure": what the agent would at
+        least say "I am not sure. Is this ...?" about).
+        """
+        return self._detect(validate_frame(frame))
+
+    def locate(self, frame: np.ndarray, label: str) -> list[Detection]:
+        """The places where a learned label is in the frame, best first (empty when it is not there)."""
+        wanted = normalise_label(label)
+        self._ensure_model()
+        if self._model.head is None:
+            return []
+        return grounding.locate(validate_frame(frame), wanted, self.encoder, self._score_matrix, self._tier)
+
+    def neighbour(self, frame: np.ndarray, label: str, side: str) -> Detection | None:
+        """The object nearest the label's best place on one side ("left" / "right"); None when there is none."""
+        from fastvg.grounding.relations import neighbour
+
+        wanted = normalise_label(label)
+        found = self._around(validate_frame(frame), wanted)
+        anchor = found[0] if found and found[0].label == wanted else None
+        return neighbour(anchor, found, side) if anchor is not None else None
+
+    def region_named(self, frame: np.ndarray, box: Sequence[float]) -> str | None:
+        """The label the agent names the region in box with (its tier at least "unsure"), or None."""
+        self._ensure_model()
+        pixels = validate_frame(frame)
+        h, w = pixels.shape[:2]
+        region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, box=clip_box(box, w, h))
+        if region.label is None or self._tier(region.label, region.score) == "unknown":
+            return None
+        return region.label
+
+    def _around(self, pixels: np.ndarray, label: str | None) -> list[Detection]:
+        """The detections a scene question reads: the label's best place first (Scan.around), or all of them."""
+        self._ensure_model()
+        if self._model.head is None:
+            return []
+        scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier)
+        return scan.around(label) if label is not None else scan.detect()
+
+    def _see_pointed(self, frame: np.ndarray, source: str, kind: str, point: tuple[float, float] | None,
+                     box: Sequence[float] | None) -> _Frame:
+        """What "this" is: the region at a point or a box, the object nearest the centre of a scene, or the frame."""
+        if point is None and box is None and kind != "ask":
+            return self._see(frame, source)
+        pixels = validate_frame(frame)
+        h, w = pixels.shape[:2]
+        if box is not None:
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier,
+                                         box=clip_box(box, w, h))
+        elif point is not None:
+            x, y = (float(v) for v in point)
+            if not (0 <= x < w and 0 <= y < h):
+                raise FastvgError(f"The point ({x:g}, {y:g}) lies outside the {w} x {h} frame; point inside it.")
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, point=(x, y))
+        else:
+            # "What is this?" about a scene: the recognised object nearest the centre; a frame with one
+            # object (or none recognised) is looked at whole, exactly as without grounding
+            confident = [d for d in self._detect(pixels) if d.tier in ("likely", "sure")]
+            if len(confident) < 2:
+                return self._see(pixels, source)
+            from fastvg.grounding.relations import nearest_to
+
+            chosen = nearest_to(confident, w / 2.0, h / 2.0)
+            assert chosen is not None
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, box=chosen.box)
+        pixels_of = grounding.crop(pixels, region.box)
+        return _Frame(pixels_of, image_hash(pixels_of), region.features, source, region.box)
+
+    def _respond_scene(self, intent: Intent, frame: np.ndarray | None) -> Reply:
+        """ "Where is the X?", "What do you see?", "Is there a/an X?", "What is left/right of the X?"."""
+        with self._mutex:
+            pixels = validate_frame(frame) if frame is not None else None
+            asked = None
+            if intent.label is not None:
+                try:
+                    asked = normalise_label(intent.label)
+                except FastvgError:
+                    asked = None  # the policy says what is wrong with the label
+            found = self._around(pixels, asked) if pixels is not None else []
+            knowledge = Knowledge(counts=self.memory.labels(), has_frame=pixels is not None)
+            width = pixels.shape[1] if pixels is not None else 0
+            decision = decide_scene(self.state, intent, knowledge, found, width, self.settings.dialogue)
+            about = next((d for d in found if d.label == decision.label), None)
+            return Reply(decision.text, decision.intent, decision.label, decision.confidence,
+                         box=about.box if about is not None else None, detections=tuple(found))

@@ -1,179 +1,363 @@
-"""Does the confidence mean what it says? Tier precision, ECE and open-set AUROC of a head.
+"""The memory's own confidence model: what a head's scores mean *in this memory*, fitted on its examples.
 
-    from fastvg.fewshot.calibration import calibrate
-    rep = calibrate(features_by_label, ways=20, shots=5, queries=10, episodes=50, seed=0, head="prototype")
-    rep.tiers["sure"].precision, rep.ece, rep.open_set[0].auroc, rep.as_dict()
+    from fastvg.fewshot.calibration import fit_confidence
+    model = fit_confidence(lambda: create_head("prototype"), support_x, support_labels)
+    conf = model.confidence(head.predict_proba(frames))   # (n, K) chance each label is right
+    model.tier(conf[0].max())                              # "sure", "likely", "unsure" or "unknown"
 
-Closed set: on ways-way shots-shot episodes every query's top score is put in
-the dialogue tier it would get (fastvg.dialogue.policy.tier_of with
-fastvg.config.DialogueSettings: sure >= 0.8, likely >= 0.5, unsure >= 0.3,
-else unknown); per tier: the share of queries and the precision (the top label
-is right). ECE: expected calibration error of the top score (15 equal bins).
+A head's scores depend on the encoder, the camera, the background and the kind
+of objects, so no constant fitted to one data set can say when "This is a X."
+is safe. Each time the agent's head changes, this module asks the memory
+itself:
 
-Open set: episodes that teach ``taught`` labels (shots each) and query both
-taught labels and labels never taught; AUROC of the top score for telling the
-two apart, and the share of never-taught queries that get "I am not sure" or
-"I don't know" (top score < ``likely``), for each number of taught labels.
+- **known objects** (leave-one-out): an example scored by a head fitted without
+  it, its label still taught by its other examples; right when the head names
+  its label;
+- **never-seen objects** (leave-one-label-out): every example of a few labels
+  scored by a head fitted without those labels; any name is wrong.
+
+Both come from ``folds`` fits of a fresh head on part of the support (at most
+``max_labels`` labels x ``max_per_label`` examples, so the cost stays bounded
+for large memories). Three numbers per scored frame and label, all read from
+``predict_proba`` (so every head can be calibrated): the closed-set margin
+``log p_label - log p_best_other``, the open-set evidence
+``logit(sum of the row)`` (a gated head's "not none of these"; constant for a
+plain softmax) and the closed-set log-probability ``log(p_label / row sum)``.
+A logistic regression of "named right" on them gives the *confidence*: the
+chance, estimated on this memory, that a label is right. The head's own
+constants (the prototype head's ``scale``, ``none_cosine``, ``none_slope``)
+only scale these inputs linearly, so the fit absorbs them.
+
+Tiers are conformal-style thresholds on that confidence (DialogueSettings):
+``sure_at`` is the lowest confidence such that, among the calibration frames
+at or above it, (errors + 1) / (frames + 1) <= 1 - sure_precision (0.95: a
+wrong "This is" is rare even counting the one frame not seen yet); ``likely_at``
+the same for the band below it with likely_precision (0.8). Below
+``guess_from`` (0.1) the agent says it does not know. Never-seen frames count
+at most half as much as the known ones in total (they are the minority of what
+a camera shows once objects are taught; counting them is what keeps a stranger
+out of the top tier).
+
+Too small to calibrate (fewer than three labels, or fewer than two right and
+two wrong calibration frames): the *prior*, which never says "This is" or
+"I think" and names its best guess as "I am not sure. Is this a/an X?", the
+question whose "yes" stores the frame. With few calibration frames the
+thresholds cannot be met either, so the top tiers open only as the memory
+grows: about 20 right calibration frames for "This is", 5 for "I think".
 """
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from fastvg.config import DialogueSettings
-from fastvg.dialogue.policy import tier_of
-from fastvg.fewshot.episodes import EpisodeSampler
-from fastvg.fewshot.evaluation import HeadSpec, head_factory
-from fastvg.progress import progress
+from fastvg.fewshot.base import Head
 
-TIERS = ("sure", "likely", "unsure", "unknown")
+#: Bounds of the inputs (the margin of a label with no rival, logits of a saturated gate).
+_CLIP = 20.0
+_EPS = 1e-30
+#: Calibration costs at most this many head fits on at most max_labels x max_per_label rows.
+DEFAULT_FOLDS = 5
+DEFAULT_MAX_LABELS = 100
+DEFAULT_MAX_ROWS = 600
+DEFAULT_MIN_PER_LABEL = 5
+#: Ridge penalty of the logistic fit (per unit of sample weight), on standardised inputs.
+_RIDGE = 1e-2
+#: Never-seen frames weigh at most this fraction of the known frames' total weight.
+NOVEL_WEIGHT = 0.5
+#: Fewest right and wrong calibration frames for a fitted (not prior) model.
+MIN_EACH = 2
 
 
-@dataclass(frozen=True)
-class TierFigures:
-    """Share of queries answered in a tier, and how often the top label was right there (None: empty tier)."""
+def evidence(proba: np.ndarray) -> np.ndarray:
+    """(n, K, 3) inputs of the confidence model for every label of every row of a head's predict_proba.
 
-    share: float
-    precision: float | None
-    count: int
-
-
-@dataclass(frozen=True)
-class OpenSetFigures:
-    """Taught vs never-taught queries with ``taught`` labels learned.
-
-    auroc: of the top score (1.0: every taught query scores above every other);
-    never_taught_hedged: share of never-taught queries whose top score is below
-    ``likely`` ("I am not sure" / "I don't know"); never_taught_unknown: below
-    ``unsure`` ("I don't know"); taught_accuracy: top-1 accuracy on taught queries;
-    taught_sure: share of taught queries answered in the sure tier.
+    [..., 0]: log p_label - log p_best_other (positive only for the best label);
+    [..., 1]: logit of the row's sum (the head's belief that the frame is one of its labels);
+    [..., 2]: log(p_label / row sum), the closed-set log-probability.
     """
-
-    taught: int
-    auroc: float
-    never_taught_hedged: float
-    never_taught_unknown: float
-    taught_accuracy: float
-    taught_sure: float
-
-
-@dataclass(frozen=True)
-class CalibrationReport:
-    """Figures of one head; see the module docstring."""
-
-    head: str
-    ways: int
-    shots: int
-    episodes: int
-    seed: int
-    accuracy: float
-    ece: float
-    tiers: dict[str, TierFigures]
-    open_set: list[OpenSetFigures] = field(default_factory=list)
-
-    def as_dict(self) -> dict[str, object]:
-        """JSON-ready form."""
-        return asdict(self)
-
-
-def expected_calibration_error(confidence: np.ndarray, correct: np.ndarray, bins: int = 15) -> float:
-    """ECE: sum over equal-width confidence bins of |accuracy - mean confidence| weighted by the bin's share."""
-    conf = np.asarray(confidence, dtype=np.float64)
-    ok = np.asarray(correct, dtype=np.float64)
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    which = np.clip(np.digitize(conf, edges[1:-1], right=True), 0, bins - 1)
-    ece = 0.0
-    for b in range(bins):
-        sel = which == b
-        if sel.any():
-            ece += sel.mean() * abs(ok[sel].mean() - conf[sel].mean())
-    return float(ece)
-
-
-def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
-    """Area under the ROC curve: the chance that a random positive scores above a random negative (ties 1/2)."""
-    pos = np.asarray(positive, dtype=np.float64)
-    neg = np.asarray(negative, dtype=np.float64)
-    if pos.size == 0 or neg.size == 0:
-        return float("nan")
-    scores = np.concatenate([pos, neg])
-    order = scores.argsort(kind="mergesort")
-    ranks = np.empty(scores.size)
-    sorted_scores = scores[order]
-    i = 0
-    while i < scores.size:  # average ranks of ties
-        j = i
-        while j + 1 < scores.size and sorted_scores[j + 1] == sorted_scores[i]:
-            j += 1
-        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
-        i = j + 1
-    return float((ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2.0) / (pos.size * neg.size))
-
-
-def tier_figures(top: np.ndarray, correct: np.ndarray, settings: DialogueSettings) -> dict[str, TierFigures]:
-    """Share and precision of each dialogue tier."""
-    tiers = np.array([tier_of(float(c), settings) for c in top])
-    out = {}
-    for t in TIERS:
-        sel = tiers == t
-        out[t] = TierFigures(float(sel.mean()) if sel.size else 0.0,
-                             float(correct[sel].mean()) if sel.any() else None, int(sel.sum()))
+    p = np.asarray(proba, dtype=np.float64)
+    n, k = p.shape
+    total = np.clip(p.sum(axis=1, keepdims=True), _EPS, 1.0)
+    logp = np.log(np.maximum(p, _EPS))
+    if k >= 2:
+        two = np.partition(p, k - 2, axis=1)[:, k - 2:]  # second best, best
+        best, second = np.log(np.maximum(two[:, 1:], _EPS)), np.log(np.maximum(two[:, :1], _EPS))
+        rival = np.where(logp >= best, second, best)  # the best label's rival is the second
+        margin = logp - rival
+    else:
+        margin = np.full((n, k), _CLIP)
+    gate = np.log(total) - np.log(np.maximum(1.0 - total, _EPS))
+    out = np.empty((n, k, 3))
+    out[..., 0] = np.clip(margin, -_CLIP, _CLIP)
+    out[..., 1] = np.clip(np.broadcast_to(gate, (n, k)), -_CLIP, _CLIP)
+    out[..., 2] = np.clip(logp - np.log(total), -2 * _CLIP, 0.0)
     return out
 
 
-def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: int, queries: int, episodes: int,
-              seed: int, make, settings: DialogueSettings) -> OpenSetFigures:
-    labels = sorted(features_by_label)
-    rng = np.random.default_rng(seed)
-    pos, neg, ok = [], [], []
-    for _ in range(episodes):
-        chosen = set(rng.choice(len(labels), size=taught, replace=False).tolist())
-        s_x, s_y, q_x, q_y, n_x = [], [], [], [], []
-        for c, lbl in enumerate(labels):
-            items = features_by_label[lbl]
-            order = rng.permutation(len(items))
-            if c in chosen:
-                s_x.append(items[order[:shots]])
-                s_y += [lbl] * shots
-                q_x.append(items[order[shots:shots + queries]])
-                q_y += [lbl] * len(order[shots:shots + queries])
-            else:
-                n_x.append(items[order[:queries]])
-        head = make().fit(np.concatenate(s_x), s_y)
-        p_t = head.predict_proba(np.concatenate(q_x))
-        p_n = head.predict_proba(np.concatenate(n_x))
-        pos.append(p_t.max(axis=1))
-        neg.append(p_n.max(axis=1))
-        ok.append(np.asarray(head.classes_)[p_t.argmax(axis=1)] == np.asarray(q_y))
-    pos_a, neg_a, ok_a = np.concatenate(pos), np.concatenate(neg), np.concatenate(ok)
-    return OpenSetFigures(taught, auroc(pos_a, neg_a), float(np.mean(neg_a < settings.likely)),
-                          float(np.mean(neg_a < settings.unsure)), float(ok_a.mean()),
-                          float(np.mean(pos_a >= settings.sure)))
+@dataclass(frozen=True)
+class ConfidenceModel:
+    """Confidence and tiers of one memory (see the module docstring).
 
-
-def calibrate(features_by_label: Mapping[str, np.ndarray], ways: int = 20, shots: int = 5, queries: int = 10,
-              episodes: int = 50, seed: int = 0, head: HeadSpec = "prototype",
-              head_params: Mapping[str, object] | None = None, taught: Sequence[int] = (1, 10),
-              settings: DialogueSettings | None = None, protocol: str = "standard") -> CalibrationReport:
-    """Closed-set tier precision and ECE on ways-way episodes, and open-set figures for each ``taught`` count.
-
-    settings: the dialogue tiers (default DialogueSettings()).
+    weights / bias: the logistic regression on :func:`evidence` (None: the
+    prior, whose confidence is the head's score); sure_at / likely_at /
+    unsure_at: lowest confidence of each tier (inf: the tier is closed);
+    known / novel: calibration frames of known and never-seen objects.
     """
+
+    weights: tuple[float, float, float] | None
+    bias: float
+    sure_at: float
+    likely_at: float
+    unsure_at: float
+    known: int = 0
+    novel: int = 0
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether the memory was large enough to fit the model (else the prior is used)."""
+        return self.weights is not None
+
+    def confidence(self, proba: np.ndarray) -> np.ndarray:
+        """(n, K) chance that each label is right, from a head's predict_proba (n, K); monotone in each row."""
+        p = np.asarray(proba, dtype=np.float64)
+        if p.ndim == 1:
+            p = p[None, :]
+        if self.weights is None or p.shape[1] == 0:
+            return p.astype(np.float32)
+        z = evidence(p) @ np.asarray(self.weights) + self.bias
+        return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
+
+    def tier(self, confidence: float) -> str:
+        """The dialogue tier of a label's confidence: "sure", "likely", "unsure" or "unknown"."""
+        if confidence >= self.sure_at:
+            return "sure"
+        if confidence >= self.likely_at:
+            return "likely"
+        if confidence >= self.unsure_at:
+            return "unsure"
+        return "unknown"
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready form (inf as None)."""
+        def num(v: float) -> float | None:
+            return None if math.isinf(v) else float(v)
+        return {"calibrated": self.calibrated, "weights": list(self.weights) if self.weights else None,
+                "bias": self.bias, "sure_at": num(self.sure_at), "likely_at": num(self.likely_at),
+                "unsure_at": num(self.unsure_at), "known": self.known, "novel": self.novel}
+
+
+#: The prior: no "This is", no "I think"; every best guess is "I am not sure. Is this a/an X?".
+PRIOR = ConfidenceModel(None, 0.0, math.inf, math.inf, 0.0)
+
+
+@dataclass(frozen=True)
+class CalibrationFrames:
+    """What the memory's own examples look like to the head: evidence of each scored frame's best label,
+    whether that label was right, and the frame's weight (never-seen frames weigh less, see NOVEL_WEIGHT)."""
+
+    evidence: np.ndarray  # (m, 3)
+    right: np.ndarray     # (m,) bool
+    weight: np.ndarray    # (m,)
+    never_seen: np.ndarray  # (m,) bool: scored without its label
+    known: int
+    novel: int
+
+
+def held_out_frames(make_head: Callable[[], Head], features: np.ndarray, labels: Sequence[str], seed: int = 0,
+                    folds: int = DEFAULT_FOLDS, max_labels: int = DEFAULT_MAX_LABELS,
+                    max_per_label: int | None = None, max_rows: int = DEFAULT_MAX_ROWS) -> CalibrationFrames | None:
+    """Leave-one-out and leave-one-label-out frames of a support set (None: fewer than three labels).
+
+    Each of ``folds`` fits leaves out every example of a 1/folds share of the
+    (sampled) labels, which are then scored as never seen, and a share of the
+    examples of every other label with at least two, scored as known; over the
+    folds every such example is scored once each way.
+    """
+    x = np.asarray(features, dtype=np.float32)
+    y = np.asarray([str(v) for v in labels])
+    classes, index = np.unique(y, return_inverse=True)
+    if len(classes) < 3:
+        return None
+    rng = np.random.default_rng(seed)
+    chosen = rng.permutation(len(classes))[:max_labels]
+    # as many examples per label as the head has (its prototypes must look like the agent's), within max_rows
+    if max_per_label is None:
+        max_per_label = max(DEFAULT_MIN_PER_LABEL, max_rows // len(chosen))
+    rows_of = []
+    for c in chosen:
+        rows = np.flatnonzero(index == c)
+        if rows.shape[0] > max_per_label:
+            rows = np.sort(rng.choice(rows, size=max_per_label, replace=False))
+        rows_of.append(rng.permutation(rows))
+    n_folds = max(2, min(folds, len(chosen)))
+    groups = np.array_split(np.arange(len(chosen)), n_folds)
+    fold_of_label = np.empty(len(chosen), dtype=np.int64)
+    for f, group in enumerate(groups):
+        fold_of_label[group] = f
+    # each label's examples in n_folds - 1 chunks, one held out in each fold but its own: every example of a label
+    # with two or more is scored once as known (by a head that has the label's other examples) and once as never seen
+    held_in: list[dict[int, np.ndarray]] = []
+    for j, rows in enumerate(rows_of):
+        others = [f for f in range(n_folds) if f != fold_of_label[j]]
+        chunks = np.array_split(rows, len(others)) if rows.shape[0] >= 2 else []
+        held_in.append({f: c for f, c in zip(others, chunks) if c.shape[0]})
+    ev, right, novel_flag = [], [], []
+    for f, group in enumerate(groups):
+        if len(chosen) - len(group) < 2:
+            continue  # the fit needs two labels, as a memory's does
+        out = set(group.tolist())
+        train: list[int] = []
+        known_q: list[int] = []
+        novel_q: list[int] = []
+        for j, rows in enumerate(rows_of):
+            if j in out:
+                novel_q.extend(rows.tolist())
+            elif f in held_in[j]:
+                held = set(held_in[j][f].tolist())
+                known_q.extend(sorted(held))
+                train.extend(int(r) for r in rows if int(r) not in held)
+            else:
+                train.extend(rows.tolist())
+        queries = known_q + novel_q
+        if not queries:
+            continue
+        train_idx = np.asarray(sorted(train))
+        head = make_head().fit(x[train_idx], list(y[train_idx]))
+        proba = np.asarray(head.predict_proba(x[np.asarray(queries)]), dtype=np.float64)
+        best = proba.argmax(axis=1)
+        e = evidence(proba)[np.arange(len(queries)), best]
+        named = np.asarray(head.classes_).astype(str)[best]
+        ev.append(e)
+        right.append(np.concatenate([named[:len(known_q)] == y[np.asarray(known_q, dtype=np.int64)],
+                                     np.zeros(len(novel_q), dtype=bool)]))
+        novel_flag.append(np.concatenate([np.zeros(len(known_q), bool), np.ones(len(novel_q), bool)]))
+    if not ev:
+        return None
+    e_all, r_all, nov = np.concatenate(ev), np.concatenate(right), np.concatenate(novel_flag)
+    n_known, n_novel = int((~nov).sum()), int(nov.sum())
+    w_novel = min(1.0, NOVEL_WEIGHT * n_known / n_novel) if n_novel else 1.0
+    weight = np.where(nov, w_novel, 1.0)
+    return CalibrationFrames(e_all, r_all, weight, nov, n_known, n_novel)
+
+
+def _logistic(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+    """Weighted ridge logistic regression (Newton's method) on standardised inputs; slopes kept >= 0.
+
+    Non-negative slopes keep the confidence monotone in each label's score, so
+    the labels' order is the head's.
+    """
+    mu = np.average(x, axis=0, weights=w)
+    sd = np.sqrt(np.average((x - mu) ** 2, axis=0, weights=w))
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    xs = np.column_stack([(x - mu) / sd, np.ones(x.shape[0])])
+    beta = np.zeros(xs.shape[1])
+    ridge = _RIDGE * w.sum() * np.r_[np.ones(x.shape[1]), 0.0]
+    active = np.ones(xs.shape[1], dtype=bool)
+    for _ in range(50):
+        p = 1.0 / (1.0 + np.exp(-np.clip(xs @ beta, -35, 35)))
+        grad = xs.T @ (w * (p - y)) + ridge * beta
+        hess = (xs * (w * p * (1 - p))[:, None]).T @ xs + np.diag(ridge + 1e-9)
+        step = np.zeros_like(beta)
+        step[active] = np.linalg.solve(hess[np.ix_(active, active)], grad[active])
+        beta -= step
+        negative = (beta[:-1] < 0) & active[:-1]
+        if negative.any():  # a slope that wants to be negative is dropped (set to zero) and the rest refitted
+            beta[:-1][negative] = 0.0
+            active[:-1][negative] = False
+            continue
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    slopes = beta[:-1] / sd
+    return slopes, float(beta[-1] - np.sum(slopes * mu))
+
+
+#: One-sided confidence of the bounds on a tier's error (z of the Wilson score bound: 90%).
+BOUND_Z = 1.2816
+
+
+def error_bound(errors: np.ndarray, frames: np.ndarray, z: float = BOUND_Z) -> np.ndarray:
+    """Upper confidence bound on an error rate seen as errors / frames (Wilson score interval, one-sided).
+
+    Zero errors in n frames bound it by z^2 / (n + z^2): 5% needs 32 frames at z = 1.28.
+    """
+    n = np.maximum(np.asarray(frames, dtype=np.float64), 1e-12)
+    p = np.clip(np.asarray(errors, dtype=np.float64) / n, 0.0, 1.0)
+    z2 = z * z
+    return (p + z2 / (2 * n) + z * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n))) / (1 + z2 / n)
+
+
+def conformal_threshold(confidence: np.ndarray, right: np.ndarray, weight: np.ndarray, precision: float,
+                        below: float = math.inf, never_seen: np.ndarray | None = None,
+                        beyond_every_never_seen: bool = False) -> float:
+    """Lowest confidence t < below where the tier [t, below) keeps its promise on the calibration frames.
+
+    Two bounds, each an upper confidence bound (error_bound) so that a few
+    lucky frames do not open a tier: the error among the (weighted) frames in
+    [t, below) is at most 1 - precision; and so is the share of the never-seen
+    frames at or above t (a new object reaches the tier no more often than its
+    error allows). beyond_every_never_seen (the top tier): instead, no
+    never-seen frame at or above t, out of at least 1 / (1 - precision) - 1 of
+    them (19 at 95%), so that a new object exchangeable with them beats them
+    all with a chance of at most 1 - precision (the conformal rank argument).
+    A new object that looks like a known one is the error a memory can least
+    foresee (its look-alike is not among the labels yet), so the top tier asks
+    this much. inf when no t meets both (the tier stays closed).
+    """
+    never = np.zeros(confidence.shape[0], dtype=bool) if never_seen is None else np.asarray(never_seen)
+    n_never = int(never.sum())
+    sel = confidence < below
+    c, r, w, nv = confidence[sel], right[sel], weight[sel], never[sel]
+    order = np.argsort(-c, kind="stable")
+    c, r, w, nv = c[order], r[order], w[order], nv[order]
+    frames = np.cumsum(w)
+    wrong = np.cumsum(w * ~r)
+    ok = error_bound(wrong, frames) <= 1.0 - precision
+    if n_never:
+        above = np.sum(never[~sel]) + np.cumsum(nv)
+        if beyond_every_never_seen:
+            ok &= (above == 0) & (1.0 / (n_never + 1.0) <= 1.0 - precision)
+        else:
+            ok &= error_bound(above, np.full(above.shape, n_never)) <= 1.0 - precision
+    elif beyond_every_never_seen:
+        return math.inf
+    # only a cut between distinct confidences (ties go together)
+    ok &= np.r_[c[1:] < c[:-1], True]
+    if not ok.any():
+        return math.inf
+    return float(c[np.flatnonzero(ok)[-1]])
+
+
+#: Memories up to this many rows are recalibrated after every change (a few ms); larger ones when they have
+#: grown by RECALIBRATE_GROWTH since the last fit (and after every full refit), so learning stays within budget.
+RECALIBRATE_UP_TO = 600
+RECALIBRATE_GROWTH = 1.05
+
+
+def recalibrate_after(rows_at_fit: int, rows_now: int) -> bool:
+    """Whether a memory that grew from rows_at_fit to rows_now rows should refit its confidence model."""
+    return rows_now <= RECALIBRATE_UP_TO or rows_now > RECALIBRATE_GROWTH * rows_at_fit
+
+
+def fit_confidence(make_head: Callable[[], Head], features: np.ndarray, labels: Sequence[str],
+                   settings: DialogueSettings | None = None, seed: int = 0, folds: int = DEFAULT_FOLDS,
+                   max_labels: int = DEFAULT_MAX_LABELS, max_per_label: int | None = None,
+                   max_rows: int = DEFAULT_MAX_ROWS) -> ConfidenceModel:
+    """The confidence model of a support set: fitted on its held-out frames, or the prior when too small."""
     settings = settings or DialogueSettings()
-    make = head_factory(head, seed, head_params)
-    sampler = EpisodeSampler(features_by_label, ways, shots, queries, seed=seed, protocol=protocol)
-    tops, oks = [], []
-    for ep in progress(sampler.episodes(episodes), total=episodes, desc="calibration", unit="ep"):
-        model = make().fit(ep.support, ep.support_labels)
-        proba = model.predict_proba(ep.query)
-        tops.append(proba.max(axis=1))
-        oks.append(np.asarray(model.classes_)[proba.argmax(axis=1)] == np.asarray(ep.query_labels))
-    top, ok = np.concatenate(tops), np.concatenate(oks).astype(np.float64)
-    n_labels = len(features_by_label)
-    open_set = [_open_set(features_by_label, t, shots, queries, episodes, seed + 1, make, settings)
-                for t in taught if 0 < t < n_labels]
-    name = head if isinstance(head, str) else str(getattr(make(), "name", "custom"))
-    return CalibrationReport(name, ways, shots, episodes, seed, float(ok.mean()),
-                             expected_calibration_error(top, ok), tier_figures(top, ok, settings), open_set)
+    frames = held_out_frames(make_head, features, labels, seed, folds, max_labels, max_per_label, max_rows)
+    if frames is None or frames.right.sum() < MIN_EACH or (~frames.right).sum() < MIN_EACH:
+        return PRIOR
+    slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
+    conf = 1.0 / (1.0 + np.exp(-(frames.evidence @ slopes + bias)))
+    sure_at = conformal_threshold(conf, frames.right, frames.weight, settings.sure_precision,
+                                  never_seen=frames.never_seen, beyond_every_never_seen=True)
+    likely_at = conformal_threshold(conf, frames.right, frames.weight, settings.likely_precision, below=sure_at,
+                                    never_seen=frames.never_seen)
+    likely_at = min(likely_at, sure_at)
+    unsure_at = min(settings.guess_from, likely_at)
+    return ConfidenceModel((float(slopes[0]), float(slopes[1]), float(slopes[2])), bias, sure_at, likely_at,
+                           unsure_at, frames.known, frames.novel)

@@ -643,7 +643,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default=str(DEFAULT_CACHE / "stream.json"))
     p = sub.add_parser("report")
     p.add_argument("--results", default=",".join(str(DEFAULT_CACHE / f) for f in (
-        "grid.json", "grid2.json", "grid-int8.json", "grid-extra.json", "grid-extra2.json")),
+        "grid.json", "grid2.json", "grid-int8.json", "grid-int8b.json", "grid-extra.json", "grid-extra2.json")),
         help="comma-separated JSON files")
     p.add_argument("--speed", default=str(DEFAULT_CACHE / "speed.json"))
     p.add_argument("--plot", default="")

@@ -93,7 +93,10 @@ ENCODERS: Registry[EncoderFactory] = Registry("encoder", UnknownEncoderError, la
     "conv4-omniglot": "fastvg.vision.conv4", "conv4-sota": "fastvg.vision.conv4",
     "colour-histogram": "fastvg.vision.histogram",
     # int8 EfficientNet-Lite (static ONNX Runtime quantisation), registered by fastvg.vision.quantise
-    **{f"efficientnet-lite{i}-int8{flip}": "fastvg.vision.quantise" for i in (0, 1, 2) for flip in ("", "-flip")}})
+    **{f"efficientnet-lite{i}-int8{flip}": "fastvg.vision.quantise" for i in (0, 1, 2) for flip in ("", "-flip")},
+    # the same features under the power transform (sqrt), registered by fastvg.vision.power
+    **{f"efficientnet-lite{i}{q}-sqrt{flip}": "fastvg.vision.power"
+       for i in (0, 1, 2) for q in ("", "-int8") for flip in ("", "-flip")}})
 _AUTO_BACKEND: dict[str, Callable[[], str]] = {}
 
 

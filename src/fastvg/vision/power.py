@@ -1,0 +1,66 @@
+"""EfficientNet-Lite features under the power transform: the ``-sqrt`` encoders.
+
+``efficientnet-lite2-int8-sqrt-flip`` is the int8 lite2 encoder whose pooled
+features go through sqrt (the power transform of
+:class:`fastvg.fewshot.transforms.PowerTransform`, beta 0.5) and are then
+averaged with their mirror image's (``-flip``). The features of EfficientNet-Lite
+are non-negative and heavy-tailed; the square root makes them closer to the
+Gaussian a nearest-mean head assumes. On the four sets made from SOTA and
+Omniglot it added +0.3 to +1.9 points (mean of three cells) to every encoder
+it was measured with, on every set (docs/accuracy.md). It fits nothing, so a
+frame is still encoded on its own; the name is its own, so its features never
+mix with the plain encoder's.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from fastvg.fewshot.transforms import PowerTransform
+from fastvg.vision.efficientnet_lite import EFFICIENTNET_LITE
+
+#: Suffix of the power-transformed encoders' names (before any -flip).
+SUFFIX = "-sqrt"
+
+
+class PowerFeatures:
+    """An encoder whose features are the base encoder's under sign(x) |x|^beta (default sqrt)."""
+
+    def __init__(self, base: object, beta: float = 0.5) -> None:
+        self.base = base
+        self.transform = PowerTransform(beta)
+        self.name = f"{base.name}{SUFFIX}"  # type: ignore[attr-defined]
+        self.dim = base.dim  # type: ignore[attr-defined]
+
+    def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Features (n, dim) of RGB uint8 frames: the base features, transformed."""
+        return self.transform.transform(self.base.encode(images))  # type: ignore[attr-defined]
+
+
+def power_names() -> list[str]:
+    """Every ``-sqrt`` encoder name: each EfficientNet-Lite variant, float or int8, with or without -flip."""
+    return [f"{spec}{q}{SUFFIX}{flip}" for spec in EFFICIENTNET_LITE for q in ("", "-int8") for flip in ("", "-flip")]
+
+
+def _factory(base_name: str, flip: bool):
+    def make(backend: str = "auto", **options: object):
+        from fastvg.vision.encoders import FlipAveraged, load_encoder
+
+        enc = PowerFeatures(load_encoder(base_name, backend=backend, **options))
+        return FlipAveraged(enc) if flip else enc
+
+    return make
+
+
+def _register() -> None:
+    from fastvg.vision.encoders import register_encoder
+
+    for name in power_names():
+        flip = name.endswith("-flip")
+        base = name[:-len("-flip")] if flip else name
+        # "auto" is passed on, so the base encoder picks its own backend (ONNX Runtime when installed)
+        register_encoder(name, _factory(base[:-len(SUFFIX)], flip), lambda: "auto")
+
+
+_register()

@@ -266,11 +266,14 @@ def _time_legacy_learning(agent: Agent, bank: SotaBank, name: str, src: int) -> 
     """ms of a learn as the agent did it before: store, fit a new head (RefitEveryLearn), reload every feature.
 
     The reload is timed after the reply (what the old retrain read first): the
-    agent's bulk load has replaced it, so it is done here as it was, per example.
+    agent's bulk load has replaced it, so it is done here as it was, per example,
+    with the copy of the learned labels' rows the old retrain fitted on.
     """
     ms, _ = _time_learning(agent, bank, name, src)
     t0 = time.perf_counter()
-    _legacy_feature_load(agent.memory, agent.encoder)
+    x, labels = _legacy_feature_load(agent.memory, agent.encoder)
+    wanted = set(agent.learned_labels())
+    _ = x[np.fromiter((lbl in wanted for lbl in labels), dtype=bool, count=len(labels))]
     return ms + (time.perf_counter() - t0) * 1000
 
 

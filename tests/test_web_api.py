@@ -222,7 +222,7 @@ def test_label_actions_rename_remove_forget(serve):
         r = c.delete(f"/api/examples/{exs[0]['id']}")
         assert r.status_code == 200 and r.json()["count"] == 4 and r.json()["learned"] is False
         preds = c.post("/api/recognise", files=files(png("apple", 6))).json()["predictions"]
-        assert [p["label"] for p in preds] == ["banana"]  # apple is no longer learned: only banana is scored
+        assert {p["label"] for p in preds} == {"apple", "banana"}  # apple, still learning, is still recognised
         r = c.patch("/api/labels/banana", json={"label": "Yellow Fruit"})
         assert r.status_code == 200 and r.json()["label"] == "yellow_fruit" and r.json()["count"] == 5
         preds = c.post("/api/recognise", files=files(png("banana", 6))).json()["predictions"]
@@ -230,7 +230,8 @@ def test_label_actions_rename_remove_forget(serve):
         assert c.patch("/api/labels/nothing", json={"label": "x"}).status_code == 404
         r = c.delete("/api/labels/yellow_fruit")
         assert r.status_code == 200 and r.json()["removed"] == 5
-        assert c.post("/api/recognise", files=files(png("banana", 6))).json() == {"predictions": []}
+        assert [p["label"] for p in c.post("/api/recognise", files=files(png("banana", 6))).json()["predictions"]] \
+            == ["apple"]
         assert [lbl["label"] for lbl in c.get("/api/labels").json()["labels"]] == ["apple"]
     assert agent.memory.labels() == {"apple": 4}
 
@@ -460,3 +461,66 @@ def test_routers_are_small_and_the_service_writes_only_through_the_agent():
     assert writes == []
     app = (WEB / "app.py").read_text()
     assert "@app." not in app and "def " in app  # the factory only: no routes of its own
+
+
+@pytest.mark.browser
+@pytest.mark.skipif(not Path("/usr/bin/chromium").exists(), reason="needs Debian chromium at /usr/bin/chromium")
+def test_page_and_docs_work_under_their_content_security_policy(serve):
+    """The page and the Swagger UI of /docs start, connect and render with the policy enforced (issue 14
+    item 7), and the policy does block what it should (an injected inline script)."""
+    from playwright.sync_api import sync_playwright
+
+    url, _, _ = serve()
+    inject = ("() => { const s = document.createElement('script'); s.textContent = 'window.injected = 1'; "
+              "document.body.appendChild(s); return window.injected === 1; }")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                    args=["--no-sandbox", "--disable-gpu", "--use-fake-ui-for-media-stream",
+                                          "--use-fake-device-for-media-stream"])
+        try:
+            for path, ready in (("/", "#status"), ("/docs", ".opblock-summary-path[data-path='/api/recognise']")):
+                page = browser.new_page()
+                problems: list[str] = []
+                page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+                page.on("pageerror", lambda e: problems.append(str(e)))
+                page.goto(url + path)
+                page.wait_for_selector(ready, timeout=30000)
+                if path == "/":  # connected over the WebSocket: the hello message filled in the status
+                    page.wait_for_selector("#status:not(:has-text('connecting'))", timeout=30000)
+                page.wait_for_timeout(1000)
+                assert problems == [], (path, problems)
+                assert page.evaluate(inject) is False, path
+                assert any("Content Security Policy" in m for m in problems), (path, problems)
+                page.close()
+        finally:
+            browser.close()
+
+
+def test_frames_in_use_at_once_are_bounded_over_all_clients():
+    """Generated images and a stand-in agent: 12 clients at once, at most max_frames_in_flight frames in use."""
+    from unittest import mock
+
+    from fastvg.interfaces.web.service import WebService
+    from fastvg.interfaces.web.settings import WebSettings
+
+    running, peak, guard = 0, 0, threading.Lock()
+
+    def recognise(frame):
+        nonlocal running, peak
+        with guard:
+            running += 1
+            peak = max(peak, running)
+        time.sleep(0.05)
+        with guard:
+            running -= 1
+        return []
+
+    agent = mock.MagicMock()
+    agent.recognise.side_effect = recognise
+    service = WebService(agent, WebSettings(max_frames_in_flight=3))
+    buf = io.BytesIO()
+    Image.new("RGB", (64, 48), (200, 30, 30)).save(buf, format="PNG")
+    with ThreadPoolExecutor(12) as pool:
+        answers = list(pool.map(lambda _: service.recognise_image(buf.getvalue()), range(24)))
+    assert all(a.predictions == [] for a in answers) and agent.recognise.call_count == 24
+    assert 1 <= peak <= 3, peak

@@ -10,18 +10,29 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-from fastvg.config import DialogueSettings
+from fastvg.config import DialogueSettings, tier_of
 from fastvg.dialogue.intents import Intent, IntentKind
 from fastvg.errors import InvalidLabelError
+from fastvg.grounding.relations import horizontal_place, neighbour
+from fastvg.grounding.types import Detection
 from fastvg.memory.labels import normalise_label, spoken_label
 
 
 @dataclass(frozen=True)
 class Prediction:
-    """One label with its confidence, as the classifier scored the frame."""
+    """One label with its confidence and the dialogue tier that confidence gets.
+
+    score: in [0, 1]; from an agent, the memory's own estimate that the label
+    is right (fastvg.fewshot.calibration). tier: "sure", "likely", "unsure" or
+    "unknown", the wording the agent would use for this label ("This is",
+    "I think", "I am not sure", "I don't know"), already capped for labels
+    with fewer than learn_threshold examples; None: decided from the score by
+    fixed bounds (config.tier_of). Interfaces that show a guess show its tier.
+    """
 
     label: str
     score: float
+    tier: str | None = None
 
 
 @dataclass(frozen=True)
@@ -92,15 +103,8 @@ def with_article(label: str) -> str:
     return f"{article(label)} {spoken_label(label)}"
 
 
-def tier_of(confidence: float, settings: DialogueSettings) -> str:
-    """The confidence tier: "sure" (>= 0.8), "likely" (>= 0.5), "unsure" (>= 0.3) or "unknown"."""
-    if confidence >= settings.sure:
-        return "sure"
-    if confidence >= settings.likely:
-        return "likely"
-    if confidence >= settings.unsure:
-        return "unsure"
-    return "unknown"
+__all__ = ["Action", "Decision", "DialogueState", "Knowledge", "Prediction", "decide", "describe_knowledge",
+           "tier_of", "tier_words"]
 
 
 HELP_TEXT = (
@@ -114,6 +118,8 @@ HINT = "Try \"This is a/an X.\" or \"What is this?\" (say \"help\" for more)."
 NO_FRAME = "I can't see anything. Show me the object first."
 DONT_KNOW = "I don't know what this is. Please, tell me."
 WHAT_THEN = "What is this, then?"
+TELL_ME = "Please, tell me its name: say \"This is a/an X.\""
+NEVER_MIND = "OK, never mind. Show me something else when you like."
 
 
 def _answer(tier: str, label: str) -> str:
@@ -125,6 +131,11 @@ def _answer(tier: str, label: str) -> str:
     if tier == "unsure":
         return f"I am not sure. Is this {x}?"
     return DONT_KNOW
+
+
+def tier_words(tier: str | None) -> str:
+    """How an interface shows a guess of this tier beside the label (the chat's wording, short)."""
+    return {"sure": "This is", "likely": "I think", "unsure": "Not sure"}.get(tier or "unknown", "I don't know")
 
 
 def _teach_reply(label: str, count_after: int, threshold: int) -> str:
@@ -197,7 +208,11 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
     if state.awaiting == "label":
         if kind in ("teach", "name", "no") and label is not None:
             return correction(label)
-        if kind in ("unknown", "yes", "no"):
+        if kind == "yes":  # "yes" to "tell me": yes, I will; so ask for the name itself
+            return said(TELL_ME, new=DialogueState("label", state.guess, state.tier, TELL_ME))
+        if kind == "no":  # the tutor does not want to tell: drop the frame
+            return said(NEVER_MIND)
+        if kind == "unknown":
             return said(f"{NOT_UNDERSTOOD} {state.question}", new=state)
 
     # -- a new turn
@@ -212,7 +227,7 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
         if not scores:
             return said(DONT_KNOW, new=DialogueState("label", None, "unknown", DONT_KNOW), conf=0.0)
         best = scores[0]
-        tier = tier_of(best.score, settings)
+        tier = best.tier or tier_of(best.score, settings)
         text = _answer(tier, best.label)
         awaiting = "label" if tier == "unknown" else "confirm"
         return said(text, new=DialogueState(awaiting, best.label, tier, text), about=best.label, conf=best.score)
@@ -252,3 +267,108 @@ def describe_knowledge(counts: Mapping[str, int], threshold: int) -> str:
         parts.append(f"{spoken_label(lbl)} ({n} {ex}{'' if n >= threshold else ', still learning'})")
     return "I know: " + ", ".join(parts) + "."
 
+
+
+# ---------------------------------------------------------------- the scene (grounding)
+#: Intent kinds about the whole scene rather than "this": answered by decide_scene from the detections.
+SCENE_KINDS = ("where", "see", "is_there", "left_of", "right_of")
+SEE_NOTHING = "I don't see anything I know."
+#: The tiers, worst first.
+TIERS = ("unknown", "unsure", "likely", "sure")
+
+
+def _place_words(place: str) -> str:
+    return "in the middle" if place == "middle" else f"on the {place}"
+
+
+def _join(items: Sequence[str]) -> str:
+    """ "a", "a and b", "a, b and c"."""
+    items = list(items)
+    if len(items) <= 1:
+        return "".join(items)
+    return ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _hedged(tier: str, claim: str) -> str:
+    """A claim about the scene said with the tier's confidence: "The cup is ...", "I think the cup is ..."."""
+    if tier == "sure":
+        return claim[0].upper() + claim[1:] + "."
+    if tier == "likely":
+        return f"I think {claim}."
+    return f"I am not sure, but {claim.replace(' is ', ' may be ', 1)}."
+
+
+def _unknown_label(label: str) -> str:
+    x = with_article(label)
+    return f"I don't know what {x} looks like yet. Show me one and say \"This is {x}.\""
+
+
+def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, detections: Sequence[Detection],
+                 width: int, settings: DialogueSettings = DialogueSettings()) -> Decision:
+    """The reply to a question about the scene, from the objects found in the frame (best first).
+
+    detections: fastvg.grounding.Detection (label, score, box), as agent.detect
+    returns them; width: the frame's width in pixels (for left / middle / right).
+    The dialogue's state is kept: a question about the scene neither answers
+    nor cancels a pending one.
+    """
+    kind = intent.kind
+    label: str | None = None
+    if intent.label is not None:
+        try:
+            label = normalise_label(intent.label)
+        except InvalidLabelError as exc:
+            return Decision(f"{exc}", (), state, kind)
+
+    def said(text: str, about: str | None = None, conf: float | None = None) -> Decision:
+        return Decision(text, (), state, kind, about, conf)
+
+    if not knowledge.has_frame:
+        return said(NO_FRAME)
+    found = list(detections)
+    if kind == "see":
+        if not found:
+            return said(SEE_NOTHING)
+        tiers: dict[str, list[str]] = {"sure": [], "likely": [], "unsure": []}
+        for d in found:
+            tier = d.tier or tier_of(d.score, settings)
+            if tier in tiers:
+                tiers[tier].append(with_article(d.label))
+        parts = []
+        if tiers["sure"]:
+            parts.append("I see " + _join(tiers["sure"]))
+        if tiers["likely"]:
+            parts.append(("and I think " if parts else "I think I see ") + _join(tiers["likely"]))
+        if tiers["unsure"]:
+            parts.append(("and maybe " if parts else "I am not sure, but I may see ") + _join(tiers["unsure"]))
+        if not parts:
+            return said(SEE_NOTHING)
+        best = found[0]
+        return said(", ".join(parts) + ".", best.label, best.score)
+    if label is None:
+        return said(f"{NOT_UNDERSTOOD} {HINT}")
+    if knowledge.counts.get(label, 0) < settings.learn_threshold:
+        return said(_unknown_label(label), about=label)
+    anchor = next((d for d in found if d.label == label), None)
+    x = spoken_label(label)
+    if anchor is None:
+        text = f"I can't see {with_article(label)}."
+        if kind == "is_there":
+            text = f"No, {text}"
+        return said(text, about=label, conf=0.0)
+    tier = anchor.tier or tier_of(anchor.score, settings)
+    place = _place_words(horizontal_place(anchor, width))
+    if kind == "where":
+        return said(_hedged(tier, f"the {x} is {place}"), label, anchor.score)
+    if kind == "is_there":
+        there = f"there is {with_article(label)} {place}"
+        text = {"sure": f"Yes, {there}.", "likely": f"I think so: {there}."}.get(
+            tier, f"I am not sure. {there.replace('there is', 'There may be', 1)}.")
+        return said(text, label, anchor.score)
+    side = "left" if kind == "left_of" else "right"
+    other = neighbour(anchor, found, side)
+    if other is None:
+        return said(f"I can't see anything {side} of the {x}.", about=label, conf=anchor.score)
+    weakest = min((anchor, other), key=lambda d: TIERS.index(d.tier or tier_of(d.score, settings)))
+    claim = f"the {spoken_label(other.label)} is {side} of the {x}"
+    return said(_hedged(weakest.tier or tier_of(weakest.score, settings), claim), other.label, other.score)

@@ -372,7 +372,7 @@ def experiment_1(opts: Options) -> ExperimentResult:
     result.tables.append(table)
     result.figures = {"cells": cells, "thesis": thesis, "encoder": meta, "encode_s_per_image": per_image,
                       "repeats": repeats, "seed": opts.seed, "queries_per_label": n_queries}
-    series: dict[str, dict] = {m: r for m, r in cells.items()}
+    series: dict[str, dict] = dict(cells.items())
     series["thesis MN"] = thesis["thesis MN"]
     result.plots.append(str(bar_plot(opts.out / "experiment1.png", "Experiment 1: Omniglot", columns, series)))
     result.seconds = time.perf_counter() - start
@@ -434,9 +434,9 @@ def train_sota_encoder(tree: dict[str, list[Path]], split: SotaSplit, budget_s: 
             out[i] = padded[i, :, dy:dy + s, dx:dx + s]
         return out
 
-    net, report, meta = conv4.train_conv4(x, np.asarray(labels), channels=3, time_budget_s=budget_s,
-                                         max_epochs=max_epochs, batch_size=32, seed=seed, augment=augment,
-                                         desc="training conv4-sota")
+    net, _report, meta = conv4.train_conv4(x, np.asarray(labels), channels=3, time_budget_s=budget_s,
+                                          max_epochs=max_epochs, batch_size=32, seed=seed, augment=augment,
+                                          desc="training conv4-sota")
     meta.update({"mean": mean, "std": std, "data": f"SOTA support pools ({len(images)} images, queries excluded)"})
     return conv4.Conv4Encoder.from_model(spec, net, meta), meta
 

@@ -114,4 +114,4 @@ def create_transform(name: str, **params: float) -> Transform:
     """A new, unfitted transform by name (see the module docstring)."""
     if name not in _TRANSFORMS:
         raise ValueError(f"unknown transform {name!r}; choose one of: {', '.join(available_transforms())}")
-    return _TRANSFORMS[name](**params)  # type: ignore[arg-type]
+    return _TRANSFORMS[name](**params)

@@ -22,8 +22,8 @@ row without its image; opening the memory for writing removes such leftovers.
 from __future__ import annotations
 
 import fcntl
-import itertools
 import hashlib
+import itertools
 import json
 import os
 import shutil
@@ -37,8 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
-from fastvg.errors import (DatasetError, FastvgError, InvalidImageError, InvalidLabelError, MemoryCorruptError,
-                           MemoryInUseError)
+from fastvg.errors import (
+    DatasetError,
+    FastvgError,
+    InvalidImageError,
+    InvalidLabelError,
+    MemoryCorruptError,
+    MemoryInUseError,
+)
 from fastvg.memory.labels import clean_text, normalise_label
 from fastvg.progress import bar
 from fastvg.vision.cache import FeatureCache
@@ -204,7 +210,7 @@ class Memory:
 
     # ----------------------------------------------------------------- opening
     @classmethod
-    def open(cls, directory: str | Path, readonly: bool = False) -> "Memory":
+    def open(cls, directory: str | Path, readonly: bool = False) -> Memory:
         """Open (creating if needed) the memory in directory.
 
         Writable opens take the directory's lock: a second writer gets
@@ -282,7 +288,7 @@ class Memory:
             os.close(self._lock_fd)
             self._lock_fd = None
 
-    def __enter__(self) -> "Memory":
+    def __enter__(self) -> Memory:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -323,7 +329,7 @@ class Memory:
         if self._counts is not None:
             return dict(self._counts)
         rows = self._conn.execute("SELECT label, COUNT(*) FROM examples GROUP BY label ORDER BY label")
-        counts = {label: n for label, n in rows}
+        counts: dict[str, int] = dict(rows)
         if not self.readonly:
             self._counts = counts
             return dict(counts)
@@ -789,7 +795,7 @@ class _FeatureSnapshot:
             return 0
         try:
             with open(self.data, "rb") as f:
-                got = f.readinto(memoryview(out[:rows]).cast("B"))
+                got = f.readinto(out[:rows].data.cast("B"))
         except OSError:
             return 0
         return rows if got == rows * dim * 4 else 0
@@ -802,13 +808,13 @@ class _FeatureSnapshot:
             with open(self.data, "r+b") as f:
                 f.truncate(covered * size)
                 f.seek(covered * size)
-                f.write(memoryview(np.ascontiguousarray(x[covered:])).cast("B"))
+                f.write(np.ascontiguousarray(x[covered:]).data.cast("B"))
                 f.flush()
                 os.fsync(f.fileno())
         else:
             tmp = self.folder / f".{self.data.name}.{uuid.uuid4().hex}.tmp"
             with open(tmp, "wb", opener=_private_file) as f:
-                f.write(memoryview(np.ascontiguousarray(x)).cast("B"))
+                f.write(np.ascontiguousarray(x).data.cast("B"))
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.data)

@@ -27,7 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from fastvg.errors import FastvgError, UnknownEncoderError
-from fastvg.vision.efficientnet_lite import EFFICIENTNET_LITE, EfficientNetLiteSpec, efficientnet_lite_input, file_sha256
+from fastvg.vision.efficientnet_lite import (
+    EFFICIENTNET_LITE,
+    EfficientNetLiteSpec,
+    efficientnet_lite_input,
+    file_sha256,
+)
 
 log = logging.getLogger(__name__)
 
@@ -93,8 +98,13 @@ def quantise_recipe() -> str:
 
 def quantise_onnx(float_model: Path, spec: EfficientNetLiteSpec, out: Path) -> Path:
     """Statically quantise float_model (QDQ, int8 weights per channel, uint8 activations) to out, atomically."""
-    from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType,
-                                          quantize_static)
+    from onnxruntime.quantization import (
+        CalibrationDataReader,
+        CalibrationMethod,
+        QuantFormat,
+        QuantType,
+        quantize_static,
+    )
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     frames = calibration_frames(size=spec.input_size)

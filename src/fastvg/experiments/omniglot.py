@@ -146,6 +146,7 @@ def load_omniglot_zip(path: str | Path, size: int = OMNIGLOT_SIZE) -> OmniglotSe
     finally:
         if reader:
             reader.close()
+    assert raw is not None  # files holds at least one character (checked above)
     images = resize_characters(raw, size)
     split = "evaluation" if "evaluation" in p.name else "background"
     return OmniglotSet(split=split, images=images, names=[f"{a}/{c}" for a, c in keys], char_ids=char_ids)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -134,7 +134,7 @@ def comparison_rows(name: str, cells: dict[str, Cell], columns: Sequence[str],
     return rows
 
 
-def bar_plot(path: Path, title: str, columns: Sequence[str], series: dict[str, dict[str, Cell | float]],
+def bar_plot(path: Path, title: str, columns: Sequence[str], series: Mapping[str, Mapping[str, Cell | float]],
              ylabel: str = "accuracy", error_bars: bool = True) -> Path:
     """Grouped bars per column, one bar per series; Cells get their 95% interval as error bars if asked."""
     import matplotlib

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -310,10 +312,12 @@ def evaluate_cell(features: dict[str, np.ndarray], setting: Setting, queries: in
 def experiment_1(opts: Options) -> ExperimentResult:
     """Omniglot: conv4-omniglot trained on the background split; online strategy on evaluation characters."""
     from fastvg.experiments import omniglot as og
+    from fastvg.vision.conv4 import TrainReport
 
     start = time.perf_counter()
     result = ExperimentResult(1, "Omniglot (Conv-4 trained here on the background split)", opts.command)
     budget = opts.train_budget_s if opts.train_budget_s is not None else (10.0 if opts.quick else 1200.0)
+    report: TrainReport | None
     if opts.quick:
         background = og.load_omniglot(opts.omniglot_dir(), "background", limit=30)
         encoder, report = og.train_omniglot_encoder(background, time_budget_s=budget, max_epochs=2,
@@ -503,7 +507,8 @@ def experiment_3(opts: Options) -> ExperimentResult:
     result.figures = {"cells": cells, "thesis": thesis, "encode_s_per_image": timing, "repeats": repeats,
                       "seed": opts.seed, "conv4_sota": meta,
                       "query_split": {k: v.tolist() for k, v in split.queries.items()}}
-    series = {m: r for rows in cells.values() for m, r in rows.items() if m.endswith(f"+ {THESIS_HEAD}")}
+    series: dict[str, Mapping[str, Cell | float]] = {
+        m: r for rows in cells.values() for m, r in rows.items() if m.endswith(f"+ {THESIS_HEAD}")}
     series["thesis (VGG16 ImageNet)"] = thesis["VGG16 pretrained on ImageNet"]
     result.plots.append(str(bar_plot(opts.out / "experiment3.png", "Experiment 3: SOTA, thesis head", columns,
                                      series)))
@@ -691,7 +696,7 @@ def fit_matching_with_targets(params: dict, support_x: np.ndarray, support_y: Se
 
     head_name, head_params = resolve_head(THESIS_HEAD, params)
     head_params = {**head_params, "epochs": 0}
-    head = create_head(head_name, **head_params)
+    head: Any = create_head(head_name, **head_params)  # a Matching Network head: it has init_module
     module = head.init_module(int(support_x.shape[1]))
     sx = np.ascontiguousarray(support_x, dtype=np.float32)
     tx = np.ascontiguousarray(target_x, dtype=np.float32)
@@ -848,8 +853,7 @@ def experiment_5(opts: Options) -> ExperimentResult:
                     row = cells.setdefault(key, {}).setdefault(label, {})
                     for s, col in zip(shots_list, columns):
                         known = s if kind == "balanced" else 5
-                        row[col] = run_cell(lambda rng, s=s, known=known, label=label:
-                                            new_label_draw(feats, label, s, known, rng),
+                        row[col] = run_cell(partial(new_label_draw, feats, label, s, known),
                                             head_scorer(head, opts.params(head)), opts.seed, repeats, pb)
     for key, by_label in cells.items():
         table = Table(f"New-label accuracy on its 15 remaining images: {key}", columns,

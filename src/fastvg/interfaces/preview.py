@@ -82,6 +82,8 @@ class PreviewWindow:
         text = tk.Label(root, font=("Helvetica", 16))
         text.pack()
 
+        shown: list[object] = []  # the PhotoImage on screen
+
         def tick() -> None:
             if self.stop.is_set():
                 root.destroy()
@@ -95,10 +97,10 @@ class PreviewWindow:
             if frame is not None:
                 photo = ImageTk.PhotoImage(Image.fromarray(frame))
                 picture.configure(image=photo)
-                picture.image = photo
+                shown[:] = [photo]  # Tk keeps no reference of its own: the image must outlive this call
                 self.frames_drawn += 1
             root.after(REFRESH_MS, tick)
 
         root.after(0, tick)
         root.mainloop()
-        picture.image = None
+        shown.clear()

@@ -194,6 +194,12 @@ def _prepared(frame: np.ndarray, label: str) -> tuple[str, np.ndarray, str]:
     return label, frame, image_hash(frame)
 
 
+def _rowid(cur: sqlite3.Cursor) -> int:
+    """The id of the row an INSERT just added (sqlite3 types it as optional; after an INSERT it is set)."""
+    assert cur.lastrowid is not None
+    return cur.lastrowid
+
+
 class Memory:
     """The one owner of an agent's knowledge on disk. Open with :meth:`open`; use as a context manager."""
 
@@ -465,7 +471,7 @@ class Memory:
             (self.directory / rel).unlink(missing_ok=True)
             raise
         self._counted([label], +1)
-        return Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1], frame.shape[0],
+        return Example(_rowid(cur), uid, label, rel, digest, frame.shape[1], frame.shape[0],
                        time.time(), source)
 
     def add_many(self, items: Sequence[tuple[np.ndarray, str, str]],
@@ -503,7 +509,7 @@ class Memory:
                         (uid, label, rel, digest, frame.shape[1], frame.shape[0], created, source))
                     for enc, vec in ((features[i] or {}) if features is not None else {}).items():
                         self.features.put_many(enc, {digest: vec}, commit=False)
-                    out.append(Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1],
+                    out.append(Example(_rowid(cur), uid, label, rel, digest, frame.shape[1],
                                        frame.shape[0], created, source))
         except BaseException:
             for uid, *_ in planned:

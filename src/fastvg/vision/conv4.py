@@ -75,7 +75,7 @@ def build_conv4(channels: int, filters: int = CONV4_DIM):  # -> torch.nn.Sequent
     return nn.Sequential(*layers)
 
 
-def conv4_input(images: Sequence[np.ndarray], channels: int, size: int,
+def conv4_input(images: Sequence[np.ndarray] | np.ndarray, channels: int, size: int,
                 mean: Sequence[float], std: Sequence[float]) -> np.ndarray:
     """Preprocessing of a Conv-4: resize to size x size, greyscale if channels == 1, standardise; NCHW float32.
 
@@ -157,7 +157,7 @@ class Conv4Encoder:
         """Wrap a freshly trained network (not saved) as an encoder."""
         return cls(spec, {k: v.detach().clone() for k, v in model.state_dict().items()}, meta)
 
-    def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
+    def encode(self, images: Sequence[np.ndarray] | np.ndarray) -> np.ndarray:
         """Features (n, 64) of RGB or greyscale uint8 images of any size."""
         torch = self._torch
         out = np.empty((len(images), self.dim), dtype=np.float32)

@@ -59,7 +59,7 @@ def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int =
     frames = []
     for _ in range(n):
         alpha = rng.uniform(0.8, 1.4)
-        img = np.empty((size, size, 3), dtype=np.float32)
+        img: np.ndarray = np.empty((size, size, 3), dtype=np.float32)
         for c in range(3):
             spectrum = (rng.normal(size=radius.shape) + 1j * rng.normal(size=radius.shape)) / radius ** alpha
             spectrum[0, 0] = 0

@@ -105,6 +105,10 @@ HINT = "Try \"This is a/an X.\" or \"What is this?\" (say \"help\" for more)."
 NO_FRAME = "I can't see anything. Show me the object first."
 DONT_KNOW = "I don't know what this is. Please, tell me."
 WHAT_THEN = "What is this, then?"
+#: "yes" to "I don't know ... tell me" / "What is this, then?": the tutor agrees to name it, so ask how.
+NAME_PLEASE = "Please, tell me its name: say \"This is a/an X.\""
+#: "no" to the same questions: the tutor will not name it now, so the question is dropped.
+NEVER_MIND = "OK, never mind. Show me something else, or ask me \"What is this?\"."
 
 
 def _answer(tier: str, label: str) -> str:
@@ -188,7 +192,11 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
     if state.awaiting == "label":
         if kind in ("teach", "name", "no") and label is not None:
             return correction(label)
-        if kind in ("unknown", "yes", "no"):
+        if kind == "yes":
+            return said(NAME_PLEASE, new=state)
+        if kind == "no":
+            return said(NEVER_MIND)
+        if kind == "unknown":
             return said(f"{NOT_UNDERSTOOD} {state.question}", new=state)
 
     # -- a new turn

@@ -14,8 +14,10 @@ import logging
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -30,6 +32,8 @@ from fastvg.vision.encoders import Encoder, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,30 @@ class _Frame:
     sha256: str
     features: np.ndarray
     source: str = "camera"
+
+
+@dataclass
+class Conversation:
+    """One tutor's side of the dialogue: where it stands and the frame a pending question is about.
+
+    The agent has one of its own (``respond`` without a conversation); an
+    interface that talks to several people at once over one memory (the web
+    page: one per browser tab) keeps one per person, so a question asked in
+    one tab is never answered from another.
+    """
+
+    state: DialogueState = field(default_factory=DialogueState)
+    pending: _Frame | None = None
+
+
+@dataclass(frozen=True)
+class RemovedExample:
+    """An example as it was before it was removed, enough to put it back (see Agent.restore)."""
+
+    label: str
+    pixels: np.ndarray
+    source: str
+    features: np.ndarray | None = None
 
 
 @dataclass
@@ -139,8 +167,7 @@ class Agent:
         self.memory = memory
         self.encoder = encoder
         self.settings = settings
-        self.state = DialogueState()
-        self._pending: _Frame | None = None
+        self.conversation = Conversation()
         self._mutex = threading.RLock()  # mutations are serialised; recognition reads self._model
         self._recent: OrderedDict[str, np.ndarray] = OrderedDict()  # features of the last frames seen
         self._recent_lock = threading.Lock()
@@ -277,40 +304,54 @@ class Agent:
         return self._scores(self._see(frame), top)
 
     # ------------------------------------------------------------ talking
-    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera") -> Reply:
+    @property
+    def state(self) -> DialogueState:
+        """Where the agent's own conversation stands."""
+        return self.conversation.state
+
+    @state.setter
+    def state(self, value: DialogueState) -> None:
+        self.conversation.state = value
+
+    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera",
+                conversation: Conversation | None = None) -> Reply:
         """Answer one utterance about the frame in front of the camera (None when there is none).
 
+        conversation: whose dialogue this is (default: the agent's own); the memory is shared by all.
         A frame that cannot be used (empty, wrong type, too small) raises InvalidImageError;
         interfaces show its message.
         """
-        return self._respond(parse(text), frame, source, keep_state=False)
+        return self._respond(parse(text), frame, source, keep_state=False, conversation=conversation)
 
-    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool) -> Reply:
+    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool,
+                 conversation: Conversation | None = None) -> Reply:
+        conv = conversation if conversation is not None else self.conversation
         with self._mutex:
-            state = DialogueState() if keep_state else self.state
+            state = DialogueState() if keep_state else conv.state
             seen = self._see(frame, source) if frame is not None and intent.kind in ("teach", "ask") else None
             scores = self._scores(seen) if (seen is not None and intent.kind == "ask") else None
             last = self.memory.last_example()
             knowledge = Knowledge(counts=self.memory.labels(), last_label=last.label if last else None,
                                   has_frame=seen is not None)
             decision = decide(state, intent, knowledge, scores, self.settings.dialogue)
-            done, stored = self._carry_out(decision.actions, seen)
+            done, stored = self._carry_out(decision.actions, seen, conv.pending)
             if not keep_state:
                 if intent.kind == "ask" and seen is not None:
-                    self._pending = seen
+                    conv.pending = seen
                 elif decision.state.awaiting not in ("confirm", "label"):
-                    self._pending = None
-                self.state = decision.state
+                    conv.pending = None
+                conv.state = decision.state
             return Reply(decision.text, decision.intent, decision.label, decision.confidence, tuple(done),
                          tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions))
 
-    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[str], Example | None]:
+    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None,
+                   pending: _Frame | None = None) -> tuple[list[str], Example | None]:
         done: list[str] = []
         stored: Example | None = None
         retrain = refit = False
         for act in actions:
             if act.kind == "store":
-                frame = self._pending if act.frame == "pending" else seen
+                frame = pending if act.frame == "pending" else seen
                 if frame is None:
                     raise FastvgError("There is no frame to store; show the object and say it again.")
                 stored = self.memory.add(frame.pixels, act.label or "", source=frame.source,
@@ -362,3 +403,42 @@ class Agent:
             self._drop_label(label)
             self._refit()
             return n
+
+    # ------------------------------------------------------------ putting removed examples back
+    def removed_copies(self, examples: list[Example]) -> list[RemovedExample]:
+        """What restore() needs to put these stored examples back once they are removed: call it before."""
+        with self._mutex:
+            wanted = {e.id for e in examples}
+            rows = {i: r for r, i in enumerate(self._support.ids) if i in wanted}
+            out = []
+            for e in examples:
+                r = rows.get(e.id)
+                feats = self._support.x[r].copy() if r is not None else None
+                out.append(RemovedExample(e.label, self.memory.load_image(e), e.source, feats))
+            return out
+
+    def restore(self, removed: list[RemovedExample]) -> list[Example]:
+        """Store removed examples again (an undo of forget or remove) and retrain; returns the new rows.
+
+        Their features are reused when known (no encoder run), so putting back a
+        forgotten label costs what storing its images does.
+        """
+        with self._mutex:
+            stored = []
+            for item in removed:
+                feats = item.features if item.features is not None else self.encoder.encode([item.pixels])[0]
+                ex = self.memory.add(item.pixels, item.label, source=item.source,
+                                     features={self.encoder.name: feats})
+                self._support.append(ex.id, ex.label, feats)
+                stored.append(ex)
+            if stored:
+                self._refit()
+            return stored
+
+    # ------------------------------------------------------------ reading the model (an export)
+    def read_head(self, read: Callable[[Head], T]) -> T | None:
+        """read(head) on the fitted head while no mutation or update can change it (None before any label is
+        learned). read must not keep or change the head: copy what it needs (fastvg.export does)."""
+        with self._mutex, self._head_lock:
+            head = self._model.head
+            return None if head is None else read(head)

@@ -1,0 +1,290 @@
+"""The learned model as one ONNX file: encoder, prototypes and confidence, runnable without fastvg.
+
+    from fastvg.export import export_model
+    bundle = export_model(agent)           # ModelBundle: .onnx bytes, .labels, .tiers
+    bundle.write("model.zip")              # model.onnx + labels.txt + run_model.py + README.txt
+
+The graph takes ``image``: uint8 (N, S, S, 3) RGB frames already resized to
+the encoder's input size S (224 for EfficientNet-Lite0; fastvg resizes with
+Pillow's bilinear filter, no crop) and gives ``scores`` (N, labels): the
+confidence of each learned label, columns in the order of the labels, the
+same numbers ``fastvg`` recognises with (within 1e-4, checked on every export),
+and ``features`` (N, dim), the encoder's. The labels, the dialogue's tier
+bounds and the input size are also in the file's metadata
+(``onnx.load(path).metadata_props``).
+
+Supported: EfficientNet-Lite encoders with the ``prototype`` head (the default).
+"""
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from fastvg.errors import FastvgError
+
+if TYPE_CHECKING:
+    from fastvg.agent import Agent
+
+#: Largest difference an export may show from the agent's own scores on its check frames.
+EXPORT_TOLERANCE = 1e-4
+#: The file names inside a model bundle (zip or folder).
+MODEL_FILE, LABELS_FILE, EXAMPLE_FILE, README_FILE = "model.onnx", "labels.txt", "run_model.py", "README.txt"
+
+
+@dataclass(frozen=True)
+class ModelBundle:
+    """An exported model: the ONNX bytes, its labels (column order of ``scores``), tier bounds, input size."""
+
+    onnx: bytes
+    labels: tuple[str, ...]
+    tiers: dict[str, float]
+    input_size: int
+    encoder: str
+    head: str
+    checked_error: float = field(default=0.0)
+
+    def files(self) -> dict[str, bytes]:
+        """The bundle's files by name: the model, its labels (one a line), a runnable example and a README."""
+        return {MODEL_FILE: self.onnx, LABELS_FILE: ("\n".join(self.labels) + "\n").encode(),
+                EXAMPLE_FILE: example_script(self).encode(), README_FILE: readme(self).encode()}
+
+    def zip_bytes(self) -> bytes:
+        """The bundle as one zip (what the page's "Export model" and GET /api/model/export give)."""
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+            for name, data in self.files().items():
+                z.writestr(name, data)
+        return buf.getvalue()
+
+    def write(self, out: str | Path) -> list[Path]:
+        """Write the bundle: a .zip, a .onnx file (labels in its metadata) or a folder of the files."""
+        path = Path(out)
+        if path.suffix.lower() == ".zip":
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(self.zip_bytes())
+            return [path]
+        if path.suffix.lower() == ".onnx":
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(self.onnx)
+            return [path]
+        path.mkdir(parents=True, exist_ok=True)
+        written = []
+        for name, data in self.files().items():
+            (path / name).write_bytes(data)
+            written.append(path / name)
+        return written
+
+
+def export_model(agent: "Agent") -> ModelBundle:
+    """The agent's learned model as one ONNX graph, checked against the agent's own scores.
+
+    Raises FastvgError when nothing is learned yet or the encoder or head has no export.
+    """
+    import onnx
+
+    spec = getattr(agent.encoder, "spec", None)
+    if spec is None or getattr(agent.encoder, "name", None) != getattr(spec, "name", None):
+        raise FastvgError(f"The model export supports the EfficientNet-Lite encoders; this memory uses "
+                          f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0.")
+    from fastvg.vision.onnx_backend import ensure_onnx_model
+
+    encoder_graph = onnx.load(str(ensure_onnx_model(spec)))
+    head_arrays = agent.read_head(_prototype_arrays)
+    if head_arrays is None:
+        raise FastvgError(f"Nothing is learned yet, so there is no model to export: teach a label "
+                          f"{agent.settings.dialogue.learn_threshold} examples first.")
+    d = agent.settings.dialogue
+    tiers = {"sure": float(d.sure), "likely": float(d.likely), "unsure": float(d.unsure)}
+    model = _build(encoder_graph, head_arrays, spec.input_size, tiers, agent)
+    data = model.SerializeToString()
+    error = _check(data, agent, spec.input_size)
+    return ModelBundle(data, head_arrays.labels, tiers, spec.input_size, agent.encoder.name, agent.settings.head,
+                       error)
+
+
+@dataclass(frozen=True)
+class _PrototypeArrays:
+    labels: tuple[str, ...]
+    mean: np.ndarray          # (dim,) centring mean
+    centred: np.ndarray       # (k, dim) unit centred prototypes, columns (labels) in classes_ order
+    raw: np.ndarray           # (k, dim) unit raw prototypes, same order
+    scale: float
+    none_cosine: float | None
+    none_slope: float
+    gate_candidates: int | None
+
+
+def _prototype_arrays(head: object) -> _PrototypeArrays:
+    from fastvg.fewshot.prototypes import PrototypeHead
+
+    if type(head) is not PrototypeHead:
+        raise FastvgError(f"The model export supports the prototype head; this memory's head is "
+                          f"{getattr(head, 'name', type(head).__name__)}. Serve it with --head prototype.")
+    order = head._column_order  # prototype rows -> classes_ order (the order of every score row)
+    return _PrototypeArrays(tuple(str(c) for c in head.classes_), np.array(head.mean_, dtype=np.float32),
+                            np.array(head.prototypes_[order], dtype=np.float32),
+                            np.array(head.raw_prototypes_[order], dtype=np.float32), float(head.scale_),
+                            None if head.none_cosine is None else float(head.none_cosine),
+                            float(head.none_slope), head.gate_candidates)
+
+
+def _build(encoder: "onnx.ModelProto", h: _PrototypeArrays, size: int, tiers: dict[str, float],
+           agent: "Agent") -> "onnx.ModelProto":
+    """The encoder graph with preprocessing in front and the prototype head (scores) behind it."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    g = encoder.graph
+    enc_in, enc_out = g.input[0].name, g.output[0].name
+    dim = h.mean.shape[0]
+    k = len(h.labels)
+
+    def const(name: str, value: np.ndarray) -> str:
+        g.initializer.append(numpy_helper.from_array(value, name))
+        return name
+
+    nodes: list[onnx.NodeProto] = []
+
+    def node(op: str, inputs: list[str], output: str, **attrs: object) -> str:
+        nodes.append(helper.make_node(op, inputs, [output], name=f"fastvg_{output}", **attrs))
+        return output
+
+    # preprocessing: uint8 NHWC -> (x - 127) / 128, NCHW (fastvg.vision.encoders.efficientnet_lite_input)
+    pre: list[onnx.NodeProto] = []
+    for op, ins, out, attrs in (
+            ("Cast", ["image"], "fastvg_x", {"to": TensorProto.FLOAT}),
+            ("Sub", ["fastvg_x", const("fastvg_127", np.array(127.0, np.float32))], "fastvg_x0", {}),
+            ("Div", ["fastvg_x0", const("fastvg_128", np.array(128.0, np.float32))], "fastvg_x1", {}),
+            ("Transpose", ["fastvg_x1"], enc_in, {"perm": [0, 3, 1, 2]})):
+        pre.append(helper.make_node(op, ins, [out], name=f"fastvg_pre_{out}", **attrs))
+
+    axis1 = const("fastvg_axis1", np.array([1], np.int64))
+    eps = const("fastvg_eps", np.array(1e-12, np.float32))
+
+    def unit(x: str, tag: str) -> str:
+        sq = node("Mul", [x, x], f"fastvg_{tag}_sq")
+        norm = node("Sqrt", [node("ReduceSum", [sq, axis1], f"fastvg_{tag}_ss", keepdims=1)], f"fastvg_{tag}_n")
+        return node("Div", [x, node("Max", [norm, eps], f"fastvg_{tag}_nm")], f"fastvg_{tag}_unit")
+
+    # closed set: softmax(scale x cosine of the centred query with each centred prototype)
+    centred = node("Sub", [enc_out, const("fastvg_mean", h.mean.reshape(1, dim))], "fastvg_centred")
+    cos = node("MatMul", [unit(centred, "c"), const("fastvg_protos_t", np.ascontiguousarray(h.centred.T))],
+               "fastvg_cos")
+    closed = node("Softmax", [node("Mul", [cos, const("fastvg_scale", np.array(h.scale, np.float32))],
+                                   "fastvg_logits")], "fastvg_closed", axis=1)
+    # open-set gate: sigmoid(slope x (best raw cosine - none_cosine)), best among the gate's candidates
+    if h.none_cosine is None:
+        node("Identity", [closed], "scores")
+    else:
+        raw = node("MatMul", [unit(enc_out, "r"), const("fastvg_raw_t", np.ascontiguousarray(h.raw.T))],
+                   "fastvg_raw_cos")
+        if h.gate_candidates is not None and k > h.gate_candidates:
+            nodes.append(helper.make_node("TopK", [cos, const("fastvg_top", np.array([h.gate_candidates], np.int64))],
+                                          ["fastvg_top_v", "fastvg_top_i"], name="fastvg_topk", axis=1))
+            raw = node("GatherElements", [raw, "fastvg_top_i"], "fastvg_raw_cand", axis=1)
+        best = node("ReduceMax", [raw], "fastvg_best", axes=[1], keepdims=1)
+        shifted = node("Sub", [best, const("fastvg_none", np.array(h.none_cosine, np.float32))], "fastvg_shift")
+        gate = node("Sigmoid", [node("Mul", [shifted, const("fastvg_slope", np.array(h.none_slope, np.float32))],
+                                     "fastvg_gate_in")], "fastvg_gate")
+        node("Mul", [closed, gate], "scores")
+
+    old_nodes = list(g.node)
+    del g.node[:]
+    g.node.extend(pre + old_nodes + nodes)
+    del g.input[:]
+    g.input.append(helper.make_tensor_value_info("image", TensorProto.UINT8, ["batch", size, size, 3]))
+    del g.output[:]
+    g.output.extend([helper.make_tensor_value_info("scores", TensorProto.FLOAT, ["batch", k]),
+                     helper.make_tensor_value_info(enc_out, TensorProto.FLOAT, ["batch", dim])])
+    if enc_out != "features":
+        g.output[1].name = enc_out
+    g.name = "fastvg"
+    meta = {"labels": json.dumps(list(h.labels)), "tiers": json.dumps(tiers), "input_size": str(size),
+            "input": f"image: uint8 (N, {size}, {size}, 3) RGB, resized with a bilinear filter, no crop",
+            "outputs": "scores: (N, labels) confidence per label, columns in the order of labels; "
+                       f"{enc_out}: (N, {dim}) encoder features",
+            "encoder": agent.encoder.name, "head": agent.settings.head}
+    del encoder.metadata_props[:]
+    for key, value in meta.items():
+        encoder.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
+    encoder.producer_name = "fastvg"
+    onnx.checker.check_model(encoder)
+    return encoder
+
+
+def _check(data: bytes, agent: "Agent", size: int) -> float:
+    """Largest difference between the graph's scores and the agent's on some stored frames; refuse above tolerance."""
+    import onnxruntime as ort
+
+    from fastvg.vision.preprocess import resize_square
+
+    frames = []
+    for label in list(agent.memory.labels())[:8]:
+        ex = agent.memory.examples(label)[0]
+        frames.append(resize_square(agent.memory.load_image(ex), size))
+    rng = np.random.default_rng(0)
+    frames.append(rng.integers(0, 256, (size, size, 3), dtype=np.uint8))
+    session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+    got = session.run(["scores"], {"image": np.stack(frames)})[0]
+    want = np.stack([_scores_row(agent, f) for f in frames])
+    error = float(np.max(np.abs(got - want)))
+    if not error <= EXPORT_TOLERANCE:
+        raise FastvgError(f"The exported model's scores differ from the agent's by {error:.1e} (more than "
+                          f"{EXPORT_TOLERANCE:g}); it was not written. Please report this.")
+    return error
+
+
+def _scores_row(agent: "Agent", frame: np.ndarray) -> np.ndarray:
+    """The agent's scores of a frame as one row in label (classes_) order."""
+    preds = {p.label: p.score for p in agent.recognise(frame)}
+    labels = agent.read_head(lambda head: [str(c) for c in head.classes_]) or []
+    return np.array([preds[lbl] for lbl in labels], dtype=np.float32)
+
+
+def example_script(bundle: ModelBundle) -> str:
+    """A short standalone script that runs the exported model with onnxruntime on image files."""
+    return f'''"""Run the model fastvg exported: python {EXAMPLE_FILE} photo.jpg [more.jpg ...]
+
+Needs: pip install onnxruntime numpy pillow
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+from PIL import Image
+
+HERE = Path(__file__).resolve().parent
+SIZE = {bundle.input_size}
+TIERS = {json.dumps(bundle.tiers)}  # lower bounds of the answers' wording
+labels = (HERE / "{LABELS_FILE}").read_text(encoding="utf-8").splitlines()
+session = ort.InferenceSession(str(HERE / "{MODEL_FILE}"), providers=["CPUExecutionProvider"])
+
+for name in sys.argv[1:]:
+    rgb = Image.open(name).convert("RGB").resize((SIZE, SIZE), Image.Resampling.BILINEAR)
+    scores = session.run(["scores"], {{"image": np.asarray(rgb, dtype=np.uint8)[None]}})[0][0]
+    best = int(np.argmax(scores))
+    score = float(scores[best])
+    if score < TIERS["unsure"]:
+        print(f"{{name}}: don't know (best guess {{labels[best]}} {{score:.2f}})")
+    else:
+        print(f"{{name}}: {{labels[best].replace('_', ' ')}} {{score:.2f}}")
+'''
+
+
+def readme(bundle: ModelBundle) -> str:
+    """What the bundle holds and how to use it."""
+    return (f"A model exported by fastvg ({bundle.encoder} + {bundle.head} head), {len(bundle.labels)} labels.\n\n"
+            f"{MODEL_FILE}: one ONNX graph. Input 'image': uint8 (N, {bundle.input_size}, {bundle.input_size}, 3) "
+            "RGB, resized with a bilinear filter (no crop). Output 'scores': (N, labels) confidence per label, "
+            f"columns in the order of {LABELS_FILE}; 'features': the encoder's features.\n"
+            f"{LABELS_FILE}: the labels, one a line.\n"
+            f"{EXAMPLE_FILE}: python {EXAMPLE_FILE} photo.jpg (needs onnxruntime, numpy, pillow).\n\n"
+            f"Wording of the answers by confidence: sure >= {bundle.tiers['sure']:g}, likely >= "
+            f"{bundle.tiers['likely']:g}, unsure >= {bundle.tiers['unsure']:g}, else \"don't know\".\n")

@@ -42,6 +42,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_memory_option(q)
     q.set_defaults(func=cmd_export)
 
+    from fastvg.interfaces.export_commands import add_export_model_arguments, cmd_export_model
+
+    q = msub.add_parser("export-model", help="write the learned model as one ONNX file (with labels and an "
+                                             "onnxruntime example)")
+    add_export_model_arguments(q)
+    q.set_defaults(func=cmd_export_model)
+
     q = msub.add_parser("remove", help="remove one example by its id (see list --examples)")
     q.add_argument("id", type=int)
     add_memory_option(q)

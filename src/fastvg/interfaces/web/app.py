@@ -32,11 +32,12 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from fastvg import __version__
 from fastvg.agent import Agent
-from fastvg.dialogue.intents import needs_frame
-from fastvg.dialogue.policy import with_article
+from fastvg.dialogue.intents import needs_frame, parse
+from fastvg.dialogue.policy import tier_of, with_article
 from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError, MemoryInUseError
 from fastvg.interfaces.web import DEFAULT_MAX_ARCHIVE_BYTES, DEFAULT_MAX_IMAGE_BYTES
 from fastvg.interfaces.web.archive import ArchiveError, export_zip, read_imagefolder_zip
+from fastvg.interfaces.web.session import Sessions, Trash, at_risk
 from fastvg.memory.labels import normalise_label, spoken_label
 from fastvg.memory.store import Example
 from fastvg.vision.frames import OpenCVCamera
@@ -52,6 +53,8 @@ TOKEN_COOKIE = "fastvg_token"
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 
 STATIC_FILES = {"app.js": "text/javascript; charset=utf-8", "style.css": "text/css; charset=utf-8"}
+#: Removals of up to this many examples can be undone from the page (their pixels are kept until then).
+MAX_UNDOABLE = 2000
 
 
 class ApiError(StarletteHTTPException):
@@ -281,6 +284,8 @@ class WebAgent:
         self.settings = settings
         self.camera = camera
         self.lock = threading.Lock()
+        self.sessions = Sessions()
+        self.trash = Trash()
 
     @property
     def threshold(self) -> int:
@@ -301,7 +306,7 @@ class WebAgent:
     def status_json(self) -> dict[str, Any]:
         return {"version": __version__, "encoder": self.agent.encoder.name, "head": self.agent.settings.head,
                 "threshold": self.threshold, "labels": len(self.agent.memory.labels()),
-                "max_image_bytes": self.settings.max_image_bytes,
+                "max_image_bytes": self.settings.max_image_bytes, "tiers": self.tier_bounds(),
                 "camera": self.camera.description if self.camera else None}
 
     def camera_frame(self, take: bool = False) -> np.ndarray:
@@ -315,24 +320,59 @@ class WebAgent:
                                 "is connected, or send the image with the request.", "camera_empty")
         return frame
 
-    def recognise(self, frame: np.ndarray) -> dict[str, Any]:
-        return {"predictions": [{"label": p.label, "score": p.score} for p in self.agent.recognise(frame)]}
+    def tier_bounds(self) -> dict[str, float]:
+        """Lower bounds of the dialogue's confidence tiers (the page words its live guesses by them)."""
+        d = self.agent.settings.dialogue
+        return {"sure": d.sure, "likely": d.likely, "unsure": d.unsure}
 
-    def chat(self, text: str, frame: np.ndarray | None) -> dict[str, Any]:
+    def recognise(self, frame: np.ndarray) -> dict[str, Any]:
+        d = self.agent.settings.dialogue
+        return {"predictions": [{"label": p.label, "score": p.score, "tier": tier_of(p.score, d)}
+                                for p in self.agent.recognise(frame)]}
+
+    def chat(self, text: str, frame: np.ndarray | None, session: str | None = None) -> dict[str, Any]:
+        """One utterance in a session's dialogue (None: the agent's own), with an undo token when it removed
+        examples ("forget X", "undo", "forget everything") and what the reply waits for (awaiting)."""
         if not text.strip():
             raise ApiError(422, "Say something: the field 'text' is empty (try \"What is this?\").", "empty_text")
+        conv = self.sessions.get(session) if session and Sessions.valid(session) else self.agent.conversation
         with self.lock:
-            reply = self.agent.respond(text, frame, source="web")
+            risky = at_risk(self.agent, parse(text), conv)
+            copies = self.agent.removed_copies(risky) if 0 < len(risky) <= MAX_UNDOABLE else []
+            reply = self.agent.respond(text, frame, source="web", conversation=conv)
+            if "store" in reply.actions:
+                self.trash.clear()
+            undo = None
+            if copies and {"forget", "forget_all", "undo"} & set(reply.actions):
+                undo = self.trash.keep(reply.intent, copies)
+            awaiting = conv.state.awaiting
         out = reply.as_dict()
         if reply.example is not None:
             out["example"] = self.example_json(reply.example)
+        out["awaiting"] = awaiting
+        out["undo"] = undo
         return out
+
+    def restore(self, token: str) -> dict[str, Any]:
+        """Put back what a removal with this undo token removed."""
+        with self.lock:
+            entry = self.trash.take(token)
+            if entry is None:
+                raise ApiError(410, "That can no longer be undone: removed examples are kept only until the next "
+                                    "example is stored.", "undo_expired")
+            what, removed = entry
+            stored = self.agent.restore(removed)
+            labels = self.agent.memory.labels()
+        return {"restored": len(stored), "what": what, "labels": sorted({e.label for e in stored}),
+                "counts": labels}
 
     def learn(self, label: str, frame: np.ndarray) -> dict[str, Any]:
         name = normalise_label(label)
         with self.lock:
             reply = self.agent.learn(name, frame, source="web")
             count = self.agent.memory.count(name)
+            if reply.example is not None:
+                self.trash.clear()
         if reply.example is None:
             raise ApiError(400, reply.text, "not_stored")
         return {"example": self.example_json(reply.example), "label": name, "count": count,
@@ -360,19 +400,24 @@ class WebAgent:
             if ex is None:
                 raise ApiError(404, f"There is no example {example_id}; it may have been removed already.",
                                "no_example")
+            copies = self.agent.removed_copies([ex])
             self.agent.memory.remove(example_id)
             self.agent.retrain()
             count = self.agent.memory.count(ex.label)
+            undo = self.trash.keep("remove", copies)
         return {"removed": self.example_json(ex), "label": ex.label, "count": count,
-                "learned": count >= self.threshold}
+                "learned": count >= self.threshold, "undo": undo}
 
     def forget(self, label: str) -> dict[str, Any]:
         name = normalise_label(label)
         with self.lock:
+            exs = self.agent.memory.examples(name)
+            copies = self.agent.removed_copies(exs) if len(exs) <= MAX_UNDOABLE else []
             n = self.agent.forget(name)
+            undo = self.trash.keep("forget", copies) if n else None
         if n == 0:
             raise self._no_label(name)
-        return {"label": name, "removed": n}
+        return {"label": name, "removed": n, "undo": undo}
 
     def rename(self, label: str, new: str) -> dict[str, Any]:
         old, name = normalise_label(label), normalise_label(new)
@@ -579,14 +624,16 @@ def create_app(agent: Agent, settings: WebSettings | None = None, camera: Any = 
     @app.post("/api/chat", summary="One utterance of the tutor dialogue, about the image sent with it")
     def chat(text: Annotated[str, Form(max_length=2000)],
              image: Annotated[UploadFile | None, File(description="the frame the utterance is about")] = None,
-             camera: Annotated[bool, Form(description="use the server's camera (fastvg serve --camera)")] = False
+             camera: Annotated[bool, Form(description="use the server's camera (fastvg serve --camera)")] = False,
+             session: Annotated[str | None, Form(description="whose dialogue: a session id (8-64 of A-Z a-z 0-9 _ -); "
+                                                             "none: the server's own")] = None
              ) -> dict[str, Any]:
         frame = None
         if image is not None:
             frame = decode_image(_read_upload(image, limit), name="the uploaded image")
         elif camera and needs_frame(text):
             frame = web.camera_frame(take=True)
-        return web.chat(text, frame)
+        return web.chat(text, frame, session)
 
     @app.get("/api/camera/frame", summary="The frame the server's camera sees now (PNG)", response_class=Response)
     def camera_frame() -> Response:
@@ -603,6 +650,12 @@ def create_app(agent: Agent, settings: WebSettings | None = None, camera: Any = 
     def import_archive(archive: Annotated[UploadFile, File(description="a zip of <label>/<image> files")]
                        ) -> dict[str, Any]:
         return web.import_archive(_read_upload(archive, settings.max_archive_bytes, "archive"))
+
+    from fastvg.interfaces.web.routes.model import model_router
+    from fastvg.interfaces.web.routes.session import session_router
+
+    app.include_router(session_router(web))
+    app.include_router(model_router(web))
 
     @app.websocket("/api/ws")
     async def socket(ws: WebSocket) -> None:
@@ -635,8 +688,10 @@ class LiveSession:
             await self.ws.send_json(message)
 
     async def run(self) -> None:
+        asked = self.ws.query_params.get("session")
+        self.session = asked if Sessions.valid(asked) else Sessions.new_id()
         await self.ws.accept()
-        await self.send({"type": "hello", **self.web.status_json()})
+        await self.send({"type": "hello", **self.web.status_json(), "session": self.session})
         try:
             while True:
                 frame = await self.ws.receive()
@@ -707,7 +762,7 @@ class LiveSession:
                 frame = decode_data_url(image, self.web.settings.max_image_bytes)
             elif from_camera and needs_frame(text):
                 frame = self.web.camera_frame(take=True)
-            return self.web.chat(text, frame)
+            return self.web.chat(text, frame, self.session)
 
         reply = await run_in_threadpool(answer)
         await self.send({"type": "reply", "id": mid, "utterance": text, "reply": reply})

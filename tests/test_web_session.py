@@ -1,0 +1,144 @@
+"""The page's server pieces: a dialogue per browser session, undo of removals, and the ONNX model export.
+
+Images are SOTA frames (Cano Santín 2019, CC BY 4.0).
+"""
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import sys
+import zipfile
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+
+from conftest import REPO, sota_path
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def png(label: str, i: int) -> bytes:
+    return sota_path(label, i).read_bytes()
+
+
+@pytest.fixture
+def server(tmp_path, encoder, sota):
+    """(base url, agent): a server in a thread over a new memory."""
+    from fastvg.agent import Agent
+    from fastvg.interfaces.web.app import WebSettings, create_app
+    from fastvg.interfaces.web.server import BackgroundServer
+
+    settings = WebSettings()
+    with Agent.open(tmp_path / "memory", encoder=encoder) as agent:
+        srv = BackgroundServer(create_app(agent, settings), settings).start()
+        try:
+            yield srv.url, agent
+        finally:
+            srv.stop()
+
+
+def teach(c: httpx.Client, label: str, n: int = 5) -> None:
+    for i in range(n):
+        r = c.post("/api/examples", files={"image": ("f.png", png(label, i), "image/png")}, data={"label": label})
+        assert r.status_code == 201, r.text
+
+
+def say(c: httpx.Client, text: str, session: str | None = None, image: bytes | None = None) -> dict:
+    data = {"text": text, **({"session": session} if session else {})}
+    r = c.post("/api/chat", data=data, files={"image": ("f.png", image, "image/png")} if image else None)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_each_session_has_its_own_dialogue_and_shares_the_memory(server):
+    url, agent = server
+    with httpx.Client(base_url=url, timeout=60) as c:
+        teach(c, "apple")
+        asked = say(c, "What is this?", "tab-one-123", png("apple", 7))
+        assert asked["awaiting"] == "confirm" and asked["label"] == "apple"
+        # another tab's first utterance is not taken as the answer to tab one's question
+        other = say(c, "This is a banana.", "tab-two-456", png("banana", 0))
+        assert other["text"] == "Please, show me more examples of banana."
+        yes = say(c, "yes", "tab-one-123")
+        assert yes["text"] == "Great!" and agent.memory.count("apple") == 6
+        assert say(c, "yes", "tab-two-456")["text"].startswith("Sorry, I didn't understand you. I did not ask")
+        assert agent.memory.labels() == {"apple": 6, "banana": 1}
+
+
+def test_forget_and_remove_can_be_undone_until_the_next_teaching(server):
+    url, agent = server
+    with httpx.Client(base_url=url, timeout=60) as c:
+        teach(c, "apple")
+        before = [np.asarray(agent.memory.load_image(e)) for e in agent.memory.examples("apple")]
+        out = c.delete("/api/labels/apple").json()
+        assert out["removed"] == 5 and out["undo"] and agent.memory.labels() == {}
+        back = c.post(f"/api/undo/{out['undo']}").json()
+        assert back["restored"] == 5 and agent.memory.labels() == {"apple": 5}
+        after = [np.asarray(agent.memory.load_image(e)) for e in agent.memory.examples("apple")]
+        assert all(np.array_equal(a, b) for a, b in zip(before, after))
+        assert agent.learned_labels() == ["apple"]
+        assert c.post(f"/api/undo/{out['undo']}").status_code == 410  # once only
+
+        first = agent.memory.examples("apple")[0]
+        removed = c.delete(f"/api/examples/{first.id}").json()
+        teach(c, "banana", 1)  # teaching moves on: the removal is no longer undoable
+        r = c.post(f"/api/undo/{removed['undo']}")
+        assert r.status_code == 410 and "next example" in r.json()["message"]
+
+        chat = say(c, "forget apple", "tab-one-123")
+        assert chat["text"] == "I have forgotten apple." and chat["undo"]
+        assert c.post(f"/api/undo/{chat['undo']}").json()["restored"] == 4
+        assert agent.memory.labels() == {"apple": 4, "banana": 1}
+
+
+def test_exported_model_gives_the_servers_scores(server, tmp_path):
+    import onnxruntime as ort
+
+    url, agent = server
+    with httpx.Client(base_url=url, timeout=120) as c:
+        r = c.get("/api/model/export")
+        assert r.status_code == 400 and "Nothing is learned yet" in r.json()["message"]
+        for label in ("apple", "banana", "laptop"):
+            teach(c, label)
+        r = c.get("/api/model/export")
+        assert r.status_code == 200, r.text
+        z = zipfile.ZipFile(io.BytesIO(r.content))
+        assert set(z.namelist()) == {"model.onnx", "labels.txt", "run_model.py", "README.txt"}
+        labels = z.read("labels.txt").decode().splitlines()
+        assert labels == ["apple", "banana", "laptop"]
+        session = ort.InferenceSession(z.read("model.onnx"), providers=["CPUExecutionProvider"])
+        rng = np.random.default_rng(1)
+        frames = [("apple", 8), ("banana", 9), ("laptop", 10), ("cup", 3)]
+        for label, i in frames:
+            pixels = np.asarray(Image.open(sota_path(label, i)).convert("RGB"))
+            got = session.run(["scores"], {"image": pixels[None]})[0][0]
+            served = c.post("/api/recognise", files={"image": ("f.png", png(label, i), "image/png")}).json()
+            want = {p["label"]: p["score"] for p in served["predictions"]}
+            assert np.max(np.abs(got - np.array([want[lbl] for lbl in labels]))) < 1e-4
+        noise = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)  # generated data, not SOTA
+        got = session.run(["scores"], {"image": noise[None]})[0][0]
+        want = {p.label: p.score for p in agent.recognise(noise)}
+        assert np.max(np.abs(got - np.array([want[lbl] for lbl in labels]))) < 1e-4
+
+
+def test_export_model_command_writes_a_runnable_bundle(tmp_path, sota):
+    memory, out = tmp_path / "memory", tmp_path / "model"
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "FASTVG_PROGRESS": "0"}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "fastvg", *a], capture_output=True, text=True, env=env)
+    empty = run("memory", "export-model", str(out), "--memory", str(memory))
+    assert empty.returncode != 0 and "Nothing is learned yet" in empty.stderr + empty.stdout
+    folder = tmp_path / "images"
+    for label in ("apple", "banana"):
+        (folder / label).mkdir(parents=True)
+        for i in range(5):
+            (folder / label / f"{i}.png").write_bytes(png(label, i))
+    assert run("memory", "import", str(folder), "--memory", str(memory)).returncode == 0
+    done = run("memory", "export-model", str(out), "--memory", str(memory))
+    assert done.returncode == 0, done.stderr
+    assert "2 labels (apple, banana)" in done.stdout
+    example = subprocess.run([sys.executable, str(out / "run_model.py"), str(sota_path("banana", 9))],
+                             capture_output=True, text=True)
+    assert example.returncode == 0 and example.stdout.split(": ")[1].startswith("banana"), example

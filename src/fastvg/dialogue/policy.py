@@ -122,6 +122,18 @@ def _answer(tier: str, label: str) -> str:
     return DONT_KNOW
 
 
+def guess_text(tier: str, label: str) -> str:
+    """The live guess of a frame in the chat's words, without its question (the page's overlay says it)."""
+    x = with_article(label)
+    if tier == "sure":
+        return f"This is {x}."
+    if tier == "likely":
+        return f"I think this is {x}."
+    if tier == "unsure":
+        return f"I am not sure. Is this {x}?"
+    return "I don't know what this is."
+
+
 def _teach_reply(label: str, count_after: int, threshold: int) -> str:
     x = spoken_label(label)
     if count_after < threshold:

@@ -33,7 +33,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from fastvg import __version__
 from fastvg.agent import Agent
 from fastvg.dialogue.intents import needs_frame, parse
-from fastvg.dialogue.policy import tier_of, with_article
+from fastvg.dialogue.policy import guess_text, tier_of, with_article
 from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError, MemoryInUseError
 from fastvg.interfaces.web import DEFAULT_MAX_ARCHIVE_BYTES, DEFAULT_MAX_IMAGE_BYTES
 from fastvg.interfaces.web.archive import ArchiveError, export_zip, read_imagefolder_zip
@@ -326,9 +326,11 @@ class WebAgent:
         return {"sure": d.sure, "likely": d.likely, "unsure": d.unsure}
 
     def recognise(self, frame: np.ndarray) -> dict[str, Any]:
+        """Scores best first with their tiers; text: the best guess in the chat's words (None: nothing learned)."""
         d = self.agent.settings.dialogue
-        return {"predictions": [{"label": p.label, "score": p.score, "tier": tier_of(p.score, d)}
-                                for p in self.agent.recognise(frame)]}
+        preds = [{"label": p.label, "score": p.score, "tier": tier_of(p.score, d)} for p in self.agent.recognise(frame)]
+        text = guess_text(preds[0]["tier"], preds[0]["label"]) if preds else None
+        return {"predictions": preds, "text": text}
 
     def chat(self, text: str, frame: np.ndarray | None, session: str | None = None) -> dict[str, Any]:
         """One utterance in a session's dialogue (None: the agent's own), with an undo token when it removed

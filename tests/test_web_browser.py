@@ -347,3 +347,324 @@ def test_api_docs_page_renders_offline(web, chromium):
         assert errors == []
     finally:
         browser.close()
+
+
+# ---------------------------------------------------------------- the page for everyone (issue 15)
+PHONE = {"width": 390, "height": 844}
+DESKTOP = {"width": 1280, "height": 800}
+AXE = Path(os.environ.get("FASTVG_AXE_JS", REPO / ".cache" / "npm" / "node_modules" / "axe-core" / "axe.min.js"))
+AXE_MISSING = "needs axe-core (bash scripts/setup.d/axe.sh installs it from npm into .cache/npm)"
+WCAG_AA = ["wcag2a", "wcag2aa", "wcag21a", "wcag21aa"]
+DOCS_IMG = REPO / "docs" / "img"
+
+
+def axe_violations(page) -> list[str] | None:
+    """axe-core's WCAG 2.1 AA violations on the page as it is now (None when axe-core is not installed)."""
+    if not AXE.exists():
+        return None
+    if not page.evaluate("typeof window.axe !== 'undefined'"):
+        page.add_script_tag(path=str(AXE))
+    return page.evaluate("""async (tags) => {
+      const r = await axe.run(document, {runOnly: {type: 'tag', values: tags}});
+      return r.violations.map(v => `${v.id}: ${v.nodes.map(n => n.target.join(' ')).join(', ')}`);
+    }""", WCAG_AA)
+
+
+def assert_accessible(page) -> None:
+    found = axe_violations(page)
+    assert not found, f"axe-core (WCAG 2.1 AA) found: {found}"
+
+
+def small_targets(page) -> list[str]:
+    """Visible controls smaller than 44 x 44 CSS pixels (a checkbox counts by its label)."""
+    return page.evaluate("""() => [...document.querySelectorAll('button, input:not([type=checkbox]), select, label.inline')]
+      .filter(e => e.offsetParent !== null && !e.closest('.sr-only'))
+      .map(e => [e.id || e.getAttribute('aria-label') || e.textContent.trim(), e.getBoundingClientRect()])
+      .filter(([, r]) => r.width > 0 && (r.height < 44 || r.width < 44))
+      .map(([name, r]) => `${name} ${Math.round(r.width)}x${Math.round(r.height)}`)""")
+
+
+def launch(chromium, camera: Path | None = None):
+    args = list(BROWSER_ARGS)
+    if camera is not None:
+        args += ["--use-fake-device-for-media-stream", f"--use-file-for-fake-video-capture={camera}"]
+    return chromium.launch(executable_path=str(CHROMIUM), headless=True, args=args)
+
+
+def focus_by_tab(page, element_id: str, limit: int = 80) -> None:
+    """Press Tab until the element has the focus: it is reachable with the keyboard alone."""
+    page.evaluate("document.activeElement && document.activeElement.blur()")
+    for _ in range(limit):
+        page.keyboard.press("Tab")
+        if page.evaluate("document.activeElement && document.activeElement.id") == element_id:
+            return
+    raise AssertionError(f"#{element_id} cannot be reached with Tab")
+
+
+def focus_by_tab_name(page, name: str, limit: int = 120) -> None:
+    """Press Tab until the focused control's accessible name (aria-label or text) is name."""
+    page.evaluate("document.activeElement && document.activeElement.blur()")
+    for _ in range(limit):
+        page.keyboard.press("Tab")
+        got = page.evaluate("(() => { const e = document.activeElement; "
+                            "return e ? (e.getAttribute('aria-label') || e.textContent.trim()) : null; })()")
+        if got == name:
+            return
+    raise AssertionError(f"no control named {name!r} can be reached with Tab")
+
+
+def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, tmp_path):
+    """390 x 844: no sideways scroll, 44 px targets, holding the button stores a burst, the answer and the
+    camera are on screen together with Yes / No, the overlay speaks the chat's words, axe-core finds nothing."""
+    srv, agent = web
+    camera = tmp_path / "camera.y4m"
+    write_y4m(camera, sota_path("apple", 0))
+    browser = launch(chromium, camera)
+    try:
+        page = Page(browser.new_page(viewport=PHONE, device_scale_factor=2, is_mobile=True, has_touch=True), camera)
+        p = page.page
+        p.goto(srv.url + "/")
+        p.wait_for_function("window.fastvg.wsReady && window.fastvg.source === 'camera'", timeout=15000)
+        assert p.evaluate("document.documentElement.scrollWidth") <= PHONE["width"]
+        assert "Five examples" in p.inner_text("#chat-log .greeting")
+        assert small_targets(p) == []
+        assert_accessible(p)
+
+        # hold to teach: a burst of frames stored while the button is held, one summary in the chat
+        p.fill("#teach-label", "apple")
+        box = p.locator("#hold-button").bounding_box()
+        p.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        p.mouse.down()
+        p.wait_for_function("window.fastvg.heldStored >= 6", timeout=30000)
+        p.mouse.up()
+        p.wait_for_function("!window.fastvg.holding && document.querySelector('#labels .badge.learned')")
+        held = agent.memory.count("apple")
+        assert held >= 6
+        assert p.locator("#chat-log .msg.agent").count() == 1  # summarised, not one reply per frame
+        assert f"Stored {held} pictures of apple" in p.inner_text("#chat-log")
+
+        page.show(sota_path("apple", UNTAUGHT))
+        p.wait_for_function("window.fastvg.predictions.length && performance.now() - window.fastvg.predictedAt < 1000",
+                            timeout=20000)
+        reply = page.ask()
+        assert re.fullmatch(r"(This is|I think this is) an apple\. Am I right\?", reply["text"]), reply
+        # the overlay says the chat's words (without its question) in a box that fits, at a legible size
+        overlay = p.evaluate("window.fastvg.overlay")
+        assert reply["text"].startswith(overlay["lines"][0].rsplit(" ", 1)[0]), overlay
+        x, y, w, h = overlay["box"]
+        assert overlay["widest"] <= w and x + w <= overlay["canvas"][0] and y + h <= overlay["canvas"][1]
+        assert overlay["fontPx"] >= 16
+        p.wait_for_function("document.getElementById('live-guess').textContent.includes('apple')", timeout=10000)
+        # camera and the latest answer (with Yes / No, and "What is this?") on screen together, at the top
+        assert p.is_visible("#yes-button") and p.is_visible("#no-button")
+        p.evaluate("window.scrollTo(0, 0)")
+        for sel in ("#view", "#answer", "#yes-button", "#ask-button"):
+            r = p.locator(sel).bounding_box()
+            assert r["y"] >= 0 and r["y"] + r["height"] <= PHONE["height"], (sel, r)
+        assert p.evaluate("document.documentElement.scrollWidth") <= PHONE["width"]
+        ARTIFACTS.mkdir(exist_ok=True)
+        p.screenshot(path=str(ARTIFACTS / "web-phone.png"))
+        yes = page.answer_to(lambda: p.click("#yes-button"))
+        assert yes["text"] == "Great!" and agent.memory.count("apple") == held + 1
+        assert p.is_hidden("#answer-actions")
+        assert small_targets(p) == []
+        assert_accessible(p)
+        assert page.errors == []
+    finally:
+        browser.close()
+
+
+def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_path):
+    """Everything by keyboard at 1280 x 800: show an image, teach from several files, export, forget and undo,
+    rename with a note in the chat, import; distinct names for each card's buttons; the exported ONNX model
+    gives the server's scores within 1e-4; network errors in plain words."""
+    import io
+    import zipfile
+
+    import httpx
+    import onnxruntime as ort
+
+    srv, agent = web
+    browser = launch(chromium)
+    try:
+        page = Page(browser.new_page(viewport=DESKTOP), None)
+        p = page.page
+        p.goto(srv.url + "/")
+        p.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+
+        focus_by_tab(p, "image-button")
+        with p.expect_file_chooser() as chooser:
+            p.keyboard.press("Enter")
+        chooser.value.set_files(str(sota_path("banana", 0)))
+        p.wait_for_function("document.getElementById('camera-notice').textContent.includes('banana0')")
+
+        focus_by_tab(p, "teach-label")
+        p.keyboard.type("banana")
+        focus_by_tab(p, "add-files-button")
+        with p.expect_file_chooser() as chooser:
+            p.keyboard.press("Enter")
+        chooser.value.set_files([str(sota_path("banana", i)) for i in range(1, 5)])
+        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 4 images (banana 4)')",
+                            timeout=30000)
+        # a folder: each image under its folder's name
+        folder = tmp_path / "upload" / "apple"
+        folder.mkdir(parents=True)
+        for i in TAUGHT:
+            (folder / f"apple{i}.png").write_bytes(sota_path("apple", i).read_bytes())
+        p.set_input_files("#add-folder", str(folder))
+        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 5 images (apple 5)')",
+                            timeout=30000)
+        focus_by_tab(p, "teach-button")
+        p.keyboard.press("Enter")
+        p.wait_for_function("document.querySelectorAll('#labels .badge.learned').length === 2", timeout=30000)
+        assert agent.memory.labels() == {"apple": 5, "banana": 5}
+        names = p.eval_on_selector_all("#labels .card button", "bs => bs.map(b => b.getAttribute('aria-label'))")
+        assert len(set(names)) == len(names) == 6 and "Forget banana" in names
+
+        focus_by_tab(p, "export")
+        with p.expect_download() as download:
+            p.keyboard.press("Enter")
+        exported = tmp_path / "exported.zip"
+        download.value.save_as(exported)
+        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Saved the images')")
+
+        focus_by_tab(p, "export-model")
+        with p.expect_download() as download:
+            p.keyboard.press("Enter")
+        model_zip = tmp_path / "model.zip"
+        download.value.save_as(model_zip)
+        z = zipfile.ZipFile(model_zip)
+        labels = z.read("labels.txt").decode().splitlines()
+        session = ort.InferenceSession(z.read("model.onnx"), providers=["CPUExecutionProvider"])
+        with httpx.Client(base_url=srv.url, timeout=60) as c:
+            for label, i in (("apple", 9), ("banana", 9), ("laptop", 9)):
+                pixels = np.asarray(Image.open(sota_path(label, i)).convert("RGB"))
+                got = session.run(["scores"], {"image": pixels[None]})[0][0]
+                served = c.post("/api/recognise", files={"image": ("f.png", sota_path(label, i).read_bytes())}).json()
+                want = {q["label"]: q["score"] for q in served["predictions"]}
+                assert np.max(np.abs(got - np.array([want[lbl] for lbl in labels]))) < 1e-4
+
+        # forget by keyboard, then Undo in the toast brings every example back
+        focus_by_tab_name(p, "Forget banana")
+        p.keyboard.press("Enter")
+        p.wait_for_selector("#toast:not([hidden])")
+        assert agent.memory.labels() == {"apple": 5}
+        assert "Forgot banana (5 examples)." in p.inner_text("#chat-log")
+        focus_by_tab(p, "toast-undo")
+        p.keyboard.press("Enter")
+        p.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
+        assert agent.memory.labels() == {"apple": 5, "banana": 5}
+
+        p.on("dialog", lambda d: d.accept("yellow fruit"))
+        focus_by_tab_name(p, "Rename banana")
+        p.keyboard.press("Enter")
+        p.wait_for_selector("#labels .card[data-label=yellow_fruit]")
+        assert "Renamed banana to yellow fruit (5 examples)." in p.inner_text("#chat-log")
+        assert p.input_value("#teach-label") == "yellow fruit"
+
+        focus_by_tab_name(p, "Forget yellow fruit")
+        p.keyboard.press("Enter")
+        p.wait_for_function("document.querySelectorAll('#labels .card').length === 1")
+        focus_by_tab(p, "import-button")
+        with p.expect_file_chooser() as chooser:
+            p.keyboard.press("Enter")
+        chooser.value.set_files(str(exported))
+        p.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
+        assert agent.memory.labels() == {"apple": 5, "banana": 5}
+        assert "Imported 5 examples from exported.zip (5 already known)" in p.inner_text("#chat-log")
+        assert_accessible(p)
+
+        # a network failure reads as words, not "Failed to fetch"
+        p.route("**/api/export", lambda route: route.abort())
+        p.click("#export")
+        p.wait_for_function("document.querySelector('#chat-log .msg.error:last-child')")
+        assert "can't reach the fastvg server" in p.inner_text("#chat-log .msg.error >> nth=-1")
+        ARTIFACTS.mkdir(exist_ok=True)
+        p.screenshot(path=str(ARTIFACTS / "web-desktop.png"))
+        assert [e for e in page.errors if "ERR_FAILED" not in e] == []
+    finally:
+        browser.close()
+
+
+def test_two_tabs_have_their_own_dialogue_and_a_reload_keeps_the_chat(web, chromium):
+    """Each tab its own dialogue over the shared memory; "yes" after "I don't know" is no dead end; a reload
+    keeps the chat and the question pending; a dropped connection shows a reconnect state and recovers."""
+    srv, agent = web
+    browser = launch(chromium)
+    try:
+        context = browser.new_context(viewport=DESKTOP)
+        a, b = Page(context.new_page(), None), Page(context.new_page(), None)
+        for tab in (a, b):
+            tab.page.goto(srv.url + "/")
+            tab.page.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+            tab.page.set_input_files("#image-file", str(sota_path("apple", 0)))
+            tab.page.wait_for_function("document.getElementById('camera-notice').textContent.includes('apple0')")
+        assert a.page.evaluate("window.fastvg.session") != b.page.evaluate("window.fastvg.session")
+
+        dont_know = a.ask()
+        assert dont_know["text"] == "I don't know what this is. Please, tell me."
+        assert a.page.evaluate("window.fastvg.overlay.lines[0]").startswith("Teach me")
+        reply = a.answer_to(lambda: (a.page.fill("#chat-input", "yes"), a.page.press("#chat-input", "Enter")))
+        assert reply["text"] == 'Please, tell me its name: say "This is a/an X."'
+
+        for i in TAUGHT:
+            b.page.set_input_files("#image-file", str(sota_path("apple", i)))
+            b.page.wait_for_function(f"document.getElementById('camera-notice').textContent.includes('apple{i}')")
+            b.teach("apple")
+        a.page.wait_for_timeout(200)
+        asked = a.ask()  # tab a asks; tab b's next utterance is not an answer to it
+        assert asked["text"].endswith("Am I right?")
+        assert a.page.is_visible("#yes-button")
+        b.page.set_input_files("#image-file", str(sota_path("banana", 0)))
+        b.page.wait_for_function("document.getElementById('camera-notice').textContent.includes('banana0')")
+        assert b.teach("banana")["text"] == "Please, show me more examples of banana."
+
+        a.page.reload()
+        a.page.wait_for_function("window.fastvg.wsReady", timeout=15000)
+        texts = [m["text"] for m in a.agent_messages()]
+        assert texts[-1] == asked["text"] and dont_know["text"] in texts
+        yes = a.answer_to(lambda: (a.page.fill("#chat-input", "yes"), a.page.press("#chat-input", "Enter")))
+        assert yes["text"] == "Great!"
+        assert agent.memory.labels() == {"apple": 6, "banana": 1}
+
+        # a dropped connection: the status and the overlay say so, then it comes back by itself
+        a.page.evaluate("window.fastvg.ws.close()")
+        a.page.wait_for_function("document.getElementById('status').textContent.includes('Reconnecting')")
+        assert a.page.evaluate("window.fastvg.overlay.lines[0]").startswith("Reconnecting")
+        a.page.wait_for_function("window.fastvg.wsReady", timeout=15000)
+        a.page.wait_for_function("document.getElementById('chat-log').textContent.includes('Connected to the server again')")
+        assert a.errors == [] and b.errors == []
+    finally:
+        browser.close()
+
+
+def test_overlay_says_dont_know_below_the_lowest_tier(web, chromium, tmp_path):
+    """One label learned, an unlike object in front of the camera: the overlay shows "?" and "don't know" (never
+    a bold label at 0.00), as the chat does."""
+    srv, agent = web
+    for i in TAUGHT:
+        agent.learn("apple", np.asarray(Image.open(sota_path("apple", i)).convert("RGB")))
+    camera = tmp_path / "camera.y4m"
+    write_y4m(camera, sota_path("laptop", 0))
+    browser = launch(chromium, camera)
+    try:
+        page = Page(browser.new_page(viewport=DESKTOP), camera)
+        p = page.page
+        p.goto(srv.url + "/")
+        p.wait_for_function("window.fastvg.wsReady && window.fastvg.source === 'camera' && window.fastvg.learned === 1",
+                            timeout=15000)
+        p.wait_for_function("window.fastvg.overlay && window.fastvg.overlay.tier === 'unknown'", timeout=20000)
+        assert p.evaluate("window.fastvg.overlay.lines") == ["? I don't know what this is"]
+        assert p.evaluate("window.fastvg.predictions[0].score") < p.evaluate("window.fastvg.tiers.unsure")
+        assert page.ask()["text"] == "I don't know what this is. Please, tell me."
+        no = page.answer_to(lambda: (p.fill("#chat-input", "no"), p.press("#chat-input", "Enter")))
+        assert no["text"].startswith("OK, never mind.")
+        assert page.errors == []
+    finally:
+        browser.close()
+
+
+@pytest.mark.skipif(not AXE.exists(), reason=AXE_MISSING)
+def test_axe_core_is_installed_for_the_accessibility_checks():
+    """The checks above run axe-core only when it is installed; this test says so when it is not."""
+    assert AXE.stat().st_size > 100_000

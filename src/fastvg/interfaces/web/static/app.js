@@ -315,6 +315,11 @@ function drawGuesses() {
   boxW += 2 * pad + (tier in TIER_COLOURS ? Math.round(6 * k) : 0);
   const heights = lines.map((_, i) => Math.round((i === 0 ? big : small) * 1.35));
   const boxH = heights.reduce((a, b) => a + b, 0) + 2 * pad;
+  // what is drawn, for the browser test: the lines, their tier, the box and the widest line (canvas pixels)
+  let widest = 0;
+  texts.forEach((t, i) => { ctx.font = fonts[i]; widest = Math.max(widest, ctx.measureText(t).width); });
+  state.overlay = { lines: texts, tier, box: [gap, gap, boxW, boxH], widest, canvas: [view.width, view.height],
+                    fontPx: big / k };
   // an opaque dark box: white text on it is legible on any picture
   ctx.fillStyle = "rgba(17, 20, 26, 0.86)";
   ctx.fillRect(gap, gap, boxW, boxH);

@@ -413,6 +413,17 @@ def focus_by_tab_name(page, name: str, limit: int = 120) -> None:
     raise AssertionError(f"no control named {name!r} can be reached with Tab")
 
 
+def choose_files_by_keyboard(page, button_id: str, input_id: str, files) -> None:
+    """Tab to a file button, press Enter: the button must open its file input (the picker is the browser's;
+    headless Chromium opens it for a key press only some of the time, so the input's click() is recorded
+    and the files are then set on it)."""
+    focus_by_tab(page, button_id)
+    page.evaluate("window.__picked = []; HTMLInputElement.prototype.click = function () { window.__picked.push(this.id); }")
+    page.keyboard.press("Enter")
+    page.wait_for_function(f"window.__picked.includes('{input_id}')", timeout=5000)
+    page.set_input_files(f"#{input_id}", files)
+
+
 def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, tmp_path):
     """390 x 844: no sideways scroll, 44 px targets, holding the button stores a burst, the answer and the
     camera are on screen together with Yes / No, the overlay speaks the chat's words, axe-core finds nothing."""
@@ -492,18 +503,12 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         p.goto(srv.url + "/")
         p.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
 
-        focus_by_tab(p, "image-button")
-        with p.expect_file_chooser() as chooser:
-            p.keyboard.press("Enter")
-        chooser.value.set_files(str(sota_path("banana", 0)))
+        choose_files_by_keyboard(p, "image-button", "image-file", str(sota_path("banana", 0)))
         p.wait_for_function("document.getElementById('camera-notice').textContent.includes('banana0')")
 
         focus_by_tab(p, "teach-label")
         p.keyboard.type("banana")
-        focus_by_tab(p, "add-files-button")
-        with p.expect_file_chooser() as chooser:
-            p.keyboard.press("Enter")
-        chooser.value.set_files([str(sota_path("banana", i)) for i in range(1, 5)])
+        choose_files_by_keyboard(p, "add-files-button", "add-files", [str(sota_path("banana", i)) for i in range(1, 5)])
         p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 4 images (banana 4)')",
                             timeout=30000)
         # a folder: each image under its folder's name
@@ -565,10 +570,7 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         focus_by_tab_name(p, "Forget yellow fruit")
         p.keyboard.press("Enter")
         p.wait_for_function("document.querySelectorAll('#labels .card').length === 1")
-        focus_by_tab(p, "import-button")
-        with p.expect_file_chooser() as chooser:
-            p.keyboard.press("Enter")
-        chooser.value.set_files(str(exported))
+        choose_files_by_keyboard(p, "import-button", "import-file", str(exported))
         p.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
         assert agent.memory.labels() == {"apple": 5, "banana": 5}
         assert "Imported 5 examples from exported.zip (5 already known)" in p.inner_text("#chat-log")

@@ -95,7 +95,8 @@ def export_model(agent: "Agent") -> ModelBundle:
     from fastvg.vision.onnx_backend import ensure_onnx_model
 
     encoder_graph = onnx.load(str(ensure_onnx_model(spec)))
-    head_arrays = agent.read_head(_prototype_arrays)
+    head = agent.model.head
+    head_arrays = None if head is None else _prototype_arrays(head)
     if head_arrays is None:
         raise FastvgError(f"Nothing is learned yet, so there is no model to export: teach a label "
                           f"{agent.settings.dialogue.learn_threshold} examples first.")
@@ -126,6 +127,7 @@ def _prototype_arrays(head: object) -> _PrototypeArrays:
     if type(head) is not PrototypeHead:
         raise FastvgError(f"The model export supports the prototype head; this memory's head is "
                           f"{getattr(head, 'name', type(head).__name__)}. Serve it with --head prototype.")
+    # copies, taken at once: the agent may update the head in place afterwards (the check below would see it)
     order = head._column_order  # prototype rows -> classes_ order (the order of every score row)
     return _PrototypeArrays(tuple(str(c) for c in head.classes_), np.array(head.mean_, dtype=np.float32),
                             np.array(head.prototypes_[order], dtype=np.float32),
@@ -243,7 +245,7 @@ def _check(data: bytes, agent: "Agent", size: int) -> float:
 def _scores_row(agent: "Agent", frame: np.ndarray) -> np.ndarray:
     """The agent's scores of a frame as one row in label (classes_) order."""
     preds = {p.label: p.score for p in agent.recognise(frame)}
-    labels = agent.read_head(lambda head: [str(c) for c in head.classes_]) or []
+    labels = agent.model.classes
     return np.array([preds[lbl] for lbl in labels], dtype=np.float32)
 
 

@@ -17,9 +17,10 @@ def add_export_model_arguments(q: argparse.ArgumentParser) -> None:
 def cmd_export_model(args: argparse.Namespace) -> int:
     """Export the memory's learned model (encoder + prototypes + confidence) as ONNX."""
     from fastvg.agent import Agent
+    from fastvg.config import Settings
     from fastvg.export import export_model
 
-    with Agent.open(args.memory, encoder=args.encoder, head=args.head) as agent:
+    with Agent.open(args.memory, Settings(encoder=args.encoder, head=args.head)) as agent:
         bundle = export_model(agent)
     written = bundle.write(args.out)
     print(f"Exported the model of {len(bundle.labels)} labels ({', '.join(bundle.labels)}) to "

@@ -326,11 +326,11 @@ class WebAgent:
         return {"sure": d.sure, "likely": d.likely, "unsure": d.unsure}
 
     def recognise(self, frame: np.ndarray) -> dict[str, Any]:
-        """Scores best first with their tiers; text: the best guess in the chat's words (None: nothing learned)."""
+        """Scores best first with their tiers; text: the best guess in the chat's words (absent: nothing learned)."""
         d = self.agent.settings.dialogue
         preds = [{"label": p.label, "score": p.score, "tier": tier_of(p.score, d)} for p in self.agent.recognise(frame)]
-        text = guess_text(preds[0]["tier"], preds[0]["label"]) if preds else None
-        return {"predictions": preds, "text": text}
+        return {"predictions": preds, "text": guess_text(preds[0]["tier"], preds[0]["label"])} if preds else \
+            {"predictions": preds}
 
     def chat(self, text: str, frame: np.ndarray | None, session: str | None = None) -> dict[str, Any]:
         """One utterance in a session's dialogue (None: the agent's own), with an undo token when it removed

@@ -217,6 +217,8 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
         assert yes["text"] == "Great!"
         assert agent.memory.count("apple") == 6
         ARTIFACTS.mkdir(exist_ok=True)
+        page.page.evaluate("window.scrollTo(0, 0)")
+        page.page.wait_for_timeout(300)  # a frame drawn after the scroll
         page.page.screenshot(path=str(ARTIFACTS / "web-browser.png"))
         undo = page.answer_to(lambda: page.page.click("#undo-button"))
         assert undo["text"] == "OK, I have removed the last example of apple."
@@ -605,7 +607,8 @@ def test_two_tabs_have_their_own_dialogue_and_a_reload_keeps_the_chat(web, chrom
 
         dont_know = a.ask()
         assert dont_know["text"] == "I don't know what this is. Please, tell me."
-        assert a.page.evaluate("window.fastvg.overlay.lines[0]").startswith("Teach me")
+        a.page.bring_to_front()
+        a.page.wait_for_function("window.fastvg.overlay.lines[0].startsWith('Teach me')", timeout=5000)
         reply = a.answer_to(lambda: (a.page.fill("#chat-input", "yes"), a.page.press("#chat-input", "Enter")))
         assert reply["text"] == 'Please, tell me its name: say "This is a/an X."'
 
@@ -622,6 +625,7 @@ def test_two_tabs_have_their_own_dialogue_and_a_reload_keeps_the_chat(web, chrom
         assert b.teach("banana")["text"] == "Please, show me more examples of banana."
 
         a.page.reload()
+        a.page.bring_to_front()
         a.page.wait_for_function("window.fastvg.wsReady", timeout=15000)
         texts = [m["text"] for m in a.agent_messages()]
         assert texts[-1] == asked["text"] and dont_know["text"] in texts
@@ -632,7 +636,8 @@ def test_two_tabs_have_their_own_dialogue_and_a_reload_keeps_the_chat(web, chrom
         # a dropped connection: the status and the overlay say so, then it comes back by itself
         a.page.evaluate("window.fastvg.ws.close()")
         a.page.wait_for_function("document.getElementById('status').textContent.includes('Reconnecting')")
-        assert a.page.evaluate("window.fastvg.overlay.lines[0]").startswith("Reconnecting")
+        # the overlay is drawn on animation frames, which a tab in the background does not get
+        a.page.wait_for_function("window.fastvg.overlay.lines[0].startsWith('Reconnecting')", timeout=5000)
         a.page.wait_for_function("window.fastvg.wsReady", timeout=15000)
         a.page.wait_for_function("document.getElementById('chat-log').textContent.includes('Connected to the server again')")
         assert a.errors == [] and b.errors == []

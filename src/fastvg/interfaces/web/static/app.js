@@ -299,7 +299,9 @@ const TIER_COLOURS = { sure: "#1f8a4c", likely: "#1565d8", unsure: "#b86e00", un
 
 function drawGuesses() {
   // sizes in CSS pixels, scaled to the canvas: legible whatever size the canvas is shown at
-  const k = view.width / Math.max(1, view.clientWidth || view.width);
+  // (object-fit: contain: the picture is scaled by the larger of the two ratios)
+  const k = Math.max(view.width / Math.max(1, view.clientWidth || view.width),
+                     view.height / Math.max(1, view.clientHeight || view.height));
   const big = Math.round(18 * k), small = Math.round(15 * k), pad = Math.round(8 * k), gap = Math.round(6 * k);
   const [lines, tier] = overlayLines();
   const fonts = lines.map((_, i) => `${i === 0 ? "600 " : ""}${i === 0 ? big : small}px system-ui, sans-serif`);

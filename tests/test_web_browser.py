@@ -439,6 +439,9 @@ def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, 
         p.goto(srv.url + "/")
         p.wait_for_function("window.fastvg.wsReady && window.fastvg.source === 'camera'", timeout=15000)
         assert p.evaluate("document.documentElement.scrollWidth") <= PHONE["width"]
+        p.set_viewport_size({"width": 360, "height": 740})  # the narrowest phone the layout is for
+        assert p.evaluate("document.documentElement.scrollWidth") <= 360
+        p.set_viewport_size(PHONE)
         assert "Five examples" in p.inner_text("#chat-log .greeting")
         assert small_targets(p) == []
         assert_accessible(p)
@@ -491,7 +494,7 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
     """Everything by keyboard at 1280 x 800: show an image, teach from several files, export, forget and undo,
     rename with a note in the chat, import; distinct names for each card's buttons; the exported ONNX model
     gives the server's scores within 1e-4; network errors in plain words."""
-    import io
+    import base64
     import zipfile
 
     import httpx
@@ -577,6 +580,20 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         assert agent.memory.labels() == {"apple": 5, "banana": 5}
         assert "Imported 5 examples from exported.zip (5 already known)" in p.inner_text("#chat-log")
         assert_accessible(p)
+
+        # images dropped on the camera are stored under the typed name
+        p.fill("#teach-label", "cup")
+        dropped = [base64.b64encode(sota_path("cup", i).read_bytes()).decode() for i in range(2)]
+        p.evaluate("""(pngs) => {
+          const dt = new DataTransfer();
+          pngs.forEach((b64, i) => dt.items.add(new File([Uint8Array.from(atob(b64), c => c.charCodeAt(0))],
+                                                         `cup${i}.png`, {type: 'image/png'})));
+          document.getElementById('view-box').dispatchEvent(
+            new DragEvent('drop', {dataTransfer: dt, bubbles: true, cancelable: true}));
+        }""", dropped)
+        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 2 images (cup 2)')",
+                            timeout=30000)
+        assert agent.memory.count("cup") == 2
 
         # a network failure reads as words, not "Failed to fetch"
         p.route("**/api/export", lambda route: route.abort())

@@ -127,7 +127,10 @@ def test_exported_model_gives_the_servers_scores(server, tmp_path):
 def test_export_model_command_writes_a_runnable_bundle(tmp_path, sota):
     memory, out = tmp_path / "memory", tmp_path / "model"
     env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "FASTVG_PROGRESS": "0"}
-    run = lambda *a: subprocess.run([sys.executable, "-m", "fastvg", *a], capture_output=True, text=True, env=env)
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "fastvg", *args], capture_output=True, text=True, env=env)
+
     empty = run("memory", "export-model", str(out), "--memory", str(memory))
     assert empty.returncode != 0 and "Nothing is learned yet" in empty.stderr + empty.stdout
     folder = tmp_path / "images"

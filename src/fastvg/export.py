@@ -22,13 +22,15 @@ import json
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fastvg.errors import FastvgError
 
 if TYPE_CHECKING:
+    import onnx
+
     from fastvg.agent import Agent
 
 #: Largest difference an export may show from the agent's own scores on its check frames.
@@ -153,7 +155,7 @@ def _build(encoder: "onnx.ModelProto", h: _PrototypeArrays, size: int, tiers: di
 
     nodes: list[onnx.NodeProto] = []
 
-    def node(op: str, inputs: list[str], output: str, **attrs: object) -> str:
+    def node(op: str, inputs: list[str], output: str, **attrs: Any) -> str:
         nodes.append(helper.make_node(op, inputs, [output], name=f"fastvg_{output}", **attrs))
         return output
 

@@ -102,13 +102,24 @@ def export_model(agent: "Agent") -> ModelBundle:
     if head_arrays is None:
         raise FastvgError(f"Nothing is learned yet, so there is no model to export: teach a label "
                           f"{agent.settings.dialogue.learn_threshold} examples first.")
+    confidence = _confidence_of(agent)
     d = agent.settings.dialogue
     tiers = {"sure": float(d.sure), "likely": float(d.likely), "unsure": float(d.unsure)}
-    model = _build(encoder_graph, head_arrays, spec.input_size, tiers, agent)
+    if confidence is not None:  # the memory's own tier bounds (None: a tier that is closed)
+        tiers = {t: confidence.get(f"{t}_at") for t in ("sure", "likely", "unsure")}
+    model = _build(encoder_graph, head_arrays, spec.input_size, tiers, agent, confidence)
     data = model.SerializeToString()
     error = _check(data, agent, spec.input_size)
     return ModelBundle(data, head_arrays.labels, tiers, spec.input_size, agent.encoder.name, agent.settings.head,
                        error)
+
+
+def _confidence_of(agent: "Agent") -> dict[str, Any] | None:
+    """The memory's confidence model as a dict (weights, bias, tier bounds), when the agent answers with one."""
+    model = getattr(agent.model, "confidence", None)
+    if model is None or not getattr(agent.settings.dialogue, "calibrated", False):
+        return None
+    return dict(model.as_dict())
 
 
 @dataclass(frozen=True)
@@ -139,7 +150,7 @@ def _prototype_arrays(head: object) -> _PrototypeArrays:
 
 
 def _build(encoder: "onnx.ModelProto", h: _PrototypeArrays, size: int, tiers: dict[str, float],
-           agent: "Agent") -> "onnx.ModelProto":
+           agent: "Agent", confidence: dict[str, Any] | None = None) -> "onnx.ModelProto":
     """The encoder graph with preprocessing in front and the prototype head (scores) behind it."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -184,7 +195,7 @@ def _build(encoder: "onnx.ModelProto", h: _PrototypeArrays, size: int, tiers: di
                                    "fastvg_logits")], "fastvg_closed", axis=1)
     # open-set gate: sigmoid(slope x (best raw cosine - none_cosine)), best among the gate's candidates
     if h.none_cosine is None:
-        node("Identity", [closed], "scores")
+        node("Identity", [closed], "fastvg_proba")
     else:
         raw = node("MatMul", [unit(enc_out, "r"), const("fastvg_raw_t", np.ascontiguousarray(h.raw.T))],
                    "fastvg_raw_cos")
@@ -196,7 +207,12 @@ def _build(encoder: "onnx.ModelProto", h: _PrototypeArrays, size: int, tiers: di
         shifted = node("Sub", [best, const("fastvg_none", np.array(h.none_cosine, np.float32))], "fastvg_shift")
         gate = node("Sigmoid", [node("Mul", [shifted, const("fastvg_slope", np.array(h.none_slope, np.float32))],
                                      "fastvg_gate_in")], "fastvg_gate")
-        node("Mul", [closed, gate], "scores")
+        node("Mul", [closed, gate], "fastvg_proba")
+    # the memory's confidence model over the head's scores, when it has one (what the agent answers with)
+    if confidence is not None and confidence.get("weights") is not None:
+        _confidence_nodes(node, const, nodes, "fastvg_proba", k, confidence)
+    else:
+        node("Identity", ["fastvg_proba"], "scores")
 
     old_nodes = list(g.node)
     del g.node[:]
@@ -220,6 +236,50 @@ def _build(encoder: "onnx.ModelProto", h: _PrototypeArrays, size: int, tiers: di
     encoder.producer_name = "fastvg"
     onnx.checker.check_model(encoder)
     return encoder
+
+
+def _confidence_nodes(node: Any, const: Any, nodes: list, proba: str, k: int, model: dict[str, Any]) -> None:
+    """scores = sigmoid(w . evidence + b) per label: fastvg.fewshot.calibration's confidence of a head's scores.
+
+    evidence per label: the margin log p - log p_rival (the best label's rival is the second best),
+    the logit of the row's sum, and log(p / row sum), clipped as calibration.evidence clips them.
+    """
+    from onnx import helper
+
+    clip, eps = float(model.get("clip", 20.0)), float(model.get("eps", 1e-30))
+    w = [float(v) for v in model["weights"]]
+    f = lambda name, v: const(name, np.array(v, np.float32))  # noqa: E731
+    logp = node("Log", [node("Max", [proba, f("fastvg_c_eps", eps)], "fastvg_c_p")], "fastvg_c_logp")
+    axis1 = "fastvg_axis1"
+    total = node("Clip", [node("ReduceSum", [proba, axis1], "fastvg_c_sum", keepdims=1), f("fastvg_c_eps2", eps),
+                          f("fastvg_c_one", 1.0)], "fastvg_c_total")
+    log_total = node("Log", [total], "fastvg_c_log_total")
+    if k >= 2:
+        nodes.append(helper.make_node("TopK", [logp, const("fastvg_c_two", np.array([2], np.int64))],
+                                      ["fastvg_c_top2", "fastvg_c_top2_i"], name="fastvg_c_topk", axis=1))
+        starts = {"best": 0, "second": 1}
+        parts = {}
+        for name, start in starts.items():
+            parts[name] = node("Slice", ["fastvg_c_top2", const(f"fastvg_c_{name}_s", np.array([start], np.int64)),
+                                         const(f"fastvg_c_{name}_e", np.array([start + 1], np.int64)), axis1],
+                               f"fastvg_c_{name}")
+        is_best = node("GreaterOrEqual", [logp, parts["best"]], "fastvg_c_is_best")
+        rival = node("Where", [is_best, parts["second"], parts["best"]], "fastvg_c_rival")
+        margin = node("Sub", [logp, rival], "fastvg_c_margin_raw")
+    else:
+        margin = node("Add", [node("Mul", [logp, f("fastvg_c_zero", 0.0)], "fastvg_c_z"), f("fastvg_c_clipv", clip)],
+                      "fastvg_c_margin_raw")
+    margin = node("Clip", [margin, f("fastvg_c_lo", -clip), f("fastvg_c_hi", clip)], "fastvg_c_margin")
+    rest = node("Log", [node("Max", [node("Sub", [f("fastvg_c_one2", 1.0), total], "fastvg_c_rest0"),
+                                     f("fastvg_c_eps3", eps)], "fastvg_c_rest1")], "fastvg_c_log_rest")
+    gate = node("Clip", [node("Sub", [log_total, rest], "fastvg_c_gate_raw"), f("fastvg_c_lo2", -clip),
+                         f("fastvg_c_hi2", clip)], "fastvg_c_gate")
+    closed = node("Clip", [node("Sub", [logp, log_total], "fastvg_c_closed_raw"), f("fastvg_c_lo3", -2 * clip),
+                           f("fastvg_c_zero2", 0.0)], "fastvg_c_closed")
+    z = node("Add", [node("Add", [node("Mul", [margin, f("fastvg_c_w0", w[0])], "fastvg_c_t0"),
+                                  node("Mul", [gate, f("fastvg_c_w1", w[1])], "fastvg_c_t1")], "fastvg_c_t01"),
+                     node("Mul", [closed, f("fastvg_c_w2", w[2])], "fastvg_c_t2")], "fastvg_c_t012")
+    node("Sigmoid", [node("Add", [z, f("fastvg_c_b", float(model["bias"]))], "fastvg_c_zb")], "scores")
 
 
 def _check(data: bytes, agent: "Agent", size: int) -> float:
@@ -266,7 +326,8 @@ from PIL import Image
 
 HERE = Path(__file__).resolve().parent
 SIZE = {bundle.input_size}
-TIERS = {json.dumps(bundle.tiers)}  # lower bounds of the answers' wording
+TIERS = {bundle.tiers!r}  # lowest score of each wording (None: never used in this memory)
+WORDS = {{"sure": "this is", "likely": "I think this is", "unsure": "not sure, is this"}}
 labels = (HERE / "{LABELS_FILE}").read_text(encoding="utf-8").splitlines()
 session = ort.InferenceSession(str(HERE / "{MODEL_FILE}"), providers=["CPUExecutionProvider"])
 
@@ -275,10 +336,11 @@ for name in sys.argv[1:]:
     scores = session.run(["scores"], {{"image": np.asarray(rgb, dtype=np.uint8)[None]}})[0][0]
     best = int(np.argmax(scores))
     score = float(scores[best])
-    if score < TIERS["unsure"]:
+    tier = next((t for t in ("sure", "likely", "unsure") if TIERS[t] is not None and score >= TIERS[t]), None)
+    if tier is None:
         print(f"{{name}}: don't know (best guess {{labels[best]}} {{score:.2f}})")
     else:
-        print(f"{{name}}: {{labels[best].replace('_', ' ')}} {{score:.2f}}")
+        print(f"{{name}}: {{labels[best].replace('_', ' ')}} {{score:.2f}} ({{WORDS[tier]}})")
 '''
 
 
@@ -290,5 +352,6 @@ def readme(bundle: ModelBundle) -> str:
             f"columns in the order of {LABELS_FILE}; 'features': the encoder's features.\n"
             f"{LABELS_FILE}: the labels, one a line.\n"
             f"{EXAMPLE_FILE}: python {EXAMPLE_FILE} photo.jpg (needs onnxruntime, numpy, pillow).\n\n"
-            f"Wording of the answers by confidence: sure >= {bundle.tiers['sure']:g}, likely >= "
-            f"{bundle.tiers['likely']:g}, unsure >= {bundle.tiers['unsure']:g}, else \"don't know\".\n")
+            "Wording of the answers by confidence: " + ", ".join(
+                f"{t} >= {b:g}" if b is not None else f"{t} never" for t, b in bundle.tiers.items())
+            + ", else \"don't know\".\n")

@@ -24,7 +24,7 @@ from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example
 
 #: Sessions remembered at once; the least recently used is dropped beyond this (a tab left open for days).
-MAX_SESSIONS = 256
+MAX_SESSIONS = 64
 #: Pixels the trash may hold, all entries together.
 MAX_TRASH_BYTES = 256 * 2 ** 20
 _SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")

@@ -11,6 +11,7 @@ if [ -f "$DEST/node_modules/axe-core/axe.min.js" ] && \
    grep -q "\"version\": \"$AXE_VERSION\"" "$DEST/node_modules/axe-core/package.json" 2>/dev/null; then
   exit 0
 fi
-command -v npm >/dev/null 2>&1 || { echo "axe.sh: needs npm (apt-get install npm) for axe-core" >&2; exit 1; }
+command -v npm >/dev/null 2>&1 || { echo "axe.sh: needs npm (the Debian package npm) for axe-core" >&2; exit 1; }
 mkdir -p "$DEST"
+echo "axe.sh: installing axe-core $AXE_VERSION from npm into $DEST (not system-wide)" >&2
 npm install --prefix "$DEST" --no-save --no-audit --no-fund --silent "axe-core@$AXE_VERSION"

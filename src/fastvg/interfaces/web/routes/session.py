@@ -1,17 +1,14 @@
-"""Routes of the page's undo: put back what Forget, x or the chat's "forget X" / "undo" removed."""
+"""POST /api/undo/{token}: put back what the page's Forget or x, or the chat's "forget X" / "undo", removed."""
 from __future__ import annotations
-
-from typing import Any
 
 from fastapi import APIRouter
 
+from fastvg.interfaces.web.deps import Service
+from fastvg.interfaces.web.schemas import Restored, error_responses
 
-def session_router(web: Any) -> APIRouter:
-    """POST /api/undo/{token}: restore the examples a removal kept under that token (see session.Trash)."""
-    router = APIRouter()
+router = APIRouter(prefix="/api", tags=["undo"], responses=error_responses(410))
 
-    @router.post("/api/undo/{token}", summary="Put back the examples a removal returned this undo token for")
-    def undo(token: str) -> dict[str, Any]:
-        return web.restore(token)
 
-    return router
+@router.post("/undo/{token}", summary="Put back the examples a removal returned this undo token for")
+def undo(service: Service, token: str) -> Restored:
+    return service.restore(token)

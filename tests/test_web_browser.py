@@ -562,8 +562,10 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         assert "Forgot banana (5 examples)." in p.inner_text("#chat-log")
         focus_by_tab(p, "toast-undo")
         p.keyboard.press("Enter")
+        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Undone: 5 examples of banana')"
+                            " || document.querySelector('#chat-log .msg.error:last-child')", timeout=30000)
+        assert agent.memory.labels() == {"apple": 5, "banana": 5}, p.inner_text("#chat-log")
         p.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
-        assert agent.memory.labels() == {"apple": 5, "banana": 5}
 
         p.on("dialog", lambda d: d.accept("yellow fruit"))
         focus_by_tab_name(p, "Rename banana")

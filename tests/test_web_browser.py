@@ -596,6 +596,14 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 2 images (cup 2)')",
                             timeout=30000)
         assert agent.memory.count("cup") == 2
+        # hold to teach by keyboard: Space held on the button
+        focus_by_tab(p, "hold-button")
+        p.keyboard.down(" ")
+        p.wait_for_function("window.fastvg.heldStored >= 3", timeout=30000)
+        p.keyboard.up(" ")
+        p.wait_for_function("!window.fastvg.holding && document.getElementById('chat-log').textContent"
+                            ".includes('of cup while the button was held')", timeout=30000)
+        assert agent.memory.count("cup") >= 5
 
         # a network failure reads as words, not "Failed to fetch"
         p.route("**/api/export", lambda route: route.abort())

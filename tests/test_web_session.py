@@ -145,3 +145,25 @@ def test_export_model_command_writes_a_runnable_bundle(tmp_path, sota):
     example = subprocess.run([sys.executable, str(out / "run_model.py"), str(sota_path("banana", 9))],
                              capture_output=True, text=True)
     assert example.returncode == 0 and example.stdout.split(": ")[1].startswith("banana"), example
+
+
+def test_trash_and_sessions_are_bounded():
+    """Generated data: the trash drops the oldest entries past its byte budget and refuses one that alone is
+    larger; the session registry forgets the least recently used id past its limit."""
+    from fastvg.agent import RemovedExample
+    from fastvg.interfaces.web.session import Sessions, Trash
+
+    item = RemovedExample("thing", np.zeros((100, 100, 3), np.uint8), "test")  # 30,000 bytes
+    trash = Trash(max_bytes=70_000)
+    first, second, third = (trash.keep("remove", [item]) for _ in range(3))
+    assert trash.take(first) is None and trash.take(second) is not None and trash.take(second) is None
+    assert trash.keep("forget", [item] * 3) is None and trash.keep("forget", []) is None
+    assert trash.take(third) is not None
+
+    sessions = Sessions(limit=2)
+    a = sessions.get("tab-aaaaaaaa")
+    b = sessions.get("tab-bbbbbbbb")
+    assert sessions.get("tab-aaaaaaaa") is a  # used again: now the most recent
+    sessions.get("tab-cccccccc")  # one too many: b, the least recently used, is forgotten
+    assert sessions.get("tab-aaaaaaaa") is a and sessions.get("tab-bbbbbbbb") is not b
+    assert not Sessions.valid("short") and not Sessions.valid("../../etc") and Sessions.valid(Sessions.new_id())

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 from conftest import REPO, sota_path
@@ -46,6 +47,26 @@ VIDEO_MEAN_JS = """() => {
   for (let i = 0; i < d.length; i += 4) { s[0] += d[i]; s[1] += d[i + 1]; s[2] += d[i + 2]; }
   const n = d.length / 4; return [s[0] / n, s[1] / n, s[2] / n];
 }"""
+
+
+def wait_js(page, expression: str, timeout: float = 30000) -> None:
+    """Wait until a JavaScript expression is truthy in the page, polling with page.evaluate.
+
+    Not page.wait_for_function: its polling evaluates a string inside the page, which the server's
+    Content-Security-Policy (script-src 'self', no 'unsafe-eval') rightly refuses; page.evaluate goes
+    through the DevTools protocol instead, so the page runs under its real CSP in every test.
+    """
+    deadline = time.monotonic() + timeout / 1000
+    while True:
+        try:
+            if page.evaluate(expression):
+                return
+        except PlaywrightError as exc:  # a reload or navigation in progress: try again
+            if "context was destroyed" not in str(exc) and "navigation" not in str(exc).lower():
+                raise
+        if time.monotonic() > deadline:
+            raise PlaywrightTimeout(f"waited {timeout / 1000:.0f} s for: {expression}")
+        time.sleep(0.05)
 
 
 def rgb_to_i420(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -141,7 +162,7 @@ class Page:
         write_y4m(self.camera, image)
         generation = self.page.evaluate("window.fastvg.cameraGeneration")
         self.page.click("#camera-restart")
-        self.page.wait_for_function(f"window.fastvg.cameraGeneration > {generation}", timeout=15000)
+        wait_js(self.page, f"window.fastvg.cameraGeneration > {generation}", timeout=15000)
         want = mean_rgb(image)
         deadline = time.monotonic() + 10
         while True:
@@ -155,7 +176,7 @@ class Page:
         """Do something that sends an utterance; return the agent's reply as shown in the chat."""
         n = len(self.agent_messages())
         action()
-        self.page.wait_for_function(
+        wait_js(self.page, 
             f"document.querySelectorAll('#chat-log .msg.agent, #chat-log .msg.error').length > {n}",
             timeout=60000)
         return self.agent_messages()[n]
@@ -180,7 +201,7 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
     try:
         page = Page(browser.new_page(viewport={"width": 1280, "height": 860}), camera)
         page.page.goto(srv.url + "/")
-        page.page.wait_for_function("window.fastvg.wsReady && window.fastvg.source === 'camera'", timeout=15000)
+        wait_js(page.page, "window.fastvg.wsReady && window.fastvg.source === 'camera'", timeout=15000)
         assert page.page.is_hidden("#camera-notice")
 
         for label in LABELS:
@@ -190,12 +211,12 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
                 want = f"I am learning {label}." if i == 4 else f"Please, show me more examples of {label}."
                 assert reply["text"] == want, reply
         assert agent.memory.labels() == {lbl: 5 for lbl in LABELS}
-        page.page.wait_for_function("document.querySelectorAll('#labels .card .badge.learned').length === 3")
+        wait_js(page.page, "document.querySelectorAll('#labels .card .badge.learned').length === 3")
 
         # an apple it has never seen: live guesses and the chat both name it
         page.show(sota_path("apple", UNTAUGHT))
         try:
-            page.page.wait_for_function(
+            wait_js(page.page, 
                 "window.fastvg.predictions.length === 3 && window.fastvg.predictions[0].label === 'apple' && "
                 "performance.now() - window.fastvg.predictedAt < 1000", timeout=20000)
         except PlaywrightTimeout:
@@ -234,18 +255,18 @@ def test_page_without_camera_offers_image_upload(web, chromium, tmp_path):
     try:
         page = Page(browser.new_page(viewport={"width": 1100, "height": 800}), None)
         page.page.goto(srv.url + "/")
-        page.page.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+        wait_js(page.page, "window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
         assert "No camera" in page.page.inner_text("#camera-notice")
         for i in TAUGHT:
             page.page.set_input_files("#image-file", str(sota_path("banana", i)))
-            page.page.wait_for_function(f"window.fastvg.image && window.fastvg.image.src && "
+            wait_js(page.page, f"window.fastvg.image && window.fastvg.image.src && "
                                         f"document.getElementById('camera-notice').textContent.includes('banana{i}')")
             reply = page.teach("banana")
             assert reply["text"].endswith("banana."), reply
         assert agent.memory.count("banana") == 5
         stored = agent.memory.examples("banana")[0]
         assert (stored.width, stored.height) == (224, 224)
-        page.page.wait_for_function("document.querySelector('#labels .card .badge.learned') !== null")
+        wait_js(page.page, "document.querySelector('#labels .card .badge.learned') !== null")
         assert page.page.inner_text("#labels .card[data-label=banana] .count") == "5 examples"
 
         with page.page.expect_download() as download:
@@ -259,12 +280,12 @@ def test_page_without_camera_offers_image_upload(web, chromium, tmp_path):
         page.page.wait_for_selector("#labels .card[data-label=yellow_fruit]")
         assert agent.memory.labels() == {"yellow_fruit": 5}
         page.page.click("#labels .card[data-label=yellow_fruit] >> button:text-is('Examples')")
-        page.page.wait_for_function("document.querySelectorAll('#examples .example').length === 5")
+        wait_js(page.page, "document.querySelectorAll('#examples .example').length === 5")
         page.page.click("#examples .example >> nth=0 >> button")
-        page.page.wait_for_function("document.querySelectorAll('#examples .example').length === 4")
+        wait_js(page.page, "document.querySelectorAll('#examples .example').length === 4")
         assert page.page.inner_text("#labels .card[data-label=yellow_fruit] .badge") == "learning 4/5"
         page.page.click("#labels .card[data-label=yellow_fruit] >> button:text-is('Forget')")
-        page.page.wait_for_function("document.querySelectorAll('#labels .card').length === 0")
+        wait_js(page.page, "document.querySelectorAll('#labels .card').length === 0")
         assert agent.memory.labels() == {}
 
         page.page.set_input_files("#import-file", str(exported))  # the zip exported before brings banana back
@@ -281,10 +302,10 @@ def test_page_uses_the_server_camera(web_with_camera, chromium):
     try:
         page = Page(browser.new_page(viewport={"width": 1100, "height": 800}), None)
         page.page.goto(srv.url + "/")
-        page.page.wait_for_function("window.fastvg.wsReady && "
+        wait_js(page.page, "window.fastvg.wsReady && "
                                     "document.querySelector('#camera-select option[value=server]') !== null")
         page.page.select_option("#camera-select", "server")
-        page.page.wait_for_function("window.fastvg.source === 'server' && window.fastvg.serverFrame !== null")
+        wait_js(page.page, "window.fastvg.source === 'server' && window.fastvg.serverFrame !== null")
         for label in ("apple", "laptop"):
             for i in TAUGHT:
                 reply = page.teach(label)
@@ -316,9 +337,9 @@ def test_replies_are_spoken_only_when_asked(web, chromium):
         page = Page(browser.new_page(viewport={"width": 1100, "height": 800}), None)
         page.page.add_init_script(f"({SPEECH_STUB})()")
         page.page.goto(srv.url + "/")
-        page.page.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+        wait_js(page.page, "window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
         page.page.set_input_files("#image-file", str(sota_path("banana", 0)))
-        page.page.wait_for_function("document.getElementById('camera-notice').textContent.includes('banana0')")
+        wait_js(page.page, "document.getElementById('camera-notice').textContent.includes('banana0')")
         quiet = page.teach("banana")
         assert page.page.evaluate("window.__spoken") == []
         page.page.check("#speak")
@@ -365,7 +386,8 @@ def axe_violations(page) -> list[str] | None:
     if not AXE.exists():
         return None
     if not page.evaluate("typeof window.axe !== 'undefined'"):
-        page.add_script_tag(path=str(AXE))
+        # through the DevTools protocol: the page's CSP refuses an injected <script> (as it should)
+        page.evaluate(AXE.read_text(encoding="utf-8") + "\n;undefined")
     return page.evaluate("""async (tags) => {
       const r = await axe.run(document, {runOnly: {type: 'tag', values: tags}});
       return r.violations.map(v => `${v.id}: ${v.nodes.map(n => n.target.join(' ')).join(', ')}`);
@@ -422,7 +444,7 @@ def choose_files_by_keyboard(page, button_id: str, input_id: str, files) -> None
     focus_by_tab(page, button_id)
     page.evaluate("window.__picked = []; HTMLInputElement.prototype.click = function () { window.__picked.push(this.id); }")
     page.keyboard.press("Enter")
-    page.wait_for_function(f"window.__picked.includes('{input_id}')", timeout=5000)
+    wait_js(page, f"window.__picked.includes('{input_id}')", timeout=5000)
     page.set_input_files(f"#{input_id}", files)
 
 
@@ -437,7 +459,7 @@ def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, 
         page = Page(browser.new_page(viewport=PHONE, device_scale_factor=2, is_mobile=True, has_touch=True), camera)
         p = page.page
         p.goto(srv.url + "/")
-        p.wait_for_function("window.fastvg.wsReady && window.fastvg.source === 'camera'", timeout=15000)
+        wait_js(p, "window.fastvg.wsReady && window.fastvg.source === 'camera'", timeout=15000)
         assert p.evaluate("document.documentElement.scrollWidth") <= PHONE["width"]
         p.set_viewport_size({"width": 360, "height": 740})  # the narrowest phone the layout is for
         assert p.evaluate("document.documentElement.scrollWidth") <= 360
@@ -451,16 +473,16 @@ def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, 
         box = p.locator("#hold-button").bounding_box()
         p.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
         p.mouse.down()
-        p.wait_for_function("window.fastvg.heldStored >= 6", timeout=30000)
+        wait_js(p, "window.fastvg.heldStored >= 6", timeout=30000)
         p.mouse.up()
-        p.wait_for_function("!window.fastvg.holding && document.querySelector('#labels .badge.learned')")
+        wait_js(p, "!window.fastvg.holding && document.querySelector('#labels .badge.learned')")
         held = agent.memory.count("apple")
         assert held >= 6
         assert p.locator("#chat-log .msg.agent").count() == 1  # summarised, not one reply per frame
         assert f"Stored {held} pictures of apple" in p.inner_text("#chat-log")
 
         page.show(sota_path("apple", UNTAUGHT))
-        p.wait_for_function("window.fastvg.predictions.length && performance.now() - window.fastvg.predictedAt < 1000",
+        wait_js(p, "window.fastvg.predictions.length && performance.now() - window.fastvg.predictedAt < 1000",
                             timeout=20000)
         reply = page.ask()
         assert re.fullmatch(r"(This is|I think this is) an apple\. Am I right\?", reply["text"]), reply
@@ -470,7 +492,7 @@ def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, 
         x, y, w, h = overlay["box"]
         assert overlay["widest"] <= w and x + w <= overlay["canvas"][0] and y + h <= overlay["canvas"][1]
         assert overlay["fontPx"] >= 16
-        p.wait_for_function("document.getElementById('live-guess').textContent.includes('apple')", timeout=10000)
+        wait_js(p, "document.getElementById('live-guess').textContent.includes('apple')", timeout=10000)
         # camera and the latest answer (with Yes / No, and "What is this?") on screen together, at the top
         assert p.is_visible("#yes-button") and p.is_visible("#no-button")
         p.evaluate("window.scrollTo(0, 0)")
@@ -506,15 +528,15 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         page = Page(browser.new_page(viewport=DESKTOP), None)
         p = page.page
         p.goto(srv.url + "/")
-        p.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+        wait_js(p, "window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
 
         choose_files_by_keyboard(p, "image-button", "image-file", str(sota_path("banana", 0)))
-        p.wait_for_function("document.getElementById('camera-notice').textContent.includes('banana0')")
+        wait_js(p, "document.getElementById('camera-notice').textContent.includes('banana0')")
 
         focus_by_tab(p, "teach-label")
         p.keyboard.type("banana")
         choose_files_by_keyboard(p, "add-files-button", "add-files", [str(sota_path("banana", i)) for i in range(1, 5)])
-        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 4 images (banana 4)')",
+        wait_js(p, "document.getElementById('chat-log').textContent.includes('Added 4 images (banana 4)')",
                             timeout=30000)
         # a folder: each image under its folder's name
         folder = tmp_path / "upload" / "apple"
@@ -522,11 +544,11 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         for i in TAUGHT:
             (folder / f"apple{i}.png").write_bytes(sota_path("apple", i).read_bytes())
         p.set_input_files("#add-folder", str(folder))
-        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 5 images (apple 5)')",
+        wait_js(p, "document.getElementById('chat-log').textContent.includes('Added 5 images (apple 5)')",
                             timeout=30000)
         focus_by_tab(p, "teach-button")
         p.keyboard.press("Enter")
-        p.wait_for_function("document.querySelectorAll('#labels .badge.learned').length === 2", timeout=30000)
+        wait_js(p, "document.querySelectorAll('#labels .badge.learned').length === 2", timeout=30000)
         assert agent.memory.labels() == {"apple": 5, "banana": 5}
         names = p.eval_on_selector_all("#labels .card button", "bs => bs.map(b => b.getAttribute('aria-label'))")
         assert len(set(names)) == len(names) == 6 and "Forget banana" in names
@@ -536,7 +558,7 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
             p.keyboard.press("Enter")
         exported = tmp_path / "exported.zip"
         download.value.save_as(exported)
-        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Saved the images')")
+        wait_js(p, "document.getElementById('chat-log').textContent.includes('Saved the images')")
 
         focus_by_tab(p, "export-model")
         with p.expect_download() as download:
@@ -562,7 +584,7 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
         assert "Forgot banana (5 examples)." in p.inner_text("#chat-log")
         focus_by_tab(p, "toast-undo")
         p.keyboard.press("Enter")
-        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Undone: 5 examples of banana')"
+        wait_js(p, "document.getElementById('chat-log').textContent.includes('Undone: 5 examples of banana')"
                             " || document.querySelector('#chat-log .msg.error:last-child')", timeout=30000)
         assert agent.memory.labels() == {"apple": 5, "banana": 5}, p.inner_text("#chat-log")
         p.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
@@ -576,7 +598,7 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
 
         focus_by_tab_name(p, "Forget yellow fruit")
         p.keyboard.press("Enter")
-        p.wait_for_function("document.querySelectorAll('#labels .card').length === 1")
+        wait_js(p, "document.querySelectorAll('#labels .card').length === 1")
         choose_files_by_keyboard(p, "import-button", "import-file", str(exported))
         p.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
         assert agent.memory.labels() == {"apple": 5, "banana": 5}
@@ -593,22 +615,22 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
           document.getElementById('view-box').dispatchEvent(
             new DragEvent('drop', {dataTransfer: dt, bubbles: true, cancelable: true}));
         }""", dropped)
-        p.wait_for_function("document.getElementById('chat-log').textContent.includes('Added 2 images (cup 2)')",
+        wait_js(p, "document.getElementById('chat-log').textContent.includes('Added 2 images (cup 2)')",
                             timeout=30000)
         assert agent.memory.count("cup") == 2
         # hold to teach by keyboard: Space held on the button
         focus_by_tab(p, "hold-button")
         p.keyboard.down(" ")
-        p.wait_for_function("window.fastvg.heldStored >= 3", timeout=30000)
+        wait_js(p, "window.fastvg.heldStored >= 3", timeout=30000)
         p.keyboard.up(" ")
-        p.wait_for_function("!window.fastvg.holding && document.getElementById('chat-log').textContent"
+        wait_js(p, "!window.fastvg.holding && document.getElementById('chat-log').textContent"
                             ".includes('of cup while the button was held')", timeout=30000)
         assert agent.memory.count("cup") >= 5
 
         # a network failure reads as words, not "Failed to fetch"
         p.route("**/api/export", lambda route: route.abort())
         p.click("#export")
-        p.wait_for_function("document.querySelector('#chat-log .msg.error:last-child')")
+        wait_js(p, "document.querySelector('#chat-log .msg.error:last-child')")
         assert "can't reach the fastvg server" in p.inner_text("#chat-log .msg.error >> nth=-1")
         ARTIFACTS.mkdir(exist_ok=True)
         p.screenshot(path=str(ARTIFACTS / "web-desktop.png"))
@@ -627,33 +649,33 @@ def test_two_tabs_have_their_own_dialogue_and_a_reload_keeps_the_chat(web, chrom
         a, b = Page(context.new_page(), None), Page(context.new_page(), None)
         for tab in (a, b):
             tab.page.goto(srv.url + "/")
-            tab.page.wait_for_function("window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
+            wait_js(tab.page, "window.fastvg.wsReady && window.fastvg.cameraError !== null", timeout=15000)
             tab.page.set_input_files("#image-file", str(sota_path("apple", 0)))
-            tab.page.wait_for_function("document.getElementById('camera-notice').textContent.includes('apple0')")
+            wait_js(tab.page, "document.getElementById('camera-notice').textContent.includes('apple0')")
         assert a.page.evaluate("window.fastvg.session") != b.page.evaluate("window.fastvg.session")
 
         dont_know = a.ask()
         assert dont_know["text"] == "I don't know what this is. Please, tell me."
         a.page.bring_to_front()
-        a.page.wait_for_function("window.fastvg.overlay.lines[0].startsWith('Teach me')", timeout=5000)
+        wait_js(a.page, "window.fastvg.overlay.lines[0].startsWith('Teach me')", timeout=5000)
         reply = a.answer_to(lambda: (a.page.fill("#chat-input", "yes"), a.page.press("#chat-input", "Enter")))
         assert reply["text"] == 'Please, tell me its name: say "This is a/an X."'
 
         for i in TAUGHT:
             b.page.set_input_files("#image-file", str(sota_path("apple", i)))
-            b.page.wait_for_function(f"document.getElementById('camera-notice').textContent.includes('apple{i}')")
+            wait_js(b.page, f"document.getElementById('camera-notice').textContent.includes('apple{i}')")
             b.teach("apple")
         a.page.wait_for_timeout(200)
         asked = a.ask()  # tab a asks; tab b's next utterance is not an answer to it
         assert asked["text"].endswith("Am I right?")
         assert a.page.is_visible("#yes-button")
         b.page.set_input_files("#image-file", str(sota_path("banana", 0)))
-        b.page.wait_for_function("document.getElementById('camera-notice').textContent.includes('banana0')")
+        wait_js(b.page, "document.getElementById('camera-notice').textContent.includes('banana0')")
         assert b.teach("banana")["text"] == "Please, show me more examples of banana."
 
         a.page.reload()
         a.page.bring_to_front()
-        a.page.wait_for_function("window.fastvg.wsReady", timeout=15000)
+        wait_js(a.page, "window.fastvg.wsReady", timeout=15000)
         texts = [m["text"] for m in a.agent_messages()]
         assert texts[-1] == asked["text"] and dont_know["text"] in texts
         yes = a.answer_to(lambda: (a.page.fill("#chat-input", "yes"), a.page.press("#chat-input", "Enter")))
@@ -662,11 +684,11 @@ def test_two_tabs_have_their_own_dialogue_and_a_reload_keeps_the_chat(web, chrom
 
         # a dropped connection: the status and the overlay say so, then it comes back by itself
         a.page.evaluate("window.fastvg.ws.close()")
-        a.page.wait_for_function("document.getElementById('status').textContent.includes('Reconnecting')")
+        wait_js(a.page, "document.getElementById('status').textContent.includes('Reconnecting')")
         # the overlay is drawn on animation frames, which a tab in the background does not get
-        a.page.wait_for_function("window.fastvg.overlay.lines[0].startsWith('Reconnecting')", timeout=5000)
-        a.page.wait_for_function("window.fastvg.wsReady", timeout=15000)
-        a.page.wait_for_function("document.getElementById('chat-log').textContent.includes('Connected to the server again')")
+        wait_js(a.page, "window.fastvg.overlay.lines[0].startsWith('Reconnecting')", timeout=5000)
+        wait_js(a.page, "window.fastvg.wsReady", timeout=15000)
+        wait_js(a.page, "document.getElementById('chat-log').textContent.includes('Connected to the server again')")
         assert a.errors == [] and b.errors == []
     finally:
         browser.close()
@@ -685,9 +707,9 @@ def test_overlay_says_dont_know_below_the_lowest_tier(web, chromium, tmp_path):
         page = Page(browser.new_page(viewport=DESKTOP), camera)
         p = page.page
         p.goto(srv.url + "/")
-        p.wait_for_function("window.fastvg.wsReady && window.fastvg.source === 'camera' && window.fastvg.learned === 1",
+        wait_js(p, "window.fastvg.wsReady && window.fastvg.source === 'camera' && window.fastvg.learned === 1",
                             timeout=15000)
-        p.wait_for_function("window.fastvg.overlay && window.fastvg.overlay.tier === 'unknown'", timeout=20000)
+        wait_js(p, "window.fastvg.overlay && window.fastvg.overlay.tier === 'unknown'", timeout=20000)
         assert p.evaluate("window.fastvg.overlay.lines") == ["? I don't know what this is"]
         assert p.evaluate("window.fastvg.predictions[0].score") < p.evaluate("window.fastvg.tiers.unsure")
         assert page.ask()["text"] == "I don't know what this is. Please, tell me."

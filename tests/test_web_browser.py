@@ -176,7 +176,7 @@ class Page:
         """Do something that sends an utterance; return the agent's reply as shown in the chat."""
         n = len(self.agent_messages())
         action()
-        wait_js(self.page, 
+        wait_js(self.page,
             f"document.querySelectorAll('#chat-log .msg.agent, #chat-log .msg.error').length > {n}",
             timeout=60000)
         return self.agent_messages()[n]
@@ -216,7 +216,7 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
         # an apple it has never seen: live guesses and the chat both name it
         page.show(sota_path("apple", UNTAUGHT))
         try:
-            wait_js(page.page, 
+            wait_js(page.page,
                 "window.fastvg.predictions.length === 3 && window.fastvg.predictions[0].label === 'apple' && "
                 "performance.now() - window.fastvg.predictedAt < 1000", timeout=20000)
         except PlaywrightTimeout:
@@ -401,7 +401,8 @@ def assert_accessible(page) -> None:
 
 def small_targets(page) -> list[str]:
     """Visible controls smaller than 44 x 44 CSS pixels (a checkbox counts by its label)."""
-    return page.evaluate("""() => [...document.querySelectorAll('button, input:not([type=checkbox]), select, label.inline')]
+    return page.evaluate("""() => [...document.querySelectorAll(
+        'button, input:not([type=checkbox]), select, label.inline')]
       .filter(e => e.offsetParent !== null && !e.closest('.sr-only'))
       .map(e => [e.id || e.getAttribute('aria-label') || e.textContent.trim(), e.getBoundingClientRect()])
       .filter(([, r]) => r.width > 0 && (r.height < 44 || r.width < 44))
@@ -442,7 +443,8 @@ def choose_files_by_keyboard(page, button_id: str, input_id: str, files) -> None
     headless Chromium opens it for a key press only some of the time, so the input's click() is recorded
     and the files are then set on it)."""
     focus_by_tab(page, button_id)
-    page.evaluate("window.__picked = []; HTMLInputElement.prototype.click = function () { window.__picked.push(this.id); }")
+    page.evaluate("window.__picked = []; "
+                  "HTMLInputElement.prototype.click = function () { window.__picked.push(this.id); }")
     page.keyboard.press("Enter")
     wait_js(page, f"window.__picked.includes('{input_id}')", timeout=5000)
     page.set_input_files(f"#{input_id}", files)

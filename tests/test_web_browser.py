@@ -680,6 +680,8 @@ def test_two_tabs_have_their_own_dialogue_and_a_reload_keeps_the_chat(web, chrom
         wait_js(a.page, "window.fastvg.wsReady", timeout=15000)
         texts = [m["text"] for m in a.agent_messages()]
         assert texts[-1] == asked["text"] and dont_know["text"] in texts
+        wait_js(a.page, "!document.getElementById('answer-actions').hidden", timeout=5000)  # the question is open
+        assert a.page.inner_text("#answer-text") == asked["text"]
         yes = a.answer_to(lambda: (a.page.fill("#chat-input", "yes"), a.page.press("#chat-input", "Enter")))
         assert yes["text"] == "Great!"
         assert agent.memory.labels() == {"apple": 6, "banana": 1}

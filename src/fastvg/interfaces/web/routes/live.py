@@ -81,7 +81,9 @@ class LiveSession:
         asked = self.ws.query_params.get("session")
         self.session = asked if Sessions.valid(asked) else Sessions.new_id()
         await self.ws.accept()
-        await self.send({"type": "hello", **self.service.status().model_dump(mode="json"), "session": self.session})
+        awaiting = self.service.sessions.get(self.session).state.awaiting  # a question pending before a reload
+        await self.send({"type": "hello", **self.service.status().model_dump(mode="json"), "session": self.session,
+                         "awaiting": awaiting})
         try:
             while True:
                 frame = await self.ws.receive()

@@ -90,6 +90,10 @@ function connect() {
       showStatus();
       listCameras();
       if (reconnected) { addMessage("note", "Connected to the server again."); refreshLabels(); }
+      else {  // after a reload: the last answer again, with Yes / No when its question is still open
+        const last = history.filter((m) => m.kind === "agent").pop();
+        if (last) showAnswer(last.text, msg.awaiting);
+      }
       if (msg.camera && state.source === "none" && state.cameraError) startServerCamera();
       return;
     }

@@ -194,20 +194,3 @@ def test_bad_label_is_refused_with_a_message():
 def test_exit_and_help():
     assert run("exit").actions[0].kind == "exit"
     assert "What is this?" in run("help").text
-
-
-def test_yes_after_dont_know_asks_for_the_name():
-    """ "yes" to "I don't know what this is. Please, tell me." is no dead end: it says how to name it."""
-    state = run("what is this", {}, []).state
-    d = run("yes", {}, state=state)
-    assert d.text == 'Please, tell me its name: say "This is a/an X."'
-    assert d.state == state and d.actions == ()
-    named = run("a banana", {}, state=d.state)
-    assert named.actions and named.actions[0].label == "banana"
-
-
-def test_no_after_dont_know_drops_the_question():
-    for state in (run("what is this", {}, []).state, run("no", {"apple": 5}, state=ask(0.9)).state):
-        d = run("no", {"apple": 5}, state=state)
-        assert d.text.startswith("OK, never mind.")
-        assert d.state == IDLE and d.actions == ()

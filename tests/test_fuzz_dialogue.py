@@ -22,10 +22,10 @@ from fastvg.dialogue.policy import (
     DONT_KNOW,
     HELP_TEXT,
     HINT,
-    NAME_PLEASE,
     NEVER_MIND,
     NO_FRAME,
     NOT_UNDERSTOOD,
+    TELL_ME,
     WHAT_THEN,
     Action,
     DialogueState,
@@ -54,7 +54,7 @@ def fuzz(n: int) -> settings:
 X = r"(?P<x>[^\n]+?)"  # a spoken label
 AX = rf"(?P<art>an?) {X}"  # with its article
 _Q = [rf"This is {AX}\. Am I right\?", rf"I think this is {AX}\. Am I right\?", rf"I am not sure\. Is this {AX}\?",
-      re.escape(DONT_KNOW), re.escape(WHAT_THEN),
+      re.escape(DONT_KNOW), re.escape(WHAT_THEN), re.escape(TELL_ME),
       re.escape("Are you sure you want me to forget everything? Please, say yes or no.")]  # questions
 #: every reply the agent may give: SPEC 2.6's forms first, then policy.py's extra ones
 REPLY_FORMS = [re.compile(p, re.DOTALL) for p in [
@@ -65,7 +65,7 @@ REPLY_FORMS = [re.compile(p, re.DOTALL) for p in [
     rf"{re.escape(NOT_UNDERSTOOD)} (?:{'|'.join(re.sub(r'[(][?]P<[a-z]+>', '(?:', q) for q in _Q)})",
     rf"{re.escape(NOT_UNDERSTOOD)} {re.escape(HINT)}",
     rf"{re.escape(NOT_UNDERSTOOD)} I did not ask you anything\. {re.escape(HINT)}",
-    re.escape(NO_FRAME), re.escape(HELP_TEXT), r"Goodbye!", re.escape(NAME_PLEASE), re.escape(NEVER_MIND),
+    re.escape(NO_FRAME), re.escape(HELP_TEXT), r"Goodbye!", re.escape(NEVER_MIND),
     r"I have forgotten everything\.", r"OK, I will remember everything\.",
     r"I don't know anything yet, so there is nothing to forget\.",
     rf"I don't know anything about {X}\.", rf"I have forgotten {X}\.",

@@ -105,10 +105,8 @@ HINT = "Try \"This is a/an X.\" or \"What is this?\" (say \"help\" for more)."
 NO_FRAME = "I can't see anything. Show me the object first."
 DONT_KNOW = "I don't know what this is. Please, tell me."
 WHAT_THEN = "What is this, then?"
-#: "yes" to "I don't know ... tell me" / "What is this, then?": the tutor agrees to name it, so ask how.
-NAME_PLEASE = "Please, tell me its name: say \"This is a/an X.\""
-#: "no" to the same questions: the tutor will not name it now, so the question is dropped.
-NEVER_MIND = "OK, never mind. Show me something else, or ask me \"What is this?\"."
+TELL_ME = "Please, tell me its name: say \"This is a/an X.\""
+NEVER_MIND = "OK, never mind. Show me something else when you like."
 
 
 def _answer(tier: str, label: str) -> str:
@@ -120,18 +118,6 @@ def _answer(tier: str, label: str) -> str:
     if tier == "unsure":
         return f"I am not sure. Is this {x}?"
     return DONT_KNOW
-
-
-def guess_text(tier: str, label: str) -> str:
-    """The live guess of a frame in the chat's words, without its question (the page's overlay says it)."""
-    x = with_article(label)
-    if tier == "sure":
-        return f"This is {x}."
-    if tier == "likely":
-        return f"I think this is {x}."
-    if tier == "unsure":
-        return f"I am not sure. Is this {x}?"
-    return "I don't know what this is."
 
 
 def _teach_reply(label: str, count_after: int, threshold: int) -> str:
@@ -204,9 +190,9 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
     if state.awaiting == "label":
         if kind in ("teach", "name", "no") and label is not None:
             return correction(label)
-        if kind == "yes":
-            return said(NAME_PLEASE, new=state)
-        if kind == "no":
+        if kind == "yes":  # "yes" to "tell me": yes, I will; so ask for the name itself
+            return said(TELL_ME, new=DialogueState("label", state.guess, state.tier, TELL_ME))
+        if kind == "no":  # the tutor does not want to tell: drop the frame
             return said(NEVER_MIND)
         if kind == "unknown":
             return said(f"{NOT_UNDERSTOOD} {state.question}", new=state)
@@ -263,3 +249,14 @@ def describe_knowledge(counts: Mapping[str, int], threshold: int) -> str:
         parts.append(f"{spoken_label(lbl)} ({n} {ex}{'' if n >= threshold else ', still learning'})")
     return "I know: " + ", ".join(parts) + "."
 
+
+def guess_text(tier: str, label: str) -> str:
+    """The live guess of a frame in the chat's words, without its question (the page's overlay says it)."""
+    x = with_article(label)
+    if tier == "sure":
+        return f"This is {x}."
+    if tier == "likely":
+        return f"I think this is {x}."
+    if tier == "unsure":
+        return f"I am not sure. Is this {x}?"
+    return "I don't know what this is."

@@ -42,7 +42,7 @@ def files(data: bytes, name: str = "frame.png") -> dict[str, tuple[str, bytes, s
 
 
 @pytest.fixture
-def serve(tmp_path, encoder, sota):
+def serve(tmp_path, plumbing_encoder, sota):
     """serve(settings=None, memory=None) -> (base url, agent, app): a server in a thread, stopped after the test."""
     from fastvg.agent import Agent
     from fastvg.interfaces.web.app import WebSettings, create_app
@@ -50,9 +50,9 @@ def serve(tmp_path, encoder, sota):
 
     started: list[tuple[BackgroundServer, Agent]] = []
 
-    def start(settings: WebSettings | None = None, memory: Path | None = None, camera=None):
+    def start(settings: WebSettings | None = None, memory: Path | None = None, camera=None, encoder=None):
         settings = settings or WebSettings()
-        agent = Agent.open(memory or tmp_path / f"memory{len(started)}", encoder=encoder)
+        agent = Agent.open(memory or tmp_path / f"memory{len(started)}", encoder=encoder or plumbing_encoder)
         app = create_app(agent, settings, camera)
         srv = BackgroundServer(app, settings).start()
         started.append((srv, agent))
@@ -291,10 +291,10 @@ def test_recognition_does_not_wait_for_mutations(serve):
     assert agent.memory.check().ok
 
 
-def test_websocket_chat_and_live_predictions(serve):
+def test_websocket_chat_and_live_predictions(serve, encoder):
     from websockets.sync.client import connect
 
-    url, agent, _ = serve()
+    url, agent, _ = serve(encoder=encoder)  # frame 5 must still be encoding when frame 6 arrives: the real encoder
     with httpx.Client(base_url=url, timeout=60) as c:
         teach(c, labels=("apple", "laptop"))
 

@@ -45,7 +45,7 @@ class ModelBundle:
 
     onnx: bytes
     labels: tuple[str, ...]
-    tiers: dict[str, float]
+    tiers: dict[str, float | None]
     input_size: int
     encoder: str
     head: str
@@ -83,7 +83,7 @@ class ModelBundle:
         return written
 
 
-def export_model(agent: "Agent") -> ModelBundle:
+def export_model(agent: Agent) -> ModelBundle:
     """The agent's learned model as one ONNX graph, checked against the agent's own scores.
 
     Raises FastvgError when nothing is learned yet or the encoder or head has no export.
@@ -104,7 +104,7 @@ def export_model(agent: "Agent") -> ModelBundle:
                           f"{agent.settings.dialogue.learn_threshold} examples first.")
     confidence = _confidence_of(agent)
     d = agent.settings.dialogue
-    tiers = {"sure": float(d.sure), "likely": float(d.likely), "unsure": float(d.unsure)}
+    tiers: dict[str, float | None] = {"sure": float(d.sure), "likely": float(d.likely), "unsure": float(d.unsure)}
     if confidence is not None:  # the memory's own tier bounds (None: a tier that is closed)
         tiers = {t: confidence.get(f"{t}_at") for t in ("sure", "likely", "unsure")}
     model = _build(encoder_graph, head_arrays, spec.input_size, tiers, agent, confidence)
@@ -114,7 +114,7 @@ def export_model(agent: "Agent") -> ModelBundle:
                        error)
 
 
-def _confidence_of(agent: "Agent") -> dict[str, Any] | None:
+def _confidence_of(agent: Agent) -> dict[str, Any] | None:
     """The memory's confidence model as a dict (weights, bias, tier bounds), when the agent answers with one."""
     model = getattr(agent.model, "confidence", None)
     if model is None or not getattr(agent.settings.dialogue, "calibrated", False):
@@ -149,8 +149,8 @@ def _prototype_arrays(head: object) -> _PrototypeArrays:
                             float(head.none_slope), head.gate_candidates)
 
 
-def _build(encoder: "onnx.ModelProto", h: _PrototypeArrays, size: int, tiers: dict[str, float],
-           agent: "Agent", confidence: dict[str, Any] | None = None) -> "onnx.ModelProto":
+def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict[str, float | None],
+           agent: Agent, confidence: dict[str, Any] | None = None) -> onnx.ModelProto:
     """The encoder graph with preprocessing in front and the prototype head (scores) behind it."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -282,7 +282,7 @@ def _confidence_nodes(node: Any, const: Any, nodes: list, proba: str, k: int, mo
     node("Sigmoid", [node("Add", [z, f("fastvg_c_b", float(model["bias"]))], "fastvg_c_zb")], "scores")
 
 
-def _check(data: bytes, agent: "Agent", size: int) -> float:
+def _check(data: bytes, agent: Agent, size: int) -> float:
     """Largest difference between the graph's scores and the agent's on some stored frames; refuse above tolerance."""
     import onnxruntime as ort
 
@@ -304,7 +304,7 @@ def _check(data: bytes, agent: "Agent", size: int) -> float:
     return error
 
 
-def _scores_row(agent: "Agent", frame: np.ndarray) -> np.ndarray:
+def _scores_row(agent: Agent, frame: np.ndarray) -> np.ndarray:
     """The agent's scores of a frame as one row in label (classes_) order."""
     preds = {p.label: p.score for p in agent.recognise(frame)}
     labels = agent.model.classes

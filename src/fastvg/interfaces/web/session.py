@@ -17,6 +17,7 @@ import re
 import secrets
 import threading
 from collections import OrderedDict
+from typing import TypeGuard
 
 from fastvg.agent import Agent, Conversation, RemovedExample
 from fastvg.dialogue.intents import Intent
@@ -39,7 +40,7 @@ class Sessions:
         self._by_id: OrderedDict[str, Conversation] = OrderedDict()
 
     @staticmethod
-    def valid(session_id: object) -> bool:
+    def valid(session_id: object) -> TypeGuard[str]:
         """Whether an id is one the page could have made (8 to 64 letters, digits, - and _)."""
         return isinstance(session_id, str) and bool(_SESSION_ID.match(session_id))
 

@@ -120,6 +120,12 @@ def web(tmp_path, plumbing_encoder, sota):
 
 
 @pytest.fixture
+def web_efficientnet(tmp_path, encoder, sota):
+    """A server with the real encoder: the model export needs EfficientNet-Lite (the plumbing encoder has none)."""
+    yield from serving(tmp_path / "memory", encoder)
+
+
+@pytest.fixture
 def web_with_camera(tmp_path, plumbing_encoder, sota):
     """A server with a camera of its own: a replayed folder of five SOTA apples, five laptops, an untaught laptop."""
     from fastvg.vision.frames import ImageFolderCamera
@@ -514,7 +520,7 @@ def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, 
         browser.close()
 
 
-def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_path):
+def test_keyboard_only_files_import_export_undo_and_model(web_efficientnet, chromium, tmp_path):
     """Everything by keyboard at 1280 x 800: show an image, teach from several files, export, forget and undo,
     rename with a note in the chat, import; distinct names for each card's buttons; the exported ONNX model
     gives the server's scores within 1e-4; network errors in plain words."""
@@ -524,7 +530,7 @@ def test_keyboard_only_files_import_export_undo_and_model(web, chromium, tmp_pat
     import httpx
     import onnxruntime as ort
 
-    srv, agent = web
+    srv, agent = web_efficientnet
     browser = launch(chromium)
     try:
         page = Page(browser.new_page(viewport=DESKTOP), None)

@@ -140,6 +140,10 @@ def web_with_camera(tmp_path, plumbing_encoder, sota):
 
 @pytest.fixture
 def chromium():
+    """Playwright's Chromium. Its pages run under the server's Content-Security-Policy: the tests wait with
+    wait_js (page.evaluate through the DevTools protocol), not wait_for_function, whose string predicates
+    Playwright runs with eval, which the policy forbids (no 'unsafe-eval'); axe-core goes in the same way.
+    (tests/test_web_api.py::test_page_and_docs_work_under_their_content_security_policy checks the policy.)"""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:

@@ -11,7 +11,8 @@ from fastvg.errors import NotFoundError
 router = APIRouter(include_in_schema=False)
 
 #: The static files the page loads, with their media types.
-STATIC_FILES = {"app.js": "text/javascript; charset=utf-8", "style.css": "text/css; charset=utf-8"}
+STATIC_FILES = {"app.js": "text/javascript; charset=utf-8", "scene.js": "text/javascript; charset=utf-8",
+                "style.css": "text/css; charset=utf-8"}
 
 
 class NoStaticFileError(NotFoundError):

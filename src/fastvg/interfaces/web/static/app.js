@@ -29,6 +29,8 @@ window.fastvg = state;
 const video = $("video");
 const view = $("view");
 const ctx = view.getContext("2d");
+// grounding (static/scene.js): click or drag on the picture to point at "this"; boxes of what a reply is about
+const scene = window.FastvgScene ? window.FastvgScene.attach(view) : null;
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const spoken = (label) => label.replace(/_/g, " ");
 const plural = (n, word) => `${n} ${word}${n === 1 ? "" : "s"}`;
@@ -295,6 +297,7 @@ function draw() {
     ctx.fillStyle = "#111";
     ctx.fillRect(0, 0, view.width, view.height);
   }
+  if (scene) scene.draw(ctx);
   drawGuesses();
   requestAnimationFrame(draw);
 }
@@ -465,16 +468,29 @@ function showAnswer(text, awaiting) {
   if (awaiting === "label") $("teach-label").focus();
 }
 
+// Size (w, h) of the frame an utterance sends: captureFrame(maxSide)'s, or the server camera's frame.
+function frameSize(maxSide) {
+  const src = sourceElement();
+  if (!src) return [0, 0];
+  const [, w, h] = src;
+  if (state.source === "server") return [w, h];
+  const scale = Math.min(1, maxSide / Math.max(w, h));
+  return [Math.max(1, Math.round(w * scale)), Math.max(1, Math.round(h * scale))];
+}
+
 // The frame a reply refers to is captured here, when the utterance is sent.
 async function say(payload, shown) {
   const image = state.source === "server" ? null : captureFrame(CHAT_MAX_SIDE, "image/png");
+  const [fw, fh] = frameSize(CHAT_MAX_SIDE);
+  const pointing = scene && fw ? scene.takePointing(fw, fh) : {};  // {} or {x, y} or {box}, in its pixels
   const thumb = captureFrame(96, "image/jpeg");
   const userEl = shown ? addMessage("user", shown) : null;
   state.chatsInFlight += 1;
   try {
     const where = state.source === "server" ? { camera: "server" } : { image };
-    const msg = await wsRequest({ type: "chat", ...payload, ...where });
+    const msg = await wsRequest({ type: "chat", ...payload, ...where, ...pointing });
     const r = msg.reply;
+    if (scene && fw) scene.showReply(r, fw, fh);
     // the frame is shown with the utterance it was about (teaching or asking), not with "yes" or "help"
     const about = (r.intent === "teach" || r.intent === "ask") ? thumb : null;
     if (!userEl) addMessage("user", msg.utterance, {}, about);

@@ -527,12 +527,15 @@ def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, 
 def test_keyboard_only_files_import_export_undo_and_model(web_efficientnet, chromium, tmp_path):
     """Everything by keyboard at 1280 x 800: show an image, teach from several files, export, forget and undo,
     rename with a note in the chat, import; distinct names for each card's buttons; the exported ONNX model
-    gives the server's scores within 1e-4; network errors in plain words."""
+    gives the server's scores (within export.CONFIDENCE_TOLERANCE; its head's within 1e-4, see
+    test_web_session.py); network errors in plain words."""
     import base64
     import zipfile
 
     import httpx
     import onnxruntime as ort
+
+    from fastvg.export import CONFIDENCE_TOLERANCE
 
     srv, agent = web_efficientnet
     browser = launch(chromium)
@@ -586,7 +589,7 @@ def test_keyboard_only_files_import_export_undo_and_model(web_efficientnet, chro
                 got = session.run(["scores"], {"image": pixels[None]})[0][0]
                 served = c.post("/api/recognise", files={"image": ("f.png", sota_path(label, i).read_bytes())}).json()
                 want = {q["label"]: q["score"] for q in served["predictions"]}
-                assert np.max(np.abs(got - np.array([want[lbl] for lbl in labels]))) < 1e-4
+                assert np.max(np.abs(got - np.array([want[lbl] for lbl in labels]))) < CONFIDENCE_TOLERANCE
 
         # forget by keyboard, then Undo in the toast brings every example back
         focus_by_tab_name(p, "Forget banana")

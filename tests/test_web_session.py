@@ -16,6 +16,8 @@ import pytest
 from PIL import Image
 
 from conftest import REPO, sota_path
+from fastvg.export import CONFIDENCE_TOLERANCE
+from fastvg.vision.preprocess import encode_png
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -62,8 +64,8 @@ def test_each_session_has_its_own_dialogue_and_shares_the_memory(server):
         # another tab's first utterance is not taken as the answer to tab one's question
         other = say(c, "This is a banana.", "tab-two-456", png("banana", 0))
         assert other["text"] == "Please, show me more examples of banana."
-        yes = say(c, "yes", "tab-one-123")
-        assert yes["text"] == "Great!" and agent.memory.count("apple") == 6
+        yes = say(c, "yes", "tab-one-123")  # "Great!" or, while the memory is too small to be sure, "updating"
+        assert yes["text"] in ("Great!", "I am updating my systems on apple.") and agent.memory.count("apple") == 6
         assert say(c, "yes", "tab-two-456")["text"].startswith("Sorry, I didn't understand you. I did not ask")
         assert agent.memory.labels() == {"apple": 6, "banana": 1}
 
@@ -112,16 +114,15 @@ def test_exported_model_gives_the_servers_scores(server, tmp_path):
         session = ort.InferenceSession(z.read("model.onnx"), providers=["CPUExecutionProvider"])
         rng = np.random.default_rng(1)
         frames = [("apple", 8), ("banana", 9), ("laptop", 10), ("cup", 3)]
-        for label, i in frames:
-            pixels = np.asarray(Image.open(sota_path(label, i)).convert("RGB"))
-            got = session.run(["scores"], {"image": pixels[None]})[0][0]
-            served = c.post("/api/recognise", files={"image": ("f.png", png(label, i), "image/png")}).json()
-            want = {p["label"]: p["score"] for p in served["predictions"]}
-            assert np.max(np.abs(got - np.array([want[lbl] for lbl in labels]))) < 1e-4
         noise = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)  # generated data, not SOTA
-        got = session.run(["scores"], {"image": noise[None]})[0][0]
-        want = {p.label: p.score for p in agent.recognise(noise)}
-        assert np.max(np.abs(got - np.array([want[lbl] for lbl in labels]))) < 1e-4
+        shown = [np.asarray(Image.open(sota_path(label, i)).convert("RGB")) for label, i in frames] + [noise]
+        for pixels in shown:
+            got, head = session.run(["scores", "head_scores"], {"image": pixels[None]})
+            served = c.post("/api/recognise", files={"image": ("f.png", encode_png(pixels), "image/png")}).json()
+            want = {p["label"]: p["score"] for p in served["predictions"]}
+            # the head's scores to 1e-4; the confidences to export.CONFIDENCE_TOLERANCE (float32 cancellation)
+            assert np.max(np.abs(got[0] - np.array([want[lbl] for lbl in labels]))) < CONFIDENCE_TOLERANCE
+            assert np.max(np.abs(head - agent.model.predict_proba(agent.encoder.encode([pixels])))) < 1e-4
 
 
 def test_export_model_command_writes_a_runnable_bundle(tmp_path, sota):

@@ -7,11 +7,14 @@
 The graph takes ``image``: uint8 (N, S, S, 3) RGB frames already resized to
 the encoder's input size S (224 for EfficientNet-Lite0; fastvg resizes with
 Pillow's bilinear filter, no crop) and gives ``scores`` (N, labels): the
-confidence of each learned label, columns in the order of the labels, the
-same numbers ``fastvg`` recognises with (within 1e-4, checked on every export),
-and ``features`` (N, dim), the encoder's. The labels, the dialogue's tier
-bounds and the input size are also in the file's metadata
-(``onnx.load(path).metadata_props``).
+confidence of each learned label (the memory's confidence model over the
+head's scores, fastvg.fewshot.calibration), columns in the order of the
+labels, the numbers ``fastvg`` recognises with; ``head_scores``, the head's
+scores before that model; and ``features`` (N, dim), the encoder's. Every
+export is checked on stored frames: head scores within EXPORT_TOLERANCE (1e-4)
+of the agent's head, confidences within CONFIDENCE_TOLERANCE (see there). The
+labels, the memory's tier bounds and the input size are also in the file's
+metadata (``onnx.load(path).metadata_props``).
 
 Supported: EfficientNet-Lite encoders with the ``prototype`` head (the default).
 """
@@ -33,8 +36,13 @@ if TYPE_CHECKING:
 
     from fastvg.agent import Agent
 
-#: Largest difference an export may show from the agent's own scores on its check frames.
+#: Largest difference an export's head scores may show from the agent's head on its check frames.
 EXPORT_TOLERANCE = 1e-4
+#: ... and its confidences from the agent's. Looser: the confidence model's evidence includes
+#: logit(row sum) of float32 head scores, and 1 - row sum cancels when the sum is near one, so a
+#: float32 difference of 2e-7 in one score (another summation order) moves a confidence by up to
+#: about 1e-3 (measured: 3% of 60 SOTA frames over 1e-4, at most 1.1e-3; the median 2e-7).
+CONFIDENCE_TOLERANCE = 2e-3
 #: The file names inside a model bundle (zip or folder).
 MODEL_FILE, LABELS_FILE, EXAMPLE_FILE, README_FILE = "model.onnx", "labels.txt", "run_model.py", "README.txt"
 
@@ -195,7 +203,7 @@ def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict
                                    "fastvg_logits")], "fastvg_closed", axis=1)
     # open-set gate: sigmoid(slope x (best raw cosine - none_cosine)), best among the gate's candidates
     if h.none_cosine is None:
-        node("Identity", [closed], "fastvg_proba")
+        node("Identity", [closed], "head_scores")
     else:
         raw = node("MatMul", [unit(enc_out, "r"), const("fastvg_raw_t", np.ascontiguousarray(h.raw.T))],
                    "fastvg_raw_cos")
@@ -207,12 +215,12 @@ def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict
         shifted = node("Sub", [best, const("fastvg_none", np.array(h.none_cosine, np.float32))], "fastvg_shift")
         gate = node("Sigmoid", [node("Mul", [shifted, const("fastvg_slope", np.array(h.none_slope, np.float32))],
                                      "fastvg_gate_in")], "fastvg_gate")
-        node("Mul", [closed, gate], "fastvg_proba")
+        node("Mul", [closed, gate], "head_scores")
     # the memory's confidence model over the head's scores, when it has one (what the agent answers with)
     if confidence is not None and confidence.get("weights") is not None:
-        _confidence_nodes(node, const, nodes, "fastvg_proba", k, confidence)
+        _confidence_nodes(node, const, nodes, "head_scores", k, confidence)
     else:
-        node("Identity", ["fastvg_proba"], "scores")
+        node("Identity", ["head_scores"], "scores")
 
     old_nodes = list(g.node)
     del g.node[:]
@@ -221,14 +229,16 @@ def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict
     g.input.append(helper.make_tensor_value_info("image", TensorProto.UINT8, ["batch", size, size, 3]))
     del g.output[:]
     g.output.extend([helper.make_tensor_value_info("scores", TensorProto.FLOAT, ["batch", k]),
-                     helper.make_tensor_value_info(enc_out, TensorProto.FLOAT, ["batch", dim])])
+                     helper.make_tensor_value_info(enc_out, TensorProto.FLOAT, ["batch", dim]),
+                     helper.make_tensor_value_info("head_scores", TensorProto.FLOAT, ["batch", k])])
     if enc_out != "features":
         g.output[1].name = enc_out
     g.name = "fastvg"
     meta = {"labels": json.dumps(list(h.labels)), "tiers": json.dumps(tiers), "input_size": str(size),
             "input": f"image: uint8 (N, {size}, {size}, 3) RGB, resized with a bilinear filter, no crop",
             "outputs": "scores: (N, labels) confidence per label, columns in the order of labels; "
-                       f"{enc_out}: (N, {dim}) encoder features",
+                       f"{enc_out}: (N, {dim}) encoder features; head_scores: (N, labels) the head's scores "
+                       "before the memory's confidence model",
             "encoder": agent.encoder.name, "head": agent.settings.head}
     del encoder.metadata_props[:]
     for key, value in meta.items():
@@ -243,12 +253,14 @@ def _confidence_nodes(node: Any, const: Any, nodes: list, proba: str, k: int, mo
 
     evidence per label: the margin log p - log p_rival (the best label's rival is the second best),
     the logit of the row's sum, and log(p / row sum), clipped as calibration.evidence clips them.
+    In double precision, as calibration computes it (1 - row sum cancels in float32).
     """
-    from onnx import helper
+    from onnx import TensorProto, helper
 
     clip, eps = float(model.get("clip", 20.0)), float(model.get("eps", 1e-30))
     w = [float(v) for v in model["weights"]]
-    f = lambda name, v: const(name, np.array(v, np.float32))  # noqa: E731
+    f = lambda name, v: const(name, np.array(v, np.float64))  # noqa: E731
+    proba = node("Cast", [proba], "fastvg_c_p64", to=TensorProto.DOUBLE)
     logp = node("Log", [node("Max", [proba, f("fastvg_c_eps", eps)], "fastvg_c_p")], "fastvg_c_logp")
     axis1 = "fastvg_axis1"
     total = node("Clip", [node("ReduceSum", [proba, axis1], "fastvg_c_sum", keepdims=1), f("fastvg_c_eps2", eps),
@@ -279,7 +291,8 @@ def _confidence_nodes(node: Any, const: Any, nodes: list, proba: str, k: int, mo
     z = node("Add", [node("Add", [node("Mul", [margin, f("fastvg_c_w0", w[0])], "fastvg_c_t0"),
                                   node("Mul", [gate, f("fastvg_c_w1", w[1])], "fastvg_c_t1")], "fastvg_c_t01"),
                      node("Mul", [closed, f("fastvg_c_w2", w[2])], "fastvg_c_t2")], "fastvg_c_t012")
-    node("Sigmoid", [node("Add", [z, f("fastvg_c_b", float(model["bias"]))], "fastvg_c_zb")], "scores")
+    conf = node("Sigmoid", [node("Add", [z, f("fastvg_c_b", float(model["bias"]))], "fastvg_c_zb")], "fastvg_c_conf")
+    node("Cast", [conf], "scores", to=TensorProto.FLOAT)
 
 
 def _check(data: bytes, agent: Agent, size: int) -> float:
@@ -295,12 +308,14 @@ def _check(data: bytes, agent: Agent, size: int) -> float:
     rng = np.random.default_rng(0)
     frames.append(rng.integers(0, 256, (size, size, 3), dtype=np.uint8))
     session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
-    got = session.run(["scores"], {"image": np.stack(frames)})[0]
+    got, head = session.run(["scores", "head_scores"], {"image": np.stack(frames)})
     want = np.stack([_scores_row(agent, f) for f in frames])
+    head_error = float(np.max(np.abs(head - agent.model.predict_proba(agent.encoder.encode(frames)))))
     error = float(np.max(np.abs(got - want)))
-    if not error <= EXPORT_TOLERANCE:
-        raise FastvgError(f"The exported model's scores differ from the agent's by {error:.1e} (more than "
-                          f"{EXPORT_TOLERANCE:g}); it was not written. Please report this.")
+    if not (head_error <= EXPORT_TOLERANCE and error <= CONFIDENCE_TOLERANCE):
+        raise FastvgError(f"The exported model differs from the agent by {head_error:.1e} (head scores, limit "
+                          f"{EXPORT_TOLERANCE:g}) and {error:.1e} (confidences, limit {CONFIDENCE_TOLERANCE:g}); "
+                          "it was not written. Please report this.")
     return error
 
 

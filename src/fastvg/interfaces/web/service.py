@@ -8,6 +8,7 @@ it knows nothing of HTTP.
 """
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -159,8 +160,13 @@ class WebService:
                          camera=self.camera.description if self.camera else None, tiers=self.tier_bounds())
 
     def tier_bounds(self) -> dict[str, float | None]:
-        """Lowest confidence of each dialogue tier (the page words its live guesses by them)."""
+        """Lowest confidence of each dialogue tier: the memory's own when it calibrates (None: a tier it never
+        uses yet), else the fixed bounds. Each prediction carries its tier; these are the page's fallback."""
         d = self.agent.settings.dialogue
+        if d.calibrated:
+            c = self.agent.model.confidence
+            return {t: (None if math.isinf(v) else float(v))
+                    for t, v in (("sure", c.sure_at), ("likely", c.likely_at), ("unsure", c.unsure_at))}
         return {"sure": d.sure, "likely": d.likely, "unsure": d.unsure}
 
     def labels(self) -> LabelsOut:

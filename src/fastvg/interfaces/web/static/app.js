@@ -261,11 +261,13 @@ function showImageFile(file) {
 }
 
 // ------------------------------------------------------------------ the overlay: the guess in the chat's words
+// a fallback only: the server sends each prediction's tier; a bound of null is a tier this memory never uses
 function tierOf(score) {
   const t = state.tiers;
-  if (score >= t.sure) return "sure";
-  if (score >= t.likely) return "likely";
-  if (score >= t.unsure) return "unsure";
+  const at = (bound) => bound !== null && bound !== undefined && score >= bound;
+  if (at(t.sure)) return "sure";
+  if (at(t.likely)) return "likely";
+  if (at(t.unsure)) return "unsure";
   return "unknown";
 }
 

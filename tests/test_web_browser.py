@@ -99,14 +99,20 @@ def mean_rgb(image: Path) -> np.ndarray:
 
 
 
-def serving(memory: Path, encoder, camera=None):
-    """A server in a thread over a new memory; yields (server, agent)."""
+def serving(memory: Path, encoder, camera=None, calibrated: bool = False):
+    """A server in a thread over a new memory; yields (server, agent).
+
+    calibrated=False (the default here): the dialogue's fixed tier bounds, so a test can say which words a
+    score gets; a memory of five examples a label is too small for its own confidence model, which would
+    only ever say "I am not sure" (fastvg.fewshot.calibration).
+    """
     from fastvg.agent import Agent
+    from fastvg.config import DialogueSettings, Settings
     from fastvg.interfaces.web.app import WebSettings, create_app
     from fastvg.interfaces.web.server import background_server
 
     settings = WebSettings()
-    with Agent.open(memory, encoder=encoder) as agent:
+    with Agent.open(memory, Settings(dialogue=DialogueSettings(calibrated=calibrated)), encoder=encoder) as agent:
         app = create_app(agent, settings, camera)
         with background_server(app, settings) as srv:
             yield srv, agent
@@ -121,8 +127,9 @@ def web(tmp_path, plumbing_encoder, sota):
 
 @pytest.fixture
 def web_efficientnet(tmp_path, encoder, sota):
-    """A server with the real encoder: the model export needs EfficientNet-Lite (the plumbing encoder has none)."""
-    yield from serving(tmp_path / "memory", encoder)
+    """A server with the real encoder (the model export needs EfficientNet-Lite; the plumbing encoder has none)
+    and the memory's own confidence model, which the export includes."""
+    yield from serving(tmp_path / "memory", encoder, calibrated=True)
 
 
 @pytest.fixture

@@ -168,3 +168,31 @@ def test_trash_and_sessions_are_bounded():
     sessions.get("tab-cccccccc")  # one too many: b, the least recently used, is forgotten
     assert sessions.get("tab-aaaaaaaa") is a and sessions.get("tab-bbbbbbbb") is not b
     assert not Sessions.valid("short") and not Sessions.valid("../../etc") and Sessions.valid(Sessions.new_id())
+
+
+def test_exported_confidence_model_is_calibrations_own(tmp_path, encoder, sota, monkeypatch):
+    """The graph's confidence part against fastvg.fewshot.calibration.ConfidenceModel.confidence itself, for a
+    fitted model (a memory of three labels is too small to fit one, so its weights are given here)."""
+    import onnxruntime as ort
+
+    import fastvg.export as export
+    from fastvg.agent import Agent
+    from fastvg.fewshot.calibration import ConfidenceModel
+
+    model = ConfidenceModel((0.9, 0.35, 0.2), -1.3, 0.9, 0.6, 0.3)
+    monkeypatch.setattr(export, "_confidence_of", lambda agent: model.as_dict())
+    monkeypatch.setattr(export, "_check", lambda data, agent, size: 0.0)  # the agent answers with its own model
+    with Agent.open(tmp_path / "memory", encoder=encoder) as agent:
+        for label in ("apple", "banana", "laptop"):
+            for i in range(5):
+                agent.learn(label, np.asarray(Image.open(sota_path(label, i)).convert("RGB")))
+        bundle = export.export_model(agent)
+        assert bundle.tiers == {"sure": 0.9, "likely": 0.6, "unsure": 0.3}
+        session = ort.InferenceSession(bundle.onnx, providers=["CPUExecutionProvider"])
+        rng = np.random.default_rng(2)
+        frames = [np.asarray(Image.open(sota_path(label, 12)).convert("RGB")) for label in ("apple", "cup", "laptop")]
+        frames.append(rng.integers(0, 256, (224, 224, 3), dtype=np.uint8))
+        got, head = session.run(["scores", "head_scores"], {"image": np.stack(frames)})
+        proba = agent.model.predict_proba(agent.encoder.encode(frames))
+        assert np.max(np.abs(head - proba)) < 1e-4
+        assert np.max(np.abs(got - model.confidence(proba))) < export.CONFIDENCE_TOLERANCE

@@ -46,8 +46,10 @@ def test_scripted_session_restart_and_memory_commands(sota, tmp_path, monkeypatc
     got = replies(out.stdout)
     assert got[:10] == (["Please, show me more examples of apple."] * 4 + ["I am learning apple."]
                         + ["Please, show me more examples of banana."] * 4 + ["I am learning banana."])
-    assert got[10] in ("This is a banana. Am I right?", "I think this is a banana. Am I right?")
-    assert got[11] == "Great!"
+    # two labels: too few to calibrate, so the memory's prior asks (a "yes" then stores the frame)
+    assert got[10] in ("This is a banana. Am I right?", "I think this is a banana. Am I right?",
+                       "I am not sure. Is this a banana?")
+    assert got[11] in ("Great!", "I am updating my systems on banana.")
     assert got[12] == "I know: apple (5 examples), banana (6 examples)."
     assert got[13] == "Goodbye!" and len(got) == 14
 
@@ -57,7 +59,8 @@ def test_scripted_session_restart_and_memory_commands(sota, tmp_path, monkeypatc
 
     # a new process finds everything it learned
     out = run(["chat", "--camera", f"image:{sota_path('apple', 17)}", "--memory", mem], "what is this\n")
-    assert replies(out.stdout)[0] in ("This is an apple. Am I right?", "I think this is an apple. Am I right?")
+    assert replies(out.stdout)[0] in ("This is an apple. Am I right?", "I think this is an apple. Am I right?",
+                                      "I am not sure. Is this an apple?")
 
     run(["memory", "rename", "banana", "yellow fruit", "--memory", mem])
     run(["memory", "forget", "apple", "--memory", mem])

@@ -42,9 +42,12 @@ def test_auroc_and_ece_on_known_values():
 
 
 def test_calibration_of_the_default_head_on_sota(sota_features):
-    """Small run: the sure tier is precise and never-taught labels are mostly not claimed."""
+    """Small run, tiers fitted on each support as a memory would: the top tiers are precise and used,
+    never-taught labels are mostly not claimed and never "This is" with one label taught."""
     rep = calibrate(sota_features, ways=20, shots=5, queries=10, episodes=4, seed=0, taught=(1,))
-    assert rep.tiers["sure"].precision >= 0.9 and rep.tiers["sure"].share >= 0.3
+    assert rep.tiers["sure"].precision >= 0.95 and rep.tiers["likely"].precision >= 0.8
+    assert rep.tiers["sure"].share + rep.tiers["likely"].share >= 0.3
+    assert rep.open_set[0].never_taught_sure == 0.0
     assert abs(sum(t.share for t in rep.tiers.values()) - 1.0) < 1e-9
     assert rep.open_set[0].taught == 1 and rep.open_set[0].auroc >= 0.9
     assert rep.open_set[0].never_taught_hedged >= 0.8

@@ -48,11 +48,12 @@ def test_dialogue_through_the_bridge(agent) -> None:
             assert json.loads(payload)["frame"]["stamp"] == float(i)
     show(bridge, "banana", 12)
     text, payload = bridge.utterance("What is this?")
-    assert text in ("This is a banana. Am I right?", "I think this is a banana. Am I right?")
+    assert text in ("This is a banana. Am I right?", "I think this is a banana. Am I right?",
+                    "I am not sure. Is this a banana?")  # two labels: the prior may only ask
     assert json.loads(payload)["label"] == "banana"
     rec = json.loads(bridge.recognition())
     assert rec["label"] == "banana" and rec["score"] >= 0.5 and rec["frame"]["stamp"] == 12.0
-    assert bridge.utterance("yes")[0] == "Great!"
+    assert bridge.utterance("yes")[0] in ("Great!", "I am updating my systems on banana.")
 
 
 def test_learn_forget_save_status(agent, tmp_path) -> None:

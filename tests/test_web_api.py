@@ -110,10 +110,12 @@ def test_chat_follows_the_dialogue_about_the_frame_sent(serve):
         r = c.post("/api/chat", data={"text": "What is this?"}, files=files(png("banana", 7)))
         reply = r.json()
         assert r.status_code == 200 and reply["intent"] == "ask" and reply["label"] == "banana"
-        assert re.fullmatch(r"(This is|I think this is) a banana\. Am I right\?", reply["text"])
+        # two labels: too few to calibrate, so the memory's prior may ask "I am not sure. Is this a banana?"
+        assert re.fullmatch(r"(This is|I think this is) a banana\. Am I right\?|I am not sure\. Is this a banana\?",
+                            reply["text"])
         assert reply["predictions"][0]["label"] == "banana"
         r = c.post("/api/chat", data={"text": "yes"})
-        assert r.json()["text"] == "Great!"
+        assert r.json()["text"] in ("Great!", "I am updating my systems on banana.")
         assert agent.memory.count("banana") == 6
         # the kept frame is the one sent with the question, not one sent later
         kept = agent.memory.last_example()

@@ -105,3 +105,32 @@ def test_the_page_can_load_scene_js(client):
     r = client.get("/static/scene.js")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/javascript")
     assert "FastvgScene" in r.text and "takePointing" in r.text
+
+
+def test_scene_js_points_in_pixels_of_the_frame_sent():
+    """Click and drag on a canvas shown at half size: the fields are in pixels of the captured frame (node)."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed")
+    js = Path(__file__).resolve().parents[1] / "src/fastvg/interfaces/web/static/scene.js"
+    script = f"""
+globalThis.performance = {{now: () => 0}};
+require({str(js)!r});
+const on = {{}};
+const canvas = {{width: 640, height: 480, style: {{}}, addEventListener: (k, f) => on[k] = f,
+  getBoundingClientRect: () => ({{left: 0, top: 0, width: 320, height: 240}}), dispatchEvent: () => {{}}}};
+const s = FastvgScene.attach(canvas);
+on.pointerdown({{clientX: 100, clientY: 50}}); on.pointerup({{}});
+const a = s.takePointing(320, 240), b = s.takePointing(320, 240);
+on.pointerdown({{clientX: 10, clientY: 10}}); on.pointermove({{clientX: 110, clientY: 60}}); on.pointerup({{}});
+console.log(JSON.stringify([a, b, s.takePointing(1280, 960)]));
+"""
+    out = subprocess.run([node, "-e", script], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    import json
+
+    assert json.loads(out.stdout) == [{"x": 100, "y": 50}, {}, {"box": "40,40,440,240"}]

@@ -372,3 +372,15 @@ def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, det
     weakest = min((anchor, other), key=lambda d: TIERS.index(d.tier or tier_of(d.score, settings)))
     claim = f"the {spoken_label(other.label)} is {side} of the {x}"
     return said(_hedged(weakest.tier or tier_of(weakest.score, settings), claim), other.label, other.score)
+
+
+def guess_text(tier: str, label: str) -> str:
+    """The live guess of a frame in the chat's words, without its question (the page's overlay says it)."""
+    x = with_article(label)
+    if tier == "sure":
+        return f"This is {x}."
+    if tier == "likely":
+        return f"I think this is {x}."
+    if tier == "unsure":
+        return f"I am not sure. Is this {x}?"
+    return "I don't know what this is."

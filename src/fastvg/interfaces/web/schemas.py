@@ -22,16 +22,20 @@ class ErrorOut(BaseModel):
 class PredictionOut(BaseModel):
     label: str
     score: float = Field(description="confidence in [0, 1]")
+    tier: str | None = Field(default=None, description="the dialogue's wording of that confidence: sure, likely, "
+                                                       "unsure or unknown")
 
     @classmethod
-    def of(cls, p: Prediction) -> PredictionOut:
-        return cls(label=p.label, score=float(p.score))
+    def of(cls, p: Prediction, tier: str | None = None) -> PredictionOut:
+        return cls(label=p.label, score=float(p.score), tier=tier)
 
 
 class Predictions(BaseModel):
     """Scores of every learned label, best first (empty while nothing is learned)."""
 
     predictions: list[PredictionOut]
+    text: str | None = Field(default=None, description="the best guess in the chat's words, without its question "
+                                                       "(\"This is an apple.\"); absent while nothing is learned")
 
 
 class ExampleOut(BaseModel):
@@ -63,6 +67,8 @@ class StatusOut(BaseModel):
     labels: int = Field(description="how many labels the memory holds")
     max_image_bytes: int
     camera: str | None = Field(description="the server camera, when it has one")
+    tiers: dict[str, float | None] = Field(default_factory=dict,
+                                           description="lowest confidence of each tier (sure, likely, unsure)")
 
 
 class LabelOut(BaseModel):
@@ -95,16 +101,30 @@ class LabelExamples(BaseModel):
     examples: list[ExampleOut]
 
 
+UNDO_FIELD = "token for POST /api/undo/{token}, which puts the removed examples back (until the next teaching)"
+
+
 class Removed(BaseModel):
     removed: ExampleOut
     label: str
     count: int
     learned: bool
+    undo: str | None = Field(default=None, description=UNDO_FIELD)
 
 
 class Forgotten(BaseModel):
     label: str
     removed: int = Field(description="how many examples were forgotten")
+    undo: str | None = Field(default=None, description=UNDO_FIELD)
+
+
+class Restored(BaseModel):
+    """What POST /api/undo/{token} put back."""
+
+    restored: int = Field(description="how many examples were stored again")
+    what: str = Field(description="the removal undone: forget, remove, undo or forget_all")
+    labels: list[str] = Field(description="the labels they were stored under")
+    counts: dict[str, int] = Field(description="every label and its number of examples now")
 
 
 class RenameIn(BaseModel):
@@ -135,6 +155,9 @@ class ReplyOut(BaseModel):
     predictions: list[PredictionOut] = []
     example: ExampleOut | None = None
     done: bool = False
+    awaiting: str | None = Field(default=None, description="what the dialogue waits for now: confirm (yes / no), "
+                                                           "label (a name), forget_all (yes / no) or null")
+    undo: str | None = Field(default=None, description=UNDO_FIELD)
 
 
 class DetectionOut(BaseModel):
@@ -169,6 +192,7 @@ ERROR_STATUSES = {
     401: "no or wrong access token",
     403: "a page of another site, or a Host this server does not serve",
     404: "no such label, example or camera",
+    410: "an undo that has expired (the next example was stored)",
     413: "an upload over the size limit",
     422: "a field missing, empty or not valid",
     429: "too much at once: try again when the answer before has come",

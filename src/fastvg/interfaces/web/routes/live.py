@@ -17,6 +17,7 @@ from fastvg.interfaces.web.deps import Service
 from fastvg.interfaces.web.guard import mib
 from fastvg.interfaces.web.handlers import public_message
 from fastvg.interfaces.web.service import MAX_TEXT_CHARS, BusyError, WebService
+from fastvg.interfaces.web.session import Sessions
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +43,10 @@ def data_url_bytes(value: object, limit: int) -> bytes:
 
 class LiveSession:
     """One WebSocket: chat messages answered in order, live frames answered as they come.
+
+    The socket is opened as ``/api/ws?session=ID`` (8 to 64 of A-Z a-z 0-9 _ -): its chat is that
+    session's dialogue (the page keeps the id in sessionStorage, so a reload keeps the dialogue);
+    without a valid id each connection gets a new one. The hello message says which.
 
     Client -> server (JSON): ``{"type": "chat", "id": n, "text": "...", "image": DATA_URL}``
     (or ``"teach": LABEL`` instead of text, for the "This is a ..." button), optionally with
@@ -75,8 +80,12 @@ class LiveSession:
             await self.ws.send_json(message)
 
     async def run(self) -> None:
+        asked = self.ws.query_params.get("session")
+        self.session = asked if Sessions.valid(asked) else Sessions.new_id()
         await self.ws.accept()
-        await self.send({"type": "hello", **self.service.status().model_dump(mode="json")})
+        awaiting = self.service.sessions.get(self.session).state.awaiting  # a question pending before a reload
+        await self.send({"type": "hello", **self.service.status().model_dump(mode="json"), "session": self.session,
+                         "awaiting": awaiting})
         try:
             while True:
                 frame = await self.ws.receive()
@@ -178,7 +187,7 @@ class LiveSession:
             pointing = pointing_fields(msg.get("x"), msg.get("y"), msg.get("box"))
             data = data_url_bytes(image, service.settings.max_image_bytes) if image else None
             return service.chat(text, data, camera=from_camera, name="the frame",
-                                pointing=pointing).model_dump(mode="json")
+                                pointing=pointing, session=self.session).model_dump(mode="json")
 
         reply = await run_in_threadpool(answer)
         await self.send({"type": "reply", "id": mid, "utterance": text, "reply": reply})

@@ -36,7 +36,7 @@ def follow_budget(pb: tqdm, done: int, elapsed_s: float, budget_s: float, most: 
     """
     if done <= 0 or elapsed_s <= 0:
         return
-    allowed = int(round(done * budget_s / elapsed_s))
+    allowed = round(done * budget_s / elapsed_s)
     total = max(done, min(most, allowed))
     if total != pb.total:
         pb.total = total

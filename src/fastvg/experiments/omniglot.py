@@ -19,8 +19,10 @@ import json
 import logging
 import re
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from PIL import Image
@@ -146,6 +148,7 @@ def load_omniglot_zip(path: str | Path, size: int = OMNIGLOT_SIZE) -> OmniglotSe
     finally:
         if reader:
             reader.close()
+    assert raw is not None  # files is not empty, so at least one image was read
     images = resize_characters(raw, size)
     split = "evaluation" if "evaluation" in p.name else "background"
     return OmniglotSet(split=split, images=images, names=[f"{a}/{c}" for a, c in keys], char_ids=char_ids)
@@ -221,7 +224,8 @@ def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 1200.
         labels = np.repeat(np.arange(len(background)), background.images.shape[1])
     mean = float(flat.mean() / 255.0)
     std = float(flat.std() / 255.0)
-    x = conv4.conv4_input(flat, 1, spec.input_size, [mean], [std])
+    # an (n, s, s) uint8 array is a sequence of greyscale images; conv4_input converts it in one go
+    x = conv4.conv4_input(cast(Sequence[np.ndarray], flat), 1, spec.input_size, [mean], [std])
     net, report, meta = conv4.train_conv4(x, labels, channels=1, time_budget_s=time_budget_s,
                                          max_epochs=max_epochs, batch_size=batch_size, lr=lr, seed=seed,
                                          augment=_shift_augment, desc="training conv4-omniglot")

@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -31,6 +33,10 @@ from fastvg.fewshot.evaluation import evaluate
 from fastvg.progress import bar, progress
 from fastvg.vision.encoders import Encoder, load_encoder
 from fastvg.vision.preprocess import encode_png, load_image
+
+if TYPE_CHECKING:
+    from fastvg.fewshot.matching import MatchingNetwork
+    from fastvg.vision.conv4 import TrainReport
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +66,15 @@ def setting_name(setting: Setting) -> str:
 
 def _row(values: Sequence[float | None], settings: Sequence[Setting] = SETTINGS) -> dict[str, float]:
     return {setting_name(s): v for s, v in zip(settings, values) if v is not None}
+
+
+#: What bar_plot draws: series name -> column -> a Cell (bar with its interval) or a plain accuracy.
+Series = dict[str, dict[str, Cell | float]]
+
+
+def plot_series(*groups: Mapping[str, Mapping[str, Cell | float]]) -> Series:
+    """Rows of Cells and of the thesis's accuracies merged, in order, into one bar_plot series (later wins)."""
+    return {name: dict(row) for group in groups for name, row in group.items()}
 
 
 #: The thesis's numbers (SPEC section 3), by experiment and row; accuracies as fractions, times in seconds.
@@ -314,6 +329,7 @@ def experiment_1(opts: Options) -> ExperimentResult:
     start = time.perf_counter()
     result = ExperimentResult(1, "Omniglot (Conv-4 trained here on the background split)", opts.command)
     budget = opts.train_budget_s if opts.train_budget_s is not None else (10.0 if opts.quick else 1200.0)
+    report: TrainReport | None
     if opts.quick:
         background = og.load_omniglot(opts.omniglot_dir(), "background", limit=30)
         encoder, report = og.train_omniglot_encoder(background, time_budget_s=budget, max_epochs=2,
@@ -329,7 +345,8 @@ def experiment_1(opts: Options) -> ExperimentResult:
         + ("trained in this run." if report else f"reused from the cache (sha256 {encoder.sha256[:12]}…)."))
     evaluation = og.load_omniglot(opts.omniglot_dir(), "evaluation", limit=40 if opts.quick else None)
     t = time.perf_counter()
-    feats = encoder.encode(evaluation.images.reshape(-1, *evaluation.images.shape[2:]))
+    # an (n, 28, 28) uint8 array is a sequence of images; Conv4Encoder converts it in one go
+    feats = encoder.encode(cast(Sequence[np.ndarray], evaluation.images.reshape(-1, *evaluation.images.shape[2:])))
     per_image = (time.perf_counter() - t) / feats.shape[0]
     feats = feats.reshape(len(evaluation), evaluation.images.shape[1], -1)
     n_queries = 10
@@ -349,7 +366,7 @@ def experiment_1(opts: Options) -> ExperimentResult:
                 pb.update(1)
     meta_episodes = 30 if opts.quick else 1000
     background = og.load_omniglot(opts.omniglot_dir(), "background", limit=30 if opts.quick else None)
-    bg = encoder.encode(background.images.reshape(-1, *background.images.shape[2:]))
+    bg = encoder.encode(cast(Sequence[np.ndarray], background.images.reshape(-1, *background.images.shape[2:])))
     bg = bg.reshape(len(background), background.images.shape[1], -1)
     bg_by_char = {name: bg[c] for c, name in enumerate(background.names)}
     row = cells.setdefault(f"conv4-omniglot + {THESIS_HEAD} (episodic: meta-trained on background)", {})
@@ -372,8 +389,7 @@ def experiment_1(opts: Options) -> ExperimentResult:
     result.tables.append(table)
     result.figures = {"cells": cells, "thesis": thesis, "encoder": meta, "encode_s_per_image": per_image,
                       "repeats": repeats, "seed": opts.seed, "queries_per_label": n_queries}
-    series: dict[str, dict] = {m: r for m, r in cells.items()}
-    series["thesis MN"] = thesis["thesis MN"]
+    series = plot_series(cells, {"thesis MN": thesis["thesis MN"]})
     result.plots.append(str(bar_plot(opts.out / "experiment1.png", "Experiment 1: Omniglot", columns, series)))
     result.seconds = time.perf_counter() - start
     return result
@@ -434,7 +450,7 @@ def train_sota_encoder(tree: dict[str, list[Path]], split: SotaSplit, budget_s: 
             out[i] = padded[i, :, dy:dy + s, dx:dx + s]
         return out
 
-    net, report, meta = conv4.train_conv4(x, np.asarray(labels), channels=3, time_budget_s=budget_s,
+    net, _report, meta = conv4.train_conv4(x, np.asarray(labels), channels=3, time_budget_s=budget_s,
                                          max_epochs=max_epochs, batch_size=32, seed=seed, augment=augment,
                                          desc="training conv4-sota")
     meta.update({"mean": mean, "std": std, "data": f"SOTA support pools ({len(images)} images, queries excluded)"})
@@ -503,11 +519,11 @@ def experiment_3(opts: Options) -> ExperimentResult:
     result.figures = {"cells": cells, "thesis": thesis, "encode_s_per_image": timing, "repeats": repeats,
                       "seed": opts.seed, "conv4_sota": meta,
                       "query_split": {k: v.tolist() for k, v in split.queries.items()}}
-    series = {m: r for rows in cells.values() for m, r in rows.items() if m.endswith(f"+ {THESIS_HEAD}")}
-    series["thesis (VGG16 ImageNet)"] = thesis["VGG16 pretrained on ImageNet"]
+    series = plot_series({m: r for rows in cells.values() for m, r in rows.items() if m.endswith(f"+ {THESIS_HEAD}")},
+                         {"thesis (VGG16 ImageNet)": thesis["VGG16 pretrained on ImageNet"]})
     result.plots.append(str(bar_plot(opts.out / "experiment3.png", "Experiment 3: SOTA, thesis head", columns,
                                      series)))
-    best = {m: r for rows in cells.values() for m, r in rows.items() if m.startswith(encoders[0])}
+    best = plot_series({m: r for rows in cells.values() for m, r in rows.items() if m.startswith(encoders[0])})
     if len(best) > 1:
         result.plots.append(str(bar_plot(opts.out / "experiment3-heads.png",
                                          f"Experiment 3: SOTA, {encoders[0]}, every head", columns, best)))
@@ -619,7 +635,7 @@ def experiment_2(opts: Options) -> ExperimentResult:
         result.notes.append(f"Skipped (the test split has only {len(test_tree)} classes): {', '.join(skipped)}.")
     result.figures = {"cells": cells, "thesis": thesis, "repeats": repeats, "conv4": meta}
     result.plots.append(str(bar_plot(opts.out / "experiment2.png", "Experiment 2: miniImageNet", columns,
-                                     {**cells, "thesis": thesis["thesis: ImageNet VGG16 + online"]})))
+                                     plot_series(cells, {"thesis": thesis["thesis: ImageNet VGG16 + online"]}))))
     result.seconds = time.perf_counter() - start
     return result
 
@@ -691,7 +707,8 @@ def fit_matching_with_targets(params: dict, support_x: np.ndarray, support_y: Se
 
     head_name, head_params = resolve_head(THESIS_HEAD, params)
     head_params = {**head_params, "epochs": 0}
-    head = create_head(head_name, **head_params)
+    # resolve_head(THESIS_HEAD) is always the registered "matching" head
+    head = cast("MatchingNetwork", create_head(head_name, **head_params))
     module = head.init_module(int(support_x.shape[1]))
     sx = np.ascontiguousarray(support_x, dtype=np.float32)
     tx = np.ascontiguousarray(target_x, dtype=np.float32)
@@ -795,7 +812,7 @@ def experiment_4(opts: Options) -> ExperimentResult:
     result.figures = {"cells": cells, "thesis": thesis, "repeats": repeats, "encoder": encoder_name,
                       "support_from": str(opts.support_from) if opts.support_from else "generated"}
     result.plots.append(str(bar_plot(opts.out / "experiment4.png", "Experiment 4: support from another domain",
-                                     columns, {**cells, **thesis})))
+                                     columns, plot_series(cells, thesis))))
     result.seconds = time.perf_counter() - start
     return result
 
@@ -848,8 +865,7 @@ def experiment_5(opts: Options) -> ExperimentResult:
                     row = cells.setdefault(key, {}).setdefault(label, {})
                     for s, col in zip(shots_list, columns):
                         known = s if kind == "balanced" else 5
-                        row[col] = run_cell(lambda rng, s=s, known=known, label=label:
-                                            new_label_draw(feats, label, s, known, rng),
+                        row[col] = run_cell(partial(new_label_draw, feats, label, s, known),
                                             head_scorer(head, opts.params(head)), opts.seed, repeats, pb)
     for key, by_label in cells.items():
         table = Table(f"New-label accuracy on its 15 remaining images: {key}", columns,
@@ -865,7 +881,7 @@ def experiment_5(opts: Options) -> ExperimentResult:
         result.tables.append(table)
         slug = "balanced" if key.endswith(BALANCED) else "unbalanced"
         head_slug = key.split(" + ")[1].split(",")[0]
-        series = {col: {lbl: by_label[lbl][col] for lbl in by_label} for col in columns}
+        series = plot_series({col: {lbl: by_label[lbl][col] for lbl in by_label} for col in columns})
         result.plots.append(str(bar_plot(opts.out / f"experiment5-{head_slug}-{slug}.png",
                                          f"Experiment 5 ({key}): mean accuracy on the new label",
                                          list(by_label), series, error_bars=False)))

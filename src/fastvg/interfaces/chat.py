@@ -176,7 +176,7 @@ def describe_pointing(pointing: Pointing) -> str:
     return "at the box (" + ", ".join(f"{v:g}" for v in pointing.get("box", ())) + ")"
 
 
-def start_preview(camera, agent: Agent) -> "PreviewWindow":
+def start_preview(camera, agent: Agent) -> PreviewWindow:
     """A window with the live frame and the best guess, refreshed in a thread; close() it when done."""
     from fastvg.interfaces.preview import PreviewWindow
 

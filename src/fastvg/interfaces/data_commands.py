@@ -39,7 +39,7 @@ def cmd_data_where(args: argparse.Namespace) -> int:
     """One line per data set: the folder the commands would read, or the command that fetches it."""
     from fastvg.data import DATASETS, find_dataset
 
-    for name, ds in DATASETS.items():
+    for name in DATASETS:
         try:
             print(f"{name}: {find_dataset(name)}")
         except FastvgError as exc:

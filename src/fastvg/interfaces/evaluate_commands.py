@@ -246,10 +246,9 @@ def cmd_calibration(args: argparse.Namespace) -> int:
 
 def cmd_train_episodic(args: argparse.Namespace) -> int:
     """Meta-train a head on episodes of the background labels and save it."""
+    from fastvg.fewshot import create_head
     from fastvg.fewshot.base import save_head
     from fastvg.fewshot.strategies import train_episodic_head
-
-    from fastvg.fewshot import create_head
 
     root = check_arguments(args)
     if getattr(create_head(args.head), "init_module", None) is None:

@@ -81,8 +81,11 @@ class PreviewWindow:
         picture.pack()
         text = tk.Label(root, font=("Helvetica", 16))
         text.pack()
+        # the image on show: Tk keeps no Python reference to it, so without this one it would be freed
+        photo: ImageTk.PhotoImage | None = None
 
         def tick() -> None:
+            nonlocal photo
             if self.stop.is_set():
                 root.destroy()
                 return
@@ -95,10 +98,9 @@ class PreviewWindow:
             if frame is not None:
                 photo = ImageTk.PhotoImage(Image.fromarray(frame))
                 picture.configure(image=photo)
-                picture.image = photo
                 self.frames_drawn += 1
             root.after(REFRESH_MS, tick)
 
         root.after(0, tick)
         root.mainloop()
-        picture.image = None
+        photo = None

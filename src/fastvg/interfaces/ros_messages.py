@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -50,7 +50,7 @@ def _plane(msg: Any, channels: int, dtype: str, what: str) -> np.ndarray:
             f"(step {step}) but holds {len(data)} bytes.")
     if len(data) < step * height:  # a last row without its padding
         data = bytes(data) + bytes(step * height - len(data))
-    order = ">" if getattr(msg, "is_bigendian", 0) and item > 1 else "<"
+    order: Literal[">", "<"] = ">" if getattr(msg, "is_bigendian", 0) and item > 1 else "<"
     rows = np.frombuffer(data, np.uint8, count=step * height).reshape(height, step)[:, :row]
     return np.ascontiguousarray(rows).view(np.dtype(dtype).newbyteorder(order)).reshape(height, width, channels)
 

@@ -97,7 +97,8 @@ class DepthFilter:
     def apply(self, frame: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """A copy of the RGB frame with every pixel outside [near, far] painted white."""
         if not isinstance(frame, np.ndarray) or frame.ndim != 3:
-            raise InvalidImageError(f"The depth filter needs an RGB frame (h, w, 3), got {getattr(frame, 'shape', None)}.")
+            raise InvalidImageError(
+                f"The depth filter needs an RGB frame (h, w, 3), got {getattr(frame, 'shape', None)}.")
         keep = self.mask(depth, frame.shape[0], frame.shape[1])
         out = frame.copy()
         out[~keep] = WHITE

@@ -143,7 +143,7 @@ class OpenCVCamera(_Base):
 
         self._cv2 = cv2
         self.target = target
-        self._cap = cv2.VideoCapture(target)
+        self._cap: cv2.VideoCapture | None = cv2.VideoCapture(target)  # None once closed
         if not self._cap.isOpened():
             self._cap.release()
             what = f"camera device {target}" if isinstance(target, int) else f"video or stream {target}"

@@ -179,8 +179,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     """Run the episodes and print accuracy, its 95% CI and timings."""
     from dataclasses import replace
 
-    from fastvg.fewshot.reliability import calibrate
     from fastvg.fewshot.evaluation import evaluate
+    from fastvg.fewshot.reliability import calibrate
 
     queries = args.queries if args.queries is not None else 10
     root = check_arguments(args, queries)

@@ -12,7 +12,7 @@ if [ "${FASTVG_SYSTEM_PACKAGES:-1}" = "0" ]; then
   echo "test.sh: FASTVG_SYSTEM_PACKAGES=0: not installing system packages; suites that need them are skipped" >&2
 else
   echo "test.sh: installing missing system packages system-wide with apt-get (scripts/setup.d: Chromium, ROS 1," \
-       "Xvfb); FASTVG_SYSTEM_PACKAGES=0 skips this" >&2
+       "Xvfb; axe-core from npm into .cache/npm); FASTVG_SYSTEM_PACKAGES=0 skips this" >&2
   for step in scripts/setup.d/*.sh; do
     [ -e "$step" ] || continue
     bash "$step" || echo "setup step $step failed; the tests that need it will say why they are skipped" >&2

@@ -81,10 +81,11 @@ class PreviewWindow:
         picture.pack()
         text = tk.Label(root, font=("Helvetica", 16))
         text.pack()
-
-        shown: list[object] = []  # the PhotoImage on screen
+        # the image on show: Tk keeps no Python reference to it, so without this one it would be freed
+        photo: ImageTk.PhotoImage | None = None
 
         def tick() -> None:
+            nonlocal photo
             if self.stop.is_set():
                 root.destroy()
                 return
@@ -97,10 +98,9 @@ class PreviewWindow:
             if frame is not None:
                 photo = ImageTk.PhotoImage(Image.fromarray(frame))
                 picture.configure(image=photo)
-                shown[:] = [photo]  # Tk keeps no reference of its own: the image must outlive this call
                 self.frames_drawn += 1
             root.after(REFRESH_MS, tick)
 
         root.after(0, tick)
         root.mainloop()
-        shown.clear()
+        photo = None

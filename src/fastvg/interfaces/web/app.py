@@ -34,6 +34,8 @@ ROUTERS = (
     "chat",
     "camera",
     "archive",
+    "session",
+    "model",
     "live",
 )
 

@@ -22,8 +22,8 @@ row without its image; opening the memory for writing removes such leftovers.
 from __future__ import annotations
 
 import fcntl
-import itertools
 import hashlib
+import itertools
 import json
 import os
 import shutil
@@ -37,8 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
-from fastvg.errors import (DatasetError, FastvgError, InvalidImageError, InvalidLabelError, MemoryCorruptError,
-                           MemoryInUseError)
+from fastvg.errors import (
+    DatasetError,
+    FastvgError,
+    InvalidImageError,
+    InvalidLabelError,
+    MemoryCorruptError,
+    MemoryInUseError,
+)
 from fastvg.memory.labels import clean_text, normalise_label
 from fastvg.progress import bar
 from fastvg.vision.cache import FeatureCache
@@ -188,6 +194,12 @@ def _prepared(frame: np.ndarray, label: str) -> tuple[str, np.ndarray, str]:
     return label, frame, image_hash(frame)
 
 
+def _rowid(cur: sqlite3.Cursor) -> int:
+    """The id SQLite gave the row an INSERT just added (always set after a successful INSERT)."""
+    assert cur.lastrowid is not None, "an INSERT always sets lastrowid"
+    return int(cur.lastrowid)
+
+
 class Memory:
     """The one owner of an agent's knowledge on disk. Open with :meth:`open`; use as a context manager."""
 
@@ -204,7 +216,7 @@ class Memory:
 
     # ----------------------------------------------------------------- opening
     @classmethod
-    def open(cls, directory: str | Path, readonly: bool = False) -> "Memory":
+    def open(cls, directory: str | Path, readonly: bool = False) -> Memory:
         """Open (creating if needed) the memory in directory.
 
         Writable opens take the directory's lock: a second writer gets
@@ -282,7 +294,7 @@ class Memory:
             os.close(self._lock_fd)
             self._lock_fd = None
 
-    def __enter__(self) -> "Memory":
+    def __enter__(self) -> Memory:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -323,7 +335,7 @@ class Memory:
         if self._counts is not None:
             return dict(self._counts)
         rows = self._conn.execute("SELECT label, COUNT(*) FROM examples GROUP BY label ORDER BY label")
-        counts = {label: n for label, n in rows}
+        counts = dict(rows)
         if not self.readonly:
             self._counts = counts
             return dict(counts)
@@ -459,7 +471,7 @@ class Memory:
             (self.directory / rel).unlink(missing_ok=True)
             raise
         self._counted([label], +1)
-        return Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1], frame.shape[0],
+        return Example(_rowid(cur), uid, label, rel, digest, frame.shape[1], frame.shape[0],
                        time.time(), source)
 
     def add_many(self, items: Sequence[tuple[np.ndarray, str, str]],
@@ -497,7 +509,7 @@ class Memory:
                         (uid, label, rel, digest, frame.shape[1], frame.shape[0], created, source))
                     for enc, vec in ((features[i] or {}) if features is not None else {}).items():
                         self.features.put_many(enc, {digest: vec}, commit=False)
-                    out.append(Example(int(cur.lastrowid), uid, label, rel, digest, frame.shape[1],
+                    out.append(Example(_rowid(cur), uid, label, rel, digest, frame.shape[1],
                                        frame.shape[0], created, source))
         except BaseException:
             for uid, *_ in planned:
@@ -789,7 +801,7 @@ class _FeatureSnapshot:
             return 0
         try:
             with open(self.data, "rb") as f:
-                got = f.readinto(memoryview(out[:rows]).cast("B"))
+                got = f.readinto(out[:rows].data.cast("B"))
         except OSError:
             return 0
         return rows if got == rows * dim * 4 else 0
@@ -802,13 +814,13 @@ class _FeatureSnapshot:
             with open(self.data, "r+b") as f:
                 f.truncate(covered * size)
                 f.seek(covered * size)
-                f.write(memoryview(np.ascontiguousarray(x[covered:])).cast("B"))
+                f.write(np.ascontiguousarray(x[covered:]).data.cast("B"))
                 f.flush()
                 os.fsync(f.fileno())
         else:
             tmp = self.folder / f".{self.data.name}.{uuid.uuid4().hex}.tmp"
             with open(tmp, "wb", opener=_private_file) as f:
-                f.write(memoryview(np.ascontiguousarray(x)).cast("B"))
+                f.write(np.ascontiguousarray(x).data.cast("B"))
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.data)

@@ -31,6 +31,7 @@ import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
@@ -267,7 +268,7 @@ def to_rgb_array(img: Image.Image, name: str = "image") -> np.ndarray:
 def _strip_converter(img: Image.Image):  # -> Callable[[Image.Image], np.ndarray]
     """A function turning a strip of img (same mode) into RGB uint8 rows, scaled as the whole image needs."""
     if img.mode in ("I;16", "I;16B", "I;16L", "I"):
-        hi = img.getextrema()[1]
+        hi = cast("tuple[float, float]", img.getextrema())[1]
         top = 65535.0 if float(hi) > 255 else 255.0  # 8-bit content in a 16-bit file stays as it is
 
         def grey16(strip: Image.Image) -> np.ndarray:
@@ -276,7 +277,7 @@ def _strip_converter(img: Image.Image):  # -> Callable[[Image.Image], np.ndarray
             return np.repeat(grey[:, :, None], 3, axis=2)
         return grey16
     if img.mode == "F":
-        lo, hi = (float(v) for v in img.getextrema())
+        lo, hi = (float(v) for v in cast("tuple[float, float]", img.getextrema()))
         if not (np.isfinite(lo) and np.isfinite(hi)):  # NaN or inf somewhere: find the finite range
             arr = np.asarray(img, dtype=np.float32)
             finite = arr[np.isfinite(arr)]

@@ -195,9 +195,9 @@ def _prepared(frame: np.ndarray, label: str) -> tuple[str, np.ndarray, str]:
 
 
 def _rowid(cur: sqlite3.Cursor) -> int:
-    """The id of the row an INSERT just added (sqlite3 types it as optional; after an INSERT it is set)."""
-    assert cur.lastrowid is not None
-    return cur.lastrowid
+    """The id SQLite gave the row an INSERT just added (always set after a successful INSERT)."""
+    assert cur.lastrowid is not None, "an INSERT always sets lastrowid"
+    return int(cur.lastrowid)
 
 
 class Memory:
@@ -335,7 +335,7 @@ class Memory:
         if self._counts is not None:
             return dict(self._counts)
         rows = self._conn.execute("SELECT label, COUNT(*) FROM examples GROUP BY label ORDER BY label")
-        counts: dict[str, int] = dict(rows)
+        counts = dict(rows)
         if not self.readonly:
             self._counts = counts
             return dict(counts)

@@ -179,8 +179,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     """Run the episodes and print accuracy, its 95% CI and timings."""
     from dataclasses import replace
 
-    from fastvg.fewshot.reliability import calibrate
     from fastvg.fewshot.evaluation import evaluate
+    from fastvg.fewshot.reliability import calibrate
 
     queries = args.queries if args.queries is not None else 10
     root = check_arguments(args, queries)
@@ -248,10 +248,9 @@ def cmd_calibration(args: argparse.Namespace) -> int:
 
 def cmd_train_episodic(args: argparse.Namespace) -> int:
     """Meta-train a head on episodes of the background labels and save it."""
+    from fastvg.fewshot import create_head
     from fastvg.fewshot.base import save_head
     from fastvg.fewshot.strategies import train_episodic_head
-
-    from fastvg.fewshot import create_head
 
     root = check_arguments(args)
     if getattr(create_head(args.head), "init_module", None) is None:

@@ -21,11 +21,13 @@ class ErrorOut(BaseModel):
 
 class PredictionOut(BaseModel):
     label: str
-    score: float = Field(description="confidence in [0, 1]")
+    score: float = Field(description="confidence in [0, 1]: the memory's own estimate that the label is right")
+    tier: str | None = Field(None, description="what the chat would say: sure (\"This is\"), likely (\"I think\"), "
+                                               "unsure (\"I am not sure\") or unknown (\"I don't know\")")
 
     @classmethod
     def of(cls, p: Prediction) -> PredictionOut:
-        return cls(label=p.label, score=float(p.score))
+        return cls(label=p.label, score=float(p.score), tier=p.tier)
 
 
 class Predictions(BaseModel):

@@ -103,10 +103,6 @@ def with_article(label: str) -> str:
     return f"{article(label)} {spoken_label(label)}"
 
 
-__all__ = ["Action", "Decision", "DialogueState", "Knowledge", "Prediction", "decide", "describe_knowledge",
-           "tier_of", "tier_words"]
-
-
 HELP_TEXT = (
     "You can say: \"This is a/an X.\" (teach me what I see), \"What is this?\", "
     "\"yes\" / \"no\" (after my answer), \"forget X\", \"forget everything\", "

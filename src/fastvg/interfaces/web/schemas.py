@@ -21,13 +21,13 @@ class ErrorOut(BaseModel):
 
 class PredictionOut(BaseModel):
     label: str
-    score: float = Field(description="confidence in [0, 1]")
+    score: float = Field(description="confidence in [0, 1]: the memory's own estimate that the label is right")
     tier: str | None = Field(default=None, description="the dialogue's wording of that confidence: sure, likely, "
                                                        "unsure or unknown")
 
     @classmethod
     def of(cls, p: Prediction, tier: str | None = None) -> PredictionOut:
-        return cls(label=p.label, score=float(p.score), tier=tier)
+        return cls(label=p.label, score=float(p.score), tier=tier if tier is not None else p.tier)
 
 
 class Predictions(BaseModel):

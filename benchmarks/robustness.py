@@ -1375,8 +1375,9 @@ def server_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: flo
 def _scores_ok(body: dict) -> bool:
     preds = body.get("predictions", [])
     scores = [p["score"] for p in preds]
-    # scores may sum to less than 1 when the head keeps some mass for "none of these"
-    return all(0.0 <= s <= 1.0 for s in scores) and sum(scores) <= 1.0 + 1e-3 and \
+    # each score is that label's own calibrated chance of being right (fewshot/calibration.py), so a row
+    # need not sum to one; each is a probability and they come best first
+    return all(0.0 <= s <= 1.0 for s in scores) and \
         scores == sorted(scores, reverse=True) and {p["label"] for p in preds} <= set(LOAD_LABELS)
 
 

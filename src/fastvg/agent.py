@@ -96,6 +96,30 @@ class _Frame:
 
 
 @dataclass
+class Conversation:
+    """One tutor's side of the dialogue: where it stands and the frame a pending question is about.
+
+    The agent has one of its own (``respond`` without a conversation); an
+    interface that talks to several people at once over one memory (the web
+    page: one per browser tab) keeps one per person, so a question asked in
+    one tab is never answered from another.
+    """
+
+    state: DialogueState = field(default_factory=DialogueState)
+    pending: _Frame | None = None
+
+
+@dataclass(frozen=True)
+class RemovedExample:
+    """An example as it was before it was removed, enough to put it back (see Agent.restore)."""
+
+    label: str
+    pixels: np.ndarray
+    source: str
+    features: np.ndarray | None = None
+
+
+@dataclass
 class _Model:
     head: Head | None
     labels: tuple[str, ...] = ()
@@ -207,8 +231,7 @@ class Agent:
         self.memory = memory
         self.settings = settings
         self._encoder = encoder  # None: loaded from settings.encoder on first use
-        self.state = DialogueState()
-        self._pending: _Frame | None = None
+        self.conversation = Conversation()
         self._mutex = threading.RLock()  # mutations are serialised; recognition reads self._model
         self._recent: OrderedDict[str, np.ndarray] = OrderedDict()  # features of the last frames seen
         self._recent_lock = threading.Lock()
@@ -415,27 +438,41 @@ class Agent:
         return self._scores(self._see(frame), top)
 
     # ------------------------------------------------------------ talking
+    @property
+    def state(self) -> DialogueState:
+        """Where the agent's own conversation stands."""
+        return self.conversation.state
+
+    @state.setter
+    def state(self, value: DialogueState) -> None:
+        self.conversation.state = value
+
     def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera",
-                point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
+                point: tuple[float, float] | None = None, box: Sequence[float] | None = None,
+                conversation: Conversation | None = None) -> Reply:
         """Answer one utterance about the frame in front of the camera (None when there is none).
 
         point (x, y) or box (x0, y0, x1, y1), in pixels of frame: what "this"
         is in "What is this?" / "This is a/an X." (teaching stores the
         object's crop). Without either, "What is this?" is about the object
         nearest the frame's centre when several are recognised, else the whole frame.
+        conversation: whose dialogue this is (default: the agent's own); the memory is shared by all.
         A frame that cannot be used (empty, wrong type, too small) raises InvalidImageError;
         interfaces show its message.
         """
         intent = parse(text)
         if intent.kind in SCENE_KINDS:
-            return self._respond_scene(intent, frame)
-        return self._respond(intent, frame, source, keep_state=False, point=point, box=box)
+            return self._respond_scene(intent, frame, conversation)
+        return self._respond(intent, frame, source, keep_state=False, point=point, box=box,
+                             conversation=conversation)
 
     def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool,
-                 point: tuple[float, float] | None = None, box: Sequence[float] | None = None) -> Reply:
+                 point: tuple[float, float] | None = None, box: Sequence[float] | None = None,
+                 conversation: Conversation | None = None) -> Reply:
         self._ensure_model()
+        conv = conversation if conversation is not None else self.conversation
         with self._mutex:
-            state = DialogueState() if keep_state else self.state
+            state = DialogueState() if keep_state else conv.state
             seen = (self._see_pointed(frame, source, intent.kind, point, box)
                     if frame is not None and intent.kind in ("teach", "ask") else None)
             scores = self._scores(seen) if (seen is not None and intent.kind == "ask") else None
@@ -443,24 +480,25 @@ class Agent:
             knowledge = Knowledge(counts=self.memory.labels(), last_label=last.label if last else None,
                                   has_frame=seen is not None)
             decision = decide(state, intent, knowledge, scores, self.settings.dialogue)
-            done, stored = self._carry_out(decision.actions, seen)
+            done, stored = self._carry_out(decision.actions, seen, conv.pending)
             if not keep_state:
                 if intent.kind == "ask" and seen is not None:
-                    self._pending = seen
+                    conv.pending = seen
                 elif decision.state.awaiting not in ("confirm", "label"):
-                    self._pending = None
-                self.state = decision.state
+                    conv.pending = None
+                conv.state = decision.state
             return Reply(decision.text, decision.intent, decision.label, decision.confidence, tuple(done),
                          tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions),
                          box=seen.box if seen is not None else None)
 
-    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None) -> tuple[list[DoneKind], Example | None]:
+    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None,
+                   pending: _Frame | None = None) -> tuple[list[DoneKind], Example | None]:
         done: list[DoneKind] = []
         stored: Example | None = None
         retrain = refit = False
         for act in actions:
             if act.kind == "store":
-                frame = self._pending if act.frame == "pending" else seen
+                frame = pending if act.frame == "pending" else seen
                 if frame is None:
                     raise FastvgError("There is no frame to store; show the object and say it again.")
                 stored = self.memory.add(frame.pixels, act.label or "", source=frame.source,
@@ -696,8 +734,10 @@ class Agent:
         pixels_of = grounding.crop(pixels, region.box)
         return _Frame(pixels_of, image_hash(pixels_of), region.features, source, region.box)
 
-    def _respond_scene(self, intent: Intent, frame: np.ndarray | None) -> Reply:
+    def _respond_scene(self, intent: Intent, frame: np.ndarray | None,
+                       conversation: Conversation | None = None) -> Reply:
         """ "Where is the X?", "What do you see?", "Is there a/an X?", "What is left/right of the X?"."""
+        conv = conversation if conversation is not None else self.conversation
         with self._mutex:
             pixels = validate_frame(frame) if frame is not None else None
             asked = None
@@ -709,7 +749,40 @@ class Agent:
             found = self._around(pixels, asked) if pixels is not None else []
             knowledge = Knowledge(counts=self.memory.labels(), has_frame=pixels is not None)
             width = pixels.shape[1] if pixels is not None else 0
-            decision = decide_scene(self.state, intent, knowledge, found, width, self.settings.dialogue)
+            decision = decide_scene(conv.state, intent, knowledge, found, width, self.settings.dialogue)
             about = next((d for d in found if d.label == decision.label), None)
             return Reply(decision.text, decision.intent, decision.label, decision.confidence,
                          box=about.box if about is not None else None, detections=tuple(found))
+
+    # ------------------------------------------------------------ putting removed examples back
+    def removed_copies(self, examples: list[Example]) -> list[RemovedExample]:
+        """What restore() needs to put these stored examples back once they are removed: call it before."""
+        self._ensure_model()
+        with self._mutex:
+            wanted = {e.id for e in examples}
+            rows = {i: r for r, i in enumerate(self._support.ids) if i in wanted}
+            out = []
+            for e in examples:
+                r = rows.get(e.id)
+                feats = self._support.x[r].copy() if r is not None else None
+                out.append(RemovedExample(e.label, self.memory.load_image(e), e.source, feats))
+            return out
+
+    def restore(self, removed: list[RemovedExample]) -> list[Example]:
+        """Store removed examples again (an undo of forget or remove) and retrain; returns the new rows.
+
+        Their features are reused when known (no encoder run), so putting back a
+        forgotten label costs what storing its images does.
+        """
+        self._ensure_model()
+        with self._mutex:
+            stored = []
+            for item in removed:
+                feats = item.features if item.features is not None else self.encoder.encode([item.pixels])[0]
+                ex = self.memory.add(item.pixels, item.label, source=item.source,
+                                     features={self.encoder.name: feats})
+                self._support.append(ex.id, ex.label, feats)
+                stored.append(ex)
+            if stored:
+                self._refit()
+            return stored

@@ -103,10 +103,6 @@ def with_article(label: str) -> str:
     return f"{article(label)} {spoken_label(label)}"
 
 
-__all__ = ["Action", "Decision", "DialogueState", "Knowledge", "Prediction", "decide", "describe_knowledge",
-           "tier_of", "tier_words"]
-
-
 HELP_TEXT = (
     "You can say: \"This is a/an X.\" (teach me what I see), \"What is this?\", "
     "\"yes\" / \"no\" (after my answer), \"forget X\", \"forget everything\", "
@@ -372,3 +368,15 @@ def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, det
     weakest = min((anchor, other), key=lambda d: TIERS.index(d.tier or tier_of(d.score, settings)))
     claim = f"the {spoken_label(other.label)} is {side} of the {x}"
     return said(_hedged(weakest.tier or tier_of(weakest.score, settings), claim), other.label, other.score)
+
+
+def guess_text(tier: str, label: str) -> str:
+    """The live guess of a frame in the chat's words, without its question (the page's overlay says it)."""
+    x = with_article(label)
+    if tier == "sure":
+        return f"This is {x}."
+    if tier == "likely":
+        return f"I think this is {x}."
+    if tier == "unsure":
+        return f"I am not sure. Is this {x}?"
+    return "I don't know what this is."

@@ -8,6 +8,7 @@ it knows nothing of HTTP.
 """
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -15,9 +16,9 @@ from contextlib import contextmanager
 import numpy as np
 
 from fastvg import __version__
-from fastvg.agent import Agent, Reply
-from fastvg.dialogue.intents import needs_frame
-from fastvg.dialogue.policy import with_article
+from fastvg.agent import Agent, Conversation, Reply
+from fastvg.dialogue.intents import needs_frame, parse
+from fastvg.dialogue.policy import guess_text, tier_of, with_article
 from fastvg.errors import CameraError, FastvgError, NotFoundError
 from fastvg.grounding import Pointing
 from fastvg.interfaces.web.archive import export_zip, read_imagefolder_zip
@@ -36,9 +37,11 @@ from fastvg.interfaces.web.schemas import (
     Removed,
     Renamed,
     ReplyOut,
+    Restored,
     StatusOut,
     Taught,
 )
+from fastvg.interfaces.web.session import Sessions, Trash, at_risk
 from fastvg.interfaces.web.settings import WebSettings
 from fastvg.memory.labels import normalise_label, spoken_label
 from fastvg.vision.preprocess import (
@@ -50,6 +53,8 @@ from fastvg.vision.preprocess import (
 MAX_EXAMPLE_ID = 2 ** 63 - 1
 #: Longest utterance taken (characters); the rest is cut.
 MAX_TEXT_CHARS = 2000
+#: Removals of up to this many examples can be undone from the page (their pixels are kept until then).
+MAX_UNDOABLE = 2000
 
 
 # ---------------------------------------------------------------- the service's own refusals
@@ -83,6 +88,12 @@ class EmptyTextError(FastvgError):
     http_status, kind = 422, "empty_text"
 
 
+class UndoExpiredError(FastvgError):
+    """An undo token whose removal can no longer be put back."""
+
+    http_status, kind = 410, "undo_expired"
+
+
 class NotStoredError(FastvgError):
     """A frame the agent declined to store (e.g. the same image again)."""
 
@@ -104,6 +115,9 @@ class WebService:
         self.camera = camera
         #: Held while the memory changes; recognition does not take it.
         self.lock = threading.Lock()
+        #: The dialogue of each browser session, and what the page's Undo can put back (session.py).
+        self.sessions = Sessions()
+        self.trash = Trash()
         #: One per frame in use (decoded and being recognised, taught or talked about), over all clients.
         self.frame_slots = threading.BoundedSemaphore(settings.max_frames_in_flight)
 
@@ -143,7 +157,17 @@ class WebService:
         return StatusOut(version=__version__, encoder=self.agent.encoder.name, head=self.agent.settings.head,
                          threshold=self.threshold, labels=len(self.agent.memory.labels()),
                          max_image_bytes=self.settings.max_image_bytes,
-                         camera=self.camera.description if self.camera else None)
+                         camera=self.camera.description if self.camera else None, tiers=self.tier_bounds())
+
+    def tier_bounds(self) -> dict[str, float | None]:
+        """Lowest confidence of each dialogue tier: the memory's own when it calibrates (None: a tier it never
+        uses yet), else the fixed bounds. Each prediction carries its tier; these are the page's fallback."""
+        d = self.agent.settings.dialogue
+        if d.calibrated:
+            c = self.agent.model.confidence
+            return {t: (None if math.isinf(v) else float(v))
+                    for t, v in (("sure", c.sure_at), ("likely", c.likely_at), ("unsure", c.unsure_at))}
+        return {"sure": d.sure, "likely": d.likely, "unsure": d.unsure}
 
     def labels(self) -> LabelsOut:
         with self.lock:
@@ -177,7 +201,12 @@ class WebService:
             return export_zip(self.agent.memory)
 
     def recognise(self, frame: np.ndarray) -> Predictions:
-        return Predictions(predictions=[PredictionOut.of(p) for p in self.agent.recognise(frame)])
+        """Scores best first, each with its tier, and the best guess in the chat's words."""
+        d = self.agent.settings.dialogue
+        preds = [PredictionOut.of(p, getattr(p, "tier", None) or tier_of(p.score, d))
+                 for p in self.agent.recognise(frame)]
+        return Predictions(predictions=preds,
+                           text=guess_text(preds[0].tier or "unknown", preds[0].label) if preds else None)
 
     def recognise_image(self, data: bytes, name: str = "the uploaded image") -> Predictions:
         with self.decoded(data, name) as frame:
@@ -191,6 +220,8 @@ class WebService:
         with self.lock, self.decoded(data) as frame:
             reply = self.agent.learn(name, frame, source="web")
             count = self.agent.memory.count(name)
+            if reply.example is not None:
+                self.trash.clear()  # teaching moves on: what was removed before stays removed
         if reply.example is None:
             raise NotStoredError(reply.text)
         return Taught(example=ExampleOut.of(reply.example), label=name, count=count,
@@ -201,23 +232,63 @@ class WebService:
         return f"This is {with_article(normalise_label(label))}."
 
     def chat(self, text: str, data: bytes | None = None, camera: bool = False,
-             name: str = "the uploaded image", pointing: Pointing | None = None) -> ReplyOut:
+             name: str = "the uploaded image", pointing: Pointing | None = None,
+             session: str | None = None) -> ReplyOut:
         """One utterance about the image sent with it (or the server camera's frame when camera is set).
 
         pointing: respond()'s point or box (grounding.pointing_fields), in pixels of that image.
+        session: whose dialogue it is (a browser tab's id; None or not valid: the agent's own). The reply
+        says what the dialogue waits for (awaiting) and, when it removed examples ("forget X", "undo",
+        "forget everything"), the token that puts them back (undo).
         """
         text = text[:MAX_TEXT_CHARS]
         if not text.strip():
             raise EmptyTextError("Say something: the field 'text' is empty (try \"What is this?\").")
+        conv = self.sessions.get(session) if Sessions.valid(session) else self.agent.conversation
         with self.lock:
             if data:
                 with self.decoded(data, name) as frame:
-                    reply = self.agent.respond(text, frame, source="web", **(pointing or {}))
+                    reply, undo = self._respond(text, frame, conv, pointing or {})
             else:
                 seen = self.camera_frame(take=True) if camera and needs_frame(text) else None
                 gesture: Pointing = pointing if seen is not None and pointing else {}
-                reply = self.agent.respond(text, seen, source="web", **gesture)
-        return self._reply(reply)
+                reply, undo = self._respond(text, seen, conv, gesture)
+            awaiting = conv.state.awaiting
+        out = self._reply(reply)
+        out.awaiting, out.undo = awaiting, undo
+        return out
+
+    def _respond(self, text: str, frame: np.ndarray | None, conv: Conversation,
+                 gesture: Pointing) -> tuple[Reply, str | None]:
+        """One utterance in a conversation (the lock held), and the undo token of what it removed."""
+        risky = at_risk(self.agent, parse(text), conv)
+        copies = self.agent.removed_copies(risky) if 0 < len(risky) <= MAX_UNDOABLE else []
+        reply = self.agent.respond(text, frame, source="web", conversation=conv, **gesture)
+        if "store" in reply.actions:
+            self.trash.clear()
+        undo = None
+        if copies and {"forget", "forget_all", "undo"} & set(reply.actions):
+            undo = self.trash.keep(reply.intent, copies)
+        return reply, undo
+
+    def restore(self, token: str) -> Restored:
+        """Put back what a removal with this undo token removed."""
+        with self.lock:
+            entry = self.trash.take(token)
+            if entry is None:
+                raise UndoExpiredError("That can no longer be undone: removed examples are kept only until the "
+                                       "next example is stored.")
+            what, removed = entry
+            stored = self.agent.restore(removed)
+            counts = self.agent.memory.labels()
+        return Restored(restored=len(stored), what=what, labels=sorted({e.label for e in stored}), counts=counts)
+
+    def export_model(self) -> bytes:
+        """The learned model as a zip bundle (fastvg.export): model.onnx, labels.txt, run_model.py, README.txt."""
+        from fastvg.export import export_model
+
+        with self.lock:
+            return export_model(self.agent).zip_bytes()
 
     # -- grounding: where the learned objects are in an image
     def locate(self, data: bytes, label: str, name: str = "the uploaded image") -> Detections:
@@ -236,17 +307,23 @@ class WebService:
             ex = self.agent.memory.get(example_id) if 0 <= example_id <= MAX_EXAMPLE_ID else None
             if ex is None:
                 raise UnknownExampleError(f"There is no example {example_id}; it may have been removed already.")
+            copies = self.agent.removed_copies([ex])
             self.agent.remove_example(example_id)
             count = self.agent.memory.count(ex.label)
-        return Removed(removed=ExampleOut.of(ex), label=ex.label, count=count, learned=count >= self.threshold)
+            undo = self.trash.keep("remove", copies)
+        return Removed(removed=ExampleOut.of(ex), label=ex.label, count=count, learned=count >= self.threshold,
+                       undo=undo)
 
     def forget(self, label: str) -> Forgotten:
         name = normalise_label(label)
         with self.lock:
+            exs = self.agent.memory.examples(name)
+            copies = self.agent.removed_copies(exs) if len(exs) <= MAX_UNDOABLE else []
             n = self.agent.forget(name)
+            undo = self.trash.keep("forget", copies) if n else None
         if n == 0:
             raise self._no_label(name)
-        return Forgotten(label=name, removed=n)
+        return Forgotten(label=name, removed=n, undo=undo)
 
     def rename(self, label: str, new: str) -> Renamed:
         old, name = normalise_label(label), normalise_label(new)

@@ -31,3 +31,11 @@ def test_sqrt_flip_is_the_mirror_average_of_the_sqrt_features():
 def test_every_variant_is_listed():
     names = set(available_encoders())
     assert {"efficientnet-lite2-int8-sqrt-flip", "efficientnet-lite0-sqrt", "efficientnet-lite1-int8-sqrt"} <= names
+
+
+def test_int8_sqrt_is_the_square_root_of_the_int8_features():
+    frames = _frames()
+    base = load_encoder("efficientnet-lite0-int8").encode(frames)
+    enc = load_encoder("efficientnet-lite0-int8-sqrt")
+    assert enc.name == "efficientnet-lite0-int8-sqrt"
+    assert np.allclose(enc.encode(frames), np.sqrt(base), atol=1e-5)

@@ -18,8 +18,9 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
     """--encoder NAME and --head NAME; the help lists the registered names (the registries import nothing)."""
     parser.add_argument("--encoder", default=DEFAULT_ENCODER, metavar="NAME",
                         help=f"image encoder: {', '.join(available_encoders())} (default {DEFAULT_ENCODER}, "
-                             f"or ${ENCODER_ENV}; -flip: mirror test-time augmentation; "
-                             "most accurate: efficientnet-lite2-flip)")
+                             f"or ${ENCODER_ENV}; -flip: mirror test-time augmentation; -int8: int8 quantised, "
+                             "about half the CPU time; -sqrt: power-transformed features; most accurate per "
+                             "millisecond: efficientnet-lite2-int8-flip, see docs/accuracy.md)")
     parser.add_argument("--head", default=DEFAULT_HEAD, metavar="NAME",
                         help=f"few-shot classifier head: {', '.join(available_heads())} (default {DEFAULT_HEAD})")
 

@@ -45,9 +45,11 @@ def power_names() -> list[str]:
 
 def _factory(base_name: str, flip: bool):
     def make(backend: str = "auto", **options: object):
-        from fastvg.vision.encoders import FlipAveraged, load_encoder
+        from fastvg.vision.encoders import _AUTO_BACKEND, ENCODERS, FlipAveraged
 
-        enc = PowerFeatures(load_encoder(base_name, backend=backend, **options))
+        # the base's factory, not load_encoder: load_encoder holds its cache lock while it calls this factory
+        chosen = _AUTO_BACKEND.get(base_name, lambda: "torch")() if backend == "auto" else backend
+        enc = PowerFeatures(ENCODERS.get(base_name)(backend=chosen, **options))
         return FlipAveraged(enc) if flip else enc
 
     return make

@@ -722,10 +722,15 @@ class Agent:
             region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, point=(x, y))
         else:
             # "What is this?" about a scene: the recognised object nearest the centre; a frame with one
-            # object (or none recognised) is looked at whole, exactly as without grounding
+            # object (or none recognised) is looked at whole, exactly as without grounding. A whole frame the
+            # memory's own confidence already names ("This is" / "I think") is one object: no scan.
+            whole = self._see(pixels, source)
+            best = self._scores(whole, top=1)
+            if best and best[0].tier in ("likely", "sure"):
+                return whole
             confident = [d for d in self._detect(pixels) if d.tier in ("likely", "sure")]
             if len(confident) < 2:
-                return self._see(pixels, source)
+                return whole
             from fastvg.grounding.relations import nearest_to
 
             chosen = nearest_to(confident, w / 2.0, h / 2.0)

@@ -128,7 +128,7 @@ class ConfidenceModel:
             p = p[None, :]
         if self.weights is None or p.shape[1] == 0:
             return p.astype(np.float32)
-        z = evidence(p) @ np.asarray(self.weights) + self.bias
+        z = np.clip(evidence(p) @ np.asarray(self.weights) + self.bias, -60.0, 60.0)  # no overflow in exp
         return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
 
     def tier(self, confidence: float) -> str:

@@ -721,15 +721,18 @@ class Agent:
                 raise FastvgError(f"The point ({x:g}, {y:g}) lies outside the {w} x {h} frame; point inside it.")
             region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, point=(x, y))
         else:
-            # "What is this?" about a scene: the recognised object nearest the centre; a frame with one
-            # object (or none recognised) is looked at whole, exactly as without grounding. A whole frame the
-            # memory's own confidence already names ("This is" / "I think") is one object: no scan.
+            # "What is this?" about a scene: the recognised object nearest the centre, but only when the
+            # memory's own confidence cannot name the whole frame at all and two different objects are
+            # recognised in it. Crops are scored with fixed bounds (not the memory's calibration), so any
+            # frame the calibrated model can say something about is answered whole, exactly as without
+            # grounding (on blurred SOTA, `fastvg simulate`, scanning frames the whole-frame answer hedged
+            # on cut the turns named right from 67% to 44%).
             whole = self._see(pixels, source)
             best = self._scores(whole, top=1)
-            if best and best[0].tier in ("likely", "sure"):
+            if best and best[0].tier != "unknown":
                 return whole
             confident = [d for d in self._detect(pixels) if d.tier in ("likely", "sure")]
-            if len(confident) < 2:
+            if len({d.label for d in confident}) < 2:
                 return whole
             from fastvg.grounding.relations import nearest_to
 

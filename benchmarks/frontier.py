@@ -34,11 +34,11 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageFilter
+from PIL import Image
 
 REPO = Path(__file__).resolve().parents[1]
 def _shared() -> Path:
@@ -354,7 +354,8 @@ def default_grid(encoder: str) -> list[dict]:
         {"head": "lda", "shrinkage": 0.5},
         {"transform": "whiten", "wshrink": 0.5},
         {"logits": True, "views": flip, "transductive": True},
-    ] + extra_grid()
+        *extra_grid(),
+    ]
 
 
 def frontier_grid() -> list[dict]:
@@ -457,15 +458,15 @@ def cmd_stream(args: argparse.Namespace) -> None:
                                     break  # the view changed: older frames show something else
                                 rows.append(m_orig[lbl][j])
                             fused_share.append(len(rows) > 1)
-                            qs.append(np.mean(rows, axis=0))  # raw scale, as the support: the head centres before it normalises
+                            qs.append(np.mean(rows, axis=0))  # raw scale, as the support (the head centres first)
                         pred = np.asarray(head.classes_)[np.argmax(head.predict_proba(np.stack(qs)), axis=1)]
                         accs.append(float(np.mean(pred == np.asarray(ep.query_labels))))
                     acc, ci = mean_ci95(np.array(accs))
                     row[f"{ways}w{shots}s"] = {"accuracy": acc, "ci95": ci, "fused": float(np.mean(fused_share))}
                 name = f"{set_name} | {enc} | fuse {fuse}" + (f", steady < {steady}" if steady is not None else "")
                 results[name] = row
-                cells = "  ".join(f"{100 * row[f'{w}w{s}s']['accuracy']:5.1f} ({100 * row[f'{w}w{s}s']['fused']:3.0f}%)"
-                                  for w, s in CELLS)
+                cells = "  ".join(f"{100 * row[f'{w}w{s}s']['accuracy']:5.1f} "
+                                  f"({100 * row[f'{w}w{s}s']['fused']:3.0f}%)" for w, s in CELLS)
                 print(f"{name:60s} {cells}", flush=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
 
@@ -654,7 +655,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=str(DEFAULT_CACHE / "speed.json"))
     args = ap.parse_args(argv)
-    {"encode": cmd_encode, "evaluate": cmd_evaluate, "speed": cmd_speed, "stream": cmd_stream, "report": cmd_report}[args.cmd](args)
+    commands = {"encode": cmd_encode, "evaluate": cmd_evaluate, "speed": cmd_speed, "stream": cmd_stream,
+                "report": cmd_report}
+    commands[args.cmd](args)
     return 0
 
 

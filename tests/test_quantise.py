@@ -1,4 +1,4 @@
-"""int8 EfficientNet-Lite: calibrated on generated frames, features close to the float ones, cached like the float export."""
+"""int8 EfficientNet-Lite: calibrated on generated frames, features close to the float ones, cached apart."""
 import numpy as np
 import pytest
 

@@ -8,7 +8,8 @@
 - ``power`` (Hu et al. 2021, PT-MAP): x -> sign(x) |x|^beta, elementwise. The
   pooled ReLU6 features of EfficientNet-Lite are non-negative, sparse and
   heavy-tailed; the power makes them closer to Gaussian, which is what a
-  nearest-mean classifier assumes. Fits nothing.
+  nearest-mean classifier assumes. Fits nothing (the function is
+  :func:`fastvg.vision.power.power_transform`, also the ``-sqrt`` encoders').
 - ``whiten``: subtract the support mean and whiten with the support's total
   covariance shrunk towards a multiple of the identity (``shrinkage``), in the
   span of the support (cost O(n^2 dim)); fitted on the support only, so a query
@@ -22,6 +23,8 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+
+from fastvg.vision.power import power_transform
 
 
 class Transform(Protocol):
@@ -52,18 +55,14 @@ class PowerTransform:
     name = "power"
 
     def __init__(self, beta: float = 0.5) -> None:
-        if not 0.0 < beta <= 1.0:
-            raise ValueError(f"beta must be in (0, 1], got {beta}")
+        power_transform(np.zeros(1, np.float32), beta)  # refuses a beta outside (0, 1]
         self.beta = beta
 
     def fit(self, support: np.ndarray) -> PowerTransform:
         return self
 
     def transform(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.float32)
-        if self.beta == 0.5:
-            return np.sign(x) * np.sqrt(np.abs(x))  # the common case, twice as fast as power
-        return np.sign(x) * np.abs(x) ** np.float32(self.beta)
+        return power_transform(x, self.beta)
 
 
 class ShrunkWhitening:

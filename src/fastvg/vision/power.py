@@ -1,9 +1,10 @@
 """EfficientNet-Lite features under the power transform: the ``-sqrt`` encoders.
 
 ``efficientnet-lite2-int8-sqrt-flip`` is the int8 lite2 encoder whose pooled
-features go through sqrt (the power transform of
-:class:`fastvg.fewshot.transforms.PowerTransform`, beta 0.5) and are then
-averaged with their mirror image's (``-flip``). The features of EfficientNet-Lite
+features go through sqrt (the power transform, beta 0.5) and are then
+averaged with their mirror image's (``-flip``); :func:`power_transform` is
+the one implementation, which :class:`fastvg.fewshot.transforms.PowerTransform`
+also uses (vision is the lower layer). The features of EfficientNet-Lite
 are non-negative and heavy-tailed; the square root makes them closer to the
 Gaussian a nearest-mean head assumes. On the four sets made from SOTA and
 Omniglot it added +0.3 to +1.9 points (mean of three cells) to every encoder
@@ -17,11 +18,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fastvg.fewshot.transforms import PowerTransform
 from fastvg.vision.efficientnet_lite import EFFICIENTNET_LITE
 
 #: Suffix of the power-transformed encoders' names (before any -flip).
 SUFFIX = "-sqrt"
+
+
+def power_transform(x: np.ndarray, beta: float = 0.5) -> np.ndarray:
+    """sign(x) |x|^beta elementwise, float32 (beta in (0, 1]; 1 is the identity)."""
+    if not 0.0 < beta <= 1.0:
+        raise ValueError(f"beta must be in (0, 1], got {beta}")
+    x = np.asarray(x, dtype=np.float32)
+    if beta == 0.5:
+        return np.sign(x) * np.sqrt(np.abs(x))  # the common case, twice as fast as power
+    return np.sign(x) * np.abs(x) ** np.float32(beta)
 
 
 class PowerFeatures:
@@ -29,13 +39,13 @@ class PowerFeatures:
 
     def __init__(self, base: object, beta: float = 0.5) -> None:
         self.base = base
-        self.transform = PowerTransform(beta)
+        self.beta = beta
         self.name = f"{base.name}{SUFFIX}"  # type: ignore[attr-defined]
         self.dim = base.dim  # type: ignore[attr-defined]
 
     def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Features (n, dim) of RGB uint8 frames: the base features, transformed."""
-        return self.transform.transform(self.base.encode(images))  # type: ignore[attr-defined]
+        return power_transform(self.base.encode(images), self.beta)  # type: ignore[attr-defined]
 
 
 def power_names() -> list[str]:

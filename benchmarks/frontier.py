@@ -27,6 +27,7 @@ Features are kept in ``--cache`` (default /tmp/fastvg-frontier) as one .npz per
 (set, encoder, view). Options are never chosen on SOTA alone: the evaluation
 prints every set, and the choice is the option that wins across the made sets.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,6 +42,8 @@ import numpy as np
 from PIL import Image
 
 REPO = Path(__file__).resolve().parents[1]
+
+
 def _shared() -> Path:
     """../shared/datasets of the checkout (or of the folder above a worktree), or $FASTVG_SHARED/datasets."""
     if "FASTVG_SHARED" in os.environ:
@@ -88,12 +91,12 @@ def _reframe(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     h, w = img.shape[:2]
     ch, cw = int(0.7 * h), int(0.7 * w)
     y, x = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
-    return _resize(np.ascontiguousarray(img[y:y + ch, x:x + cw]), w, h)
+    return _resize(np.ascontiguousarray(img[y : y + ch, x : x + cw]), w, h)
 
 
 def _cast(img: np.ndarray) -> np.ndarray:
     x = img.astype(np.float32) / 255.0
-    x = x ** 1.4
+    x = x**1.4
     x = 0.5 + 0.75 * (x - 0.5)
     x *= np.array([1.12, 1.0, 0.78], dtype=np.float32)
     return np.clip(255.0 * x, 0, 255).astype(np.uint8)
@@ -165,7 +168,7 @@ def load_frontier_encoder(name: str):
     if name.endswith("-int8"):
         from fastvg.vision.quantise import load_quantised_encoder
 
-        return load_quantised_encoder(name[:-len("-int8")])
+        return load_quantised_encoder(name[: -len("-int8")])
     return load_encoder(name)
 
 
@@ -175,8 +178,11 @@ def cmd_encode(args: argparse.Namespace) -> None:
     for enc_name in args.encoders.split(","):
         enc = None
         for set_name in args.sets.split(","):
-            views = [v for v in encoder_views(enc_name) if v in args.views.split(",")] if args.views else \
-                encoder_views(enc_name)
+            views = (
+                [v for v in encoder_views(enc_name) if v in args.views.split(",")]
+                if args.views
+                else encoder_views(enc_name)
+            )
             todo = [v for v in views if not feature_path(cache, set_name, enc_name, v).exists()]
             if not todo:
                 continue
@@ -187,8 +193,7 @@ def cmd_encode(args: argparse.Namespace) -> None:
                 imgs = [view(f, v) for f in frames]
                 feats = enc.encode(imgs)
                 np.savez(feature_path(cache, set_name, enc_name, v), features=feats, labels=np.array(labels))
-                print(f"{set_name} {enc_name} {v}: {len(imgs)} images in {time.perf_counter() - t0:.1f} s",
-                      flush=True)
+                print(f"{set_name} {enc_name} {v}: {len(imgs)} images in {time.perf_counter() - t0:.1f} s", flush=True)
 
 
 def load_features(cache: Path, set_name: str, encoder: str, view_name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -203,13 +208,18 @@ CELLS = ((5, 1), (20, 1), (20, 5))
 
 
 def option_name(opt: dict) -> str:
-    parts = [opt.get("query", "orig") if opt.get("query", "orig") != "orig" else "",
-             "views=" + "+".join(opt["views"]) if tuple(opt.get("views", ("orig",))) != ("orig",) else "",
-             opt.get("transform", "identity") + (f"{opt['beta']}" if opt.get("transform") == "power" else "")
-             if opt.get("transform", "identity") != "identity" else "",
-             opt.get("head", "prototype") + (f"(s={opt['shrinkage']})" if "shrinkage" in opt else "")
-             if opt.get("head", "prototype") != "prototype" else "",
-             "transductive" if opt.get("transductive") else "", "+logits" if opt.get("logits") else ""]
+    parts = [
+        opt.get("query", "orig") if opt.get("query", "orig") != "orig" else "",
+        "views=" + "+".join(opt["views"]) if tuple(opt.get("views", ("orig",))) != ("orig",) else "",
+        opt.get("transform", "identity") + (f"{opt['beta']}" if opt.get("transform") == "power" else "")
+        if opt.get("transform", "identity") != "identity"
+        else "",
+        opt.get("head", "prototype") + (f"(s={opt['shrinkage']})" if "shrinkage" in opt else "")
+        if opt.get("head", "prototype") != "prototype"
+        else "",
+        "transductive" if opt.get("transductive") else "",
+        "+logits" if opt.get("logits") else "",
+    ]
     return ", ".join(p for p in parts if p) or "plain SimpleShot"
 
 
@@ -255,11 +265,12 @@ class SetFeatures:
         def get(v: str) -> dict[str, np.ndarray]:
             out = {}
             for lbl, raw in self.views[v].items():
-                x = np.sqrt(raw) if beta == 0.5 else (raw ** beta if beta is not None else raw)
+                x = np.sqrt(raw) if beta == 0.5 else (raw**beta if beta is not None else raw)
                 if logits:  # the ImageNet classifier's logits of the same features, beside them (equal weight)
                     x = np.concatenate([_normalise(x), _normalise(raw @ self.fc_w.T + self.fc_b)], axis=1)
                 out[lbl] = x
             return out
+
         if flipavg:
             partner = {"orig": "flip", "flip": "orig", "c80": "fc80", "fc80": "c80"}[view_name]
             a, b = get(view_name), get(partner)
@@ -269,14 +280,16 @@ class SetFeatures:
         self._memo[key] = result
         return result
 
-    def rows(self, view_name: str, ids: Sequence[tuple[str, int]], beta: float | None, flipavg: bool,
-             logits: bool = False) -> np.ndarray:
+    def rows(
+        self, view_name: str, ids: Sequence[tuple[str, int]], beta: float | None, flipavg: bool, logits: bool = False
+    ) -> np.ndarray:
         m = self.matrix(view_name, beta, flipavg, logits)
         return np.stack([m[lbl][i] for lbl, i in ids])
 
 
-def _transductive(head, support: np.ndarray, support_labels: list[str], query: np.ndarray, steps: int = 10,
-                  scale: float = 10.0) -> np.ndarray:
+def _transductive(
+    head, support: np.ndarray, support_labels: list[str], query: np.ndarray, steps: int = 10, scale: float = 10.0
+) -> np.ndarray:
     """Soft k-means refinement of centred prototypes with the unlabelled queries (Ren et al. 2018); scores."""
     from fastvg.fewshot.prototypes import l2_normalise
 
@@ -329,8 +342,11 @@ def evaluate_option(data: SetFeatures, opt: dict, ways: int, shots: int, episode
         if opt.get("transductive"):
             scores = _transductive(head, support, labels, query)
         else:
-            scores = np.concatenate([head.predict_proba(query[i:i + 1]) for i in range(0, len(query), 1)]) \
-                if opt.get("one_by_one") else head.predict_proba(query)
+            scores = (
+                np.concatenate([head.predict_proba(query[i : i + 1]) for i in range(0, len(query), 1)])
+                if opt.get("one_by_one")
+                else head.predict_proba(query)
+            )
         pred = np.asarray(head.classes_)[np.argmax(scores, axis=1)]
         accs[e] = float(np.mean(pred == np.asarray(ep.query_labels)))
     acc, ci = mean_ci95(accs)
@@ -361,8 +377,15 @@ def default_grid(encoder: str) -> list[dict]:
 def frontier_grid() -> list[dict]:
     """The options of the frontier plot for every encoder (int8 ones included)."""
     lda = {"head": "lda", "shrinkage": 0.5}
-    return [{}, {"query": "flipavg"}, lda, {"logits": True}, {"logits": True, **lda},
-            {"query": "flipavg", **lda}, {"query": "flipavg", "logits": True, **lda}]
+    return [
+        {},
+        {"query": "flipavg"},
+        lda,
+        {"logits": True},
+        {"logits": True, **lda},
+        {"query": "flipavg", **lda},
+        {"query": "flipavg", "logits": True, **lda},
+    ]
 
 
 def extra_grid() -> list[dict]:
@@ -465,8 +488,10 @@ def cmd_stream(args: argparse.Namespace) -> None:
                     row[f"{ways}w{shots}s"] = {"accuracy": acc, "ci95": ci, "fused": float(np.mean(fused_share))}
                 name = f"{set_name} | {enc} | fuse {fuse}" + (f", steady < {steady}" if steady is not None else "")
                 results[name] = row
-                cells = "  ".join(f"{100 * row[f'{w}w{s}s']['accuracy']:5.1f} "
-                                  f"({100 * row[f'{w}w{s}s']['fused']:3.0f}%)" for w, s in CELLS)
+                cells = "  ".join(
+                    f"{100 * row[f'{w}w{s}s']['accuracy']:5.1f} ({100 * row[f'{w}w{s}s']['fused']:3.0f}%)"
+                    for w, s in CELLS
+                )
                 print(f"{name:60s} {cells}", flush=True)
     Path(args.out).write_text(json.dumps(results, indent=1))
 
@@ -479,7 +504,7 @@ def _speed_encoder(name: str, threads: int):
     from fastvg.vision.encoders import FlipAveraged, load_encoder
 
     if name.endswith("-flip"):
-        return FlipAveraged(load_encoder(name[:-len("-flip")], threads=threads))
+        return FlipAveraged(load_encoder(name[: -len("-flip")], threads=threads))
     return load_encoder(name, threads=threads)
 
 
@@ -514,8 +539,10 @@ def cmd_speed(args: argparse.Namespace) -> None:
             heads[n].predict_proba(q)
             frame_ms[n].append(1000 * (time.perf_counter() - t0))
             cpu_ms[n].append(1000 * (time.process_time() - c0))
-    out = {n: {"frame_ms": float(np.median(frame_ms[n])), "cpu_ms": float(np.median(cpu_ms[n])),
-               "threads": args.threads} for n in names}
+    out = {
+        n: {"frame_ms": float(np.median(frame_ms[n])), "cpu_ms": float(np.median(cpu_ms[n])), "threads": args.threads}
+        for n in names
+    }
     out["_load"] = os.getloadavg()
     print(json.dumps(out, indent=1))
     Path(args.out).write_text(json.dumps(out, indent=1))
@@ -555,9 +582,13 @@ def cmd_report(args: argparse.Namespace) -> None:
                 ms = speed.get(_query_encoder(enc, r["spec"]), {}).get("cpu_ms")
                 gain = np.mean([acc(r, c) - acc(base, c) for c in cells]) if base else float("nan")
                 ci = r[cells[0]].get("ci95", 0) * 100
-                print(f"| {enc} | {r['option']} | {'' if ms is None else f'{ms:.1f}'} | "
-                      + " | ".join(f"{acc(r, c):.1f}" + (f" ± {100 * r[c]['ci95']:.1f}" if c == cells[0] else "")
-                                   for c in cells) + f" | {gain:+.1f} |")
+                print(
+                    f"| {enc} | {r['option']} | {'' if ms is None else f'{ms:.1f}'} | "
+                    + " | ".join(
+                        f"{acc(r, c):.1f}" + (f" ± {100 * r[c]['ci95']:.1f}" if c == cells[0] else "") for c in cells
+                    )
+                    + f" | {gain:+.1f} |"
+                )
         del ci
     # across the made sets (not SOTA): mean gain over plain SimpleShot, per encoder and option
     made = [s for s in sets if s != "sota"]
@@ -575,8 +606,11 @@ def cmd_report(args: argparse.Namespace) -> None:
                 b = results.get(f"{set_name} | {enc} | plain SimpleShot")
                 gains.append(np.mean([acc(r, c) - acc(b, c) for c in cells]) if r and b else float("nan"))
             g = np.array(gains)
-            print(f"| {enc} | {opt} | " + " | ".join(f"{x:+.1f}" for x in g)
-                  + f" | {np.nanmean(g):+.1f} | {np.nanmin(g):+.1f} |")
+            print(
+                f"| {enc} | {opt} | "
+                + " | ".join(f"{x:+.1f}" for x in g)
+                + f" | {np.nanmean(g):+.1f} | {np.nanmin(g):+.1f} |"
+            )
     if args.plot:
         _plot(results, speed, Path(args.plot))
 
@@ -600,8 +634,9 @@ def _plot(results: dict, speed: dict, out: Path) -> None:
             continue
         c = colours.setdefault(r["encoder"], f"C{len(colours)}")
         for ax, cell in zip(axes, cells):
-            ax.scatter(ms, 100 * r[cell]["accuracy"], color=c, s=18,
-                       marker="*" if r["option"] == "plain SimpleShot" else "o")
+            ax.scatter(
+                ms, 100 * r[cell]["accuracy"], color=c, s=18, marker="*" if r["option"] == "plain SimpleShot" else "o"
+            )
     for ax, title, target in zip(axes, titles, (88, 75, 92)):
         ax.axhline(target, color="grey", ls="--", lw=0.8)
         ax.set_title(f"SOTA, {title} (target {target}%)")
@@ -611,8 +646,10 @@ def _plot(results: dict, speed: dict, out: Path) -> None:
     handles = [plt.Line2D([], [], color=c, marker="o", ls="", label=e) for e, c in colours.items()]
     handles.append(plt.Line2D([], [], color="k", marker="*", ls="", label="plain SimpleShot"))
     axes[0].legend(handles=handles, fontsize=7, loc="lower right")
-    fig.suptitle("fastvg accuracy / speed frontier (SOTA: José Miguel Cano Santín, 2019, CC BY 4.0; "
-                 "benchmarks/frontier.py)", fontsize=9)
+    fig.suptitle(
+        "fastvg accuracy / speed frontier (SOTA: José Miguel Cano Santín, 2019, CC BY 4.0; benchmarks/frontier.py)",
+        fontsize=9,
+    )
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
@@ -633,8 +670,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--out", default=str(DEFAULT_CACHE / "grid.json"))
     p.add_argument("--force", action="store_true")
-    p.add_argument("--grid", choices=("all", "extra", "frontier"), default="all",
-                   help="all options, only the combinations, or the frontier's (for int8 encoders)")
+    p.add_argument(
+        "--grid",
+        choices=("all", "extra", "frontier"),
+        default="all",
+        help="all options, only the combinations, or the frontier's (for int8 encoders)",
+    )
     p = sub.add_parser("stream")
     p.add_argument("--sets", default="sota,sota-reframe,sota-cast,sota-lowres")
     p.add_argument("--encoders", default="efficientnet-lite0")
@@ -643,20 +684,41 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--logits", action="store_true")
     p.add_argument("--out", default=str(DEFAULT_CACHE / "stream.json"))
     p = sub.add_parser("report")
-    p.add_argument("--results", default=",".join(str(DEFAULT_CACHE / f) for f in (
-        "grid.json", "grid2.json", "grid-int8.json", "grid-int8b.json", "grid-extra.json", "grid-extra2.json")),
-        help="comma-separated JSON files")
+    p.add_argument(
+        "--results",
+        default=",".join(
+            str(DEFAULT_CACHE / f)
+            for f in (
+                "grid.json",
+                "grid2.json",
+                "grid-int8.json",
+                "grid-int8b.json",
+                "grid-extra.json",
+                "grid-extra2.json",
+            )
+        ),
+        help="comma-separated JSON files",
+    )
     p.add_argument("--speed", default=str(DEFAULT_CACHE / "speed.json"))
     p.add_argument("--plot", default="")
     p = sub.add_parser("speed")
-    p.add_argument("--encoders", default=",".join(
-        f"efficientnet-lite{i}{q}{f}" for i in (0, 1, 2) for q in ("", "-int8") for f in ("", "-flip")))
+    p.add_argument(
+        "--encoders",
+        default=",".join(
+            f"efficientnet-lite{i}{q}{f}" for i in (0, 1, 2) for q in ("", "-int8") for f in ("", "-flip")
+        ),
+    )
     p.add_argument("--rounds", type=int, default=30)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=str(DEFAULT_CACHE / "speed.json"))
     args = ap.parse_args(argv)
-    commands = {"encode": cmd_encode, "evaluate": cmd_evaluate, "speed": cmd_speed, "stream": cmd_stream,
-                "report": cmd_report}
+    commands = {
+        "encode": cmd_encode,
+        "evaluate": cmd_evaluate,
+        "speed": cmd_speed,
+        "stream": cmd_stream,
+        "report": cmd_report,
+    }
     commands[args.cmd](args)
     return 0
 

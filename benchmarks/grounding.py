@@ -16,6 +16,7 @@ of 1280), against the same network on one 224 x 224 frame.
 
 SOTA (the object images of the scenes) is by José Miguel Cano Santín (2019), CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,8 +34,11 @@ import numpy as np
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     shared = Path(os.environ.get("FASTVG_SHARED", Path(__file__).resolve().parents[1].parent / "shared"))
-    parser.add_argument("--dataset", default=str(shared / "datasets" / "sota"),
-                        help="ImageFolder tree of object images (default SOTA under $FASTVG_SHARED)")
+    parser.add_argument(
+        "--dataset",
+        default=str(shared / "datasets" / "sota"),
+        help="ImageFolder tree of object images (default SOTA under $FASTVG_SHARED)",
+    )
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--objects", type=int, default=3)
     parser.add_argument("--json", action="store_true")
@@ -65,8 +69,10 @@ def main(argv: list[str] | None = None) -> int:
         detect_ms, encode_ms, propose_ms, found = [], [], [], []
         for _ in range(args.scenes):
             chosen = rng.choice(len(labels), size=args.objects, replace=False)
-            items = [(labels[c], load_image(paths[labels[c]][int(rng.integers(5, len(paths[labels[c]])))]), "")
-                     for c in chosen]
+            items = [
+                (labels[c], load_image(paths[labels[c]][int(rng.integers(5, len(paths[labels[c]])))]), "")
+                for c in chosen
+            ]
             scene = compose_scene(items, rng).image
             t0 = time.perf_counter()
             agent.encoder.encode([single])
@@ -80,17 +86,31 @@ def main(argv: list[str] | None = None) -> int:
             propose_ms.append(1000 * (t3 - t2))
         load_after = os.getloadavg()[0]
     enc, det, prop = statistics.median(encode_ms), statistics.median(detect_ms), statistics.median(propose_ms)
-    out = {"scenes": args.scenes, "objects": args.objects, "frame": [640, 480], "encoder": agent.encoder.name,
-           "backend": getattr(agent.encoder, "backend", "?"), "encode_ms": enc, "detect_ms": det,
-           "propose_ms": prop, "detect_over_encode": det / enc, "detections_per_scene": statistics.mean(found),
-           "load_average": [load_before, load_after], "cores": os.cpu_count()}
+    out = {
+        "scenes": args.scenes,
+        "objects": args.objects,
+        "frame": [640, 480],
+        "encoder": agent.encoder.name,
+        "backend": getattr(agent.encoder, "backend", "?"),
+        "encode_ms": enc,
+        "detect_ms": det,
+        "propose_ms": prop,
+        "detect_over_encode": det / enc,
+        "detections_per_scene": statistics.mean(found),
+        "load_average": [load_before, load_after],
+        "cores": os.cpu_count(),
+    }
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"{args.scenes} scenes of {args.objects} objects, 640 x 480, {out['encoder']} ({out['backend']}), "
-              f"{out['cores']} cores, load average {load_before:.1f} -> {load_after:.1f}")
-        print(f"one encode (224 x 224): {enc:.1f} ms; proposals: {prop:.1f} ms; detect: {det:.1f} ms "
-              f"= {det / enc:.1f} encodes; {out['detections_per_scene']:.1f} detections per scene")
+        print(
+            f"{args.scenes} scenes of {args.objects} objects, 640 x 480, {out['encoder']} ({out['backend']}), "
+            f"{out['cores']} cores, load average {load_before:.1f} -> {load_after:.1f}"
+        )
+        print(
+            f"one encode (224 x 224): {enc:.1f} ms; proposals: {prop:.1f} ms; detect: {det:.1f} ms "
+            f"= {det / enc:.1f} encodes; {out['detections_per_scene']:.1f} detections per scene"
+        )
     return 0
 
 
@@ -108,15 +128,17 @@ def chunks(args: argparse.Namespace) -> int:
         for k, ts in times.items():
             t0 = time.perf_counter()
             for i in range(0, 8, k):
-                enc.encode(crops[i:i + k])
+                enc.encode(crops[i : i + k])
             ts.append(1000 * (time.perf_counter() - t0))
     out = {f"chunk_{k}_ms": statistics.median(ts) for k, ts in times.items()}
     out.update(backend=getattr(enc, "backend", "?"), load_average=[load_before, os.getloadavg()[0]])
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"8 crops, {out['backend']}, load average {load_before:.1f}: "
-              + ", ".join(f"chunks of {k}: {statistics.median(ts):.0f} ms" for k, ts in times.items()))
+        print(
+            f"8 crops, {out['backend']}, load average {load_before:.1f}: "
+            + ", ".join(f"chunks of {k}: {statistics.median(ts):.0f} ms" for k, ts in times.items())
+        )
     return 0
 
 
@@ -143,13 +165,21 @@ def dense(args: argparse.Namespace) -> int:
             t_small.append(1000 * (t1 - t0))
             t_big.append(1000 * (t2 - t1))
     b, s = statistics.median(t_big), statistics.median(t_small)
-    out = {"feature_map": list(shape), "dense_ms": b, "encode_224_ms": s, "dense_over_encode": b / s,
-           "load_average": [load_before, os.getloadavg()[0]], "cores": os.cpu_count()}
+    out = {
+        "feature_map": list(shape),
+        "dense_ms": b,
+        "encode_224_ms": s,
+        "dense_over_encode": b / s,
+        "load_average": [load_before, os.getloadavg()[0]],
+        "cores": os.cpu_count(),
+    }
     if args.json:
         print(json.dumps(out))
     else:
-        print(f"torch, {out['cores']} cores, load average {load_before:.1f}: feature map {shape} of 640 x 480 "
-              f"in {b:.0f} ms; 224 x 224 in {s:.0f} ms: {b / s:.1f} encodes")
+        print(
+            f"torch, {out['cores']} cores, load average {load_before:.1f}: feature map {shape} of 640 x 480 "
+            f"in {b:.0f} ms; 224 x 224 in {s:.0f} ms: {b / s:.1f} encodes"
+        )
     return 0
 
 

@@ -19,6 +19,7 @@ CC BY 4.0), median of the repeats:
   a one-frame encode, as in a camera loop;
 - ``encode_then_match_ms``: both together.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,8 +66,12 @@ def measure(spinning: bool, sota: Path) -> dict[str, float]:
         enc.encode(frames)
         batch.append((time.perf_counter() - t0) / len(frames))
     ms = lambda v: float(np.median(v) * 1000)  # noqa: E731
-    return {"encode_single_ms": ms(single), "encode_batch32_ms_per_image": ms(batch),
-            "match_after_encode_ms": ms(match), "encode_then_match_ms": ms(both)}
+    return {
+        "encode_single_ms": ms(single),
+        "encode_batch32_ms_per_image": ms(batch),
+        "match_after_encode_ms": ms(match),
+        "encode_then_match_ms": ms(both),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,8 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, list[dict[str, float]]] = {"on": [], "off": []}
     for _ in range(args.rounds):
         for setting in ("on", "off"):
-            out = subprocess.run([sys.executable, __file__, "--child", setting, "--sota", str(sota)],
-                                 capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, __file__, "--child", setting, "--sota", str(sota)],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             runs[setting].append(json.loads(out.stdout.strip().splitlines()[-1]))
     result = {s: {k: float(np.median([r[k] for r in rs])) for k in rs[0]} for s, rs in runs.items()}
     result["rounds"] = args.rounds  # type: ignore[assignment]
@@ -104,8 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    print(f"ONNX Runtime thread spinning, EfficientNet-Lite0, {args.rounds} rounds, median ms "
-          f"(load average {result['load_avg']:.1f})")
+    print(
+        f"ONNX Runtime thread spinning, EfficientNet-Lite0, {args.rounds} rounds, median ms "
+        f"(load average {result['load_avg']:.1f})"
+    )
     print(f"{'figure':32} {'spinning on':>12} {'off (default)':>14}")
     for key in result["on"]:  # type: ignore[union-attr]
         print(f"{key:32} {result['on'][key]:12.2f} {result['off'][key]:14.2f}")  # type: ignore[index]

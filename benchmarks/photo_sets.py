@@ -14,6 +14,7 @@ Writes ImageFolder trees under OUT (never into the repository):
 Then, for each: ``fastvg simulate OUT/NAME --objects 20 --turns-per-object 12 --seed 0``.
 SOTA: José Miguel Cano Santín (2019), CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -70,8 +71,9 @@ def omniglot_tree(omniglot: Path, out: Path, characters: int = 20, seed: int = 0
             Image.fromarray(img).convert("RGB").save(dest / f"drawer{d:02d}.png")
 
 
-def cluster_images(out: Path, labels: int = 20, per_label: int = 15, overlap: float = 0.3, seed: int = 0,
-                   noise: float = 16.0) -> None:
+def cluster_images(
+    out: Path, labels: int = 20, per_label: int = 15, overlap: float = 0.3, seed: int = 0, noise: float = 16.0
+) -> None:
     """Images whose labels are noisy versions of random colour patterns; overlap: share of each label's
     pattern taken from one neighbour (0: unrelated labels, 1: pairs of identical labels)."""
     rng = np.random.default_rng(seed)

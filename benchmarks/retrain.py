@@ -16,6 +16,7 @@ The baseline is the thesis-style Matching Network: ``matching`` with
 hidden=512, random init and 100 Adam epochs at lr 1e-3 (SPEC 2.3-2.4; the
 thesis needed 26 s on its machine). Ratios are baseline / head.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,11 +49,13 @@ def measure(features: dict[str, np.ndarray], repeats: int) -> list[dict[str, obj
     one_x, one_y = features[learned[0]][10:11], [learned[0]]
     new_x, new_y = features[new_label][10:15], [new_label] * 5
     contenders = [(name, name, {}) for name in available_heads()] + [BASELINE]
-    times: dict[str, dict[str, list[float]]] = {c[0]: {"retrain": [], "add_example": [], "add_label": []}
-                                                for c in contenders}
+    times: dict[str, dict[str, list[float]]] = {
+        c[0]: {"retrain": [], "add_example": [], "add_label": []} for c in contenders
+    }
     kinds: dict[str, str] = {}
     for rep in range(repeats + 1):
         for title, name, params in contenders:
+
             def make(name: str = name, params: dict = params):
                 return create_head(name, seed=0, **params)
 
@@ -73,17 +76,26 @@ def measure(features: dict[str, np.ndarray], repeats: int) -> list[dict[str, obj
     rows = []
     for title, name, params in contenders:
         med = {k: statistics.median(v) for k, v in times[title].items()}
-        rows.append({"head": title, "params": params, "update": kinds[title],
-                     **{f"{k}_ms": round(v, 2) for k, v in med.items()},
-                     **{f"{k}_speedup": round(base[k] / max(v, 1e-9), 1) for k, v in med.items()}})
+        rows.append(
+            {
+                "head": title,
+                "params": params,
+                "update": kinds[title],
+                **{f"{k}_ms": round(v, 2) for k, v in med.items()},
+                **{f"{k}_speedup": round(base[k] / max(v, 1e-9), 1) for k, v in med.items()},
+            }
+        )
     return rows
 
 
 def main(argv: list[str] | None = None) -> int:
     """Print the table (or JSON)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sota", default=None,
-                   help="SOTA ImageFolder tree (default: found as the commands find it; `fastvg data get sota`)")
+    p.add_argument(
+        "--sota",
+        default=None,
+        help="SOTA ImageFolder tree (default: found as the commands find it; `fastvg data get sota`)",
+    )
     p.add_argument("--encoder", default="efficientnet-lite0")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", action="store_true")
@@ -99,11 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     data = load_imagefolder(sota, args.encoder)
     rows = measure(data.features, args.repeats)
     if args.json:
-        print(json.dumps({"support": "20-way 10-shot", "encoder": data.encoder, "repeats": args.repeats,
-                          "rows": rows}))
+        print(json.dumps({"support": "20-way 10-shot", "encoder": data.encoder, "repeats": args.repeats, "rows": rows}))
         return 0
-    print(f"20-way 10-shot support (200 {data.encoder} features), median of {args.repeats} runs, "
-          f"ms (speed-up vs {BASELINE[0]})")
+    print(
+        f"20-way 10-shot support (200 {data.encoder} features), median of {args.repeats} runs, "
+        f"ms (speed-up vs {BASELINE[0]})"
+    )
     print(f"{'head':24s} {'retrain':>18s} {'+1 example':>18s} {'+1 label (5)':>18s}  update by")
     for r in rows:
         cells = [f"{r[k + '_ms']:9.1f} ({r[k + '_speedup']:6.1f}x)" for k in ("retrain", "add_example", "add_label")]

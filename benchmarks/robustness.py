@@ -27,6 +27,7 @@ cheaper to start: each child still runs ``fastvg.cli.main`` with its own stdin,
 stdout, memory lock and database connection, and dies by SIGKILL as a real one
 does). SOTA images: José Miguel Cano Santín, CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -163,8 +164,9 @@ class SubprocessLauncher(Launcher):
         out, err, _ = self._paths(tag)
         fin = open(stdin, "rb") if stdin is not None else subprocess.DEVNULL
         with open(out, "wb") as fo, open(err, "wb") as fe:
-            p = subprocess.Popen([*fastvg_command(), *argv], stdin=fin, stdout=fo, stderr=fe,
-                                 env={**os.environ, "FASTVG_PROGRESS": "0"})
+            p = subprocess.Popen(
+                [*fastvg_command(), *argv], stdin=fin, stdout=fo, stderr=fe, env={**os.environ, "FASTVG_PROGRESS": "0"}
+            )
         if stdin is not None:
             fin.close()
         self.handles = [h for h in self.handles if h.alive()]
@@ -238,16 +240,26 @@ class ForkLauncher(Launcher):
 
     def __init__(self, workdir: Path) -> None:
         super().__init__(workdir)
-        self._proc = subprocess.Popen([sys.executable, "-c", _ZYGOTE], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      env={**os.environ, "FASTVG_PROGRESS": "0"}, text=True)
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", _ZYGOTE],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env={**os.environ, "FASTVG_PROGRESS": "0"},
+            text=True,
+        )
         line = self._proc.stdout.readline()
         if line.strip() != "ready":
             raise RuntimeError("the fork server did not start")
 
     def start(self, argv: Sequence[str], stdin: Path | None = None, tag: str = "run") -> Handle:
         out, err, rc = self._paths(tag)
-        req = {"argv": list(argv), "stdin": str(stdin or os.devnull), "stdout": str(out), "stderr": str(err),
-               "rc": str(rc)}
+        req = {
+            "argv": list(argv),
+            "stdin": str(stdin or os.devnull),
+            "stdout": str(out),
+            "stderr": str(err),
+            "rc": str(rc),
+        }
         self._proc.stdin.write(json.dumps(req) + "\n")
         self._proc.stdin.flush()
         pid = int(self._proc.stdout.readline())
@@ -307,8 +319,7 @@ def check_store(launcher: Launcher, memory: Path) -> tuple[bool, list[str], str]
 
 def sota_plan(seed: int) -> list[tuple[str, Path]]:
     """Every SOTA (label, image) once, shuffled with a fixed seed."""
-    pairs = [(d.name, p) for d in sorted(SOTA.iterdir()) if d.is_dir()
-             for p in sorted(d.glob("*.png"))]
+    pairs = [(d.name, p) for d in sorted(SOTA.iterdir()) if d.is_dir() for p in sorted(d.glob("*.png"))]
     random.Random(seed).shuffle(pairs)
     return pairs
 
@@ -337,7 +348,7 @@ def stored_label_of(reply: str) -> str | None:
     """The label a teaching reply says was stored, or None for any other reply."""
     for start in _STORE_REPLIES:
         if reply.startswith(start) and reply.endswith("."):
-            return reply[len(start):-1].replace(" ", "_")
+            return reply[len(start) : -1].replace(" ", "_")
     return None
 
 
@@ -376,8 +387,14 @@ def _check_after_kill(fig: CrashFigures, launcher: Launcher, memory: Path) -> co
     return store_contents(launcher, memory)
 
 
-def _account(fig: CrashFigures, before: collections.Counter, acked: list[tuple[str, str]],
-             next_unacked: tuple[str, str] | None, after: collections.Counter, run: int) -> None:
+def _account(
+    fig: CrashFigures,
+    before: collections.Counter,
+    acked: list[tuple[str, str]],
+    next_unacked: tuple[str, str] | None,
+    after: collections.Counter,
+    run: int,
+) -> None:
     expected = before + collections.Counter(acked)
     missing = expected - after
     surplus = after - expected
@@ -392,8 +409,15 @@ def _account(fig: CrashFigures, before: collections.Counter, acked: list[tuple[s
         fig.failures.append(f"run {run}: examples nobody taught {dict(stray)}")
 
 
-def crash_chat(memory: Path, kills: int, launcher: Launcher, seed: int = 0, per_run: int = 8,
-               min_replies: int = 0, max_runs: int | None = None) -> CrashFigures:
+def crash_chat(
+    memory: Path,
+    kills: int,
+    launcher: Launcher,
+    seed: int = 0,
+    per_run: int = 8,
+    min_replies: int = 0,
+    max_runs: int | None = None,
+) -> CrashFigures:
     """Teach `fastvg chat` through piped input and SIGKILL it at random moments, `kills` times.
 
     Each run gets per_run teaching turns; the kill comes after a random number
@@ -496,8 +520,12 @@ def _png(width: int, height: int, rows: Iterator[bytes] | None = None, colour: i
     for row in rows:
         parts.append(comp.compress(row))
     parts.append(comp.flush())
-    return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", b"".join(parts)) + \
-        _png_chunk(b"IEND", b"")
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _png_chunk(b"IHDR", ihdr)
+        + _png_chunk(b"IDAT", b"".join(parts))
+        + _png_chunk(b"IEND", b"")
+    )
 
 
 def pixel_bombs() -> dict[str, bytes]:
@@ -511,11 +539,13 @@ def pixel_bombs() -> dict[str, bytes]:
     Image.new("RGB", (7000, 7000), (200, 30, 30)).save(buf, format="JPEG", quality=30)
     progressive = io.BytesIO()
     Image.new("RGB", (6000, 6000), (30, 200, 30)).save(progressive, format="JPEG", quality=30, progressive=True)
-    return {"bomb-rgb-7000.png": _png(7000, 7000, colour=2),
-            "bomb-grey16-7000.png": _png(7000, 7000, colour=0, depth=16),
-            "bomb-rgba-7000.png": _png(7000, 7000, colour=6),
-            "bomb-7000.jpg": buf.getvalue(),
-            "bomb-progressive-6000.jpg": progressive.getvalue()}
+    return {
+        "bomb-rgb-7000.png": _png(7000, 7000, colour=2),
+        "bomb-grey16-7000.png": _png(7000, 7000, colour=0, depth=16),
+        "bomb-rgba-7000.png": _png(7000, 7000, colour=6),
+        "bomb-7000.jpg": buf.getvalue(),
+        "bomb-progressive-6000.jpg": progressive.getvalue(),
+    }
 
 
 def make_image_corpus(folder: Path, seed: int = 0) -> list[Case]:
@@ -653,8 +683,9 @@ class BadInputFigures:
         self.refused += not accepted
         want = case.expect
         if (want == "accept" and not accepted) or (want == "refuse" and accepted):
-            self.failures.append(f"{self.channel}: {case.name}: expected {want}, got "
-                                 f"{'accepted' if accepted else 'refused'} ({message})")
+            self.failures.append(
+                f"{self.channel}: {case.name}: expected {want}, got {'accepted' if accepted else 'refused'} ({message})"
+            )
         if not accepted and not clear_message(message):
             self.failures.append(f"{self.channel}: {case.name}: unclear refusal {message!r}")
 
@@ -664,8 +695,9 @@ def clear_message(message: str) -> bool:
     return len(message.strip()) >= 15 and "Traceback" not in message and " " in message.strip()
 
 
-def bad_input_api(memory: Path, encoder: object, images: Sequence[Case],
-                  labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+def bad_input_api(
+    memory: Path, encoder: object, images: Sequence[Case], labels: Sequence[Case] = LABEL_CASES
+) -> BadInputFigures:
     """Every case through the Python API: load_image + Agent.learn, and Agent.learn / respond with odd labels."""
     import numpy as np
 
@@ -709,8 +741,9 @@ def _chat_line(text: str) -> str:
     return text.replace("\r", " ").replace("\n", " ")
 
 
-def bad_input_chat(memory: Path, launcher: Launcher, images: Sequence[Case],
-                   labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+def bad_input_chat(
+    memory: Path, launcher: Launcher, images: Sequence[Case], labels: Sequence[Case] = LABEL_CASES
+) -> BadInputFigures:
     """Every case through `fastvg chat`: /show each image and teach it; teach a good image under each label."""
     fig = BadInputFigures("chat")
     good = SOTA / "banana" / "banana0.png"
@@ -720,8 +753,16 @@ def bad_input_chat(memory: Path, launcher: Launcher, images: Sequence[Case],
     label_cases = [c for c in labels if "\n" not in (c.text or "") and "\r" not in (c.text or "")]
     for case in label_cases:
         lines += [f"/show {good}", _chat_line(f"This is a {case.text}")]
-    lines += ["/show \x00nul-in-path.png", "/show /nonexistent/folder/x.png", "/show /", "/nope",
-              "what is this?", "forget ../x", "forget everything", "no"]
+    lines += [
+        "/show \x00nul-in-path.png",
+        "/show /nonexistent/folder/x.png",
+        "/show /",
+        "/nope",
+        "what is this?",
+        "forget ../x",
+        "forget everything",
+        "no",
+    ]
     script = launcher.workdir / "bad-chat.txt"
     script.write_bytes(("\n".join(lines) + "\n").encode("utf-8") + b"This is a \xff\xfe caf\xe9\nexit\n")
     h = launcher.start(["chat", "--camera", "sim", "--memory", str(memory)], stdin=script, tag="badchat")
@@ -756,8 +797,9 @@ def bad_input_chat(memory: Path, launcher: Launcher, images: Sequence[Case],
     return fig
 
 
-def bad_input_import(memory: Path, launcher: Launcher, images: Sequence[Case], root: Path,
-                     labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+def bad_input_import(
+    memory: Path, launcher: Launcher, images: Sequence[Case], root: Path, labels: Sequence[Case] = LABEL_CASES
+) -> BadInputFigures:
     """`fastvg memory import` of a tree holding every bad image, then of trees named by each odd label."""
     fig = BadInputFigures("import")
     tree = root / "tree"
@@ -863,8 +905,9 @@ def _png_bytes(path: Path) -> bytes:
     return path.read_bytes()
 
 
-def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, uploaders: int = 2,
-                 per_run: int = 8) -> CrashFigures:
+def crash_server(
+    memory: Path, kills: int, launcher: Launcher, seed: int = 0, uploaders: int = 2, per_run: int = 8
+) -> CrashFigures:
     """Upload SOTA images to `fastvg serve` (POST /api/examples) from a few clients; SIGKILL it at random.
 
     The clients upload without pause until the server dies; the kill comes
@@ -890,8 +933,13 @@ def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, up
         lock = threading.Lock()
         bad: list[str] = []
 
-        def upload(srv: Server = srv, lock: threading.Lock = lock, started: list = started, acked: list = acked,
-                   bad: list = bad) -> None:
+        def upload(
+            srv: Server = srv,
+            lock: threading.Lock = lock,
+            started: list = started,
+            acked: list = acked,
+            bad: list = bad,
+        ) -> None:
             with httpx.Client(base_url=srv.url, timeout=60) as client:
                 while True:
                     with lock:
@@ -900,8 +948,11 @@ def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, up
                         key = (label, image_sha(path))
                         started.append(key)
                     try:
-                        r = client.post("/api/examples", data={"label": label},
-                                        files={"image": (path.name, _png_bytes(path), "image/png")})
+                        r = client.post(
+                            "/api/examples",
+                            data={"label": label},
+                            files={"image": (path.name, _png_bytes(path), "image/png")},
+                        )
                     except httpx.HTTPError:
                         return  # the server died under us
                     with lock:
@@ -951,8 +1002,9 @@ def crash_server(memory: Path, kills: int, launcher: Launcher, seed: int = 0, up
     return fig
 
 
-def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
-                   labels: Sequence[Case] = LABEL_CASES) -> BadInputFigures:
+def bad_input_http(
+    memory: Path, launcher: Launcher, images: Sequence[Case], labels: Sequence[Case] = LABEL_CASES
+) -> BadInputFigures:
     """Every case through the HTTP API: POST /api/examples and /api/recognise with each image,
     /api/examples and /api/chat with each label. Refusals must be 4xx JSON with a message, never 5xx."""
     import httpx
@@ -977,15 +1029,33 @@ def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
             if not case.upload:
                 continue
             data = case.path.read_bytes()
-            answer(case, http.post("/api/examples", data={"label": "odd image"},
-                                   files={"image": (case.name, data, "application/octet-stream")}), 201)
-            answer(Case(f"{case.name} (recognise)", case.expect), http.post(
-                "/api/recognise", files={"image": (case.name, data, "application/octet-stream")}), 200)
+            answer(
+                case,
+                http.post(
+                    "/api/examples",
+                    data={"label": "odd image"},
+                    files={"image": (case.name, data, "application/octet-stream")},
+                ),
+                201,
+            )
+            answer(
+                Case(f"{case.name} (recognise)", case.expect),
+                http.post("/api/recognise", files={"image": (case.name, data, "application/octet-stream")}),
+                200,
+            )
         for case in labels:
-            answer(case, http.post("/api/examples", data={"label": case.text},
-                                   files={"image": ("banana0.png", good, "image/png")}), 201)
-            r = http.post("/api/chat", data={"text": f"This is a {case.text}"},
-                          files={"image": ("banana0.png", good, "image/png")})
+            answer(
+                case,
+                http.post(
+                    "/api/examples", data={"label": case.text}, files={"image": ("banana0.png", good, "image/png")}
+                ),
+                201,
+            )
+            r = http.post(
+                "/api/chat",
+                data={"text": f"This is a {case.text}"},
+                files={"image": ("banana0.png", good, "image/png")},
+            )
             said = Case(f"{case.name} (chat)", "either")
             if r.status_code == 200:
                 fig.record(said, "store" in r.json()["actions"], r.json()["text"])
@@ -993,11 +1063,15 @@ def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
                 fig.record(said, False, r.json().get("message", ""))
             else:
                 fig.failures.append(f"http: chat {case.name}: {r.status_code} {r.text[:300]}")
-        for case, r in [(Case("no image field", "refuse"), http.post("/api/examples", data={"label": "x"})),
-                        (Case("no label field", "refuse"), http.post(
-                            "/api/examples", files={"image": ("b.png", good, "image/png")})),
-                        (Case("json body", "refuse"), http.post("/api/examples", json={"label": "x"})),
-                        (Case("empty chat", "refuse"), http.post("/api/chat", data={"text": ""}))]:
+        for case, r in [
+            (Case("no image field", "refuse"), http.post("/api/examples", data={"label": "x"})),
+            (
+                Case("no label field", "refuse"),
+                http.post("/api/examples", files={"image": ("b.png", good, "image/png")}),
+            ),
+            (Case("json body", "refuse"), http.post("/api/examples", json={"label": "x"})),
+            (Case("empty chat", "refuse"), http.post("/api/chat", data={"text": ""})),
+        ]:
             answer(case, r, 201 if "chat" not in case.name else 200)
     rc = srv.stop()
     if (rc is not None and rc > 0) or "Traceback" in srv.handle.errors():
@@ -1009,8 +1083,9 @@ def bad_input_http(memory: Path, launcher: Launcher, images: Sequence[Case],
 
 
 #: characters a terminal acts on: escape, bell, other C0/C1 controls, bidi overrides and isolates, zero widths
-_TERMINAL_CONTROLS = set(map(chr, [*range(9), *range(11, 32), *range(0x7F, 0xA0)])) | \
-    set("\u200b\u200c\u200d\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+_TERMINAL_CONTROLS = set(map(chr, [*range(9), *range(11, 32), *range(0x7F, 0xA0)])) | set(
+    "\u200b\u200c\u200d\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069"
+)
 #: a zip member name that sets the window title, clears the screen and prints a fake failure, reversed
 ESCAPE_MEMBER = "apple/\x1b]0;pwned\x07\x1b[2J\x1b[1;31mmemory check FAILED\x1b[0m\u202egnp.png"
 
@@ -1060,17 +1135,28 @@ def hostile_http(memory: Path, launcher: Launcher) -> BadInputFigures:
 
     with httpx.Client(base_url=srv.url, timeout=300) as http:
         post_zip(Case("zip member names with escape sequences", "accept"), _zip_bytes({ESCAPE_MEMBER: good}))
-        post_zip(Case("zip with manifest.json nested 100,000 deep", "refuse"),
-                 _zip_bytes({"manifest.json": deep_json(), "apple/a.png": good}))
+        post_zip(
+            Case("zip with manifest.json nested 100,000 deep", "refuse"),
+            _zip_bytes({"manifest.json": deep_json(), "apple/a.png": good}),
+        )
         bomb = _png(7000, 7000, colour=2)
-        post_zip(Case("13 KB zip of ten 7000 x 7000 PNGs", "refuse"),
-                 _zip_bytes({f"bomb/{i}.png": bomb for i in range(10)}))
+        post_zip(
+            Case("13 KB zip of ten 7000 x 7000 PNGs", "refuse"), _zip_bytes({f"bomb/{i}.png": bomb for i in range(10)})
+        )
         for case, r in [
-            (Case("Origin: null chat (forget everything)", "refuse"),
-             http.post("/api/chat", data={"text": "forget everything"}, headers={"Origin": "null"})),
-            (Case("Origin: null upload", "refuse"),
-             http.post("/api/examples", data={"label": "iframe"}, headers={"Origin": "null"},
-                       files={"image": ("b.png", good, "image/png")})),
+            (
+                Case("Origin: null chat (forget everything)", "refuse"),
+                http.post("/api/chat", data={"text": "forget everything"}, headers={"Origin": "null"}),
+            ),
+            (
+                Case("Origin: null upload", "refuse"),
+                http.post(
+                    "/api/examples",
+                    data={"label": "iframe"},
+                    headers={"Origin": "null"},
+                    files={"image": ("b.png", good, "image/png")},
+                ),
+            ),
             (Case("Origin: null forget", "refuse"), http.delete("/api/labels/apple", headers={"Origin": "null"})),
         ]:
             if r.status_code >= 500:
@@ -1090,8 +1176,10 @@ def hostile_http(memory: Path, launcher: Launcher) -> BadInputFigures:
     rc, out, err = launcher.run(["memory", "list", "--examples", "--memory", str(memory)], tag="list-escapes")
     shown = set(out + err) & _TERMINAL_CONTROLS
     if rc != 0 or shown:
-        fig.failures.append(f"http-hostile: memory list --examples exit {rc}, printed controls "
-                            f"{sorted(map(hex, map(ord, shown)))}: {out[-500:]!r}")
+        fig.failures.append(
+            f"http-hostile: memory list --examples exit {rc}, printed controls "
+            f"{sorted(map(hex, map(ord, shown)))}: {out[-500:]!r}"
+        )
     ok, _, text = check_store(launcher, memory)
     if not ok:
         fig.failures.append(f"http-hostile: memory check failed:\n{text}")
@@ -1124,8 +1212,11 @@ def _hostile_websockets(fig: BadInputFigures, srv: Server) -> None:
                 if exc.rcvd is None:
                     fig.failures.append(f"http-hostile: {case.name}: the socket was dropped without a close frame")
                 else:
-                    fig.record(case, False, f"the server closed the socket: {exc.rcvd.code} "
-                                            f"{exc.rcvd.reason or 'the message was refused'}")
+                    fig.record(
+                        case,
+                        False,
+                        f"the server closed the socket: {exc.rcvd.code} {exc.rcvd.reason or 'the message was refused'}",
+                    )
                 return
             if reply.get("type") == "error" and int(reply.get("status", 500)) < 500:
                 fig.record(case, False, str(reply.get("message", "")))
@@ -1168,8 +1259,9 @@ def _rss_mb(pid: int, field_name: str) -> float:
     return 0.0
 
 
-def bomb_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: float = 30.0, seed: int = 0,
-              limit_mb: float = 1024.0) -> BombFigures:
+def bomb_load(
+    memory: Path, launcher: Launcher, clients: int = 8, seconds: float = 30.0, seed: int = 0, limit_mb: float = 1024.0
+) -> BombFigures:
     """`clients` threads sending nothing but pixel bombs (issue 14's, and a 4096 x 4096 RGBA PNG at the pixel limit,
     which is decoded) to /api/recognise, /api/examples, /api/chat and as bursts of 8 WebSocket frames; the
     server's peak resident memory (VmHWM) must stay under limit_mb. Every answer must be 2xx or 4xx
@@ -1223,8 +1315,7 @@ def bomb_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: float
                                 ws.send(json.dumps({"type": "frame", "id": i, "image": urls[rng.choice(names)]}))
                             for _ in range(8):
                                 msg = json.loads(ws.recv(timeout=300))
-                                note("ws", int(msg.get("status", 200)) if msg.get("type") == "error" else 200,
-                                     str(msg))
+                                note("ws", int(msg.get("status", 200)) if msg.get("type") == "error" else 200, str(msg))
                 except (httpx.HTTPError, OSError, TimeoutError, ConnectionClosed) as exc:
                     with lock:
                         fig.failures.append(f"bombs: {type(exc).__name__}: {exc}")
@@ -1254,8 +1345,9 @@ def bomb_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: float
     if not fig.rss_peak_mb:
         fig.failures.append("bombs: the server's peak memory could not be read (no /proc?)")
     elif fig.rss_peak_mb >= limit_mb:
-        fig.failures.append(f"bombs: the server's peak resident memory was {fig.rss_peak_mb:.0f} MB, "
-                            f"over the {limit_mb:.0f} MB target")
+        fig.failures.append(
+            f"bombs: the server's peak resident memory was {fig.rss_peak_mb:.0f} MB, over the {limit_mb:.0f} MB target"
+        )
     rc = srv.stop()
     if (rc is not None and rc > 0) or "Traceback" in srv.handle.errors():
         fig.failures.append(f"bombs: serve exited {rc}: {srv.handle.errors()[-2000:]}")
@@ -1286,8 +1378,9 @@ class LoadFigures:
 LOAD_LABELS = ("apple", "banana", "cup", "desk_lamp", "rubber_duck")
 
 
-def server_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: float = 60.0,
-                seed: int = 0) -> LoadFigures:
+def server_load(
+    memory: Path, launcher: Launcher, clients: int = 8, seconds: float = 60.0, seed: int = 0
+) -> LoadFigures:
     """`clients` threads mixing uploads, recognitions, label listings and forgets against one `fastvg serve`.
 
     Intended errors: 404 for forgetting a label that another client just
@@ -1317,8 +1410,11 @@ def server_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: flo
                 path = rng.choice(images[label])
                 if roll < 0.45:
                     kind = "upload"
-                    r = http.post("/api/examples", data={"label": label},
-                                  files={"image": (path.name, path.read_bytes(), "image/png")})
+                    r = http.post(
+                        "/api/examples",
+                        data={"label": label},
+                        files={"image": (path.name, path.read_bytes(), "image/png")},
+                    )
                     ok = r.status_code == 201
                 elif roll < 0.8:
                     kind = "recognise"
@@ -1367,8 +1463,7 @@ def server_load(memory: Path, launcher: Launcher, clients: int = 8, seconds: flo
     fig.final_counts = dict(listed)
     fig.consistent = expected == dict(listed) == api_counts
     if not fig.consistent:
-        fig.failures.append(f"counts differ: uploads-forgets {expected}, memory list {dict(listed)}, "
-                            f"API {api_counts}")
+        fig.failures.append(f"counts differ: uploads-forgets {expected}, memory list {dict(listed)}, API {api_counts}")
     return fig
 
 
@@ -1377,8 +1472,11 @@ def _scores_ok(body: dict) -> bool:
     scores = [p["score"] for p in preds]
     # each score is that label's own calibrated chance of being right (fewshot/calibration.py), so a row
     # need not sum to one; each is a probability and they come best first
-    return all(0.0 <= s <= 1.0 for s in scores) and \
-        scores == sorted(scores, reverse=True) and {p["label"] for p in preds} <= set(LOAD_LABELS)
+    return (
+        all(0.0 <= s <= 1.0 for s in scores)
+        and scores == sorted(scores, reverse=True)
+        and {p["label"] for p in preds} <= set(LOAD_LABELS)
+    )
 
 
 # ------------------------------------------------------------------ figures
@@ -1397,8 +1495,12 @@ def run_fuzz(scale: int) -> tuple[int, list[str]]:
     import test_fuzz_dialogue as fuzz
 
     failures = []
-    for name in ("test_parser_never_raises", "test_policy_always_answers_in_a_spec_form",
-                 "test_conversations_stay_in_spec_forms", "test_reply_forms_reject_other_text"):
+    for name in (
+        "test_parser_never_raises",
+        "test_policy_always_answers_in_a_spec_form",
+        "test_conversations_stay_in_spec_forms",
+        "test_reply_forms_reject_other_text",
+    ):
         try:
             getattr(fuzz, name)()
         except Exception as exc:  # a failing property is a figure, not a crash of this script
@@ -1412,11 +1514,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--server-kills", type=int, default=50, help="SIGKILLs of `fastvg serve` (default 50)")
     parser.add_argument("--load-seconds", type=float, default=60.0, help="length of the load test (default 60)")
     parser.add_argument("--clients", type=int, default=8, help="concurrent clients in the load test (default 8)")
-    parser.add_argument("--bomb-seconds", type=float, default=30.0,
-                        help="length of the pixel-bomb test, by --clients clients (default 30)")
+    parser.add_argument(
+        "--bomb-seconds",
+        type=float,
+        default=30.0,
+        help="length of the pixel-bomb test, by --clients clients (default 30)",
+    )
     parser.add_argument("--fuzz-scale", type=int, default=5, help="times the fuzz tests' default cases (default 5)")
-    parser.add_argument("--real", action="store_true",
-                        help="start every command as a fresh fastvg process instead of forking a preloaded one")
+    parser.add_argument(
+        "--real",
+        action="store_true",
+        help="start every command as a fresh fastvg process instead of forking a preloaded one",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--keep", metavar="DIR", default=None, help="work in DIR and keep it (default: a temp dir)")
@@ -1434,23 +1543,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             crash = crash_chat(work / "chat-memory", args.kills, launcher, seed=args.seed)
             details["crash_chat"] = asdict(crash)
             failures += crash.failures
-            figures["`fastvg chat` SIGKILLs survived (store check passed, nothing acknowledged lost)"] = \
+            figures["`fastvg chat` SIGKILLs survived (store check passed, nothing acknowledged lost)"] = (
                 f"{crash.survived} / {crash.kills}"
+            )
             lost, acked = crash.lost, crash.acknowledged
             if server:
                 scrash = crash_server(work / "serve-memory", args.server_kills, launcher, seed=args.seed)
                 details["crash_server"] = asdict(scrash)
                 failures += scrash.failures
-                figures["`fastvg serve` SIGKILLs during uploads survived"] = \
-                    f"{scrash.survived} / {scrash.kills}"
+                figures["`fastvg serve` SIGKILLs during uploads survived"] = f"{scrash.survived} / {scrash.kills}"
                 lost, acked = lost + scrash.lost, acked + scrash.acknowledged
             figures["acknowledged examples lost"] = f"{lost} of {acked}"
             corpus = make_image_corpus(work / "corpus", seed=args.seed)
             from fastvg.vision.encoders import load_encoder
 
-            channels = [bad_input_api(work / "bad-api", load_encoder("efficientnet-lite0"), corpus),
-                        bad_input_chat(work / "bad-chat", launcher, corpus),
-                        bad_input_import(work / "bad-import", launcher, corpus, work / "trees")]
+            channels = [
+                bad_input_api(work / "bad-api", load_encoder("efficientnet-lite0"), corpus),
+                bad_input_chat(work / "bad-chat", launcher, corpus),
+                bad_input_import(work / "bad-import", launcher, corpus, work / "trees"),
+            ]
             if server:
                 channels.append(bad_input_http(work / "bad-http", launcher, corpus))
                 channels.append(hostile_http(work / "hostile-http", launcher))
@@ -1463,30 +1574,36 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{sum(c.tried for c in channels if c.channel == 'http-hostile')} crafted requests, through "
                 f"{', '.join(c.channel for c in channels)}): {sum(c.accepted for c in channels)} accepted, "
                 f"{sum(c.refused for c in channels)} refused clearly, "
-                f"{sum(len(c.failures) for c in channels)} mishandled")
+                f"{sum(len(c.failures) for c in channels)} mishandled"
+            )
             if server:
-                load = server_load(work / "load-memory", launcher, clients=args.clients,
-                                   seconds=args.load_seconds, seed=args.seed)
+                load = server_load(
+                    work / "load-memory", launcher, clients=args.clients, seconds=args.load_seconds, seed=args.seed
+                )
                 details["load"] = {**asdict(load), "requests_per_second": load.requests_per_second}
                 failures += load.failures
                 kinds = ", ".join(f"{v} {k}" for k, v in sorted(load.by_kind.items()))
                 figures["requests served under load"] = (
                     f"{load.requests} in {load.seconds:.0f} s by {load.clients} clients ({kinds}); "
                     f"{len(load.failures)} unintended errors, {load.intended_errors} intended 404s; "
-                    f"final counts {'consistent' if load.consistent else 'INCONSISTENT'}")
-                bombs = bomb_load(work / "bomb-memory", launcher, clients=args.clients, seconds=args.bomb_seconds,
-                                  seed=args.seed)
+                    f"final counts {'consistent' if load.consistent else 'INCONSISTENT'}"
+                )
+                bombs = bomb_load(
+                    work / "bomb-memory", launcher, clients=args.clients, seconds=args.bomb_seconds, seed=args.seed
+                )
                 details["bombs"] = asdict(bombs)
                 failures += bombs.failures
                 answered = ", ".join(f"{v} x {k}" for k, v in bombs.by_status.items())
                 figures["server peak memory, clients sending only pixel bombs"] = (
                     f"{bombs.rss_peak_mb:.0f} MB (target < {bombs.limit_mb:.0f} MB; {bombs.rss_start_mb:.0f} MB "
                     f"at start), {bombs.requests} answers in {bombs.seconds:.0f} s by {bombs.clients} clients "
-                    f"({answered}); {len(bombs.failures)} failures")
+                    f"({answered}); {len(bombs.failures)} failures"
+                )
         cases, fuzz_failures = run_fuzz(args.fuzz_scale)
         failures += fuzz_failures
-        figures["fuzz cases run (parser, policy, conversation turns)"] = \
+        figures["fuzz cases run (parser, policy, conversation turns)"] = (
             f"{cases}, {len(fuzz_failures)} failing properties"
+        )
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
@@ -1497,8 +1614,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({"figures": figures, "details": details}, indent=1, ensure_ascii=False))
     else:
         print(_table(figures))
-        print(f"\n({details['seconds']} s; processes: {details['launcher']}; "
-              f"{len(failures)} failures{': ' + failures[0][:500] if failures else ''})")
+        print(
+            f"\n({details['seconds']} s; processes: {details['launcher']}; "
+            f"{len(failures)} failures{': ' + failures[0][:500] if failures else ''})"
+        )
     return 0 if not failures else 1
 
 

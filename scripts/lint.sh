@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The static checks of src/: ruff (lint), mypy (types) and lint-imports (the import layers and
+# The static checks: ruff (lint of src/, format of src/, tests/, benchmarks/), mypy (types of src/) and lint-imports (the import layers and
 # "no cycles" contracts in pyproject.toml). scripts/test.sh runs it before the tests.
 #
 #   bash scripts/lint.sh            # mode from FASTVG_LINT, default below
@@ -10,8 +10,8 @@
 # Every tool runs even when an earlier one found something, so one run shows everything.
 set -uo pipefail
 cd "$(dirname "$0")/.."
-# warn until mypy is clean on the whole of src/; then make this strict (issue 12)
-DEFAULT_MODE=warn
+# strict: CI fails on any finding (FASTVG_LINT=warn prints them and goes on, e.g. while editing)
+DEFAULT_MODE=strict
 MODE=${FASTVG_LINT:-$DEFAULT_MODE}
 case "$MODE" in
   off) exit 0 ;;
@@ -26,6 +26,7 @@ run() {  # run NAME CMD...: print a header, run, remember a failure
   if ! "$@"; then failed+=("$name"); fi
 }
 run "ruff check" "$BIN/ruff" check src
+run "ruff format" "$BIN/ruff" format --check src tests benchmarks
 run "mypy" "$BIN/mypy"
 run "lint-imports" "$BIN/lint-imports" --no-cache
 if [ ${#failed[@]} -eq 0 ]; then

@@ -5,6 +5,7 @@ on a fresh clone), else ../shared/datasets beside the repository, else the per-u
 `fastvg data get sota` / `fastvg data get omniglot` fill. Every test that needs data skips, with the
 reason, when it is absent: use the `sota` fixture or sota_path(), which skip by themselves.
 """
+
 from __future__ import annotations
 
 import os
@@ -50,9 +51,14 @@ def sota_path(label: str, i: int) -> Path:
 
 
 #: Colour and shape of each generated "object" (generated_path): distinct enough for any encoder.
-_GENERATED_LOOKS = {"apple": ((200, 30, 30), "disk"), "banana": ((230, 210, 40), "bar"),
-                    "cup": ((40, 90, 200), "square"), "pen": ((30, 30, 30), "bar"),
-                    "laptop": ((120, 120, 130), "square"), "desk_lamp": ((20, 160, 60), "disk")}
+_GENERATED_LOOKS = {
+    "apple": ((200, 30, 30), "disk"),
+    "banana": ((230, 210, 40), "bar"),
+    "cup": ((40, 90, 200), "square"),
+    "pen": ((30, 30, 30), "bar"),
+    "laptop": ((120, 120, 130), "square"),
+    "desk_lamp": ((20, 160, 60), "disk"),
+}
 _GENERATED_DIR: Path | None = None
 
 
@@ -71,7 +77,7 @@ def generated_image(label: str, i: int, size: int = 224) -> np.ndarray:
     cy, cx = size / 2 + rng.uniform(-0.12, 0.12, 2) * size
     r = size * rng.uniform(0.18, 0.26)
     if shape == "disk":
-        mask = (yy - cy) ** 2 + (xx - cx) ** 2 < r ** 2
+        mask = (yy - cy) ** 2 + (xx - cx) ** 2 < r**2
     elif shape == "bar":
         mask = (abs(yy - cy) < r * 0.3) & (abs(xx - cx) < r * 1.4)
     else:
@@ -132,7 +138,7 @@ def sota_features(sota, encoder) -> dict[str, np.ndarray]:
     paths = [sota_path(lbl, i) for lbl in SOTA_LABELS for i in range(20)]
     feats = encode_files(encoder, paths, cache)
     cache.close()
-    return {lbl: feats[j * 20:(j + 1) * 20] for j, lbl in enumerate(SOTA_LABELS)}
+    return {lbl: feats[j * 20 : (j + 1) * 20] for j, lbl in enumerate(SOTA_LABELS)}
 
 
 @pytest.fixture()

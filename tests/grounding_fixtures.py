@@ -5,6 +5,7 @@ saturated pixels (plus one bin for grey), so crops of a red object and a blue
 one have near-orthogonal features and a few-shot head tells them apart exactly;
 no weights, no data set, milliseconds per crop.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -45,7 +46,7 @@ def object_image(label: str, rng: np.random.Generator, size: tuple[int, int] = (
     w, h = size
     img = np.empty((h, w, 3), dtype=np.float32)
     img[:] = COLOURS[label]
-    img[h // 3:h // 2] *= 0.7
+    img[h // 3 : h // 2] *= 0.7
     img += rng.normal(0, 6, img.shape)
     return np.clip(img, 0, 255).astype(np.uint8)
 

@@ -1,4 +1,5 @@
 """A scripted tutoring session through the Python API, on real SOTA frames and real weights."""
+
 import shutil
 
 import numpy as np
@@ -28,10 +29,10 @@ def taught(tmp_path_factory, sota):
             article = "an" if spoken[0] in "aeiou" else "a"
             for i in range(5):
                 reply = agent.respond(f"This is {article} {spoken}.", frame(lbl, i))
-                expected = (f"I am learning {spoken}." if i == 4 else f"Please, show me more examples of {spoken}.")
+                expected = f"I am learning {spoken}." if i == 4 else f"Please, show me more examples of {spoken}."
                 assert reply.text == expected
                 assert reply.actions == (("store", "retrain") if i == 4 else ("store",))
-            assert agent.learned_labels() == sorted(TAUGHT[:TAUGHT.index(lbl) + 1])
+            assert agent.learned_labels() == sorted(TAUGHT[: TAUGHT.index(lbl) + 1])
         reply = agent.respond("this is an apple", frame("apple", 5))
         assert reply.text == "I am updating my systems on apple."
         agent.respond("that is not what I said")  # back to 5 apples
@@ -51,8 +52,9 @@ def test_untaught_frames_are_recognised(taught, tmp_path):
         for lbl in TAUGHT:
             for i in range(10, 15):
                 preds = agent.recognise(frame(lbl, i))
-                assert [p.label for p in preds] == sorted([p.label for p in preds], key=lambda x: -dict(
-                    (p.label, p.score) for p in preds)[x])
+                assert [p.label for p in preds] == sorted(
+                    [p.label for p in preds], key=lambda x: -dict((p.label, p.score) for p in preds)[x]
+                )
                 assert all(0.0 <= p.score <= 1.0 for p in preds) and len(preds) == 5
                 right += preds[0].label == lbl
         assert right >= 20, f"only {right} of 25 untaught frames recognised"

@@ -3,6 +3,7 @@
 Real SOTA frames (Cano Santín 2019, CC BY 4.0) and the real encoder; the
 prototype head has partial_fit, a head without it falls back to a refit.
 """
+
 import json
 
 import numpy as np
@@ -68,10 +69,10 @@ def test_incremental_learning_equals_a_full_refit(sota, queries, tmp_path):
         type_ = type(agent.model.head)
         type_.partial_fit = lambda self, x, y: calls.append(len(y)) or real(self, x, y)
         try:
-            teach(agent, sota, "banana", range(5))   # a new label joins the head from its first example
+            teach(agent, sota, "banana", range(5))  # a new label joins the head from its first example
             assert calls == [1] * 5
             assert_same_as_full_refit(agent, queries)
-            teach(agent, sota, "cup", range(6))      # learned at 5, updated at 6
+            teach(agent, sota, "cup", range(6))  # learned at 5, updated at 6
             assert calls == [1] * 11
             assert_same_as_full_refit(agent, queries)
             r = agent.respond("what is this?", frame(sota, "apple", 10))
@@ -184,8 +185,9 @@ def test_feature_snapshot_follows_every_change(sota, encoder, tmp_path, monkeypa
     labels = [lbl for lbl in ("apple", "boot", "cup") for _ in range(8)]
     snap = tmp_path / "m" / "features" / f"{encoder.name}.json"
     with Memory.open(tmp_path / "m") as mem:
-        mem.add_many([(f, lbl, "test") for f, lbl in zip(frames[:20], labels[:20])],
-                     [{encoder.name: v} for v in feats[:20]])
+        mem.add_many(
+            [(f, lbl, "test") for f, lbl in zip(frames[:20], labels[:20])], [{encoder.name: v} for v in feats[:20]]
+        )
         x, got_labels, _ = mem.feature_matrix(encoder)
         assert got_labels == labels[:20] and np.array_equal(x, feats[:20])
         assert json.loads(snap.read_text())["rows"] == 20
@@ -236,8 +238,9 @@ def test_every_write_method_keeps_support_and_head_in_step(tmp_path, sota, encod
         assert agent.rename("banana", "yellow thing") == 6
         assert_support_matches_memory(agent)
         assert_same_as_full_refit(agent, queries)
-        added, skipped = agent.import_frames([("pen", frame(sota, "pen", i), "test") for i in range(5)]
-                                             + [("apple", frame(sota, "apple", 0), "test")])
+        added, skipped = agent.import_frames(
+            [("pen", frame(sota, "pen", i), "test") for i in range(5)] + [("apple", frame(sota, "apple", 0), "test")]
+        )
         assert (added, skipped) == (5, 1)
         assert "pen" in agent.learned_labels()
         assert_support_matches_memory(agent)

@@ -9,6 +9,7 @@ case is accepted or refused with a clear message, never a traceback, and the
 store stays intact (`fastvg memory check` exits 0). The HTTP API's share is in
 test_server_exposure.py.
 """
+
 from __future__ import annotations
 
 import sys
@@ -52,7 +53,7 @@ def test_corpus_is_what_it_claims(corpus):
     assert struct.unpack(">II", data[16:24]) == (20000, 20000) and 20000 * 20000 > MAX_PIXELS
     assert data[37:41] == b"IDAT"
     (n,) = struct.unpack(">I", data[33:37])
-    assert len(zlib.decompressobj().decompress(data[41:41 + n], 1 << 20)) == 1 << 20  # real pixel data
+    assert len(zlib.decompressobj().decompress(data[41 : 41 + n], 1 << 20)) == 1 << 20  # real pixel data
     from PIL import Image
 
     with Image.open(by["grey-16bit.png"].path) as img:
@@ -103,10 +104,14 @@ def test_python_api(tmp_path, corpus, plumbing_encoder):
 
     with Memory.open(tmp_path / "m") as mem:
         assert mem.check().ok
-        assert not [e for e in mem.examples() if not (tmp_path / "m" / e.image).resolve().is_relative_to(
-            (tmp_path / "m" / "images").resolve())]
+        assert not [
+            e
+            for e in mem.examples()
+            if not (tmp_path / "m" / e.image).resolve().is_relative_to((tmp_path / "m" / "images").resolve())
+        ]
         assert mem.count("odd_image") == sum(c.expect == "accept" for c in corpus) + sum(
-            c.expect == "either" and _loads(c.path) for c in corpus)
+            c.expect == "either" and _loads(c.path) for c in corpus
+        )
 
 
 def _loads(path: Path) -> bool:

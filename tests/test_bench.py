@@ -3,6 +3,7 @@
 Timings are not asserted (the machine is shared); structure, units and the
 bench's own sanity checks are. SOTA: José Miguel Cano Santín (2019), CC BY 4.0.
 """
+
 import json
 import math
 
@@ -31,13 +32,25 @@ def _positive(v) -> bool:
 
 def test_json_has_every_figure(quick_result):
     r = quick_result
-    for key in ("encode_ms_per_image_batch32", "encode_ms_per_image_batch32_torch", "encode_ms_single_frame",
-                "encode_ms_single_frame_torch"):
+    for key in (
+        "encode_ms_per_image_batch32",
+        "encode_ms_per_image_batch32_torch",
+        "encode_ms_single_frame",
+        "encode_ms_single_frame_torch",
+    ):
         assert _positive(r[key]), key
     assert r["encoder"] == "efficientnet-lite0" and r["encoder_backend"] == "onnx" and r["head"] == "prototype"
     assert r["sizes"] == [10, 100] and "cold_start_s_10000" in r and r["cold_start_s_10000"] is None
-    for key in ("recognise_ms", "recognise_ms_baseline", "learn_ms", "learn_ms_baseline", "cold_start_s",
-                "feature_load_s", "feature_load_s_baseline", "update_ms"):
+    for key in (
+        "recognise_ms",
+        "recognise_ms_baseline",
+        "learn_ms",
+        "learn_ms_baseline",
+        "cold_start_s",
+        "feature_load_s",
+        "feature_load_s_baseline",
+        "update_ms",
+    ):
         assert set(r[key]) == {"10", "100"}, key
         assert all(_positive(v) for v in r[key].values()), key
     assert _positive(r["cold_start_process_s"]) and r["cold_start_process_error"] is None
@@ -77,5 +90,6 @@ def test_bench_memory_is_a_consistent_store_of_real_features(sota, encoder, tmp_
     ratio = x[copy] / np.maximum(bank.features[1][:PER_LABEL], 1e-6)
     assert not np.allclose(ratio, 1.0)  # perturbed copies of label 1's features
     cos = np.sum(x[copy] * bank.features[1][:PER_LABEL], axis=1) / (
-        np.linalg.norm(x[copy], axis=1) * np.linalg.norm(bank.features[1][:PER_LABEL], axis=1))
+        np.linalg.norm(x[copy], axis=1) * np.linalg.norm(bank.features[1][:PER_LABEL], axis=1)
+    )
     assert np.all(cos > 0.8)

@@ -1,5 +1,6 @@
 """The memory's own confidence model (fastvg.fewshot.calibration) on generated features with known overlap,
 the capped tier of labels still learning, and the measurement behind `fastvg calibration`."""
+
 import math
 
 import numpy as np
@@ -17,8 +18,9 @@ from fastvg.fewshot.calibration import (
 )
 
 
-def clusters(n_labels: int, per_label: int, spread: float, dim: int = 64, seed: int = 0,
-             pairs: float = 0.0) -> tuple[np.ndarray, list[str], np.ndarray]:
+def clusters(
+    n_labels: int, per_label: int, spread: float, dim: int = 64, seed: int = 0, pairs: float = 0.0
+) -> tuple[np.ndarray, list[str], np.ndarray]:
     """Non-negative features around random centres; pairs: how far each odd label's centre is pulled
     onto its even neighbour's (0: unrelated, 1: the same centre); returns features, labels, centres."""
     rng = np.random.default_rng(seed)
@@ -73,7 +75,7 @@ def test_overlapping_pairs_keep_the_top_tier_honest():
     head = make().fit(x, y)
     q, qy, _ = clusters(12, 20, spread=0.08, seed=2, pairs=0.97)
     tiers, best = tiers_of(model, head, q[1::2])
-    right = (np.asarray(head.classes_)[best] == np.asarray(qy)[1::2])
+    right = np.asarray(head.classes_)[best] == np.asarray(qy)[1::2]
     sure = tiers == "sure"
     assert right.mean() < 0.9  # the set really is hard
     assert sure.sum() == 0 or right[sure].mean() >= 0.9
@@ -109,8 +111,7 @@ def test_held_out_frames_score_every_example_once_each_way():
 
 
 def test_bounds_and_thresholds():
-    assert error_bound(np.array([0.0]), np.array([32.0]))[0] <= 0.05 < error_bound(np.array([0.0]),
-                                                                                np.array([20.0]))[0]
+    assert error_bound(np.array([0.0]), np.array([32.0]))[0] <= 0.05 < error_bound(np.array([0.0]), np.array([20.0]))[0]
     conf = np.linspace(0.0, 1.0, 200)
     right = conf > 0.3  # everything above 0.3 right
     t = conformal_threshold(conf, right, np.ones(200), precision=0.95)

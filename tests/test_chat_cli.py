@@ -1,4 +1,5 @@
 """The terminal chat and the memory commands as a user runs them: subprocesses, piped input, real weights."""
+
 import json
 import os
 import signal
@@ -29,8 +30,10 @@ def replies(stdout):
 
 def test_done_when_example(tmp_path):
     """The issue's own check: one piped line shows an image, the next teaches it (a generated picture)."""
-    out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")],
-              f"/show {generated_path('apple', 0)}\nthis is an apple\n")
+    out = run(
+        ["chat", "--camera", "sim", "--memory", str(tmp_path / "m")],
+        f"/show {generated_path('apple', 0)}\nthis is an apple\n",
+    )
     assert out.stdout == "S> Please, show me more examples of apple.\n"
 
 
@@ -44,11 +47,18 @@ def test_scripted_session_restart_and_memory_commands(sota, tmp_path, monkeypatc
     lines += [f"/show {sota_path('banana', 15)}", "what's this?", "yes", "what do you know?", "exit", "never read"]
     out = run(["chat", "--camera", "sim", "--memory", mem], "\n".join(lines) + "\n")
     got = replies(out.stdout)
-    assert got[:10] == (["Please, show me more examples of apple."] * 4 + ["I am learning apple."]
-                        + ["Please, show me more examples of banana."] * 4 + ["I am learning banana."])
+    assert got[:10] == (
+        ["Please, show me more examples of apple."] * 4
+        + ["I am learning apple."]
+        + ["Please, show me more examples of banana."] * 4
+        + ["I am learning banana."]
+    )
     # two labels: too few to calibrate, so the memory's prior asks (a "yes" then stores the frame)
-    assert got[10] in ("This is a banana. Am I right?", "I think this is a banana. Am I right?",
-                       "I am not sure. Is this a banana?")
+    assert got[10] in (
+        "This is a banana. Am I right?",
+        "I think this is a banana. Am I right?",
+        "I am not sure. Is this a banana?",
+    )
     assert got[11] in ("Great!", "I am updating my systems on banana.")
     assert got[12] == "I know: apple (5 examples), banana (6 examples)."
     assert got[13] == "Goodbye!" and len(got) == 14
@@ -59,8 +69,11 @@ def test_scripted_session_restart_and_memory_commands(sota, tmp_path, monkeypatc
 
     # a new process finds everything it learned
     out = run(["chat", "--camera", f"image:{sota_path('apple', 17)}", "--memory", mem], "what is this\n")
-    assert replies(out.stdout)[0] in ("This is an apple. Am I right?", "I think this is an apple. Am I right?",
-                                      "I am not sure. Is this an apple?")
+    assert replies(out.stdout)[0] in (
+        "This is an apple. Am I right?",
+        "I think this is an apple. Am I right?",
+        "I am not sure. Is this an apple?",
+    )
 
     run(["memory", "rename", "banana", "yellow fruit", "--memory", mem])
     run(["memory", "forget", "apple", "--memory", mem])
@@ -90,11 +103,22 @@ def test_user_errors_are_messages_not_tracebacks(sota, tmp_path):
     noimg.write_text("just some text")
     empty = tmp_path / "empty.png"
     empty.write_bytes(b"")
-    script = "\n".join([
-        "this is an apple",  # nothing shown yet
-        f"/show {bad}", f"/show {noimg}", f"/show {empty}", f"/show {tmp_path / 'missing.png'}",
-        f"/show {sota_path('apple', 0)}", "this is a " + "x" * 10_000, "this is ../x", "this is an apple",
-    ]) + "\n"
+    script = (
+        "\n".join(
+            [
+                "this is an apple",  # nothing shown yet
+                f"/show {bad}",
+                f"/show {noimg}",
+                f"/show {empty}",
+                f"/show {tmp_path / 'missing.png'}",
+                f"/show {sota_path('apple', 0)}",
+                "this is a " + "x" * 10_000,
+                "this is ../x",
+                "this is an apple",
+            ]
+        )
+        + "\n"
+    )
     out = run(["chat", "--camera", "sim", "--memory", mem], script)
     got = replies(out.stdout)
     assert got[0] == "I can't see anything. Show me the object first."
@@ -112,8 +136,14 @@ def test_user_errors_are_messages_not_tracebacks(sota, tmp_path):
 def test_second_chat_on_same_memory_is_refused(sota, tmp_path):
     mem = str(tmp_path / "m")
     env = {**os.environ, "FASTVG_PROGRESS": "0"}
-    first = subprocess.Popen(FASTVG + ["chat", "--camera", "sim", "--memory", mem], stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    first = subprocess.Popen(
+        FASTVG + ["chat", "--camera", "sim", "--memory", mem],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         first.stdin.write("help\n")
         first.stdin.flush()
@@ -131,8 +161,14 @@ def test_sigkill_while_learning_loses_nothing_replied(sota, tmp_path):
     env = {**os.environ, "FASTVG_PROGRESS": "0"}
     total_replied = 0
     for round_, kill_after in enumerate((3, 7)):
-        proc = subprocess.Popen(FASTVG + ["chat", "--camera", "sim", "--memory", mem], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        proc = subprocess.Popen(
+            FASTVG + ["chat", "--camera", "sim", "--memory", mem],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         seen = 0
         for i in range(20):
             lbl = ("apple", "banana")[i % 2]

@@ -7,6 +7,7 @@ concurrent clients mixing uploads, recognitions and forgets answers with no
 error but the intended ones, and its final counts agree with what the clients
 were told (a short run by default; 60 s under ``-m slow``).
 """
+
 from __future__ import annotations
 
 import json
@@ -59,8 +60,9 @@ def test_second_process_gets_memory_in_use(tmp_path, launcher):
         err = h.errors()
         assert rc == 2 and "in use" in err and "Traceback" not in err and str(memory) in err
         assert h.output() == ""
-        rc, out, err = launcher.run(["memory", "import", str(sota_path("apple", 0).parents[1]), "--per-label", "1",
-                                     "--memory", str(memory)])
+        rc, out, err = launcher.run(
+            ["memory", "import", str(sota_path("apple", 0).parents[1]), "--per-label", "1", "--memory", str(memory)]
+        )
         assert rc == 2 and "in use" in err and "Traceback" not in err
         rc, out, err = launcher.run(["memory", "list", "--json", "--memory", str(memory)])
         assert rc == 0 and json.loads(out)["labels"] == {"apple": 1}
@@ -74,10 +76,16 @@ def test_second_process_gets_memory_in_use(tmp_path, launcher):
 def test_two_chats_started_together(tmp_path, launcher):
     """One of two simultaneous `fastvg chat` processes wins the memory; the other says it is in use."""
     memory = tmp_path / "m"
-    a = launcher.start(["chat", "--camera", "sim", "--memory", str(memory)],
-                       stdin=_teach_script(tmp_path / "a.txt", [("apple", i) for i in range(3)]), tag="a")
-    b = launcher.start(["chat", "--camera", "sim", "--memory", str(memory)],
-                       stdin=_teach_script(tmp_path / "b.txt", [("banana", i) for i in range(3)]), tag="b")
+    a = launcher.start(
+        ["chat", "--camera", "sim", "--memory", str(memory)],
+        stdin=_teach_script(tmp_path / "a.txt", [("apple", i) for i in range(3)]),
+        tag="a",
+    )
+    b = launcher.start(
+        ["chat", "--camera", "sim", "--memory", str(memory)],
+        stdin=_teach_script(tmp_path / "b.txt", [("banana", i) for i in range(3)]),
+        tag="b",
+    )
     rcs = [a.wait(300), b.wait(300)]
     outs = [a.output(), b.output()]
     errs = [a.errors(), b.errors()]
@@ -96,8 +104,11 @@ def test_readers_while_a_chat_writes(tmp_path, launcher):
     """`memory list` and `memory check` run read-only beside a writer: always succeed, counts only grow."""
     memory = tmp_path / "m"
     pairs = [(lbl, i) for i in range(3) for lbl in ("apple", "cup", "pen")]
-    writer = launcher.start(["chat", "--camera", "sim", "--memory", str(memory)],
-                            stdin=_teach_script(tmp_path / "w.txt", pairs), tag="writer")
+    writer = launcher.start(
+        ["chat", "--camera", "sim", "--memory", str(memory)],
+        stdin=_teach_script(tmp_path / "w.txt", pairs),
+        tag="writer",
+    )
     seen: list[int] = []
     while writer.alive() and not (writer.rc_file and writer.rc_file.exists()):
         if (memory / "memory.sqlite3").exists():
@@ -169,15 +180,21 @@ def test_pixel_dense_images_from_eight_clients_keep_the_server_under_1_gb(tmp_pa
     failures: list[str] = []
     try:
         with httpx.Client(base_url=srv.url, timeout=300) as c:  # something to recognise against
-            r = c.post("/api/examples", data={"label": "apple"},
-                       files={"image": ("a.png", sota_path("apple", 0).read_bytes(), "image/png")})
+            r = c.post(
+                "/api/examples",
+                data={"label": "apple"},
+                files={"image": ("a.png", sota_path("apple", 0).read_bytes(), "image/png")},
+            )
             assert r.status_code == 201, r.text
             base = _peak_rss_bytes(srv.handle.pid)
             r = c.post("/api/recognise", files={"image": ("b.png", bomb, "image/png")})
             assert r.status_code == 200, r.text
             one = _peak_rss_bytes(srv.handle.pid)  # what one such image costs, alone
-        requests = [("/api/recognise", {}), ("/api/examples", {"data": {"label": "field"}}),
-                    ("/api/chat", {"data": {"text": "What is this?"}})]
+        requests = [
+            ("/api/recognise", {}),
+            ("/api/examples", {"data": {"label": "field"}}),
+            ("/api/chat", {"data": {"text": "What is this?"}}),
+        ]
 
         def http_client(k: int) -> None:
             path, kw = requests[k % len(requests)]
@@ -209,9 +226,11 @@ def test_pixel_dense_images_from_eight_clients_keep_the_server_under_1_gb(tmp_pa
             assert c.get("/api/status").status_code == 200  # still serving
     finally:
         srv.stop()
-    print(f"{side} x {side} PNG of {len(bomb)} bytes; peak RSS {peak / 1e6:.0f} MB with 8 clients, "
-          f"{one / 1e6:.0f} MB with one image, {base / 1e6:.0f} MB before; HTTP {sorted(statuses)}; "
-          f"WebSocket {sorted(a.get('status', 200) for a in answers)}")
+    print(
+        f"{side} x {side} PNG of {len(bomb)} bytes; peak RSS {peak / 1e6:.0f} MB with 8 clients, "
+        f"{one / 1e6:.0f} MB with one image, {base / 1e6:.0f} MB before; HTTP {sorted(statuses)}; "
+        f"WebSocket {sorted(a.get('status', 200) for a in answers)}"
+    )
     assert failures == []
     assert len(statuses) == 7 and all(s in (200, 201) for s in statuses), statuses
     assert {a["type"] for a in answers} <= {"predictions", "error"} and len(answers) == 8

@@ -5,6 +5,7 @@ was printed before the kill must be in the store (by label and image checksum).
 The campaign itself lives in benchmarks/robustness.py, which prints the figures;
 here it runs with fewer kills by default and with 50+ under ``-m slow``.
 """
+
 from __future__ import annotations
 
 import sys
@@ -57,8 +58,9 @@ def test_lost_example_is_detected():
 
     fig = robustness.CrashFigures()
     before = collections.Counter({("apple", "a1"): 1})
-    robustness._account(fig, before, [("apple", "a2")], ("pen", "p1"),
-                        collections.Counter({("apple", "a1"): 1, ("pen", "p1"): 1}), 1)
+    robustness._account(
+        fig, before, [("apple", "a2")], ("pen", "p1"), collections.Counter({("apple", "a1"): 1, ("pen", "p1"): 1}), 1
+    )
     assert fig.lost == 1 and fig.unacknowledged_kept == 1 and fig.extra == 0
     robustness._account(fig, before, [], None, collections.Counter({("apple", "a1"): 1, ("x", "y"): 1}), 2)
     assert fig.extra == 1

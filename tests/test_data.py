@@ -1,4 +1,5 @@
 """`fastvg data get` and the data lookup, against an HTTP server on loopback (no internet in tests)."""
+
 from __future__ import annotations
 
 import hashlib
@@ -51,7 +52,7 @@ class FileServer:
                 self.end_headers()
                 if path in server.cut:
                     server.cut.discard(path)
-                    self.wfile.write(part[:len(part) // 2])
+                    self.wfile.write(part[: len(part) // 2])
                     self.wfile.flush()
                     self.close_connection = True
                     return
@@ -211,10 +212,14 @@ def test_commands_name_the_fetch_command_when_data_is_missing(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path / "repo")
     monkeypatch.setattr(fdata, "default_data_dir", lambda: tmp_path / "user")
     monkeypatch.delenv(fdata.DATA_ENV, raising=False)
-    for argv in (["bench", "--quick"], ["evaluate", "sota"], ["calibration", "sota"],
-                 ["experiment", "3", "--quick", "--out", str(tmp_path / "out")],
-                 ["experiment", "1", "--quick", "--out", str(tmp_path / "out")],
-                 ["experiment", "all", "--omniglot", str(tmp_path), "--out", str(tmp_path / "out")]):
+    for argv in (
+        ["bench", "--quick"],
+        ["evaluate", "sota"],
+        ["calibration", "sota"],
+        ["experiment", "3", "--quick", "--out", str(tmp_path / "out")],
+        ["experiment", "1", "--quick", "--out", str(tmp_path / "out")],
+        ["experiment", "all", "--omniglot", str(tmp_path), "--out", str(tmp_path / "out")],
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "`fastvg data get " in err, (argv, err)

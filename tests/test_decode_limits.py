@@ -6,6 +6,7 @@ kernel killed the chat; a 2 GiB sparse .png was read whole before the 64 MiB
 refusal. Peaks are measured in a fresh Python process (its ru_maxrss), so they
 are the decode's own. Generated images only: no data set needed.
 """
+
 from __future__ import annotations
 
 import io
@@ -25,8 +26,16 @@ import robustness
 
 from fastvg.errors import InvalidImageError
 from fastvg.vision import preprocess
-from fastvg.vision.preprocess import (MAX_FILE_BYTES, MAX_PIXELS, decode_image, fit_within, image_size, load_image,
-                                      read_file, to_rgb_array)
+from fastvg.vision.preprocess import (
+    MAX_FILE_BYTES,
+    MAX_PIXELS,
+    decode_image,
+    fit_within,
+    image_size,
+    load_image,
+    read_file,
+    to_rgb_array,
+)
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
@@ -49,8 +58,14 @@ print(outcome)
 def _decode_peak(path: Path, max_side: int = 0) -> tuple[int, str]:
     """(MB the decode added to a fresh process's peak resident memory, shape or refusal)."""
     env = {**os.environ, "PYTHONPATH": str(SRC)}
-    out = subprocess.run([sys.executable, "-c", _PEAK, str(path), str(max_side)], capture_output=True, text=True,
-                         env=env, timeout=300, check=True).stdout.splitlines()
+    out = subprocess.run(
+        [sys.executable, "-c", _PEAK, str(path), str(max_side)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        check=True,
+    ).stdout.splitlines()
     return int(out[0]), out[1]
 
 
@@ -95,7 +110,7 @@ def test_a_progressive_jpeg_too_large_to_decode_whole_is_refused(bombs):
 
 
 def test_an_image_at_the_limit_costs_about_seven_bytes_a_pixel(tmp_path):
-    side = int(MAX_PIXELS ** 0.5)
+    side = int(MAX_PIXELS**0.5)
     for colour, depth in ((6, 8), (0, 16)):  # RGBA composited on white; 16-bit grey scaled to 8 bits
         path = tmp_path / f"limit-{colour}-{depth}.png"
         path.write_bytes(robustness._png(side, side, colour=colour, depth=depth))
@@ -238,7 +253,10 @@ def _claims_small(st: os.stat_result) -> os.stat_result:
 
 
 def test_missing_files_folders_and_bad_names_are_refused_clearly(tmp_path):
-    for path, words in [(tmp_path / "none.png", "No such image file"), (tmp_path, "is a folder"),
-                        ("a\x00b.png", "not a usable file name")]:
+    for path, words in [
+        (tmp_path / "none.png", "No such image file"),
+        (tmp_path, "is a folder"),
+        ("a\x00b.png", "not a usable file name"),
+    ]:
         with pytest.raises(InvalidImageError, match=words):
             load_image(path)

@@ -1,4 +1,5 @@
 """The depth background filter (SPEC 2.1) on generated frames with synthetic depth maps (no data needed)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,7 +21,7 @@ WHITE = np.array([255, 255, 255], dtype=np.uint8)
 def disc(h: int, w: int, cy: float, cx: float, r: float) -> np.ndarray:
     """Boolean disc mask."""
     yy, xx = np.mgrid[0:h, 0:w]
-    return (yy - cy) ** 2 + (xx - cx) ** 2 <= r ** 2
+    return (yy - cy) ** 2 + (xx - cx) ** 2 <= r**2
 
 
 def scene_depth_mm(mask: np.ndarray, near_mm: int = 850, far_mm: int = 1500) -> np.ndarray:
@@ -103,7 +104,7 @@ def test_depth_of_another_resolution_is_resized(apple) -> None:
         depth = scene_depth_mm(disc(dh, dw, dh / 2, dw / 2, min(dh, dw) / 4))
         keep = DepthFilter().mask(depth, h, w)
         yy, xx = np.mgrid[0:h, 0:w]
-        expected = ((yy + 0.5) / h - 0.5) ** 2 * dh ** 2 + ((xx + 0.5) / w - 0.5) ** 2 * dw ** 2 <= (min(dh, dw) / 4) ** 2
+        expected = ((yy + 0.5) / h - 0.5) ** 2 * dh**2 + ((xx + 0.5) / w - 0.5) ** 2 * dw**2 <= (min(dh, dw) / 4) ** 2
         assert (keep != expected).mean() < 0.01
 
 

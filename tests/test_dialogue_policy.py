@@ -1,4 +1,5 @@
 """The tutor policy, reply by reply, against SPEC 2.6 wording (a pure function: no model, no disk)."""
+
 import pytest
 
 from fastvg.config import DialogueSettings
@@ -19,13 +20,16 @@ def test_articles_follow_the_word():
     assert with_article("umbrella") == "an umbrella"
 
 
-@pytest.mark.parametrize("before,reply,retrain", [
-    (0, "Please, show me more examples of apple.", False),
-    (3, "Please, show me more examples of apple.", False),
-    (4, "I am learning apple.", True),
-    (5, "I am updating my systems on apple.", True),
-    (12, "I am updating my systems on apple.", True),
-])
+@pytest.mark.parametrize(
+    "before,reply,retrain",
+    [
+        (0, "Please, show me more examples of apple.", False),
+        (3, "Please, show me more examples of apple.", False),
+        (4, "I am learning apple.", True),
+        (5, "I am updating my systems on apple.", True),
+        (12, "I am updating my systems on apple.", True),
+    ],
+)
 def test_teach_five_example_rule(before, reply, retrain):
     d = run("This is an apple.", {"apple": before} if before else {})
     assert d.text == reply
@@ -44,15 +48,18 @@ def test_threshold_configurable():
     assert d.text == "I am learning apple."
 
 
-@pytest.mark.parametrize("score,reply,awaiting", [
-    (0.95, "This is an apple. Am I right?", "confirm"),
-    (0.80, "This is an apple. Am I right?", "confirm"),
-    (0.79, "I think this is an apple. Am I right?", "confirm"),
-    (0.50, "I think this is an apple. Am I right?", "confirm"),
-    (0.49, "I am not sure. Is this an apple?", "confirm"),
-    (0.30, "I am not sure. Is this an apple?", "confirm"),
-    (0.29, "I don't know what this is. Please, tell me.", "label"),
-])
+@pytest.mark.parametrize(
+    "score,reply,awaiting",
+    [
+        (0.95, "This is an apple. Am I right?", "confirm"),
+        (0.80, "This is an apple. Am I right?", "confirm"),
+        (0.79, "I think this is an apple. Am I right?", "confirm"),
+        (0.50, "I think this is an apple. Am I right?", "confirm"),
+        (0.49, "I am not sure. Is this an apple?", "confirm"),
+        (0.30, "I am not sure. Is this an apple?", "confirm"),
+        (0.29, "I don't know what this is. Please, tell me.", "label"),
+    ],
+)
 def test_confidence_tiers(score, reply, awaiting):
     d = run("what is this?", {"apple": 5, "cup": 5}, [Prediction("apple", score), Prediction("cup", 1 - score)])
     assert d.text == reply
@@ -196,8 +203,9 @@ def test_exit_and_help():
     assert "What is this?" in run("help").text
 
 
-@pytest.mark.parametrize("guess,question", [(None, "I don't know what this is. Please, tell me."),
-                                            ("cup", "What is this, then?")])
+@pytest.mark.parametrize(
+    "guess,question", [(None, "I don't know what this is. Please, tell me."), ("cup", "What is this, then?")]
+)
 def test_yes_or_no_after_dont_know_gets_a_sensible_reply(guess, question):
     from fastvg.dialogue.policy import NEVER_MIND, TELL_ME
 

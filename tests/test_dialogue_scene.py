@@ -1,5 +1,6 @@
 """The scene questions' wording, line by line: "Where is the X?", "What do you see?", "Is there a/an X?",
 "What is left/right of the X?" (fastvg.dialogue.policy.decide_scene: pure, no model)."""
+
 import pytest
 
 from fastvg.config import DialogueSettings
@@ -19,15 +20,24 @@ def ask(text, found, counts=COUNTS, has_frame=True, state=DialogueState()):
     return decide_scene(state, parse(text), Knowledge(counts, None, has_frame), found, W, DialogueSettings())
 
 
-@pytest.mark.parametrize("text,kind,label", [
-    ("Where is the apple?", "where", "apple"), ("where's my cup", "where", "cup"),
-    ("Where are the pens?", "where", "pens"), ("Find the desk lamp.", "where", "desk lamp"),
-    ("What do you see?", "see", None), ("What can you see?", "see", None), ("Is there anything?", "see", None),
-    ("Is there an apple?", "is_there", "apple"), ("Do you see a cup?", "is_there", "cup"),
-    ("Can you see the umbrella here?", "is_there", "umbrella"),
-    ("What is left of the cup?", "left_of", "cup"), ("What's to the right of the apple?", "right_of", "apple"),
-    ("what is on the left of the desk lamp", "left_of", "desk lamp"),
-])
+@pytest.mark.parametrize(
+    "text,kind,label",
+    [
+        ("Where is the apple?", "where", "apple"),
+        ("where's my cup", "where", "cup"),
+        ("Where are the pens?", "where", "pens"),
+        ("Find the desk lamp.", "where", "desk lamp"),
+        ("What do you see?", "see", None),
+        ("What can you see?", "see", None),
+        ("Is there anything?", "see", None),
+        ("Is there an apple?", "is_there", "apple"),
+        ("Do you see a cup?", "is_there", "cup"),
+        ("Can you see the umbrella here?", "is_there", "umbrella"),
+        ("What is left of the cup?", "left_of", "cup"),
+        ("What's to the right of the apple?", "right_of", "apple"),
+        ("what is on the left of the desk lamp", "left_of", "desk lamp"),
+    ],
+)
 def test_scene_intents(text, kind, label):
     intent = parse(text)
     assert (intent.kind, intent.label) == (kind, label)
@@ -47,28 +57,35 @@ def test_where_places(x0, place):
     assert (d.label, d.confidence, d.actions) == ("cup", 0.95, ())
 
 
-@pytest.mark.parametrize("score,text", [
-    (0.9, "The apple is on the left."),
-    (0.6, "I think the apple is on the left."),
-    (0.35, "I am not sure, but the apple may be on the left."),
-])
+@pytest.mark.parametrize(
+    "score,text",
+    [
+        (0.9, "The apple is on the left."),
+        (0.6, "I think the apple is on the left."),
+        (0.35, "I am not sure, but the apple may be on the left."),
+    ],
+)
 def test_where_tiers(score, text):
     assert ask("Where is the apple?", [det("apple", score, 10)]).text == text
 
 
 def test_where_not_seen_not_known_no_frame():
     assert ask("Where is the apple?", [det("cup", 0.9, 10)]).text == "I can't see an apple."
-    assert ask("Where is the book?", []).text == ("I don't know what a book looks like yet. "
-                                                  "Show me one and say \"This is a book.\"")
+    assert ask("Where is the book?", []).text == (
+        'I don\'t know what a book looks like yet. Show me one and say "This is a book."'
+    )
     assert ask("Where is the zebra?", []).text.startswith("I don't know what a zebra looks like yet.")
     assert ask("Where is the apple?", [], has_frame=False).text == "I can't see anything. Show me the object first."
 
 
-@pytest.mark.parametrize("score,text", [
-    (0.9, "Yes, there is an umbrella on the right."),
-    (0.6, "I think so: there is an umbrella on the right."),
-    (0.35, "I am not sure. There may be an umbrella on the right."),
-])
+@pytest.mark.parametrize(
+    "score,text",
+    [
+        (0.9, "Yes, there is an umbrella on the right."),
+        (0.6, "I think so: there is an umbrella on the right."),
+        (0.35, "I am not sure. There may be an umbrella on the right."),
+    ],
+)
 def test_is_there_tiers(score, text):
     assert ask("Is there an umbrella?", [det("umbrella", score, 500)]).text == text
 
@@ -81,12 +98,18 @@ def test_what_do_you_see():
     assert ask("What do you see?", []).text == "I don't see anything I know."
     assert ask("What do you see?", [det("apple", 0.9, 0)]).text == "I see an apple."
     assert ask("What do you see?", [det("apple", 0.9, 0), det("cup", 0.85, 300)]).text == "I see an apple and a cup."
-    assert ask("What do you see?", [det("apple", 0.9, 0), det("cup", 0.85, 200), det("desk_lamp", 0.81, 400)]).text \
+    assert (
+        ask("What do you see?", [det("apple", 0.9, 0), det("cup", 0.85, 200), det("desk_lamp", 0.81, 400)]).text
         == "I see an apple, a cup and a desk lamp."
-    assert ask("What do you see?", [det("apple", 0.9, 0), det("cup", 0.6, 300)]).text \
+    )
+    assert (
+        ask("What do you see?", [det("apple", 0.9, 0), det("cup", 0.6, 300)]).text
         == "I see an apple, and I think a cup."
-    assert ask("What do you see?", [det("cup", 0.6, 300), det("pen", 0.4, 0)]).text \
+    )
+    assert (
+        ask("What do you see?", [det("cup", 0.6, 300), det("pen", 0.4, 0)]).text
         == "I think I see a cup, and maybe a pen."
+    )
     assert ask("What do you see?", [det("pen", 0.4, 0)]).text == "I am not sure, but I may see a pen."
 
 

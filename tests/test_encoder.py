@@ -1,4 +1,5 @@
 """The packaged ImageNet weights are real, features have the documented shape, preprocessing is the encoder's."""
+
 import numpy as np
 import pytest
 

@@ -2,6 +2,7 @@
 
 The tree is made of links to SOTA images (Cano Santín 2019, CC BY 4.0) read in place.
 """
+
 import json
 from typing import ClassVar
 
@@ -60,8 +61,26 @@ def test_evaluate_never_lets_a_query_into_the_support(sota_features, protocol):
 
 
 def test_evaluate_json(tree, capsys):
-    assert main(["evaluate", str(tree), "--ways", "3", "--shots", "2", "--queries", "4", "--episodes", "5",
-                 "--seed", "1", "--json"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                str(tree),
+                "--ways",
+                "3",
+                "--shots",
+                "2",
+                "--queries",
+                "4",
+                "--episodes",
+                "5",
+                "--seed",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     for key in ("accuracy", "ci95", "ways", "shots", "episodes", "fit_ms", "predict_ms", "encode_ms_per_image"):
         assert key in out
@@ -70,19 +89,76 @@ def test_evaluate_json(tree, capsys):
 
 
 def test_evaluate_text_with_calibration_and_matching(tree, capsys):
-    assert main(["evaluate", str(tree), "--ways", "4", "--shots", "3", "--queries", "5", "--episodes", "3",
-                 "--head", "matching", "--calibration"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                str(tree),
+                "--ways",
+                "4",
+                "--shots",
+                "3",
+                "--queries",
+                "5",
+                "--episodes",
+                "3",
+                "--head",
+                "matching",
+                "--calibration",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "accuracy" in out and "(95% CI)" in out and "ms/image" in out and "ECE" in out and "AUROC" in out
 
 
 def test_train_episodic_then_evaluate_the_saved_head(tree, tmp_path, capsys):
     head = tmp_path / "mn.npz"
-    assert main(["train-episodic", str(tree), "--labels", ",".join(LABELS[:4]), "--ways", "3", "--shots", "2",
-                 "--queries", "2", "--episodes", "20", "--out", str(head)]) == 0
+    assert (
+        main(
+            [
+                "train-episodic",
+                str(tree),
+                "--labels",
+                ",".join(LABELS[:4]),
+                "--ways",
+                "3",
+                "--shots",
+                "2",
+                "--queries",
+                "2",
+                "--episodes",
+                "20",
+                "--out",
+                str(head),
+            ]
+        )
+        == 0
+    )
     assert head.is_file() and "Saved matching" in capsys.readouterr().out
-    assert main(["evaluate", str(tree), "--exclude", ",".join(LABELS[:4]), "--head-file", str(head),
-                 "--ways", "2", "--shots", "3", "--queries", "5", "--episodes", "4", "--json"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                str(tree),
+                "--exclude",
+                ",".join(LABELS[:4]),
+                "--head-file",
+                str(head),
+                "--ways",
+                "2",
+                "--shots",
+                "3",
+                "--queries",
+                "5",
+                "--episodes",
+                "4",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["head"] == "matching" and out["ways"] == 2 and out["accuracy"] > 0.6
 
@@ -117,17 +193,20 @@ def generated(tmp_path):
     return generated_tree(tmp_path / "gen", {"apple": 8, "banana": 8, "cup": 8, "laptop": 8})
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["--head", "foo"], "Unknown head 'foo'"),
-    (["--ways", "0"], "--ways must be at least 1"),
-    (["--shots", "0"], "--shots must be at least 1"),
-    (["--episodes", "0"], "--episodes must be at least 1"),
-    (["--queries", "0"], "--queries must be at least 1"),
-    (["--encoder", "vgg16"], "Unknown encoder 'vgg16'"),
-    (["--ways", "5"], "5-way 5-shot with 2 queries needs 5 labels"),
-    (["--labels", "apple,zebra"], "no label(s) zebra"),
-    (["--param", "nonsense=1"], "Bad parameters for the prototype head"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--head", "foo"], "Unknown head 'foo'"),
+        (["--ways", "0"], "--ways must be at least 1"),
+        (["--shots", "0"], "--shots must be at least 1"),
+        (["--episodes", "0"], "--episodes must be at least 1"),
+        (["--queries", "0"], "--queries must be at least 1"),
+        (["--encoder", "vgg16"], "Unknown encoder 'vgg16'"),
+        (["--ways", "5"], "5-way 5-shot with 2 queries needs 5 labels"),
+        (["--labels", "apple,zebra"], "no label(s) zebra"),
+        (["--param", "nonsense=1"], "Bad parameters for the prototype head"),
+    ],
+)
 def test_bad_arguments_are_refused_before_any_encoding(generated, monkeypatch, capsys, argv, message):
     import fastvg.experiments.datasets as datasets
 
@@ -141,13 +220,30 @@ def test_bad_arguments_are_refused_before_any_encoding(generated, monkeypatch, c
     assert message in err and len(err.splitlines()) == 1
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["calibration", "--taught", "0"], "--taught takes numbers of at least 1"),
-    (["calibration", "--ways", "0"], "--ways must be at least 1"),
-    (["train-episodic", "--out", "x.npz", "--head", "prototype", "--ways", "3", "--shots", "2", "--queries", "2"],
-     "nothing to meta-train"),
-    (["train-episodic", "--out", "x.npz", "--episodes", "0"], "--episodes must be at least 1"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["calibration", "--taught", "0"], "--taught takes numbers of at least 1"),
+        (["calibration", "--ways", "0"], "--ways must be at least 1"),
+        (
+            [
+                "train-episodic",
+                "--out",
+                "x.npz",
+                "--head",
+                "prototype",
+                "--ways",
+                "3",
+                "--shots",
+                "2",
+                "--queries",
+                "2",
+            ],
+            "nothing to meta-train",
+        ),
+        (["train-episodic", "--out", "x.npz", "--episodes", "0"], "--episodes must be at least 1"),
+    ],
+)
 def test_other_commands_check_arguments_first(generated, monkeypatch, capsys, argv, message):
     import fastvg.experiments.datasets as datasets
 
@@ -162,8 +258,23 @@ def test_unusable_images_are_skipped_with_a_count(generated, tmp_path, capsys):
 
     Image.new("RGB", (118, 15), (90, 90, 90)).save(generated / "cup" / "sliver.png")
     (generated / "banana" / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
-    rc = main(["evaluate", str(generated), "--ways", "3", "--shots", "2", "--queries", "3", "--episodes", "3",
-               "--cache", str(tmp_path / "cache"), "--json"])
+    rc = main(
+        [
+            "evaluate",
+            str(generated),
+            "--ways",
+            "3",
+            "--shots",
+            "2",
+            "--queries",
+            "3",
+            "--episodes",
+            "3",
+            "--cache",
+            str(tmp_path / "cache"),
+            "--json",
+        ]
+    )
     assert rc == 0
     out, err = capsys.readouterr()
     assert json.loads(out)["unusable_images"] == 2

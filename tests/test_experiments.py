@@ -3,6 +3,7 @@
 Real data (SOTA: Cano Santín 2019, CC BY 4.0; Omniglot: Lake et al. 2015) and the real encoder.
 The full runs are `fastvg experiment N` (see docs/results.md), not tests.
 """
+
 from __future__ import annotations
 
 import json
@@ -43,6 +44,7 @@ def _cells(payload: dict) -> list[dict]:
             else:
                 for v in node.values():
                     walk(v)
+
     walk(payload["figures"]["cells"])
     return found
 
@@ -119,13 +121,19 @@ def test_experiment_4_support_from_a_tree_with_a_label_map(sota, tmp_path):
     from fastvg.experiments.thesis import experiment_4, read_label_map
 
     ext = tmp_path / "ext"
-    for label, name in (("apple", "manzana"), ("banana", "platano"), ("book", "libro"), ("boot", "bota"),
-                        ("bottle", "botella")):
+    for label, name in (
+        ("apple", "manzana"),
+        ("banana", "platano"),
+        ("book", "libro"),
+        ("boot", "bota"),
+        ("bottle", "botella"),
+    ):
         (ext / name).mkdir(parents=True)
         for i in (18, 19):
             (ext / name / f"{i}.png").write_bytes((sota / label / f"{label}{i}.png").read_bytes())
-    (tmp_path / "map.csv").write_text("# external,sota\nmanzana,apple\nplatano,banana\nlibro,book\n"
-                                      "bota,boot\nbotella,bottle\n")
+    (tmp_path / "map.csv").write_text(
+        "# external,sota\nmanzana,apple\nplatano,banana\nlibro,book\nbota,boot\nbotella,bottle\n"
+    )
     assert read_label_map(tmp_path / "map.csv")["libro"] == "book"
     res = experiment_4(_opts(tmp_path, support_from=ext, label_map=tmp_path / "map.csv"))
     assert any("5 labels matched" in n for n in res.notes)
@@ -200,12 +208,15 @@ def test_experiment_2_without_data_says_how_to_get_it(tmp_path):
         load_miniimagenet(tmp_path / "nowhere")
 
 
-@pytest.mark.parametrize("argv,message", [
-    (["--heads", "foo"], "Unknown head 'foo' in --heads"),
-    (["--encoders", "vgg16"], "Unknown encoder 'vgg16' in --encoders"),
-    (["--repeats", "-1"], "--repeats must be at least 0"),
-    (["--train-budget", "0"], "--train-budget must be above 0"),
-])
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--heads", "foo"], "Unknown head 'foo' in --heads"),
+        (["--encoders", "vgg16"], "Unknown encoder 'vgg16' in --encoders"),
+        (["--repeats", "-1"], "--repeats must be at least 0"),
+        (["--train-budget", "0"], "--train-budget must be above 0"),
+    ],
+)
 def test_bad_options_are_refused_before_anything_runs(tmp_path, capsys, monkeypatch, argv, message):
     from fastvg.cli import main
     from fastvg.experiments import thesis

@@ -1,4 +1,5 @@
 """Every image is encoded once; two encoders' features never mix."""
+
 import numpy as np
 
 from conftest import generated_path

@@ -1,4 +1,5 @@
 """Episode sampling: sizes, seeds, and that a query never sits in the support set."""
+
 import numpy as np
 import pytest
 

@@ -2,6 +2,7 @@
 
 SOTA: Small Objects daTAset, José Miguel Cano Santín (2019), CC BY 4.0.
 """
+
 import numpy as np
 import pytest
 
@@ -76,8 +77,9 @@ def test_head_base_contract(name, episode, tmp_path):
     head.fit(episode.support, episode.support_labels)
     proba = head.predict_proba(episode.query)
     assert not head.clone().is_fitted()
-    np.testing.assert_allclose(head.clone().fit(episode.support, episode.support_labels).predict_proba(episode.query),
-                               proba, atol=1e-6)
+    np.testing.assert_allclose(
+        head.clone().fit(episode.support, episode.support_labels).predict_proba(episode.query), proba, atol=1e-6
+    )
     if head.supports_partial_fit:  # examples added later give the head a fit on all of them gives
         half = len(episode.support_labels) // 2
         grown = create_head(name, seed=7).fit(episode.support[:half], episode.support_labels[:half])
@@ -94,8 +96,12 @@ def test_registry_lists_names_without_importing_torch():
     import subprocess
     import sys
 
-    code = ("import sys; from fastvg.fewshot import available_heads; from fastvg import available_encoders;"
-            "assert 'matching' in available_heads() and 'conv4-sota' in available_encoders();"
-            "print('torch' in sys.modules)")
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          check=True).stdout.strip() == "False"
+    code = (
+        "import sys; from fastvg.fewshot import available_heads; from fastvg import available_encoders;"
+        "assert 'matching' in available_heads() and 'conv4-sota' in available_encoders();"
+        "print('torch' in sys.modules)"
+    )
+    assert (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+        == "False"
+    )

@@ -1,4 +1,5 @@
 """Matching Network heads on real SOTA features: attention, training, gradients, the fast parametrisation."""
+
 import numpy as np
 import pytest
 import torch
@@ -24,8 +25,9 @@ def test_fce_attention_weights_sum_to_one(episode):
     np.testing.assert_allclose(attn.sum(axis=1), 1.0, atol=1e-5)
 
 
-@pytest.mark.parametrize("name,params", [("matching", {}), ("matching", {"init": "random", "hidden": 64}),
-                                         ("matching-fce", {"hidden": 32})])
+@pytest.mark.parametrize(
+    "name,params", [("matching", {}), ("matching", {"init": "random", "hidden": 64}), ("matching-fce", {"hidden": 32})]
+)
 def test_online_training_lowers_the_loss(episode, name, params):
     head = create_head(name, seed=0, epochs=15, **params).fit(episode.support, episode.support_labels)
     loss = head.loss_history_
@@ -38,8 +40,9 @@ def test_fce_gradients_reach_every_part(episode):
     classes, index = np.unique(episode.support_labels, return_inverse=True)
     onehot = torch.from_numpy(one_hot(index, len(classes)))
     x = torch.from_numpy(episode.support)
-    loss = torch.nn.functional.cross_entropy(module.logits(x, onehot, x, exclude_diagonal=True),
-                                             torch.from_numpy(index))
+    loss = torch.nn.functional.cross_entropy(
+        module.logits(x, onehot, x, exclude_diagonal=True), torch.from_numpy(index)
+    )
     loss.backward()
     for part in ("g0", "f0", "context", "reader"):
         grads = [p.grad for p in getattr(module, part).parameters()]

@@ -1,4 +1,5 @@
 """SimpleShot prototypes: partial_fit equals fit, the fitted temperature, the open-set gate; calibration metrics."""
+
 import numpy as np
 import pytest
 
@@ -79,7 +80,7 @@ def test_large_support_partial_fit_stays_close_to_a_full_fit(sota_features):
     y = [f"l{i // 5}" for i in range(3000)]
     head = PrototypeHead().fit(x[:2500], y[:2500])
     for start in range(2500, 3000, 5):  # one new label at a time, as the agent learns them
-        head.partial_fit(x[start:start + 5], y[start:start + 5])
+        head.partial_fit(x[start : start + 5], y[start : start + 5])
     assert head._n_at_fit == 2500  # no full refit on the way: the incremental path was used
     full = PrototypeHead().fit(x, y)
     q = x[::37] + 0.05
@@ -96,8 +97,10 @@ def _reference_prototypes(x: np.ndarray, y: list[str]) -> tuple[np.ndarray, np.n
     classes = sorted(set(y))
     centred, raw = l2_normalise(x - x.mean(axis=0)), l2_normalise(x)
     pick = [np.array([lbl == c for lbl in y]) for c in classes]
-    return (l2_normalise(np.stack([centred[m].mean(axis=0) for m in pick])),
-            l2_normalise(np.stack([raw[m].mean(axis=0) for m in pick])))
+    return (
+        l2_normalise(np.stack([centred[m].mean(axis=0) for m in pick])),
+        l2_normalise(np.stack([raw[m].mean(axis=0) for m in pick])),
+    )
 
 
 @pytest.mark.parametrize("grouped", [True, False])
@@ -119,8 +122,9 @@ def test_fit_computes_simpleshot_prototypes(sota_features, grouped):
     # chunk boundaries that split labels add each part once
     index = np.array([labels.index(lbl) for lbl in y])
     sums = prototypes.weighted_class_sums(x, index, len(labels), np.ones((1, len(y))), chunk=7)[0]
-    np.testing.assert_allclose(sums, np.stack([x[index == i].sum(axis=0) for i in range(len(labels))]),
-                               rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(
+        sums, np.stack([x[index == i].sum(axis=0) for i in range(len(labels))]), rtol=1e-5, atol=1e-4
+    )
     # mostly one row per class (scattered rank by rank rather than reduced by a product)
     index = np.arange(len(y)) // 2 if grouped else np.arange(len(y))
     k = int(index.max()) + 1
@@ -166,8 +170,10 @@ def test_the_default_head_does_not_import_torch():
     import subprocess
     import sys
 
-    code = ("import sys; from fastvg.fewshot import create_head, available_heads; create_head('prototype');"
-            "assert 'matching' in available_heads(); print('torch' in sys.modules)")
+    code = (
+        "import sys; from fastvg.fewshot import create_head, available_heads; create_head('prototype');"
+        "assert 'matching' in available_heads(); print('torch' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
@@ -181,8 +187,13 @@ def test_weighted_class_sums_match_a_plain_loop_on_any_grouping():
     from fastvg.fewshot.prototypes import weighted_class_sums
 
     @settings(max_examples=60, deadline=None)
-    @given(n=st.integers(1, 300), k=st.integers(1, 40), chunk=st.integers(1, 200), sort=st.booleans(),
-           seed=st.integers(0, 2**31 - 1))
+    @given(
+        n=st.integers(1, 300),
+        k=st.integers(1, 40),
+        chunk=st.integers(1, 200),
+        sort=st.booleans(),
+        seed=st.integers(0, 2**31 - 1),
+    )
     def check(n, k, chunk, sort, seed):
         rng = np.random.default_rng(seed)
         index = rng.integers(0, k, n)

@@ -1,4 +1,5 @@
 """Episodic meta-training: it learns, and a saved head reloads to identical outputs."""
+
 import numpy as np
 import pytest
 
@@ -11,12 +12,12 @@ BACKGROUND = ["apple", "banana", "book", "boot", "bottle", "box", "clothespin", 
 NEW = ["laptop", "marker", "pen", "rubber_duck", "screwdriver"]
 
 
-@pytest.mark.parametrize("name,params", [("matching", {}),
-                                         ("matching-fce", {"hidden": 32, "steps": 2})])
+@pytest.mark.parametrize("name,params", [("matching", {}), ("matching-fce", {"hidden": 32, "steps": 2})])
 def test_saved_episodic_head_reloads_to_identical_outputs(sota_features, tmp_path, name, params):
     background = {k: sota_features[k] for k in BACKGROUND}
-    head = train_episodic_head(name, background, ways=5, shots=2, queries=3, episodes=60, seed=0, lr=3e-3,
-                               head_params=params)
+    head = train_episodic_head(
+        name, background, ways=5, shots=2, queries=3, episodes=60, seed=0, lr=3e-3, head_params=params
+    )
     losses = np.asarray(head.loss_history_)
     assert losses[-15:].mean() < losses[:15].mean()  # meta-training learns
     ep = EpisodeSampler({k: sota_features[k] for k in NEW}, 5, 5, 5, seed=1).sample()

@@ -1,4 +1,5 @@
 """Frame sources chosen by one --camera string, and `fastvg collect` writing an ImageFolder tree."""
+
 import os
 import subprocess
 import sys
@@ -49,14 +50,17 @@ def test_video_file_through_opencv(tmp_path):
     assert np.abs(frames[0].astype(int) - load_image(generated_path("banana", 0)).astype(int)).mean() < 8
 
 
-@pytest.mark.parametrize("spec,message", [
-    ("7", "Cannot open camera device 7"),
-    ("dir:/nonexistent", "No such folder"),
-    ("image:/nonexistent.png", "No such image"),
-    ("webcam please", "Unknown camera"),
-    ("/nonexistent/holiday.mp4", "No video file '/nonexistent/holiday.mp4': it does not exist"),
-    ("holiday.avi", "No video file 'holiday.avi': it does not exist"),
-])
+@pytest.mark.parametrize(
+    "spec,message",
+    [
+        ("7", "Cannot open camera device 7"),
+        ("dir:/nonexistent", "No such folder"),
+        ("image:/nonexistent.png", "No such image"),
+        ("webcam please", "Unknown camera"),
+        ("/nonexistent/holiday.mp4", "No video file '/nonexistent/holiday.mp4': it does not exist"),
+        ("holiday.avi", "No video file 'holiday.avi': it does not exist"),
+    ],
+)
 def test_missing_cameras_say_what_to_pass(spec, message):
     with pytest.raises(CameraError, match=message) as exc:
         open_camera(spec)
@@ -66,9 +70,28 @@ def test_missing_cameras_say_what_to_pass(spec, message):
 def test_collect_writes_a_224_tree(tmp_path):
     env = {**os.environ, "FASTVG_PROGRESS": "0"}
     boots = generated_tree(tmp_path / "src", {"boot": 4}) / "boot"
-    out = subprocess.run([sys.executable, "-m", "fastvg", "collect", "--camera", f"dir:{boots}",
-                          "--label", "Rain Boot", "--count", "3", "--every", "0", "--out", str(tmp_path / "tree")],
-                         capture_output=True, text=True, env=env, timeout=120)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fastvg",
+            "collect",
+            "--camera",
+            f"dir:{boots}",
+            "--label",
+            "Rain Boot",
+            "--count",
+            "3",
+            "--every",
+            "0",
+            "--out",
+            str(tmp_path / "tree"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     files = sorted(p.name for p in (tmp_path / "tree" / "rain_boot").iterdir())
     assert files == ["rain_boot0.png", "rain_boot1.png", "rain_boot2.png"]

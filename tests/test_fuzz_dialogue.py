@@ -7,6 +7,7 @@ reply is one of the forms SPEC 2.6 gives (plus the few extra replies policy.py
 documents: help, forgetting, undo, listing). CASES counts the cases run, for
 benchmarks/robustness.py.
 """
+
 from __future__ import annotations
 
 import collections
@@ -47,39 +48,62 @@ SCALE = max(1, int(os.environ.get("FASTVG_FUZZ_SCALE", "1")))
 
 def fuzz(n: int) -> settings:
     """Hypothesis settings for n cases (times SCALE), reproducible, no example database."""
-    return settings(max_examples=n * SCALE, deadline=None, derandomize=True, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+    return settings(
+        max_examples=n * SCALE,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+    )
 
 
 X = r"(?P<x>[^\n]+?)"  # a spoken label
 AX = rf"(?P<art>an?) {X}"  # with its article
-_Q = [rf"This is {AX}\. Am I right\?", rf"I think this is {AX}\. Am I right\?", rf"I am not sure\. Is this {AX}\?",
-      re.escape(DONT_KNOW), re.escape(WHAT_THEN), re.escape(TELL_ME),
-      re.escape("Are you sure you want me to forget everything? Please, say yes or no.")]  # questions
+_Q = [
+    rf"This is {AX}\. Am I right\?",
+    rf"I think this is {AX}\. Am I right\?",
+    rf"I am not sure\. Is this {AX}\?",
+    re.escape(DONT_KNOW),
+    re.escape(WHAT_THEN),
+    re.escape(TELL_ME),
+    re.escape("Are you sure you want me to forget everything? Please, say yes or no."),
+]  # questions
 #: every reply the agent may give: SPEC 2.6's forms first, then policy.py's extra ones
-REPLY_FORMS = [re.compile(p, re.DOTALL) for p in [
-    rf"Please, show me more examples of {X}\.", rf"I am learning {X}\.", rf"I am updating my systems on {X}\.",
-    *_Q, r"Great!",
-    rf"I didn't know about {X}\. Please, show me more examples of it\.",
-    rf"I didn't know about {X}, but I am learning about it right now\.",
-    rf"{re.escape(NOT_UNDERSTOOD)} (?:{'|'.join(re.sub(r'[(][?]P<[a-z]+>', '(?:', q) for q in _Q)})",
-    rf"{re.escape(NOT_UNDERSTOOD)} {re.escape(HINT)}",
-    rf"{re.escape(NOT_UNDERSTOOD)} I did not ask you anything\. {re.escape(HINT)}",
-    re.escape(NO_FRAME), re.escape(HELP_TEXT), r"Goodbye!", re.escape(NEVER_MIND),
-    r"I have forgotten everything\.", r"OK, I will remember everything\.",
-    r"I don't know anything yet, so there is nothing to forget\.",
-    rf"I don't know anything about {X}\.", rf"I have forgotten {X}\.",
-    r"There is nothing to undo\.", rf"OK, I have removed the last example of {X}\.",
-    r"I don't know anything yet\. Show me an object and tell me what it is\.",
-    r"I know: .+ \(\d+ examples?(?:, still learning)?\)\.",
-    # a label refused by fastvg.memory.labels.normalise_label
-    r"The label .+ holds a control or invisible character \(U\+[0-9A-F]{4,6}\); use letters, digits and spaces\.",
-    r"The label .+ holds a slash; labels cannot be paths\. Use a plain name\.",
-    r"The label is empty; tell me a name, for example \"This is an apple\"\.",
-    r"The label is \d+ characters long; the limit is \d+\. Use a shorter name\.",
-    r"The label .+ is only dots; use a real name\.",
-    r"The label .+ starts with a dot; use a name that starts with a letter\.",
-]]
+REPLY_FORMS = [
+    re.compile(p, re.DOTALL)
+    for p in [
+        rf"Please, show me more examples of {X}\.",
+        rf"I am learning {X}\.",
+        rf"I am updating my systems on {X}\.",
+        *_Q,
+        r"Great!",
+        rf"I didn't know about {X}\. Please, show me more examples of it\.",
+        rf"I didn't know about {X}, but I am learning about it right now\.",
+        rf"{re.escape(NOT_UNDERSTOOD)} (?:{'|'.join(re.sub(r'[(][?]P<[a-z]+>', '(?:', q) for q in _Q)})",
+        rf"{re.escape(NOT_UNDERSTOOD)} {re.escape(HINT)}",
+        rf"{re.escape(NOT_UNDERSTOOD)} I did not ask you anything\. {re.escape(HINT)}",
+        re.escape(NO_FRAME),
+        re.escape(HELP_TEXT),
+        r"Goodbye!",
+        re.escape(NEVER_MIND),
+        r"I have forgotten everything\.",
+        r"OK, I will remember everything\.",
+        r"I don't know anything yet, so there is nothing to forget\.",
+        rf"I don't know anything about {X}\.",
+        rf"I have forgotten {X}\.",
+        r"There is nothing to undo\.",
+        rf"OK, I have removed the last example of {X}\.",
+        r"I don't know anything yet\. Show me an object and tell me what it is\.",
+        r"I know: .+ \(\d+ examples?(?:, still learning)?\)\.",
+        # a label refused by fastvg.memory.labels.normalise_label
+        r"The label .+ holds a control or invisible character \(U\+[0-9A-F]{4,6}\); use letters, digits and spaces\.",
+        r"The label .+ holds a slash; labels cannot be paths\. Use a plain name\.",
+        r"The label is empty; tell me a name, for example \"This is an apple\"\.",
+        r"The label is \d+ characters long; the limit is \d+\. Use a shorter name\.",
+        r"The label .+ is only dots; use a real name\.",
+        r"The label .+ starts with a dot; use a name that starts with a letter\.",
+    ]
+]
 ACTION_KINDS = {"store", "forget", "forget_all", "undo", "exit"}
 AWAITING = {None, "confirm", "label", "forget_all"}
 
@@ -94,15 +118,85 @@ def reply_form(text: str) -> re.Match | None:
 
 
 # ---------------------------------------------------------------- strategies
-WORDS = ["apple", "banana", "desk", "lamp", "umbrella", "a", "an", "the", "this", "that", "is", "what", "not",
-         "no", "yes", "forget", "everything", "it", "wrong", "i", "said", "learn", "remember", "called", "egg",
-         "../x", "a/b", ".", "..", "_", "-", "ünïcödé", "مرحبا", "שלום", "🍎", "🦆", "\u202e", "\u200b", "\x00",
-         "\t", "x" * 70, "Ω", "ß", "İ", "…"]
-TEMPLATES = ["this is {a} {w}", "This is {a} {w}.", "that's {a} {w}!", "it is called {w}", "what is this?",
-             "What's that", "yes", "no", "no, it is {a} {w}", "nope {w}", "forget {w}", "forget about {a} {w}",
-             "forget everything", "reset", "that is not what I said", "wrong", "undo", "what do you know?",
-             "help", "?", "exit", "{w}", "{a} {w}", "learn this as {a} {w}", "this is what {a} {w} looks like",
-             "remember {w}", "and this?", "yes it is", "no it is not", "this is not {a} {w}"]
+WORDS = [
+    "apple",
+    "banana",
+    "desk",
+    "lamp",
+    "umbrella",
+    "a",
+    "an",
+    "the",
+    "this",
+    "that",
+    "is",
+    "what",
+    "not",
+    "no",
+    "yes",
+    "forget",
+    "everything",
+    "it",
+    "wrong",
+    "i",
+    "said",
+    "learn",
+    "remember",
+    "called",
+    "egg",
+    "../x",
+    "a/b",
+    ".",
+    "..",
+    "_",
+    "-",
+    "ünïcödé",
+    "مرحبا",
+    "שלום",
+    "🍎",
+    "🦆",
+    "\u202e",
+    "\u200b",
+    "\x00",
+    "\t",
+    "x" * 70,
+    "Ω",
+    "ß",
+    "İ",
+    "…",
+]
+TEMPLATES = [
+    "this is {a} {w}",
+    "This is {a} {w}.",
+    "that's {a} {w}!",
+    "it is called {w}",
+    "what is this?",
+    "What's that",
+    "yes",
+    "no",
+    "no, it is {a} {w}",
+    "nope {w}",
+    "forget {w}",
+    "forget about {a} {w}",
+    "forget everything",
+    "reset",
+    "that is not what I said",
+    "wrong",
+    "undo",
+    "what do you know?",
+    "help",
+    "?",
+    "exit",
+    "{w}",
+    "{a} {w}",
+    "learn this as {a} {w}",
+    "this is what {a} {w} looks like",
+    "remember {w}",
+    "and this?",
+    "yes it is",
+    "no it is not",
+    "this is not {a} {w}",
+]
 
 
 @st.composite
@@ -124,8 +218,9 @@ def _valid(label: str) -> bool:
 
 
 _PRINTABLE = st.characters(blacklist_categories=("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"), blacklist_characters="/\\")
-labels = st.sampled_from(["apple", "banana", "desk_lamp", "umbrella", "egg", "ünïcödé", "🍎", "שלום", "x" * 64]) | \
-    st.text(_PRINTABLE, min_size=1, max_size=20).filter(_valid).map(normalise_label)
+labels = st.sampled_from(
+    ["apple", "banana", "desk_lamp", "umbrella", "egg", "ünïcödé", "🍎", "שלום", "x" * 64]
+) | st.text(_PRINTABLE, min_size=1, max_size=20).filter(_valid).map(normalise_label)
 counts = st.dictionaries(labels, st.integers(0, 12), max_size=6)
 scores_01 = st.floats(0.0, 1.0, allow_nan=False) | st.sampled_from([0.0, 0.3, 0.5, 0.8, 1.0, 0.2999999, 0.7999999])
 
@@ -145,8 +240,11 @@ def score_vectors(draw) -> list[Prediction] | None:
 @st.composite
 def dialogue_settings(draw) -> DialogueSettings:
     a, b, c = sorted(draw(st.lists(st.floats(0.0, 1.0, allow_nan=False), min_size=3, max_size=3)))
-    return draw(st.sampled_from([DialogueSettings(), DialogueSettings(learn_threshold=draw(st.integers(1, 8)),
-                                                                     unsure=a, likely=b, sure=c)]))
+    return draw(
+        st.sampled_from(
+            [DialogueSettings(), DialogueSettings(learn_threshold=draw(st.integers(1, 8)), unsure=a, likely=b, sure=c)]
+        )
+    )
 
 
 FORGET_ALL_Q = "Are you sure you want me to forget everything? Please, say yes or no."
@@ -164,8 +262,11 @@ def states(draw) -> DialogueState:
     if awaiting == "confirm":
         tier = draw(st.sampled_from(["sure", "likely", "unsure"]))
         x = with_article(guess)
-        q = {"sure": f"This is {x}. Am I right?", "likely": f"I think this is {x}. Am I right?",
-             "unsure": f"I am not sure. Is this {x}?"}[tier]
+        q = {
+            "sure": f"This is {x}. Am I right?",
+            "likely": f"I think this is {x}. Am I right?",
+            "unsure": f"I am not sure. Is this {x}?",
+        }[tier]
         return DialogueState("confirm", guess, tier, q)
     if draw(st.booleans()):
         return DialogueState("label", None, "unknown", DONT_KNOW)
@@ -191,11 +292,11 @@ def check_decision(d, state: DialogueState, intent: Intent, know: Knowledge, sco
         assert know.has_frame
     if d.confidence is not None:
         assert 0.0 <= d.confidence <= 1.0
-    if (intent.kind == "ask" and state.awaiting not in ("forget_all", "confirm", "label") and know.has_frame
-            and scores):
+    if intent.kind == "ask" and state.awaiting not in ("forget_all", "confirm", "label") and know.has_frame and scores:
         tier = tier_of(scores[0].score, cfg)
-        start = {"sure": "This is ", "likely": "I think this is ", "unsure": "I am not sure.",
-                 "unknown": DONT_KNOW}[tier]
+        start = {"sure": "This is ", "likely": "I think this is ", "unsure": "I am not sure.", "unknown": DONT_KNOW}[
+            tier
+        ]
         assert d.text.startswith(start), (d.text, scores[0])
 
 
@@ -261,6 +362,13 @@ def test_reply_forms_reject_other_text():
     """The form list is not a catch-all."""
     assert reply_form("This is an apple. Am I right?")
     assert reply_form("I am learning desk lamp.")
-    for bad in ("", "Traceback (most recent call last):", "This is apple.", "I am learning.", "Great",
-                "Sorry, I didn't understand you.", "KeyError: 'apple'"):
+    for bad in (
+        "",
+        "Traceback (most recent call last):",
+        "This is apple.",
+        "I am learning.",
+        "Great",
+        "Sorry, I didn't understand you.",
+        "KeyError: 'apple'",
+    ):
         assert reply_form(bad) is None, bad

@@ -5,6 +5,7 @@ backgrounds, fastvg.experiments.scenes) and the encoder is a hue histogram
 (grounding_fixtures.HueEncoder), so these run in seconds without weights; one
 test at the end uses SOTA crops and the real encoder (skipped without SOTA).
 """
+
 from __future__ import annotations
 
 import io
@@ -39,6 +40,7 @@ def agent(tmp_path_factory):
 
 # ---------------------------------------------------------------- boxes and scenes
 
+
 def test_box_helpers():
     assert iou((0, 0, 10, 10), (0, 0, 10, 10)) == 1.0
     assert iou((0, 0, 10, 10), (10, 10, 20, 20)) == 0.0
@@ -64,7 +66,7 @@ def test_composed_scene_has_its_objects_where_it_says(kind):
         assert 0 <= x0 < x1 <= 640 and 0 <= y0 < y1 <= 480
         patch = sc.image[y0:y1, x0:x1].reshape(-1, 3).mean(axis=0)
         assert np.abs(patch - np.array(COLOURS[sc.objects[i].label]) * 0.95).max() < 25  # the pasted image
-        for other in boxes[i + 1:]:
+        for other in boxes[i + 1 :]:
             assert iou(boxes[i], other) == 0.0
 
 
@@ -72,7 +74,7 @@ def test_composed_scene_has_its_objects_where_it_says(kind):
 def test_proposals_find_every_object(kind, floor):
     found = total = 0
     for seed in range(6):
-        sc = scene(["red", "blue", "green", "yellow"][:2 + seed % 3], seed=seed, kind=kind)
+        sc = scene(["red", "blue", "green", "yellow"][: 2 + seed % 3], seed=seed, kind=kind)
         boxes = propose(sc.image)
         assert len(boxes) <= 8
         for o in sc.objects:
@@ -88,9 +90,13 @@ def test_proposals_of_an_empty_frame():
 
 # ---------------------------------------------------------------- relations
 
+
 def test_places_and_neighbours():
-    left, mid, right = Detection("a", 0.9, (0, 0, 100, 100)), Detection("b", 0.9, (280, 0, 360, 100)), \
-        Detection("c", 0.9, (500, 0, 640, 100))
+    left, mid, right = (
+        Detection("a", 0.9, (0, 0, 100, 100)),
+        Detection("b", 0.9, (280, 0, 360, 100)),
+        Detection("c", 0.9, (500, 0, 640, 100)),
+    )
     assert [horizontal_place(d, 640) for d in (left, mid, right)] == ["left", "middle", "right"]
     assert neighbour(mid, [left, mid, right], "left") is left
     assert neighbour(mid, [left, mid, right], "right") is right
@@ -101,10 +107,11 @@ def test_places_and_neighbours():
 
 # ---------------------------------------------------------------- the agent
 
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_detect_and_locate_on_generated_scenes(agent, kind):
     for seed in range(4):
-        sc = scene(["red", "blue", "green", "yellow"][:2 + seed % 3], seed=10 + seed, kind=kind)
+        sc = scene(["red", "blue", "green", "yellow"][: 2 + seed % 3], seed=10 + seed, kind=kind)
         found = agent.detect(sc.image)
         assert sorted(d.label for d in found) == sorted(o.label for o in sc.objects)
         for o in sc.objects:
@@ -165,6 +172,7 @@ def test_pointing_names_the_object_under_the_point(agent):
 
 def test_without_a_point_the_object_nearest_the_centre(agent):
     sc = scene(["red", "blue", "green"], seed=4, kind="plain")
+
     def off_centre(o):
         return ((o.box[0] + o.box[2]) / 2 - 320) ** 2 + ((o.box[1] + o.box[3]) / 2 - 240) ** 2
 
@@ -217,8 +225,10 @@ def test_chat_point_and_box(agent):
     cam = SimulatedCamera()
     cam.show(sc.image)
     cx, cy = (red.box[0] + red.box[2]) // 2, (red.box[1] + red.box[3]) // 2
-    script = (f"/point {cx} {cy}\nWhat is this?\nno\n/box {' '.join(map(str, blue.box))} What is this?\nno\n"
-              "/point 1\n/box 1 2 3 x\n")
+    script = (
+        f"/point {cx} {cy}\nWhat is this?\nno\n/box {' '.join(map(str, blue.box))} What is this?\nno\n"
+        "/point 1\n/box 1 2 3 x\n"
+    )
     out = io.StringIO()
     chat_loop(agent, cam, io.StringIO(script), out)
     lines = [ln[3:] for ln in out.getvalue().splitlines()]
@@ -246,6 +256,7 @@ def test_ros_pointing_topic(agent):
 
 # ---------------------------------------------------------------- real photos
 
+
 def test_sota_scene_with_the_real_encoder(sota, encoder, tmp_path):
     """Two SOTA photos (Cano Santín 2019, CC BY 4.0) pasted on a plain background: each one is found."""
     from conftest import SOTA_LABELS, sota_path
@@ -270,6 +281,7 @@ def test_sota_scene_with_the_real_encoder(sota, encoder, tmp_path):
 
 
 # ---------------------------------------------------------------- evaluate-scenes
+
 
 def test_evaluate_scenes_on_a_generated_folder(tmp_path):
     from PIL import Image

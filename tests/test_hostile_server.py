@@ -6,6 +6,7 @@ server's peak resident memory (VmHWM) stays under 1 GB while 8 clients send
 and a 4096 x 4096 RGBA PNG over HTTP and in bursts of WebSocket frames.
 SOTA images: José Miguel Cano Santín, CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import sys

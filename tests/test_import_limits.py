@@ -4,6 +4,7 @@ Issue 14, items 3 and 6: a 13 KB zip of ten 7000 x 7000 members peaked at
 2.1 GB (every decoded frame was held until the import began); a manifest.json
 nested 100,000 deep ended in RecursionError (a 500). Generated images only.
 """
+
 from __future__ import annotations
 
 import io
@@ -61,8 +62,14 @@ def _import_peak(tmp_path: Path, data: bytes) -> tuple[int, int, int, int]:
     """(MB the import added to a fresh process's peak resident memory, added, skipped, refused)."""
     (tmp_path / "a.zip").write_bytes(data)
     env = {**os.environ, "PYTHONPATH": str(SRC), "FASTVG_PROGRESS": "0"}
-    out = subprocess.run([sys.executable, "-c", _IMPORT_PEAK, str(tmp_path / "a.zip"), str(tmp_path / "m")],
-                         capture_output=True, text=True, env=env, timeout=600, check=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", _IMPORT_PEAK, str(tmp_path / "a.zip"), str(tmp_path / "m")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        check=True,
+    ).stdout.split()
     mb, added, skipped, refused = map(int, out)
     return mb, added, skipped, refused
 
@@ -132,6 +139,7 @@ def test_undecodable_members_are_listed_not_fatal(tmp_path):
 
 def test_import_frames_holds_one_frame_as_given_at_a_time(tmp_path):
     """40 frames of 3000 x 1000 (9 MB each): held a batch of 32 at once before (288 MB); now one at a time."""
+
     def frames():
         for i in range(40):
             frame = np.full((1000, 3000, 3), i, dtype=np.uint8)

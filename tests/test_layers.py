@@ -1,4 +1,5 @@
 """The seams of issue 12 that a reader should not have to remember: checked on the source itself."""
+
 from __future__ import annotations
 
 import ast
@@ -18,9 +19,14 @@ def test_no_interface_writes_to_the_memory():
     found = []
     for path in sorted((SRC / "interfaces").rglob("*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
-        memories = {t.id for node in ast.walk(tree) if isinstance(node, ast.withitem)
-                    and isinstance(node.context_expr, ast.Call) and "Memory.open" in ast.unparse(node.context_expr)
-                    and isinstance(t := node.optional_vars, ast.Name)}
+        memories = {
+            t.id
+            for node in ast.walk(tree)
+            if isinstance(node, ast.withitem)
+            and isinstance(node.context_expr, ast.Call)
+            and "Memory.open" in ast.unparse(node.context_expr)
+            and isinstance(t := node.optional_vars, ast.Name)
+        }
         for node in ast.walk(tree):
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in MEMORY_WRITES:
                 recv = _receiver(node.func.value)
@@ -36,12 +42,16 @@ def test_no_module_reaches_into_the_agent():
         if path.name == "agent.py":
             continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if (isinstance(node, ast.Attribute) and node.attr in {"_model", "_support", "_update_model", "_refit"}
-                    and "agent" in ast.unparse(node.value)):
+            if (
+                isinstance(node, ast.Attribute)
+                and node.attr in {"_model", "_support", "_update_model", "_refit"}
+                and "agent" in ast.unparse(node.value)
+            ):
                 found.append(f"{path.relative_to(SRC)}:{node.lineno}: {ast.unparse(node)}")
             if isinstance(node, ast.ImportFrom) and node.module == "fastvg.agent":
-                found += [f"{path.relative_to(SRC)}:{node.lineno}: {a.name}" for a in node.names
-                          if a.name.startswith("_")]
+                found += [
+                    f"{path.relative_to(SRC)}:{node.lineno}: {a.name}" for a in node.names if a.name.startswith("_")
+                ]
     assert found == []
 
 

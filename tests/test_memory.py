@@ -1,4 +1,5 @@
 """The memory store: atomic writes, every operation, ImageFolder round trips, self-check, one writer."""
+
 import json
 import subprocess
 import sys
@@ -71,9 +72,11 @@ def test_bad_input_leaves_store_intact(tmp_path, frames):
 def test_second_writer_is_refused_with_a_clear_message(tmp_path):
     Memory.open(tmp_path / "m").close()
     with Memory.open(tmp_path / "m"):
-        code = ("import sys\nfrom fastvg.memory.store import Memory\nfrom fastvg.errors import MemoryInUseError\n"
-                f"try:\n    Memory.open({str(tmp_path / 'm')!r})\nexcept MemoryInUseError as e:\n"
-                "    print(e); sys.exit(3)\n")
+        code = (
+            "import sys\nfrom fastvg.memory.store import Memory\nfrom fastvg.errors import MemoryInUseError\n"
+            f"try:\n    Memory.open({str(tmp_path / 'm')!r})\nexcept MemoryInUseError as e:\n"
+            "    print(e); sys.exit(3)\n"
+        )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         assert out.returncode == 3 and "in use by process" in out.stdout
         with Memory.open(tmp_path / "m", readonly=True) as ro:  # readers are fine

@@ -7,6 +7,7 @@ window title and cleared the screen); the memory's files were world-readable;
 unrelated folder quietly made it a memory; labels with spaces were listed as
 `red_thing`. Generated images only.
 """
+
 from __future__ import annotations
 
 import io

@@ -1,4 +1,5 @@
 """Omniglot loaders (npz and the official zip layout) and the Conv-4 encoder: real data from ../shared."""
+
 from __future__ import annotations
 
 import zipfile

@@ -1,4 +1,5 @@
 """The ONNX Runtime backend: same features as torch on real SOTA images, cached export, corruption caught."""
+
 import shutil
 
 import numpy as np
@@ -71,7 +72,7 @@ def test_corrupted_cached_model_is_detected_and_exported_again(onnx_encoder, fra
     shutil.copyfile(good.with_name(good.name + ".sha256"), path.with_name(path.name + ".sha256"))
     data = bytearray(path.read_bytes())
     middle = len(data) // 2
-    data[middle:middle + 64] = bytes(64)  # zero a run of weights: the file still parses, the features would be wrong
+    data[middle : middle + 64] = bytes(64)  # zero a run of weights: the file still parses, the features would be wrong
     path.write_bytes(bytes(data))
     assert not cached_onnx_is_valid(path)
     exports = []
@@ -117,10 +118,19 @@ def test_threads_do_not_spin_by_default_and_the_spinning_benchmark_runs(onnx_enc
     assert spinning._session.get_session_options().get_session_config_entry(key) == "1"
     np.testing.assert_array_equal(spinning.encode(frames[:4]), onnx_encoder.encode(frames[:4]))
     script = Path(__file__).parent.parent / "benchmarks" / "ort_spinning.py"
-    out = subprocess.run([sys.executable, str(script), "--rounds", "1", "--json", "--sota", str(sota)],
-                         capture_output=True, text=True, check=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, str(script), "--rounds", "1", "--json", "--sota", str(sota)],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
     result = json.loads(out.stdout)
     for setting in ("on", "off"):
-        assert set(result[setting]) == {"encode_single_ms", "encode_batch32_ms_per_image",
-                                        "match_after_encode_ms", "encode_then_match_ms"}
+        assert set(result[setting]) == {
+            "encode_single_ms",
+            "encode_batch32_ms_per_image",
+            "match_after_encode_ms",
+            "encode_then_match_ms",
+        }
         assert all(v > 0 for v in result[setting].values())

@@ -1,4 +1,5 @@
 """The -sqrt encoders: the base encoder's features under the power transform, before the mirror average."""
+
 import numpy as np
 
 from conftest import generated_image
@@ -22,7 +23,7 @@ def test_sqrt_flip_is_the_mirror_average_of_the_sqrt_features():
     mirrored = [np.ascontiguousarray(f[:, ::-1]) for f in frames]
     s = np.sqrt(load_encoder("efficientnet-lite0").encode(frames + mirrored))
     s /= np.linalg.norm(s, axis=1, keepdims=True)
-    want = (s[:len(frames)] + s[len(frames):]) / 2
+    want = (s[: len(frames)] + s[len(frames) :]) / 2
     enc = load_encoder("efficientnet-lite0-sqrt-flip")
     assert enc.name == "efficientnet-lite0-sqrt-flip"
     assert np.allclose(enc.encode(frames), want, atol=1e-5)

@@ -1,4 +1,5 @@
 """`chat --preview`: a real Tk window on a virtual X display shows the frame and the best guess."""
+
 import os
 import shutil
 import subprocess
@@ -16,8 +17,11 @@ from fastvg.vision.frames import StillImage
 def display():
     if not shutil.which("Xvfb"):
         pytest.skip("Xvfb is not installed (scripts/setup.d/xvfb.sh installs it)")
-    proc = subprocess.Popen(["Xvfb", ":87", "-screen", "0", "640x480x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        ["Xvfb", ":87", "-screen", "0", "640x480x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     time.sleep(1.0)
     old = os.environ.get("DISPLAY")
     os.environ["DISPLAY"] = ":87"

@@ -1,4 +1,5 @@
 """The progress helper: a bar whose total follows a time budget, so its ETA never runs past the budget."""
+
 from __future__ import annotations
 
 from types import SimpleNamespace

@@ -1,4 +1,5 @@
 """int8 EfficientNet-Lite: calibrated on generated frames, features close to the float ones, cached apart."""
+
 import numpy as np
 import pytest
 
@@ -25,8 +26,9 @@ def test_calibration_frames_are_generated_from_a_seed():
 
 def test_names_never_mix_with_the_float_encoder(int8):
     assert int8.name == "efficientnet-lite0-int8" and int8.dim == 1280
-    assert {"efficientnet-lite0-int8", "efficientnet-lite2-int8", "efficientnet-lite2-int8-flip"} <= \
-        set(available_encoders())
+    assert {"efficientnet-lite0-int8", "efficientnet-lite2-int8", "efficientnet-lite2-int8-flip"} <= set(
+        available_encoders()
+    )
     assert load_encoder("efficientnet-lite0-int8") is int8  # loaded once per process
 
 

@@ -3,6 +3,7 @@
 It reads SOTA (José Miguel Cano Santín 2019, CC BY 4.0) through fastvg.data.find_dataset, as a user's
 copy would be found; skipped when SOTA is absent.
 """
+
 from __future__ import annotations
 
 import os
@@ -37,7 +38,6 @@ def test_the_readme_example_prints_what_the_readme_says(tmp_path):
         pytest.skip(NO_SOTA)
     code, shown = readme_example()
     env = {**os.environ, "FASTVG_DATA": str(SOTA.parent), "FASTVG_PROGRESS": "0"}
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env,
-                         timeout=600)
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr
     assert out.stdout == shown

@@ -2,6 +2,7 @@
 
 SOTA images: Cano Santín 2019, CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import json
@@ -48,8 +49,11 @@ def test_dialogue_through_the_bridge(agent) -> None:
             assert json.loads(payload)["frame"]["stamp"] == float(i)
     show(bridge, "banana", 12)
     text, payload = bridge.utterance("What is this?")
-    assert text in ("This is a banana. Am I right?", "I think this is a banana. Am I right?",
-                    "I am not sure. Is this a banana?")  # two labels: the prior may only ask
+    assert text in (
+        "This is a banana. Am I right?",
+        "I think this is a banana. Am I right?",
+        "I am not sure. Is this a banana?",
+    )  # two labels: the prior may only ask
     assert json.loads(payload)["label"] == "banana"
     rec = json.loads(bridge.recognition())
     assert rec["label"] == "banana" and rec["score"] >= 0.5 and rec["frame"]["stamp"] == 12.0
@@ -72,8 +76,13 @@ def test_learn_forget_save_status(agent, tmp_path) -> None:
     manifest = json.loads((tmp_path / "snaps" / first["path"].rsplit("/", 1)[1] / "manifest.json").read_text())
     assert sorted(e["label"] for e in manifest["examples"]) == ["book", "cup", "cup"]
     assert bridge.save(first["path"])["ok"] is False  # an export never overwrites
-    assert bridge.forget("cup") == {"action": "forget", "ok": True, "label": "cup", "removed": 2,
-                                    "text": "Forgot cup (2 examples)."}
+    assert bridge.forget("cup") == {
+        "action": "forget",
+        "ok": True,
+        "label": "cup",
+        "removed": 2,
+        "text": "Forgot cup (2 examples).",
+    }
     assert bridge.forget("cup")["ok"] is False
     assert bridge.forget("a/b")["ok"] is False
     assert bridge.status()["labels"] == {"book": 1}
@@ -85,7 +94,7 @@ def test_depth_filter_applies_to_stored_frames(agent) -> None:
     frame = show(bridge, "apple", 0)
     assert bridge.current_frame()[1]["depth_filtered"] is False  # no depth yet: unfiltered, and it says so
     yy, xx = np.mgrid[0:224, 0:224]
-    depth = np.where((yy - 112) ** 2 + (xx - 112) ** 2 < 70 ** 2, 900, 2000).astype(np.uint16)
+    depth = np.where((yy - 112) ** 2 + (xx - 112) ** 2 < 70**2, 900, 2000).astype(np.uint16)
     bridge.on_depth(depth)
     filtered, info = bridge.current_frame()
     assert info["depth_filtered"] is True
@@ -99,8 +108,11 @@ def test_depth_filter_applies_to_stored_frames(agent) -> None:
 def test_topic_defaults_are_the_thesis_names() -> None:
     t = RosTopics()
     assert (t.image, t.utterances, t.replies) == ("/camera/rgb/image_color", "user_iter_topic", "/system_iter_topic")
-    assert (t.depth, t.recognition, t.command("learn")) == ("/camera/depth/image_raw", "/fastvg/recognition",
-                                                              "/fastvg/learn")
+    assert (t.depth, t.recognition, t.command("learn")) == (
+        "/camera/depth/image_raw",
+        "/fastvg/recognition",
+        "/fastvg/learn",
+    )
     from fastvg.cli import build_parser
 
     args = build_parser().parse_args(["ros", "--image-topic", "/kinect/rgb", "--control-ns", "/robot/fvg/"])

@@ -2,6 +2,7 @@
 
 SOTA images: Cano Santín 2019, CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import json
@@ -52,8 +53,14 @@ def test_bgr8_really_is_swapped(banana) -> None:
 
 def test_mono8_becomes_grey_rgb(banana) -> None:
     grey = banana[:, :, 1]
-    m = msg(height=grey.shape[0], width=grey.shape[1], encoding="mono8", is_bigendian=0, step=grey.shape[1],
-            data=grey.tobytes())
+    m = msg(
+        height=grey.shape[0],
+        width=grey.shape[1],
+        encoding="mono8",
+        is_bigendian=0,
+        step=grey.shape[1],
+        data=grey.tobytes(),
+    )
     out = image_to_rgb(m)
     assert out.shape == banana.shape
     for c in range(3):
@@ -64,8 +71,8 @@ def test_row_padding_is_skipped(banana) -> None:
     h, w, _ = banana.shape
     step = w * 3 + 13
     rows = np.zeros((h, step), dtype=np.uint8)
-    rows[:, :w * 3] = banana.reshape(h, w * 3)
-    rows[:, w * 3:] = 77
+    rows[:, : w * 3] = banana.reshape(h, w * 3)
+    rows[:, w * 3 :] = 77
     m = msg(height=h, width=w, encoding="rgb8", is_bigendian=0, step=step, data=rows.tobytes())
     np.testing.assert_array_equal(image_to_rgb(m), banana)
 
@@ -146,9 +153,20 @@ def test_header_info_and_recognition_json() -> None:
     info = header_info(m)
     assert info == {"seq": 4, "stamp": 12.5, "frame_id": "camera_rgb_optical_frame"}
     assert header_info(msg()) == {}
-    payload = json.loads(recognition_json([Prediction("apple", 0.9, "sure"), Prediction("banana", 0.1, "unknown")],
-                                          info, top=1))
-    assert payload == {"label": "apple", "score": 0.9, "tier": "sure",
-                       "predictions": [{"label": "apple", "score": 0.9, "tier": "sure"}], "frame": info}
-    assert json.loads(recognition_json([], None)) == {"label": None, "score": None, "tier": None, "predictions": [],
-                                                      "frame": None}
+    payload = json.loads(
+        recognition_json([Prediction("apple", 0.9, "sure"), Prediction("banana", 0.1, "unknown")], info, top=1)
+    )
+    assert payload == {
+        "label": "apple",
+        "score": 0.9,
+        "tier": "sure",
+        "predictions": [{"label": "apple", "score": 0.9, "tier": "sure"}],
+        "frame": info,
+    }
+    assert json.loads(recognition_json([], None)) == {
+        "label": None,
+        "score": None,
+        "tier": None,
+        "predictions": [],
+        "frame": None,
+    }

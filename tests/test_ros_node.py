@@ -4,6 +4,7 @@ Needs Debian's ROS 1 (`bash scripts/setup.d/ros.sh`, run by scripts/test.sh); sk
 otherwise. Run alone with `python -m pytest -m ros`. Everything listens on 127.0.0.1.
 SOTA images: Cano Santín 2019, CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,7 @@ from fastvg.memory.store import Memory
 from fastvg.vision.depth import DepthFilter
 from fastvg.vision.preprocess import image_hash, load_image
 
-pytestmark = [pytest.mark.ros,
-              pytest.mark.filterwarnings("ignore::DeprecationWarning")]  # rospy's notifyAll()
+pytestmark = [pytest.mark.ros, pytest.mark.filterwarnings("ignore::DeprecationWarning")]  # rospy's notifyAll()
 
 SETUP_HINT = "run `bash scripts/setup.d/ros.sh` as root (Debian: ros-core python3-rospy python3-sensor-msgs)"
 if shutil.which("rosmaster") is None:
@@ -47,8 +47,18 @@ except ImportError as exc:
     pytest.skip(f"rospy is not importable from {sys.executable} ({exc}); {SETUP_HINT}", allow_module_level=True)
 
 WAIT = 120.0  # seconds: a node's start includes loading torch and the encoder on a busy 2-core machine
-DEPTH_TOPICS = ["--image-topic", "/kinect/rgb", "--depth-topic", "/kinect/depth", "--input-topic", "/dm/in",
-                "--output-topic", "/dm/out", "--control-ns", "/fvg2"]
+DEPTH_TOPICS = [
+    "--image-topic",
+    "/kinect/rgb",
+    "--depth-topic",
+    "/kinect/depth",
+    "--input-topic",
+    "/dm/in",
+    "--output-topic",
+    "/dm/out",
+    "--control-ns",
+    "/fvg2",
+]
 
 
 def free_port() -> int:
@@ -87,8 +97,12 @@ def wait_until(check: Callable[[], Any], what: str, timeout: float = WAIT, procs
 def ros_env(tmp_path_factory):
     """A rosmaster on a free loopback port; ROS_* set for this process and the nodes."""
     tmp = tmp_path_factory.mktemp("ros")
-    env = {"ROS_MASTER_URI": f"http://127.0.0.1:{free_port()}", "ROS_IP": "127.0.0.1",
-           "ROS_HOME": str(tmp / "ros_home"), "ROS_LOG_DIR": str(tmp / "ros_home" / "log")}
+    env = {
+        "ROS_MASTER_URI": f"http://127.0.0.1:{free_port()}",
+        "ROS_IP": "127.0.0.1",
+        "ROS_HOME": str(tmp / "ros_home"),
+        "ROS_LOG_DIR": str(tmp / "ros_home" / "log"),
+    }
     mp = pytest.MonkeyPatch()
     for key, value in env.items():
         mp.setenv(key, value)
@@ -96,8 +110,13 @@ def ros_env(tmp_path_factory):
     port = env["ROS_MASTER_URI"].rsplit(":", 1)[1]
     master_log = tmp / "master.log"
     with master_log.open("w") as out:
-        master = subprocess.Popen(["rosmaster", "--core", "-p", port], stdout=out, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, env={**os.environ})
+        master = subprocess.Popen(
+            ["rosmaster", "--core", "-p", port],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env={**os.environ},
+        )
 
     def up() -> bool:
         try:
@@ -117,12 +136,38 @@ def nodes(ros_env, sota, plumbing_env_module):  # the nodes run the colour-histo
     procs = []
     for name, extra in (("a", []), ("b", ["--depth-filter", *DEPTH_TOPICS])):
         log = ros_env / f"node_{name}.log"
-        cmd = [sys.executable, "-m", "fastvg", "-v", "ros", "--memory", str(ros_env / name), "--rate", "10",
-               "--save-dir", str(ros_env / f"snapshots_{name}"), "--node-name", f"fastvg_{name}",
-               "--master-timeout", "20", *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "fastvg",
+            "-v",
+            "ros",
+            "--memory",
+            str(ros_env / name),
+            "--rate",
+            "10",
+            "--save-dir",
+            str(ros_env / f"snapshots_{name}"),
+            "--node-name",
+            f"fastvg_{name}",
+            "--master-timeout",
+            "20",
+            *extra,
+        ]
         with log.open("w") as out:
-            procs.append((subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                           env={**os.environ, "FASTVG_PROGRESS": "0"}, cwd=REPO), log))
+            procs.append(
+                (
+                    subprocess.Popen(
+                        cmd,
+                        stdout=out,
+                        stderr=subprocess.STDOUT,
+                        stdin=subprocess.DEVNULL,
+                        env={**os.environ, "FASTVG_PROGRESS": "0"},
+                        cwd=REPO,
+                    ),
+                    log,
+                )
+            )
     yield {"a": procs[0], "b": procs[1], "dir": ros_env}
     codes = [stop(p) for p, _ in procs]
     assert codes == [0, 0], "the nodes exit cleanly on SIGTERM:\n" + "\n".join(log.read_text() for _, log in procs)
@@ -133,26 +178,35 @@ class Client:
 
     def __init__(self, nodes, image: str, depth: str, said: str, replies: str, control: str) -> None:
         self.procs = (nodes["a"], nodes["b"])
-        self.pubs = {"image": rospy.Publisher(image, Image, queue_size=1, latch=True),
-                     "depth": rospy.Publisher(depth, Image, queue_size=1, latch=True),
-                     "said": rospy.Publisher(said, String, queue_size=10),
-                     "learn": rospy.Publisher(f"{control}/learn", String, queue_size=10),
-                     "forget": rospy.Publisher(f"{control}/forget", String, queue_size=10)}
+        self.pubs = {
+            "image": rospy.Publisher(image, Image, queue_size=1, latch=True),
+            "depth": rospy.Publisher(depth, Image, queue_size=1, latch=True),
+            "said": rospy.Publisher(said, String, queue_size=10),
+            "learn": rospy.Publisher(f"{control}/learn", String, queue_size=10),
+            "forget": rospy.Publisher(f"{control}/forget", String, queue_size=10),
+        }
         self.replies: queue.Queue[str] = queue.Queue()
         self.reply_json: queue.Queue[dict] = queue.Queue()
         self.events: queue.Queue[dict] = queue.Queue()
         self.recognition: dict[str, Any] = {}
         self._lock = threading.Lock()
-        self.subs = [rospy.Subscriber(replies, String, lambda m: self.replies.put(m.data)),
-                     rospy.Subscriber(f"{control}/reply", String, lambda m: self.reply_json.put(json.loads(m.data))),
-                     rospy.Subscriber(f"{control}/events", String, lambda m: self.events.put(json.loads(m.data))),
-                     rospy.Subscriber(f"{control}/recognition", String, self._on_recognition)]
+        self.subs = [
+            rospy.Subscriber(replies, String, lambda m: self.replies.put(m.data)),
+            rospy.Subscriber(f"{control}/reply", String, lambda m: self.reply_json.put(json.loads(m.data))),
+            rospy.Subscriber(f"{control}/events", String, lambda m: self.events.put(json.loads(m.data))),
+            rospy.Subscriber(f"{control}/recognition", String, self._on_recognition),
+        ]
         self.control = control
         self.n = 0
         needed = ["image", "said", "learn", "forget"] + (["depth"] if control == "/fvg2" else [])
-        wait_until(lambda: all(self.pubs[k].get_num_connections() > 0 for k in needed)
-                   and all(s.get_num_connections() > 0 for s in self.subs), f"the node under {control}",
-                   procs=self.procs)
+        wait_until(
+            lambda: (
+                all(self.pubs[k].get_num_connections() > 0 for k in needed)
+                and all(s.get_num_connections() > 0 for s in self.subs)
+            ),
+            f"the node under {control}",
+            procs=self.procs,
+        )
 
     def _on_recognition(self, msg: Any) -> None:
         with self._lock:
@@ -171,7 +225,8 @@ class Client:
             with self._lock:
                 frame_info = self.recognition.get("frame") or {}
             return abs(frame_info.get("stamp", 0.0) - stamp) < 1e-6 and (
-                depth is None or frame_info.get("depth_filtered") is True)
+                depth is None or frame_info.get("depth_filtered") is True
+            )
 
         wait_until(seen, f"the node to see frame {self.n}", procs=self.procs)
         return stamp
@@ -225,8 +280,9 @@ def sota(label: str, i: int) -> np.ndarray:
 
 
 def test_teach_two_labels_then_ask_about_untaught_frames(nodes, client_node) -> None:
-    c = Client(nodes, "/camera/rgb/image_color", "/camera/depth/image_raw", "user_iter_topic",
-               "/system_iter_topic", "/fastvg")
+    c = Client(
+        nodes, "/camera/rgb/image_color", "/camera/depth/image_raw", "user_iter_topic", "/system_iter_topic", "/fastvg"
+    )
     try:
         assert c.say("What is this?")[0] == "I can't see anything. Show me the object first."
         taught = []
@@ -242,14 +298,22 @@ def test_teach_two_labels_then_ask_about_untaught_frames(nodes, client_node) -> 
                 c.show(sota("cup", 0))
                 event = c.command("learn", "cup")
                 assert event["ok"] and event["count"] == 1 and event["text"] == "Please, show me more examples of cup."
-                assert c.command("forget", "cup") == {"action": "forget", "ok": True, "label": "cup", "removed": 1,
-                                                      "text": "Forgot cup (1 examples)."}
+                assert c.command("forget", "cup") == {
+                    "action": "forget",
+                    "ok": True,
+                    "label": "cup",
+                    "removed": 1,
+                    "text": "Forgot cup (1 examples).",
+                }
         for label, other, i in (("apple", "banana", 10), ("banana", "apple", 12)):  # frames never taught
             stamp = c.show(sota(label, i))
             text, payload = c.say("What is this?")
             x = with_article(label)
-            assert text in (f"This is {x}. Am I right?", f"I think this is {x}. Am I right?",
-                            f"I am not sure. Is this {x}?"), text  # two labels: the prior may only ask
+            assert text in (
+                f"This is {x}. Am I right?",
+                f"I think this is {x}. Am I right?",
+                f"I am not sure. Is this {x}?",
+            ), text  # two labels: the prior may only ask
             assert payload["label"] == label and payload["confidence"] >= 0.5
             assert payload["frame"]["stamp"] == pytest.approx(stamp)
             with c._lock:
@@ -276,7 +340,7 @@ def test_depth_filter_and_remapped_topics(nodes, client_node) -> None:
     try:
         frame = sota("rubber_duck", 2)
         yy, xx = np.mgrid[0:112, 0:112]  # a half-resolution depth map: object at 0.85 m, the rest at 1.6 m
-        depth = np.where((yy - 56) ** 2 + (xx - 56) ** 2 <= 30 ** 2, 850, 1600).astype(np.uint16)
+        depth = np.where((yy - 56) ** 2 + (xx - 56) ** 2 <= 30**2, 850, 1600).astype(np.uint16)
         c.show(frame, "rgb8", depth=depth)
         event = c.command("learn", "rubber duck")
         assert event["ok"] and event["label"] == "rubber_duck" and event["frame"]["depth_filtered"] is True

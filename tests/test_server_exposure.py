@@ -12,6 +12,7 @@
   the memory, and nothing outside it is ever served.
 - The bad-input corpus through the HTTP API: clear 4xx JSON refusals, no 5xx.
 """
+
 from __future__ import annotations
 
 import io
@@ -46,8 +47,11 @@ def exposed(launcher, tmp_path_factory):
     assert srv.token and len(srv.token) >= 16
     with httpx.Client(base_url=srv.url, headers=srv.headers(), timeout=120) as http:
         for lbl in ("apple", "banana"):
-            r = http.post("/api/examples", data={"label": lbl},
-                          files={"image": ("x.png", sota_path(lbl, 0).read_bytes(), "image/png")})
+            r = http.post(
+                "/api/examples",
+                data={"label": lbl},
+                files={"image": ("x.png", sota_path(lbl, 0).read_bytes(), "image/png")},
+            )
             assert r.status_code == 201, r.text
     yield srv
     srv.stop()
@@ -77,16 +81,27 @@ def _requests(paths: dict) -> list[tuple[str, str, dict]]:
 
 
 def test_every_route_needs_the_token_off_loopback(exposed):
-    with httpx.Client(base_url=exposed.url, timeout=60) as anon, \
-            httpx.Client(base_url=exposed.url, headers=exposed.headers(), timeout=60) as auth:
+    with (
+        httpx.Client(base_url=exposed.url, timeout=60) as anon,
+        httpx.Client(base_url=exposed.url, headers=exposed.headers(), timeout=60) as auth,
+    ):
         paths = auth.get("/openapi.json").json()["paths"]
         assert {"/api/recognise", "/api/examples", "/api/labels", "/api/chat"} <= set(paths)
-        requests = _requests(paths) + [("GET", "/", {}), ("GET", "/static/app.js", {}), ("GET", "/docs", {}),
-                                       ("GET", "/openapi.json", {}), ("GET", "/api/nothing-here", {})]
+        requests = _requests(paths) + [
+            ("GET", "/", {}),
+            ("GET", "/static/app.js", {}),
+            ("GET", "/docs", {}),
+            ("GET", "/openapi.json", {}),
+            ("GET", "/api/nothing-here", {}),
+        ]
         before = auth.get("/api/labels").json()
         for method, url, kw in requests:
-            for headers in ({}, {"Authorization": "Bearer wrong-token-123"}, {"X-Fastvg-Token": "nope"},
-                            {"Cookie": "fastvg_token=nope"}):
+            for headers in (
+                {},
+                {"Authorization": "Bearer wrong-token-123"},
+                {"X-Fastvg-Token": "nope"},
+                {"Cookie": "fastvg_token=nope"},
+            ):
                 r = anon.request(method, url, headers=headers, **kw)
                 assert r.status_code == 401, (method, url, headers, r.status_code, r.text[:200])
                 assert r.json()["error"] == "token_required" and "token" in r.json()["message"]
@@ -108,8 +123,9 @@ def test_websocket_needs_the_token(exposed):
 
 
 def test_a_short_token_is_refused(launcher, tmp_path):
-    rc, _, err = launcher.run(["serve", "--host", "0.0.0.0", "--token", "abc", "--port", "0",
-                                 "--memory", str(tmp_path / "m")])
+    rc, _, err = launcher.run(
+        ["serve", "--host", "0.0.0.0", "--token", "abc", "--port", "0", "--memory", str(tmp_path / "m")]
+    )
     assert rc == 2 and "token" in err and "Traceback" not in err
 
 
@@ -126,8 +142,9 @@ def test_a_token_of_whitespace_or_control_characters_is_refused(token):
 
 def test_serve_refuses_a_token_of_spaces_at_startup(launcher, tmp_path):
     try:
-        rc, _, err = launcher.run(["serve", "--token", " " * 8, "--port", "0", "--memory", str(tmp_path / "m")],
-                                  timeout=120)
+        rc, _, err = launcher.run(
+            ["serve", "--token", " " * 8, "--port", "0", "--memory", str(tmp_path / "m")], timeout=120
+        )
     except TimeoutError:
         pytest.fail("fastvg serve started serving with a token of eight spaces")
     assert rc == 2 and "--token" in err and "Traceback" not in err, err
@@ -151,8 +168,12 @@ def test_loopback_refuses_other_hosts_and_origins(local):
         assert http.get("/api/labels").status_code == 200
         r = http.get("/api/labels", headers={"Host": "attacker.example"})
         assert r.status_code == 403 and r.json()["message"]
-        r = http.post("/api/examples", data={"label": "cup"}, files={"image": ("x.png", _png(), "image/png")},
-                      headers={"Origin": "http://attacker.example"})
+        r = http.post(
+            "/api/examples",
+            data={"label": "cup"},
+            files={"image": ("x.png", _png(), "image/png")},
+            headers={"Origin": "http://attacker.example"},
+        )
         assert r.status_code == 403
         assert http.get("/api/labels").json()["labels"] == []
 
@@ -171,43 +192,65 @@ def test_cross_site_requests_are_refused_on_loopback(local):
     own = srv.url
     other_port = f"http://127.0.0.1:{_port(own) + 1}"
     cup = {"image": ("x.png", _png(), "image/png")}
-    cross_site = [{"Origin": "null"}, {"Origin": other_port}, {"Origin": "http://attacker.example"},
-                  {"Origin": f"http://localhost:{_port(own)}"},  # another origin of this machine
-                  {"Sec-Fetch-Site": "cross-site"}, {"Sec-Fetch-Site": "same-site"},
-                  {"Sec-Fetch-Site": "cross-site", "Origin": own},  # what the browser says wins
-                  {"Sec-Fetch-Site": "none", "Origin": "null"}]
+    cross_site = [
+        {"Origin": "null"},
+        {"Origin": other_port},
+        {"Origin": "http://attacker.example"},
+        {"Origin": f"http://localhost:{_port(own)}"},  # another origin of this machine
+        {"Sec-Fetch-Site": "cross-site"},
+        {"Sec-Fetch-Site": "same-site"},
+        {"Sec-Fetch-Site": "cross-site", "Origin": own},  # what the browser says wins
+        {"Sec-Fetch-Site": "none", "Origin": "null"},
+    ]
     with httpx.Client(base_url=own, timeout=60) as http:
         before = http.get("/api/labels").json()
         for headers in cross_site:
-            for method, url, kw in [("POST", "/api/examples", {"data": {"label": "cup"}, "files": cup}),
-                                    ("POST", "/api/chat", {"data": {"text": "forget everything"}}),
-                                    ("POST", "/api/recognise", {"files": cup}),
-                                    ("PATCH", "/api/labels/cup", {"json": {"label": "mug"}}),
-                                    ("DELETE", "/api/labels/cup", {}), ("DELETE", "/api/examples/1", {}),
-                                    ("GET", "/api/labels", {}), ("GET", "/api/export", {}),
-                                    ("GET", "/api/examples/1/image", {})]:
+            for method, url, kw in [
+                ("POST", "/api/examples", {"data": {"label": "cup"}, "files": cup}),
+                ("POST", "/api/chat", {"data": {"text": "forget everything"}}),
+                ("POST", "/api/recognise", {"files": cup}),
+                ("PATCH", "/api/labels/cup", {"json": {"label": "mug"}}),
+                ("DELETE", "/api/labels/cup", {}),
+                ("DELETE", "/api/examples/1", {}),
+                ("GET", "/api/labels", {}),
+                ("GET", "/api/export", {}),
+                ("GET", "/api/examples/1/image", {}),
+            ]:
                 r = http.request(method, url, headers=headers, **kw)
                 assert r.status_code == 403, (method, url, headers, r.status_code, r.text[:200])
                 assert r.json()["error"] == "cross_origin" and "this server serves" in r.json()["message"]
             with pytest.raises((InvalidStatus, ConnectionClosed, OSError)):
                 ws_headers = {k: v for k, v in headers.items() if k != "Origin"}
-                with connect(own.replace("http://", "ws://") + "/api/ws", origin=headers.get("Origin", own),
-                             additional_headers=ws_headers, open_timeout=30) as ws:
+                with connect(
+                    own.replace("http://", "ws://") + "/api/ws",
+                    origin=headers.get("Origin", own),
+                    additional_headers=ws_headers,
+                    open_timeout=30,
+                ) as ws:
                     ws.recv(timeout=30)
         assert http.get("/api/labels").json() == before
         # the page's own requests, and clients that are not browsers (no Origin, no Sec-Fetch-Site)
-        for headers in [{"Origin": own}, {"Sec-Fetch-Site": "same-origin"},
-                        {"Sec-Fetch-Site": "same-origin", "Origin": own}, {}]:
+        for headers in [
+            {"Origin": own},
+            {"Sec-Fetch-Site": "same-origin"},
+            {"Sec-Fetch-Site": "same-origin", "Origin": own},
+            {},
+        ]:
             r = http.post("/api/recognise", files=cup, headers=headers)
             assert r.status_code == 200, (headers, r.text)
         # a link from another site to the page (a top-level navigation) opens it; the page's
         # subresources are then same-origin
-        r = http.get("/", headers={"Sec-Fetch-Site": "cross-site", "Sec-Fetch-Mode": "navigate",
-                                   "Sec-Fetch-Dest": "document"})
+        r = http.get(
+            "/", headers={"Sec-Fetch-Site": "cross-site", "Sec-Fetch-Mode": "navigate", "Sec-Fetch-Dest": "document"}
+        )
         assert r.status_code == 200 and "<html" in r.text
         assert http.get("/api/labels", headers={"Sec-Fetch-Site": "none"}).status_code == 200  # typed in
-    with connect(own.replace("http://", "ws://") + "/api/ws", origin=own,
-                 additional_headers={"Sec-Fetch-Site": "same-origin"}, open_timeout=30) as ws:
+    with connect(
+        own.replace("http://", "ws://") + "/api/ws",
+        origin=own,
+        additional_headers={"Sec-Fetch-Site": "same-origin"},
+        open_timeout=30,
+    ) as ws:
         assert json.loads(ws.recv(timeout=30))["type"] == "hello"
 
 
@@ -215,8 +258,18 @@ def test_every_answer_has_the_security_headers(local):
     """Issue 14 item 7: no framing (clickjacking), no MIME sniffing, no Referer leaving the page."""
     srv, _ = local
     with httpx.Client(base_url=srv.url, timeout=60) as http:
-        answers = [http.get(u) for u in ("/", "/static/app.js", "/docs", "/docs-assets/swagger-ui.css",
-                                         "/openapi.json", "/api/labels", "/api/nothing-here")]
+        answers = [
+            http.get(u)
+            for u in (
+                "/",
+                "/static/app.js",
+                "/docs",
+                "/docs-assets/swagger-ui.css",
+                "/openapi.json",
+                "/api/labels",
+                "/api/nothing-here",
+            )
+        ]
         answers.append(http.get("/api/labels", headers={"Origin": "null"}))
         answers.append(http.get("/api/labels", headers={"Host": "attacker.example"}))
     for r in answers:
@@ -237,7 +290,7 @@ def test_out_of_range_ids_and_deep_json_are_refused_cleanly(local):
 
     srv, _ = local
     with httpx.Client(base_url=srv.url, timeout=60) as http:
-        for big in (2 ** 63, 2 ** 64, 10 ** 40, -(2 ** 63) - 1):
+        for big in (2**63, 2**64, 10**40, -(2**63) - 1):
             for method, url in (("GET", f"/api/examples/{big}/image"), ("DELETE", f"/api/examples/{big}")):
                 r = http.request(method, url)
                 assert r.status_code in (404, 422), (method, url, r.status_code, r.text[:200])
@@ -260,8 +313,14 @@ def test_error_messages_show_no_python_internals(local):
     from websockets.sync.client import connect
 
     srv, _ = local
-    bad = [b"not an image at all", b"\x89PNG\r\n\x1a\n" + bytes(100), b"GIF89a" + bytes(30), b"\xff\xd8\xff" + bytes(50),
-           b"BM" + bytes(60), b"II*\x00" + bytes(40)]
+    bad = [
+        b"not an image at all",
+        b"\x89PNG\r\n\x1a\n" + bytes(100),
+        b"GIF89a" + bytes(30),
+        b"\xff\xd8\xff" + bytes(50),
+        b"BM" + bytes(60),
+        b"II*\x00" + bytes(40),
+    ]
     messages = []
     with httpx.Client(base_url=srv.url, timeout=60) as http:
         for data in bad:
@@ -271,8 +330,15 @@ def test_error_messages_show_no_python_internals(local):
     with connect(srv.url.replace("http://", "ws://") + "/api/ws", origin=srv.url, open_timeout=30) as ws:
         ws.recv(timeout=30)
         for i, data in enumerate(bad):
-            ws.send(json.dumps({"type": "frame", "id": i, "image": "data:image/png;base64,"
-                                + __import__("base64").b64encode(data).decode()}))
+            ws.send(
+                json.dumps(
+                    {
+                        "type": "frame",
+                        "id": i,
+                        "image": "data:image/png;base64," + __import__("base64").b64encode(data).decode(),
+                    }
+                )
+            )
             messages.append(json.loads(ws.recv(timeout=30))["message"])
     for m in messages:
         assert not re.search(r"object at 0x|<_io\.|Traceback|File \"", m), m
@@ -310,8 +376,11 @@ def test_huge_content_length_is_refused_before_reading(local):
     rss0 = _rss_kib(srv.handle.pid)
     for path in ("/api/examples", "/api/recognise", "/api/chat", "/api/import"):
         with _raw(srv.url) as sock:
-            sock.sendall(f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; "
-                         f"boundary=xx\r\nContent-Length: 2000000000\r\n\r\n".encode() + b"x" * 65536)
+            sock.sendall(
+                f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; "
+                f"boundary=xx\r\nContent-Length: 2000000000\r\n\r\n".encode()
+                + b"x" * 65536
+            )
             t0 = time.monotonic()
             head = _response(sock, 30)
             assert head.startswith(b"HTTP/1.1 413"), (path, head[:200])
@@ -327,14 +396,17 @@ def test_chunked_stream_is_cut_off_early(local):
     sent = 0
     head = b""
     with _raw(srv.url) as sock:
-        part = (b'--xx\r\nContent-Disposition: form-data; name="image"; filename="x.png"\r\n'
-                b"Content-Type: image/png\r\n\r\n")
-        sock.sendall(b"POST /api/examples HTTP/1.1\r\nHost: 127.0.0.1\r\nTransfer-Encoding: chunked\r\n"
-                     b"Content-Type: multipart/form-data; boundary=xx\r\n\r\n" + b"%x\r\n" % len(part) + part + b"\r\n")
+        part = (
+            b'--xx\r\nContent-Disposition: form-data; name="image"; filename="x.png"\r\nContent-Type: image/png\r\n\r\n'
+        )
+        sock.sendall(
+            b"POST /api/examples HTTP/1.1\r\nHost: 127.0.0.1\r\nTransfer-Encoding: chunked\r\n"
+            b"Content-Type: multipart/form-data; boundary=xx\r\n\r\n" + b"%x\r\n" % len(part) + part + b"\r\n"
+        )
         chunk = b"x" * (256 * 1024)
         sock.settimeout(30)
         try:
-            while sent < 256 * 2 ** 20 and not head:
+            while sent < 256 * 2**20 and not head:
                 sock.sendall(b"%x\r\n" % len(chunk) + chunk + b"\r\n")
                 sent += len(chunk)
                 if select.select([sock], [], [], 0)[0]:
@@ -342,14 +414,17 @@ def test_chunked_stream_is_cut_off_early(local):
         except (BrokenPipeError, ConnectionResetError):
             head = head or _response(sock, 30)
     assert head.startswith(b"HTTP/1.1 413"), head[:300]
-    assert sent < 32 * 2 ** 20, f"the 413 came after {sent / 2**20:.0f} MiB of a 1 MiB-limited upload"
+    assert sent < 32 * 2**20, f"the 413 came after {sent / 2**20:.0f} MiB of a 1 MiB-limited upload"
     with httpx.Client(base_url=srv.url, timeout=60) as http:
         assert http.get("/api/labels").status_code == 200  # still serving
 
 
 def _tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and "m" != p.relative_to(root).parts[0]}
+    return {
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and "m" != p.relative_to(root).parts[0]
+    }
 
 
 def _zip(members: dict[str, bytes]) -> bytes:
@@ -365,29 +440,50 @@ def test_no_endpoint_touches_a_path_the_client_chose(local):
     srv, root = local
     outside = _tree(root)
     png = _png()
-    evil = ["../secret.txt", "../../secret.txt", str(root / "secret.txt"), "..%2Fsecret.txt",
-            "%2e%2e%2fsecret.txt", "....//secret.txt", "..\\secret.txt", "m/../secret.txt"]
+    evil = [
+        "../secret.txt",
+        "../../secret.txt",
+        str(root / "secret.txt"),
+        "..%2Fsecret.txt",
+        "%2e%2e%2fsecret.txt",
+        "....//secret.txt",
+        "..\\secret.txt",
+        "m/../secret.txt",
+    ]
     bodies: list[bytes] = []
     with httpx.Client(base_url=srv.url, timeout=60) as http:
-        assert http.post("/api/examples", data={"label": "cup"},
-                         files={"image": ("../../evil.png", png, "image/png")}).status_code == 201
+        assert (
+            http.post(
+                "/api/examples", data={"label": "cup"}, files={"image": ("../../evil.png", png, "image/png")}
+            ).status_code
+            == 201
+        )
         for name in evil:
             for method, url, kw in [
-                    ("GET", f"/static/{name}", {}), ("GET", f"/api/labels/{name}/examples", {}),
-                    ("DELETE", f"/api/labels/{name}", {}), ("GET", f"/api/examples/{name}/image", {}),
-                    ("PATCH", "/api/labels/cup", {"json": {"label": name}}),
-                    ("POST", "/api/examples", {"data": {"label": name},
-                                               "files": {"image": (name, png, "image/png")}}),
-                    ("POST", "/api/chat", {"data": {"text": f"this is a {name}"},
-                                           "files": {"image": (name, png, "image/png")}})]:
+                ("GET", f"/static/{name}", {}),
+                ("GET", f"/api/labels/{name}/examples", {}),
+                ("DELETE", f"/api/labels/{name}", {}),
+                ("GET", f"/api/examples/{name}/image", {}),
+                ("PATCH", "/api/labels/cup", {"json": {"label": name}}),
+                ("POST", "/api/examples", {"data": {"label": name}, "files": {"image": (name, png, "image/png")}}),
+                (
+                    "POST",
+                    "/api/chat",
+                    {"data": {"text": f"this is a {name}"}, "files": {"image": (name, png, "image/png")}},
+                ),
+            ]:
                 r = http.request(method, url, **kw)
                 assert r.status_code < 500, (method, url, r.status_code, r.text[:300])
                 if r.status_code < 300 and method == "POST" and url == "/api/examples":
                     stored = r.json()["label"]  # literal text such as "%2e%2e%2f..." is a name, not a path
                     assert "/" not in stored and "\\" not in stored and not stored.startswith("."), stored
                 bodies.append(r.content)
-        for raw in (b"/static/../../secret.txt", b"/static/%2e%2e/%2e%2e/secret.txt", b"/../secret.txt",
-                    b"/api/examples/1/image/../../../../secret.txt"):
+        for raw in (
+            b"/static/../../secret.txt",
+            b"/static/%2e%2e/%2e%2e/secret.txt",
+            b"/../secret.txt",
+            b"/api/examples/1/image/../../../../secret.txt",
+        ):
             with _raw(srv.url) as sock:
                 sock.sendall(b"GET " + raw + b" HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
                 sock.settimeout(30)
@@ -396,8 +492,16 @@ def test_no_endpoint_touches_a_path_the_client_chose(local):
                     data += chunk
                 bodies.append(data)
                 assert not data.startswith(b"HTTP/1.1 5"), data[:200]
-        archive = _zip({"../../evil/x.png": png, "/tmp/fastvg-evil-abs.png": png, "cup/../../../evil2.png": png,
-                        "..\\..\\evil3.png": png, "ok_label/../../evil4.png": png, "cup/fine.png": png})
+        archive = _zip(
+            {
+                "../../evil/x.png": png,
+                "/tmp/fastvg-evil-abs.png": png,
+                "cup/../../../evil2.png": png,
+                "..\\..\\evil3.png": png,
+                "ok_label/../../evil4.png": png,
+                "cup/fine.png": png,
+            }
+        )
         r = http.post("/api/import", files={"archive": ("x.zip", archive, "application/zip")})
         assert r.status_code < 500, r.text
         bodies.append(r.content)
@@ -410,8 +514,13 @@ def test_no_endpoint_touches_a_path_the_client_chose(local):
     assert not Path("/tmp/fastvg-evil-abs.png").exists()
     images = sorted(p.name for p in (root / "m" / "images").iterdir() if p.is_file())
     assert images and all(re.fullmatch(r"[0-9a-f]{32}\.png", n) for n in images), images
-    assert {p.name for p in (root / "m").iterdir()} <= {"images", "memory.sqlite3", "memory.sqlite3-wal",
-                                                        "memory.sqlite3-shm", "lock"}
+    assert {p.name for p in (root / "m").iterdir()} <= {
+        "images",
+        "memory.sqlite3",
+        "memory.sqlite3-wal",
+        "memory.sqlite3-shm",
+        "lock",
+    }
 
 
 def test_no_route_takes_a_file_path(exposed):

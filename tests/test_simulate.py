@@ -1,4 +1,5 @@
 """`fastvg simulate`: the protocol's order, the tutor's answers and the JSON keys, on a small generated tree."""
+
 import itertools
 import json
 from collections import Counter
@@ -10,10 +11,23 @@ from PIL import Image
 from fastvg.cli import main
 from fastvg.experiments.simulate import schedule, simulate, tutor_name
 
-KEYS = {"named_right", "sure_precision", "sure_share", "novel_named_sure", "novel_admitted", "tutor_words_per_turn",
-        "ms_per_turn"}
-COLOURS = {"tomato": (220, 40, 30), "lime": (60, 210, 50), "sky": (60, 120, 230), "lemon": (230, 220, 40),
-           "plum": (120, 40, 140), "coal": (30, 30, 30)}
+KEYS = {
+    "named_right",
+    "sure_precision",
+    "sure_share",
+    "novel_named_sure",
+    "novel_admitted",
+    "tutor_words_per_turn",
+    "ms_per_turn",
+}
+COLOURS = {
+    "tomato": (220, 40, 30),
+    "lime": (60, 210, 50),
+    "sky": (60, 120, 230),
+    "lemon": (230, 220, 40),
+    "plum": (120, 40, 140),
+    "coal": (30, 30, 30),
+}
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +53,8 @@ def test_schedule_follows_the_protocol(n, t, seed):
     firsts = [i for i, (_, k) in enumerate(turns) if k == 0]
     for a, b in itertools.pairwise(firsts):  # after each new object, t - 1 reviews of objects met so far
         assert b - a == t
-        met = {obj for obj, _ in turns[:a + 1]}
-        assert {obj for obj, _ in turns[a + 1:b]} <= met
+        met = {obj for obj, _ in turns[: a + 1]}
+        assert {obj for obj, _ in turns[a + 1 : b]} <= met
 
 
 def test_simulation_answers_as_a_tutor_and_reports_every_figure(tree):
@@ -66,8 +80,24 @@ def test_simulation_answers_as_a_tutor_and_reports_every_figure(tree):
 
 
 def test_simulate_command_prints_json(tree, capsys):
-    assert main(["simulate", str(tree), "--objects", "4", "--turns-per-object", "3", "--seed", "2",
-                 "--encoder", "colour-histogram", "--json"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(tree),
+                "--objects",
+                "4",
+                "--turns-per-object",
+                "3",
+                "--seed",
+                "2",
+                "--encoder",
+                "colour-histogram",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert KEYS <= set(out) and out["objects"] == 4 and out["turns_per_object"] == 3
 

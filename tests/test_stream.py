@@ -1,4 +1,5 @@
 """The steady view: frames of one view are fused, a changed view starts afresh."""
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """Feature transforms: the power transform is elementwise; whitening is fitted on the support alone."""
+
 import numpy as np
 import pytest
 
@@ -22,7 +23,7 @@ def test_whitening_is_fitted_on_the_support_only_and_is_row_wise():
     t = create_transform("whiten", shrinkage=0.3).fit(support)
     before = (t.mean_.copy(), t.basis_.copy(), t.gain_.copy())
     all_at_once = t.transform(queries)
-    one_by_one = np.concatenate([t.transform(queries[i:i + 1]) for i in range(len(queries))])
+    one_by_one = np.concatenate([t.transform(queries[i : i + 1]) for i in range(len(queries))])
     assert np.allclose(all_at_once, one_by_one, atol=1e-5)  # a query does not depend on the others
     for a, b in zip(before, (t.mean_, t.basis_, t.gain_)):
         assert np.array_equal(a, b)  # transforming queries changes nothing fitted

@@ -1,4 +1,5 @@
 """Teach-time views: each view is what its name says, the size of the frame, from the frame alone."""
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -30,8 +31,15 @@ def test_centre_crop_is_the_centred_window_resized_back():
     assert np.array_equal(make_view(f, "fc80"), got[:, ::-1])
 
 
-@pytest.mark.parametrize("name,rows,cols", [("tl", slice(0, 48), slice(0, 64)), ("tr", slice(0, 48), slice(16, 80)),
-                                             ("bl", slice(12, 60), slice(0, 64)), ("br", slice(12, 60), slice(16, 80))])
+@pytest.mark.parametrize(
+    "name,rows,cols",
+    [
+        ("tl", slice(0, 48), slice(0, 64)),
+        ("tr", slice(0, 48), slice(16, 80)),
+        ("bl", slice(12, 60), slice(0, 64)),
+        ("br", slice(12, 60), slice(16, 80)),
+    ],
+)
 def test_corner_crops(name, rows, cols):
     f = _frame()
     assert np.array_equal(make_view(f, name), _pil_resize(f[rows, cols], 60, 80))

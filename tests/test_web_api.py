@@ -3,6 +3,7 @@
 Images are SOTA frames (Cano Santín 2019, CC BY 4.0); apple, banana and laptop
 are used because they are clearly apart for the encoder.
 """
+
 from __future__ import annotations
 
 import base64
@@ -31,14 +32,13 @@ LABELS = ("apple", "banana", "laptop")
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
+
 def png(label: str, i: int) -> bytes:
     return sota_path(label, i).read_bytes()
 
 
 def files(data: bytes, name: str = "frame.png") -> dict[str, tuple[str, bytes, str]]:
     return {"image": (name, data, "image/png")}
-
-
 
 
 @pytest.fixture
@@ -85,8 +85,11 @@ def test_teach_recognise_and_list_over_http(serve):
             assert body["example"]["width"] == 224 and body["example"]["label"] == "apple"
         teach(c, labels=("banana", "laptop"))
         labels = c.get("/api/labels").json()
-        assert [(lbl["label"], lbl["count"], lbl["learned"]) for lbl in labels["labels"]] == \
-            [("apple", 5, True), ("banana", 5, True), ("laptop", 5, True)]
+        assert [(lbl["label"], lbl["count"], lbl["learned"]) for lbl in labels["labels"]] == [
+            ("apple", 5, True),
+            ("banana", 5, True),
+            ("laptop", 5, True),
+        ]
         thumb = c.get(labels["labels"][1]["thumbnail"])
         assert thumb.headers["content-type"] == "image/png"
         assert Image.open(io.BytesIO(thumb.content)).size == (224, 224)
@@ -111,15 +114,18 @@ def test_chat_follows_the_dialogue_about_the_frame_sent(serve):
         reply = r.json()
         assert r.status_code == 200 and reply["intent"] == "ask" and reply["label"] == "banana"
         # two labels: too few to calibrate, so the memory's prior may ask "I am not sure. Is this a banana?"
-        assert re.fullmatch(r"(This is|I think this is) a banana\. Am I right\?|I am not sure\. Is this a banana\?",
-                            reply["text"])
+        assert re.fullmatch(
+            r"(This is|I think this is) a banana\. Am I right\?|I am not sure\. Is this a banana\?", reply["text"]
+        )
         assert reply["predictions"][0]["label"] == "banana"
         r = c.post("/api/chat", data={"text": "yes"})
         assert r.json()["text"] in ("Great!", "I am updating my systems on banana.")
         assert agent.memory.count("banana") == 6
         # the kept frame is the one sent with the question, not one sent later
         kept = agent.memory.last_example()
-        assert np.array_equal(agent.memory.load_image(kept), np.asarray(Image.open(sota_path("banana", 7)).convert("RGB")))
+        assert np.array_equal(
+            agent.memory.load_image(kept), np.asarray(Image.open(sota_path("banana", 7)).convert("RGB"))
+        )
         r = c.post("/api/chat", data={"text": "This is a laptop."})
         assert r.json()["text"] == "I can't see anything. Show me the object first."
         r = c.post("/api/chat", data={"text": "that is not what I said"})
@@ -176,16 +182,19 @@ def test_upload_limit_is_enforced_before_the_body_is_read(serve):
         assert r.status_code == 413 and "--max-upload-mb" in r.json()["message"]
 
         def chunks():  # no Content-Length: the limit must cut the stream
-            yield b"--x\r\nContent-Disposition: form-data; name=\"image\"; filename=\"a.png\"\r\n\r\n"
+            yield b'--x\r\nContent-Disposition: form-data; name="image"; filename="a.png"\r\n\r\n'
             for _ in range(100):
                 yield b"\0" * 10_000
+
         r = c.post("/api/recognise", content=chunks(), headers={"content-type": "multipart/form-data; boundary=x"})
         assert r.status_code == 413
         assert c.post("/api/recognise", files=files(png("laptop", 0))).status_code == 200
     # a client that says it sends 50 MB gets its answer at once, having sent nothing
     with socket.create_connection(("127.0.0.1", int(url.rsplit(":", 1)[1]))) as s:
-        s.sendall(b"POST /api/examples HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; "
-                  b"boundary=x\r\nContent-Length: 50000000\r\n\r\n")
+        s.sendall(
+            b"POST /api/examples HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; "
+            b"boundary=x\r\nContent-Length: 50000000\r\n\r\n"
+        )
         s.settimeout(10)
         assert s.recv(100).startswith(b"HTTP/1.1 413")
     assert agent.memory.labels() == {}
@@ -195,14 +204,18 @@ def test_client_disconnecting_mid_upload_leaves_nothing(serve):
     url, agent, _ = serve()
     port = int(url.rsplit(":", 1)[1])
     data = png("apple", 3)
-    head = (b"--x\r\nContent-Disposition: form-data; name=\"label\"\r\n\r\napple\r\n"
-            b"--x\r\nContent-Disposition: form-data; name=\"image\"; filename=\"a.png\"\r\n"
-            b"Content-Type: image/png\r\n\r\n")
+    head = (
+        b'--x\r\nContent-Disposition: form-data; name="label"\r\n\r\napple\r\n'
+        b'--x\r\nContent-Disposition: form-data; name="image"; filename="a.png"\r\n'
+        b"Content-Type: image/png\r\n\r\n"
+    )
     body = head + data + b"\r\n--x--\r\n"
     for cut in (len(head) // 2, len(head) + len(data) // 2, len(body) - 3):
         with socket.create_connection(("127.0.0.1", port)) as s:
-            s.sendall(b"POST /api/examples HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; "
-                      b"boundary=x\r\nContent-Length: " + str(len(body)).encode() + b"\r\n\r\n" + body[:cut])
+            s.sendall(
+                b"POST /api/examples HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: multipart/form-data; "
+                b"boundary=x\r\nContent-Length: " + str(len(body)).encode() + b"\r\n\r\n" + body[:cut]
+            )
             time.sleep(0.2)
     time.sleep(0.5)
     with httpx.Client(base_url=url, timeout=60) as c:
@@ -232,8 +245,9 @@ def test_label_actions_rename_remove_forget(serve):
         assert c.patch("/api/labels/nothing", json={"label": "x"}).status_code == 404
         r = c.delete("/api/labels/yellow_fruit")
         assert r.status_code == 200 and r.json()["removed"] == 5
-        assert [p["label"] for p in c.post("/api/recognise", files=files(png("banana", 6))).json()["predictions"]] \
-            == ["apple"]
+        assert [p["label"] for p in c.post("/api/recognise", files=files(png("banana", 6))).json()["predictions"]] == [
+            "apple"
+        ]
         assert [lbl["label"] for lbl in c.get("/api/labels").json()["labels"]] == ["apple"]
     assert agent.memory.labels() == {"apple": 4}
 
@@ -283,8 +297,14 @@ def test_recognition_does_not_wait_for_mutations(serve):
         print(f"recognise during a mutation: {time.perf_counter() - t0:.2f} s")
         # concurrent mutations are serialised: every one stored, counts all different
         with ThreadPoolExecutor(4) as pool:
-            counts = list(pool.map(lambda i: c.post("/api/examples", files=files(png("laptop", i)),
-                                                    data={"label": "laptop"}).json()["count"], range(4)))
+            counts = list(
+                pool.map(
+                    lambda i: c.post("/api/examples", files=files(png("laptop", i)), data={"label": "laptop"}).json()[
+                        "count"
+                    ],
+                    range(4),
+                )
+            )
     assert sorted(counts) == [1, 2, 3, 4]
     deadline = time.monotonic() + 30
     while agent.memory.count("apple") != 6:  # the request that timed out on the client still completes
@@ -345,8 +365,11 @@ def test_token_host_and_origin_guard(serve):
         c.cookies.clear()
         r = c.get("/api/labels", headers={"Host": "attacker.example", "X-Fastvg-Token": "s3cret-token"})
         assert r.status_code == 403 and r.json()["error"] == "wrong_host"
-        r = c.post("/api/recognise", files=files(png("apple", 0)),
-                   headers={"Origin": "http://attacker.example", "X-Fastvg-Token": "s3cret-token"})
+        r = c.post(
+            "/api/recognise",
+            files=files(png("apple", 0)),
+            headers={"Origin": "http://attacker.example", "X-Fastvg-Token": "s3cret-token"},
+        )
         assert r.status_code == 403 and r.json()["error"] == "cross_origin"
     with pytest.raises(InvalidStatus):
         connect(url.replace("http", "ws") + "/api/ws", origin=url)
@@ -356,9 +379,14 @@ def test_token_host_and_origin_guard(serve):
 
 def test_serve_command_requires_a_token_off_loopback(tmp_path, sota):
     env = {**os.environ, "FASTVG_PROGRESS": "0"}
-    proc = subprocess.Popen([sys.executable, "-m", "fastvg", "serve", "--host", "0.0.0.0", "--port", "0",
-                             "--memory", str(tmp_path / "m")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=env, cwd=REPO)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fastvg", "serve", "--host", "0.0.0.0", "--port", "0", "--memory", str(tmp_path / "m")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        cwd=REPO,
+    )
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
     reader.start()
@@ -400,11 +428,14 @@ def test_server_camera_frames_are_taken_when_the_utterance_arrives(serve, tmp_pa
         reply = c.post("/api/chat", data={"text": "What is this?", "camera": "true"}).json()
         assert reply["label"] == "apple" and reply["intent"] == "ask"
         seen = Image.open(io.BytesIO(c.get("/api/camera/frame").content))
-        assert np.array_equal(np.asarray(seen.convert("RGB")),
-                              np.asarray(Image.open(sota_path("apple", 6)).convert("RGB")))
+        assert np.array_equal(
+            np.asarray(seen.convert("RGB")), np.asarray(Image.open(sota_path("apple", 6)).convert("RGB"))
+        )
     assert agent.memory.labels() == {"apple": 5, "banana": 5}
-    assert np.array_equal(agent.memory.load_image(agent.memory.examples("apple")[0]),
-                          np.asarray(Image.open(sota_path("apple", 0)).convert("RGB")))
+    assert np.array_equal(
+        agent.memory.load_image(agent.memory.examples("apple")[0]),
+        np.asarray(Image.open(sota_path("apple", 0)).convert("RGB")),
+    )
 
 
 def test_no_server_camera_says_how_to_get_one(serve):
@@ -433,8 +464,10 @@ def test_the_service_can_be_replaced_through_the_dependency():
 
     class FakeService:
         def labels(self) -> LabelsOut:
-            return LabelsOut(labels=[LabelOut(label="cup", name="cup", count=2, learned=False,
-                                              thumbnail="/api/examples/7/image")], threshold=5)
+            return LabelsOut(
+                labels=[LabelOut(label="cup", name="cup", count=2, learned=False, thumbnail="/api/examples/7/image")],
+                threshold=5,
+            )
 
         def forget(self, label: str):
             raise UnknownLabelError(f"There is no label {label!r}; GET /api/labels lists the labels.")
@@ -442,9 +475,12 @@ def test_the_service_can_be_replaced_through_the_dependency():
     app = create_app(mock.MagicMock())
     app.dependency_overrides[get_service] = FakeService
     with TestClient(app, base_url="http://127.0.0.1") as c:
-        assert c.get("/api/labels").json() == {"labels": [{"label": "cup", "name": "cup", "count": 2,
-                                                           "learned": False, "thumbnail": "/api/examples/7/image"}],
-                                               "threshold": 5}
+        assert c.get("/api/labels").json() == {
+            "labels": [
+                {"label": "cup", "name": "cup", "count": 2, "learned": False, "thumbnail": "/api/examples/7/image"}
+            ],
+            "threshold": 5,
+        }
         r = c.delete("/api/labels/pen")  # a domain error carries its status and kind
         assert r.status_code == 404 and r.json() == {"error": "no_label", "message": r.json()["message"]}
         schema = c.get("/openapi.json").json()
@@ -458,8 +494,7 @@ def test_routers_are_small_and_the_service_writes_only_through_the_agent():
     for path in routers:
         assert len(path.read_text().splitlines()) < 250, path.name
     service = (WEB / "service.py").read_text()
-    writes = re.findall(r"\.memory\.(add|remove|forget|forget_all|rename|import_frames|import_folder|undo)\(",
-                        service)
+    writes = re.findall(r"\.memory\.(add|remove|forget|forget_all|rename|import_frames|import_folder|undo)\(", service)
     assert writes == []
     app = (WEB / "app.py").read_text()
     assert "@app." not in app and "def " in app  # the factory only: no routes of its own
@@ -473,12 +508,21 @@ def test_page_and_docs_work_under_their_content_security_policy(serve):
     from playwright.sync_api import sync_playwright
 
     url, _, _ = serve()
-    inject = ("() => { const s = document.createElement('script'); s.textContent = 'window.injected = 1'; "
-              "document.body.appendChild(s); return window.injected === 1; }")
+    inject = (
+        "() => { const s = document.createElement('script'); s.textContent = 'window.injected = 1'; "
+        "document.body.appendChild(s); return window.injected === 1; }"
+    )
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
-                                    args=["--no-sandbox", "--disable-gpu", "--use-fake-ui-for-media-stream",
-                                          "--use-fake-device-for-media-stream"])
+        browser = p.chromium.launch(
+            executable_path="/usr/bin/chromium",
+            headless=True,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--use-fake-ui-for-media-stream",
+                "--use-fake-device-for-media-stream",
+            ],
+        )
         try:
             for path, ready in (("/", "#status"), ("/docs", ".opblock-summary-path[data-path='/api/recognise']")):
                 page = browser.new_page()

@@ -6,6 +6,7 @@ page's "Restart camera" button, then waiting until the page's video shows the
 new picture (checked by its mean colour, not by time). A screenshot of the page
 is kept in test-artifacts/.
 """
+
 from __future__ import annotations
 
 import os
@@ -27,15 +28,24 @@ ARTIFACTS = REPO / "test-artifacts"
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.usefixtures("one_torch_thread"),
-    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian chromium at /usr/bin/chromium "
-                       "(scripts/setup.d/chromium.sh installs it)"),
+    pytest.mark.skipif(
+        not CHROMIUM.exists(),
+        reason="needs Debian chromium at /usr/bin/chromium (scripts/setup.d/chromium.sh installs it)",
+    ),
 ]
 
 LABELS = ("apple", "banana", "laptop")
 TAUGHT = range(5)
 UNTAUGHT = 6
-BROWSER_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                "--disable-sync", "--no-first-run", "--use-fake-ui-for-media-stream"]
+BROWSER_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--use-fake-ui-for-media-stream",
+]
 
 # mean RGB of what the page's <video> shows now
 VIDEO_MEAN_JS = """() => {
@@ -95,8 +105,6 @@ def write_y4m(path: Path, image: Path, fps: int = 10) -> None:
 
 def mean_rgb(image: Path) -> np.ndarray:
     return np.asarray(Image.open(image).convert("RGB"), dtype=np.float64).mean((0, 1))
-
-
 
 
 def serving(memory: Path, encoder, camera=None, calibrated: bool = False):
@@ -170,8 +178,8 @@ class Page:
     def agent_messages(self) -> list[dict[str, str]]:
         return self.page.eval_on_selector_all(
             "#chat-log .msg.agent, #chat-log .msg.error",
-            "els => els.map(e => ({text: e.firstChild.textContent, label: e.dataset.label || '', "
-            "kind: e.className}))")
+            "els => els.map(e => ({text: e.firstChild.textContent, label: e.dataset.label || '', kind: e.className}))",
+        )
 
     def show(self, image: Path) -> None:
         """Put an image in front of the fake camera and wait until the page sees it."""
@@ -193,15 +201,18 @@ class Page:
         """Do something that sends an utterance; return the agent's reply as shown in the chat."""
         n = len(self.agent_messages())
         action()
-        wait_js(self.page,
+        wait_js(
+            self.page,
             f"document.querySelectorAll('#chat-log .msg.agent, #chat-log .msg.error').length > {n}",
-            timeout=60000)
+            timeout=60000,
+        )
         return self.agent_messages()[n]
 
     def teach(self, label: str) -> dict[str, str]:
         def act() -> None:
             self.page.fill("#teach-label", label)
             self.page.click("#teach-button")
+
         return self.answer_to(act)
 
     def ask(self) -> dict[str, str]:
@@ -212,9 +223,11 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
     srv, agent = web
     camera = tmp_path / "camera.y4m"
     write_y4m(camera, sota_path(LABELS[0], 0))
-    browser = chromium.launch(executable_path=str(CHROMIUM), headless=True,
-                              args=[*BROWSER_ARGS, "--use-fake-device-for-media-stream",
-                                    f"--use-file-for-fake-video-capture={camera}"])
+    browser = chromium.launch(
+        executable_path=str(CHROMIUM),
+        headless=True,
+        args=[*BROWSER_ARGS, "--use-fake-device-for-media-stream", f"--use-file-for-fake-video-capture={camera}"],
+    )
     try:
         page = Page(browser.new_page(viewport={"width": 1280, "height": 860}), camera)
         page.page.goto(srv.url + "/")
@@ -233,12 +246,17 @@ def test_teach_three_labels_in_the_browser_then_ask(web, chromium, tmp_path):
         # an apple it has never seen: live guesses and the chat both name it
         page.show(sota_path("apple", UNTAUGHT))
         try:
-            wait_js(page.page,
+            wait_js(
+                page.page,
                 "window.fastvg.predictions.length === 3 && window.fastvg.predictions[0].label === 'apple' && "
-                "performance.now() - window.fastvg.predictedAt < 1000", timeout=20000)
+                "performance.now() - window.fastvg.predictedAt < 1000",
+                timeout=20000,
+            )
         except PlaywrightTimeout:
-            raise AssertionError("the live guesses never named the apple: " + page.page.evaluate(
-                "JSON.stringify(window.fastvg.predictions)")) from None
+            raise AssertionError(
+                "the live guesses never named the apple: "
+                + page.page.evaluate("JSON.stringify(window.fastvg.predictions)")
+            ) from None
         reply = page.ask()
         assert reply["label"] == "apple", reply
         assert re.fullmatch(r"(This is|I think this is) an apple\. Am I right\?", reply["text"]), reply
@@ -276,8 +294,11 @@ def test_page_without_camera_offers_image_upload(web, chromium, tmp_path):
         assert "No camera" in page.page.inner_text("#camera-notice")
         for i in TAUGHT:
             page.page.set_input_files("#image-file", str(sota_path("banana", i)))
-            wait_js(page.page, f"window.fastvg.image && window.fastvg.image.src && "
-                                        f"document.getElementById('camera-notice').textContent.includes('banana{i}')")
+            wait_js(
+                page.page,
+                f"window.fastvg.image && window.fastvg.image.src && "
+                f"document.getElementById('camera-notice').textContent.includes('banana{i}')",
+            )
             reply = page.teach("banana")
             assert reply["text"].endswith("banana."), reply
         assert agent.memory.count("banana") == 5
@@ -319,20 +340,24 @@ def test_page_uses_the_server_camera(web_with_camera, chromium):
     try:
         page = Page(browser.new_page(viewport={"width": 1100, "height": 800}), None)
         page.page.goto(srv.url + "/")
-        wait_js(page.page, "window.fastvg.wsReady && "
-                                    "document.querySelector('#camera-select option[value=server]') !== null")
+        wait_js(
+            page.page, "window.fastvg.wsReady && document.querySelector('#camera-select option[value=server]') !== null"
+        )
         page.page.select_option("#camera-select", "server")
         wait_js(page.page, "window.fastvg.source === 'server' && window.fastvg.serverFrame !== null")
         for label in ("apple", "laptop"):
             for i in TAUGHT:
                 reply = page.teach(label)
-                assert reply["text"] == (f"I am learning {label}." if i == 4
-                                         else f"Please, show me more examples of {label}.")
+                assert reply["text"] == (
+                    f"I am learning {label}." if i == 4 else f"Please, show me more examples of {label}."
+                )
         reply = page.ask()  # about the frame the server camera shows now: the untaught laptop
         assert reply["label"] == "laptop", reply
         assert agent.memory.labels() == {"apple": 5, "laptop": 5}
         first = agent.memory.examples("apple")[0]
-        assert np.array_equal(agent.memory.load_image(first), np.asarray(Image.open(sota_path("apple", 0)).convert("RGB")))
+        assert np.array_equal(
+            agent.memory.load_image(first), np.asarray(Image.open(sota_path("apple", 0)).convert("RGB"))
+        )
         assert page.errors == []
     finally:
         browser.close()
@@ -405,10 +430,13 @@ def axe_violations(page) -> list[str] | None:
     if not page.evaluate("typeof window.axe !== 'undefined'"):
         # through the DevTools protocol: the page's CSP refuses an injected <script> (as it should)
         page.evaluate(AXE.read_text(encoding="utf-8") + "\n;undefined")
-    return page.evaluate("""async (tags) => {
+    return page.evaluate(
+        """async (tags) => {
       const r = await axe.run(document, {runOnly: {type: 'tag', values: tags}});
       return r.violations.map(v => `${v.id}: ${v.nodes.map(n => n.target.join(' ')).join(', ')}`);
-    }""", WCAG_AA)
+    }""",
+        WCAG_AA,
+    )
 
 
 def assert_accessible(page) -> None:
@@ -448,8 +476,10 @@ def focus_by_tab_name(page, name: str, limit: int = 120) -> None:
     page.evaluate("document.activeElement && document.activeElement.blur()")
     for _ in range(limit):
         page.keyboard.press("Tab")
-        got = page.evaluate("(() => { const e = document.activeElement; "
-                            "return e ? (e.getAttribute('aria-label') || e.textContent.trim()) : null; })()")
+        got = page.evaluate(
+            "(() => { const e = document.activeElement; "
+            "return e ? (e.getAttribute('aria-label') || e.textContent.trim()) : null; })()"
+        )
         if got == name:
             return
     raise AssertionError(f"no control named {name!r} can be reached with Tab")
@@ -460,8 +490,9 @@ def choose_files_by_keyboard(page, button_id: str, input_id: str, files) -> None
     headless Chromium opens it for a key press only some of the time, so the input's click() is recorded
     and the files are then set on it)."""
     focus_by_tab(page, button_id)
-    page.evaluate("window.__picked = []; "
-                  "HTMLInputElement.prototype.click = function () { window.__picked.push(this.id); }")
+    page.evaluate(
+        "window.__picked = []; HTMLInputElement.prototype.click = function () { window.__picked.push(this.id); }"
+    )
     page.keyboard.press("Enter")
     wait_js(page, f"window.__picked.includes('{input_id}')", timeout=5000)
     page.set_input_files(f"#{input_id}", files)
@@ -501,8 +532,9 @@ def test_phone_hold_to_teach_answer_beside_the_camera_accessible(web, chromium, 
         assert f"Stored {held} pictures of apple" in p.inner_text("#chat-log")
 
         page.show(sota_path("apple", UNTAUGHT))
-        wait_js(p, "window.fastvg.predictions.length && performance.now() - window.fastvg.predictedAt < 1000",
-                            timeout=20000)
+        wait_js(
+            p, "window.fastvg.predictions.length && performance.now() - window.fastvg.predictedAt < 1000", timeout=20000
+        )
         reply = page.ask()
         assert re.fullmatch(r"(This is|I think this is) an apple\. Am I right\?", reply["text"]), reply
         # the overlay says the chat's words (without its question) in a box that fits, at a legible size
@@ -558,16 +590,18 @@ def test_keyboard_only_files_import_export_undo_and_model(web_efficientnet, chro
         focus_by_tab(p, "teach-label")
         p.keyboard.type("banana")
         choose_files_by_keyboard(p, "add-files-button", "add-files", [str(sota_path("banana", i)) for i in range(1, 5)])
-        wait_js(p, "document.getElementById('chat-log').textContent.includes('Added 4 images (banana 4)')",
-                            timeout=30000)
+        wait_js(
+            p, "document.getElementById('chat-log').textContent.includes('Added 4 images (banana 4)')", timeout=30000
+        )
         # a folder: each image under its folder's name
         folder = tmp_path / "upload" / "apple"
         folder.mkdir(parents=True)
         for i in TAUGHT:
             (folder / f"apple{i}.png").write_bytes(sota_path("apple", i).read_bytes())
         p.set_input_files("#add-folder", str(folder))
-        wait_js(p, "document.getElementById('chat-log').textContent.includes('Added 5 images (apple 5)')",
-                            timeout=30000)
+        wait_js(
+            p, "document.getElementById('chat-log').textContent.includes('Added 5 images (apple 5)')", timeout=30000
+        )
         focus_by_tab(p, "teach-button")
         p.keyboard.press("Enter")
         wait_js(p, "document.querySelectorAll('#labels .badge.learned').length === 2", timeout=30000)
@@ -606,8 +640,12 @@ def test_keyboard_only_files_import_export_undo_and_model(web_efficientnet, chro
         assert "Forgot banana (5 examples)." in p.inner_text("#chat-log")
         focus_by_tab(p, "toast-undo")
         p.keyboard.press("Enter")
-        wait_js(p, "document.getElementById('chat-log').textContent.includes('Undone: 5 examples of banana')"
-                            " || document.querySelector('#chat-log .msg.error:last-child')", timeout=30000)
+        wait_js(
+            p,
+            "document.getElementById('chat-log').textContent.includes('Undone: 5 examples of banana')"
+            " || document.querySelector('#chat-log .msg.error:last-child')",
+            timeout=30000,
+        )
         assert agent.memory.labels() == {"apple": 5, "banana": 5}, p.inner_text("#chat-log")
         p.wait_for_selector("#labels .card[data-label=banana] .badge.learned")
 
@@ -630,23 +668,29 @@ def test_keyboard_only_files_import_export_undo_and_model(web_efficientnet, chro
         # images dropped on the camera are stored under the typed name
         p.fill("#teach-label", "cup")
         dropped = [base64.b64encode(sota_path("cup", i).read_bytes()).decode() for i in range(2)]
-        p.evaluate("""(pngs) => {
+        p.evaluate(
+            """(pngs) => {
           const dt = new DataTransfer();
           pngs.forEach((b64, i) => dt.items.add(new File([Uint8Array.from(atob(b64), c => c.charCodeAt(0))],
                                                          `cup${i}.png`, {type: 'image/png'})));
           document.getElementById('view-box').dispatchEvent(
             new DragEvent('drop', {dataTransfer: dt, bubbles: true, cancelable: true}));
-        }""", dropped)
-        wait_js(p, "document.getElementById('chat-log').textContent.includes('Added 2 images (cup 2)')",
-                            timeout=30000)
+        }""",
+            dropped,
+        )
+        wait_js(p, "document.getElementById('chat-log').textContent.includes('Added 2 images (cup 2)')", timeout=30000)
         assert agent.memory.count("cup") == 2
         # hold to teach by keyboard: Space held on the button
         focus_by_tab(p, "hold-button")
         p.keyboard.down(" ")
         wait_js(p, "window.fastvg.heldStored >= 3", timeout=30000)
         p.keyboard.up(" ")
-        wait_js(p, "!window.fastvg.holding && document.getElementById('chat-log').textContent"
-                            ".includes('of cup while the button was held')", timeout=30000)
+        wait_js(
+            p,
+            "!window.fastvg.holding && document.getElementById('chat-log').textContent"
+            ".includes('of cup while the button was held')",
+            timeout=30000,
+        )
         assert agent.memory.count("cup") >= 5
 
         # a network failure reads as words, not "Failed to fetch"
@@ -731,8 +775,11 @@ def test_overlay_says_dont_know_below_the_lowest_tier(web, chromium, tmp_path):
         page = Page(browser.new_page(viewport=DESKTOP), camera)
         p = page.page
         p.goto(srv.url + "/")
-        wait_js(p, "window.fastvg.wsReady && window.fastvg.source === 'camera' && window.fastvg.learned === 1",
-                            timeout=15000)
+        wait_js(
+            p,
+            "window.fastvg.wsReady && window.fastvg.source === 'camera' && window.fastvg.learned === 1",
+            timeout=15000,
+        )
         wait_js(p, "window.fastvg.overlay && window.fastvg.overlay.tier === 'unknown'", timeout=20000)
         assert p.evaluate("window.fastvg.overlay.lines") == ["? I don't know what this is"]
         assert p.evaluate("window.fastvg.predictions[0].score") < p.evaluate("window.fastvg.tiers.unsure")

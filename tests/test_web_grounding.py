@@ -2,6 +2,7 @@
 
 Generated scenes and the hue-histogram encoder (grounding_fixtures), so no weights are needed.
 """
+
 from __future__ import annotations
 
 import io
@@ -38,8 +39,9 @@ def client(tmp_path_factory):
 
 
 def post(client, url, frame, **fields):
-    r = client.post(url, files={"image": ("frame.png", png(frame), "image/png")},
-                    data={k: str(v) for k, v in fields.items()})
+    r = client.post(
+        url, files={"image": ("frame.png", png(frame), "image/png")}, data={k: str(v) for k, v in fields.items()}
+    )
     return r
 
 
@@ -92,8 +94,9 @@ def test_chat_scene_question_carries_detections(client):
     assert body["intent"] == "see" and {d["label"] for d in body["detections"]} == {"red", "blue"}
 
 
-@pytest.mark.parametrize("fields", [{"x": 10}, {"y": 10}, {"box": "1,2,3"}, {"x": 10, "y": 10, "box": "1,2,30,40"},
-                                    {"x": 5000, "y": 10}])
+@pytest.mark.parametrize(
+    "fields", [{"x": 10}, {"y": 10}, {"box": "1,2,3"}, {"x": 10, "y": 10, "box": "1,2,30,40"}, {"x": 5000, "y": 10}]
+)
 def test_bad_pointing_is_a_clear_error(client, fields):
     sc = scene(["red"], seed=35)
     r = post(client, "/api/chat", sc.image, text="What is this?", **fields)

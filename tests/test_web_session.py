@@ -2,6 +2,7 @@
 
 Images are SOTA frames (Cano Santín 2019, CC BY 4.0).
 """
+
 from __future__ import annotations
 
 import io
@@ -143,8 +144,9 @@ def test_export_model_command_writes_a_runnable_bundle(tmp_path, sota):
     done = run("memory", "export-model", str(out), "--memory", str(memory))
     assert done.returncode == 0, done.stderr
     assert "2 labels (apple, banana)" in done.stdout
-    example = subprocess.run([sys.executable, str(out / "run_model.py"), str(sota_path("banana", 9))],
-                             capture_output=True, text=True)
+    example = subprocess.run(
+        [sys.executable, str(out / "run_model.py"), str(sota_path("banana", 9))], capture_output=True, text=True
+    )
     assert example.returncode == 0 and example.stdout.split(": ")[1].startswith("banana"), example
 
 

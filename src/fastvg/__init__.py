@@ -4,6 +4,7 @@ Public API::
 
     from fastvg import Agent, Memory, Settings, load_encoder
 """
+
 from fastvg.agent import Agent, ModelView, Reply
 from fastvg.config import Settings
 from fastvg.dialogue.policy import Prediction
@@ -13,5 +14,16 @@ from fastvg.memory.store import Memory
 from fastvg.vision.encoders import available_encoders, load_encoder
 
 __version__ = "0.1.0"
-__all__ = ["Agent", "Detection", "FastvgError", "Memory", "ModelView", "Prediction", "Reply", "Settings", "__version__",
-           "available_encoders", "load_encoder"]
+__all__ = [
+    "Agent",
+    "Detection",
+    "FastvgError",
+    "Memory",
+    "ModelView",
+    "Prediction",
+    "Reply",
+    "Settings",
+    "__version__",
+    "available_encoders",
+    "load_encoder",
+]

@@ -1,4 +1,5 @@
 """`python -m fastvg` runs the command line."""
+
 import sys
 
 from fastvg.cli import main

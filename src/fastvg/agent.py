@@ -9,6 +9,7 @@ forget, undo). It never prints and never reads stdin: interfaces do that.
         agent.recognise(frame)          # [Prediction("apple", 0.93, "sure"), ...]
         agent.model.labels              # ("apple", ...): a read-only view for measurements
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -78,12 +79,18 @@ class Reply:
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form, as the HTTP API returns it."""
-        return {"text": self.text, "intent": self.intent, "label": self.label, "confidence": self.confidence,
-                "actions": list(self.actions),
-                "predictions": [{"label": p.label, "score": p.score, "tier": p.tier} for p in self.predictions],
-                "example": self.example.as_dict() if self.example else None, "done": self.done,
-                "box": list(self.box) if self.box else None,
-                "detections": [d.as_dict() for d in self.detections]}
+        return {
+            "text": self.text,
+            "intent": self.intent,
+            "label": self.label,
+            "confidence": self.confidence,
+            "actions": list(self.actions),
+            "predictions": [{"label": p.label, "score": p.score, "tier": p.tier} for p in self.predictions],
+            "example": self.example.as_dict() if self.example else None,
+            "done": self.done,
+            "box": list(self.box) if self.box else None,
+            "detections": [d.as_dict() for d in self.detections],
+        }
 
 
 @dataclass
@@ -189,20 +196,20 @@ class _Support:
         sup = cls(encoder.dim)
         sup.n, sup.labels, sup.ids = len(labels), list(labels), list(ids)
         sup._x = np.empty((sup.n + max(64, sup.n // 4), encoder.dim), dtype=np.float32)
-        sup._x[:sup.n] = x
+        sup._x[: sup.n] = x
         sup.pending = list(range(sup.n))
         return sup
 
     @property
     def x(self) -> np.ndarray:
         """Features (n, dim) of the rows, a view."""
-        return self._x[:self.n]
+        return self._x[: self.n]
 
     def append(self, example_id: int, label: str, vector: np.ndarray) -> None:
         """Add one stored example (amortised O(dim): the buffer grows by half when full)."""
         if self.n == self._x.shape[0]:
             grown = np.empty((self._x.shape[0] * 3 // 2 + 64, self._x.shape[1]), dtype=np.float32)
-            grown[:self.n] = self._x[:self.n]
+            grown[: self.n] = self._x[: self.n]
             self._x = grown
         self._x[self.n] = vector
         self.labels.append(label)
@@ -243,8 +250,14 @@ class Agent:
             self.retrain()
 
     @classmethod
-    def open(cls, memory_dir: str | Path | None = None, settings: Settings | None = None, *,
-             encoder: Encoder | None = None, lazy: bool = False) -> Agent:
+    def open(
+        cls,
+        memory_dir: str | Path | None = None,
+        settings: Settings | None = None,
+        *,
+        encoder: Encoder | None = None,
+        lazy: bool = False,
+    ) -> Agent:
         """Open the agent of a memory directory (default: $FASTVG_MEMORY or the per-user data dir).
 
         settings names the encoder and the head (and the head's parameters): the
@@ -309,8 +322,16 @@ class Agent:
             model, sup = self._model, self._support
             support = sup.x.view()
             support.flags.writeable = False
-            return ModelView(model.head, model.labels, support, tuple(sup.labels), tuple(sup.ids),
-                             model.trained_at, self._head_lock, model.confidence)
+            return ModelView(
+                model.head,
+                model.labels,
+                support,
+                tuple(sup.labels),
+                tuple(sup.ids),
+                model.trained_at,
+                self._head_lock,
+                model.confidence,
+            )
 
     def known_labels(self) -> dict[str, int]:
         """Every label with its number of examples."""
@@ -351,16 +372,18 @@ class Agent:
         head.fit(sup.x, list(sup.labels))
         sup.pending = []
         counts = dict(Counter(sup.labels))
-        self._model = _Model(head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts,
-                             calibrated_rows=sup.n)
+        self._model = _Model(
+            head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts, calibrated_rows=sup.n
+        )
 
     def _calibrate(self) -> ConfidenceModel:
         """The memory's confidence model, fitted on its own examples (bounded cost, see fewshot.calibration)."""
         if not self.settings.dialogue.calibrated:
             return PRIOR
         sup = self._support
-        return fit_confidence(lambda: self._new_head(self.settings), sup.x, sup.labels, self.settings.dialogue,
-                              seed=self.settings.seed)
+        return fit_confidence(
+            lambda: self._new_head(self.settings), sup.x, sup.labels, self.settings.dialogue, seed=self.settings.seed
+        )
 
     def _update_model(self) -> None:
         """Bring the head up to date with the rows it has not seen: partial_fit when the head has it, else refit.
@@ -383,8 +406,9 @@ class Agent:
             confidence, rows_at = model.confidence, model.calibrated_rows
             if recalibrate_after(rows_at, sup.n):
                 confidence, rows_at = self._calibrate(), sup.n
-            model = _Model(model.head, tuple(sorted(counts)), confidence=confidence, counts=counts,
-                           calibrated_rows=rows_at)
+            model = _Model(
+                model.head, tuple(sorted(counts)), confidence=confidence, counts=counts, calibrated_rows=rows_at
+            )
             sup.pending = []
         self._model = model
 
@@ -447,9 +471,15 @@ class Agent:
     def state(self, value: DialogueState) -> None:
         self.conversation.state = value
 
-    def respond(self, text: str, frame: np.ndarray | None = None, source: str = "camera",
-                point: tuple[float, float] | None = None, box: Sequence[float] | None = None,
-                conversation: Conversation | None = None) -> Reply:
+    def respond(
+        self,
+        text: str,
+        frame: np.ndarray | None = None,
+        source: str = "camera",
+        point: tuple[float, float] | None = None,
+        box: Sequence[float] | None = None,
+        conversation: Conversation | None = None,
+    ) -> Reply:
         """Answer one utterance about the frame in front of the camera (None when there is none).
 
         point (x, y) or box (x0, y0, x1, y1), in pixels of frame: what "this"
@@ -463,22 +493,32 @@ class Agent:
         intent = parse(text)
         if intent.kind in SCENE_KINDS:
             return self._respond_scene(intent, frame, conversation)
-        return self._respond(intent, frame, source, keep_state=False, point=point, box=box,
-                             conversation=conversation)
+        return self._respond(intent, frame, source, keep_state=False, point=point, box=box, conversation=conversation)
 
-    def _respond(self, intent: Intent, frame: np.ndarray | None, source: str, keep_state: bool,
-                 point: tuple[float, float] | None = None, box: Sequence[float] | None = None,
-                 conversation: Conversation | None = None) -> Reply:
+    def _respond(
+        self,
+        intent: Intent,
+        frame: np.ndarray | None,
+        source: str,
+        keep_state: bool,
+        point: tuple[float, float] | None = None,
+        box: Sequence[float] | None = None,
+        conversation: Conversation | None = None,
+    ) -> Reply:
         self._ensure_model()
         conv = conversation if conversation is not None else self.conversation
         with self._mutex:
             state = DialogueState() if keep_state else conv.state
-            seen = (self._see_pointed(frame, source, intent.kind, point, box)
-                    if frame is not None and intent.kind in ("teach", "ask") else None)
+            seen = (
+                self._see_pointed(frame, source, intent.kind, point, box)
+                if frame is not None and intent.kind in ("teach", "ask")
+                else None
+            )
             scores = self._scores(seen) if (seen is not None and intent.kind == "ask") else None
             last = self.memory.last_example()
-            knowledge = Knowledge(counts=self.memory.labels(), last_label=last.label if last else None,
-                                  has_frame=seen is not None)
+            knowledge = Knowledge(
+                counts=self.memory.labels(), last_label=last.label if last else None, has_frame=seen is not None
+            )
             decision = decide(state, intent, knowledge, scores, self.settings.dialogue)
             done, stored = self._carry_out(decision.actions, seen, conv.pending)
             if not keep_state:
@@ -487,12 +527,21 @@ class Agent:
                 elif decision.state.awaiting not in ("confirm", "label"):
                     conv.pending = None
                 conv.state = decision.state
-            return Reply(decision.text, decision.intent, decision.label, decision.confidence, tuple(done),
-                         tuple(scores or ()), stored, done=any(a.kind == "exit" for a in decision.actions),
-                         box=seen.box if seen is not None else None)
+            return Reply(
+                decision.text,
+                decision.intent,
+                decision.label,
+                decision.confidence,
+                tuple(done),
+                tuple(scores or ()),
+                stored,
+                done=any(a.kind == "exit" for a in decision.actions),
+                box=seen.box if seen is not None else None,
+            )
 
-    def _carry_out(self, actions: tuple[Action, ...], seen: _Frame | None,
-                   pending: _Frame | None = None) -> tuple[list[DoneKind], Example | None]:
+    def _carry_out(
+        self, actions: tuple[Action, ...], seen: _Frame | None, pending: _Frame | None = None
+    ) -> tuple[list[DoneKind], Example | None]:
         done: list[DoneKind] = []
         stored: Example | None = None
         retrain = refit = False
@@ -501,8 +550,9 @@ class Agent:
                 frame = pending if act.frame == "pending" else seen
                 if frame is None:
                     raise FastvgError("There is no frame to store; show the object and say it again.")
-                stored = self.memory.add(frame.pixels, act.label or "", source=frame.source,
-                                         features={self.encoder.name: frame.features})
+                stored = self.memory.add(
+                    frame.pixels, act.label or "", source=frame.source, features={self.encoder.name: frame.features}
+                )
                 self._support.append(stored.id, stored.label, frame.features)
                 done.append("store")
                 retrain = retrain or act.retrain
@@ -544,14 +594,21 @@ class Agent:
     # writing methods): each keeps the in-memory support set and the head in step, so no change
     # needs a full reload of the stored features. A lazy agent that has not built them yet only
     # changes the memory: they are built from it on first use.
-    def learn(self, label: str, frame: np.ndarray, source: str = "api", point: tuple[float, float] | None = None,
-              box: Sequence[float] | None = None) -> Reply:
+    def learn(
+        self,
+        label: str,
+        frame: np.ndarray,
+        source: str = "api",
+        point: tuple[float, float] | None = None,
+        box: Sequence[float] | None = None,
+    ) -> Reply:
         """Store a frame under a label, as "This is a/an X." would, without touching the conversation's state.
 
         point / box: store only the object there (its crop), as with respond().
         """
-        return self._respond(Intent("teach", label=normalise_label(label)), frame, source, keep_state=True,
-                             point=point, box=box)
+        return self._respond(
+            Intent("teach", label=normalise_label(label)), frame, source, keep_state=True, point=point, box=box
+        )
 
     def forget(self, label: str) -> int:
         """Forget every example of a label; returns how many were removed."""
@@ -596,8 +653,9 @@ class Agent:
                 self._refit()
             return moved
 
-    def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], total: int | None = None,
-                      desc: str = "importing") -> tuple[int, int]:
+    def import_frames(
+        self, items: Iterable[tuple[str, np.ndarray, str]], total: int | None = None, desc: str = "importing"
+    ) -> tuple[int, int]:
         """Add (label, frame, source) items in batches, skipping duplicates; returns (added, skipped).
 
         Features are computed once per batch and stored with the rows; the head learns the new rows
@@ -609,13 +667,15 @@ class Agent:
             self._take_new_examples(after)
             return added, skipped
 
-    def import_folder(self, root: str | Path, per_label: int | None = None,
-                      source_prefix: str = "import") -> ImportReport:
+    def import_folder(
+        self, root: str | Path, per_label: int | None = None, source_prefix: str = "import"
+    ) -> ImportReport:
         """Add the images of an ImageFolder tree (``<label>/<image>``); see Memory.import_folder."""
         with self._mutex:
             after = self._last_id()
-            report = self.memory.import_folder(root, per_label=per_label, encoder=self.encoder,
-                                               source_prefix=source_prefix)
+            report = self.memory.import_folder(
+                root, per_label=per_label, encoder=self.encoder, source_prefix=source_prefix
+            )
             self._take_new_examples(after)
             return report
 
@@ -652,8 +712,9 @@ class Agent:
         """The dialogue tier of a region's head score: fixed bounds (config.tier_of), capped for labels still
         learning. Regions are crops, not frames like the memory's examples, so the memory's confidence model
         (fitted on whole frames) is not applied to them yet."""
-        return capped_tier(tier_of(score, self.settings.dialogue), self._model.counts.get(label, 0),
-                           self.settings.dialogue)
+        return capped_tier(
+            tier_of(score, self.settings.dialogue), self._model.counts.get(label, 0), self.settings.dialogue
+        )
 
     def _detect(self, pixels: np.ndarray) -> list[Detection]:
         self._ensure_model()
@@ -705,16 +766,16 @@ class Agent:
         scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier)
         return scan.around(label) if label is not None else scan.detect()
 
-    def _see_pointed(self, frame: np.ndarray, source: str, kind: str, point: tuple[float, float] | None,
-                     box: Sequence[float] | None) -> _Frame:
+    def _see_pointed(
+        self, frame: np.ndarray, source: str, kind: str, point: tuple[float, float] | None, box: Sequence[float] | None
+    ) -> _Frame:
         """What "this" is: the region at a point or a box, the object nearest the centre of a scene, or the frame."""
         if point is None and box is None and kind != "ask":
             return self._see(frame, source)
         pixels = validate_frame(frame)
         h, w = pixels.shape[:2]
         if box is not None:
-            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier,
-                                         box=clip_box(box, w, h))
+            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, box=clip_box(box, w, h))
         elif point is not None:
             x, y = (float(v) for v in point)
             if not (0 <= x < w and 0 <= y < h):
@@ -742,8 +803,9 @@ class Agent:
         pixels_of = grounding.crop(pixels, region.box)
         return _Frame(pixels_of, image_hash(pixels_of), region.features, source, region.box)
 
-    def _respond_scene(self, intent: Intent, frame: np.ndarray | None,
-                       conversation: Conversation | None = None) -> Reply:
+    def _respond_scene(
+        self, intent: Intent, frame: np.ndarray | None, conversation: Conversation | None = None
+    ) -> Reply:
         """ "Where is the X?", "What do you see?", "Is there a/an X?", "What is left/right of the X?"."""
         conv = conversation if conversation is not None else self.conversation
         with self._mutex:
@@ -759,8 +821,14 @@ class Agent:
             width = pixels.shape[1] if pixels is not None else 0
             decision = decide_scene(conv.state, intent, knowledge, found, width, self.settings.dialogue)
             about = next((d for d in found if d.label == decision.label), None)
-            return Reply(decision.text, decision.intent, decision.label, decision.confidence,
-                         box=about.box if about is not None else None, detections=tuple(found))
+            return Reply(
+                decision.text,
+                decision.intent,
+                decision.label,
+                decision.confidence,
+                box=about.box if about is not None else None,
+                detections=tuple(found),
+            )
 
     # ------------------------------------------------------------ putting removed examples back
     def removed_copies(self, examples: list[Example]) -> list[RemovedExample]:
@@ -787,8 +855,7 @@ class Agent:
             stored = []
             for item in removed:
                 feats = item.features if item.features is not None else self.encoder.encode([item.pixels])[0]
-                ex = self.memory.add(item.pixels, item.label, source=item.source,
-                                     features={self.encoder.name: feats})
+                ex = self.memory.add(item.pixels, item.label, source=item.source, features={self.encoder.name: feats})
                 self._support.append(ex.id, ex.label, feats)
                 stored.append(ex)
             if stored:

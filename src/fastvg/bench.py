@@ -27,6 +27,7 @@ perturbed copies (a per-label multiplicative perturbation of every dimension
 plus a small per-example one), stored with a 32 x 32 thumbnail of the source
 image (SOTA: José Miguel Cano Santín, 2019, CC BY 4.0).
 """
+
 from __future__ import annotations
 
 import json
@@ -98,7 +99,7 @@ class SotaBank:
         self.features: list[np.ndarray] = []
         start = 0
         for ps in self.paths:
-            self.features.append(feats[start:start + len(ps)])
+            self.features.append(feats[start : start + len(ps)])
             start += len(ps)
 
     def frame(self, label: int, i: int) -> np.ndarray:
@@ -129,8 +130,7 @@ def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder: Encode
     dim = bank.features[0].shape[1]
     thumbs = [[resize_square(load_image(p), 32) for p in ps[:PER_LABEL]] for ps in bank.paths]
     n_src = len(bank.labels)
-    with Memory.open(directory) as mem, bar(n_labels * PER_LABEL, desc=f"building {n_labels} labels",
-                                            unit="ex") as pb:
+    with Memory.open(directory) as mem, bar(n_labels * PER_LABEL, desc=f"building {n_labels} labels", unit="ex") as pb:
         items: list[tuple[np.ndarray, str, str]] = []
         feats: list[dict[str, np.ndarray] | None] = []
         for j in range(n_labels):
@@ -176,10 +176,12 @@ def measure_encoders(bank: SotaBank, repeats: int) -> dict[str, object]:
         suffix = "_torch" if backend == "torch" else ""
         out[f"encode_ms_per_image_batch32{suffix}"] = batch
         out[f"encode_ms_single_frame{suffix}"] = single
-    out["encode_speedup_batch32"] = _ratio(out.get("encode_ms_per_image_batch32_torch"),
-                                           out.get("encode_ms_per_image_batch32"))
-    out["encode_speedup_single_frame"] = _ratio(out.get("encode_ms_single_frame_torch"),
-                                                out.get("encode_ms_single_frame"))
+    out["encode_speedup_batch32"] = _ratio(
+        out.get("encode_ms_per_image_batch32_torch"), out.get("encode_ms_per_image_batch32")
+    )
+    out["encode_speedup_single_frame"] = _ratio(
+        out.get("encode_ms_single_frame_torch"), out.get("encode_ms_single_frame")
+    )
     return out
 
 
@@ -292,18 +294,22 @@ def _gate_difference(model: ModelView, queries: np.ndarray) -> float | None:
     return float(np.abs(model.predict_proba(queries) - exact.predict_proba(queries)).max())
 
 
-def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encoder, head: str,
-                 repeats: int, in_new_process: bool) -> dict[str, object]:
+def measure_size(
+    directory: Path, n_labels: int, bank: SotaBank, encoder: Encoder, head: str, repeats: int, in_new_process: bool
+) -> dict[str, object]:
     """Cold start, recognise and learn at one memory size, each beside its baseline."""
     res: dict[str, object] = {}
     settings = Settings(encoder=encoder.name, head=head, dialogue=DialogueSettings())
     probe = bank.frame(3, 2 * PER_LABEL + 1)
     if in_new_process:
         t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, "-c", _COLD_START_SCRIPT, str(directory),
-                               str(bank.paths[3][2 * PER_LABEL + 1]), head],
-                              capture_output=True, text=True, check=False,
-                              env={**os.environ, "FASTVG_PROGRESS": "0"})
+        done = subprocess.run(
+            [sys.executable, "-c", _COLD_START_SCRIPT, str(directory), str(bank.paths[3][2 * PER_LABEL + 1]), head],
+            capture_output=True,
+            text=True,
+            check=False,
+            env={**os.environ, "FASTVG_PROGRESS": "0"},
+        )
         wall = time.perf_counter() - t0
         if done.returncode == 0:
             res["cold_start_process_s"] = wall
@@ -336,8 +342,7 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
         picked = range(0, n_labels, max(1, n_labels // 20))
         queries = np.stack([bench_query(bank, j) for j in picked])
         best = model.predict_proba(queries).argmax(axis=1)
-        res["recognise_top1"] = float(np.mean([model.classes[b] == bench_label(bank, j)
-                                               for b, j in zip(best, picked)]))
+        res["recognise_top1"] = float(np.mean([model.classes[b] == bench_label(bank, j) for b, j in zip(best, picked)]))
         res["gate_max_diff"] = _gate_difference(model, queries)
         del model
         agent.recognise(probe)
@@ -368,11 +373,13 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
     # from SQLite, a new head fitted) on every learn; an agent of its own, as the memory allows one
     HEADS.register(REFIT_HEAD, RefitEveryLearn)
     try:
-        baseline = Settings(encoder=encoder.name, head=REFIT_HEAD, dialogue=settings.dialogue,
-                            head_params={"inner": head})
+        baseline = Settings(
+            encoder=encoder.name, head=REFIT_HEAD, dialogue=settings.dialogue, head_params={"inner": head}
+        )
         with Agent.open(directory, baseline, encoder=encoder) as agent:
-            res["learn_ms_baseline"] = float(np.median([_time_legacy_learning(agent, bank, name, src)
-                                                        for name, src in BASELINE_LABELS]))
+            res["learn_ms_baseline"] = float(
+                np.median([_time_legacy_learning(agent, bank, name, src) for name, src in BASELINE_LABELS])
+            )
     finally:
         HEADS.unregister(REFIT_HEAD)
     res["recognise_speedup"] = _ratio(res["recognise_ms_baseline"], res["recognise_ms"])
@@ -381,8 +388,13 @@ def measure_size(directory: Path, n_labels: int, bank: SotaBank, encoder: Encode
     return res
 
 
-def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENCH_HEAD, quick: bool = False,
-              work_dir: Path | None = None) -> dict[str, object]:
+def run_bench(
+    sota: Path,
+    sizes: Sequence[int] = SIZES,
+    head: str = DEFAULT_BENCH_HEAD,
+    quick: bool = False,
+    work_dir: Path | None = None,
+) -> dict[str, object]:
     """Every figure of `fastvg bench`, measured in this run; returns one JSON-ready dict."""
     started = time.time()
     rss_start = rss_mb()
@@ -391,8 +403,12 @@ def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENC
     bank = SotaBank(Path(sota), encoder)
     result: dict[str, object] = {
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "load_avg": os.getloadavg()[0]},
-        "encoder": encoder.name, "encoder_backend": getattr(encoder, "backend", "torch"), "head": head,
-        "quick": quick, "per_label": PER_LABEL, "sizes": list(sizes),
+        "encoder": encoder.name,
+        "encoder_backend": getattr(encoder, "backend", "torch"),
+        "head": head,
+        "quick": quick,
+        "per_label": PER_LABEL,
+        "sizes": list(sizes),
     }
     result.update(measure_encoders(bank, repeats))
     rss_models = rss_mb()
@@ -405,10 +421,26 @@ def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENC
             build_s = time.perf_counter() - t0
             per_size[n] = measure_size(directory, n, bank, encoder, head, repeats, in_new_process=n == max(sizes))
             per_size[n]["build_s"] = build_s
-    keys = ("recognise_ms", "recognise_ms_baseline", "recognise_speedup", "recognise_all_ms", "recognise_top1",
-            "gate_max_diff", "recognise_new_frame_ms", "recognise_new_frame_ms_baseline",
-            "learn_ms", "learn_ms_baseline", "learn_speedup", "update_ms", "cold_start_s", "feature_load_s",
-            "feature_load_s_baseline", "feature_load_speedup", "rss_mb_agent", "build_s")
+    keys = (
+        "recognise_ms",
+        "recognise_ms_baseline",
+        "recognise_speedup",
+        "recognise_all_ms",
+        "recognise_top1",
+        "gate_max_diff",
+        "recognise_new_frame_ms",
+        "recognise_new_frame_ms_baseline",
+        "learn_ms",
+        "learn_ms_baseline",
+        "learn_speedup",
+        "update_ms",
+        "cold_start_s",
+        "feature_load_s",
+        "feature_load_s_baseline",
+        "feature_load_speedup",
+        "rss_mb_agent",
+        "build_s",
+    )
     for key in keys:
         result[key] = {str(n): per_size[n].get(key) for n in sizes}
     result["learn_uses_label"] = all(bool(per_size[n]["learn_uses_label"]) for n in sizes)
@@ -420,8 +452,9 @@ def run_bench(sota: Path, sizes: Sequence[int] = SIZES, head: str = DEFAULT_BENC
     result["cold_start_process_error"] = per_size[biggest].get("cold_start_process_error")
     examples = biggest * PER_LABEL
     per_image = result.get("encode_ms_per_image_batch32") or result.get("encode_ms_per_image_batch32_torch")
-    result["cold_start_s_baseline_reencode_estimate"] = (examples * per_image / 1000
-                                                         if isinstance(per_image, int | float) else None)
+    result["cold_start_s_baseline_reencode_estimate"] = (
+        examples * per_image / 1000 if isinstance(per_image, int | float) else None
+    )
     result["rss_mb"] = {"start": rss_start, "after_encoders": rss_models, "end": rss_mb(), "peak": peak_rss_mb()}
     result["seconds"] = time.time() - started
     return result
@@ -439,23 +472,42 @@ def _fmt(v: object, digits: int = 2) -> str:
 
 def format_table(r: dict[str, Any]) -> str:
     """The bench result as a markdown table: each figure, its baseline, the ratio baseline / figure."""
-    title = (f"fastvg bench: {r['encoder']} ({r['encoder_backend']}), head {r['head']}, "
-             f"{r['machine']['cpus']} CPUs, load average {r['machine']['load_avg']:.1f}")
+    title = (
+        f"fastvg bench: {r['encoder']} ({r['encoder_backend']}), head {r['head']}, "
+        f"{r['machine']['cpus']} CPUs, load average {r['machine']['load_avg']:.1f}"
+    )
     lines = [title, "", "| figure | fastvg | baseline | baseline / fastvg |", "|---|---|---|---|"]
 
     def row(name: str, value: object, base: object, unit: str, base_name: str) -> None:
         ratio = _ratio(base, value) if isinstance(base, float) and isinstance(value, float) else None
-        lines.append(f"| {name} | {_fmt(value)} {unit} | {_fmt(base)} {unit} ({base_name}) | "
-                     f"{_fmt(ratio, 1) + 'x' if ratio else '-'} |")
+        lines.append(
+            f"| {name} | {_fmt(value)} {unit} | {_fmt(base)} {unit} ({base_name}) | "
+            f"{_fmt(ratio, 1) + 'x' if ratio else '-'} |"
+        )
 
-    row("encode, batch 32, per image", r.get("encode_ms_per_image_batch32"),
-        r.get("encode_ms_per_image_batch32_torch"), "ms", "torch eager")
-    row("encode, single frame", r.get("encode_ms_single_frame"), r.get("encode_ms_single_frame_torch"), "ms",
-        "torch eager")
+    row(
+        "encode, batch 32, per image",
+        r.get("encode_ms_per_image_batch32"),
+        r.get("encode_ms_per_image_batch32_torch"),
+        "ms",
+        "torch eager",
+    )
+    row(
+        "encode, single frame",
+        r.get("encode_ms_single_frame"),
+        r.get("encode_ms_single_frame_torch"),
+        "ms",
+        "torch eager",
+    )
     per_size = (  # (figure, its key, the baseline's key, unit, what the baseline is), one row per memory size
         ("recognise, {n:,} labels x 5 (5 best)", "recognise_ms", "recognise_ms_baseline", "ms", "per-example loop"),
-        ("recognise a new frame (encode + match), {n:,} labels", "recognise_new_frame_ms",
-         "recognise_new_frame_ms_baseline", "ms", "encoding it alone"),
+        (
+            "recognise a new frame (encode + match), {n:,} labels",
+            "recognise_new_frame_ms",
+            "recognise_new_frame_ms_baseline",
+            "ms",
+            "encoding it alone",
+        ),
         ("learn a new label, {n:,} labels known", "learn_ms", "learn_ms_baseline", "ms", "full retrain, as before"),
         ("load features, {n:,} labels x 5", "feature_load_s", "feature_load_s_baseline", "s", "per-example load"),
     )
@@ -463,17 +515,32 @@ def format_table(r: dict[str, Any]) -> str:
         for n in r["sizes"]:
             row(title.format(n=n), r[key][str(n)], r[base_key][str(n)], unit, base_name)
     biggest = r["cold_start_largest_labels"]
-    row(f"cold start to first answer, {biggest:,} labels, in process", r["cold_start_s"][str(biggest)],
-        r["cold_start_s_baseline_reencode_estimate"], "s", "re-encoding every image, estimated")
-    row(f"cold start to first answer, {biggest:,} labels, new process", r["cold_start_process_s"],
-        r["cold_start_s_baseline_reencode_estimate"], "s", "re-encoding every image, estimated")
+    row(
+        f"cold start to first answer, {biggest:,} labels, in process",
+        r["cold_start_s"][str(biggest)],
+        r["cold_start_s_baseline_reencode_estimate"],
+        "s",
+        "re-encoding every image, estimated",
+    )
+    row(
+        f"cold start to first answer, {biggest:,} labels, new process",
+        r["cold_start_process_s"],
+        r["cold_start_s_baseline_reencode_estimate"],
+        "s",
+        "re-encoding every image, estimated",
+    )
     rss = r["rss_mb"]
-    lines.append(f"| memory use (RSS), peak | {_fmt(rss['peak'])} MiB | {_fmt(rss['after_encoders'])} MiB "
-                 "(after loading both encoders, before any memory) | - |")
-    lines += ["", "recognise top-1 on perturbed untaught SOTA queries: "
-              + ", ".join(f"{n:,}: {r['recognise_top1'][str(n)]:.0%}" for n in r["sizes"]),
-              "open-set gate over the best-ranked labels vs over every label, "
-              "largest score difference on those queries: "
-              + ", ".join(f"{n:,}: {_fmt(r['gate_max_diff'].get(str(n)), 6)}" for n in r["sizes"]),
-              "Memories: real SOTA features (José Miguel Cano Santín, 2019, CC BY 4.0) and perturbed copies."]
+    lines.append(
+        f"| memory use (RSS), peak | {_fmt(rss['peak'])} MiB | {_fmt(rss['after_encoders'])} MiB "
+        "(after loading both encoders, before any memory) | - |"
+    )
+    lines += [
+        "",
+        "recognise top-1 on perturbed untaught SOTA queries: "
+        + ", ".join(f"{n:,}: {r['recognise_top1'][str(n)]:.0%}" for n in r["sizes"]),
+        "open-set gate over the best-ranked labels vs over every label, "
+        "largest score difference on those queries: "
+        + ", ".join(f"{n:,}: {_fmt(r['gate_max_diff'].get(str(n)), 6)}" for n in r["sizes"]),
+        "Memories: real SOTA features (José Miguel Cano Santín, 2019, CC BY 4.0) and perturbed copies.",
+    ]
     return "\n".join(lines)

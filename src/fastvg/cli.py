@@ -1,5 +1,6 @@
 """The `fastvg` command. Each sub-command lives in the interface module that owns it;
 this file only assembles them and turns fastvg errors into one-line messages."""
+
 from __future__ import annotations
 
 import argparse
@@ -29,7 +30,8 @@ COMMAND_MODULES = (
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered sub-command."""
     parser = argparse.ArgumentParser(
-        prog="fastvg", description="Teach a camera-equipped agent the names of objects by showing them.")
+        prog="fastvg", description="Teach a camera-equipped agent the names of objects by showing them."
+    )
     parser.add_argument("--version", action="version", version=f"fastvg {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log what happens to stderr")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -42,8 +44,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

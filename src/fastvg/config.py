@@ -1,4 +1,5 @@
 """One settings object: paths, dialogue thresholds, encoder and head names."""
+
 from __future__ import annotations
 
 import os

@@ -6,6 +6,7 @@ Each class names the HTTP status and the short machine-readable ``kind`` the web
 API answers it with (``{"error": kind, "message": str(exc)}``), so no interface
 maps errors to statuses by hand.
 """
+
 from __future__ import annotations
 
 

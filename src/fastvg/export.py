@@ -18,6 +18,7 @@ metadata (``onnx.load(path).metadata_props``).
 
 Supported: EfficientNet-Lite encoders with the ``prototype`` head (the default).
 """
+
 from __future__ import annotations
 
 import io
@@ -61,8 +62,12 @@ class ModelBundle:
 
     def files(self) -> dict[str, bytes]:
         """The bundle's files by name: the model, its labels (one a line), a runnable example and a README."""
-        return {MODEL_FILE: self.onnx, LABELS_FILE: ("\n".join(self.labels) + "\n").encode(),
-                EXAMPLE_FILE: example_script(self).encode(), README_FILE: readme(self).encode()}
+        return {
+            MODEL_FILE: self.onnx,
+            LABELS_FILE: ("\n".join(self.labels) + "\n").encode(),
+            EXAMPLE_FILE: example_script(self).encode(),
+            README_FILE: readme(self).encode(),
+        }
 
     def zip_bytes(self) -> bytes:
         """The bundle as one zip (what the page's "Export model" and GET /api/model/export give)."""
@@ -100,16 +105,20 @@ def export_model(agent: Agent) -> ModelBundle:
 
     spec = getattr(agent.encoder, "spec", None)
     if spec is None or getattr(agent.encoder, "name", None) != getattr(spec, "name", None):
-        raise FastvgError(f"The model export supports the EfficientNet-Lite encoders; this memory uses "
-                          f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0.")
+        raise FastvgError(
+            f"The model export supports the EfficientNet-Lite encoders; this memory uses "
+            f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0."
+        )
     from fastvg.vision.onnx_backend import ensure_onnx_model
 
     encoder_graph = onnx.load(str(ensure_onnx_model(spec)))
     head = agent.model.head
     head_arrays = None if head is None else _prototype_arrays(head)
     if head_arrays is None:
-        raise FastvgError(f"Nothing is learned yet, so there is no model to export: teach a label "
-                          f"{agent.settings.dialogue.learn_threshold} examples first.")
+        raise FastvgError(
+            f"Nothing is learned yet, so there is no model to export: teach a label "
+            f"{agent.settings.dialogue.learn_threshold} examples first."
+        )
     confidence = _confidence_of(agent)
     d = agent.settings.dialogue
     tiers: dict[str, float | None] = {"sure": float(d.sure), "likely": float(d.likely), "unsure": float(d.unsure)}
@@ -118,8 +127,7 @@ def export_model(agent: Agent) -> ModelBundle:
     model = _build(encoder_graph, head_arrays, spec.input_size, tiers, agent, confidence)
     data = model.SerializeToString()
     error = _check(data, agent, spec.input_size)
-    return ModelBundle(data, head_arrays.labels, tiers, spec.input_size, agent.encoder.name, agent.settings.head,
-                       error)
+    return ModelBundle(data, head_arrays.labels, tiers, spec.input_size, agent.encoder.name, agent.settings.head, error)
 
 
 def _confidence_of(agent: Agent) -> dict[str, Any] | None:
@@ -133,9 +141,9 @@ def _confidence_of(agent: Agent) -> dict[str, Any] | None:
 @dataclass(frozen=True)
 class _PrototypeArrays:
     labels: tuple[str, ...]
-    mean: np.ndarray          # (dim,) centring mean
-    centred: np.ndarray       # (k, dim) unit centred prototypes, columns (labels) in classes_ order
-    raw: np.ndarray           # (k, dim) unit raw prototypes, same order
+    mean: np.ndarray  # (dim,) centring mean
+    centred: np.ndarray  # (k, dim) unit centred prototypes, columns (labels) in classes_ order
+    raw: np.ndarray  # (k, dim) unit raw prototypes, same order
     scale: float
     none_cosine: float | None
     none_slope: float
@@ -146,19 +154,32 @@ def _prototype_arrays(head: object) -> _PrototypeArrays:
     from fastvg.fewshot.prototypes import PrototypeHead
 
     if type(head) is not PrototypeHead:
-        raise FastvgError(f"The model export supports the prototype head; this memory's head is "
-                          f"{getattr(head, 'name', type(head).__name__)}. Serve it with --head prototype.")
+        raise FastvgError(
+            f"The model export supports the prototype head; this memory's head is "
+            f"{getattr(head, 'name', type(head).__name__)}. Serve it with --head prototype."
+        )
     # copies, taken at once: the agent may update the head in place afterwards (the check below would see it)
     order = head._column_order  # prototype rows -> classes_ order (the order of every score row)
-    return _PrototypeArrays(tuple(str(c) for c in head.classes_), np.array(head.mean_, dtype=np.float32),
-                            np.array(head.prototypes_[order], dtype=np.float32),
-                            np.array(head.raw_prototypes_[order], dtype=np.float32), float(head.scale_),
-                            None if head.none_cosine is None else float(head.none_cosine),
-                            float(head.none_slope), head.gate_candidates)
+    return _PrototypeArrays(
+        tuple(str(c) for c in head.classes_),
+        np.array(head.mean_, dtype=np.float32),
+        np.array(head.prototypes_[order], dtype=np.float32),
+        np.array(head.raw_prototypes_[order], dtype=np.float32),
+        float(head.scale_),
+        None if head.none_cosine is None else float(head.none_cosine),
+        float(head.none_slope),
+        head.gate_candidates,
+    )
 
 
-def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict[str, float | None],
-           agent: Agent, confidence: dict[str, Any] | None = None) -> onnx.ModelProto:
+def _build(
+    encoder: onnx.ModelProto,
+    h: _PrototypeArrays,
+    size: int,
+    tiers: dict[str, float | None],
+    agent: Agent,
+    confidence: dict[str, Any] | None = None,
+) -> onnx.ModelProto:
     """The encoder graph with preprocessing in front and the prototype head (scores) behind it."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -181,10 +202,11 @@ def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict
     # preprocessing: uint8 NHWC -> (x - 127) / 128, NCHW (fastvg.vision.encoders.efficientnet_lite_input)
     pre: list[onnx.NodeProto] = []
     for op, ins, out, attrs in (
-            ("Cast", ["image"], "fastvg_x", {"to": TensorProto.FLOAT}),
-            ("Sub", ["fastvg_x", const("fastvg_127", np.array(127.0, np.float32))], "fastvg_x0", {}),
-            ("Div", ["fastvg_x0", const("fastvg_128", np.array(128.0, np.float32))], "fastvg_x1", {}),
-            ("Transpose", ["fastvg_x1"], enc_in, {"perm": [0, 3, 1, 2]})):
+        ("Cast", ["image"], "fastvg_x", {"to": TensorProto.FLOAT}),
+        ("Sub", ["fastvg_x", const("fastvg_127", np.array(127.0, np.float32))], "fastvg_x0", {}),
+        ("Div", ["fastvg_x0", const("fastvg_128", np.array(128.0, np.float32))], "fastvg_x1", {}),
+        ("Transpose", ["fastvg_x1"], enc_in, {"perm": [0, 3, 1, 2]}),
+    ):
         pre.append(helper.make_node(op, ins, [out], name=f"fastvg_pre_{out}", **attrs))
 
     axis1 = const("fastvg_axis1", np.array([1], np.int64))
@@ -197,24 +219,40 @@ def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict
 
     # closed set: softmax(scale x cosine of the centred query with each centred prototype)
     centred = node("Sub", [enc_out, const("fastvg_mean", h.mean.reshape(1, dim))], "fastvg_centred")
-    cos = node("MatMul", [unit(centred, "c"), const("fastvg_protos_t", np.ascontiguousarray(h.centred.T))],
-               "fastvg_cos")
-    closed = node("Softmax", [node("Mul", [cos, const("fastvg_scale", np.array(h.scale, np.float32))],
-                                   "fastvg_logits")], "fastvg_closed", axis=1)
+    cos = node(
+        "MatMul", [unit(centred, "c"), const("fastvg_protos_t", np.ascontiguousarray(h.centred.T))], "fastvg_cos"
+    )
+    closed = node(
+        "Softmax",
+        [node("Mul", [cos, const("fastvg_scale", np.array(h.scale, np.float32))], "fastvg_logits")],
+        "fastvg_closed",
+        axis=1,
+    )
     # open-set gate: sigmoid(slope x (best raw cosine - none_cosine)), best among the gate's candidates
     if h.none_cosine is None:
         node("Identity", [closed], "head_scores")
     else:
-        raw = node("MatMul", [unit(enc_out, "r"), const("fastvg_raw_t", np.ascontiguousarray(h.raw.T))],
-                   "fastvg_raw_cos")
+        raw = node(
+            "MatMul", [unit(enc_out, "r"), const("fastvg_raw_t", np.ascontiguousarray(h.raw.T))], "fastvg_raw_cos"
+        )
         if h.gate_candidates is not None and k > h.gate_candidates:
-            nodes.append(helper.make_node("TopK", [cos, const("fastvg_top", np.array([h.gate_candidates], np.int64))],
-                                          ["fastvg_top_v", "fastvg_top_i"], name="fastvg_topk", axis=1))
+            nodes.append(
+                helper.make_node(
+                    "TopK",
+                    [cos, const("fastvg_top", np.array([h.gate_candidates], np.int64))],
+                    ["fastvg_top_v", "fastvg_top_i"],
+                    name="fastvg_topk",
+                    axis=1,
+                )
+            )
             raw = node("GatherElements", [raw, "fastvg_top_i"], "fastvg_raw_cand", axis=1)
         best = node("ReduceMax", [raw], "fastvg_best", axes=[1], keepdims=1)
         shifted = node("Sub", [best, const("fastvg_none", np.array(h.none_cosine, np.float32))], "fastvg_shift")
-        gate = node("Sigmoid", [node("Mul", [shifted, const("fastvg_slope", np.array(h.none_slope, np.float32))],
-                                     "fastvg_gate_in")], "fastvg_gate")
+        gate = node(
+            "Sigmoid",
+            [node("Mul", [shifted, const("fastvg_slope", np.array(h.none_slope, np.float32))], "fastvg_gate_in")],
+            "fastvg_gate",
+        )
         node("Mul", [closed, gate], "head_scores")
     # the memory's confidence model over the head's scores, when it has one (what the agent answers with)
     if confidence is not None and confidence.get("weights") is not None:
@@ -228,18 +266,27 @@ def _build(encoder: onnx.ModelProto, h: _PrototypeArrays, size: int, tiers: dict
     del g.input[:]
     g.input.append(helper.make_tensor_value_info("image", TensorProto.UINT8, ["batch", size, size, 3]))
     del g.output[:]
-    g.output.extend([helper.make_tensor_value_info("scores", TensorProto.FLOAT, ["batch", k]),
-                     helper.make_tensor_value_info(enc_out, TensorProto.FLOAT, ["batch", dim]),
-                     helper.make_tensor_value_info("head_scores", TensorProto.FLOAT, ["batch", k])])
+    g.output.extend(
+        [
+            helper.make_tensor_value_info("scores", TensorProto.FLOAT, ["batch", k]),
+            helper.make_tensor_value_info(enc_out, TensorProto.FLOAT, ["batch", dim]),
+            helper.make_tensor_value_info("head_scores", TensorProto.FLOAT, ["batch", k]),
+        ]
+    )
     if enc_out != "features":
         g.output[1].name = enc_out
     g.name = "fastvg"
-    meta = {"labels": json.dumps(list(h.labels)), "tiers": json.dumps(tiers), "input_size": str(size),
-            "input": f"image: uint8 (N, {size}, {size}, 3) RGB, resized with a bilinear filter, no crop",
-            "outputs": "scores: (N, labels) confidence per label, columns in the order of labels; "
-                       f"{enc_out}: (N, {dim}) encoder features; head_scores: (N, labels) the head's scores "
-                       "before the memory's confidence model",
-            "encoder": agent.encoder.name, "head": agent.settings.head}
+    meta = {
+        "labels": json.dumps(list(h.labels)),
+        "tiers": json.dumps(tiers),
+        "input_size": str(size),
+        "input": f"image: uint8 (N, {size}, {size}, 3) RGB, resized with a bilinear filter, no crop",
+        "outputs": "scores: (N, labels) confidence per label, columns in the order of labels; "
+        f"{enc_out}: (N, {dim}) encoder features; head_scores: (N, labels) the head's scores "
+        "before the memory's confidence model",
+        "encoder": agent.encoder.name,
+        "head": agent.settings.head,
+    }
     del encoder.metadata_props[:]
     for key, value in meta.items():
         encoder.metadata_props.append(onnx.StringStringEntryProto(key=key, value=value))
@@ -263,34 +310,85 @@ def _confidence_nodes(node: Any, const: Any, nodes: list, proba: str, k: int, mo
     proba = node("Cast", [proba], "fastvg_c_p64", to=TensorProto.DOUBLE)
     logp = node("Log", [node("Max", [proba, f("fastvg_c_eps", eps)], "fastvg_c_p")], "fastvg_c_logp")
     axis1 = "fastvg_axis1"
-    total = node("Clip", [node("ReduceSum", [proba, axis1], "fastvg_c_sum", keepdims=1), f("fastvg_c_eps2", eps),
-                          f("fastvg_c_one", 1.0)], "fastvg_c_total")
+    total = node(
+        "Clip",
+        [
+            node("ReduceSum", [proba, axis1], "fastvg_c_sum", keepdims=1),
+            f("fastvg_c_eps2", eps),
+            f("fastvg_c_one", 1.0),
+        ],
+        "fastvg_c_total",
+    )
     log_total = node("Log", [total], "fastvg_c_log_total")
     if k >= 2:
-        nodes.append(helper.make_node("TopK", [logp, const("fastvg_c_two", np.array([2], np.int64))],
-                                      ["fastvg_c_top2", "fastvg_c_top2_i"], name="fastvg_c_topk", axis=1))
+        nodes.append(
+            helper.make_node(
+                "TopK",
+                [logp, const("fastvg_c_two", np.array([2], np.int64))],
+                ["fastvg_c_top2", "fastvg_c_top2_i"],
+                name="fastvg_c_topk",
+                axis=1,
+            )
+        )
         starts = {"best": 0, "second": 1}
         parts = {}
         for name, start in starts.items():
-            parts[name] = node("Slice", ["fastvg_c_top2", const(f"fastvg_c_{name}_s", np.array([start], np.int64)),
-                                         const(f"fastvg_c_{name}_e", np.array([start + 1], np.int64)), axis1],
-                               f"fastvg_c_{name}")
+            parts[name] = node(
+                "Slice",
+                [
+                    "fastvg_c_top2",
+                    const(f"fastvg_c_{name}_s", np.array([start], np.int64)),
+                    const(f"fastvg_c_{name}_e", np.array([start + 1], np.int64)),
+                    axis1,
+                ],
+                f"fastvg_c_{name}",
+            )
         is_best = node("GreaterOrEqual", [logp, parts["best"]], "fastvg_c_is_best")
         rival = node("Where", [is_best, parts["second"], parts["best"]], "fastvg_c_rival")
         margin = node("Sub", [logp, rival], "fastvg_c_margin_raw")
     else:
-        margin = node("Add", [node("Mul", [logp, f("fastvg_c_zero", 0.0)], "fastvg_c_z"), f("fastvg_c_clipv", clip)],
-                      "fastvg_c_margin_raw")
+        margin = node(
+            "Add",
+            [node("Mul", [logp, f("fastvg_c_zero", 0.0)], "fastvg_c_z"), f("fastvg_c_clipv", clip)],
+            "fastvg_c_margin_raw",
+        )
     margin = node("Clip", [margin, f("fastvg_c_lo", -clip), f("fastvg_c_hi", clip)], "fastvg_c_margin")
-    rest = node("Log", [node("Max", [node("Sub", [f("fastvg_c_one2", 1.0), total], "fastvg_c_rest0"),
-                                     f("fastvg_c_eps3", eps)], "fastvg_c_rest1")], "fastvg_c_log_rest")
-    gate = node("Clip", [node("Sub", [log_total, rest], "fastvg_c_gate_raw"), f("fastvg_c_lo2", -clip),
-                         f("fastvg_c_hi2", clip)], "fastvg_c_gate")
-    closed = node("Clip", [node("Sub", [logp, log_total], "fastvg_c_closed_raw"), f("fastvg_c_lo3", -2 * clip),
-                           f("fastvg_c_zero2", 0.0)], "fastvg_c_closed")
-    z = node("Add", [node("Add", [node("Mul", [margin, f("fastvg_c_w0", w[0])], "fastvg_c_t0"),
-                                  node("Mul", [gate, f("fastvg_c_w1", w[1])], "fastvg_c_t1")], "fastvg_c_t01"),
-                     node("Mul", [closed, f("fastvg_c_w2", w[2])], "fastvg_c_t2")], "fastvg_c_t012")
+    rest = node(
+        "Log",
+        [
+            node(
+                "Max",
+                [node("Sub", [f("fastvg_c_one2", 1.0), total], "fastvg_c_rest0"), f("fastvg_c_eps3", eps)],
+                "fastvg_c_rest1",
+            )
+        ],
+        "fastvg_c_log_rest",
+    )
+    gate = node(
+        "Clip",
+        [node("Sub", [log_total, rest], "fastvg_c_gate_raw"), f("fastvg_c_lo2", -clip), f("fastvg_c_hi2", clip)],
+        "fastvg_c_gate",
+    )
+    closed = node(
+        "Clip",
+        [node("Sub", [logp, log_total], "fastvg_c_closed_raw"), f("fastvg_c_lo3", -2 * clip), f("fastvg_c_zero2", 0.0)],
+        "fastvg_c_closed",
+    )
+    z = node(
+        "Add",
+        [
+            node(
+                "Add",
+                [
+                    node("Mul", [margin, f("fastvg_c_w0", w[0])], "fastvg_c_t0"),
+                    node("Mul", [gate, f("fastvg_c_w1", w[1])], "fastvg_c_t1"),
+                ],
+                "fastvg_c_t01",
+            ),
+            node("Mul", [closed, f("fastvg_c_w2", w[2])], "fastvg_c_t2"),
+        ],
+        "fastvg_c_t012",
+    )
     conf = node("Sigmoid", [node("Add", [z, f("fastvg_c_b", float(model["bias"]))], "fastvg_c_zb")], "fastvg_c_conf")
     node("Cast", [conf], "scores", to=TensorProto.FLOAT)
 
@@ -313,9 +411,11 @@ def _check(data: bytes, agent: Agent, size: int) -> float:
     head_error = float(np.max(np.abs(head - agent.model.predict_proba(agent.encoder.encode(frames)))))
     error = float(np.max(np.abs(got - want)))
     if not (head_error <= EXPORT_TOLERANCE and error <= CONFIDENCE_TOLERANCE):
-        raise FastvgError(f"The exported model differs from the agent by {head_error:.1e} (head scores, limit "
-                          f"{EXPORT_TOLERANCE:g}) and {error:.1e} (confidences, limit {CONFIDENCE_TOLERANCE:g}); "
-                          "it was not written. Please report this.")
+        raise FastvgError(
+            f"The exported model differs from the agent by {head_error:.1e} (head scores, limit "
+            f"{EXPORT_TOLERANCE:g}) and {error:.1e} (confidences, limit {CONFIDENCE_TOLERANCE:g}); "
+            "it was not written. Please report this."
+        )
     return error
 
 
@@ -361,12 +461,14 @@ for name in sys.argv[1:]:
 
 def readme(bundle: ModelBundle) -> str:
     """What the bundle holds and how to use it."""
-    return (f"A model exported by fastvg ({bundle.encoder} + {bundle.head} head), {len(bundle.labels)} labels.\n\n"
-            f"{MODEL_FILE}: one ONNX graph. Input 'image': uint8 (N, {bundle.input_size}, {bundle.input_size}, 3) "
-            "RGB, resized with a bilinear filter (no crop). Output 'scores': (N, labels) confidence per label, "
-            f"columns in the order of {LABELS_FILE}; 'features': the encoder's features.\n"
-            f"{LABELS_FILE}: the labels, one a line.\n"
-            f"{EXAMPLE_FILE}: python {EXAMPLE_FILE} photo.jpg (needs onnxruntime, numpy, pillow).\n\n"
-            "Wording of the answers by confidence: " + ", ".join(
-                f"{t} >= {b:g}" if b is not None else f"{t} never" for t, b in bundle.tiers.items())
-            + ", else \"don't know\".\n")
+    return (
+        f"A model exported by fastvg ({bundle.encoder} + {bundle.head} head), {len(bundle.labels)} labels.\n\n"
+        f"{MODEL_FILE}: one ONNX graph. Input 'image': uint8 (N, {bundle.input_size}, {bundle.input_size}, 3) "
+        "RGB, resized with a bilinear filter (no crop). Output 'scores': (N, labels) confidence per label, "
+        f"columns in the order of {LABELS_FILE}; 'features': the encoder's features.\n"
+        f"{LABELS_FILE}: the labels, one a line.\n"
+        f"{EXAMPLE_FILE}: python {EXAMPLE_FILE} photo.jpg (needs onnxruntime, numpy, pillow).\n\n"
+        "Wording of the answers by confidence: "
+        + ", ".join(f"{t} >= {b:g}" if b is not None else f"{t} never" for t, b in bundle.tiers.items())
+        + ', else "don\'t know".\n'
+    )

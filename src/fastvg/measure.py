@@ -2,6 +2,7 @@
 
 Used by ``fastvg bench`` and the scripts in benchmarks/. Standard library only.
 """
+
 from __future__ import annotations
 
 import resource

@@ -1,4 +1,5 @@
 """The one progress helper: tqdm bars on stderr, silent when FASTVG_PROGRESS=0."""
+
 from __future__ import annotations
 
 import os
@@ -18,14 +19,32 @@ def progress_enabled() -> bool:
 
 def progress(iterable: Iterable[T], total: int | None = None, desc: str = "", unit: str = "it") -> Iterator[T]:
     """Wrap an iterable in a progress bar on stderr."""
-    return iter(tqdm(iterable, total=total, desc=desc, unit=unit, file=sys.stderr,
-                     disable=not progress_enabled(), leave=False, dynamic_ncols=True))
+    return iter(
+        tqdm(
+            iterable,
+            total=total,
+            desc=desc,
+            unit=unit,
+            file=sys.stderr,
+            disable=not progress_enabled(),
+            leave=False,
+            dynamic_ncols=True,
+        )
+    )
 
 
 def bar(total: int | None, desc: str = "", unit: str = "it", unit_scale: bool = False) -> tqdm:
     """A manual progress bar (call .update(n), close it) on stderr; unit_scale: 1.2MB rather than 1234567B."""
-    return tqdm(total=total, desc=desc, unit=unit, unit_scale=unit_scale, file=sys.stderr,
-                disable=not progress_enabled(), leave=False, dynamic_ncols=True)
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit=unit,
+        unit_scale=unit_scale,
+        file=sys.stderr,
+        disable=not progress_enabled(),
+        leave=False,
+        dynamic_ncols=True,
+    )
 
 
 def follow_budget(pb: tqdm, done: int, elapsed_s: float, budget_s: float, most: int) -> None:

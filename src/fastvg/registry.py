@@ -14,6 +14,7 @@ about 2.5 s to import)::
     HEADS.get("prototype")        # the class
     HEADS.names()                 # every name, sorted, nothing imported
 """
+
 from __future__ import annotations
 
 import importlib

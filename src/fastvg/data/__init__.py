@@ -17,6 +17,7 @@ intact are not fetched again.
 SOTA (Small Objects daTAset) is by José Miguel Cano Santín (2019), CC BY 4.0;
 Omniglot by Lake, Salakhutdinov and Tenenbaum (2015), MIT licence.
 """
+
 from __future__ import annotations
 
 import os
@@ -72,18 +73,24 @@ OMNIGLOT_COMMIT = "057f034baf2ecb8530bc5710e5a23584d2a519cc"
 
 DATASETS: dict[str, PublicDataset] = {
     "sota": PublicDataset(
-        name="sota", title="SOTA",
+        name="sota",
+        title="SOTA",
         credit="SOTA (Small Objects daTAset) by José Miguel Cano Santín (2019), CC BY 4.0",
         source="GitHub jcanosan/Interactive-robot-with-neural-networks, utils/datasets/sota_dataset",
-        base_url=("https://raw.githubusercontent.com/jcanosan/Interactive-robot-with-neural-networks/"
-                  f"{SOTA_COMMIT}/utils/datasets/sota_dataset/"),
-        registry="sota.txt"),
+        base_url=(
+            "https://raw.githubusercontent.com/jcanosan/Interactive-robot-with-neural-networks/"
+            f"{SOTA_COMMIT}/utils/datasets/sota_dataset/"
+        ),
+        registry="sota.txt",
+    ),
     "omniglot": PublicDataset(
-        name="omniglot", title="Omniglot",
+        name="omniglot",
+        title="Omniglot",
         credit="Omniglot by Lake, Salakhutdinov and Tenenbaum (2015), MIT licence",
         source="GitHub brendenlake/omniglot, python/",
         base_url=f"https://raw.githubusercontent.com/brendenlake/omniglot/{OMNIGLOT_COMMIT}/python/",
-        registry="omniglot.txt"),
+        registry="omniglot.txt",
+    ),
 }
 
 
@@ -135,8 +142,10 @@ def find_dataset(name: str, data: str | Path | None = None) -> Path:
         folder = Path(data).expanduser() / name
         if folder.exists():
             return folder
-        raise DatasetError(f"No {ds.title} at {folder}: point --data at a folder holding {name}/, "
-                           f"or fetch it there with `{get_command(name)} --dir {data}`.")
+        raise DatasetError(
+            f"No {ds.title} at {folder}: point --data at a folder holding {name}/, "
+            f"or fetch it there with `{get_command(name)} --dir {data}`."
+        )
     looked: list[str] = []
     env = os.environ.get(DATA_ENV)
     for root in ([Path(env).expanduser()] if env else []) + [SHARED_DATA]:
@@ -182,8 +191,9 @@ class ResumingDownloader:
                 if resp.status_code != 206:
                     have = 0  # the server sends the whole file again
                 size = int(resp.headers.get("Content-Length", 0) or 0)
-                progress = bar(have + size, desc=self.desc, unit="B", unit_scale=True) if self.show_bar \
-                    else nullcontext()
+                progress = (
+                    bar(have + size, desc=self.desc, unit="B", unit_scale=True) if self.show_bar else nullcontext()
+                )
                 with open(self.part, "ab" if have else "wb") as out, progress as shown:
                     if shown is not None:
                         shown.update(have)
@@ -201,8 +211,9 @@ class ResumingDownloader:
 _HASH_MISMATCH = re.compile(r"expected (?P<expected>\S+) but got (?P<got>[0-9a-fA-F]+)")
 
 
-def get_dataset(name: str | PublicDataset, root: str | Path | None = None, retries: int = 2,
-                base_url: str | None = None) -> Path:
+def get_dataset(
+    name: str | PublicDataset, root: str | Path | None = None, retries: int = 2, base_url: str | None = None
+) -> Path:
     """Download a public data set into root/<name> (default: the per-user data folder); returns that folder.
 
     Files already there with the right hash are kept; every other file is
@@ -220,8 +231,9 @@ def get_dataset(name: str | PublicDataset, root: str | Path | None = None, retri
     if base_url is not None:
         urls = {}
     pooch.get_logger().setLevel("WARNING")  # pooch says "Downloading ..." for every file otherwise
-    pup = pooch.create(path=target, base_url=base_url or ds.base_url, registry=hashes, urls=urls,
-                       retry_if_failed=retries)
+    pup = pooch.create(
+        path=target, base_url=base_url or ds.base_url, registry=hashes, urls=urls, retry_if_failed=retries
+    )
     again = get_command(name) + (f" --dir {root}" if root is not None else "")
     names = sorted(hashes)
     per_file = len(names) <= PER_FILE_BARS_UP_TO
@@ -234,19 +246,23 @@ def get_dataset(name: str | PublicDataset, root: str | Path | None = None, retri
                 pup.fetch(fname, downloader=ResumingDownloader(part, f"{name}/{fname}", show_bar=per_file))
             except requests.RequestException as exc:
                 kept = " (what arrived is kept)" if part.is_file() else ""
-                raise DatasetError(f"Could not download {pup.get_url(fname)}: {_reason(exc)}{kept}; "
-                                   f"run `{again}` again to resume.") from None
+                raise DatasetError(
+                    f"Could not download {pup.get_url(fname)}: {_reason(exc)}{kept}; run `{again}` again to resume."
+                ) from None
             except ValueError as exc:
                 m = _HASH_MISMATCH.search(str(exc))
                 if not m:
                     raise
-                raise DatasetError(f"{pup.get_url(fname)} does not match its pinned SHA-256 (expected "
-                                   f"{m['expected'].split(':')[-1]}, got {m['got']}); it was not kept. Run "
-                                   f"`{again}` again; if it fails the same way, the original has "
-                                   "changed: please report it.") from None
+                raise DatasetError(
+                    f"{pup.get_url(fname)} does not match its pinned SHA-256 (expected "
+                    f"{m['expected'].split(':')[-1]}, got {m['got']}); it was not kept. Run "
+                    f"`{again}` again; if it fails the same way, the original has "
+                    "changed: please report it."
+                ) from None
             except OSError as exc:
-                raise DatasetError(f"Could not write {target / fname}: {exc.strerror or exc}; "
-                                   "choose another folder with --dir.") from None
+                raise DatasetError(
+                    f"Could not write {target / fname}: {exc.strerror or exc}; choose another folder with --dir."
+                ) from None
             if shown is not None:
                 shown.update(1)
     return target

@@ -4,6 +4,7 @@ Intent kinds: teach (label), ask, yes, no (optional label), name (a bare
 label, the answer to "What is this, then?"), forget (label), forget_all,
 undo, list, help, exit, unknown.
 """
+
 from __future__ import annotations
 
 import re
@@ -11,8 +12,25 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 #: What an utterance can mean (see the module docstring); the last five are questions about the scene.
-IntentKind = Literal["teach", "ask", "yes", "no", "name", "forget", "forget_all", "undo", "list", "help", "exit",
-                     "unknown", "where", "see", "is_there", "left_of", "right_of"]
+IntentKind = Literal[
+    "teach",
+    "ask",
+    "yes",
+    "no",
+    "name",
+    "forget",
+    "forget_all",
+    "undo",
+    "list",
+    "help",
+    "exit",
+    "unknown",
+    "where",
+    "see",
+    "is_there",
+    "left_of",
+    "right_of",
+]
 KINDS: tuple[IntentKind, ...] = get_args(IntentKind)
 
 
@@ -26,26 +44,92 @@ class Intent:
 
 
 _CONTRACTION_TEXT = {
-    r"\bwhat's\b": "what is", r"\bwhats\b": "what is", r"\bit's\b": "it is", r"\bits\b": "it is",
-    r"\bthat's\b": "that is", r"\bthats\b": "that is", r"\bthis's\b": "this is",
-    r"\bisn't\b": "is not", r"\bdon't\b": "do not", r"\bdidn't\b": "did not", r"\bi'm\b": "i am",
+    r"\bwhat's\b": "what is",
+    r"\bwhats\b": "what is",
+    r"\bit's\b": "it is",
+    r"\bits\b": "it is",
+    r"\bthat's\b": "that is",
+    r"\bthats\b": "that is",
+    r"\bthis's\b": "this is",
+    r"\bisn't\b": "is not",
+    r"\bdon't\b": "do not",
+    r"\bdidn't\b": "did not",
+    r"\bi'm\b": "i am",
 }
 _CONTRACTIONS = [(re.compile(pat), rep) for pat, rep in _CONTRACTION_TEXT.items()]
 _PUNCTUATION = re.compile(r"[.,!?;:\"()\[\]{}]+")
 _OUTER_QUOTES = re.compile(r"(^|\s)'+|'+(\s|$)")
 _SPACES = re.compile(r"\s+")
-_YES = {"yes", "yeah", "yep", "yup", "y", "correct", "right", "that is right", "that is correct", "sure",
-        "yes it is", "yes you are right", "you are right", "exactly", "ok yes", "yes that is right"}
-_NO = {"no", "nope", "nah", "n", "no it is not", "it is not", "that is not right", "you are wrong", "not really",
-       "incorrect", "no you are wrong"}
-_ASK = {"what is this", "what is that", "what is it", "what is this object",
-        "what am i holding", "what is this thing", "and this", "what about this", "do you know what this is"}
-_UNDO = {"that is not what i said", "that was not what i said", "wrong", "undo", "that is wrong",
-         "not what i said", "undo that"}
-_LIST = {"what do you know", "what have you learned", "what have you learnt", "what do you know about",
-         "list", "what can you recognise", "what can you recognize", "what things do you know"}
-_FORGET_ALL = {"forget everything", "forget all", "forget it all", "forget all of it", "forget everything you know",
-               "reset", "forget all labels"}
+_YES = {
+    "yes",
+    "yeah",
+    "yep",
+    "yup",
+    "y",
+    "correct",
+    "right",
+    "that is right",
+    "that is correct",
+    "sure",
+    "yes it is",
+    "yes you are right",
+    "you are right",
+    "exactly",
+    "ok yes",
+    "yes that is right",
+}
+_NO = {
+    "no",
+    "nope",
+    "nah",
+    "n",
+    "no it is not",
+    "it is not",
+    "that is not right",
+    "you are wrong",
+    "not really",
+    "incorrect",
+    "no you are wrong",
+}
+_ASK = {
+    "what is this",
+    "what is that",
+    "what is it",
+    "what is this object",
+    "what am i holding",
+    "what is this thing",
+    "and this",
+    "what about this",
+    "do you know what this is",
+}
+_UNDO = {
+    "that is not what i said",
+    "that was not what i said",
+    "wrong",
+    "undo",
+    "that is wrong",
+    "not what i said",
+    "undo that",
+}
+_LIST = {
+    "what do you know",
+    "what have you learned",
+    "what have you learnt",
+    "what do you know about",
+    "list",
+    "what can you recognise",
+    "what can you recognize",
+    "what things do you know",
+}
+_FORGET_ALL = {
+    "forget everything",
+    "forget all",
+    "forget it all",
+    "forget all of it",
+    "forget everything you know",
+    "reset",
+    "forget all labels",
+}
 _HELP = {"help", "?", "what can i say", "commands", "h"}
 _EXIT = {"exit", "quit", "bye", "goodbye", "good bye", "stop", "q"}
 
@@ -59,19 +143,44 @@ _NAME = re.compile(rf"^{_ARTICLE}(?P<label>[^\s].{{0,63}})$")
 _MAX_NAME_WORDS = 4
 #: Whole utterances of each kind, then patterns that carry a label, in the order they are tried.
 _PHRASES: tuple[tuple[IntentKind, set[str]], ...] = (
-    ("exit", _EXIT), ("help", _HELP), ("yes", _YES), ("no", _NO), ("ask", _ASK), ("undo", _UNDO), ("list", _LIST),
-    ("forget_all", _FORGET_ALL))
+    ("exit", _EXIT),
+    ("help", _HELP),
+    ("yes", _YES),
+    ("no", _NO),
+    ("ask", _ASK),
+    ("undo", _UNDO),
+    ("list", _LIST),
+    ("forget_all", _FORGET_ALL),
+)
 _PATTERNS: tuple[tuple[IntentKind, re.Pattern[str]], ...] = (
-    ("teach", _TEACH_ALT), ("teach", _TEACH), ("teach", _LEARN), ("forget", _FORGET), ("no", _NO_LABEL))
+    ("teach", _TEACH_ALT),
+    ("teach", _TEACH),
+    ("teach", _LEARN),
+    ("forget", _FORGET),
+    ("no", _NO_LABEL),
+)
 
 # -- questions about the scene (grounding): "Where is the X?", "What do you see?", "Is there a/an X?",
 #    "What is left/right of the X?"
-_SEE = {"what do you see", "what can you see", "what is there", "what objects do you see", "what is in the picture",
-        "what is in front of you", "describe the scene", "what do you see here", "what is on the table",
-        "is there anything", "what objects are there", "what things do you see"}
+_SEE = {
+    "what do you see",
+    "what can you see",
+    "what is there",
+    "what objects do you see",
+    "what is in the picture",
+    "what is in front of you",
+    "describe the scene",
+    "what do you see here",
+    "what is on the table",
+    "is there anything",
+    "what objects are there",
+    "what things do you see",
+}
 _WHERE = re.compile(rf"^(?:where\s+(?:is|are)|where's|find|show\s+me)\s+{_ARTICLE}(?P<label>.+?)(?:\s+here)?$")
-_IS_THERE = re.compile(rf"^(?:is\s+there|are\s+there|do\s+you\s+see|can\s+you\s+see)\s+{_ARTICLE}"
-                       rf"(?P<label>.+?)(?:\s+here|\s+in\s+the\s+picture)?$")
+_IS_THERE = re.compile(
+    rf"^(?:is\s+there|are\s+there|do\s+you\s+see|can\s+you\s+see)\s+{_ARTICLE}"
+    rf"(?P<label>.+?)(?:\s+here|\s+in\s+the\s+picture)?$"
+)
 _SIDE_OF = re.compile(rf"^what\s+is\s+(?:on\s+|to\s+)?(?:the\s+)?(?P<side>left|right)\s+of\s+{_ARTICLE}(?P<label>.+)$")
 
 

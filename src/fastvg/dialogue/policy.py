@@ -4,6 +4,7 @@ All of the agent's wording lives here. The policy never touches the memory or
 the model: it returns the reply text, the actions the agent must carry out
 (store a frame under a label, retrain, forget, undo, exit) and the next state.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
@@ -104,17 +105,17 @@ def with_article(label: str) -> str:
 
 
 HELP_TEXT = (
-    "You can say: \"This is a/an X.\" (teach me what I see), \"What is this?\", "
-    "\"yes\" / \"no\" (after my answer), \"forget X\", \"forget everything\", "
-    "\"that is not what I said\" or \"wrong\" (undo the last example), "
-    "\"what do you know?\", \"help\" and \"exit\"."
+    'You can say: "This is a/an X." (teach me what I see), "What is this?", '
+    '"yes" / "no" (after my answer), "forget X", "forget everything", '
+    '"that is not what I said" or "wrong" (undo the last example), '
+    '"what do you know?", "help" and "exit".'
 )
 NOT_UNDERSTOOD = "Sorry, I didn't understand you."
-HINT = "Try \"This is a/an X.\" or \"What is this?\" (say \"help\" for more)."
+HINT = 'Try "This is a/an X." or "What is this?" (say "help" for more).'
 NO_FRAME = "I can't see anything. Show me the object first."
 DONT_KNOW = "I don't know what this is. Please, tell me."
 WHAT_THEN = "What is this, then?"
-TELL_ME = "Please, tell me its name: say \"This is a/an X.\""
+TELL_ME = 'Please, tell me its name: say "This is a/an X."'
 NEVER_MIND = "OK, never mind. Show me something else when you like."
 
 
@@ -156,9 +157,13 @@ def _store(label: str, frame: FrameRef, count_before: int, threshold: int) -> Ac
     return Action("store", label=label, frame=frame, retrain=count_before + 1 >= threshold)
 
 
-def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
-           scores: Sequence[Prediction] | None = None,
-           settings: DialogueSettings = DialogueSettings()) -> Decision:
+def decide(
+    state: DialogueState,
+    intent: Intent,
+    knowledge: Knowledge,
+    scores: Sequence[Prediction] | None = None,
+    settings: DialogueSettings = DialogueSettings(),
+) -> Decision:
     """The reply to one intent. scores: the current frame's predictions, best first (for "ask")."""
     kind = intent.kind
     label: str | None = None
@@ -171,8 +176,13 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
     k = settings.learn_threshold
     idle = DialogueState()
 
-    def said(text: str, actions: tuple[Action, ...] = (), new: DialogueState = idle,
-             about: str | None = None, conf: float | None = None) -> Decision:
+    def said(
+        text: str,
+        actions: tuple[Action, ...] = (),
+        new: DialogueState = idle,
+        about: str | None = None,
+        conf: float | None = None,
+    ) -> Decision:
         return Decision(text, actions, new, kind, about, conf)
 
     def correction(lbl: str) -> Decision:
@@ -240,8 +250,9 @@ def decide(state: DialogueState, intent: Intent, knowledge: Knowledge,
         if knowledge.last_label is None:
             return said("There is nothing to undo.")
         last = knowledge.last_label
-        return said(f"OK, I have removed the last example of {spoken_label(last)}.", (Action("undo", last),),
-                    about=last)
+        return said(
+            f"OK, I have removed the last example of {spoken_label(last)}.", (Action("undo", last),), about=last
+        )
     if kind == "list":
         return said(describe_knowledge(counts, k))
     if kind == "help":
@@ -262,7 +273,6 @@ def describe_knowledge(counts: Mapping[str, int], threshold: int) -> str:
         ex = "example" if n == 1 else "examples"
         parts.append(f"{spoken_label(lbl)} ({n} {ex}{'' if n >= threshold else ', still learning'})")
     return "I know: " + ", ".join(parts) + "."
-
 
 
 # ---------------------------------------------------------------- the scene (grounding)
@@ -296,11 +306,17 @@ def _hedged(tier: str, claim: str) -> str:
 
 def _unknown_label(label: str) -> str:
     x = with_article(label)
-    return f"I don't know what {x} looks like yet. Show me one and say \"This is {x}.\""
+    return f'I don\'t know what {x} looks like yet. Show me one and say "This is {x}."'
 
 
-def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, detections: Sequence[Detection],
-                 width: int, settings: DialogueSettings = DialogueSettings()) -> Decision:
+def decide_scene(
+    state: DialogueState,
+    intent: Intent,
+    knowledge: Knowledge,
+    detections: Sequence[Detection],
+    width: int,
+    settings: DialogueSettings = DialogueSettings(),
+) -> Decision:
     """The reply to a question about the scene, from the objects found in the frame (best first).
 
     detections: fastvg.grounding.Detection (label, score, box), as agent.detect
@@ -359,7 +375,8 @@ def decide_scene(state: DialogueState, intent: Intent, knowledge: Knowledge, det
     if kind == "is_there":
         there = f"there is {with_article(label)} {place}"
         text = {"sure": f"Yes, {there}.", "likely": f"I think so: {there}."}.get(
-            tier, f"I am not sure. {there.replace('there is', 'There may be', 1)}.")
+            tier, f"I am not sure. {there.replace('there is', 'There may be', 1)}."
+        )
         return said(text, label, anchor.score)
     side = "left" if kind == "left_of" else "right"
     other = neighbour(anchor, found, side)

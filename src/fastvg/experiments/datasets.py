@@ -12,6 +12,7 @@ Exact duplicate images within a label (SOTA's cup14.png and cup18.png are one
 picture) are kept once, so a query can never be a copy of a support image.
 SOTA (Small Objects daTAset) is by José Miguel Cano Santín (2019), CC BY 4.0.
 """
+
 from __future__ import annotations
 
 import time
@@ -61,10 +62,15 @@ class FolderFeatures:
         missing = [lbl for lbl in labels if lbl not in self.features]
         if missing:
             raise DatasetError(f"{self.root} has no label(s) {', '.join(missing)}; it has: {', '.join(self.labels)}.")
-        return FolderFeatures(self.root, self.encoder, {k: self.features[k] for k in labels},
-                              {k: self.paths[k] for k in labels}, self.encode_ms_per_image,
-                              [p for p in self.duplicates if p.parent.name in labels],
-                              [(p, r) for p, r in self.unusable if p.parent.name in labels])
+        return FolderFeatures(
+            self.root,
+            self.encoder,
+            {k: self.features[k] for k in labels},
+            {k: self.paths[k] for k in labels},
+            self.encode_ms_per_image,
+            [p for p in self.duplicates if p.parent.name in labels],
+            [(p, r) for p, r in self.unusable if p.parent.name in labels],
+        )
 
 
 def imagefolder_paths(root: str | Path) -> dict[str, list[Path]]:
@@ -83,9 +89,13 @@ def measure_encode_ms(encoder: Encoder, paths: Sequence[Path], n: int = 8) -> fl
     return 1000.0 * (time.perf_counter() - t0) / len(chosen)
 
 
-def load_imagefolder(root: str | Path, encoder: str | Encoder = "efficientnet-lite0",
-                     cache_dir: str | Path | None = None, labels: Sequence[str] | None = None,
-                     measure_encode: bool = False) -> FolderFeatures:
+def load_imagefolder(
+    root: str | Path,
+    encoder: str | Encoder = "efficientnet-lite0",
+    cache_dir: str | Path | None = None,
+    labels: Sequence[str] | None = None,
+    measure_encode: bool = False,
+) -> FolderFeatures:
     """Features of every image of an ImageFolder tree (or of some labels), cached on disk.
 
     Images that cannot be used (undecodable, too small, too large) are left out
@@ -119,7 +129,7 @@ def load_imagefolder(root: str | Path, encoder: str | Encoder = "efficientnet-li
     duplicates: list[Path] = []
     start = 0
     for lbl in sorted(tree):
-        rows = feats[start:start + len(tree[lbl])]
+        rows = feats[start : start + len(tree[lbl])]
         start += len(tree[lbl])
         seen: set[bytes] = set()
         keep = []

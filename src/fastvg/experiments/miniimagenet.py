@@ -11,6 +11,7 @@ The data is not redistributed with fastvg (it is a subset of ImageNet, under
 ImageNet's terms). :data:`HOW_TO_GET` says where to get it; point
 ``fastvg experiment 2 --miniimagenet DIR`` (or $FASTVG_MINIIMAGENET) at <root>.
 """
+
 from __future__ import annotations
 
 import csv
@@ -72,8 +73,9 @@ def load_split(root: str | Path, split: str, check_files: bool = True) -> MiniIm
                 continue
             path = images / row[0].strip()
             if check_files and not path.is_file():
-                raise DatasetError(f"{csv_path} lists {row[0]} but {path} does not exist; "
-                                   "put every image under <root>/images/.")
+                raise DatasetError(
+                    f"{csv_path} lists {row[0]} but {path} does not exist; put every image under <root>/images/."
+                )
             files.setdefault(row[1].strip(), []).append(path)
     if not files:
         raise DatasetError(f"{csv_path} lists no images.")

@@ -12,6 +12,7 @@ Two layouts are read:
 Every character becomes a (drawers, 28, 28) uint8 array (ink dark, paper 255),
 the thesis's input size. Omniglot: MIT licence, copyright 2015 Brenden Lake.
 """
+
 from __future__ import annotations
 
 import io
@@ -81,13 +82,16 @@ def resize_characters(paper: np.ndarray, size: int) -> np.ndarray:
     return out.reshape(*lead, size, size)
 
 
-def load_omniglot_npz(path: str | Path, size: int = OMNIGLOT_SIZE, alphabets_json: str | Path | None = None,
-                      limit: int | None = None) -> OmniglotSet:
+def load_omniglot_npz(
+    path: str | Path, size: int = OMNIGLOT_SIZE, alphabets_json: str | Path | None = None, limit: int | None = None
+) -> OmniglotSet:
     """Read images_<split>.npz (its first `limit` characters if given); names from evaluation_alphabets.json."""
     p = Path(path)
     if not p.is_file():
-        raise DatasetError(f"No Omniglot archive at {p}; see {OMNIGLOT_URL} or point --data at a folder "
-                           "holding images_background/evaluation (.npz or .zip).")
+        raise DatasetError(
+            f"No Omniglot archive at {p}; see {OMNIGLOT_URL} or point --data at a folder "
+            "holding images_background/evaluation (.npz or .zip)."
+        )
     split = "evaluation" if "evaluation" in p.name else "background"
     with np.load(p) as data:
         if "images" not in data.files:
@@ -101,8 +105,10 @@ def load_omniglot_npz(path: str | Path, size: int = OMNIGLOT_SIZE, alphabets_jso
     names = [f"character{i}" for i in char_ids]
     meta = Path(alphabets_json) if alphabets_json else p.with_name("evaluation_alphabets.json")
     if split == "evaluation" and meta.is_file():
-        by_id = {int(e["char_id"]): f"{e['alphabet']}/character{int(e['character']):02d}"
-                 for e in json.loads(meta.read_text())}
+        by_id = {
+            int(e["char_id"]): f"{e['alphabet']}/character{int(e['character']):02d}"
+            for e in json.loads(meta.read_text())
+        }
         names = [by_id.get(int(i), n) for i, n in zip(char_ids, names)]
     return OmniglotSet(split=split, images=images, names=names, char_ids=char_ids)
 
@@ -117,8 +123,10 @@ def load_omniglot_zip(path: str | Path, size: int = OMNIGLOT_SIZE) -> OmniglotSe
         with zipfile.ZipFile(p) as z:
             members = z.namelist()
     else:
-        raise DatasetError(f"{p} is neither an Omniglot zip nor a folder; expected the official release layout "
-                           f"<split>/<Alphabet>/characterNN/<id>_<drawer>.png (see {OMNIGLOT_URL}).")
+        raise DatasetError(
+            f"{p} is neither an Omniglot zip nor a folder; expected the official release layout "
+            f"<split>/<Alphabet>/characterNN/<id>_<drawer>.png (see {OMNIGLOT_URL})."
+        )
     for name in members:
         m = _PNG_NAME.match(name.replace("\\", "/"))
         if m:
@@ -171,8 +179,10 @@ def load_omniglot(source: str | Path, split: str, size: int = OMNIGLOT_SIZE, lim
             if candidate.suffix == ".npz":
                 return load_omniglot_npz(candidate, size, limit=limit)
             return _limit(load_omniglot_zip(candidate, size), limit)
-    raise DatasetError(f"No Omniglot {split} split in {p}: expected images_{split}.npz or images_{split}.zip "
-                       f"(download the zips from {OMNIGLOT_URL}).")
+    raise DatasetError(
+        f"No Omniglot {split} split in {p}: expected images_{split}.npz or images_{split}.zip "
+        f"(download the zips from {OMNIGLOT_URL})."
+    )
 
 
 def _limit(chars: OmniglotSet, limit: int | None) -> OmniglotSet:
@@ -202,13 +212,21 @@ def _shift_augment(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     offsets = rng.integers(0, 2 * pad + 1, size=(len(batch), 2))
     s = batch.shape[-1]
     for i, (dy, dx) in enumerate(offsets):
-        out[i] = padded[i, :, dy:dy + s, dx:dx + s]
+        out[i] = padded[i, :, dy : dy + s, dx : dx + s]
     return out
 
 
-def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 1200.0, max_epochs: int = 30,
-                           seed: int = 0, save: bool = True, rotations: bool = False, batch_size: int = 64,
-                           lr: float = 2e-3, cache_dir: Path | None = None) -> tuple[Conv4Encoder, TrainReport]:
+def train_omniglot_encoder(
+    background: OmniglotSet,
+    time_budget_s: float = 1200.0,
+    max_epochs: int = 30,
+    seed: int = 0,
+    save: bool = True,
+    rotations: bool = False,
+    batch_size: int = 64,
+    lr: float = 2e-3,
+    cache_dir: Path | None = None,
+) -> tuple[Conv4Encoder, TrainReport]:
     """Train conv4-omniglot on the background split only (classification pre-training), and save it.
 
     Classes: the background characters (with rotations, also their
@@ -226,20 +244,41 @@ def train_omniglot_encoder(background: OmniglotSet, time_budget_s: float = 1200.
     std = float(flat.std() / 255.0)
     # an (n, s, s) uint8 array is a sequence of greyscale images; conv4_input converts it in one go
     x = conv4.conv4_input(cast(Sequence[np.ndarray], flat), 1, spec.input_size, [mean], [std])
-    net, report, meta = conv4.train_conv4(x, labels, channels=1, time_budget_s=time_budget_s,
-                                         max_epochs=max_epochs, batch_size=batch_size, lr=lr, seed=seed,
-                                         augment=_shift_augment, desc="training conv4-omniglot")
+    net, report, meta = conv4.train_conv4(
+        x,
+        labels,
+        channels=1,
+        time_budget_s=time_budget_s,
+        max_epochs=max_epochs,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        augment=_shift_augment,
+        desc="training conv4-omniglot",
+    )
     classes = f"{len(background)} characters" + (" x 4 rotations" if rotations else "")
-    meta.update({"mean": [mean], "std": [std], "data": f"omniglot {background.split} ({classes})",
-                 "batch_size": batch_size, "lr": lr})
+    meta.update(
+        {
+            "mean": [mean],
+            "std": [std],
+            "data": f"omniglot {background.split} ({classes})",
+            "batch_size": batch_size,
+            "lr": lr,
+        }
+    )
     encoder = Conv4Encoder.from_model(spec, net, meta)
     if save:
         encoder.sha256 = conv4.save_checkpoint(spec.checkpoint_path(cache_dir), net, meta)
     return encoder, report
 
 
-def omniglot_encoder(background_source: str | Path, time_budget_s: float = 1200.0, retrain: bool = False,
-                     cache_dir: Path | None = None, seed: int = 0) -> tuple[Conv4Encoder, TrainReport | None]:
+def omniglot_encoder(
+    background_source: str | Path,
+    time_budget_s: float = 1200.0,
+    retrain: bool = False,
+    cache_dir: Path | None = None,
+    seed: int = 0,
+) -> tuple[Conv4Encoder, TrainReport | None]:
     """The saved conv4-omniglot if its checksum holds, else one trained now on the background split and saved.
 
     Returns (encoder, report of the training done now, or None when reused).

@@ -6,6 +6,7 @@ output folder. Accuracy cells carry the mean over repeated random draws with
 its 95% confidence interval, and the single fixed-seed draw (the thesis's
 protocol); the thesis's own number and our difference sit beside them.
 """
+
 from __future__ import annotations
 
 import json
@@ -17,9 +18,38 @@ from pathlib import Path
 import numpy as np
 
 #: Two-sided 95% quantiles of Student's t for 1..30 degrees of freedom (beyond: the normal 1.96).
-_T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-        2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-        2.045, 2.042)
+_T95 = (
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+)
 
 
 def mean_ci95(values: Sequence[float]) -> tuple[float, float]:
@@ -114,9 +144,14 @@ def cell_text(cell: Cell) -> str:
     return f"{pct(cell.mean)}{ci} (fixed {pct(cell.fixed)})"
 
 
-def comparison_rows(name: str, cells: dict[str, Cell], columns: Sequence[str],
-                    thesis: dict[str, float] | None = None, thesis_name: str = "thesis",
-                    times: bool = True) -> list[tuple[str, list[str]]]:
+def comparison_rows(
+    name: str,
+    cells: dict[str, Cell],
+    columns: Sequence[str],
+    thesis: dict[str, float] | None = None,
+    thesis_name: str = "thesis",
+    times: bool = True,
+) -> list[tuple[str, list[str]]]:
     """Rows for one model: ours, then (when given) the thesis's row and ours minus the thesis (points)."""
     rows = [(name, [cell_text(cells[c]) if c in cells else "" for c in columns])]
     if thesis:
@@ -134,16 +169,23 @@ def comparison_rows(name: str, cells: dict[str, Cell], columns: Sequence[str],
     return rows
 
 
-def bar_plot(path: Path, title: str, columns: Sequence[str], series: Mapping[str, Mapping[str, Cell | float]],
-             ylabel: str = "accuracy", error_bars: bool = True) -> Path:
+def bar_plot(
+    path: Path,
+    title: str,
+    columns: Sequence[str],
+    series: Mapping[str, Mapping[str, Cell | float]],
+    ylabel: str = "accuracy",
+    error_bars: bool = True,
+) -> Path:
     """Grouped bars per column, one bar per series; Cells get their 95% interval as error bars if asked."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(min(14.0, max(6.0, (1.1 if len(columns) <= 8 else 0.6) * len(columns) + 2)),
-                                    3.6), dpi=90)
+    fig, ax = plt.subplots(
+        figsize=(min(14.0, max(6.0, (1.1 if len(columns) <= 8 else 0.6) * len(columns) + 2)), 3.6), dpi=90
+    )
     width = 0.8 / max(len(series), 1)
     x = np.arange(len(columns))
     for i, (name, values) in enumerate(series.items()):
@@ -162,8 +204,7 @@ def bar_plot(path: Path, title: str, columns: Sequence[str], series: Mapping[str
     ax.set_ylim(0, 1.02)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12 if not many else -0.25),
-              frameon=False)
+    ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12 if not many else -0.25), frameon=False)
     ax.grid(axis="y", alpha=0.3)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, bbox_inches="tight")  # the legend sits below the axes
@@ -188,8 +229,12 @@ def _jsonable(obj: object) -> object:
 
 def result_markdown(result: ExperimentResult) -> str:
     """The experiment's markdown: title, command, notes, tables, plots."""
-    parts = [f"## Experiment {result.number}: {result.title}", "",
-             f"Command: `{result.command}` ({result.seconds:.0f} s)", ""]
+    parts = [
+        f"## Experiment {result.number}: {result.title}",
+        "",
+        f"Command: `{result.command}` ({result.seconds:.0f} s)",
+        "",
+    ]
     parts += [f"- {n}" for n in result.notes]
     if result.notes:
         parts.append("")
@@ -206,10 +251,15 @@ def write_result(result: ExperimentResult, out: Path) -> dict[str, Path]:
     md = out / f"experiment{result.number}.md"
     js = out / f"experiment{result.number}.json"
     md.write_text(result_markdown(result), encoding="utf-8")
-    payload = {"number": result.number, "title": result.title, "command": result.command,
-               "seconds": result.seconds, "notes": result.notes, "plots": [Path(p).name for p in result.plots],
-               "tables": [{"title": t.title, "columns": t.columns, "rows": t.rows, "note": t.note}
-                          for t in result.tables],
-               "figures": _jsonable(result.figures)}
+    payload = {
+        "number": result.number,
+        "title": result.title,
+        "command": result.command,
+        "seconds": result.seconds,
+        "notes": result.notes,
+        "plots": [Path(p).name for p in result.plots],
+        "tables": [{"title": t.title, "columns": t.columns, "rows": t.rows, "note": t.note} for t in result.tables],
+        "figures": _jsonable(result.figures),
+    }
     js.write_text(json.dumps(payload, indent=1, ensure_ascii=False), encoding="utf-8")
     return {"markdown": md, "json": js}

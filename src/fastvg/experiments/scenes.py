@@ -26,6 +26,7 @@ single images that "What is this?" without a point answers as a whole frame
 with the same label (grounding leaves them as they were), and the left / right
 answers ("What is left of the X?") scored whenever both objects are found.
 """
+
 from __future__ import annotations
 
 import tempfile
@@ -85,7 +86,7 @@ def background(kind: str, size: tuple[int, int], rng: np.random.Generator) -> np
         cell = int(rng.integers(8, 40))
         small = rng.random((h // cell + 2, w // cell + 2)).astype(np.float32)
         big = cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_CUBIC)
-        t = np.clip(big[cell:cell + h, cell:cell + w], 0, 1).astype(np.float32)
+        t = np.clip(big[cell : cell + h, cell : cell + w], 0, 1).astype(np.float32)
     elif kind == "stripes":
         period = int(rng.integers(10, 60))
         angle = float(rng.uniform(0, np.pi))
@@ -102,16 +103,19 @@ def background(kind: str, size: tuple[int, int], rng: np.random.Generator) -> np
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def _place(sizes: Sequence[tuple[int, int]], frame: tuple[int, int], rng: np.random.Generator,
-           tries: int = 200) -> list[Box] | None:
+def _place(
+    sizes: Sequence[tuple[int, int]], frame: tuple[int, int], rng: np.random.Generator, tries: int = 200
+) -> list[Box] | None:
     w, h = frame
     boxes: list[Box] = []
     for bw, bh in sizes:
         for _ in range(tries):
             x0, y0 = int(rng.integers(0, w - bw + 1)), int(rng.integers(0, h - bh + 1))
             box = (x0, y0, x0 + bw, y0 + bh)
-            if all(box[0] >= o[2] + GAP or o[0] >= box[2] + GAP or box[1] >= o[3] + GAP or o[1] >= box[3] + GAP
-                   for o in boxes):
+            if all(
+                box[0] >= o[2] + GAP or o[0] >= box[2] + GAP or box[1] >= o[3] + GAP or o[1] >= box[3] + GAP
+                for o in boxes
+            ):
                 boxes.append(box)
                 break
         else:
@@ -119,8 +123,12 @@ def _place(sizes: Sequence[tuple[int, int]], frame: tuple[int, int], rng: np.ran
     return boxes
 
 
-def compose_scene(items: Sequence[tuple[str, np.ndarray, str]], rng: np.random.Generator,
-                  size: tuple[int, int] = SCENE_SIZE, kind: str | None = None) -> Scene:
+def compose_scene(
+    items: Sequence[tuple[str, np.ndarray, str]],
+    rng: np.random.Generator,
+    size: tuple[int, int] = SCENE_SIZE,
+    kind: str | None = None,
+) -> Scene:
     """Paste (label, image, path) items on a background at random non-overlapping places and scales."""
     w, h = size
     kind = kind or BACKGROUNDS[int(rng.integers(len(BACKGROUNDS)))]
@@ -140,12 +148,13 @@ def compose_scene(items: Sequence[tuple[str, np.ndarray, str]], rng: np.random.G
     objects = []
     for (label, img, path), box in zip(items, boxes):
         bw, bh = box[2] - box[0], box[3] - box[1]
-        canvas[box[1]:box[3], box[0]:box[2]] = cv2.resize(img, (bw, bh), interpolation=cv2.INTER_AREA)
+        canvas[box[1] : box[3], box[0] : box[2]] = cv2.resize(img, (bw, bh), interpolation=cv2.INTER_AREA)
         objects.append(SceneObject(label, box, path))
     return Scene(canvas, objects, kind)
 
 
 # ---------------------------------------------------------------- evaluation
+
 
 @dataclass
 class SceneFigures:
@@ -208,9 +217,15 @@ def _truth_neighbour(objects: Sequence[SceneObject], anchor: SceneObject, side: 
     return min(cands, key=lambda o: (abs((o.box[0] + o.box[2]) / 2 - ax), abs((o.box[1] + o.box[3]) / 2 - ay)))
 
 
-def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), scenes: int = 50, shots: int = 5,
-                    seed: int = 0, encoder: str | Encoder = "efficientnet-lite0",
-                    head: str = "prototype") -> SceneReport:
+def evaluate_scenes(
+    dataset: str | Path,
+    objects: Sequence[int] = (2, 3, 4),
+    scenes: int = 50,
+    shots: int = 5,
+    seed: int = 0,
+    encoder: str | Encoder = "efficientnet-lite0",
+    head: str = "prototype",
+) -> SceneReport:
     """Teach every label of an ImageFolder tree from its first shots images, then measure grounding on scenes.
 
     encoder: a registered name, or an Encoder object (tests).
@@ -222,15 +237,17 @@ def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), sce
     paths = imagefolder_paths(dataset)
     paths = {lbl: ps for lbl, ps in paths.items() if len(ps) > shots}
     if len(paths) < max(objects):
-        raise DatasetError(f"{dataset} needs at least {max(objects)} labels with more than {shots} images each; "
-                           f"it has {len(paths)}.")
+        raise DatasetError(
+            f"{dataset} needs at least {max(objects)} labels with more than {shots} images each; it has {len(paths)}."
+        )
     rng = np.random.default_rng(seed)
     name = encoder if isinstance(encoder, str) else encoder.name
     settings = Settings(encoder=name, head=head, seed=seed)
     report = SceneReport(str(dataset), len(paths), shots, seed, name, head)
-    with tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp, \
-            Agent.open(Path(tmp) / "memory", settings,
-                       encoder=None if isinstance(encoder, str) else encoder) as agent:
+    with (
+        tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp,
+        Agent.open(Path(tmp) / "memory", settings, encoder=None if isinstance(encoder, str) else encoder) as agent,
+    ):
         for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
             for p in ps[:shots]:
                 agent.learn(lbl, load_image(p))
@@ -242,8 +259,15 @@ def evaluate_scenes(dataset: str | Path, objects: Sequence[int] = (2, 3, 4), sce
     return report
 
 
-def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: int, scenes: int,
-                rng: np.random.Generator, single_cache: dict[str, tuple[bool, bool]]) -> SceneFigures:
+def _evaluate_n(
+    agent,
+    pool: dict[str, list[Path]],
+    names: dict[str, str],
+    n: int,
+    scenes: int,
+    rng: np.random.Generator,
+    single_cache: dict[str, tuple[bool, bool]],
+) -> SceneFigures:
     labels = sorted(pool)
     from fastvg.grounding.proposals import propose
 
@@ -288,8 +312,10 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
             if path not in single_cache:
                 top = agent.recognise(img, top=1)
                 asked = agent.respond("What is this?", img)  # no point: the frame is answered as a whole
-                single_cache[path] = (bool(top) and top[0].label == o.label,
-                                      asked.box is None and bool(top) and asked.label == top[0].label)
+                single_cache[path] = (
+                    bool(top) and top[0].label == o.label,
+                    asked.box is None and bool(top) and asked.label == top[0].label,
+                )
             single_ok += single_cache[path][0]
             unchanged += single_cache[path][1]
         for o in scene.objects:
@@ -302,7 +328,19 @@ def _evaluate_n(agent, pool: dict[str, list[Path]], names: dict[str, str], n: in
                 lr_ok += answer is not None and answer.label == truth.label
     agent.state = type(agent.state)()  # the pointed questions leave the dialogue awaiting a confirmation
     k = max(located, 1)
-    return SceneFigures(n, scenes, proposed / k, true_named / k, in_box / k, iou_ok / k,
-                        det_right / max(det_total, 1), obj_found / max(obj_total, 1),
-                        pointed_ok / max(pointed_n, 1), single_ok / max(pointed_n, 1), unchanged / max(pointed_n, 1),
-                        lr_ok / lr_n if lr_n else None, lr_n, 1000.0 * detect_s / max(scenes, 1))
+    return SceneFigures(
+        n,
+        scenes,
+        proposed / k,
+        true_named / k,
+        in_box / k,
+        iou_ok / k,
+        det_right / max(det_total, 1),
+        obj_found / max(obj_total, 1),
+        pointed_ok / max(pointed_n, 1),
+        single_ok / max(pointed_n, 1),
+        unchanged / max(pointed_n, 1),
+        lr_ok / lr_n if lr_n else None,
+        lr_n,
+        1000.0 * detect_s / max(scenes, 1),
+    )

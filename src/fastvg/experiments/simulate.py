@@ -23,6 +23,7 @@ sure" or "I don't know"); tutor_words_per_turn (words of the tutor's answers,
 "What is this?" not counted); ms_per_turn (the agent's time per turn,
 encoding the frame included).
 """
+
 from __future__ import annotations
 
 import tempfile
@@ -124,8 +125,9 @@ def tutor_name(label: str) -> str:
     return f"This is {with_article(label)}."
 
 
-def choose_frames(root: str | Path, objects: int, turns_per_object: int, rng: np.random.Generator
-                  ) -> dict[str, list[Path]]:
+def choose_frames(
+    root: str | Path, objects: int, turns_per_object: int, rng: np.random.Generator
+) -> dict[str, list[Path]]:
     """objects labels of an ImageFolder tree (sorted, then drawn), each with turns_per_object distinct images."""
     root = Path(root).expanduser()
     if not root.is_dir():
@@ -136,8 +138,10 @@ def choose_frames(root: str | Path, objects: int, turns_per_object: int, rng: np
         if len(images) >= turns_per_object:
             eligible[sub.name] = images
     if len(eligible) < objects:
-        raise DatasetError(f"{root} has {len(eligible)} label folders with at least {turns_per_object} images; "
-                           f"ask for fewer --objects or --turns-per-object.")
+        raise DatasetError(
+            f"{root} has {len(eligible)} label folders with at least {turns_per_object} images; "
+            f"ask for fewer --objects or --turns-per-object."
+        )
     names = sorted(eligible)
     picked = [names[i] for i in sorted(rng.choice(len(names), size=objects, replace=False))]
     out = {}
@@ -147,10 +151,17 @@ def choose_frames(root: str | Path, objects: int, turns_per_object: int, rng: np
     return out
 
 
-def simulate(root: str | Path | None = None, objects: int = 20, turns_per_object: int = 12, seed: int = 0,
-             encoder: str | Encoder | None = None, head: str | None = None, settings: Settings | None = None,
-             frames: Mapping[str, Sequence[np.ndarray | Path]] | None = None,
-             memory_dir: str | Path | None = None) -> SimulationResult:
+def simulate(
+    root: str | Path | None = None,
+    objects: int = 20,
+    turns_per_object: int = 12,
+    seed: int = 0,
+    encoder: str | Encoder | None = None,
+    head: str | None = None,
+    settings: Settings | None = None,
+    frames: Mapping[str, Sequence[np.ndarray | Path]] | None = None,
+    memory_dir: str | Path | None = None,
+) -> SimulationResult:
     """Run one simulated session on a fresh memory (a temporary one unless memory_dir is given).
 
     root: an ImageFolder tree, or frames: label -> the frames to show (then
@@ -173,8 +184,11 @@ def simulate(root: str | Path | None = None, objects: int = 20, turns_per_object
     settings = settings or Settings()
     if head is not None:
         settings = Settings(encoder=settings.encoder, head=head, dialogue=settings.dialogue, seed=settings.seed)
-    enc = load_encoder(encoder if encoder is not None else settings.encoder) if not isinstance(encoder, Encoder) \
+    enc = (
+        load_encoder(encoder if encoder is not None else settings.encoder)
+        if not isinstance(encoder, Encoder)
         else encoder
+    )
     settings = Settings(encoder=enc.name, head=settings.head, dialogue=settings.dialogue, seed=settings.seed)
     learn = settings.dialogue.learn_threshold
     turns: list[Turn] = []
@@ -202,26 +216,43 @@ def simulate(root: str | Path | None = None, objects: int = 20, turns_per_object
                         agent.respond("no")
                     said.append(tutor_name(truth))
                     agent.respond(said[-1])
-                turns.append(Turn(truth, first, tier, named, named == truth, tuple(said), others,
-                                  1000 * (time.perf_counter() - t0)))
+                turns.append(
+                    Turn(
+                        truth,
+                        first,
+                        tier,
+                        named,
+                        named == truth,
+                        tuple(said),
+                        others,
+                        1000 * (time.perf_counter() - t0),
+                    )
+                )
             enc_name, head_name = agent.encoder.name, agent.settings.head
-    return summarise(turns, str(root) if root is not None else "frames", len(chosen), turns_per_object, seed,
-                     enc_name, head_name)
+    return summarise(
+        turns, str(root) if root is not None else "frames", len(chosen), turns_per_object, seed, enc_name, head_name
+    )
 
 
 def _pct(part: int, whole: int) -> float | None:
     return 100.0 * part / whole if whole else None
 
 
-def summarise(turns: list[Turn], dataset: str, objects: int, turns_per_object: int, seed: int, encoder: str,
-              head: str) -> SimulationResult:
+def summarise(
+    turns: list[Turn], dataset: str, objects: int, turns_per_object: int, seed: int, encoder: str, head: str
+) -> SimulationResult:
     """The figures of a list of turns."""
     n = len(turns)
     sure = [t for t in turns if t.tier == "sure"]
     novel = [t for t in turns if t.first and t.others_learned >= 2]
     words = sum(len(u.split()) for t in turns for u in t.tutor)
     return SimulationResult(
-        dataset, objects, turns_per_object, seed, encoder, head,
+        dataset,
+        objects,
+        turns_per_object,
+        seed,
+        encoder,
+        head,
         named_right=_pct(sum(t.right for t in turns), n) or 0.0,
         sure_precision=_pct(sum(t.right for t in sure), len(sure)),
         sure_share=_pct(len(sure), n) or 0.0,
@@ -229,4 +260,6 @@ def summarise(turns: list[Turn], dataset: str, objects: int, turns_per_object: i
         novel_admitted=_pct(sum(t.tier in ("unsure", "unknown") for t in novel), len(novel)),
         tutor_words_per_turn=words / n if n else 0.0,
         ms_per_turn=sum(t.ms for t in turns) / n if n else 0.0,
-        novel_turns=len(novel), turns=turns)
+        novel_turns=len(novel),
+        turns=turns,
+    )

@@ -11,6 +11,7 @@ the number of support and query images of the setting.
 SOTA (Small Objects daTAset): José Miguel Cano Santín (2019), CC BY 4.0.
 Omniglot: Lake, Salakhutdinov and Tenenbaum (2015), MIT licence.
 """
+
 from __future__ import annotations
 
 import logging
@@ -101,9 +102,11 @@ THESIS: dict[str, dict[str, dict[str, float]]] = {
 }
 
 #: What the thesis says about Experiment 5 (it gives a figure, no table).
-THESIS_EXP5 = ("Thesis (Figure 13): most labels need 4 to 5 images; apple, book and stuffed toy reach about 80% "
-               "with 3; bottle, box, clothespin and marker never pass 40%. The thesis suspects the unbalanced "
-               "support set.")
+THESIS_EXP5 = (
+    "Thesis (Figure 13): most labels need 4 to 5 images; apple, book and stuffed toy reach about 80% "
+    "with 3; bottle, box, clothespin and marker never pass 40%. The thesis suspects the unbalanced "
+    "support set."
+)
 
 
 @dataclass
@@ -139,8 +142,10 @@ class Options:
         if self.sota:
             p = Path(self.sota)
             if not p.is_dir():
-                raise DatasetError(f"SOTA not found at {p}: pass --sota DIR (an ImageFolder tree <label>/<image>), "
-                                   f"or leave --sota out and fetch SOTA with `{get_command('sota')}`.")
+                raise DatasetError(
+                    f"SOTA not found at {p}: pass --sota DIR (an ImageFolder tree <label>/<image>), "
+                    f"or leave --sota out and fetch SOTA with `{get_command('sota')}`."
+                )
             return p
         return find_dataset("sota", self.data)
 
@@ -149,9 +154,11 @@ class Options:
         if self.omniglot:
             p = Path(self.omniglot)
             if not p.exists():
-                raise DatasetError(f"Omniglot not found at {p}: pass --omniglot DIR holding images_background and "
-                                   "images_evaluation (.npz or the official .zip files), or leave --omniglot out "
-                                   f"and fetch Omniglot with `{get_command('omniglot')}`.")
+                raise DatasetError(
+                    f"Omniglot not found at {p}: pass --omniglot DIR holding images_background and "
+                    "images_evaluation (.npz or the official .zip files), or leave --omniglot out "
+                    f"and fetch Omniglot with `{get_command('omniglot')}`."
+                )
             return p
         return find_dataset("omniglot", self.data)
 
@@ -194,8 +201,14 @@ class DrawScore:
     predict_s: float
 
 
-def score_draw(head: str, params: dict, support_x: np.ndarray, support_y: Sequence[str],
-               query_x: np.ndarray, query_y: Sequence[str]) -> DrawScore:
+def score_draw(
+    head: str,
+    params: dict,
+    support_x: np.ndarray,
+    support_y: Sequence[str],
+    query_x: np.ndarray,
+    query_y: Sequence[str],
+) -> DrawScore:
     """Fit a fresh head on the support set (online strategy), classify the queries, time both."""
     base, resolved = resolve_head(head, params)
     warm_up(head, params, int(support_x.shape[1]))
@@ -209,17 +222,21 @@ def score_draw(head: str, params: dict, support_x: np.ndarray, support_y: Sequen
     return DrawScore(float(np.mean(predicted == np.asarray(query_y))), t1 - t0, t2 - t1)
 
 
-def run_cell(draw: Callable[[np.random.Generator], Draw], scorer: Callable[[Draw], DrawScore],
-             seed: int, repeats: int, pb=None) -> Cell:
+def run_cell(
+    draw: Callable[[np.random.Generator], Draw], scorer: Callable[[Draw], DrawScore], seed: int, repeats: int, pb=None
+) -> Cell:
     """The fixed draw (rng(seed)) and `repeats` random draws (rng(seed + 1 + r)), scored into a Cell."""
     scores = []
     for r in range(repeats + 1):
         scores.append(scorer(draw(np.random.default_rng(seed if r == 0 else seed + 1 + r))))
         if pb is not None:
             pb.update(1)
-    return Cell(fixed=scores[0].accuracy, repeats=[s.accuracy for s in scores[1:]],
-                train_s=float(np.mean([s.fit_s for s in scores])),
-                predict_s=float(np.mean([s.predict_s for s in scores])))
+    return Cell(
+        fixed=scores[0].accuracy,
+        repeats=[s.accuracy for s in scores[1:]],
+        train_s=float(np.mean([s.fit_s for s in scores])),
+        predict_s=float(np.mean([s.predict_s for s in scores])),
+    )
 
 
 def head_scorer(head: str, params: dict) -> Callable[[Draw], DrawScore]:
@@ -227,22 +244,39 @@ def head_scorer(head: str, params: dict) -> Callable[[Draw], DrawScore]:
     return lambda d: score_draw(head, params, *d)
 
 
-def episodic_cell(background: dict[str, np.ndarray], evaluation: dict[str, np.ndarray], setting: Setting,
-                  queries: int, repeats: int, seed: int, episodes: int, head: str = THESIS_HEAD) -> Cell:
+def episodic_cell(
+    background: dict[str, np.ndarray],
+    evaluation: dict[str, np.ndarray],
+    setting: Setting,
+    queries: int,
+    repeats: int,
+    seed: int,
+    episodes: int,
+    head: str = THESIS_HEAD,
+) -> Cell:
     """The episodic strategy: meta-train the head on background episodes, evaluate it untouched on new labels."""
     from fastvg.fewshot.strategies import train_episodic_head
 
     t = time.perf_counter()
-    trained = train_episodic_head(head, background, ways=setting[0], shots=setting[1], queries=5,
-                                  episodes=episodes, seed=seed)
+    trained = train_episodic_head(
+        head, background, ways=setting[0], shots=setting[1], queries=5, episodes=episodes, seed=seed
+    )
     meta_s = time.perf_counter() - t
-    res = evaluate(evaluation, ways=setting[0], shots=setting[1], queries=queries, episodes=repeats + 1, seed=seed,
-                   head=lambda: trained)
+    res = evaluate(
+        evaluation,
+        ways=setting[0],
+        shots=setting[1],
+        queries=queries,
+        episodes=repeats + 1,
+        seed=seed,
+        head=lambda: trained,
+    )
     accs = list(res.accuracies)
     return Cell(fixed=accs[0], repeats=accs[1:], train_s=meta_s, predict_s=res.predict_ms / 1000.0)
 
 
 # ---------------------------------------------------------------------------------------------- features of folders
+
 
 def image_folder(root: Path) -> dict[str, list[Path]]:
     """An ImageFolder tree (<label>/<image>) as label -> image paths (natural order); labels sorted."""
@@ -251,8 +285,9 @@ def image_folder(root: Path) -> dict[str, list[Path]]:
     return {label: files for label, files in sorted(imagefolder_paths(root).items()) if files}
 
 
-def folder_features(encoder: Encoder, tree: dict[str, list[Path]], cache_dir: Path,
-                    use_cache: bool = True) -> dict[str, np.ndarray]:
+def folder_features(
+    encoder: Encoder, tree: dict[str, list[Path]], cache_dir: Path, use_cache: bool = True
+) -> dict[str, np.ndarray]:
     """label -> (n_images, dim) features, through the on-disk feature cache (keyed by encoder and pixels)."""
     from fastvg.vision.cache import FeatureCache, encode_files
 
@@ -265,7 +300,7 @@ def folder_features(encoder: Encoder, tree: dict[str, list[Path]], cache_dir: Pa
             cache.close()
     out, start = {}, 0
     for label, files in tree.items():
-        out[label] = feats[start:start + len(files)]
+        out[label] = feats[start : start + len(files)]
         start += len(files)
     return out
 
@@ -279,6 +314,7 @@ def encode_seconds_per_image(encoder: Encoder, images: Sequence[np.ndarray]) -> 
 
 
 # ---------------------------------------------------------------------------------------------- SOTA protocol
+
 
 @dataclass
 class SotaSplit:
@@ -309,18 +345,36 @@ def warm_up(head: str, params: dict, dim: int) -> None:
     _WARM.add((head, dim))
 
 
-def evaluate_cell(features: dict[str, np.ndarray], setting: Setting, queries: int, repeats: int, seed: int,
-                  head: str, params: dict, protocol: str = "standard") -> Cell:
+def evaluate_cell(
+    features: dict[str, np.ndarray],
+    setting: Setting,
+    queries: int,
+    repeats: int,
+    seed: int,
+    head: str,
+    params: dict,
+    protocol: str = "standard",
+) -> Cell:
     """One cell through fastvg.fewshot.evaluation.evaluate: episode 0 is the fixed draw, 1..R the repeats."""
     base, resolved = resolve_head(head, params)
     warm_up(head, params, int(next(iter(features.values())).shape[1]))
-    res = evaluate(features, ways=setting[0], shots=setting[1], queries=queries, episodes=repeats + 1, seed=seed,
-                   head=base, head_params=resolved, protocol=protocol)
+    res = evaluate(
+        features,
+        ways=setting[0],
+        shots=setting[1],
+        queries=queries,
+        episodes=repeats + 1,
+        seed=seed,
+        head=base,
+        head_params=resolved,
+        protocol=protocol,
+    )
     accs = list(res.accuracies)
     return Cell(fixed=accs[0], repeats=accs[1:], train_s=res.fit_ms / 1000.0, predict_s=res.predict_ms / 1000.0)
 
 
 # ---------------------------------------------------------------------------------------------- Experiment 1
+
 
 def experiment_1(opts: Options) -> ExperimentResult:
     """Omniglot: conv4-omniglot trained on the background split; online strategy on evaluation characters."""
@@ -332,17 +386,20 @@ def experiment_1(opts: Options) -> ExperimentResult:
     report: TrainReport | None
     if opts.quick:
         background = og.load_omniglot(opts.omniglot_dir(), "background", limit=30)
-        encoder, report = og.train_omniglot_encoder(background, time_budget_s=budget, max_epochs=2,
-                                                    seed=opts.seed, save=False)
+        encoder, report = og.train_omniglot_encoder(
+            background, time_budget_s=budget, max_epochs=2, seed=opts.seed, save=False
+        )
     else:
-        encoder, report = og.omniglot_encoder(opts.omniglot_dir(), time_budget_s=budget, retrain=opts.retrain,
-                                              cache_dir=opts.cache(), seed=opts.seed)
+        encoder, report = og.omniglot_encoder(
+            opts.omniglot_dir(), time_budget_s=budget, retrain=opts.retrain, cache_dir=opts.cache(), seed=opts.seed
+        )
     meta = encoder.meta
     result.notes.append(
         f"Encoder conv4-omniglot: {meta.get('data')}; {meta.get('epochs')} epochs ({meta.get('steps')} steps) in "
         f"{meta.get('train_seconds')} s (budget {meta.get('time_budget_s')} s), CPU, batch {meta.get('batch_size')}, "
         f"train accuracy over the last epoch's batches {pct(meta.get('train_accuracy'))}; "
-        + ("trained in this run." if report else f"reused from the cache (sha256 {encoder.sha256[:12]}…)."))
+        + ("trained in this run." if report else f"reused from the cache (sha256 {encoder.sha256[:12]}…).")
+    )
     evaluation = og.load_omniglot(opts.omniglot_dir(), "evaluation", limit=40 if opts.quick else None)
     t = time.perf_counter()
     # an (n, 28, 28) uint8 array is a sequence of images; Conv4Encoder converts it in one go
@@ -374,21 +431,34 @@ def experiment_1(opts: Options) -> ExperimentResult:
         cell = episodic_cell(bg_by_char, by_char, s, n_queries, repeats, opts.seed, meta_episodes)
         cell.encode_s = per_image * s[0] * (s[1] + n_queries)
         row[setting_name(s)] = cell
-    result.notes.append(f"Episodic rows: the head meta-trained on {meta_episodes} episodes of the same n-way "
-                        "k-shot from background characters (5 queries per label), one model per setting, then "
-                        "applied to evaluation characters with no further training; train time = meta-training.")
+    result.notes.append(
+        f"Episodic rows: the head meta-trained on {meta_episodes} episodes of the same n-way "
+        "k-shot from background characters (5 queries per label), one model per setting, then "
+        "applied to evaluation characters with no further training; train time = meta-training."
+    )
     thesis = THESIS["1"]
-    table = Table("Omniglot, evaluation characters, 10 queries per label", columns,
-                  note=f"Cells: mean ± 95% interval over {repeats} random draws (fixed: the seed-{opts.seed} draw). "
-                       "Thesis: its MN, online strategy, one draw.")
+    table = Table(
+        "Omniglot, evaluation characters, 10 queries per label",
+        columns,
+        note=f"Cells: mean ± 95% interval over {repeats} random draws (fixed: the seed-{opts.seed} draw). "
+        "Thesis: its MN, online strategy, one draw.",
+    )
     for model, row in cells.items():
         table.rows += comparison_rows(model, row, columns, thesis["thesis MN"], "thesis MN")
-    table.rows.append(("Vinyals et al. 2016 (episodic, end-to-end)", [pct(thesis["Vinyals et al. 2016"].get(c))
-                                                                       for c in columns]))
+    table.rows.append(
+        ("Vinyals et al. 2016 (episodic, end-to-end)", [pct(thesis["Vinyals et al. 2016"].get(c)) for c in columns])
+    )
     table.rows.append(("thesis train time", [f"{thesis['thesis train time'][c]:.2f} s" for c in columns]))
     result.tables.append(table)
-    result.figures = {"cells": cells, "thesis": thesis, "encoder": meta, "encode_s_per_image": per_image,
-                      "repeats": repeats, "seed": opts.seed, "queries_per_label": n_queries}
+    result.figures = {
+        "cells": cells,
+        "thesis": thesis,
+        "encoder": meta,
+        "encode_s_per_image": per_image,
+        "repeats": repeats,
+        "seed": opts.seed,
+        "queries_per_label": n_queries,
+    }
     series = plot_series(cells, {"thesis MN": thesis["thesis MN"]})
     result.plots.append(str(bar_plot(opts.out / "experiment1.png", "Experiment 1: Omniglot", columns, series)))
     result.seconds = time.perf_counter() - start
@@ -396,6 +466,7 @@ def experiment_1(opts: Options) -> ExperimentResult:
 
 
 # ---------------------------------------------------------------------------------------------- Experiment 3
+
 
 def _placeholders(tree: dict[str, list[Path]]) -> dict[str, np.ndarray]:
     """Zero 'features' with one row per image: enough for the samplers, which only count rows."""
@@ -417,14 +488,17 @@ def _sota_tree(opts: Options, result: ExperimentResult, dedupe: bool = True) -> 
     if dedupe:
         result.notes.append(f"Left out as exact duplicates of another image of the same label: {names}.")
         return data.paths
-    result.notes.append(f"Kept, as in the thesis, so that every label has 20 images: {names}, an exact duplicate of "
-                        "another image of its label (a query may then repeat a support image: at most 1 of the "
-                        "setting's queries).")
+    result.notes.append(
+        f"Kept, as in the thesis, so that every label has 20 images: {names}, an exact duplicate of "
+        "another image of its label (a query may then repeat a support image: at most 1 of the "
+        "setting's queries)."
+    )
     return image_folder(opts.sota_dir())
 
 
-def train_sota_encoder(tree: dict[str, list[Path]], split: SotaSplit, budget_s: float, seed: int,
-                       max_epochs: int = 200) -> tuple[Encoder, dict]:
+def train_sota_encoder(
+    tree: dict[str, list[Path]], split: SotaSplit, budget_s: float, seed: int, max_epochs: int = 200
+) -> tuple[Encoder, dict]:
     """conv4-sota: a Conv-4 (RGB, 84 x 84) trained from scratch on SOTA's support pools only (never the queries)."""
     from fastvg.vision import conv4
 
@@ -447,12 +521,20 @@ def train_sota_encoder(tree: dict[str, list[Path]], split: SotaSplit, budget_s: 
         padded = np.pad(out, ((0, 0), (0, 0), (pad, pad), (pad, pad)), mode="reflect")
         s = batch.shape[-1]
         for i, (dy, dx) in enumerate(rng.integers(0, 2 * pad + 1, size=(len(batch), 2))):
-            out[i] = padded[i, :, dy:dy + s, dx:dx + s]
+            out[i] = padded[i, :, dy : dy + s, dx : dx + s]
         return out
 
-    net, _report, meta = conv4.train_conv4(x, np.asarray(labels), channels=3, time_budget_s=budget_s,
-                                         max_epochs=max_epochs, batch_size=32, seed=seed, augment=augment,
-                                         desc="training conv4-sota")
+    net, _report, meta = conv4.train_conv4(
+        x,
+        np.asarray(labels),
+        channels=3,
+        time_budget_s=budget_s,
+        max_epochs=max_epochs,
+        batch_size=32,
+        seed=seed,
+        augment=augment,
+        desc="training conv4-sota",
+    )
     meta.update({"mean": mean, "std": std, "data": f"SOTA support pools ({len(images)} images, queries excluded)"})
     return conv4.Conv4Encoder.from_model(spec, net, meta), meta
 
@@ -498,8 +580,10 @@ def experiment_3(opts: Options) -> ExperimentResult:
             row[setting_name(s)] = cell
             pb.update(1)
     thesis = THESIS["3"]
-    note = (f"Cells: mean ± 95% interval over {repeats} random support draws (fixed: the seed-{opts.seed} draw); "
-            "queries: the same 10 images per label in every draw. Thesis: VGG16, its MN, one draw.")
+    note = (
+        f"Cells: mean ± 95% interval over {repeats} random support draws (fixed: the seed-{opts.seed} draw); "
+        "queries: the same 10 images per label in every draw. Thesis: VGG16, its MN, one draw."
+    )
     for enc_name, rows in cells.items():
         ref_name = "VGG16 trained on SOTA only" if enc_name == "conv4-sota" else "VGG16 pretrained on ImageNet"
         table = Table(f"SOTA, encoder {enc_name}", columns, note=note)
@@ -516,25 +600,39 @@ def experiment_3(opts: Options) -> ExperimentResult:
         f"train accuracy {pct(meta['train_accuracy'])}.",
         "Encode time: measured per-image time x (support + query images) of the setting; features are cached.",
     ]
-    result.figures = {"cells": cells, "thesis": thesis, "encode_s_per_image": timing, "repeats": repeats,
-                      "seed": opts.seed, "conv4_sota": meta,
-                      "query_split": {k: v.tolist() for k, v in split.queries.items()}}
-    series = plot_series({m: r for rows in cells.values() for m, r in rows.items() if m.endswith(f"+ {THESIS_HEAD}")},
-                         {"thesis (VGG16 ImageNet)": thesis["VGG16 pretrained on ImageNet"]})
-    result.plots.append(str(bar_plot(opts.out / "experiment3.png", "Experiment 3: SOTA, thesis head", columns,
-                                     series)))
+    result.figures = {
+        "cells": cells,
+        "thesis": thesis,
+        "encode_s_per_image": timing,
+        "repeats": repeats,
+        "seed": opts.seed,
+        "conv4_sota": meta,
+        "query_split": {k: v.tolist() for k, v in split.queries.items()},
+    }
+    series = plot_series(
+        {m: r for rows in cells.values() for m, r in rows.items() if m.endswith(f"+ {THESIS_HEAD}")},
+        {"thesis (VGG16 ImageNet)": thesis["VGG16 pretrained on ImageNet"]},
+    )
+    result.plots.append(str(bar_plot(opts.out / "experiment3.png", "Experiment 3: SOTA, thesis head", columns, series)))
     best = plot_series({m: r for rows in cells.values() for m, r in rows.items() if m.startswith(encoders[0])})
     if len(best) > 1:
-        result.plots.append(str(bar_plot(opts.out / "experiment3-heads.png",
-                                         f"Experiment 3: SOTA, {encoders[0]}, every head", columns, best)))
+        result.plots.append(
+            str(
+                bar_plot(
+                    opts.out / "experiment3-heads.png", f"Experiment 3: SOTA, {encoders[0]}, every head", columns, best
+                )
+            )
+        )
     result.seconds = time.perf_counter() - start
     return result
 
 
 # ---------------------------------------------------------------------------------------------- Experiment 2
 
-def generate_miniimagenet_tree(sota: Path, out: Path, per_label: int = 20, size: int = 84,
-                               splits: Sequence[int] = (8, 4, 8)) -> Path:
+
+def generate_miniimagenet_tree(
+    sota: Path, out: Path, per_label: int = 20, size: int = 84, splits: Sequence[int] = (8, 4, 8)
+) -> Path:
     """A small tree in miniImageNet's layout (images/ + train/val/test.csv), made of SOTA images resized to 84 x 84.
 
     For testing the loader and the pipeline only; its numbers say nothing about miniImageNet.
@@ -549,7 +647,7 @@ def generate_miniimagenet_tree(sota: Path, out: Path, per_label: int = 20, size:
     bounds = np.cumsum([0, *splits])
     for s, name in enumerate(("train", "val", "test")):
         lines = ["filename,label"]
-        for j, label in enumerate(labels[bounds[s]:bounds[s + 1]]):
+        for j, label in enumerate(labels[bounds[s] : bounds[s + 1]]):
             wnid = f"n{bounds[s] + j:08d}"
             for i, path in enumerate(tree[label][:per_label]):
                 fname = f"{wnid}{i + 1:08d}.jpg"
@@ -588,17 +686,23 @@ def experiment_2(opts: Options) -> ExperimentResult:
     raw = conv4.conv4_input(images, 3, 84, [0.0] * 3, [1.0] * 3)
     mean, std = raw.mean(axis=(0, 2, 3)).tolist(), (raw.std(axis=(0, 2, 3)) + 1e-6).tolist()
     x = (raw - np.float32(mean).reshape(1, 3, 1, 1)) / np.float32(std).reshape(1, 3, 1, 1)
-    net, _report, meta = conv4.train_conv4(x, np.asarray(labels), 3, time_budget_s=budget,
-                                           max_epochs=2 if opts.quick else 50, seed=opts.seed,
-                                           desc="training conv4-miniimagenet")
+    net, _report, meta = conv4.train_conv4(
+        x,
+        np.asarray(labels),
+        3,
+        time_budget_s=budget,
+        max_epochs=2 if opts.quick else 50,
+        seed=opts.seed,
+        desc="training conv4-miniimagenet",
+    )
     meta.update({"mean": mean, "std": std, "data": f"miniImageNet train+val ({len(images)} images)"})
     scratch = conv4.Conv4Encoder.from_model(spec, net, meta)
     encoders: list[tuple[str, Encoder, bool]] = [("conv4 trained on train+val", scratch, False)]
-    for name in (opts.encoders or SOTA_ENCODERS[:1]):
+    for name in opts.encoders or SOTA_ENCODERS[:1]:
         encoders.append((f"{name} (ImageNet)", load_encoder(name), True))
     heads = opts.head_names()
     cells: dict[str, dict[str, Cell]] = {}
-    meta_tree = {c: f[:20 if opts.quick else 100] for c, f in splits["train"].files.items()}
+    meta_tree = {c: f[: 20 if opts.quick else 100] for c, f in splits["train"].files.items()}
     meta_episodes = 30 if opts.quick else 1000
     with bar(len(encoders) * (len(heads) + 1) * len(settings), desc="experiment 2", unit="cell") as pb:
         for enc_label, encoder, cached in encoders:
@@ -606,41 +710,61 @@ def experiment_2(opts: Options) -> ExperimentResult:
             for head in heads:
                 row = cells.setdefault(f"{enc_label} + {head} (online)", {})
                 for s in settings:
-                    row[setting_name(s)] = evaluate_cell(feats, s, n_queries, repeats, opts.seed, head,
-                                                         opts.params(head))
+                    row[setting_name(s)] = evaluate_cell(
+                        feats, s, n_queries, repeats, opts.seed, head, opts.params(head)
+                    )
                     pb.update(1)
             background = folder_features(encoder, meta_tree, opts.cache(), use_cache=cached)
             row = cells.setdefault(f"{enc_label} + {THESIS_HEAD} (episodic: meta-trained on train)", {})
             for s in settings:
-                row[setting_name(s)] = episodic_cell(background, feats, s, n_queries, repeats, opts.seed,
-                                                     meta_episodes)
+                row[setting_name(s)] = episodic_cell(background, feats, s, n_queries, repeats, opts.seed, meta_episodes)
                 pb.update(1)
     thesis = THESIS["2"]
-    table = Table("miniImageNet test split (Ravi and Larochelle), online and episodic strategies", columns,
-                  note=f"Cells: mean ± 95% interval over {repeats} random episodes of {n_queries} queries per label. "
-                       f"Episodic rows: the head meta-trained on {meta_episodes} episodes of the same n-way k-shot "
-                       f"from the train split ({'20' if opts.quick else '100'} images per class), one per setting.")
+    table = Table(
+        "miniImageNet test split (Ravi and Larochelle), online and episodic strategies",
+        columns,
+        note=f"Cells: mean ± 95% interval over {repeats} random episodes of {n_queries} queries per label. "
+        f"Episodic rows: the head meta-trained on {meta_episodes} episodes of the same n-way k-shot "
+        f"from the train split ({'20' if opts.quick else '100'} images per class), one per setting.",
+    )
     for model, row in cells.items():
-        table.rows += comparison_rows(model, row, columns, thesis["thesis: ImageNet VGG16 + online"],
-                                      "thesis (ImageNet VGG16, online)", times=False)
+        table.rows += comparison_rows(
+            model,
+            row,
+            columns,
+            thesis["thesis: ImageNet VGG16 + online"],
+            "thesis (ImageNet VGG16, online)",
+            times=False,
+        )
     table.rows.append(("Vinyals et al. 2016", [pct(thesis["Vinyals et al. 2016"].get(c)) for c in columns]))
     result.tables.append(table)
-    result.notes += [f"Data: {root} ({len(splits['train'].classes)}/{len(splits['val'].classes)}/"
-                     f"{len(test.classes)} classes in train/val/test).",
-                     f"Conv-4 trained from scratch on {meta['data']}: {meta['epochs']} epochs in "
-                     f"{meta['train_seconds']} s (budget {meta['time_budget_s']} s).",
-                     "The ImageNet-pretrained encoder saw ImageNet images of the test classes in pre-training, as "
-                     "the thesis's VGG16 did."]
+    result.notes += [
+        f"Data: {root} ({len(splits['train'].classes)}/{len(splits['val'].classes)}/"
+        f"{len(test.classes)} classes in train/val/test).",
+        f"Conv-4 trained from scratch on {meta['data']}: {meta['epochs']} epochs in "
+        f"{meta['train_seconds']} s (budget {meta['time_budget_s']} s).",
+        "The ImageNet-pretrained encoder saw ImageNet images of the test classes in pre-training, as "
+        "the thesis's VGG16 did.",
+    ]
     if skipped:
         result.notes.append(f"Skipped (the test split has only {len(test_tree)} classes): {', '.join(skipped)}.")
     result.figures = {"cells": cells, "thesis": thesis, "repeats": repeats, "conv4": meta}
-    result.plots.append(str(bar_plot(opts.out / "experiment2.png", "Experiment 2: miniImageNet", columns,
-                                     plot_series(cells, {"thesis": thesis["thesis: ImageNet VGG16 + online"]}))))
+    result.plots.append(
+        str(
+            bar_plot(
+                opts.out / "experiment2.png",
+                "Experiment 2: miniImageNet",
+                columns,
+                plot_series(cells, {"thesis": thesis["thesis: ImageNet VGG16 + online"]}),
+            )
+        )
+    )
     result.seconds = time.perf_counter() - start
     return result
 
 
 # ---------------------------------------------------------------------------------------------- Experiment 4
+
 
 def augment_image(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One 're-photographed' variant of an RGB image: random crop, flip, colour shift, blur (same size)."""
@@ -650,7 +774,7 @@ def augment_image(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     scale = rng.uniform(0.6, 0.9)
     ch, cw = int(h * scale), int(w * scale)
     y, x = rng.integers(0, h - ch + 1), rng.integers(0, w - cw + 1)
-    out = cv2.resize(img[y:y + ch, x:x + cw], (w, h), interpolation=cv2.INTER_LINEAR)
+    out = cv2.resize(img[y : y + ch, x : x + cw], (w, h), interpolation=cv2.INTER_LINEAR)
     if rng.random() < 0.5:
         out = out[:, ::-1]
     hsv = cv2.cvtColor(np.ascontiguousarray(out), cv2.COLOR_RGB2HSV).astype(np.float32)
@@ -662,8 +786,9 @@ def augment_image(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return cv2.GaussianBlur(out, (0, 0), sigma)
 
 
-def generate_augmented_tree(tree: dict[str, list[Path]], split: SotaSplit, out: Path, per_label: int,
-                            seed: int) -> dict[str, list[Path]]:
+def generate_augmented_tree(
+    tree: dict[str, list[Path]], split: SotaSplit, out: Path, per_label: int, seed: int
+) -> dict[str, list[Path]]:
     """An ImageFolder tree of augmented SOTA images made from the support pools only (never the queries)."""
     rng = np.random.default_rng(seed)
     result: dict[str, list[Path]] = {}
@@ -693,8 +818,14 @@ def read_label_map(path: Path) -> dict[str, str]:
     return mapping
 
 
-def fit_matching_with_targets(params: dict, support_x: np.ndarray, support_y: Sequence[str],
-                              target_x: np.ndarray, target_y: Sequence[str], epochs: int = 10):
+def fit_matching_with_targets(
+    params: dict,
+    support_x: np.ndarray,
+    support_y: Sequence[str],
+    target_x: np.ndarray,
+    target_y: Sequence[str],
+    epochs: int = 10,
+):
     """The thesis head trained with another target set: targets (SOTA images) matched against the support.
 
     The loss is the cross-entropy of each target's label under the softmax of
@@ -738,8 +869,10 @@ def experiment_4(opts: Options) -> ExperimentResult:
             if mapping.get(ext_label) in tree:
                 external.setdefault(mapping[ext_label], []).extend(files)
         if not external:
-            raise DatasetError(f"No label of {opts.support_from} matches a SOTA label; give --label-map FILE "
-                               "with lines 'external_label,sota_label'.")
+            raise DatasetError(
+                f"No label of {opts.support_from} matches a SOTA label; give --label-map FILE "
+                "with lines 'external_label,sota_label'."
+            )
         result.notes.append(f"Support images from {opts.support_from} ({len(external)} labels matched SOTA's).")
     else:
         gen = opts.out / "sota-augmented"
@@ -747,7 +880,8 @@ def experiment_4(opts: Options) -> ExperimentResult:
         result.notes.append(
             f"No --support-from tree given: the support set is GENERATED from SOTA by augmentation (random crops, "
             f"flips, colour shifts, blur) of support-pool images, never of query images, into {gen}. This stands "
-            "in for the thesis's unpublished SOTA-external internet images and is an easier domain shift.")
+            "in for the thesis's unpublished SOTA-external internet images and is an easier domain shift."
+        )
     labels = [lbl for lbl in split.labels if lbl in external]
     split = SotaSplit(labels, {k: split.queries[k] for k in labels}, {k: split.pool[k] for k in labels})
     encoder_name = (opts.encoders or SOTA_ENCODERS[:1])[0]
@@ -778,6 +912,7 @@ def experiment_4(opts: Options) -> ExperimentResult:
             if with_targets:
                 return (np.concatenate(sx), sy, np.concatenate(tx), ty), np.concatenate(qx), qy  # type: ignore
             return np.concatenate(sx), sy, np.concatenate(qx), qy
+
         return draw
 
     def target_scorer(d) -> DrawScore:
@@ -793,34 +928,59 @@ def experiment_4(opts: Options) -> ExperimentResult:
         for head in heads:
             row = cells.setdefault(f"{encoder_name} + {head}, external images as target", {})
             for s in settings:
-                row[setting_name(s)] = run_cell(draw_for(s, False), head_scorer(head, opts.params(head)),
-                                                opts.seed, repeats, pb)
+                row[setting_name(s)] = run_cell(
+                    draw_for(s, False), head_scorer(head, opts.params(head)), opts.seed, repeats, pb
+                )
         row = cells.setdefault(f"{encoder_name} + {THESIS_HEAD}, SOTA images as target", {})
         for s in settings:
             row[setting_name(s)] = run_cell(draw_for(s, True), target_scorer, opts.seed, repeats, pb)
     thesis = THESIS["4"]
-    table = Table("Support from another domain, queries from SOTA (10 per label)", columns,
-                  note=f"Cells: mean ± 95% interval over {repeats} random draws (fixed: the seed-{opts.seed} draw). "
-                       "'SOTA images as target': the thesis head trained with k SOTA support-pool images per label "
-                       "as targets against the external support (only defined for the trained thesis head).")
+    table = Table(
+        "Support from another domain, queries from SOTA (10 per label)",
+        columns,
+        note=f"Cells: mean ± 95% interval over {repeats} random draws (fixed: the seed-{opts.seed} draw). "
+        "'SOTA images as target': the thesis head trained with k SOTA support-pool images per label "
+        "as targets against the external support (only defined for the trained thesis head).",
+    )
     for model, row in cells.items():
-        ref = "thesis: SOTA images as target" if "SOTA images as target" in model else \
-            "thesis: external images as target"
+        ref = (
+            "thesis: SOTA images as target" if "SOTA images as target" in model else "thesis: external images as target"
+        )
         table.rows += comparison_rows(model, row, columns, thesis[ref], ref, times=False)
     result.tables.append(table)
     result.notes.append("SOTA: Small Objects daTAset by José Miguel Cano Santín (2019), CC BY 4.0.")
-    result.figures = {"cells": cells, "thesis": thesis, "repeats": repeats, "encoder": encoder_name,
-                      "support_from": str(opts.support_from) if opts.support_from else "generated"}
-    result.plots.append(str(bar_plot(opts.out / "experiment4.png", "Experiment 4: support from another domain",
-                                     columns, plot_series(cells, thesis))))
+    result.figures = {
+        "cells": cells,
+        "thesis": thesis,
+        "repeats": repeats,
+        "encoder": encoder_name,
+        "support_from": str(opts.support_from) if opts.support_from else "generated",
+    }
+    result.plots.append(
+        str(
+            bar_plot(
+                opts.out / "experiment4.png",
+                "Experiment 4: support from another domain",
+                columns,
+                plot_series(cells, thesis),
+            )
+        )
+    )
     result.seconds = time.perf_counter() - start
     return result
 
 
 # ---------------------------------------------------------------------------------------------- Experiment 5
 
-def new_label_draw(features: dict[str, np.ndarray], new: str, shots: int, known_shots: int,
-                   rng: np.random.Generator, pool_size: int = 5) -> Draw:
+
+def new_label_draw(
+    features: dict[str, np.ndarray],
+    new: str,
+    shots: int,
+    known_shots: int,
+    rng: np.random.Generator,
+    pool_size: int = 5,
+) -> Draw:
     """Support: `shots` images of the new label, `known_shots` of every other; queries: the new label's rest.
 
     Each label's images are shuffled; its first pool_size form its support pool
@@ -865,12 +1025,20 @@ def experiment_5(opts: Options) -> ExperimentResult:
                     row = cells.setdefault(key, {}).setdefault(label, {})
                     for s, col in zip(shots_list, columns):
                         known = s if kind == "balanced" else 5
-                        row[col] = run_cell(partial(new_label_draw, feats, label, s, known),
-                                            head_scorer(head, opts.params(head)), opts.seed, repeats, pb)
+                        row[col] = run_cell(
+                            partial(new_label_draw, feats, label, s, known),
+                            head_scorer(head, opts.params(head)),
+                            opts.seed,
+                            repeats,
+                            pb,
+                        )
     for key, by_label in cells.items():
-        table = Table(f"New-label accuracy on its 15 remaining images: {key}", columns,
-                      note=f"Cells: mean ± 95% interval over {repeats} random draws (fixed: the seed-{opts.seed} "
-                           "draw); all 20 labels in the support, so chance is 5%.")
+        table = Table(
+            f"New-label accuracy on its 15 remaining images: {key}",
+            columns,
+            note=f"Cells: mean ± 95% interval over {repeats} random draws (fixed: the seed-{opts.seed} "
+            "draw); all 20 labels in the support, so chance is 5%.",
+        )
         for label, row in by_label.items():
             table.rows += comparison_rows(label, row, columns, None, times=False)
         means = []
@@ -882,9 +1050,17 @@ def experiment_5(opts: Options) -> ExperimentResult:
         slug = "balanced" if key.endswith(BALANCED) else "unbalanced"
         head_slug = key.split(" + ")[1].split(",")[0]
         series = plot_series({col: {lbl: by_label[lbl][col] for lbl in by_label} for col in columns})
-        result.plots.append(str(bar_plot(opts.out / f"experiment5-{head_slug}-{slug}.png",
-                                         f"Experiment 5 ({key}): mean accuracy on the new label",
-                                         list(by_label), series, error_bars=False)))
+        result.plots.append(
+            str(
+                bar_plot(
+                    opts.out / f"experiment5-{head_slug}-{slug}.png",
+                    f"Experiment 5 ({key}): mean accuracy on the new label",
+                    list(by_label),
+                    series,
+                    error_bars=False,
+                )
+            )
+        )
     result.notes += [THESIS_EXP5, "SOTA: Small Objects daTAset by José Miguel Cano Santín (2019), CC BY 4.0."]
     result.figures = {"cells": cells, "repeats": repeats, "encoder": encoder_name, "thesis": THESIS_EXP5}
     result.seconds = time.perf_counter() - start
@@ -892,7 +1068,11 @@ def experiment_5(opts: Options) -> ExperimentResult:
 
 
 EXPERIMENTS: dict[str, Callable[[Options], ExperimentResult]] = {
-    "1": experiment_1, "2": experiment_2, "3": experiment_3, "4": experiment_4, "5": experiment_5,
+    "1": experiment_1,
+    "2": experiment_2,
+    "3": experiment_3,
+    "4": experiment_4,
+    "5": experiment_5,
 }
 
 

@@ -18,6 +18,7 @@ Heads that can be saved implement ``get_state() -> (params, arrays)`` and a
 ``from_state(params, arrays)`` class method; :func:`save_head` and
 :func:`load_head` write and read them as one ``.npz`` file (no pickle).
 """
+
 from __future__ import annotations
 
 import inspect
@@ -95,9 +96,16 @@ HeadFactory = Callable[..., Head]
 #: Every head by name. Built-in heads are known by the module that registers them and imported only when
 #: one of them is asked for: the Matching Networks need torch, whose import alone (~2.5 s) would double
 #: the agent's cold start.
-HEADS: Registry[HeadFactory] = Registry("head", UnknownHeadError, lazy={
-    "prototype": "fastvg.fewshot.prototypes", "lda": "fastvg.fewshot.prototypes",
-    "matching": "fastvg.fewshot.matching", "matching-fce": "fastvg.fewshot.matching"})
+HEADS: Registry[HeadFactory] = Registry(
+    "head",
+    UnknownHeadError,
+    lazy={
+        "prototype": "fastvg.fewshot.prototypes",
+        "lda": "fastvg.fewshot.prototypes",
+        "matching": "fastvg.fewshot.matching",
+        "matching-fce": "fastvg.fewshot.matching",
+    },
+)
 
 
 def register_head(name: str, factory: HeadFactory | None = None) -> Any:
@@ -161,7 +169,8 @@ def load_head(path: str | Path) -> Head:
             arrays = {k: data[k] for k in data.files if k != "__meta__"}
     except (OSError, KeyError, ValueError) as exc:
         raise FastvgError(
-            f"{path} is not a saved fastvg head ({exc}); make one with `fastvg train-episodic`.") from None
+            f"{path} is not a saved fastvg head ({exc}); make one with `fastvg train-episodic`."
+        ) from None
     name = meta.get("name")
     if not isinstance(name, str) or name not in HEADS:
         raise UnknownHeadError(f"{path} holds an unknown head {name!r}; choose one of: {', '.join(available_heads())}.")

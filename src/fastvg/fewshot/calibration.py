@@ -45,6 +45,7 @@ question whose "yes" stores the frame. With few calibration frames the
 thresholds cannot be met either, so the top tiers open only as the memory
 grows: about 20 right calibration frames for "This is", 5 for "I think".
 """
+
 from __future__ import annotations
 
 import math
@@ -84,7 +85,7 @@ def evidence(proba: np.ndarray) -> np.ndarray:
     total = np.clip(p.sum(axis=1, keepdims=True), _EPS, 1.0)
     logp = np.log(np.maximum(p, _EPS))
     if k >= 2:
-        two = np.partition(p, k - 2, axis=1)[:, k - 2:]  # second best, best
+        two = np.partition(p, k - 2, axis=1)[:, k - 2 :]  # second best, best
         best, second = np.log(np.maximum(two[:, 1:], _EPS)), np.log(np.maximum(two[:, :1], _EPS))
         rival = np.where(logp >= best, second, best)  # the best label's rival is the second
         margin = logp - rival
@@ -143,11 +144,20 @@ class ConfidenceModel:
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form (inf as None)."""
+
         def num(v: float) -> float | None:
             return None if math.isinf(v) else float(v)
-        return {"calibrated": self.calibrated, "weights": list(self.weights) if self.weights else None,
-                "bias": self.bias, "sure_at": num(self.sure_at), "likely_at": num(self.likely_at),
-                "unsure_at": num(self.unsure_at), "known": self.known, "novel": self.novel}
+
+        return {
+            "calibrated": self.calibrated,
+            "weights": list(self.weights) if self.weights else None,
+            "bias": self.bias,
+            "sure_at": num(self.sure_at),
+            "likely_at": num(self.likely_at),
+            "unsure_at": num(self.unsure_at),
+            "known": self.known,
+            "novel": self.novel,
+        }
 
 
 #: The prior: no "This is", no "I think"; every best guess is "I am not sure. Is this a/an X?".
@@ -160,16 +170,23 @@ class CalibrationFrames:
     whether that label was right, and the frame's weight (never-seen frames weigh less, see NOVEL_WEIGHT)."""
 
     evidence: np.ndarray  # (m, 3)
-    right: np.ndarray     # (m,) bool
-    weight: np.ndarray    # (m,)
+    right: np.ndarray  # (m,) bool
+    weight: np.ndarray  # (m,)
     never_seen: np.ndarray  # (m,) bool: scored without its label
     known: int
     novel: int
 
 
-def held_out_frames(make_head: Callable[[], Head], features: np.ndarray, labels: Sequence[str], seed: int = 0,
-                    folds: int = DEFAULT_FOLDS, max_labels: int = DEFAULT_MAX_LABELS,
-                    max_per_label: int | None = None, max_rows: int = DEFAULT_MAX_ROWS) -> CalibrationFrames | None:
+def held_out_frames(
+    make_head: Callable[[], Head],
+    features: np.ndarray,
+    labels: Sequence[str],
+    seed: int = 0,
+    folds: int = DEFAULT_FOLDS,
+    max_labels: int = DEFAULT_MAX_LABELS,
+    max_per_label: int | None = None,
+    max_rows: int = DEFAULT_MAX_ROWS,
+) -> CalibrationFrames | None:
     """Leave-one-out and leave-one-label-out frames of a support set (None: fewer than three labels).
 
     Each of ``folds`` fits leaves out every example of a 1/folds share of the
@@ -232,8 +249,11 @@ def held_out_frames(make_head: Callable[[], Head], features: np.ndarray, labels:
         e = evidence(proba)[np.arange(len(queries)), best]
         named = np.asarray(head.classes_).astype(str)[best]
         ev.append(e)
-        right.append(np.concatenate([named[:len(known_q)] == y[np.asarray(known_q, dtype=np.int64)],
-                                     np.zeros(len(novel_q), dtype=bool)]))
+        right.append(
+            np.concatenate(
+                [named[: len(known_q)] == y[np.asarray(known_q, dtype=np.int64)], np.zeros(len(novel_q), dtype=bool)]
+            )
+        )
         novel_flag.append(np.concatenate([np.zeros(len(known_q), bool), np.ones(len(novel_q), bool)]))
     if not ev:
         return None
@@ -290,9 +310,15 @@ def error_bound(errors: np.ndarray, frames: np.ndarray, z: float = BOUND_Z) -> n
     return (p + z2 / (2 * n) + z * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n))) / (1 + z2 / n)
 
 
-def conformal_threshold(confidence: np.ndarray, right: np.ndarray, weight: np.ndarray, precision: float,
-                        below: float = math.inf, never_seen: np.ndarray | None = None,
-                        beyond_every_never_seen: bool = False) -> float:
+def conformal_threshold(
+    confidence: np.ndarray,
+    right: np.ndarray,
+    weight: np.ndarray,
+    precision: float,
+    below: float = math.inf,
+    never_seen: np.ndarray | None = None,
+    beyond_every_never_seen: bool = False,
+) -> float:
     """Lowest confidence t < below where the tier [t, below) keeps its promise on the calibration frames.
 
     Two bounds, each an upper confidence bound (error_bound) so that a few
@@ -342,10 +368,17 @@ def recalibrate_after(rows_at_fit: int, rows_now: int) -> bool:
     return rows_now <= RECALIBRATE_UP_TO or rows_now > RECALIBRATE_GROWTH * rows_at_fit
 
 
-def fit_confidence(make_head: Callable[[], Head], features: np.ndarray, labels: Sequence[str],
-                   settings: DialogueSettings | None = None, seed: int = 0, folds: int = DEFAULT_FOLDS,
-                   max_labels: int = DEFAULT_MAX_LABELS, max_per_label: int | None = None,
-                   max_rows: int = DEFAULT_MAX_ROWS) -> ConfidenceModel:
+def fit_confidence(
+    make_head: Callable[[], Head],
+    features: np.ndarray,
+    labels: Sequence[str],
+    settings: DialogueSettings | None = None,
+    seed: int = 0,
+    folds: int = DEFAULT_FOLDS,
+    max_labels: int = DEFAULT_MAX_LABELS,
+    max_per_label: int | None = None,
+    max_rows: int = DEFAULT_MAX_ROWS,
+) -> ConfidenceModel:
     """The confidence model of a support set: fitted on its held-out frames, or the prior when too small."""
     settings = settings or DialogueSettings()
     frames = held_out_frames(make_head, features, labels, seed, folds, max_labels, max_per_label, max_rows)
@@ -353,11 +386,25 @@ def fit_confidence(make_head: Callable[[], Head], features: np.ndarray, labels: 
         return PRIOR
     slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
     conf = 1.0 / (1.0 + np.exp(-(frames.evidence @ slopes + bias)))
-    sure_at = conformal_threshold(conf, frames.right, frames.weight, settings.sure_precision,
-                                  never_seen=frames.never_seen, beyond_every_never_seen=True)
-    likely_at = conformal_threshold(conf, frames.right, frames.weight, settings.likely_precision, below=sure_at,
-                                    never_seen=frames.never_seen)
+    sure_at = conformal_threshold(
+        conf,
+        frames.right,
+        frames.weight,
+        settings.sure_precision,
+        never_seen=frames.never_seen,
+        beyond_every_never_seen=True,
+    )
+    likely_at = conformal_threshold(
+        conf, frames.right, frames.weight, settings.likely_precision, below=sure_at, never_seen=frames.never_seen
+    )
     likely_at = min(likely_at, sure_at)
     unsure_at = min(settings.guess_from, likely_at)
-    return ConfidenceModel((float(slopes[0]), float(slopes[1]), float(slopes[2])), bias, sure_at, likely_at,
-                           unsure_at, frames.known, frames.novel)
+    return ConfidenceModel(
+        (float(slopes[0]), float(slopes[1]), float(slopes[2])),
+        bias,
+        sure_at,
+        likely_at,
+        unsure_at,
+        frames.known,
+        frames.novel,
+    )

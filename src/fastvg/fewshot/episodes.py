@@ -16,6 +16,7 @@ Two protocols:
   (SOTA's cup, once its duplicate picture is dropped, has 19) keeps
   ``shots`` items for the support and gets the rest as queries.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sized
@@ -50,8 +51,9 @@ class Episode:
         return sorted(set(self.support_labels))
 
 
-def check_episode_size(features_by_label: Mapping[str, Sized], ways: int, shots: int, queries: int,
-                       min_queries: int | None = None) -> None:
+def check_episode_size(
+    features_by_label: Mapping[str, Sized], ways: int, shots: int, queries: int, min_queries: int | None = None
+) -> None:
     """FastvgError unless there are ``ways`` labels with at least shots + min_queries items each.
 
     features_by_label: anything sized per label (feature rows, or image paths before encoding).
@@ -66,7 +68,8 @@ def check_episode_size(features_by_label: Mapping[str, Sized], ways: int, shots:
         raise FastvgError(
             f"{ways}-way {shots}-shot with {queries} queries needs {ways} labels with at least {need} images; "
             f"this data set has {len(big)} such labels of {len(features_by_label)}. "
-            "Lower --ways, --shots or --queries.")
+            "Lower --ways, --shots or --queries."
+        )
 
 
 class EpisodeSampler:
@@ -77,14 +80,22 @@ class EpisodeSampler:
     :meth:`episodes` or draw one with :meth:`sample`.
     """
 
-    def __init__(self, features_by_label: Mapping[str, np.ndarray], ways: int, shots: int, queries: int,
-                 seed: int = 0, protocol: str = "standard") -> None:
+    def __init__(
+        self,
+        features_by_label: Mapping[str, np.ndarray],
+        ways: int,
+        shots: int,
+        queries: int,
+        seed: int = 0,
+        protocol: str = "standard",
+    ) -> None:
         if protocol not in PROTOCOLS:
             raise FastvgError(f"Unknown protocol {protocol!r}; choose one of: {', '.join(PROTOCOLS)}.")
         least = 1 if protocol == "thesis" else queries
         check_episode_size(features_by_label, ways, shots, queries, least)
-        self.features = {lbl: np.asarray(x, dtype=np.float32) for lbl, x in features_by_label.items()
-                         if len(x) >= shots + least}
+        self.features = {
+            lbl: np.asarray(x, dtype=np.float32) for lbl, x in features_by_label.items() if len(x) >= shots + least
+        }
         self.labels = sorted(self.features)
         self.ways, self.shots, self.queries = ways, shots, queries
         self.protocol = protocol
@@ -93,7 +104,7 @@ class EpisodeSampler:
         if protocol == "thesis":
             for lbl in self.labels:
                 order = self.rng.permutation(len(self.features[lbl]))
-                self.query_pool[lbl] = np.sort(order[:min(queries, len(order) - shots)])
+                self.query_pool[lbl] = np.sort(order[: min(queries, len(order) - shots)])
 
     def sample(self) -> Episode:
         """The next episode."""
@@ -109,7 +120,7 @@ class EpisodeSampler:
                 query = pool
             else:
                 order = self.rng.permutation(len(items))
-                support, query = order[:self.shots], order[self.shots:self.shots + self.queries]
+                support, query = order[: self.shots], order[self.shots : self.shots + self.queries]
             s_x.append(items[support])
             q_x.append(items[query])
             s_y += [lbl] * len(support)

@@ -12,6 +12,7 @@ or a zero-argument callable returning a fresh head (e.g. a saved episodic
 head: ``lambda: load_head(path)``). Each episode's head is fitted on its
 support set and scored on its queries; queries are never in the support.
 """
+
 from __future__ import annotations
 
 import math
@@ -77,14 +78,23 @@ def head_factory(head: HeadSpec, seed: int, head_params: Mapping[str, object] | 
     try:
         create_head(head, **params)  # fail early on a bad name or parameter
     except (TypeError, ValueError) as exc:
-        raise FastvgError(f"Bad parameters for the {head} head ({exc}); see docs/fewshot.md for its parameters.") \
-            from None
+        raise FastvgError(
+            f"Bad parameters for the {head} head ({exc}); see docs/fewshot.md for its parameters."
+        ) from None
     return lambda: create_head(head, **params)
 
 
-def evaluate(features_by_label: Mapping[str, np.ndarray], ways: int, shots: int, queries: int, episodes: int,
-             seed: int = 0, head: HeadSpec = "prototype", head_params: Mapping[str, object] | None = None,
-             protocol: str = "standard") -> EvaluationResult:
+def evaluate(
+    features_by_label: Mapping[str, np.ndarray],
+    ways: int,
+    shots: int,
+    queries: int,
+    episodes: int,
+    seed: int = 0,
+    head: HeadSpec = "prototype",
+    head_params: Mapping[str, object] | None = None,
+    protocol: str = "standard",
+) -> EvaluationResult:
     """Accuracy of a head on random ways-way shots-shot episodes (see the module docstring)."""
     make = head_factory(head, seed, head_params)
     sampler = EpisodeSampler(features_by_label, ways, shots, queries, seed=seed, protocol=protocol)
@@ -104,5 +114,17 @@ def evaluate(features_by_label: Mapping[str, np.ndarray], ways: int, shots: int,
     acc, ci = mean_ci95(accs)
     name = head if isinstance(head, str) else str(getattr(make(), "name", "custom"))
     n = max(episodes, 1)
-    return EvaluationResult(name, ways, shots, queries, episodes, seed, protocol, acc, ci,
-                            1000 * fit_s / n, 1000 * predict_s / n, tuple(float(a) for a in accs))
+    return EvaluationResult(
+        name,
+        ways,
+        shots,
+        queries,
+        episodes,
+        seed,
+        protocol,
+        acc,
+        ci,
+        1000 * fit_s / n,
+        1000 * predict_s / n,
+        tuple(float(a) for a in accs),
+    )

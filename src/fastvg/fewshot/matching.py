@@ -28,6 +28,7 @@ output + f'(x), r_k = softmax(h_k g(S)^T) g(S)).
 Both heads can be meta-trained with the episodic strategy
 (:func:`fastvg.fewshot.strategies.train_episodic_head`) and saved.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
@@ -43,8 +44,9 @@ from fastvg.fewshot.ops import check_fit_input, class_means, l2_normalise, one_h
 from fastvg.fewshot.strategies import single_threaded, train_online
 
 
-def matching_logits(target: torch.Tensor, support: torch.Tensor, support_onehot: torch.Tensor,
-                    exclude_diagonal: bool = False) -> torch.Tensor:
+def matching_logits(
+    target: torch.Tensor, support: torch.Tensor, support_onehot: torch.Tensor, exclude_diagonal: bool = False
+) -> torch.Tensor:
     """Per-label sums of cosine similarities, (n_target, n_classes): the softmax input of SPEC 2.3.
 
     Inputs are L2-normalised embeddings; exclude_diagonal drops each target's
@@ -109,16 +111,19 @@ class _ThesisEmbeddings(nn.Module):
     def support(self, x: torch.Tensor, coords: torch.Tensor | None = None) -> torch.Tensor:
         return nn.functional.normalize(torch.relu(self._dense(x, "g", coords)), dim=1)
 
-    def target(self, x: torch.Tensor, support: torch.Tensor | None = None,
-               coords: torch.Tensor | None = None) -> torch.Tensor:
+    def target(
+        self, x: torch.Tensor, support: torch.Tensor | None = None, coords: torch.Tensor | None = None
+    ) -> torch.Tensor:
         return nn.functional.normalize(torch.relu(self._dense(x, "f", coords)), dim=1)
 
-    def logits(self, support: torch.Tensor, support_onehot: torch.Tensor, query: torch.Tensor,
-               exclude_diagonal: bool = False) -> torch.Tensor:
+    def logits(
+        self, support: torch.Tensor, support_onehot: torch.Tensor, query: torch.Tensor, exclude_diagonal: bool = False
+    ) -> torch.Tensor:
         coords = support @ self.basis if self.basis is not None else None
         q_coords = coords if query is support else None  # online training: targets are the support
-        return matching_logits(self.target(query, coords=q_coords), self.support(support, coords),
-                               support_onehot, exclude_diagonal)
+        return matching_logits(
+            self.target(query, coords=q_coords), self.support(support, coords), support_onehot, exclude_diagonal
+        )
 
 
 class _FullContextEmbeddings(nn.Module):
@@ -139,7 +144,7 @@ class _FullContextEmbeddings(nn.Module):
         """g(x_i, S) (n, hidden): g'(x_i) plus both directions of the LSTM over the support sequence."""
         e = self.g0(x)
         out, _ = self.context(e[None])
-        return e + out[0, :, :self.hidden] + out[0, :, self.hidden:]
+        return e + out[0, :, : self.hidden] + out[0, :, self.hidden :]
 
     def read(self, x: torch.Tensor, support: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """f(x, S) (m, hidden) after ``steps`` attention reads, and the last attention weights (m, n)."""
@@ -158,12 +163,14 @@ class _FullContextEmbeddings(nn.Module):
     def target(self, x: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
         return self.read(x, support)[0]
 
-    def logits(self, support: torch.Tensor, support_onehot: torch.Tensor, query: torch.Tensor,
-               exclude_diagonal: bool = False) -> torch.Tensor:
+    def logits(
+        self, support: torch.Tensor, support_onehot: torch.Tensor, query: torch.Tensor, exclude_diagonal: bool = False
+    ) -> torch.Tensor:
         g = self.support(support)
         f = self.target(query, g)
-        return matching_logits(nn.functional.normalize(f, dim=1), nn.functional.normalize(g, dim=1),
-                               support_onehot, exclude_diagonal)
+        return matching_logits(
+            nn.functional.normalize(f, dim=1), nn.functional.normalize(g, dim=1), support_onehot, exclude_diagonal
+        )
 
 
 #: The embedding modules a Matching Network head trains.
@@ -185,8 +192,16 @@ class _MatchingBase(HeadBase):
     #: set by episodic training (fastvg.fewshot.strategies): how the module was meta-trained
     episodic_: dict[str, int]
 
-    def __init__(self, epochs: int, lr: float, seed: int, leave_one_out: bool, scale: float,
-                 none_cosine: float | None, none_slope: float) -> None:
+    def __init__(
+        self,
+        epochs: int,
+        lr: float,
+        seed: int,
+        leave_one_out: bool,
+        scale: float,
+        none_cosine: float | None,
+        none_slope: float,
+    ) -> None:
         self.epochs = epochs
         self.lr = lr
         self.seed = seed
@@ -228,8 +243,15 @@ class _MatchingBase(HeadBase):
             with _seeded(self.seed):
                 module = self._new_module(x.shape[1], self._online_basis(xs))
         targets = torch.from_numpy(index)
-        self.loss_history_ = train_online(module, xs, targets, len(classes), self.epochs if (
-            pretrained is None or self.epochs > 0) else 0, self.lr, self.leave_one_out)
+        self.loss_history_ = train_online(
+            module,
+            xs,
+            targets,
+            len(classes),
+            self.epochs if (pretrained is None or self.epochs > 0) else 0,
+            self.lr,
+            self.leave_one_out,
+        )
         module.train(False)
         with torch.no_grad(), single_threaded():
             self.support_embeddings_ = module.support(xs)
@@ -255,9 +277,11 @@ class _MatchingBase(HeadBase):
         q = torch.from_numpy(q_np)
         with torch.no_grad(), single_threaded():
             f = self.module_.target(q, self.support_embeddings_)
-            logits = matching_logits(nn.functional.normalize(f, dim=1),
-                                     nn.functional.normalize(self.support_embeddings_, dim=1),
-                                     self.support_onehot_).numpy()
+            logits = matching_logits(
+                nn.functional.normalize(f, dim=1),
+                nn.functional.normalize(self.support_embeddings_, dim=1),
+                self.support_onehot_,
+            ).numpy()
         proba = open_set_proba(self.scale * logits, None)
         if self.none_cosine is None:
             return proba
@@ -293,7 +317,7 @@ class _MatchingBase(HeadBase):
 
         def module_from(prefix: str, basis: torch.Tensor | None, d: int) -> _Embeddings:
             module = head._new_module(d, basis)
-            state = {k[len(prefix):]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith(prefix)}
+            state = {k[len(prefix) :]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith(prefix)}
             module.load_state_dict(state)
             module.train(False)
             return module
@@ -341,15 +365,23 @@ class MatchingNetwork(_MatchingBase):
     itself: hidden=512, init="random", epochs=100.
     """
 
-    def __init__(self, hidden: int | None = None, epochs: int = 5, lr: float = 3e-3, seed: int = 0,
-                 leave_one_out: bool = True, init: str = "identity", scale: float = 1.0,
-                 none_cosine: float | None = None, none_slope: float = 25.0) -> None:
+    def __init__(
+        self,
+        hidden: int | None = None,
+        epochs: int = 5,
+        lr: float = 3e-3,
+        seed: int = 0,
+        leave_one_out: bool = True,
+        init: str = "identity",
+        scale: float = 1.0,
+        none_cosine: float | None = None,
+        none_slope: float = 25.0,
+    ) -> None:
         super().__init__(epochs, lr, seed, leave_one_out, scale, none_cosine, none_slope)
         if init not in ("identity", "random"):
             raise ValueError(f"init must be 'identity' or 'random', got {init!r}")
         self.hidden = hidden
         self.init = init
-
 
     def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         hidden = self.hidden or (dim if self.init == "identity" else 512)
@@ -370,13 +402,21 @@ class FullContextMatchingNetwork(_MatchingBase):
     other parameters as MatchingNetwork.
     """
 
-    def __init__(self, hidden: int = 128, steps: int = 3, epochs: int = 20, lr: float = 1e-3, seed: int = 0,
-                 leave_one_out: bool = True, scale: float = 1.0, none_cosine: float | None = None,
-                 none_slope: float = 25.0) -> None:
+    def __init__(
+        self,
+        hidden: int = 128,
+        steps: int = 3,
+        epochs: int = 20,
+        lr: float = 1e-3,
+        seed: int = 0,
+        leave_one_out: bool = True,
+        scale: float = 1.0,
+        none_cosine: float | None = None,
+        none_slope: float = 25.0,
+    ) -> None:
         super().__init__(epochs, lr, seed, leave_one_out, scale, none_cosine, none_slope)
         self.hidden = hidden
         self.steps = steps
-
 
     def _new_module(self, dim: int, basis: torch.Tensor | None = None) -> _Embeddings:
         return _FullContextEmbeddings(dim, self.hidden, self.steps)
@@ -387,4 +427,3 @@ class FullContextMatchingNetwork(_MatchingBase):
         q = torch.from_numpy(np.asarray(features, dtype=np.float32).reshape(-1, self.support_.shape[1]))
         with torch.no_grad(), single_threaded():
             return self.module_.read(q, self.support_embeddings_)[1].numpy()
-

@@ -3,6 +3,7 @@
 One home for it, so a head module imports its math from here and never from
 another head's module. NumPy only (no torch).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -60,8 +61,9 @@ def l2_normalise(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(norm, 1e-12)
 
 
-def weighted_class_sums(x: np.ndarray, index: np.ndarray, n_classes: int, weights: np.ndarray,
-                        chunk: int = 128) -> np.ndarray:
+def weighted_class_sums(
+    x: np.ndarray, index: np.ndarray, n_classes: int, weights: np.ndarray, chunk: int = 128
+) -> np.ndarray:
     """(m, n_classes, dim) sums, over the rows of each class, of the rows scaled by each of m weight vectors.
 
     weights: (m, n). One pass over x in chunks of rows sorted by class, each
@@ -77,8 +79,8 @@ def weighted_class_sums(x: np.ndarray, index: np.ndarray, n_classes: int, weight
     order = np.argsort(index, kind="stable")
     in_order = bool(np.all(order == np.arange(order.shape[0])))  # rows already grouped: slices, no gather
     for start in range(0, order.shape[0], chunk):
-        rows = order[start:start + chunk]
-        block = x[start:start + chunk] if in_order else x[rows]
+        rows = order[start : start + chunk]
+        block = x[start : start + chunk] if in_order else x[rows]
         idx, w = index[rows], weights[:, rows]
         starts = np.flatnonzero(np.concatenate([[True], idx[1:] != idx[:-1]]))
         lengths = np.diff(np.append(starts, idx.shape[0]))
@@ -106,10 +108,10 @@ def row_norms(x: np.ndarray, mean: np.ndarray, chunk: int = 4096) -> tuple[np.nd
     raw = np.empty(x.shape[0], dtype=np.float32)
     centred = np.empty(x.shape[0], dtype=np.float32)
     for start in range(0, x.shape[0], chunk):
-        block = x[start:start + chunk]
-        raw[start:start + chunk] = np.sqrt(np.vecdot(block, block))
+        block = x[start : start + chunk]
+        raw[start : start + chunk] = np.sqrt(np.vecdot(block, block))
         d = block - mean
-        centred[start:start + chunk] = np.sqrt(np.vecdot(d, d))
+        centred[start : start + chunk] = np.sqrt(np.vecdot(d, d))
     return raw, centred
 
 

@@ -28,6 +28,7 @@ identity (``shrinkage``), inverted in the n-dimensional span of the support
 scatter and it is nearest-mean (Euclidean on the normalised features). Same
 open-set gate and ``partial_fit`` (a refit of the closed form).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -71,12 +72,21 @@ class PrototypeHead(HeadBase):
     supports_partial_fit = True
     supports_save = True
 
-    def __init__(self, scale: float = DEFAULT_SCALE, fit_scale: bool = False, centre: bool = True,
-                 none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
-                 gate_candidates: int | None = DEFAULT_GATE_CANDIDATES, seed: int = 0) -> None:
+    def __init__(
+        self,
+        scale: float = DEFAULT_SCALE,
+        fit_scale: bool = False,
+        centre: bool = True,
+        none_cosine: float | None = DEFAULT_NONE_COSINE,
+        none_slope: float = DEFAULT_NONE_SLOPE,
+        gate_candidates: int | None = DEFAULT_GATE_CANDIDATES,
+        seed: int = 0,
+    ) -> None:
         if gate_candidates is not None and gate_candidates < 1:
-            raise ValueError(f"gate_candidates must be at least 1 (or None, null on the command line, for all labels), "
-                             f"got {gate_candidates}")
+            raise ValueError(
+                f"gate_candidates must be at least 1 (or None, null on the command line, for all labels), "
+                f"got {gate_candidates}"
+            )
         self.scale = scale
         self.fit_scale = fit_scale
         self.centre = centre
@@ -98,9 +108,9 @@ class PrototypeHead(HeadBase):
         # spare rows, so the first partial_fit after a fit (the first learn after opening) copies nothing
         cap = x.shape[0] + max(64, x.shape[0] // 8)
         self._buffer = np.empty((cap, x.shape[1]), dtype=np.float32)
-        self._buffer[:x.shape[0]] = x
+        self._buffer[: x.shape[0]] = x
         self._buffer_labels = np.empty(cap, dtype=object)
-        self._buffer_labels[:x.shape[0]] = classes[index]
+        self._buffer_labels[: x.shape[0]] = classes[index]
         self._n = x.shape[0]
         self._refresh()
         return self
@@ -108,12 +118,12 @@ class PrototypeHead(HeadBase):
     @property
     def support_(self) -> np.ndarray:
         """The support features (n, dim), in the order they were given."""
-        return self._buffer[:self._n]
+        return self._buffer[: self._n]
 
     @property
     def support_labels_(self) -> np.ndarray:
         """The label of each support row."""
-        return self._buffer_labels[:self._n]
+        return self._buffer_labels[: self._n]
 
     def partial_fit(self, features: np.ndarray, labels: Sequence[str]) -> Self:
         """Add examples (of known or new labels): O(new rows x dim) on large support sets.
@@ -141,12 +151,12 @@ class PrototypeHead(HeadBase):
         if need > self._buffer.shape[0]:
             cap = max(need, 2 * self._buffer.shape[0])
             grown = np.empty((cap, x.shape[1]), dtype=np.float32)
-            grown[:self._n] = self._buffer[:self._n]
+            grown[: self._n] = self._buffer[: self._n]
             grown_labels = np.empty(cap, dtype=object)
-            grown_labels[:self._n] = self._buffer_labels[:self._n]
+            grown_labels[: self._n] = self._buffer_labels[: self._n]
             self._buffer, self._buffer_labels = grown, grown_labels
-        self._buffer[self._n:need] = x
-        self._buffer_labels[self._n:need] = labels
+        self._buffer[self._n : need] = x
+        self._buffer_labels[self._n : need] = labels
         self._n = need
 
     def _refresh(self) -> None:
@@ -164,8 +174,9 @@ class PrototypeHead(HeadBase):
         self.mean_ = x.mean(axis=0) if self.centre else np.zeros(x.shape[1], np.float32)
         raw_norm, centred_norm = row_norms(x, self.mean_)
         # a row equal to the mean (one example in all) has no direction: it adds nothing, as l2_normalise's zero
-        w_centred = np.where(centred_norm > 1e-6 * np.maximum(raw_norm, 1e-12),
-                             1.0 / np.maximum(centred_norm, 1e-12), 0.0)
+        w_centred = np.where(
+            centred_norm > 1e-6 * np.maximum(raw_norm, 1e-12), 1.0 / np.maximum(centred_norm, 1e-12), 0.0
+        )
         w_raw = 1.0 / np.maximum(raw_norm, 1e-12)
         sums = weighted_class_sums(x, index, k, np.stack([w_centred, w_raw]))
         sums[0] -= np.bincount(index, weights=w_centred, minlength=k).astype(np.float32)[:, None] * self.mean_
@@ -217,12 +228,12 @@ class PrototypeHead(HeadBase):
     @property
     def prototypes_(self) -> np.ndarray:
         """(n_labels, dim) normalised centred prototypes, in the order labels were first seen."""
-        return self._protos[0, :len(self._labels_in_rows)]
+        return self._protos[0, : len(self._labels_in_rows)]
 
     @property
     def raw_prototypes_(self) -> np.ndarray:
         """(n_labels, dim) normalised uncentred prototypes (the open-set gate's), same order."""
-        return self._protos[1, :len(self._labels_in_rows)]
+        return self._protos[1, : len(self._labels_in_rows)]
 
     def _set_classes(self) -> None:
         """classes_ sorted (the interface's column order) and the permutation from prototype rows to it."""
@@ -305,11 +316,25 @@ class ShrunkLDAHead(PrototypeHead):
     discriminant scores before the softmax; the open-set gate as PrototypeHead.
     """
 
-    def __init__(self, shrinkage: float = 0.5, scale: float = 1.0, centre: bool = True,
-                 none_cosine: float | None = DEFAULT_NONE_COSINE, none_slope: float = DEFAULT_NONE_SLOPE,
-                 gate_candidates: int | None = DEFAULT_GATE_CANDIDATES, seed: int = 0) -> None:
-        super().__init__(scale=scale, fit_scale=False, centre=centre, none_cosine=none_cosine,
-                         none_slope=none_slope, gate_candidates=gate_candidates, seed=seed)
+    def __init__(
+        self,
+        shrinkage: float = 0.5,
+        scale: float = 1.0,
+        centre: bool = True,
+        none_cosine: float | None = DEFAULT_NONE_COSINE,
+        none_slope: float = DEFAULT_NONE_SLOPE,
+        gate_candidates: int | None = DEFAULT_GATE_CANDIDATES,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(
+            scale=scale,
+            fit_scale=False,
+            centre=centre,
+            none_cosine=none_cosine,
+            none_slope=none_slope,
+            gate_candidates=gate_candidates,
+            seed=seed,
+        )
         if not 0.0 <= shrinkage <= 1.0:
             raise ValueError(f"shrinkage must be in [0, 1], got {shrinkage}")
         self.shrinkage = shrinkage
@@ -350,4 +375,3 @@ class ShrunkLDAHead(PrototypeHead):
         q = self._queries(features)
         scores = l2_normalise(q - self.mean_) @ self.lda_weights_.T + self.lda_bias_  # classes_ order
         return open_set_proba(self.scale * scores, None) * self.gate(q, scores)
-

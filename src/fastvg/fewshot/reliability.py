@@ -18,6 +18,7 @@ taught labels and labels never taught; AUROC of the top confidence for telling
 the two apart, and the share of never-taught queries that get "I am not sure"
 or "I don't know" (not the two top tiers), for each number of taught labels.
 """
+
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
@@ -109,9 +110,9 @@ def auroc(positive: np.ndarray, negative: np.ndarray) -> float:
         j = i
         while j + 1 < scores.size and sorted_scores[j + 1] == sorted_scores[i]:
             j += 1
-        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
+        ranks[order[i : j + 1]] = (i + j) / 2.0 + 1.0
         i = j + 1
-    return float((ranks[:pos.size].sum() - pos.size * (pos.size + 1) / 2.0) / (pos.size * neg.size))
+    return float((ranks[: pos.size].sum() - pos.size * (pos.size + 1) / 2.0) / (pos.size * neg.size))
 
 
 def tier_figures(tiers: np.ndarray, correct: np.ndarray) -> dict[str, TierFigures]:
@@ -120,13 +121,15 @@ def tier_figures(tiers: np.ndarray, correct: np.ndarray) -> dict[str, TierFigure
     out = {}
     for t in TIERS:
         sel = tiers == t
-        out[t] = TierFigures(float(sel.mean()) if sel.size else 0.0,
-                             float(correct[sel].mean()) if sel.any() else None, int(sel.sum()))
+        out[t] = TierFigures(
+            float(sel.mean()) if sel.size else 0.0, float(correct[sel].mean()) if sel.any() else None, int(sel.sum())
+        )
     return out
 
 
-def _scored(make, x: np.ndarray, y: list[str], queries: np.ndarray, settings: DialogueSettings, seed: int
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _scored(
+    make, x: np.ndarray, y: list[str], queries: np.ndarray, settings: DialogueSettings, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fit a head (and, when calibrated, its confidence model) on a support; top label, confidence, tier per query."""
     head = make().fit(x, y)
     proba = np.asarray(head.predict_proba(queries))
@@ -141,8 +144,16 @@ def _scored(make, x: np.ndarray, y: list[str], queries: np.ndarray, settings: Di
     return classes[best], top, tiers
 
 
-def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: int, queries: int, episodes: int,
-              seed: int, make, settings: DialogueSettings) -> OpenSetFigures:
+def _open_set(
+    features_by_label: Mapping[str, np.ndarray],
+    taught: int,
+    shots: int,
+    queries: int,
+    episodes: int,
+    seed: int,
+    make,
+    settings: DialogueSettings,
+) -> OpenSetFigures:
     labels = sorted(features_by_label)
     rng = np.random.default_rng(seed)
     pos, neg, ok, pos_t, neg_t = [], [], [], [], []
@@ -155,8 +166,8 @@ def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: i
             if c in chosen:
                 s_x.append(items[order[:shots]])
                 s_y += [lbl] * shots
-                q_x.append(items[order[shots:shots + queries]])
-                q_y += [lbl] * len(order[shots:shots + queries])
+                q_x.append(items[order[shots : shots + queries]])
+                q_y += [lbl] * len(order[shots : shots + queries])
             else:
                 n_x.append(items[order[:queries]])
         q_all = np.concatenate(q_x + n_x)
@@ -169,15 +180,30 @@ def _open_set(features_by_label: Mapping[str, np.ndarray], taught: int, shots: i
         ok.append(named[:n_t] == np.asarray(q_y))
     pos_a, neg_a, ok_a = np.concatenate(pos), np.concatenate(neg), np.concatenate(ok)
     pt, nt = np.concatenate(pos_t), np.concatenate(neg_t)
-    return OpenSetFigures(taught, auroc(pos_a, neg_a), float(np.mean(~np.isin(nt, ("sure", "likely")))),
-                          float(np.mean(nt == "unknown")), float(ok_a.mean()), float(np.mean(pt == "sure")),
-                          float(np.mean(nt == "sure")))
+    return OpenSetFigures(
+        taught,
+        auroc(pos_a, neg_a),
+        float(np.mean(~np.isin(nt, ("sure", "likely")))),
+        float(np.mean(nt == "unknown")),
+        float(ok_a.mean()),
+        float(np.mean(pt == "sure")),
+        float(np.mean(nt == "sure")),
+    )
 
 
-def calibrate(features_by_label: Mapping[str, np.ndarray], ways: int = 20, shots: int = 5, queries: int = 10,
-              episodes: int = 50, seed: int = 0, head: HeadSpec = "prototype",
-              head_params: Mapping[str, object] | None = None, taught: Sequence[int] = (1, 10),
-              settings: DialogueSettings | None = None, protocol: str = "standard") -> CalibrationReport:
+def calibrate(
+    features_by_label: Mapping[str, np.ndarray],
+    ways: int = 20,
+    shots: int = 5,
+    queries: int = 10,
+    episodes: int = 50,
+    seed: int = 0,
+    head: HeadSpec = "prototype",
+    head_params: Mapping[str, object] | None = None,
+    taught: Sequence[int] = (1, 10),
+    settings: DialogueSettings | None = None,
+    protocol: str = "standard",
+) -> CalibrationReport:
     """Closed-set tier precision and ECE on ways-way episodes, and open-set figures for each ``taught`` count.
 
     settings: the dialogue tiers (default DialogueSettings(): the memory's confidence model).
@@ -193,9 +219,20 @@ def calibrate(features_by_label: Mapping[str, np.ndarray], ways: int = 20, shots
         oks.append(named == np.asarray(ep.query_labels).astype(str))
     top, ok = np.concatenate(tops), np.concatenate(oks).astype(np.float64)
     n_labels = len(features_by_label)
-    open_set = [_open_set(features_by_label, t, shots, queries, episodes, seed + 1, make, settings)
-                for t in taught if 0 < t < n_labels]
+    open_set = [
+        _open_set(features_by_label, t, shots, queries, episodes, seed + 1, make, settings)
+        for t in taught
+        if 0 < t < n_labels
+    ]
     name = head if isinstance(head, str) else str(getattr(make(), "name", "custom"))
-    return CalibrationReport(name, ways, shots, episodes, seed, float(ok.mean()),
-                             expected_calibration_error(top, ok), tier_figures(np.concatenate(tier_list), ok),
-                            open_set)
+    return CalibrationReport(
+        name,
+        ways,
+        shots,
+        episodes,
+        seed,
+        float(ok.mean()),
+        expected_calibration_error(top, ok),
+        tier_figures(np.concatenate(tier_list), ok),
+        open_set,
+    )

@@ -13,6 +13,7 @@ A trainable head exposes a torch module with
   :func:`train_episodic_head` does it for a registered head name and returns
   a head ready to be saved with :func:`fastvg.fewshot.base.save_head`.
 """
+
 from __future__ import annotations
 
 import threading
@@ -64,12 +65,20 @@ class MatchingModule(Protocol):
 
     def train(self, mode: bool = True): ...
 
-    def logits(self, support: torch.Tensor, support_onehot: torch.Tensor, query: torch.Tensor,
-               exclude_diagonal: bool = False) -> torch.Tensor: ...
+    def logits(
+        self, support: torch.Tensor, support_onehot: torch.Tensor, query: torch.Tensor, exclude_diagonal: bool = False
+    ) -> torch.Tensor: ...
 
 
-def train_online(module: MatchingModule, x: torch.Tensor, index: torch.Tensor, n_classes: int, epochs: int,
-                 lr: float, leave_one_out: bool = True) -> list[float]:
+def train_online(
+    module: MatchingModule,
+    x: torch.Tensor,
+    index: torch.Tensor,
+    n_classes: int,
+    epochs: int,
+    lr: float,
+    leave_one_out: bool = True,
+) -> list[float]:
     """Train on the support set used as target set; returns the loss of every epoch.
 
     Nothing is trained with one label (the loss is zero) or zero epochs.
@@ -93,8 +102,9 @@ def train_online(module: MatchingModule, x: torch.Tensor, index: torch.Tensor, n
     return history
 
 
-def episode_loss(module: MatchingModule, support: np.ndarray, support_labels: list[str], query: np.ndarray,
-                 query_labels: list[str]) -> torch.Tensor:
+def episode_loss(
+    module: MatchingModule, support: np.ndarray, support_labels: list[str], query: np.ndarray, query_labels: list[str]
+) -> torch.Tensor:
     """Cross-entropy of one episode's queries against its support set."""
     classes, s_index = np.unique(np.asarray(support_labels), return_inverse=True)
     q_index = np.searchsorted(classes, np.asarray(query_labels))
@@ -126,9 +136,17 @@ class EpisodicHead(Head, Protocol):
     episodic_: dict[str, int]
 
 
-def train_episodic_head(name: str, features_by_label: Mapping[str, np.ndarray], ways: int, shots: int,
-                        queries: int, episodes: int, seed: int = 0, lr: float = 1e-3,
-                        head_params: Mapping[str, object] | None = None) -> EpisodicHead:
+def train_episodic_head(
+    name: str,
+    features_by_label: Mapping[str, np.ndarray],
+    ways: int,
+    shots: int,
+    queries: int,
+    episodes: int,
+    seed: int = 0,
+    lr: float = 1e-3,
+    head_params: Mapping[str, object] | None = None,
+) -> EpisodicHead:
     """A head of a registered trainable kind (matching, matching-fce) meta-trained on episodes.
 
     The returned head is not fitted: ``fit(support)`` stores a support set and,

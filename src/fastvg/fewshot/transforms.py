@@ -18,6 +18,7 @@
 Every transform is row-wise once fitted (a query's output does not depend on
 the other queries), so each frame is still classified on its own.
 """
+
 from __future__ import annotations
 
 from typing import Protocol
@@ -86,7 +87,7 @@ class ShrunkWhitening:
         d = x - self.mean_
         n, dim = d.shape
         _, s, vt = np.linalg.svd(d, full_matrices=False)
-        var = s ** 2 / max(n, 1)
+        var = s**2 / max(n, 1)
         mean_var = float(var.sum()) / dim
         a = max(self.shrinkage / (1.0 - self.shrinkage) * mean_var, 1e-12)
         keep = var > 1e-12 * max(float(var.max(initial=0.0)), 1e-30)

@@ -11,6 +11,7 @@ with boxes in pixels of the frame given.
         agent.detect(frame)            # [Detection("apple", 0.91, (12, 40, 180, 210)), ...]
         agent.locate(frame, "cup")     # the cups only, best first
 """
+
 from __future__ import annotations
 
 from fastvg.grounding.types import Box, Detection, Pointing, clip_box, parse_box, parse_pointing, pointing_fields

@@ -21,6 +21,7 @@ milliseconds and leave the budget to encode up to :data:`MAX_CANDIDATES`
 crops with the very encoder the memory's examples were encoded with, so a
 crop's score means what a frame's does.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
@@ -72,8 +73,9 @@ def _usable(box: Box) -> bool:
     return box[2] - box[0] >= MIN_SIDE and box[3] - box[1] >= MIN_SIDE
 
 
-def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
-                scorer: Scorer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def score_boxes(
+    frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder, scorer: Scorer
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Features (n, dim), scores (n, n_labels) and the classes of the boxes' crops; the head scores them at once.
 
     The crops go through the encoder :data:`CROP_CHUNK` at a time: on the
@@ -82,7 +84,7 @@ def score_boxes(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder,
     docs/grounding.md).
     """
     crops = [crop(frame, b) for b in boxes]
-    feats = np.concatenate([encoder.encode(crops[i:i + CROP_CHUNK]) for i in range(0, len(crops), CROP_CHUNK)])
+    feats = np.concatenate([encoder.encode(crops[i : i + CROP_CHUNK]) for i in range(0, len(crops), CROP_CHUNK)])
     scores, classes = scorer(feats)
     return feats, scores, classes
 
@@ -106,8 +108,11 @@ def suppress(found: list[Detection]) -> list[Detection]:
     found = [d for d in found if not covers_several(d.box, boxes)]
     kept: list[Detection] = []
     for d in sorted(found, key=_rank, reverse=True):
-        if all(iou(d.box, k.box) < NMS_IOU
-               and intersection(d.box, k.box) < NMS_COVER * min(box_area(d.box), box_area(k.box)) for k in kept):
+        if all(
+            iou(d.box, k.box) < NMS_IOU
+            and intersection(d.box, k.box) < NMS_COVER * min(box_area(d.box), box_area(k.box))
+            for k in kept
+        ):
             kept.append(d)
     return kept
 
@@ -123,8 +128,9 @@ class Scan:
     The whole frame's crop is scored only when a question needs it (no proposal recognised).
     """
 
-    def __init__(self, frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
-                 max_candidates: int = MAX_CANDIDATES) -> None:
+    def __init__(
+        self, frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier, max_candidates: int = MAX_CANDIDATES
+    ) -> None:
         self.frame, self.encoder, self.scorer, self.tier = frame, encoder, scorer, tier
         self.boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
         if self.boxes:
@@ -145,8 +151,11 @@ class Scan:
         if not (self.boxes and self.scores.shape[1]):
             return []
         best = self.scores.argmax(axis=1)
-        return [d for i, (b, j) in enumerate(zip(self.boxes, best))
-                if (d := _found(str(self.classes[j]), float(self.scores[i, j]), b, self.tier)) is not None]
+        return [
+            d
+            for i, (b, j) in enumerate(zip(self.boxes, best))
+            if (d := _found(str(self.classes[j]), float(self.scores[i, j]), b, self.tier)) is not None
+        ]
 
     def detect(self) -> list[Detection]:
         """Every learned object found, best first (empty when no region's best label is above "unknown").
@@ -176,8 +185,11 @@ class Scan:
         found: list[Detection] = []
         if where.size:
             j = int(where[0])
-            found = [d for i, b in enumerate(self.boxes)
-                     if (d := _found(label, float(self.scores[i, j]), b, self.tier)) is not None]
+            found = [
+                d
+                for i, b in enumerate(self.boxes)
+                if (d := _found(label, float(self.scores[i, j]), b, self.tier)) is not None
+            ]
         if not found and not self._named_proposals():
             box, s, classes = self._whole_scores()
             where = np.flatnonzero(np.asarray(classes) == label)
@@ -196,19 +208,24 @@ class Scan:
         if not best:
             return self.detect()
         anchor = best[0]
-        others = [d for d in self.detect() if d.label != label and iou(d.box, anchor.box) < NMS_IOU
-                  and not contains(anchor.box, *d.centre)]
+        others = [
+            d
+            for d in self.detect()
+            if d.label != label and iou(d.box, anchor.box) < NMS_IOU and not contains(anchor.box, *d.centre)
+        ]
         return best + others
 
 
-def detect(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
-           max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
+def detect(
+    frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier, max_candidates: int = MAX_CANDIDATES
+) -> list[Detection]:
     """Every learned object found in the frame, best first (:meth:`Scan.detect`)."""
     return Scan(frame, encoder, scorer, tier, max_candidates).detect()
 
 
-def locate(frame: np.ndarray, label: str, encoder: Encoder, scorer: Scorer, tier: Tier,
-           max_candidates: int = MAX_CANDIDATES) -> list[Detection]:
+def locate(
+    frame: np.ndarray, label: str, encoder: Encoder, scorer: Scorer, tier: Tier, max_candidates: int = MAX_CANDIDATES
+) -> list[Detection]:
     """The places of one learned label, best first (:meth:`Scan.locate`)."""
     return Scan(frame, encoder, scorer, tier, max_candidates).locate(label)
 
@@ -224,9 +241,15 @@ def _point_windows(frame: np.ndarray, x: float, y: float) -> list[Box]:
     return out
 
 
-def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
-              point: tuple[float, float] | None = None, box: Box | None = None,
-              max_candidates: int = MAX_CANDIDATES) -> Region:
+def region_at(
+    frame: np.ndarray,
+    encoder: Encoder,
+    scorer: Scorer,
+    tier: Tier,
+    point: tuple[float, float] | None = None,
+    box: Box | None = None,
+    max_candidates: int = MAX_CANDIDATES,
+) -> Region:
     """The region a pointing gesture refers to, with its crop's features and best label.
 
     box: that box itself. point: of the proposals that contain the point (groups
@@ -248,8 +271,10 @@ def region_at(frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier,
     if not scores.shape[1]:
         return _region(boxes[0], feats[0], scores[0], classes)
     best = scores.argmax(axis=1)
-    ranked = [Detection(str(classes[j]), float(scores[i, j]), b, tier(str(classes[j]), float(scores[i, j])))
-              for i, (b, j) in enumerate(zip(boxes, best))]
+    ranked = [
+        Detection(str(classes[j]), float(scores[i, j]), b, tier(str(classes[j]), float(scores[i, j])))
+        for i, (b, j) in enumerate(zip(boxes, best))
+    ]
     i = max(range(len(boxes)), key=lambda k: _rank(ranked[k]))
     return _region(boxes[i], feats[i], scores[i], classes)
 

@@ -16,6 +16,7 @@ Costs a few milliseconds on a 640 x 480 frame (docs/grounding.md). Nothing
 here knows about labels: the detector scores the crops of these boxes with the
 agent's head and keeps the ones the head recognises.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -78,7 +79,7 @@ def colour_mask(frame: np.ndarray, share: float = 0.002, close: bool = True) -> 
     idx = (q[:, :, 0] * bins + q[:, :, 1]) * bins + q[:, :, 2]
     h, w = frame.shape[:2]
     ring = _border_mask(h, w)
-    hist = np.bincount(idx[ring], minlength=bins ** 3).reshape(bins, bins, bins).astype(np.float32)
+    hist = np.bincount(idx[ring], minlength=bins**3).reshape(bins, bins, bins).astype(np.float32)
     seen = _max3(hist).reshape(-1)[idx] >= share * ring.sum()
     mask = (~seen).astype(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
@@ -116,10 +117,16 @@ def dedupe(boxes: list[Box], overlap: float = 0.8) -> list[Box]:
 
 def covers_several(box: Box, others: list[Box]) -> bool:
     """Whether box holds two or more of the others that do not overlap each other: a group, not one object."""
-    inside = [o for o in others if o != box and intersection(o, box) >= 0.9 * box_area(o)
-              and box_area(o) < 0.9 * box_area(box)]
-    return any(iou(a, b) < 0.1 and intersection(a, b) < 0.2 * min(box_area(a), box_area(b))
-               for i, a in enumerate(inside) for b in inside[i + 1:])
+    inside = [
+        o
+        for o in others
+        if o != box and intersection(o, box) >= 0.9 * box_area(o) and box_area(o) < 0.9 * box_area(box)
+    ]
+    return any(
+        iou(a, b) < 0.1 and intersection(a, b) < 0.2 * min(box_area(a), box_area(b))
+        for i, a in enumerate(inside)
+        for b in inside[i + 1 :]
+    )
 
 
 def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
@@ -132,25 +139,41 @@ def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
     """
     h, w = frame.shape[:2]
     scale = min(1.0, WORK_SIDE / max(h, w))
-    small = frame if scale == 1.0 else cv2.resize(frame, (max(1, round(w * scale)), max(1, round(h * scale))),
-                                                  interpolation=cv2.INTER_AREA)
+    small = (
+        frame
+        if scale == 1.0
+        else cv2.resize(frame, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+    )
     sh, sw = small.shape[:2]
     area = sh * sw
+
     def boxes(masks: list[np.ndarray]) -> list[Box]:
-        out = [b for mask in masks for erode in SPLIT_ERODE for b in _boxes_of(mask, erode)
-               if MIN_AREA * area <= box_area(b) <= MAX_AREA * area]
+        out = [
+            b
+            for mask in masks
+            for erode in SPLIT_ERODE
+            for b in _boxes_of(mask, erode)
+            if MIN_AREA * area <= box_area(b) <= MAX_AREA * area
+        ]
         return dedupe(sorted(out, key=box_area, reverse=True))
 
     found = boxes([colour_mask(small, share) for share in COLOUR_SHARES])
     # the same colours without smoothing or closing: a thin line of background between two objects
     # survives there, so objects side by side come apart; their boxes rank after the first ones
-    fine = [b for b in boxes([colour_mask(small, COLOUR_SHARES[0], close=False)])
-            if all(iou(b, f) < 0.8 for f in found)]
+    fine = [
+        b for b in boxes([colour_mask(small, COLOUR_SHARES[0], close=False)]) if all(iou(b, f) < 0.8 for f in found)
+    ]
     groups = [b for b in found if covers_several(b, found)]
     ordered = [b for b in found if b not in groups] + fine + groups
     inv = 1.0 / scale
     out = []
     for b in ordered[:max_boxes]:
-        out.append((max(0, int(b[0] * inv)), max(0, int(b[1] * inv)),
-                    min(w, int(np.ceil(b[2] * inv))), min(h, int(np.ceil(b[3] * inv)))))
+        out.append(
+            (
+                max(0, int(b[0] * inv)),
+                max(0, int(b[1] * inv)),
+                min(w, int(np.ceil(b[2] * inv))),
+                min(h, int(np.ceil(b[3] * inv))),
+            )
+        )
     return out

@@ -3,6 +3,7 @@
 Seen from the camera, as the frame shows it (a mirrored selfie camera mirrors
 these too). Pure functions of detections; the policy words the answers.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence

@@ -1,4 +1,5 @@
 """The value types of grounding: a box in pixels and a detection (label, score, box)."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence

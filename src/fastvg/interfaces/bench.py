@@ -1,4 +1,5 @@
 """`fastvg bench`: encode, recognise, learn and cold-start timings, each beside its baseline, in one run."""
+
 from __future__ import annotations
 
 import argparse
@@ -14,13 +15,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="measure encoding, recognition, learning and cold start on this machine")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--quick", action="store_true", help="10 and 100 labels only, fewer repeats (a smoke run)")
-    p.add_argument("--sizes", default=None, metavar="N,N,...",
-                   help="label counts to measure (default 10,100,1000,10000; --quick: 10,100)")
-    p.add_argument("--head", default=None, metavar="NAME",
-                   help=f"classifier head: {', '.join(available_heads())} (default prototype: it learns incrementally)")
-    p.add_argument("--sota", metavar="DIR", default=None,
-                   help="SOTA ImageFolder tree (default: sota/ in $FASTVG_DATA, ../shared/datasets or the per-user "
-                        "folder of `fastvg data get sota`)")
+    p.add_argument(
+        "--sizes",
+        default=None,
+        metavar="N,N,...",
+        help="label counts to measure (default 10,100,1000,10000; --quick: 10,100)",
+    )
+    p.add_argument(
+        "--head",
+        default=None,
+        metavar="NAME",
+        help=f"classifier head: {', '.join(available_heads())} (default prototype: it learns incrementally)",
+    )
+    p.add_argument(
+        "--sota",
+        metavar="DIR",
+        default=None,
+        help="SOTA ImageFolder tree (default: sota/ in $FASTVG_DATA, ../shared/datasets or the per-user "
+        "folder of `fastvg data get sota`)",
+    )
     p.set_defaults(func=cmd_bench)
 
 
@@ -44,7 +57,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from fastvg.data import find_dataset
 
     sota = Path(args.sota) if args.sota else find_dataset("sota")
-    result = run_bench(sota, sizes=_sizes(args.sizes, args.quick), head=args.head or DEFAULT_BENCH_HEAD,
-                       quick=args.quick)
+    result = run_bench(
+        sota, sizes=_sizes(args.sizes, args.quick), head=args.head or DEFAULT_BENCH_HEAD, quick=args.quick
+    )
     print(json.dumps(result) if args.json else format_table(result))
     return 0

@@ -6,6 +6,7 @@ start with ``/`` drive the session: ``/show PATH`` (put an image in front of a
 in pixels of the frame, for the next utterance: "What is this?" or "This is
 a/an X."; an utterance may follow on the same line), ``/quit``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,14 +29,20 @@ PROMPT = "U> "
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the `chat` sub-command."""
-    p = sub.add_parser("chat", help="talk to the agent in the terminal (or pipe utterances in)",
-                       description="Teach the agent: \"This is an apple.\", ask \"What is this?\". "
-                                   "With --camera sim, a line /show PATH shows an image.")
+    p = sub.add_parser(
+        "chat",
+        help="talk to the agent in the terminal (or pipe utterances in)",
+        description='Teach the agent: "This is an apple.", ask "What is this?". '
+        "With --camera sim, a line /show PATH shows an image.",
+    )
     add_camera_option(p)
     add_memory_option(p)
     add_model_options(p)
-    p.add_argument("--preview", action="store_true",
-                   help="show the live frame and the current best guess in a window (needs a display)")
+    p.add_argument(
+        "--preview",
+        action="store_true",
+        help="show the live frame and the current best guess in a window (needs a display)",
+    )
     p.set_defaults(func=run_chat)
 
 
@@ -71,7 +78,7 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
     pointing: Pointing = {}  # point / box of the next utterance (/point, /box)
     if interactive:
         n = len(known)
-        say(out, f"Hello! I know {n} label{'s' if n != 1 else ''}. Say \"help\" to see what you can say.")
+        say(out, f'Hello! I know {n} label{"s" if n != 1 else ""}. Say "help" to see what you can say.')
     while True:
         if interactive:
             out.write(PROMPT)
@@ -99,8 +106,9 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
         try:
             if needs_frame(text):
                 frame = camera.read()
-            reply = agent.respond(text, frame, source=getattr(camera, "description", "camera"),
-                                  **(pointing if frame is not None else {}))
+            reply = agent.respond(
+                text, frame, source=getattr(camera, "description", "camera"), **(pointing if frame is not None else {})
+            )
         except InvalidImageError as exc:
             say(out, f"I can't use this frame: {exc}")
             continue

@@ -4,6 +4,7 @@ Frames are centre-cropped to a square and resized to 224 x 224, saved as
 ``OUT/<label>/<label><N>.png`` (numbering continues after existing files), on
 Enter at a terminal or every T seconds with --every.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -32,8 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--label", required=True, help="name of the object in front of the camera")
     p.add_argument("--count", type=int, default=20, help="frames to capture (default 20)")
     p.add_argument("--out", required=True, help="root folder of the tree")
-    p.add_argument("--every", type=float, default=None, metavar="T",
-                   help="capture every T seconds instead of on Enter")
+    p.add_argument("--every", type=float, default=None, metavar="T", help="capture every T seconds instead of on Enter")
     p.set_defaults(func=cmd_collect)
 
 
@@ -42,13 +42,16 @@ def square(frame: np.ndarray, side: int = SIDE) -> np.ndarray:
     h, w = frame.shape[:2]
     s = min(h, w)
     top, left = (h - s) // 2, (w - s) // 2
-    return resize_square(np.ascontiguousarray(frame[top:top + s, left:left + s]), side)
+    return resize_square(np.ascontiguousarray(frame[top : top + s, left : left + s]), side)
 
 
 def next_index(folder: Path, label: str) -> int:
     """The first N such that <label><N>.png is not taken."""
-    taken = [int(m.group(1)) for p in folder.glob(f"{label}*.png")
-             if (m := re.fullmatch(rf"{re.escape(label)}(\d+)\.png", p.name))]
+    taken = [
+        int(m.group(1))
+        for p in folder.glob(f"{label}*.png")
+        if (m := re.fullmatch(rf"{re.escape(label)}(\d+)\.png", p.name))
+    ]
     return max(taken, default=-1) + 1
 
 

@@ -1,4 +1,5 @@
 """`fastvg data get {sota,omniglot}` and `fastvg data where`: the public data sets the commands read by default."""
+
 from __future__ import annotations
 
 import argparse
@@ -14,12 +15,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     verbs = p.add_subparsers(dest="data_command", metavar="ACTION", required=True)
     g = verbs.add_parser("get", help="download a data set's public original, checked file by file (SHA-256)")
     g.add_argument("name", choices=sorted(DATASETS), help="which data set")
-    g.add_argument("--dir", metavar="DIR", default=None,
-                   help="download into DIR/<name> (default: the per-user data folder, where every command "
-                        f"looks; with DIR, set ${DATA_ENV}=DIR or pass --data DIR)")
+    g.add_argument(
+        "--dir",
+        metavar="DIR",
+        default=None,
+        help="download into DIR/<name> (default: the per-user data folder, where every command "
+        f"looks; with DIR, set ${DATA_ENV}=DIR or pass --data DIR)",
+    )
     g.set_defaults(func=cmd_data_get)
-    w = verbs.add_parser("where", help="where each data set is found (--data, $FASTVG_DATA, ../shared/datasets, "
-                                       "the per-user folder)")
+    w = verbs.add_parser(
+        "where", help="where each data set is found (--data, $FASTVG_DATA, ../shared/datasets, the per-user folder)"
+    )
     w.set_defaults(func=cmd_data_where)
 
 

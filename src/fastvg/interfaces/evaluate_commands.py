@@ -1,4 +1,5 @@
 """`fastvg evaluate`, `fastvg calibration` and `fastvg train-episodic`: few-shot heads on any ImageFolder tree."""
+
 from __future__ import annotations
 
 import argparse
@@ -18,25 +19,40 @@ def register(sub: argparse._SubParsersAction) -> None:
     _data_options(p)
     p.add_argument("--ways", type=int, default=5, help="labels per episode (default 5)")
     p.add_argument("--shots", type=int, default=5, help="support images per label (default 5)")
-    p.add_argument("--queries", type=int, default=None,
-                   help="query images per label, never in the support (default 10)")
+    p.add_argument(
+        "--queries", type=int, default=None, help="query images per label, never in the support (default 10)"
+    )
     p.add_argument("--episodes", type=int, default=100, help="episodes to average over (default 100)")
-    p.add_argument("--protocol", choices=("standard", "thesis"), default="standard",
-                   help="thesis: SPEC Experiment 3, a fixed query set of --queries images per label "
-                        "(10 on SOTA), supports drawn from the rest")
-    p.add_argument("--calibration", action="store_true",
-                   help="also print tier precision, ECE and open-set figures (as `fastvg calibration`)")
+    p.add_argument(
+        "--protocol",
+        choices=("standard", "thesis"),
+        default="standard",
+        help="thesis: SPEC Experiment 3, a fixed query set of --queries images per label "
+        "(10 on SOTA), supports drawn from the rest",
+    )
+    p.add_argument(
+        "--calibration",
+        action="store_true",
+        help="also print tier precision, ECE and open-set figures (as `fastvg calibration`)",
+    )
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("calibration", help="does the confidence mean what it says? tier precision, ECE, AUROC "
-                                           "(tiers from the confidence model each episode's support fits)")
+    p = sub.add_parser(
+        "calibration",
+        help="does the confidence mean what it says? tier precision, ECE, AUROC "
+        "(tiers from the confidence model each episode's support fits)",
+    )
     _data_options(p)
     p.add_argument("--ways", type=int, default=20, help="labels per closed-set episode (default 20)")
     p.add_argument("--shots", type=int, default=5, help="support images per label (default 5)")
     p.add_argument("--queries", type=int, default=10, help="query images per label (default 10)")
     p.add_argument("--episodes", type=int, default=50, help="episodes (default 50)")
-    p.add_argument("--taught", default="1,10", metavar="N,N",
-                   help="numbers of taught labels for the open-set figures (default 1,10)")
+    p.add_argument(
+        "--taught",
+        default="1,10",
+        metavar="N,N",
+        help="numbers of taught labels for the open-set figures (default 1,10)",
+    )
     p.set_defaults(func=cmd_calibration)
 
     p = sub.add_parser("train-episodic", help="meta-train a Matching Network head on episodes and save it")
@@ -62,13 +78,22 @@ def _label_options(p: argparse.ArgumentParser) -> None:
 
 
 def _data_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dataset", help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota; "
-                                   "or sota, found where `fastvg data get sota` puts it")
+    p.add_argument(
+        "dataset",
+        help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota; "
+        "or sota, found where `fastvg data get sota` puts it",
+    )
     add_model_options(p)
-    p.add_argument("--head-file", default=None, metavar="FILE",
-                   help="a head saved by `fastvg train-episodic` (instead of --head)")
-    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="head parameter, e.g. --param scale=20 (repeatable)")
+    p.add_argument(
+        "--head-file", default=None, metavar="FILE", help="a head saved by `fastvg train-episodic` (instead of --head)"
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="head parameter, e.g. --param scale=20 (repeatable)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes and of the head (default 0)")
     _label_options(p)
     p.add_argument("--cache", metavar="DIR", default=None, help="feature cache directory (default: per-user cache)")
@@ -160,8 +185,10 @@ def _features(args: argparse.Namespace, root: Path, measure: bool = False):
     if data.unusable:
         n = len(data.unusable)
         first, reason = data.unusable[0]
-        print(f"fastvg: skipped {n} unusable image{'s' if n > 1 else ''} in {root} (first: {first}: {reason})",
-              file=sys.stderr)
+        print(
+            f"fastvg: skipped {n} unusable image{'s' if n > 1 else ''} in {root} (first: {first}: {reason})",
+            file=sys.stderr,
+        )
     return data
 
 
@@ -186,41 +213,57 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     root = check_arguments(args, queries)
     data = _features(args, root, measure=True)
     head, params = _head_spec(args)
-    res = evaluate(data.features, args.ways, args.shots, queries, args.episodes, args.seed, head, params,
-                   args.protocol)
+    res = evaluate(data.features, args.ways, args.shots, queries, args.episodes, args.seed, head, params, args.protocol)
     res = replace(res, encode_ms_per_image=data.encode_ms_per_image, encoder=data.encoder)
     cal = None
     if args.calibration:
-        cal = calibrate(data.features, args.ways, args.shots, queries, min(args.episodes, 50), args.seed, head,
-                        params, protocol=args.protocol)
+        cal = calibrate(
+            data.features,
+            args.ways,
+            args.shots,
+            queries,
+            min(args.episodes, 50),
+            args.seed,
+            head,
+            params,
+            protocol=args.protocol,
+        )
     if args.json:
         out = {**res.as_dict(), "dataset": str(data.root), "unusable_images": len(data.unusable)}
         if cal is not None:
             out["calibration"] = cal.as_dict()
         print(json.dumps(out))
         return 0
-    print(f"{data.root.name}: {res.ways}-way {res.shots}-shot, {queries} queries per label, {res.episodes} episodes "
-          f"(protocol {res.protocol}, seed {res.seed}); head {res.head}, encoder {data.encoder}")
+    print(
+        f"{data.root.name}: {res.ways}-way {res.shots}-shot, {queries} queries per label, {res.episodes} episodes "
+        f"(protocol {res.protocol}, seed {res.seed}); head {res.head}, encoder {data.encoder}"
+    )
     print(f"accuracy {100 * res.accuracy:.1f}% +/- {100 * res.ci95:.1f}% (95% CI)")
-    print(f"encode {data.encode_ms_per_image:.1f} ms/image; fit {res.fit_ms:.1f} ms/episode; "
-          f"predict {res.predict_ms:.1f} ms/episode")
+    print(
+        f"encode {data.encode_ms_per_image:.1f} ms/image; fit {res.fit_ms:.1f} ms/episode; "
+        f"predict {res.predict_ms:.1f} ms/episode"
+    )
     if cal is not None:
         _print_calibration(cal)
     return 0
 
 
 def _print_calibration(cal) -> None:
-    print(f"calibration ({cal.ways}-way {cal.shots}-shot, {cal.episodes} episodes): accuracy "
-          f"{100 * cal.accuracy:.1f}%, ECE {cal.ece:.3f}")
+    print(
+        f"calibration ({cal.ways}-way {cal.shots}-shot, {cal.episodes} episodes): accuracy "
+        f"{100 * cal.accuracy:.1f}%, ECE {cal.ece:.3f}"
+    )
     for tier, fig in cal.tiers.items():
         prec = "-" if fig.precision is None else f"{100 * fig.precision:.1f}%"
         print(f"  {tier:8s} share {100 * fig.share:5.1f}%  precision {prec}")
     for o in cal.open_set:
-        print(f"  open set, {o.taught} taught label(s): AUROC {o.auroc:.3f}; never-taught queries answered "
-              f"'not sure' or 'don't know' {100 * o.never_taught_hedged:.1f}% ('don't know' "
-              f"{100 * o.never_taught_unknown:.1f}%, 'This is' {100 * o.never_taught_sure:.1f}%); "
-              f"taught queries right {100 * o.taught_accuracy:.1f}%, "
-              f"'This is' {100 * o.taught_sure:.1f}%")
+        print(
+            f"  open set, {o.taught} taught label(s): AUROC {o.auroc:.3f}; never-taught queries answered "
+            f"'not sure' or 'don't know' {100 * o.never_taught_hedged:.1f}% ('don't know' "
+            f"{100 * o.never_taught_unknown:.1f}%, 'This is' {100 * o.never_taught_sure:.1f}%); "
+            f"taught queries right {100 * o.taught_accuracy:.1f}%, "
+            f"'This is' {100 * o.taught_sure:.1f}%"
+        )
 
 
 def cmd_calibration(args: argparse.Namespace) -> int:
@@ -236,8 +279,9 @@ def cmd_calibration(args: argparse.Namespace) -> int:
     root = check_arguments(args)
     data = _features(args, root)
     head, params = _head_spec(args)
-    cal = calibrate(data.features, args.ways, args.shots, args.queries, args.episodes, args.seed, head, params,
-                    taught=taught)
+    cal = calibrate(
+        data.features, args.ways, args.shots, args.queries, args.episodes, args.seed, head, params, taught=taught
+    )
     if args.json:
         print(json.dumps({**cal.as_dict(), "encoder": data.encoder, "dataset": str(data.root)}))
     else:
@@ -256,12 +300,23 @@ def cmd_train_episodic(args: argparse.Namespace) -> int:
     if getattr(create_head(args.head), "init_module", None) is None:
         raise FastvgError(f"The {args.head} head has nothing to meta-train; use --head matching or matching-fce.")
     data = _features(args, root)
-    head = train_episodic_head(args.head, data.features, args.ways, args.shots, args.queries, args.episodes,
-                               args.seed, args.lr, parse_params(args.param))
+    head = train_episodic_head(
+        args.head,
+        data.features,
+        args.ways,
+        args.shots,
+        args.queries,
+        args.episodes,
+        args.seed,
+        args.lr,
+        parse_params(args.param),
+    )
     path = save_head(head, args.out)
     losses = head.loss_history_
-    tail = losses[-min(50, len(losses)):]
-    print(f"Saved {args.head} meta-trained on {len(data.features)} labels of {data.root.name} "
-          f"({args.episodes} episodes of {args.ways}-way {args.shots}-shot; mean loss of the last {len(tail)}: "
-          f"{sum(tail) / max(len(tail), 1):.3f}) to {path}. Use it with `fastvg evaluate DIR --head-file {path}`.")
+    tail = losses[-min(50, len(losses)) :]
+    print(
+        f"Saved {args.head} meta-trained on {len(data.features)} labels of {data.root.name} "
+        f"({args.episodes} episodes of {args.ways}-way {args.shots}-shot; mean loss of the last {len(tail)}: "
+        f"{sum(tail) / max(len(tail), 1):.3f}) to {path}. Use it with `fastvg evaluate DIR --head-file {path}`."
+    )
     return 0

@@ -5,6 +5,7 @@ Labels are shown as they are said ("desk lamp"; ``--json`` gives the stored
 store goes through :func:`~fastvg.memory.labels.printable`, so a crafted name
 cannot send escape sequences to the terminal.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,8 +53,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     from fastvg.interfaces.export_commands import add_export_model_arguments, cmd_export_model
 
-    q = msub.add_parser("export-model", help="write the learned model as one ONNX file (with labels and an "
-                                             "onnxruntime example)")
+    q = msub.add_parser(
+        "export-model", help="write the learned model as one ONNX file (with labels and an onnxruntime example)"
+    )
     add_export_model_arguments(q)
     q.set_defaults(func=cmd_export_model)
 
@@ -94,8 +96,7 @@ def cmd_list(args: argparse.Namespace) -> int:
             print(json.dumps(out, ensure_ascii=False))
         elif args.examples:
             for e in mem.examples():
-                print(f"{e.id:6d}  {printable(spoken_label(e.label)):20s}  {e.width}x{e.height}  "
-                      f"{printable(e.source)}")
+                print(f"{e.id:6d}  {printable(spoken_label(e.label)):20s}  {e.width}x{e.height}  {printable(e.source)}")
         elif not labels:
             print("The memory is empty.")
         else:
@@ -120,9 +121,20 @@ def cmd_check(args: argparse.Namespace) -> int:
             encoder = load_encoder(args.encoder)
         rep = mem.check(encoder=encoder)
     if args.json:
-        print(json.dumps({"ok": rep.ok, "examples": rep.examples, "labels": rep.labels, "encoders": rep.encoders,
-                          "problems": rep.problems, "recovered": rep.recovered, "in_flight": rep.in_flight,
-                          "notes": rep.notes}))
+        print(
+            json.dumps(
+                {
+                    "ok": rep.ok,
+                    "examples": rep.examples,
+                    "labels": rep.labels,
+                    "encoders": rep.encoders,
+                    "problems": rep.problems,
+                    "recovered": rep.recovered,
+                    "in_flight": rep.in_flight,
+                    "notes": rep.notes,
+                }
+            )
+        )
     else:
         for line in rep.recovered:
             print(f"recovered: {printable(line)}")
@@ -146,8 +158,10 @@ def cmd_import(args: argparse.Namespace) -> int:
         rep = agent.import_folder(args.folder, per_label=args.per_label)
     for msg in rep.refused:
         print(f"skipped: {printable(msg)}", file=sys.stderr)
-    print(f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} skipped); "
-          f"the memory now holds {sum(rep.labels.values())} examples of {len(rep.labels)} labels.")
+    print(
+        f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} skipped); "
+        f"the memory now holds {sum(rep.labels.values())} examples of {len(rep.labels)} labels."
+    )
     return 0
 
 
@@ -182,6 +196,8 @@ def cmd_rename(args: argparse.Namespace) -> int:
     """Rename a label."""
     with Agent.open(_dir(args), lazy=True) as agent:
         n = agent.rename(args.old, args.new)
-    print(f"Renamed {printable(spoken_label(normalise_label(args.old)))} to "
-          f"{printable(spoken_label(normalise_label(args.new)))} ({n} examples).")
+    print(
+        f"Renamed {printable(spoken_label(normalise_label(args.old)))} to "
+        f"{printable(spoken_label(normalise_label(args.new)))} ({n} examples)."
+    )
     return 0

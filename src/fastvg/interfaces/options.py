@@ -1,4 +1,5 @@
 """Command-line options shared by several sub-commands, defined once."""
+
 from __future__ import annotations
 
 import argparse
@@ -10,23 +11,39 @@ from fastvg.vision.encoders import available_encoders
 
 def add_memory_option(parser: argparse.ArgumentParser) -> None:
     """--memory DIR (default $FASTVG_MEMORY or the per-user data dir)."""
-    parser.add_argument("--memory", metavar="DIR", default=None,
-                        help=f"memory directory (default: ${MEMORY_ENV} or the per-user data folder)")
+    parser.add_argument(
+        "--memory",
+        metavar="DIR",
+        default=None,
+        help=f"memory directory (default: ${MEMORY_ENV} or the per-user data folder)",
+    )
 
 
 def add_model_options(parser: argparse.ArgumentParser) -> None:
     """--encoder NAME and --head NAME; the help lists the registered names (the registries import nothing)."""
-    parser.add_argument("--encoder", default=DEFAULT_ENCODER, metavar="NAME",
-                        help=f"image encoder: {', '.join(available_encoders())} (default {DEFAULT_ENCODER}, "
-                             f"or ${ENCODER_ENV}; -flip: mirror test-time augmentation; -int8: int8 quantised, "
-                             "about half the CPU time; -sqrt: power-transformed features; most accurate per "
-                             "millisecond: efficientnet-lite2-int8-flip, see docs/accuracy.md)")
-    parser.add_argument("--head", default=DEFAULT_HEAD, metavar="NAME",
-                        help=f"few-shot classifier head: {', '.join(available_heads())} (default {DEFAULT_HEAD})")
+    parser.add_argument(
+        "--encoder",
+        default=DEFAULT_ENCODER,
+        metavar="NAME",
+        help=f"image encoder: {', '.join(available_encoders())} (default {DEFAULT_ENCODER}, "
+        f"or ${ENCODER_ENV}; -flip: mirror test-time augmentation; -int8: int8 quantised, "
+        "about half the CPU time; -sqrt: power-transformed features; most accurate per "
+        "millisecond: efficientnet-lite2-int8-flip, see docs/accuracy.md)",
+    )
+    parser.add_argument(
+        "--head",
+        default=DEFAULT_HEAD,
+        metavar="NAME",
+        help=f"few-shot classifier head: {', '.join(available_heads())} (default {DEFAULT_HEAD})",
+    )
 
 
 def add_camera_option(parser: argparse.ArgumentParser, default: str = "0") -> None:
     """--camera SPEC: 0, a video file or URL, dir:PATH, image:PATH or sim."""
-    parser.add_argument("--camera", default=default, metavar="SPEC",
-                        help="frame source: an OpenCV device number (0), a video file or stream URL, "
-                             f"dir:PATH, image:PATH or sim (default {default})")
+    parser.add_argument(
+        "--camera",
+        default=default,
+        metavar="SPEC",
+        help="frame source: an OpenCV device number (0), a video file or stream URL, "
+        f"dir:PATH, image:PATH or sim (default {default})",
+    )

@@ -4,6 +4,7 @@ Tk runs in its own thread; it reads the camera's latest frame without
 advancing a replayed folder, recognises it a few times a second and draws the
 best label and score under the picture.
 """
+
 from __future__ import annotations
 
 import os

@@ -20,6 +20,7 @@ Everything but :func:`run_node` is ROS-free (:class:`RobotBridge` holds the
 node's logic and is tested without ROS); rospy is imported only when the node
 starts, so `fastvg` works on machines without ROS.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -57,7 +58,8 @@ ROS_INSTALL_HINT = (
     "ROS 1 (rospy) is not importable from this Python. On Debian/Ubuntu run `bash scripts/setup.d/ros.sh` "
     "from the fastvg source tree (as root): it installs ros-core python3-rospy python3-sensor-msgs "
     "python3-std-msgs python3-std-srvs and makes the venv see them. With another ROS install, source its "
-    "setup.bash before running fastvg.")
+    "setup.bash before running fastvg."
+)
 
 
 @dataclass(frozen=True)
@@ -96,8 +98,13 @@ class RobotBridge:
     swapped under a lock and the agent serialises its own mutations.
     """
 
-    def __init__(self, agent: Agent, depth_filter: DepthFilter | None = None, save_dir: str | Path | None = None,
-                 max_depth_lag: float = 1.0) -> None:
+    def __init__(
+        self,
+        agent: Agent,
+        depth_filter: DepthFilter | None = None,
+        save_dir: str | Path | None = None,
+        max_depth_lag: float = 1.0,
+    ) -> None:
         self.agent = agent
         self.depth_filter = depth_filter
         self.save_dir = Path(save_dir) if save_dir is not None else agent.memory.directory.parent / "snapshots"
@@ -198,17 +205,28 @@ class RobotBridge:
         """Store the current frame under label (retraining when it becomes learned); an event dict."""
         frame, info = self.current_frame()
         if frame is None:
-            return {"action": "learn", "ok": False, "label": label, "frame": None,
-                    "text": "No camera frame has arrived yet; check the image topic."}
+            return {
+                "action": "learn",
+                "ok": False,
+                "label": label,
+                "frame": None,
+                "text": "No camera frame has arrived yet; check the image topic.",
+            }
         try:
             with self._command_lock:
                 reply: Reply = self.agent.learn(label, frame, source=self._source(info))
                 count = self.agent.memory.count(reply.label) if reply.label else 0
         except FastvgError as exc:
             return {"action": "learn", "ok": False, "label": label, "text": str(exc), "frame": info}
-        return {"action": "learn", "ok": "store" in reply.actions, "label": reply.label, "text": reply.text,
-                "count": count, "actions": list(reply.actions),
-                "frame": info}
+        return {
+            "action": "learn",
+            "ok": "store" in reply.actions,
+            "label": reply.label,
+            "text": reply.text,
+            "count": count,
+            "actions": list(reply.actions),
+            "frame": info,
+        }
 
     def forget(self, label: str) -> dict[str, Any]:
         """Forget every example of label; an event dict."""
@@ -218,8 +236,13 @@ class RobotBridge:
                 n = self.agent.forget(name)
         except FastvgError as exc:
             return {"action": "forget", "ok": False, "label": label, "text": str(exc)}
-        return {"action": "forget", "ok": n > 0, "label": name, "removed": n,
-                "text": f"Forgot {name} ({n} examples)." if n else f"There is no label {name!r}."}
+        return {
+            "action": "forget",
+            "ok": n > 0,
+            "label": name,
+            "removed": n,
+            "text": f"Forgot {name} ({n} examples)." if n else f"There is no label {name!r}.",
+        }
 
     def save(self, folder: str | None = None) -> dict[str, Any]:
         """Export the memory as an ImageFolder tree (+ manifest.json) to folder, or a new snapshot of save_dir."""
@@ -233,14 +256,16 @@ class RobotBridge:
                 n = self.agent.memory.export_folder(out)
         except (FastvgError, OSError) as exc:
             return {"action": "save", "ok": False, "path": str(out), "text": str(exc)}
-        return {"action": "save", "ok": True, "path": str(out), "examples": n,
-                "text": f"Saved {n} examples to {out}."}
+        return {"action": "save", "ok": True, "path": str(out), "examples": n, "text": f"Saved {n} examples to {out}."}
 
     def status(self) -> dict[str, Any]:
         """Labels with their example counts, and which are learned."""
         with self._command_lock:
-            return {"labels": self.agent.known_labels(), "learned": self.agent.learned_labels(),
-                    "depth_filter": self.depth_filter is not None}
+            return {
+                "labels": self.agent.known_labels(),
+                "learned": self.agent.learned_labels(),
+                "depth_filter": self.depth_filter is not None,
+            }
 
     @staticmethod
     def _source(info: dict[str, Any] | None) -> str:
@@ -253,40 +278,88 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the `ros` sub-command."""
     d = RosTopics()
     p = sub.add_parser(
-        "ros", help="run the agent as a ROS 1 node (camera topic in, utterances in, replies out)",
+        "ros",
+        help="run the agent as a ROS 1 node (camera topic in, utterances in, replies out)",
         description="A ROS 1 node that drops into the thesis's Kinect robot: it watches an image topic, answers "
-                    "utterances published on a String topic and publishes its current recognition. "
-                    "Needs rospy (bash scripts/setup.d/ros.sh) and a running roscore.")
+        "utterances published on a String topic and publishes its current recognition. "
+        "Needs rospy (bash scripts/setup.d/ros.sh) and a running roscore.",
+    )
     add_memory_option(p)
     add_model_options(p)
     g = p.add_argument_group("topics (defaults are the thesis's)")
     g.add_argument("--image-topic", default=d.image, help=f"sensor_msgs/Image camera topic (default {d.image})")
-    g.add_argument("--depth-topic", default=d.depth,
-                   help=f"sensor_msgs/Image depth topic, read with --depth-filter (default {d.depth})")
-    g.add_argument("--input-topic", default=d.utterances,
-                   help=f"std_msgs/String topic of the user's utterances (default {d.utterances})")
-    g.add_argument("--output-topic", default=d.replies,
-                   help=f"std_msgs/String topic of the agent's replies (default {d.replies})")
-    g.add_argument("--control-ns", default=d.control, metavar="NS",
-                   help=f"namespace of recognition, reply, learn, forget, save, events, status (default {d.control})")
-    p.add_argument("--rate", type=float, default=2.0, metavar="HZ",
-                   help="how often the current recognition is published (default 2; 0 = never)")
-    p.add_argument("--save-dir", default=None, metavar="DIR",
-                   help="where save (without a folder) writes snapshots (default: snapshots/ beside the memory)")
+    g.add_argument(
+        "--depth-topic",
+        default=d.depth,
+        help=f"sensor_msgs/Image depth topic, read with --depth-filter (default {d.depth})",
+    )
+    g.add_argument(
+        "--input-topic",
+        default=d.utterances,
+        help=f"std_msgs/String topic of the user's utterances (default {d.utterances})",
+    )
+    g.add_argument(
+        "--output-topic", default=d.replies, help=f"std_msgs/String topic of the agent's replies (default {d.replies})"
+    )
+    g.add_argument(
+        "--control-ns",
+        default=d.control,
+        metavar="NS",
+        help=f"namespace of recognition, reply, learn, forget, save, events, status (default {d.control})",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=2.0,
+        metavar="HZ",
+        help="how often the current recognition is published (default 2; 0 = never)",
+    )
+    p.add_argument(
+        "--save-dir",
+        default=None,
+        metavar="DIR",
+        help="where save (without a folder) writes snapshots (default: snapshots/ beside the memory)",
+    )
     p.add_argument("--node-name", default="fastvg", help="ROS node name (default fastvg)")
-    p.add_argument("--master-timeout", type=float, default=10.0, metavar="S",
-                   help="seconds to wait for the ROS master before giving up (default 10)")
+    p.add_argument(
+        "--master-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the ROS master before giving up (default 10)",
+    )
     f = p.add_argument_group("depth background filter (SPEC 2.1; off by default, as in the thesis)")
-    f.add_argument("--depth-filter", action="store_true",
-                   help="paint white what is not between --depth-near and --depth-far")
-    f.add_argument("--depth-near", type=float, default=DEFAULT_NEAR_M, metavar="M",
-                   help=f"nearest kept distance in metres (default {DEFAULT_NEAR_M})")
-    f.add_argument("--depth-far", type=float, default=DEFAULT_FAR_M, metavar="M",
-                   help=f"farthest kept distance in metres (default {DEFAULT_FAR_M})")
-    f.add_argument("--depth-offset", type=int, nargs=2, default=(0, 0), metavar=("DX", "DY"),
-                   help="shift of the depth map against the colour frame, in colour pixels (default 0 0)")
-    f.add_argument("--depth-scale", type=float, default=1.0,
-                   help="magnification of the depth map about the frame centre (default 1)")
+    f.add_argument(
+        "--depth-filter", action="store_true", help="paint white what is not between --depth-near and --depth-far"
+    )
+    f.add_argument(
+        "--depth-near",
+        type=float,
+        default=DEFAULT_NEAR_M,
+        metavar="M",
+        help=f"nearest kept distance in metres (default {DEFAULT_NEAR_M})",
+    )
+    f.add_argument(
+        "--depth-far",
+        type=float,
+        default=DEFAULT_FAR_M,
+        metavar="M",
+        help=f"farthest kept distance in metres (default {DEFAULT_FAR_M})",
+    )
+    f.add_argument(
+        "--depth-offset",
+        type=int,
+        nargs=2,
+        default=(0, 0),
+        metavar=("DX", "DY"),
+        help="shift of the depth map against the colour frame, in colour pixels (default 0 0)",
+    )
+    f.add_argument(
+        "--depth-scale",
+        type=float,
+        default=1.0,
+        help="magnification of the depth map about the frame centre (default 1)",
+    )
     p.set_defaults(func=run_ros)
 
 
@@ -295,16 +368,26 @@ def depth_filter_from_args(args: argparse.Namespace) -> DepthFilter | None:
     if not args.depth_filter:
         return None
     try:
-        return DepthFilter(near=args.depth_near, far=args.depth_far, dx=args.depth_offset[0],
-                           dy=args.depth_offset[1], scale=args.depth_scale)
+        return DepthFilter(
+            near=args.depth_near,
+            far=args.depth_far,
+            dx=args.depth_offset[0],
+            dy=args.depth_offset[1],
+            scale=args.depth_scale,
+        )
     except ValueError as exc:
         raise FastvgError(f"Bad depth filter flags: {exc}.") from None
 
 
 def topics_from_args(args: argparse.Namespace) -> RosTopics:
     """The topic names the flags ask for."""
-    return RosTopics(image=args.image_topic, depth=args.depth_topic, utterances=args.input_topic,
-                     replies=args.output_topic, control=args.control_ns.rstrip("/") or "/fastvg")
+    return RosTopics(
+        image=args.image_topic,
+        depth=args.depth_topic,
+        utterances=args.input_topic,
+        replies=args.output_topic,
+        control=args.control_ns.rstrip("/") or "/fastvg",
+    )
 
 
 def import_rospy() -> Any:
@@ -339,8 +422,10 @@ def wait_for_master(timeout: float) -> None:
     deadline = time.monotonic() + max(timeout, 0.0)
     while not rosgraph.is_master_online():
         if time.monotonic() >= deadline:
-            raise FastvgError(f"No ROS master at {rosgraph.get_master_uri()}. Start `roscore` (or your robot's "
-                              "launch file) first, or set ROS_MASTER_URI to the robot's master.")
+            raise FastvgError(
+                f"No ROS master at {rosgraph.get_master_uri()}. Start `roscore` (or your robot's "
+                "launch file) first, or set ROS_MASTER_URI to the robot's master."
+            )
         time.sleep(0.2)
 
 
@@ -375,29 +460,36 @@ def run_node(rospy: Any, bridge: RobotBridge, topics: RosTopics, rate: float, no
         replies.publish(String(data=text))
         reply_json.publish(String(data=payload))
 
-    subscribers = [rospy.Subscriber(topics.image, Image, on_image, queue_size=1, buff_size=2 ** 24),
-            rospy.Subscriber(topics.utterances, String, on_utterance, queue_size=10),
-            rospy.Subscriber(topics.command("learn"), String, lambda m: publish_event(bridge.learn(m.data)),
-                             queue_size=10),
-            rospy.Subscriber(topics.command("forget"), String, lambda m: publish_event(bridge.forget(m.data)),
-                             queue_size=10),
-            rospy.Subscriber(topics.command("point"), String, lambda m: publish_event(bridge.on_point(m.data)),
-                             queue_size=10),
-            rospy.Subscriber(topics.command("save"), String,
-                             lambda m: publish_event(bridge.save(m.data.strip() or None)), queue_size=10)]
+    subscribers = [
+        rospy.Subscriber(topics.image, Image, on_image, queue_size=1, buff_size=2**24),
+        rospy.Subscriber(topics.utterances, String, on_utterance, queue_size=10),
+        rospy.Subscriber(topics.command("learn"), String, lambda m: publish_event(bridge.learn(m.data)), queue_size=10),
+        rospy.Subscriber(
+            topics.command("forget"), String, lambda m: publish_event(bridge.forget(m.data)), queue_size=10
+        ),
+        rospy.Subscriber(
+            topics.command("point"), String, lambda m: publish_event(bridge.on_point(m.data)), queue_size=10
+        ),
+        rospy.Subscriber(
+            topics.command("save"), String, lambda m: publish_event(bridge.save(m.data.strip() or None)), queue_size=10
+        ),
+    ]
     if bridge.depth_filter is not None:
-        subscribers.append(rospy.Subscriber(topics.depth, Image, on_depth, queue_size=1, buff_size=2 ** 24))
+        subscribers.append(rospy.Subscriber(topics.depth, Image, on_depth, queue_size=1, buff_size=2**24))
     _advertise_services(rospy, bridge, topics)
     log.debug("subscribed to %s", ", ".join(s.name for s in subscribers))
     if rate > 0:
+
         def tick(_event: Any) -> None:
             payload = bridge.recognition()
             if payload is not None:
                 recognition.publish(String(data=payload))
 
         rospy.Timer(rospy.Duration(1.0 / rate), tick)
-    rospy.loginfo(f"fastvg: watching {topics.image}, listening on {topics.utterances}, "
-                  f"answering on {topics.replies}; control under {topics.control}")
+    rospy.loginfo(
+        f"fastvg: watching {topics.image}, listening on {topics.utterances}, "
+        f"answering on {topics.replies}; control under {topics.control}"
+    )
     rospy.spin()
 
 

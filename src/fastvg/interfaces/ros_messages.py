@@ -9,6 +9,7 @@ mono8, mono16, 8UC1, 8UC3 (read as bgr8, as cv_bridge does), 8UC4, 16UC1 and
 the four 8-bit Bayer patterns (bayer_rggb8, ...). Depth encodings: 16UC1 /
 mono16 (millimetres) and 32FC1 (metres).
 """
+
 from __future__ import annotations
 
 import json
@@ -22,14 +23,28 @@ from fastvg.errors import InvalidImageError
 
 #: encoding -> (channels, dtype, channel order of the colour planes or "mono")
 _COLOUR: dict[str, tuple[int, str, str]] = {
-    "rgb8": (3, "u1", "rgb"), "bgr8": (3, "u1", "bgr"), "rgba8": (4, "u1", "rgb"), "bgra8": (4, "u1", "bgr"),
-    "rgb16": (3, "u2", "rgb"), "bgr16": (3, "u2", "bgr"), "rgba16": (4, "u2", "rgb"), "bgra16": (4, "u2", "bgr"),
-    "mono8": (1, "u1", "mono"), "mono16": (1, "u2", "mono"), "8UC1": (1, "u1", "mono"), "8UC3": (3, "u1", "bgr"),
-    "8UC4": (4, "u1", "bgr"), "16UC1": (1, "u2", "mono"),
+    "rgb8": (3, "u1", "rgb"),
+    "bgr8": (3, "u1", "bgr"),
+    "rgba8": (4, "u1", "rgb"),
+    "bgra8": (4, "u1", "bgr"),
+    "rgb16": (3, "u2", "rgb"),
+    "bgr16": (3, "u2", "bgr"),
+    "rgba16": (4, "u2", "rgb"),
+    "bgra16": (4, "u2", "bgr"),
+    "mono8": (1, "u1", "mono"),
+    "mono16": (1, "u2", "mono"),
+    "8UC1": (1, "u1", "mono"),
+    "8UC3": (3, "u1", "bgr"),
+    "8UC4": (4, "u1", "bgr"),
+    "16UC1": (1, "u2", "mono"),
 }
 #: Bayer encoding -> OpenCV conversion code name (the same pairing cv_bridge uses)
-_BAYER = {"bayer_rggb8": "COLOR_BayerBG2RGB", "bayer_bggr8": "COLOR_BayerRG2RGB",
-          "bayer_gbrg8": "COLOR_BayerGR2RGB", "bayer_grbg8": "COLOR_BayerGB2RGB"}
+_BAYER = {
+    "bayer_rggb8": "COLOR_BayerBG2RGB",
+    "bayer_bggr8": "COLOR_BayerRG2RGB",
+    "bayer_gbrg8": "COLOR_BayerGR2RGB",
+    "bayer_grbg8": "COLOR_BayerGB2RGB",
+}
 _DEPTH = {"16UC1": "u2", "mono16": "u2", "32FC1": "f4"}
 
 COLOUR_ENCODINGS = tuple(_COLOUR) + tuple(_BAYER)
@@ -47,7 +62,8 @@ def _plane(msg: Any, channels: int, dtype: str, what: str) -> np.ndarray:
     if step < row or len(data) < step * (height - 1) + row:
         raise InvalidImageError(
             f"The {what} message is truncated: {width} x {height} {msg.encoding} needs rows of {row} bytes "
-            f"(step {step}) but holds {len(data)} bytes.")
+            f"(step {step}) but holds {len(data)} bytes."
+        )
     if len(data) < step * height:  # a last row without its padding
         data = bytes(data) + bytes(step * height - len(data))
     order: Literal[">", "<"] = ">" if getattr(msg, "is_bigendian", 0) and item > 1 else "<"
@@ -69,7 +85,8 @@ def image_to_rgb(msg: Any) -> np.ndarray:
     if enc not in _COLOUR:
         raise InvalidImageError(
             f"Image encoding {enc!r} is not supported; publish one of {', '.join(COLOUR_ENCODINGS)} "
-            "(for example with image_proc, or the driver's rgb8/bgr8 topic).")
+            "(for example with image_proc, or the driver's rgb8/bgr8 topic)."
+        )
     channels, dtype, order = _COLOUR[enc]
     px = _plane(msg, channels, dtype, "image")
     if dtype == "u2":
@@ -88,7 +105,8 @@ def depth_to_array(msg: Any) -> np.ndarray:
     if enc not in _DEPTH:
         raise InvalidImageError(
             f"Depth encoding {enc!r} is not supported; publish 16UC1 (millimetres) or 32FC1 (metres), "
-            "for example the driver's depth/image_raw or depth_registered topic.")
+            "for example the driver's depth/image_raw or depth_registered topic."
+        )
     dtype = _DEPTH[enc]
     px = _plane(msg, 1, dtype, "depth")[:, :, 0]
     return px.astype(np.uint16 if dtype == "u2" else np.float32)
@@ -107,8 +125,14 @@ def rgb_to_fields(frame: np.ndarray, encoding: str = "rgb8") -> dict[str, Any]:
     else:
         raise InvalidImageError(f"rgb_to_fields writes rgb8, bgr8 or mono8, not {encoding!r}.")
     h, w, c = px.shape
-    return {"height": h, "width": w, "encoding": encoding, "is_bigendian": 0, "step": w * c,
-            "data": np.ascontiguousarray(px).tobytes()}
+    return {
+        "height": h,
+        "width": w,
+        "encoding": encoding,
+        "is_bigendian": 0,
+        "step": w * c,
+        "data": np.ascontiguousarray(px).tobytes(),
+    }
 
 
 def depth_to_fields(depth: np.ndarray) -> dict[str, Any]:
@@ -118,8 +142,14 @@ def depth_to_fields(depth: np.ndarray) -> dict[str, Any]:
     enc = "16UC1" if depth.dtype == np.uint16 else "32FC1"
     h, w = depth.shape
     little = np.ascontiguousarray(depth, dtype=depth.dtype.newbyteorder("<"))
-    return {"height": h, "width": w, "encoding": enc, "is_bigendian": 0, "step": w * depth.dtype.itemsize,
-            "data": little.tobytes()}
+    return {
+        "height": h,
+        "width": w,
+        "encoding": enc,
+        "is_bigendian": 0,
+        "step": w * depth.dtype.itemsize,
+        "data": little.tobytes(),
+    }
 
 
 def header_info(msg: Any) -> dict[str, Any]:
@@ -141,8 +171,13 @@ def recognition_json(predictions: Sequence[Prediction], frame: dict[str, Any] | 
     before the first image.
     """
     best = predictions[0] if predictions else None
-    return json.dumps({"label": best.label if best else None, "score": round(best.score, 6) if best else None,
-                       "tier": best.tier if best else None,
-                       "predictions": [{"label": p.label, "score": round(p.score, 6), "tier": p.tier}
-                                       for p in predictions[:top]],
-                       "frame": frame}, ensure_ascii=False)
+    return json.dumps(
+        {
+            "label": best.label if best else None,
+            "score": round(best.score, 6) if best else None,
+            "tier": best.tier if best else None,
+            "predictions": [{"label": p.label, "score": round(p.score, 6), "tier": p.tier} for p in predictions[:top]],
+            "frame": frame,
+        },
+        ensure_ascii=False,
+    )

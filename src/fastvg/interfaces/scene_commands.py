@@ -1,4 +1,5 @@
 """`fastvg evaluate-scenes`: grounding (locate, detect, pointing, left / right) on scenes composed from a folder."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,14 +13,20 @@ from fastvg.interfaces.options import add_model_options
 def register(sub: argparse._SubParsersAction) -> None:
     """Add `evaluate-scenes`."""
     p = sub.add_parser(
-        "evaluate-scenes", help="grounding on scenes composed from an ImageFolder tree (locate, detect, pointing)",
+        "evaluate-scenes",
+        help="grounding on scenes composed from an ImageFolder tree (locate, detect, pointing)",
         description="Compose 640 x 480 scenes of 2 to 4 object images on plain or textured backgrounds, teach "
-                    "every label from its first --shots images (never in a scene) and report localisation, "
-                    "detect precision / recall, pointed naming and left / right answers (docs/grounding.md).")
+        "every label from its first --shots images (never in a scene) and report localisation, "
+        "detect precision / recall, pointed naming and left / right answers (docs/grounding.md).",
+    )
     p.add_argument("dataset", help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota")
     add_model_options(p)
-    p.add_argument("--objects", default="2..4", metavar="N..M",
-                   help="objects per scene: a range 2..4, a list 2,4 or one number (default 2..4)")
+    p.add_argument(
+        "--objects",
+        default="2..4",
+        metavar="N..M",
+        help="objects per scene: a range 2..4, a list 2,4 or one number (default 2..4)",
+    )
     p.add_argument("--scenes", type=int, default=50, help="scenes per number of objects (default 50)")
     p.add_argument("--shots", type=int, default=5, help="images per label taught, never in a scene (default 5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the scenes (default 0)")
@@ -38,8 +45,9 @@ def parse_objects(text: str) -> tuple[int, ...]:
     except ValueError:
         values = ()
     if not values or any(not 1 <= v <= 8 for v in values):
-        raise FastvgError(f"--objects takes a range such as 2..4, a list such as 2,4 or one number "
-                          f"from 1 to 8, got {text!r}.")
+        raise FastvgError(
+            f"--objects takes a range such as 2..4, a list such as 2,4 or one number from 1 to 8, got {text!r}."
+        )
     return values
 
 
@@ -49,15 +57,28 @@ def _pct(x: object) -> str:
 
 def markdown_table(rows: list[dict[str, object]]) -> str:
     """The figures of evaluate-scenes (SceneReport.as_dict()["rows"]) as a markdown table."""
-    lines = ["| objects | scenes | proposals IoU >= 0.5 | true box named | centre in box | IoU >= 0.5 | "
-             "detect precision | detect recall | pointed naming | single-object | single unchanged | "
-             "left/right (asked) | detect ms |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| objects | scenes | proposals IoU >= 0.5 | true box named | centre in box | IoU >= 0.5 | "
+        "detect precision | detect recall | pointed naming | single-object | single unchanged | "
+        "left/right (asked) | detect ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         cells = [str(r["objects"]), str(r["scenes"])]
-        cells += [_pct(r[k]) for k in ("proposal_recall", "true_box_named", "centre_in_box", "iou_50",
-                                       "detect_precision", "detect_recall", "pointed_accuracy", "single_accuracy",
-                                       "single_unchanged")]
+        cells += [
+            _pct(r[k])
+            for k in (
+                "proposal_recall",
+                "true_box_named",
+                "centre_in_box",
+                "iou_50",
+                "detect_precision",
+                "detect_recall",
+                "pointed_accuracy",
+                "single_accuracy",
+                "single_unchanged",
+            )
+        ]
         ms = float(r["detect_ms"])  # type: ignore[arg-type]
         cells += [f"{_pct(r['left_right'])} ({r['left_right_asked']})", f"{ms:.0f}"]
         lines.append("| " + " | ".join(cells) + " |")
@@ -72,13 +93,22 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
         raise FastvgError("--scenes must be at least 1.")
     if args.shots < 1:
         raise FastvgError("--shots must be at least 1.")
-    report = evaluate_scenes(args.dataset, objects=parse_objects(args.objects), scenes=args.scenes,
-                             shots=args.shots, seed=args.seed, encoder=args.encoder, head=args.head)
+    report = evaluate_scenes(
+        args.dataset,
+        objects=parse_objects(args.objects),
+        scenes=args.scenes,
+        shots=args.shots,
+        seed=args.seed,
+        encoder=args.encoder,
+        head=args.head,
+    )
     if args.json:
         print(json.dumps(report.as_dict()))
         return 0
-    print(f"{report.dataset}: {report.labels} labels taught from {report.shots} images each; encoder "
-          f"{report.encoder}, head {report.head}, seed {report.seed}")
+    print(
+        f"{report.dataset}: {report.labels} labels taught from {report.shots} images each; encoder "
+        f"{report.encoder}, head {report.head}, seed {report.seed}"
+    )
     print()
     print(markdown_table([asdict(r) for r in report.rows]))
     return 0

@@ -1,4 +1,5 @@
 """The agent's knowledge on disk: labelled examples, their images and features."""
+
 from fastvg.memory.labels import normalise_label, spoken_label
 from fastvg.memory.store import CheckReport, Example, Memory
 

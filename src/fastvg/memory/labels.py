@@ -6,6 +6,7 @@ Text from outside that is stored but is not a label (an example's source: a
 file or zip member name) is cleaned with :func:`clean_text`; whatever a command
 prints that came from outside goes through :func:`printable`.
 """
+
 from __future__ import annotations
 
 import re
@@ -31,16 +32,18 @@ def normalise_label(text: str) -> str:
         if unicodedata.category(ch) in _FORBIDDEN_CATEGORIES and ch not in " \t":
             raise InvalidLabelError(
                 f"The label {shown!r} holds a control or invisible character (U+{ord(ch):04X}); "
-                "use letters, digits and spaces.")
+                "use letters, digits and spaces."
+            )
     if "/" in text or "\\" in text:
         raise InvalidLabelError(f"The label {shown!r} holds a slash; labels cannot be paths. Use a plain name.")
     label = unicodedata.normalize("NFC", text).strip().lower()
     label = _SEPARATORS.sub("_", label).strip("_")
     if not label:
-        raise InvalidLabelError("The label is empty; tell me a name, for example \"This is an apple\".")
+        raise InvalidLabelError('The label is empty; tell me a name, for example "This is an apple".')
     if len(label) > MAX_LABEL_CHARS:
         raise InvalidLabelError(
-            f"The label is {len(label)} characters long; the limit is {MAX_LABEL_CHARS}. Use a shorter name.")
+            f"The label is {len(label)} characters long; the limit is {MAX_LABEL_CHARS}. Use a shorter name."
+        )
     if set(label) <= {".", "_"}:
         raise InvalidLabelError(f"The label {shown!r} is only dots; use a real name.")
     if label.startswith("."):
@@ -73,6 +76,15 @@ def printable(text: object) -> str:
     s = str(text)
     if all(unicodedata.category(ch) not in _FORBIDDEN_CATEGORIES for ch in s):
         return s
-    return "".join(ch if unicodedata.category(ch) not in _FORBIDDEN_CATEGORIES
-                   else (f"\\x{ord(ch):02x}" if ord(ch) < 0x100 else f"\\u{ord(ch):04x}" if ord(ch) < 0x10000
-                         else f"\\U{ord(ch):08x}") for ch in s)
+    return "".join(
+        ch
+        if unicodedata.category(ch) not in _FORBIDDEN_CATEGORIES
+        else (
+            f"\\x{ord(ch):02x}"
+            if ord(ch) < 0x100
+            else f"\\u{ord(ch):04x}"
+            if ord(ch) < 0x10000
+            else f"\\U{ord(ch):08x}"
+        )
+        for ch in s
+    )

@@ -19,6 +19,7 @@ images/ before the row that names it commits. A crash can therefore leave an
 image without a row (an unfinished write, whose reply was never given), never a
 row without its image; opening the memory for writing removes such leftovers.
 """
+
 from __future__ import annotations
 
 import fcntl
@@ -57,8 +58,17 @@ SNAPSHOT_MIN_EXAMPLES = 2000
 #: Frames larger than this on their long side are stored downscaled (a camera frame is kept whole).
 MAX_STORED_SIDE = 1024
 #: What a memory directory holds; a folder holding anything else and no memory.sqlite3 is not a memory.
-MEMORY_NAMES = frozenset({"memory.sqlite3", "memory.sqlite3-wal", "memory.sqlite3-shm", "memory.sqlite3-journal",
-                          "images", "features", "lock"})
+MEMORY_NAMES = frozenset(
+    {
+        "memory.sqlite3",
+        "memory.sqlite3-wal",
+        "memory.sqlite3-shm",
+        "memory.sqlite3-journal",
+        "images",
+        "features",
+        "lock",
+    }
+)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -94,9 +104,17 @@ class Example:
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form (the image path is relative to the memory directory)."""
-        return {"id": self.id, "uid": self.uid, "label": self.label, "image": self.image,
-                "sha256": self.image_sha256, "width": self.width, "height": self.height,
-                "created": self.created, "source": self.source}
+        return {
+            "id": self.id,
+            "uid": self.uid,
+            "label": self.label,
+            "image": self.image,
+            "sha256": self.image_sha256,
+            "width": self.width,
+            "height": self.height,
+            "created": self.created,
+            "source": self.source,
+        }
 
 
 @dataclass
@@ -182,8 +200,10 @@ def _foreign(d: Path) -> str:
     with os.scandir(d) as entries:
         names = sorted(e.name for e in itertools.islice(entries, 50) if e.name not in MEMORY_NAMES)
     shown = ", ".join(repr(n) for n in names[:3]) + (", ..." if len(names) > 3 else "")
-    return (f"{d} is not a fastvg memory: it holds other files ({shown}). fastvg will not turn it into one; "
-            "pass a new or empty folder to --memory, or the folder of an existing memory.")
+    return (
+        f"{d} is not a fastvg memory: it holds other files ({shown}). fastvg will not turn it into one; "
+        "pass a new or empty folder to --memory, or the folder of an existing memory."
+    )
 
 
 def _prepared(frame: np.ndarray, label: str) -> tuple[str, np.ndarray, str]:
@@ -250,7 +270,8 @@ class Memory:
             os.close(lock_fd)
             raise MemoryInUseError(
                 f"The memory {d} is in use by process {holder}. Close that fastvg first, "
-                "or pass another folder with --memory.") from None
+                "or pass another folder with --memory."
+            ) from None
         os.ftruncate(lock_fd, 0)
         os.pwrite(lock_fd, str(os.getpid()).encode(), 0)
         try:
@@ -260,8 +281,7 @@ class Memory:
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=FULL")
             conn.executescript(_SCHEMA)
-            conn.execute("INSERT OR IGNORE INTO meta (key, value) VALUES ('schema_version', ?)",
-                         (str(SCHEMA_VERSION),))
+            conn.execute("INSERT OR IGNORE INTO meta (key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
             conn.commit()
         except sqlite3.DatabaseError as exc:
             os.close(lock_fd)
@@ -376,8 +396,9 @@ class Memory:
         """An example's frame as RGB uint8."""
         return load_image(self.image_path(example), max_side=None)  # as stored: its hash must match
 
-    def feature_matrix(self, encoder: Encoder, labels: Iterable[str] | None = None
-                       ) -> tuple[np.ndarray, list[str], list[int]]:
+    def feature_matrix(
+        self, encoder: Encoder, labels: Iterable[str] | None = None
+    ) -> tuple[np.ndarray, list[str], list[int]]:
         """Features (n, dim), labels and example ids of the examples of the given labels (default all).
 
         Stored features are read in bulk: from the feature snapshot where it
@@ -400,7 +421,7 @@ class Memory:
         if missing:
             with bar(len(missing), desc=f"encoding memory with {encoder.name}", unit="img") as pb:
                 for start in range(0, len(missing), 32):
-                    chunk = missing[start:start + 32]
+                    chunk = missing[start : start + 32]
                     feats = encoder.encode([self.load_image(e) for e in chunk])
                     new = {e.image_sha256: feats[i] for i, e in enumerate(chunk)}
                     found.update(new)
@@ -425,7 +446,8 @@ class Memory:
         rows = self._conn.execute(
             "SELECT e.seq, f.vector FROM examples e LEFT JOIN features f "
             "ON f.encoder=? AND f.image_sha256=e.image_sha256 AND f.dim=? WHERE e.seq > ? ORDER BY e.seq",
-            (encoder.name, encoder.dim, after)).fetchall()
+            (encoder.name, encoder.dim, after),
+        ).fetchall()
         size = 4 * encoder.dim
         if len(rows) != len(keys) - covered or not all(v is not None and len(v) == size for _, v in rows):
             return None
@@ -439,8 +461,9 @@ class Memory:
         return out
 
     # ----------------------------------------------------------------- writing
-    def add(self, frame: np.ndarray, label: str, source: str = "camera",
-            features: dict[str, np.ndarray] | None = None) -> Example:
+    def add(
+        self, frame: np.ndarray, label: str, source: str = "camera", features: dict[str, np.ndarray] | None = None
+    ) -> Example:
         """Store a frame under a label (normalised here), with its features per encoder name.
 
         Returns the stored example once it is durable: image fsynced and renamed, row committed.
@@ -463,7 +486,8 @@ class Memory:
                 cur = self._conn.execute(
                     "INSERT INTO examples (uid, label, image, image_sha256, width, height, created, source) "
                     "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                    (uid, label, rel, digest, frame.shape[1], frame.shape[0], time.time(), source))
+                    (uid, label, rel, digest, frame.shape[1], frame.shape[0], time.time(), source),
+                )
                 if features:
                     for enc, vec in features.items():
                         self.features.put_many(enc, {digest: vec}, commit=False)
@@ -471,11 +495,13 @@ class Memory:
             (self.directory / rel).unlink(missing_ok=True)
             raise
         self._counted([label], +1)
-        return Example(_rowid(cur), uid, label, rel, digest, frame.shape[1], frame.shape[0],
-                       time.time(), source)
+        return Example(_rowid(cur), uid, label, rel, digest, frame.shape[1], frame.shape[0], time.time(), source)
 
-    def add_many(self, items: Sequence[tuple[np.ndarray, str, str]],
-                 features: Sequence[dict[str, np.ndarray] | None] | None = None) -> list[Example]:
+    def add_many(
+        self,
+        items: Sequence[tuple[np.ndarray, str, str]],
+        features: Sequence[dict[str, np.ndarray] | None] | None = None,
+    ) -> list[Example]:
         """Store many (frame, label, source) at once, with the guarantees of :meth:`add` and one disk sync.
 
         Every PNG is written under images/.tmp, the whole batch is flushed to
@@ -506,11 +532,13 @@ class Memory:
                     cur = self._conn.execute(
                         "INSERT INTO examples (uid, label, image, image_sha256, width, height, created, source) "
                         "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                        (uid, label, rel, digest, frame.shape[1], frame.shape[0], created, source))
+                        (uid, label, rel, digest, frame.shape[1], frame.shape[0], created, source),
+                    )
                     for enc, vec in ((features[i] or {}) if features is not None else {}).items():
                         self.features.put_many(enc, {digest: vec}, commit=False)
-                    out.append(Example(_rowid(cur), uid, label, rel, digest, frame.shape[1],
-                                       frame.shape[0], created, source))
+                    out.append(
+                        Example(_rowid(cur), uid, label, rel, digest, frame.shape[1], frame.shape[0], created, source)
+                    )
         except BaseException:
             for uid, *_ in planned:
                 (self.images_dir / ".tmp" / f"{uid}.png").unlink(missing_ok=True)
@@ -543,7 +571,8 @@ class Memory:
             self._conn.executemany(
                 "DELETE FROM features WHERE image_sha256=? AND NOT EXISTS "
                 "(SELECT 1 FROM examples WHERE examples.image_sha256=features.image_sha256)",
-                [(e.image_sha256,) for e in examples])
+                [(e.image_sha256,) for e in examples],
+            )
         self._counted([e.label for e in examples], -1)
         for e in examples:
             (self.directory / e.image).unlink(missing_ok=True)
@@ -583,8 +612,13 @@ class Memory:
         return cur.rowcount
 
     # ------------------------------------------------------- ImageFolder trees
-    def import_folder(self, root: str | Path, per_label: int | None = None, encoder: Encoder | None = None,
-                      source_prefix: str = "import") -> ImportReport:
+    def import_folder(
+        self,
+        root: str | Path,
+        per_label: int | None = None,
+        encoder: Encoder | None = None,
+        source_prefix: str = "import",
+    ) -> ImportReport:
         """Add the images of an ImageFolder tree (``<label>/<image>``), the first per_label of each label.
 
         Images already stored under the same label are skipped, so an import
@@ -618,9 +652,15 @@ class Memory:
         added, skipped = self.import_frames(decoded(), encoder, total=len(plan), desc=f"importing {root.name}")
         return ImportReport(added, skipped, refused, self.labels())
 
-    def import_frames(self, items: Iterable[tuple[str, np.ndarray, str]], encoder: Encoder | None = None,
-                      total: int | None = None, desc: str = "importing", *, batch_size: int = 32
-                      ) -> tuple[int, int]:
+    def import_frames(
+        self,
+        items: Iterable[tuple[str, np.ndarray, str]],
+        encoder: Encoder | None = None,
+        total: int | None = None,
+        desc: str = "importing",
+        *,
+        batch_size: int = 32,
+    ) -> tuple[int, int]:
         """Add (label, frame, source) items in batches of batch_size (one disk sync and, with an encoder,
         one encoder call per batch), skipping frames already stored under the same label.
 
@@ -635,12 +675,16 @@ class Memory:
         added = skipped = 0
         batch: list[tuple[np.ndarray, str, str]] = []
         with bar(total or 0, desc=desc, unit="img") as pb:
+
             def flush() -> None:
                 nonlocal added
                 if batch:
                     feats = encoder.encode([f for f, _, _ in batch]) if encoder else None
-                    vecs = [{encoder.name: feats[i]} for i in range(len(batch))] \
-                        if (encoder and feats is not None) else None
+                    vecs = (
+                        [{encoder.name: feats[i]} for i in range(len(batch))]
+                        if (encoder and feats is not None)
+                        else None
+                    )
                     self.add_many(batch, vecs)  # prepares each again: a hash, no resize (cheap)
                     added += len(batch)
                     pb.update(len(batch))
@@ -676,8 +720,9 @@ class Memory:
             name = f"{e.label}/{e.id:06d}.png"
             shutil.copyfile(self.image_path(e), out / name)
             manifest.append({"file": name, **e.as_dict()})
-        (out / "manifest.json").write_text(json.dumps({"fastvg_memory": SCHEMA_VERSION, "examples": manifest},
-                                                      indent=1))
+        (out / "manifest.json").write_text(
+            json.dumps({"fastvg_memory": SCHEMA_VERSION, "examples": manifest}, indent=1)
+        )
         return len(exs)
 
     # ----------------------------------------------------------------- checking
@@ -695,8 +740,11 @@ class Memory:
         if self.readonly and missing and begun:
             # a writer may have deleted an example after the snapshot was read: its image is then gone
             # with its row, which is not damage; look again, outside the snapshot
-            gone = {eid for eid, _ in missing
-                    if self._conn.execute("SELECT 1 FROM examples WHERE seq=?", (eid,)).fetchone() is None}
+            gone = {
+                eid
+                for eid, _ in missing
+                if self._conn.execute("SELECT 1 FROM examples WHERE seq=?", (eid,)).fetchone() is None
+            }
             for eid, msg in missing:
                 if eid in gone:
                     rep.problems.remove(msg)
@@ -731,10 +779,11 @@ class Memory:
             if image_hash(frame) != e.image_sha256:
                 rep.problems.append(f"example {e.id} ({e.label}): image {e.image} does not match its checksum")
         hashes = {e.image_sha256 for e in exs}
-        for enc, in self._conn.execute("SELECT DISTINCT encoder FROM features").fetchall():
+        for (enc,) in self._conn.execute("SELECT DISTINCT encoder FROM features").fetchall():
             stored = self.features.get_many(enc, sorted(hashes))
-            rows = self._conn.execute("SELECT COUNT(*), COUNT(DISTINCT dim) FROM features WHERE encoder=?",
-                                      (enc,)).fetchone()
+            rows = self._conn.execute(
+                "SELECT COUNT(*), COUNT(DISTINCT dim) FROM features WHERE encoder=?", (enc,)
+            ).fetchone()
             rep.encoders[enc] = len(stored)
             if rows[1] > 1:
                 rep.problems.append(f"features of {enc} have {rows[1]} different sizes")
@@ -750,14 +799,17 @@ class Memory:
         if encoder is not None and exs:
             stored = self.features.get_many(encoder.name, sorted(hashes))
             for start in range(0, len(exs), 32):
-                chunk = [e for e in exs[start:start + 32] if e.image_sha256 in stored and self.image_path(e).is_file()]
+                chunk = [
+                    e for e in exs[start : start + 32] if e.image_sha256 in stored and self.image_path(e).is_file()
+                ]
                 if not chunk:
                     continue
                 fresh = encoder.encode([self.load_image(e) for e in chunk])
                 for i, e in enumerate(chunk):
                     if float(np.max(np.abs(fresh[i] - stored[e.image_sha256]))) > tolerance:
-                        rep.problems.append(f"example {e.id} ({e.label}): stored {encoder.name} features "
-                                            "differ from its image's")
+                        rep.problems.append(
+                            f"example {e.id} ({e.label}): stored {encoder.name} features differ from its image's"
+                        )
         named = {e.image for e in exs}
         if self.images_dir.is_dir():
             for p in self.images_dir.iterdir():

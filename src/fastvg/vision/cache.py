@@ -4,6 +4,7 @@ The cache is one SQLite table. The memory store keeps its examples' features in
 the same table of its own database; data sets (evaluate, experiments) use a
 cache file in the per-user cache directory.
 """
+
 from __future__ import annotations
 
 import sqlite3
@@ -54,7 +55,7 @@ class FeatureCache:
         found: dict[str, np.ndarray] = {}
         with self._lock:
             for start in range(0, len(hashes), 500):
-                chunk = list(hashes[start:start + 500])
+                chunk = list(hashes[start : start + 500])
                 marks = ",".join("?" * len(chunk))
                 rows = self._conn.execute(
                     f"SELECT image_sha256, dim, vector FROM features WHERE encoder=? AND image_sha256 IN ({marks})",
@@ -68,11 +69,13 @@ class FeatureCache:
 
     def put_many(self, encoder: str, items: dict[str, np.ndarray], commit: bool = True) -> None:
         """Store vectors (float32) under (encoder, hash); existing ones are replaced."""
-        rows = [(encoder, h, int(v.shape[0]), np.ascontiguousarray(v, dtype=np.float32).tobytes())
-                for h, v in items.items()]
+        rows = [
+            (encoder, h, int(v.shape[0]), np.ascontiguousarray(v, dtype=np.float32).tobytes()) for h, v in items.items()
+        ]
         with self._lock:
             self._conn.executemany(
-                "INSERT OR REPLACE INTO features (encoder, image_sha256, dim, vector) VALUES (?, ?, ?, ?)", rows)
+                "INSERT OR REPLACE INTO features (encoder, image_sha256, dim, vector) VALUES (?, ?, ?, ?)", rows
+            )
             if commit:
                 self._conn.commit()
 
@@ -82,8 +85,14 @@ class FeatureCache:
             self._conn.close()
 
 
-def encode_frames(encoder: Encoder, frames: Sequence[np.ndarray], cache: FeatureCache | None = None,
-                  hashes: Sequence[str] | None = None, desc: str = "encoding", batch_size: int = 32) -> np.ndarray:
+def encode_frames(
+    encoder: Encoder,
+    frames: Sequence[np.ndarray],
+    cache: FeatureCache | None = None,
+    hashes: Sequence[str] | None = None,
+    desc: str = "encoding",
+    batch_size: int = 32,
+) -> np.ndarray:
     """Features (n, dim) of frames, taking cached ones and encoding (in batches) and caching the rest."""
     hashes = list(hashes) if hashes is not None else [image_hash(f) for f in frames]
     out = np.empty((len(frames), encoder.dim), dtype=np.float32)
@@ -95,7 +104,7 @@ def encode_frames(encoder: Encoder, frames: Sequence[np.ndarray], cache: Feature
     if missing:
         with bar(len(missing), desc=desc, unit="img") as pb:
             for start in range(0, len(missing), batch_size):
-                idx = missing[start:start + batch_size]
+                idx = missing[start : start + batch_size]
                 feats = encoder.encode([frames[i] for i in idx])
                 out[idx] = feats
                 if cache is not None:
@@ -104,9 +113,14 @@ def encode_frames(encoder: Encoder, frames: Sequence[np.ndarray], cache: Feature
     return out
 
 
-def encode_files(encoder: Encoder, paths: Sequence[Path], cache: FeatureCache | None = None,
-                 desc: str = "encoding", batch_size: int = 32,
-                 unusable: list[tuple[Path, str]] | None = None) -> np.ndarray:
+def encode_files(
+    encoder: Encoder,
+    paths: Sequence[Path],
+    cache: FeatureCache | None = None,
+    desc: str = "encoding",
+    batch_size: int = 32,
+    unusable: list[tuple[Path, str]] | None = None,
+) -> np.ndarray:
     """Features (n, dim) of image files; files whose pixels were seen before are not re-encoded.
 
     Files are decoded one batch at a time, so a large folder never sits in memory whole.
@@ -120,7 +134,7 @@ def encode_files(encoder: Encoder, paths: Sequence[Path], cache: FeatureCache | 
     with bar(len(paths), desc=desc, unit="img") as pb:
         for start in range(0, len(paths), batch_size):
             frames = []
-            for p in paths[start:start + batch_size]:
+            for p in paths[start : start + batch_size]:
                 try:
                     frames.append(load_image(p))
                 except InvalidImageError as exc:

@@ -16,6 +16,7 @@ directory. Two encoders are registered:
 Both are loaded by :func:`fastvg.vision.encoders.load_encoder` once their
 checkpoint exists; the error otherwise says which command trains it.
 """
+
 from __future__ import annotations
 
 import logging
@@ -55,8 +56,7 @@ class Conv4Spec:
 
 
 CONV4_SPECS: dict[str, Conv4Spec] = {
-    "conv4-omniglot": Conv4Spec("conv4-omniglot", channels=1, input_size=28,
-                                trained_by="fastvg experiment 1"),
+    "conv4-omniglot": Conv4Spec("conv4-omniglot", channels=1, input_size=28, trained_by="fastvg experiment 1"),
     "conv4-sota": Conv4Spec("conv4-sota", channels=3, input_size=84, trained_by="fastvg experiment 3"),
 }
 
@@ -68,15 +68,20 @@ def build_conv4(channels: int, filters: int = CONV4_DIM):  # -> torch.nn.Sequent
     layers: list[nn.Module] = []
     c_in = channels
     for _ in range(4):
-        layers += [nn.Conv2d(c_in, filters, 3, padding=1), nn.BatchNorm2d(filters), nn.ReLU(inplace=True),
-                   nn.MaxPool2d(2)]
+        layers += [
+            nn.Conv2d(c_in, filters, 3, padding=1),
+            nn.BatchNorm2d(filters),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(2),
+        ]
         c_in = filters
     layers += [nn.AdaptiveAvgPool2d(1), nn.Flatten()]
     return nn.Sequential(*layers)
 
 
-def conv4_input(images: Sequence[np.ndarray] | np.ndarray, channels: int, size: int,
-                mean: Sequence[float], std: Sequence[float]) -> np.ndarray:
+def conv4_input(
+    images: Sequence[np.ndarray] | np.ndarray, channels: int, size: int, mean: Sequence[float], std: Sequence[float]
+) -> np.ndarray:
     """Preprocessing of a Conv-4: resize to size x size, greyscale if channels == 1, standardise; NCHW float32.
 
     Images are RGB (h, w, 3) or greyscale (h, w) uint8 arrays of any size (or one
@@ -126,8 +131,9 @@ def load_checkpoint(path: Path) -> tuple[dict, dict, str]:
     digest = file_sha256(path)
     expected = sums.read_text().split()[0]
     if digest != expected:
-        raise FastvgError(f"The checkpoint {path} does not match its checksum ({sums.name}); delete both files "
-                          "and train it again.")
+        raise FastvgError(
+            f"The checkpoint {path} does not match its checksum ({sums.name}); delete both files and train it again."
+        )
     blob = torch.load(path, map_location="cpu", weights_only=True)
     return blob["state_dict"], blob["meta"], digest
 
@@ -137,8 +143,7 @@ class Conv4Encoder:
 
     dim = CONV4_DIM
 
-    def __init__(self, spec: Conv4Spec, state_dict: dict, meta: dict, sha256: str = "",
-                 batch_size: int = 256) -> None:
+    def __init__(self, spec: Conv4Spec, state_dict: dict, meta: dict, sha256: str = "", batch_size: int = 256) -> None:
         import torch
 
         self.spec = spec
@@ -163,10 +168,9 @@ class Conv4Encoder:
         out = np.empty((len(images), self.dim), dtype=np.float32)
         with self._lock, torch.inference_mode():
             for start in range(0, len(images), self.batch_size):
-                chunk = images[start:start + self.batch_size]
-                x = conv4_input(chunk, self.spec.channels, self.spec.input_size,
-                                self.meta["mean"], self.meta["std"])
-                out[start:start + len(chunk)] = self._model(torch.from_numpy(x)).numpy()
+                chunk = images[start : start + self.batch_size]
+                x = conv4_input(chunk, self.spec.channels, self.spec.input_size, self.meta["mean"], self.meta["std"])
+                out[start : start + len(chunk)] = self._model(torch.from_numpy(x)).numpy()
         return out
 
 
@@ -195,10 +199,18 @@ class TrainReport:
     history: list[float] = field(default_factory=list)
 
 
-def train_conv4(images: np.ndarray, labels: np.ndarray, channels: int, time_budget_s: float,
-                max_epochs: int = 50, batch_size: int = 128, lr: float = 1e-3, seed: int = 0,
-                augment: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
-                desc: str = "training conv4"):  # -> tuple[torch.nn.Sequential, TrainReport, dict]
+def train_conv4(
+    images: np.ndarray,
+    labels: np.ndarray,
+    channels: int,
+    time_budget_s: float,
+    max_epochs: int = 50,
+    batch_size: int = 128,
+    lr: float = 1e-3,
+    seed: int = 0,
+    augment: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+    desc: str = "training conv4",
+):  # -> tuple[torch.nn.Sequential, TrainReport, dict]
     """Train a Conv-4 from scratch as a classifier (a linear layer on its 64-d feature) over labels.
 
     images: (n, channels, size, size) float32, already standardised (see conv4_input);
@@ -232,7 +244,7 @@ def train_conv4(images: np.ndarray, labels: np.ndarray, channels: int, time_budg
             order = rng.permutation(len(images))
             correct = seen = 0
             for b in range(steps_per_epoch):
-                idx = order[b * batch_size:(b + 1) * batch_size]
+                idx = order[b * batch_size : (b + 1) * batch_size]
                 xb = x_all[idx]
                 if augment is not None:
                     xb = torch.from_numpy(augment(xb.numpy(), rng))
@@ -262,12 +274,27 @@ def train_conv4(images: np.ndarray, labels: np.ndarray, channels: int, time_budg
                 break
     seconds = time.perf_counter() - start
     net = net.to(memory_format=torch.contiguous_format).eval()
-    report = TrainReport(epochs=round(steps / steps_per_epoch, 2), steps=steps, seconds=round(seconds, 2),
-                         loss=round(loss_v, 4), train_accuracy=round(correct / max(seen, 1), 4), history=history)
+    report = TrainReport(
+        epochs=round(steps / steps_per_epoch, 2),
+        steps=steps,
+        seconds=round(seconds, 2),
+        loss=round(loss_v, 4),
+        train_accuracy=round(correct / max(seen, 1), 4),
+        history=history,
+    )
     log.info("trained %s: %s", desc, report)
-    meta = {"channels": channels, "input_size": int(images.shape[-1]), "classes": n_classes,
-            "epochs": report.epochs, "steps": steps, "train_seconds": report.seconds, "seed": seed,
-            "time_budget_s": time_budget_s, "train_accuracy": report.train_accuracy, "loss": report.loss}
+    meta = {
+        "channels": channels,
+        "input_size": int(images.shape[-1]),
+        "classes": n_classes,
+        "epochs": report.epochs,
+        "steps": steps,
+        "train_seconds": report.seconds,
+        "seed": seed,
+        "time_budget_s": time_budget_s,
+        "train_accuracy": report.train_accuracy,
+        "loss": report.loss,
+    }
     return net, report, meta
 
 

@@ -12,6 +12,7 @@ Depth comes as ROS publishes it (REP 118): uint16 in millimetres (``16UC1``)
 or float32 in metres (``32FC1``). A zero, NaN or infinite depth is no reading
 and counts as background, as does any pixel the shifted map does not cover.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -98,7 +99,8 @@ class DepthFilter:
         """A copy of the RGB frame with every pixel outside [near, far] painted white."""
         if not isinstance(frame, np.ndarray) or frame.ndim != 3:
             raise InvalidImageError(
-                f"The depth filter needs an RGB frame (h, w, 3), got {getattr(frame, 'shape', None)}.")
+                f"The depth filter needs an RGB frame (h, w, 3), got {getattr(frame, 'shape', None)}."
+            )
         keep = self.mask(depth, frame.shape[0], frame.shape[1])
         out = frame.copy()
         out[~keep] = WHITE

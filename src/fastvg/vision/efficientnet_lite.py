@@ -5,6 +5,7 @@ backend and the registry) and :mod:`fastvg.vision.onnx_backend` both import it,
 and it imports neither, so the two backends have no import cycle. torch is
 imported only inside :func:`load_torch_model`.
 """
+
 from __future__ import annotations
 
 import contextlib

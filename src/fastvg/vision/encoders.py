@@ -8,6 +8,7 @@ downloaded at run time.
 
 Use :func:`load_encoder`; :func:`available_encoders` lists the names.
 """
+
 from __future__ import annotations
 
 import logging
@@ -77,26 +78,36 @@ class TorchEfficientNetLite:
         out = np.empty((len(images), out_dim), dtype=np.float32)
         with self._lock, torch.inference_mode():
             for start in range(0, len(images), self.batch_size):
-                chunk = images[start:start + self.batch_size]
+                chunk = images[start : start + self.batch_size]
                 x = torch.from_numpy(efficientnet_lite_input(chunk, self.input_size))
                 if logits:
                     y = self._model(x)
                 else:
                     y = self._model.extract_features(x).mean(dim=(2, 3))
-                out[start:start + len(chunk)] = y.numpy()
+                out[start : start + len(chunk)] = y.numpy()
         return out
 
 
 EncoderFactory = Callable[..., Encoder]
 #: Every encoder by name. Conv-4 encoders are known by the module that registers them, imported on first use.
-ENCODERS: Registry[EncoderFactory] = Registry("encoder", UnknownEncoderError, lazy={
-    "conv4-omniglot": "fastvg.vision.conv4", "conv4-sota": "fastvg.vision.conv4",
-    "colour-histogram": "fastvg.vision.histogram",
-    # int8 EfficientNet-Lite (static ONNX Runtime quantisation), registered by fastvg.vision.quantise
-    **{f"efficientnet-lite{i}-int8{flip}": "fastvg.vision.quantise" for i in (0, 1, 2) for flip in ("", "-flip")},
-    # the same features under the power transform (sqrt), registered by fastvg.vision.power
-    **{f"efficientnet-lite{i}{q}-sqrt{flip}": "fastvg.vision.power"
-       for i in (0, 1, 2) for q in ("", "-int8") for flip in ("", "-flip")}})
+ENCODERS: Registry[EncoderFactory] = Registry(
+    "encoder",
+    UnknownEncoderError,
+    lazy={
+        "conv4-omniglot": "fastvg.vision.conv4",
+        "conv4-sota": "fastvg.vision.conv4",
+        "colour-histogram": "fastvg.vision.histogram",
+        # int8 EfficientNet-Lite (static ONNX Runtime quantisation), registered by fastvg.vision.quantise
+        **{f"efficientnet-lite{i}-int8{flip}": "fastvg.vision.quantise" for i in (0, 1, 2) for flip in ("", "-flip")},
+        # the same features under the power transform (sqrt), registered by fastvg.vision.power
+        **{
+            f"efficientnet-lite{i}{q}-sqrt{flip}": "fastvg.vision.power"
+            for i in (0, 1, 2)
+            for q in ("", "-int8")
+            for flip in ("", "-flip")
+        },
+    },
+)
 _AUTO_BACKEND: dict[str, Callable[[], str]] = {}
 
 
@@ -153,7 +164,7 @@ class FlipAveraged:
         mirrored = [np.ascontiguousarray(f[:, ::-1]) for f in frames]
         feats = self.base.encode(frames + mirrored)
         feats /= np.maximum(np.linalg.norm(feats, axis=1, keepdims=True), 1e-12)
-        return ((feats[:len(frames)] + feats[len(frames):]) / 2).astype(np.float32)
+        return ((feats[: len(frames)] + feats[len(frames) :]) / 2).astype(np.float32)
 
 
 def _flip_factory(spec: EfficientNetLiteSpec) -> EncoderFactory:

@@ -11,6 +11,7 @@ One ``--camera`` string picks a source (see :func:`open_camera`):
 Every source yields RGB uint8 frames, offers ``read()`` for the latest one and
 ``close()``, and is a context manager.
 """
+
 from __future__ import annotations
 
 import os
@@ -24,8 +25,10 @@ import numpy as np
 from fastvg.errors import CameraError, InvalidImageError
 from fastvg.vision.preprocess import list_images, load_image, validate_frame
 
-CAMERA_HELP = ("Pass --camera dir:PATH (a folder of images), image:PATH (one image), a video file, "
-               "or sim (show images with /show PATH).")
+CAMERA_HELP = (
+    "Pass --camera dir:PATH (a folder of images), image:PATH (one image), a video file, "
+    "or sim (show images with /show PATH)."
+)
 
 
 @runtime_checkable
@@ -184,6 +187,8 @@ def open_camera(spec: str) -> _Base:
     if Path(spec).expanduser().is_dir():
         raise CameraError(f"{spec} is a folder; to replay its images pass --camera dir:{spec}.")
     if "/" in spec or "\\" in spec or Path(spec).suffix:  # it names a file, not a camera
-        raise CameraError(f"No video file {spec!r}: it does not exist. Check the path, or use a device number "
-                          f"such as 0. {CAMERA_HELP}")
+        raise CameraError(
+            f"No video file {spec!r}: it does not exist. Check the path, or use a device number "
+            f"such as 0. {CAMERA_HELP}"
+        )
     raise CameraError(f"Unknown camera {spec!r}. Use a device number such as 0. {CAMERA_HELP}")

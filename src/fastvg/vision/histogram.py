@@ -11,6 +11,7 @@ banana: 9 of 10), in about a millisecond per frame with no model to load. It is
 what the tests of the plumbing (web, chat, memory, crash, concurrency, ROS)
 use, so they do not pay for EfficientNet.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -47,8 +48,11 @@ class ColourHistogram:
         out = np.empty((len(images), self.dim), dtype=np.float32)
         for i, img in enumerate(images):
             small = resize_square(validate_frame(img), GRID * CELL)
-            cells = [small[r * CELL:(r + 1) * CELL, c * CELL:(c + 1) * CELL].reshape(-1, 3)
-                     for r in range(GRID) for c in range(GRID)]
+            cells = [
+                small[r * CELL : (r + 1) * CELL, c * CELL : (c + 1) * CELL].reshape(-1, 3)
+                for r in range(GRID)
+                for c in range(GRID)
+            ]
             v = np.sqrt(np.concatenate([_joint_histogram(cell, BINS) for cell in cells]))
             out[i] = v / max(float(np.linalg.norm(v)), 1e-12)
         return out

@@ -17,6 +17,7 @@ kept.
 Features are the torch encoder's (global-average-pooled last conv layer,
 1280-d) within 1e-4; the torch encoder stays the reference and the fallback.
 """
+
 from __future__ import annotations
 
 import functools
@@ -132,9 +133,16 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     buf = io.BytesIO()
     with warnings.catch_warnings(), torch.inference_mode():
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer notices
-        torch.onnx.export(module, (example,), buf, dynamo=False, opset_version=OPSET,  # type: ignore[arg-type]
-                          input_names=["images"], output_names=["features"],
-                          dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}})
+        torch.onnx.export(
+            module,
+            (example,),
+            buf,  # type: ignore[arg-type]  # the stubs omit file objects, which export writes to
+            dynamo=False,
+            opset_version=OPSET,
+            input_names=["images"],
+            output_names=["features"],
+            dynamic_axes={"images": {0: "batch"}, "features": {0: "batch"}},
+        )
     data = buf.getvalue()
     _verify_export(data, module, spec)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -176,7 +184,8 @@ def ensure_onnx_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = None)
     except OSError as exc:
         raise FastvgError(
             f"Cannot write the ONNX model to {path.parent} ({exc.strerror}); set FASTVG_CACHE to a writable "
-            "folder or use the torch backend.") from None
+            "folder or use the torch backend."
+        ) from None
 
 
 class OnnxEfficientNetLite:
@@ -191,8 +200,14 @@ class OnnxEfficientNetLite:
     dim = FEATURE_DIM
     backend = "onnx"
 
-    def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = DEFAULT_THREADS,
-                 cache_dir: Path | None = None, spinning: bool = False) -> None:
+    def __init__(
+        self,
+        spec: EfficientNetLiteSpec,
+        batch_size: int = 32,
+        threads: int = DEFAULT_THREADS,
+        cache_dir: Path | None = None,
+        spinning: bool = False,
+    ) -> None:
         import onnxruntime as ort
 
         self.spec = spec
@@ -224,7 +239,7 @@ class OnnxEfficientNetLite:
         out = np.empty((len(images), self.dim), dtype=np.float32)
         with self._lock:
             for start in range(0, len(images), self.batch_size):
-                chunk = images[start:start + self.batch_size]
+                chunk = images[start : start + self.batch_size]
                 x = efficientnet_lite_input(chunk, self.input_size)
-                out[start:start + len(chunk)] = self._session.run(None, {self._input: x})[0]
+                out[start : start + len(chunk)] = self._session.run(None, {self._input: x})[0]
         return out

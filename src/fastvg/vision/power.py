@@ -12,6 +12,7 @@ it was measured with, on every set (docs/accuracy.md). It fits nothing, so a
 frame is still encoded on its own; the name is its own, so its features never
 mix with the plain encoder's.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -70,9 +71,9 @@ def _register() -> None:
 
     for name in power_names():
         flip = name.endswith("-flip")
-        base = name[:-len("-flip")] if flip else name
+        base = name[: -len("-flip")] if flip else name
         # "auto" is passed on, so the base encoder picks its own backend (ONNX Runtime when installed)
-        register_encoder(name, _factory(base[:-len(SUFFIX)], flip), lambda: "auto")
+        register_encoder(name, _factory(base[: -len(SUFFIX)], flip), lambda: "auto")
 
 
 _register()

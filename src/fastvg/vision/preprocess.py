@@ -21,6 +21,7 @@ on those few threads only (glibc keeps a thread's freed memory for that thread:
 decoding on 40 request threads held 2 GB). Files are read only when they are
 regular files no larger than :data:`MAX_FILE_BYTES`, and never more than that.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -116,8 +117,10 @@ def _plan(img: Image.Image, data: bytes, name: str, max_side: int | None) -> Non
         raise InvalidImageError(f"{name} is empty (0 pixels). Show me the object first.")
     if w < MIN_SIDE or h < MIN_SIDE:
         raise InvalidImageError(f"{name} is {w} x {h} pixels; it needs at least {MIN_SIDE} x {MIN_SIDE}.")
-    too_large = (f"{name} is {w} x {h} pixels ({_megapixels(w * h)}); the limit is {_megapixels(MAX_PIXELS)} "
-                 f"(for example {int(MAX_PIXELS ** 0.5)} x {int(MAX_PIXELS ** 0.5)}).")
+    too_large = (
+        f"{name} is {w} x {h} pixels ({_megapixels(w * h)}); the limit is {_megapixels(MAX_PIXELS)} "
+        f"(for example {int(MAX_PIXELS**0.5)} x {int(MAX_PIXELS**0.5)})."
+    )
     if img.format not in _JPEG_FORMATS:
         if w * h > MAX_PIXELS:
             raise InvalidImageError(f"{too_large} Resize it first, or save it as a JPEG.")
@@ -126,8 +129,9 @@ def _plan(img: Image.Image, data: bytes, name: str, max_side: int | None) -> Non
     if not fits:
         raise InvalidImageError(f"{too_large} Resize it first.")
     if w * h > MAX_PIXELS and _multi_scan(data):
-        raise InvalidImageError(f"{too_large} A progressive JPEG is decoded whole; resize it first, "
-                                "or save it as a baseline JPEG.")
+        raise InvalidImageError(
+            f"{too_large} A progressive JPEG is decoded whole; resize it first, or save it as a baseline JPEG."
+        )
     scale = fits[0]
     if max_side is not None:  # decode no finer than needed to shrink to max_side afterwards
         while scale < 8 and -(-max(w, h) // (2 * scale)) >= max_side:
@@ -145,7 +149,8 @@ def image_size(data: bytes, name: str = "image") -> tuple[int, int]:
             return img.size
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
         raise InvalidImageError(
-            f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file.") from None
+            f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file."
+        ) from None
 
 
 def decode_image(data: bytes, name: str = "image", *, max_side: int | None = MAX_FRAME_SIDE) -> np.ndarray:
@@ -162,9 +167,7 @@ def decode_image(data: bytes, name: str = "image", *, max_side: int | None = MAX
     if not data:
         raise InvalidImageError(f"{name} is empty (0 bytes); give a PNG or JPEG image.")
     if len(data) > MAX_FILE_BYTES:
-        raise InvalidImageError(
-            f"{name} is {len(data) / 2**20:.0f} MiB; the limit is {MAX_FILE_BYTES // 2**20} MiB."
-        )
+        raise InvalidImageError(f"{name} is {len(data) / 2**20:.0f} MiB; the limit is {MAX_FILE_BYTES // 2**20} MiB.")
     data = bytes(data)
     if threading.current_thread().name.startswith(_DECODER_NAME):
         return _decode(data, name, max_side)
@@ -212,8 +215,7 @@ def read_file(path: str | Path, limit: int = MAX_FILE_BYTES, what: str = "image 
     except OSError as exc:
         raise InvalidImageError(f"Cannot read {p}: {exc.strerror}") from None
     except ValueError:  # a NUL byte in the path
-        raise InvalidImageError(f"{str(p)!r} is not a usable file name; give the path of a PNG or JPEG file.") \
-            from None
+        raise InvalidImageError(f"{str(p)!r} is not a usable file name; give the path of a PNG or JPEG file.") from None
     try:
         st = os.fstat(fd)
         if stat.S_ISDIR(st.st_mode):
@@ -261,7 +263,7 @@ def to_rgb_array(img: Image.Image, name: str = "image") -> np.ndarray:
         return validate_frame(convert(img), name)
     out = np.empty((h, w, 3), dtype=np.uint8)
     for top in range(0, h, rows):
-        out[top:top + rows] = convert(img.crop((0, top, w, min(h, top + rows))))
+        out[top : top + rows] = convert(img.crop((0, top, w, min(h, top + rows))))
     return validate_frame(out, name)
 
 
@@ -275,6 +277,7 @@ def _strip_converter(img: Image.Image):  # -> Callable[[Image.Image], np.ndarray
             arr = np.asarray(strip, dtype=np.float64)
             grey = np.clip(arr / top * 255.0 + 0.5, 0, 255).astype(np.uint8)
             return np.repeat(grey[:, :, None], 3, axis=2)
+
         return grey16
     if img.mode == "F":
         lo, hi = (float(v) for v in cast("tuple[float, float]", img.getextrema()))
@@ -287,16 +290,20 @@ def _strip_converter(img: Image.Image):  # -> Callable[[Image.Image], np.ndarray
             arr = np.asarray(strip, dtype=np.float64)
             grey = np.nan_to_num((arr - lo) / (hi - lo or 1.0) * 255.0, nan=0.0, posinf=255.0, neginf=0.0)
             return np.repeat(np.clip(grey, 0, 255).astype(np.uint8)[:, :, None], 3, axis=2)
+
         return grey_float
     if img.mode in ("RGBA", "LA", "PA") or (img.mode == "P" and "transparency" in img.info):
+
         def on_white(strip: Image.Image) -> np.ndarray:
             rgba = strip.convert("RGBA")
             white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
             return np.asarray(Image.alpha_composite(white, rgba).convert("RGB"), dtype=np.uint8)
+
         return on_white
 
     def rgb(strip: Image.Image) -> np.ndarray:
         return np.asarray(strip.convert("RGB"), dtype=np.uint8)
+
     return rgb
 
 
@@ -350,8 +357,9 @@ def fit_within(frame: np.ndarray, max_side: int) -> np.ndarray:
         return frame
     scale = max_side / max(h, w)
     img = Image.fromarray(frame)
-    return np.asarray(img.resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.LANCZOS),
-                      dtype=np.uint8)
+    return np.asarray(
+        img.resize((max(1, round(w * scale)), max(1, round(h * scale))), Image.Resampling.LANCZOS), dtype=np.uint8
+    )
 
 
 def encode_png(frame: np.ndarray) -> bytes:
@@ -368,6 +376,7 @@ def list_images(folder: Path) -> list[Path]:
     def natural(p: Path) -> list[object]:
         return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", p.name)]
 
-    files = [p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")
-             and p.suffix.lower() in IMAGE_SUFFIXES]
+    files = [
+        p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_SUFFIXES
+    ]
     return sorted(files, key=natural)

@@ -14,6 +14,7 @@ random shapes and shading), made from a seed, so no data set is involved and
 none is shipped. The quantised encoder has its own name: its features never mix
 with the float encoder's in a cache or a memory.
 """
+
 from __future__ import annotations
 
 import functools
@@ -61,7 +62,7 @@ def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int =
         alpha = rng.uniform(0.8, 1.4)
         img: np.ndarray = np.empty((size, size, 3), dtype=np.float32)
         for c in range(3):
-            spectrum = (rng.normal(size=radius.shape) + 1j * rng.normal(size=radius.shape)) / radius ** alpha
+            spectrum = (rng.normal(size=radius.shape) + 1j * rng.normal(size=radius.shape)) / radius**alpha
             spectrum[0, 0] = 0
             field = np.fft.irfft2(spectrum, s=(size, size))
             img[:, :, c] = field / (field.std() + 1e-8)
@@ -77,7 +78,7 @@ def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int =
             else:
                 mask = (np.abs(yy - cy) <= ry) & (np.abs(xx - cx) <= rx)
             shade = 1.0 + 0.3 * (yy - cy) * rng.normal()
-            img[mask] = (colour[None, :] * shade[mask][:, None])
+            img[mask] = colour[None, :] * shade[mask][:, None]
         frames.append(np.clip(img, 0, 255).astype(np.uint8))
     return frames
 
@@ -89,8 +90,13 @@ def quantise_recipe() -> str:
     from importlib.metadata import version
 
     h = hashlib.sha256()
-    for part in (inspect.getsource(calibration_frames), inspect.getsource(quantise_onnx), version("onnxruntime"),
-                 str(CALIBRATION_FRAMES), str(CALIBRATION_SEED)):
+    for part in (
+        inspect.getsource(calibration_frames),
+        inspect.getsource(quantise_onnx),
+        version("onnxruntime"),
+        str(CALIBRATION_FRAMES),
+        str(CALIBRATION_SEED),
+    ):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:12]
@@ -111,8 +117,9 @@ def quantise_onnx(float_model: Path, spec: EfficientNetLiteSpec, out: Path) -> P
 
     class _Frames(CalibrationDataReader):
         def __init__(self) -> None:
-            self._batches = iter([efficientnet_lite_input(frames[i:i + 8], spec.input_size)
-                                  for i in range(0, len(frames), 8)])
+            self._batches = iter(
+                [efficientnet_lite_input(frames[i : i + 8], spec.input_size) for i in range(0, len(frames), 8)]
+            )
 
         def get_next(self) -> dict[str, np.ndarray] | None:
             batch = next(self._batches, None)
@@ -124,10 +131,17 @@ def quantise_onnx(float_model: Path, spec: EfficientNetLiteSpec, out: Path) -> P
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(float_model), str(pre), skip_symbolic_shape=True)
         q = Path(tmp) / "q.onnx"
-        quantize_static(str(pre), str(q), _Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
-                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                        calibrate_method=CalibrationMethod.MinMax,
-                        calibration_providers=["CPUExecutionProvider"])
+        quantize_static(
+            str(pre),
+            str(q),
+            _Frames(),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            calibrate_method=CalibrationMethod.MinMax,
+            calibration_providers=["CPUExecutionProvider"],
+        )
         data = q.read_bytes()
     from fastvg.vision.onnx_backend import _write_atomic
 
@@ -148,8 +162,10 @@ def ensure_quantised_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = 
     try:
         quantise_onnx(float_model, spec, path)
     except OSError as exc:
-        raise FastvgError(f"Cannot write the int8 model to {path.parent} ({exc.strerror}); set FASTVG_CACHE to a "
-                          "writable folder or use the float encoder.") from None
+        raise FastvgError(
+            f"Cannot write the int8 model to {path.parent} ({exc.strerror}); set FASTVG_CACHE to a "
+            "writable folder or use the float encoder."
+        ) from None
     for stale in path.parent.glob(f"{spec.name}-*.onnx"):
         if stale != path:
             stale.unlink(missing_ok=True)
@@ -164,8 +180,9 @@ class QuantisedEfficientNetLite:
     dim = 1280
     backend = "onnx-int8"
 
-    def __init__(self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = 2,
-                 cache_dir: Path | None = None) -> None:
+    def __init__(
+        self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = 2, cache_dir: Path | None = None
+    ) -> None:
         import onnxruntime as ort
 
         self.spec = spec
@@ -188,9 +205,9 @@ class QuantisedEfficientNetLite:
         out = np.empty((len(images), self.dim), dtype=np.float32)
         with self._lock:
             for start in range(0, len(images), self.batch_size):
-                chunk = images[start:start + self.batch_size]
+                chunk = images[start : start + self.batch_size]
                 x = efficientnet_lite_input(chunk, self.input_size)
-                out[start:start + len(chunk)] = self._session.run(None, {self._input: x})[0]
+                out[start : start + len(chunk)] = self._session.run(None, {self._input: x})[0]
         return out
 
 

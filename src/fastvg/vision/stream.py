@@ -12,6 +12,7 @@ The mean is of the features as the encoder gave them (not normalised first):
 a head centres features on its support's mean before it normalises, so the
 fused vector must stay on the scale of a single frame's.
 """
+
 from __future__ import annotations
 
 from collections import deque

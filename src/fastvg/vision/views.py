@@ -13,6 +13,7 @@ View names: ``orig`` (the frame itself), ``flip`` (left-right mirror),
 ``c<P>`` (the centred P% crop, resized back: ``c80``), ``fc<P>`` (its mirror),
 ``tl``/``tr``/``bl``/``br`` (the 80% corner crops, resized back).
 """
+
 from __future__ import annotations
 
 import re
@@ -34,7 +35,7 @@ def _resize_to(crop: np.ndarray, height: int, width: int) -> np.ndarray:
 
 
 def _crop(frame: np.ndarray, top: int, left: int, height: int, width: int) -> np.ndarray:
-    return _resize_to(frame[top:top + height, left:left + width], frame.shape[0], frame.shape[1])
+    return _resize_to(frame[top : top + height, left : left + width], frame.shape[0], frame.shape[1])
 
 
 def is_view_name(name: str) -> bool:

@@ -4,6 +4,7 @@ It wires the pieces of this package together: the guard (guard.py) in front, the
 (service.py) in ``app.state.web``, the error handlers (handlers.py), the offline docs and the
 routers of routes/ listed in ``ROUTERS``.
 """
+
 from __future__ import annotations
 
 from importlib import import_module
@@ -46,10 +47,15 @@ def create_app(agent: Agent, settings: WebSettings | None = None, camera: Any = 
     camera: an optional frame source on the server's machine (see ServerCamera), offered to the page.
     """
     settings = settings or WebSettings()
-    app = FastAPI(title="fastvg", version=__version__, docs_url=None, redoc_url=None,
-                  description="Teach a camera-equipped agent the names of objects by showing them. "
-                              "Uploads are multipart/form-data with the image in a field named `image`. "
-                              "Errors are JSON `{\"error\": kind, \"message\": text}`.")
+    app = FastAPI(
+        title="fastvg",
+        version=__version__,
+        docs_url=None,
+        redoc_url=None,
+        description="Teach a camera-equipped agent the names of objects by showing them. "
+        "Uploads are multipart/form-data with the image in a field named `image`. "
+        'Errors are JSON `{"error": kind, "message": text}`.',
+    )
     app.state.web = WebService(agent, settings, ServerCamera(camera) if camera is not None else None)
     app.add_middleware(Guard, settings=settings)
     add_error_handlers(app)

@@ -9,6 +9,7 @@ the store keeps right after decoding; the sum of the members' pixels (read
 from their headers before anything is decoded) is bounded by
 :data:`MAX_ARCHIVE_PIXELS`, as their bytes are by :data:`MAX_EXPANDED_BYTES`.
 """
+
 from __future__ import annotations
 
 import io
@@ -36,10 +37,10 @@ from fastvg.vision.preprocess import (
 #: Most members an imported zip may hold.
 MAX_MEMBERS = 20_000
 #: Most bytes an imported zip may expand to (a zip bomb is refused before anything is decoded).
-MAX_EXPANDED_BYTES = 2 * 1024 ** 3
+MAX_EXPANDED_BYTES = 2 * 1024**3
 #: Most pixels an imported zip's images may hold in all, from their headers (about 8,000 frames of
 #: 1024 x 1024, what an export of a large memory holds): refused before anything is decoded.
-MAX_ARCHIVE_PIXELS = 8 * 1024 ** 3
+MAX_ARCHIVE_PIXELS = 8 * 1024**3
 #: Largest manifest.json read.
 MAX_MANIFEST_BYTES = 64 * 1024 * 1024
 
@@ -74,8 +75,14 @@ class ArchiveImages:
                 except InvalidImageError as exc:
                     self._refused.append(str(exc))
                     continue
-                except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, ValueError,
-                        NotImplementedError) as exc:  # damaged, encrypted or oddly compressed members
+                except (
+                    zipfile.BadZipFile,
+                    OSError,
+                    EOFError,
+                    RuntimeError,
+                    ValueError,
+                    NotImplementedError,
+                ) as exc:  # damaged, encrypted or oddly compressed members
                     self._refused.append(f"{info.filename}: cannot be read from the zip ({exc})")
                     continue
                 yield label, frame, info.filename
@@ -114,8 +121,10 @@ def _manifest_labels(zf: zipfile.ZipFile, prefix: str) -> dict[str, str]:
         return {}
     if info.file_size > MAX_MANIFEST_BYTES:
         raise ArchiveError("manifest.json in the zip is too large; remove it or export the memory again.")
-    not_manifest = ("manifest.json in the zip is not a fastvg manifest; remove it, or zip a folder "
-                    "with one sub-folder of images per label.")
+    not_manifest = (
+        "manifest.json in the zip is not a fastvg manifest; remove it, or zip a folder "
+        "with one sub-folder of images per label."
+    )
     try:
         data = json.loads(zf.read(info))
         return {str(e["file"]): str(e["label"]) for e in data.get("examples", [])}
@@ -130,8 +139,16 @@ def _header_pixels(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> int:
     try:
         with zf.open(info) as f, Image.open(f, formats=DECODERS) as img:
             w, h = img.size
-    except (OSError, ValueError, SyntaxError, EOFError, RuntimeError, NotImplementedError, zipfile.BadZipFile,
-            Image.DecompressionBombError):  # an unreadable header: the member is refused, with why, when decoded
+    except (
+        OSError,
+        ValueError,
+        SyntaxError,
+        EOFError,
+        RuntimeError,
+        NotImplementedError,
+        zipfile.BadZipFile,
+        Image.DecompressionBombError,
+    ):  # an unreadable header: the member is refused, with why, when decoded
         return 0
     return min(w * h, MAX_PIXELS)  # a larger JPEG is decoded at reduced scale, anything else refused
 
@@ -146,8 +163,10 @@ def read_imagefolder_zip(data: bytes) -> ArchiveContents:
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
     except (zipfile.BadZipFile, ValueError):
-        raise ArchiveError("The upload is not a zip file; export a memory with the page's Export button, "
-                           "or zip a folder with one sub-folder of images per label.") from None
+        raise ArchiveError(
+            "The upload is not a zip file; export a memory with the page's Export button, "
+            "or zip a folder with one sub-folder of images per label."
+        ) from None
     try:
         contents = _plan(zf)
     except BaseException:
@@ -161,7 +180,7 @@ def _plan(zf: zipfile.ZipFile) -> ArchiveContents:
     if len(infos) > MAX_MEMBERS:
         raise ArchiveError(f"The zip holds {len(infos)} files; the limit is {MAX_MEMBERS}. Split it.")
     if sum(i.file_size for i in infos) > MAX_EXPANDED_BYTES:
-        raise ArchiveError(f"The zip expands to more than {MAX_EXPANDED_BYTES // 1024 ** 3} GiB; split it.")
+        raise ArchiveError(f"The zip expands to more than {MAX_EXPANDED_BYTES // 1024**3} GiB; split it.")
     parts = {i.filename: PurePosixPath(i.filename.replace("\\", "/")).parts for i in infos}
     safe = [p for p in parts.values() if p[:1] != ("/",) and ".." not in p]
     tops = {p[0] for p in safe if len(p) >= 3}
@@ -184,7 +203,7 @@ def _plan(zf: zipfile.ZipFile) -> ArchiveContents:
             refused.append(f"{info.filename}: not inside a label folder (the layout is <label>/<image>)")
             continue
         if info.file_size > MAX_FILE_BYTES:
-            refused.append(f"{info.filename}: larger than {MAX_FILE_BYTES // 2 ** 20} MiB")
+            refused.append(f"{info.filename}: larger than {MAX_FILE_BYTES // 2**20} MiB")
             continue
         try:
             label = normalise_label(manifest.get("/".join(p), p[0]))
@@ -193,12 +212,16 @@ def _plan(zf: zipfile.ZipFile) -> ArchiveContents:
             continue
         members.append((info, label))
     if not members:
-        raise ArchiveError("The zip has no label folders with images; the layout is <label>/<image>.png "
-                           "(what the Export button writes).")
+        raise ArchiveError(
+            "The zip has no label folders with images; the layout is <label>/<image>.png "
+            "(what the Export button writes)."
+        )
     pixels = 0
     for info, _ in members:
         pixels += _header_pixels(zf, info)
         if pixels > MAX_ARCHIVE_PIXELS:
-            raise ArchiveError(f"The zip's images hold more than {MAX_ARCHIVE_PIXELS / 1e9:.1f} gigapixels in all; "
-                               "split it into smaller zips.")
+            raise ArchiveError(
+                f"The zip's images hold more than {MAX_ARCHIVE_PIXELS / 1e9:.1f} gigapixels in all; "
+                "split it into smaller zips."
+            )
     return ArchiveContents(ArchiveImages(zf, members, refused), refused)

@@ -1,4 +1,5 @@
 """A frame source on the server's machine (a robot's camera), offered to the page next to the browser's."""
+
 from __future__ import annotations
 
 import threading

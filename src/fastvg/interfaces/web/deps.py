@@ -3,6 +3,7 @@
 Routes take the service as a parameter of type ``Service``; a test replaces it with
 ``app.dependency_overrides[get_service] = lambda: fake``.
 """
+
 from __future__ import annotations
 
 from typing import Annotated

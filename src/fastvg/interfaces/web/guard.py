@@ -15,6 +15,7 @@ A request with neither header does not come from a web page (every browser of th
 adds Origin to unsafe requests and WebSockets): curl, httpx and scripts keep working without
 one. Off loopback the token is needed as well, and its cookie is SameSite=Strict.
 """
+
 from __future__ import annotations
 
 import hmac
@@ -50,18 +51,23 @@ def content_security_policy(script_hashes: tuple[str, ...] = ()) -> str:
     script_hashes: ``sha256-...`` sources of inline scripts a page needs (the docs page has one).
     """
     scripts = " ".join(["'self'", *(f"'{h}'" for h in script_hashes)])
-    return ("default-src 'self'; "
-            f"script-src {scripts}; "
-            "img-src 'self' data: blob:; "
-            "media-src 'self' blob: mediastream:; "
-            "connect-src 'self'; "
-            "object-src 'none'; base-uri 'none'; form-action 'self'; "
-            "frame-ancestors 'none'")
+    return (
+        "default-src 'self'; "
+        f"script-src {scripts}; "
+        "img-src 'self' data: blob:; "
+        "media-src 'self' blob: mediastream:; "
+        "connect-src 'self'; "
+        "object-src 'none'; base-uri 'none'; form-action 'self'; "
+        "frame-ancestors 'none'"
+    )
 
 
 #: Headers added to every HTTP answer (the CSP unless the answer sets its own).
-SECURITY_HEADERS = ((b"x-frame-options", b"DENY"), (b"x-content-type-options", b"nosniff"),
-                    (b"referrer-policy", b"no-referrer"))
+SECURITY_HEADERS = (
+    (b"x-frame-options", b"DENY"),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"no-referrer"),
+)
 
 
 class BodyTooLarge(StarletteHTTPException):
@@ -79,7 +85,7 @@ class BodyTooLarge(StarletteHTTPException):
 
 def mib(n: int) -> str:
     """A byte count as the messages show it."""
-    return f"{n / 2 ** 20:.0f} MiB"
+    return f"{n / 2**20:.0f} MiB"
 
 
 def _header(scope: Scope, name: bytes) -> str | None:
@@ -124,12 +130,12 @@ def with_security_headers(message: dict[str, Any]) -> dict[str, Any]:
     return {**message, "headers": headers}
 
 
-async def send_json(send: Send, status: int, body: dict[str, Any],
-                    extra: list[tuple[bytes, bytes]] | None = None) -> None:
+async def send_json(
+    send: Send, status: int, body: dict[str, Any], extra: list[tuple[bytes, bytes]] | None = None
+) -> None:
     """Answer an HTTP request with a JSON body from the ASGI layer (before any route runs)."""
     data = json.dumps(body).encode()
-    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode()),
-               *(extra or [])]
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode()), *(extra or [])]
     await send({"type": "http.response.start", "status": status, "headers": headers})
     await send({"type": "http.response.body", "body": data})
 
@@ -153,22 +159,42 @@ class Guard:
     def _refusal(self, scope: Scope) -> tuple[int, str, str] | None:
         host = _header(scope, b"host") or ""
         if self.settings.loopback_only and _hostname(host) not in LOOPBACK_NAMES:
-            return (403, "wrong_host", ("This server answers only on this machine: open http://127.0.0.1:PORT/ "
-                                        "(start it with --host 0.0.0.0 to reach it from elsewhere)."))
+            return (
+                403,
+                "wrong_host",
+                (
+                    "This server answers only on this machine: open http://127.0.0.1:PORT/ "
+                    "(start it with --host 0.0.0.0 to reach it from elsewhere)."
+                ),
+            )
         elsewhere = self._cross_site(scope, host)
         if elsewhere is not None:
-            return (403, "cross_origin", (f"Requests from {elsewhere} are refused; "
-                                          "use the page this server serves, or a client that is not a browser."))
+            return (
+                403,
+                "cross_origin",
+                (
+                    f"Requests from {elsewhere} are refused; "
+                    "use the page this server serves, or a client that is not a browser."
+                ),
+            )
         token = self.settings.token
         if token:
             auth = _header(scope, b"authorization") or ""
-            given = [auth[7:].strip() if auth.lower().startswith("bearer ") else None,
-                     _header(scope, b"x-fastvg-token"), _cookie(scope, TOKEN_COOKIE),
-                     *parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token", [])]
+            given = [
+                auth[7:].strip() if auth.lower().startswith("bearer ") else None,
+                _header(scope, b"x-fastvg-token"),
+                _cookie(scope, TOKEN_COOKIE),
+                *parse_qs(scope.get("query_string", b"").decode("latin-1")).get("token", []),
+            ]
             if not any(g and hmac.compare_digest(g.encode(), token.encode()) for g in given):
-                return (401, "token_required",
-                        ("This server needs its access token: open the address `fastvg serve` printed "
-                         "(it ends in ?token=...), or send the header 'Authorization: Bearer TOKEN'."))
+                return (
+                    401,
+                    "token_required",
+                    (
+                        "This server needs its access token: open the address `fastvg serve` printed "
+                        "(it ends in ?token=...), or send the header 'Authorization: Bearer TOKEN'."
+                    ),
+                )
         return None
 
     @staticmethod
@@ -216,12 +242,13 @@ class Guard:
             return
         limit = self._limit(scope["path"])
         length = _header(scope, b"content-length")
-        too_big = (f"The upload is larger than the limit of {mib(limit - FORM_OVERHEAD_BYTES)}; "
-                   "send a smaller image (a camera frame is well under it), or restart the server "
-                   "with a larger --max-upload-mb.")
+        too_big = (
+            f"The upload is larger than the limit of {mib(limit - FORM_OVERHEAD_BYTES)}; "
+            "send a smaller image (a camera frame is well under it), or restart the server "
+            "with a larger --max-upload-mb."
+        )
         if length is not None and length.isdigit() and int(length) > limit:
-            await send_json(send, 413, {"error": "too_large", "message": too_big},
-                            extra=[(b"connection", b"close")])
+            await send_json(send, 413, {"error": "too_large", "message": too_big}, extra=[(b"connection", b"close")])
             return
         received = 0
 
@@ -235,7 +262,8 @@ class Guard:
             return message
 
         token_in_query = bool(self.settings.token) and "token" in parse_qs(
-            scope.get("query_string", b"").decode("latin-1"))
+            scope.get("query_string", b"").decode("latin-1")
+        )
 
         async def sending(message: dict[str, Any]) -> None:
             if token_in_query and message["type"] == "http.response.start":

@@ -4,6 +4,7 @@ A FastvgError names its own HTTP status and kind (``http_status``, ``kind`` in f
 one handler answers them all; HTTP errors (unknown route, wrong method, a body cut off by the
 guard) and validation errors get the API's wording here.
 """
+
 from __future__ import annotations
 
 import logging
@@ -44,8 +45,10 @@ def validation_message(exc: RequestValidationError) -> str:
         field = ".".join(loc) or "request"
         if err.get("type") == "missing":
             if field == "image":
-                parts.append("The form field 'image' is missing: send the picture as multipart/form-data "
-                             "with the file in a field named 'image'.")
+                parts.append(
+                    "The form field 'image' is missing: send the picture as multipart/form-data "
+                    "with the file in a field named 'image'."
+                )
             else:
                 parts.append(f"The field '{field}' is missing; add it to the form.")
         else:

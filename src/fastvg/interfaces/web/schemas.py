@@ -3,6 +3,7 @@
 Field names and shapes are the API's contract with the page (static/app.js) and other clients;
 the service builds these, the routes return them, the WebSocket sends their JSON.
 """
+
 from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -22,8 +23,9 @@ class ErrorOut(BaseModel):
 class PredictionOut(BaseModel):
     label: str
     score: float = Field(description="confidence in [0, 1]: the memory's own estimate that the label is right")
-    tier: str | None = Field(default=None, description="the dialogue's wording of that confidence: sure, likely, "
-                                                       "unsure or unknown")
+    tier: str | None = Field(
+        default=None, description="the dialogue's wording of that confidence: sure, likely, unsure or unknown"
+    )
 
     @classmethod
     def of(cls, p: Prediction, tier: str | None = None) -> PredictionOut:
@@ -34,8 +36,11 @@ class Predictions(BaseModel):
     """Scores of every learned label, best first (empty while nothing is learned)."""
 
     predictions: list[PredictionOut]
-    text: str | None = Field(default=None, description="the best guess in the chat's words, without its question "
-                                                       "(\"This is an apple.\"); absent while nothing is learned")
+    text: str | None = Field(
+        default=None,
+        description="the best guess in the chat's words, without its question "
+        '("This is an apple."); absent while nothing is learned',
+    )
 
 
 class ExampleOut(BaseModel):
@@ -54,9 +59,18 @@ class ExampleOut(BaseModel):
 
     @classmethod
     def of(cls, ex: Example) -> ExampleOut:
-        return cls(id=ex.id, uid=ex.uid, label=ex.label, image=ex.image, sha256=ex.image_sha256,
-                   width=ex.width, height=ex.height, created=ex.created, source=ex.source,
-                   image_url=f"/api/examples/{ex.id}/image")
+        return cls(
+            id=ex.id,
+            uid=ex.uid,
+            label=ex.label,
+            image=ex.image,
+            sha256=ex.image_sha256,
+            width=ex.width,
+            height=ex.height,
+            created=ex.created,
+            source=ex.source,
+            image_url=f"/api/examples/{ex.id}/image",
+        )
 
 
 class StatusOut(BaseModel):
@@ -67,8 +81,9 @@ class StatusOut(BaseModel):
     labels: int = Field(description="how many labels the memory holds")
     max_image_bytes: int
     camera: str | None = Field(description="the server camera, when it has one")
-    tiers: dict[str, float | None] = Field(default_factory=dict,
-                                           description="lowest confidence of each tier (sure, likely, unsure)")
+    tiers: dict[str, float | None] = Field(
+        default_factory=dict, description="lowest confidence of each tier (sure, likely, unsure)"
+    )
 
 
 class LabelOut(BaseModel):
@@ -155,8 +170,11 @@ class ReplyOut(BaseModel):
     predictions: list[PredictionOut] = []
     example: ExampleOut | None = None
     done: bool = False
-    awaiting: str | None = Field(default=None, description="what the dialogue waits for now: confirm (yes / no), "
-                                                           "label (a name), forget_all (yes / no) or null")
+    awaiting: str | None = Field(
+        default=None,
+        description="what the dialogue waits for now: confirm (yes / no), "
+        "label (a name), forget_all (yes / no) or null",
+    )
     undo: str | None = Field(default=None, description=UNDO_FIELD)
 
 

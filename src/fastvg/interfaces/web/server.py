@@ -4,6 +4,7 @@ On a loopback address no token is needed (unless --token is given); on any
 other address every request needs one: --token T, or one generated here and
 printed with the address to open.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,29 +30,53 @@ if TYPE_CHECKING:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the `serve` sub-command."""
-    p = sub.add_parser("serve", help="teach the agent in a browser: webcam page, chat and HTTP API",
-                       description="Serve the teaching page (webcam view, chat, labels) and the HTTP API "
-                                   "(docs at /docs). Binds 127.0.0.1 unless --host says otherwise; off "
-                                   "loopback every request needs the access token.")
+    p = sub.add_parser(
+        "serve",
+        help="teach the agent in a browser: webcam page, chat and HTTP API",
+        description="Serve the teaching page (webcam view, chat, labels) and the HTTP API "
+        "(docs at /docs). Binds 127.0.0.1 unless --host says otherwise; off "
+        "loopback every request needs the access token.",
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
-    p.add_argument("--token", default=None,
-                   help="access token required on every request (default: none on 127.0.0.1, "
-                        "generated and printed on any other address)")
-    p.add_argument("--max-upload-mb", type=float, default=DEFAULT_MAX_IMAGE_BYTES / 2 ** 20, metavar="MB",
-                   help=f"largest image upload (default {DEFAULT_MAX_IMAGE_BYTES // 2 ** 20})")
-    p.add_argument("--max-import-mb", type=float, default=DEFAULT_MAX_ARCHIVE_BYTES / 2 ** 20, metavar="MB",
-                   help=f"largest memory zip to import (default {DEFAULT_MAX_ARCHIVE_BYTES // 2 ** 20})")
-    p.add_argument("--camera", default=None, metavar="SPEC",
-                   help="also offer a camera of this machine (a robot's) to the page: an OpenCV device number, "
-                        "a video file or stream URL, dir:PATH or image:PATH (default: only the browser's cameras)")
+    p.add_argument(
+        "--token",
+        default=None,
+        help="access token required on every request (default: none on 127.0.0.1, "
+        "generated and printed on any other address)",
+    )
+    p.add_argument(
+        "--max-upload-mb",
+        type=float,
+        default=DEFAULT_MAX_IMAGE_BYTES / 2**20,
+        metavar="MB",
+        help=f"largest image upload (default {DEFAULT_MAX_IMAGE_BYTES // 2**20})",
+    )
+    p.add_argument(
+        "--max-import-mb",
+        type=float,
+        default=DEFAULT_MAX_ARCHIVE_BYTES / 2**20,
+        metavar="MB",
+        help=f"largest memory zip to import (default {DEFAULT_MAX_ARCHIVE_BYTES // 2**20})",
+    )
+    p.add_argument(
+        "--camera",
+        default=None,
+        metavar="SPEC",
+        help="also offer a camera of this machine (a robot's) to the page: an OpenCV device number, "
+        "a video file or stream URL, dir:PATH or image:PATH (default: only the browser's cameras)",
+    )
     add_memory_option(p)
     add_model_options(p)
     p.set_defaults(func=run_serve)
 
 
-def web_settings(host: str, token: str | None, max_upload_mb: float = DEFAULT_MAX_IMAGE_BYTES / 2 ** 20,
-                 max_import_mb: float = DEFAULT_MAX_ARCHIVE_BYTES / 2 ** 20) -> WebSettings:
+def web_settings(
+    host: str,
+    token: str | None,
+    max_upload_mb: float = DEFAULT_MAX_IMAGE_BYTES / 2**20,
+    max_import_mb: float = DEFAULT_MAX_ARCHIVE_BYTES / 2**20,
+) -> WebSettings:
     """The guard settings for a bind address: a token is generated off loopback when none is given."""
     from fastvg.interfaces.web.settings import WebSettings, is_loopback
 
@@ -59,13 +84,19 @@ def web_settings(host: str, token: str | None, max_upload_mb: float = DEFAULT_MA
         raise FastvgError("--max-upload-mb and --max-import-mb must be positive.")
     loopback = is_loopback(host)
     if token is not None and not usable_token(token):
-        raise FastvgError("--token must be at least 8 visible ASCII characters (letters, digits, punctuation), "
-                          "with no spaces or control characters, as a header carries it; or leave it out "
-                          "and one is generated.")
+        raise FastvgError(
+            "--token must be at least 8 visible ASCII characters (letters, digits, punctuation), "
+            "with no spaces or control characters, as a header carries it; or leave it out "
+            "and one is generated."
+        )
     if token is None and not loopback:
         token = secrets.token_urlsafe(18)
-    return WebSettings(token=token, loopback_only=loopback, max_image_bytes=int(max_upload_mb * 2 ** 20),
-                       max_archive_bytes=int(max_import_mb * 2 ** 20))
+    return WebSettings(
+        token=token,
+        loopback_only=loopback,
+        max_image_bytes=int(max_upload_mb * 2**20),
+        max_archive_bytes=int(max_import_mb * 2**20),
+    )
 
 
 def usable_token(token: str) -> bool:
@@ -82,8 +113,10 @@ def bind(host: str, port: int) -> socket.socket:
         sock.bind((host, port))
     except OSError as exc:
         sock.close()
-        raise FastvgError(f"Cannot listen on {host}:{port} ({exc.strerror}); pass another --port "
-                          "(0 picks a free one) or stop what uses it.") from None
+        raise FastvgError(
+            f"Cannot listen on {host}:{port} ({exc.strerror}); pass another --port "
+            "(0 picks a free one) or stop what uses it."
+        ) from None
     sock.listen(128)
     sock.set_inheritable(True)
     return sock
@@ -103,8 +136,14 @@ def uvicorn_config(app: FastAPI, settings: WebSettings) -> uvicorn.Config:
     import uvicorn
 
     # ws_max_queue: messages read off a socket before the app takes them; each may be one image
-    return uvicorn.Config(app, log_level="warning", ws_max_size=settings.max_image_bytes * 4 // 3 + 65536,
-                          ws_max_queue=2, lifespan="off", access_log=False)
+    return uvicorn.Config(
+        app,
+        log_level="warning",
+        ws_max_size=settings.max_image_bytes * 4 // 3 + 65536,
+        ws_max_queue=2,
+        lifespan="off",
+        access_log=False,
+    )
 
 
 def run_serve(args: argparse.Namespace) -> int:
@@ -122,8 +161,11 @@ def run_serve(args: argparse.Namespace) -> int:
     with sock, camera or nullcontext(), Agent.open(memory_dir, Settings(encoder=args.encoder, head=args.head)) as agent:
         app = create_app(agent, settings, camera)
         n = len(agent.known_labels())
-        print(f"fastvg: serving the memory {memory_dir} ({n} label{'s' if n != 1 else ''}); "
-              f"open {page_url(sock, settings)}  (API docs at /docs; Ctrl-C stops)", flush=True)
+        print(
+            f"fastvg: serving the memory {memory_dir} ({n} label{'s' if n != 1 else ''}); "
+            f"open {page_url(sock, settings)}  (API docs at /docs; Ctrl-C stops)",
+            flush=True,
+        )
         if settings.token:
             print(f"fastvg: access token: {settings.token}", flush=True)
         try:
@@ -167,8 +209,7 @@ class BackgroundServer:
 
 
 @contextmanager
-def background_server(app: FastAPI, settings: WebSettings, host: str = "127.0.0.1"
-                      ) -> Iterator[BackgroundServer]:
+def background_server(app: FastAPI, settings: WebSettings, host: str = "127.0.0.1") -> Iterator[BackgroundServer]:
     """``with background_server(app, settings) as srv: httpx.get(srv.url + "/api/labels")``."""
     srv = BackgroundServer(app, settings, host).start()
     try:

@@ -6,6 +6,7 @@ bytes and decodes them itself, so every route (HTTP or WebSocket) decodes the sa
 domain errors (fastvg.errors), each carrying the HTTP status and ``kind`` the API answers with;
 it knows nothing of HTTP.
 """
+
 from __future__ import annotations
 
 import math
@@ -50,7 +51,7 @@ from fastvg.vision.preprocess import (
 )
 
 #: Largest example id the store can hold (SQLite's integer); larger ids name no example.
-MAX_EXAMPLE_ID = 2 ** 63 - 1
+MAX_EXAMPLE_ID = 2**63 - 1
 #: Longest utterance taken (characters); the rest is cut.
 MAX_TEXT_CHARS = 2000
 #: Removals of up to this many examples can be undone from the page (their pixels are kept until then).
@@ -141,12 +142,16 @@ class WebService:
     def camera_frame(self, take: bool = False) -> np.ndarray:
         """The server camera's frame (take: for an utterance, so a replayed source moves on after it)."""
         if self.camera is None:
-            raise NoServerCameraError("This server has no camera of its own; start it with --camera 0 (or "
-                                      "another source), or send the image with the request.")
+            raise NoServerCameraError(
+                "This server has no camera of its own; start it with --camera 0 (or "
+                "another source), or send the image with the request."
+            )
         frame = self.camera.take() if take else self.camera.frame()
         if frame is None:
-            raise CameraEmptyError(f"The server camera {self.camera.description} gives no frame; check that "
-                                   "it is connected, or send the image with the request.")
+            raise CameraEmptyError(
+                f"The server camera {self.camera.description} gives no frame; check that "
+                "it is connected, or send the image with the request."
+            )
         return frame
 
     def camera_png(self) -> bytes:
@@ -154,10 +159,16 @@ class WebService:
 
     # -- reading
     def status(self) -> StatusOut:
-        return StatusOut(version=__version__, encoder=self.agent.encoder.name, head=self.agent.settings.head,
-                         threshold=self.threshold, labels=len(self.agent.memory.labels()),
-                         max_image_bytes=self.settings.max_image_bytes,
-                         camera=self.camera.description if self.camera else None, tiers=self.tier_bounds())
+        return StatusOut(
+            version=__version__,
+            encoder=self.agent.encoder.name,
+            head=self.agent.settings.head,
+            threshold=self.threshold,
+            labels=len(self.agent.memory.labels()),
+            max_image_bytes=self.settings.max_image_bytes,
+            camera=self.camera.description if self.camera else None,
+            tiers=self.tier_bounds(),
+        )
 
     def tier_bounds(self) -> dict[str, float | None]:
         """Lowest confidence of each dialogue tier: the memory's own when it calibrates (None: a tier it never
@@ -165,18 +176,29 @@ class WebService:
         d = self.agent.settings.dialogue
         if d.calibrated:
             c = self.agent.model.confidence
-            return {t: (None if math.isinf(v) else float(v))
-                    for t, v in (("sure", c.sure_at), ("likely", c.likely_at), ("unsure", c.unsure_at))}
+            return {
+                t: (None if math.isinf(v) else float(v))
+                for t, v in (("sure", c.sure_at), ("likely", c.likely_at), ("unsure", c.unsure_at))
+            }
         return {"sure": d.sure, "likely": d.likely, "unsure": d.unsure}
 
     def labels(self) -> LabelsOut:
         with self.lock:
             counts = self.agent.memory.labels()
             firsts = {lbl: self.agent.memory.examples(lbl)[0] for lbl in counts}
-        return LabelsOut(labels=[LabelOut(label=lbl, name=spoken_label(lbl), count=n, learned=n >= self.threshold,
-                                          thumbnail=f"/api/examples/{firsts[lbl].id}/image")
-                                 for lbl, n in counts.items()],
-                         threshold=self.threshold)
+        return LabelsOut(
+            labels=[
+                LabelOut(
+                    label=lbl,
+                    name=spoken_label(lbl),
+                    count=n,
+                    learned=n >= self.threshold,
+                    thumbnail=f"/api/examples/{firsts[lbl].id}/image",
+                )
+                for lbl, n in counts.items()
+            ],
+            threshold=self.threshold,
+        )
 
     def examples(self, label: str) -> LabelExamples:
         name = normalise_label(label)
@@ -191,8 +213,9 @@ class WebService:
         with self.lock:
             ex = self.agent.memory.get(example_id) if 0 <= example_id <= MAX_EXAMPLE_ID else None
             if ex is None:
-                raise UnknownExampleError(f"There is no example {example_id}; GET /api/labels/LABEL/examples "
-                                          "lists the examples of a label.")
+                raise UnknownExampleError(
+                    f"There is no example {example_id}; GET /api/labels/LABEL/examples lists the examples of a label."
+                )
             return self.agent.memory.image_path(ex).read_bytes()
 
     def export(self) -> bytes:
@@ -203,10 +226,12 @@ class WebService:
     def recognise(self, frame: np.ndarray) -> Predictions:
         """Scores best first, each with its tier, and the best guess in the chat's words."""
         d = self.agent.settings.dialogue
-        preds = [PredictionOut.of(p, getattr(p, "tier", None) or tier_of(p.score, d))
-                 for p in self.agent.recognise(frame)]
-        return Predictions(predictions=preds,
-                           text=guess_text(preds[0].tier or "unknown", preds[0].label) if preds else None)
+        preds = [
+            PredictionOut.of(p, getattr(p, "tier", None) or tier_of(p.score, d)) for p in self.agent.recognise(frame)
+        ]
+        return Predictions(
+            predictions=preds, text=guess_text(preds[0].tier or "unknown", preds[0].label) if preds else None
+        )
 
     def recognise_image(self, data: bytes, name: str = "the uploaded image") -> Predictions:
         with self.decoded(data, name) as frame:
@@ -224,16 +249,28 @@ class WebService:
                 self.trash.clear()  # teaching moves on: what was removed before stays removed
         if reply.example is None:
             raise NotStoredError(reply.text)
-        return Taught(example=ExampleOut.of(reply.example), label=name, count=count,
-                      learned=count >= self.threshold, text=reply.text, actions=list(reply.actions))
+        return Taught(
+            example=ExampleOut.of(reply.example),
+            label=name,
+            count=count,
+            learned=count >= self.threshold,
+            text=reply.text,
+            actions=list(reply.actions),
+        )
 
     def teach_utterance(self, label: str) -> str:
         """The utterance the page's "This is a ..." button stands for."""
         return f"This is {with_article(normalise_label(label))}."
 
-    def chat(self, text: str, data: bytes | None = None, camera: bool = False,
-             name: str = "the uploaded image", pointing: Pointing | None = None,
-             session: str | None = None) -> ReplyOut:
+    def chat(
+        self,
+        text: str,
+        data: bytes | None = None,
+        camera: bool = False,
+        name: str = "the uploaded image",
+        pointing: Pointing | None = None,
+        session: str | None = None,
+    ) -> ReplyOut:
         """One utterance about the image sent with it (or the server camera's frame when camera is set).
 
         pointing: respond()'s point or box (grounding.pointing_fields), in pixels of that image.
@@ -258,8 +295,9 @@ class WebService:
         out.awaiting, out.undo = awaiting, undo
         return out
 
-    def _respond(self, text: str, frame: np.ndarray | None, conv: Conversation,
-                 gesture: Pointing) -> tuple[Reply, str | None]:
+    def _respond(
+        self, text: str, frame: np.ndarray | None, conv: Conversation, gesture: Pointing
+    ) -> tuple[Reply, str | None]:
         """One utterance in a conversation (the lock held), and the undo token of what it removed."""
         risky = at_risk(self.agent, parse(text), conv)
         copies = self.agent.removed_copies(risky) if 0 < len(risky) <= MAX_UNDOABLE else []
@@ -276,8 +314,9 @@ class WebService:
         with self.lock:
             entry = self.trash.take(token)
             if entry is None:
-                raise UndoExpiredError("That can no longer be undone: removed examples are kept only until the "
-                                       "next example is stored.")
+                raise UndoExpiredError(
+                    "That can no longer be undone: removed examples are kept only until the next example is stored."
+                )
             what, removed = entry
             stored = self.agent.restore(removed)
             counts = self.agent.memory.labels()
@@ -311,8 +350,9 @@ class WebService:
             self.agent.remove_example(example_id)
             count = self.agent.memory.count(ex.label)
             undo = self.trash.keep("remove", copies)
-        return Removed(removed=ExampleOut.of(ex), label=ex.label, count=count, learned=count >= self.threshold,
-                       undo=undo)
+        return Removed(
+            removed=ExampleOut.of(ex), label=ex.label, count=count, learned=count >= self.threshold, undo=undo
+        )
 
     def forget(self, label: str) -> Forgotten:
         name = normalise_label(label)
@@ -341,14 +381,17 @@ class WebService:
             contents = read_imagefolder_zip(data)
             added, skipped = self.agent.import_frames(
                 ((label, frame, f"web-import:{member}") for label, frame, member in contents.images),
-                total=len(contents.images), desc="importing archive")
+                total=len(contents.images),
+                desc="importing archive",
+            )
             labels = self.agent.memory.labels()
         return Imported(added=added, skipped_duplicates=skipped, refused=contents.refused, labels=labels)
 
     # -- helpers
     def _reply(self, reply: Reply) -> ReplyOut:
-        return ReplyOut.model_validate({**reply.as_dict(),
-                                        "example": ExampleOut.of(reply.example) if reply.example else None})
+        return ReplyOut.model_validate(
+            {**reply.as_dict(), "example": ExampleOut.of(reply.example) if reply.example else None}
+        )
 
     def _no_label(self, name: str) -> UnknownLabelError:
         return UnknownLabelError(f"There is no label {name!r}; GET /api/labels lists the labels.")

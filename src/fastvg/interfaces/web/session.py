@@ -11,6 +11,7 @@ the next example is stored (teaching moves on; an undo after that could
 resurrect what the tutor has already replaced), and the trash holds at most
 MAX_TRASH_BYTES of pixels (a larger removal is not undoable, and says so).
 """
+
 from __future__ import annotations
 
 import re
@@ -27,7 +28,7 @@ from fastvg.memory.store import Example
 #: Sessions remembered at once; the least recently used is dropped beyond this (a tab left open for days).
 MAX_SESSIONS = 64
 #: Pixels the trash may hold, all entries together.
-MAX_TRASH_BYTES = 256 * 2 ** 20
+MAX_TRASH_BYTES = 256 * 2**20
 _SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
 
 

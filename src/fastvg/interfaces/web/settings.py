@@ -1,4 +1,5 @@
 """How a server guards itself: the token, the Host check, size limits and how much work runs at once."""
+
 from __future__ import annotations
 
 import ipaddress

@@ -1,4 +1,5 @@
 """The OpenAPI docs page at /docs, served offline from the Swagger UI files of the fastapi-swagger package."""
+
 from __future__ import annotations
 
 import base64
@@ -30,10 +31,13 @@ def add_offline_docs(app: FastAPI) -> None:
 
     @app.get("/docs", include_in_schema=False)
     async def docs() -> Response:
-        page = get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title="fastvg API",
-                                   swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
-                                   swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
-                                   swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png")
+        page = get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="fastvg API",
+            swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png",
+        )
         page.headers["content-security-policy"] = content_security_policy(inline_script_hashes(bytes(page.body)))
         return page
 

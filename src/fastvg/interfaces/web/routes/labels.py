@@ -1,4 +1,5 @@
 """/api/labels: the labels the agent knows, their examples, renaming and forgetting."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter

@@ -1,4 +1,5 @@
 """WebSocket /api/ws: chat messages answered in order, live frames answered as they come."""
+
 from __future__ import annotations
 
 import asyncio
@@ -84,8 +85,14 @@ class LiveSession:
         self.session = asked if Sessions.valid(asked) else Sessions.new_id()
         await self.ws.accept()
         awaiting = self.service.sessions.get(self.session).state.awaiting  # a question pending before a reload
-        await self.send({"type": "hello", **self.service.status().model_dump(mode="json"), "session": self.session,
-                         "awaiting": awaiting})
+        await self.send(
+            {
+                "type": "hello",
+                **self.service.status().model_dump(mode="json"),
+                "session": self.session,
+                "awaiting": awaiting,
+            }
+        )
         try:
             while True:
                 frame = await self.ws.receive()
@@ -97,13 +104,20 @@ class LiveSession:
                 except (ValueError, RecursionError):  # RecursionError: nested thousands deep
                     msg = None
                 if not isinstance(msg, dict):
-                    await self.send({"type": "error", "id": None, "status": 400,
-                                     "message": "Messages are JSON objects with a 'type' (chat or frame)."})
+                    await self.send(
+                        {
+                            "type": "error",
+                            "id": None,
+                            "status": 400,
+                            "message": "Messages are JSON objects with a 'type' (chat or frame).",
+                        }
+                    )
                     continue
                 refusal = self.admit(msg, len(text))
                 if refusal is not None:
-                    await self.send({"type": "error", "id": msg.get("id"), "status": refusal.http_status,
-                                     "message": str(refusal)})
+                    await self.send(
+                        {"type": "error", "id": msg.get("id"), "status": refusal.http_status, "message": str(refusal)}
+                    )
                     continue
                 task = asyncio.create_task(self.handle(msg, len(text)))
                 self.tasks.add(task)
@@ -122,9 +136,12 @@ class LiveSession:
             self.frame_in_flight = True
         elif msg.get("type") == "chat":
             if self.chats_waiting >= MAX_CHATS_WAITING or (
-                    self.chats_waiting and self.chat_bytes_waiting + size > self.max_chat_bytes):
-                return BusyError("Too many utterances are waiting for an answer; send this one again "
-                                 "when the answers before have come.")
+                self.chats_waiting and self.chat_bytes_waiting + size > self.max_chat_bytes
+            ):
+                return BusyError(
+                    "Too many utterances are waiting for an answer; send this one again "
+                    "when the answers before have come."
+                )
             self.chats_waiting += 1
             self.chat_bytes_waiting += size
         return None
@@ -145,17 +162,30 @@ class LiveSession:
                     self.chats_waiting -= 1
                     self.chat_bytes_waiting -= size
             else:
-                await self.send({"type": "error", "id": mid, "status": 400,
-                                 "message": "Unknown message type; use 'chat' or 'frame'."})
+                await self.send(
+                    {
+                        "type": "error",
+                        "id": mid,
+                        "status": 400,
+                        "message": "Unknown message type; use 'chat' or 'frame'.",
+                    }
+                )
         except FastvgError as exc:
-            await self.send_quietly({"type": "error", "id": mid, "status": exc.http_status,
-                                     "message": public_message(exc)})
+            await self.send_quietly(
+                {"type": "error", "id": mid, "status": exc.http_status, "message": public_message(exc)}
+            )
         except (WebSocketDisconnect, RuntimeError):
             pass
         except Exception as exc:  # a bug: tell the page instead of leaving it waiting
             log.exception("WebSocket message failed")
-            await self.send_quietly({"type": "error", "id": mid, "status": 500,
-                                     "message": f"The server failed ({type(exc).__name__}); see its log."})
+            await self.send_quietly(
+                {
+                    "type": "error",
+                    "id": mid,
+                    "status": 500,
+                    "message": f"The server failed ({type(exc).__name__}); see its log.",
+                }
+            )
 
     async def send_quietly(self, message: dict[str, Any]) -> None:
         """Send unless the socket has gone."""
@@ -170,8 +200,9 @@ class LiveSession:
         def answer() -> dict[str, Any]:
             if from_camera:
                 return service.recognise(service.camera_frame()).model_dump(mode="json")
-            return service.recognise_image(data_url_bytes(image, service.settings.max_image_bytes),
-                                           name="the frame").model_dump(mode="json")
+            return service.recognise_image(
+                data_url_bytes(image, service.settings.max_image_bytes), name="the frame"
+            ).model_dump(mode="json")
 
         await self.send({"type": "predictions", "id": mid, **await run_in_threadpool(answer)})
 
@@ -186,8 +217,9 @@ class LiveSession:
         def answer() -> dict[str, Any]:
             pointing = pointing_fields(msg.get("x"), msg.get("y"), msg.get("box"))
             data = data_url_bytes(image, service.settings.max_image_bytes) if image else None
-            return service.chat(text, data, camera=from_camera, name="the frame",
-                                pointing=pointing, session=self.session).model_dump(mode="json")
+            return service.chat(
+                text, data, camera=from_camera, name="the frame", pointing=pointing, session=self.session
+            ).model_dump(mode="json")
 
         reply = await run_in_threadpool(answer)
         await self.send({"type": "reply", "id": mid, "utterance": text, "reply": reply})

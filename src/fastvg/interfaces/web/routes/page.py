@@ -1,4 +1,5 @@
 """The teaching page: / and its static files (a fixed list: no client text becomes a path)."""
+
 from __future__ import annotations
 
 from importlib import resources
@@ -11,8 +12,11 @@ from fastvg.errors import NotFoundError
 router = APIRouter(include_in_schema=False)
 
 #: The static files the page loads, with their media types.
-STATIC_FILES = {"app.js": "text/javascript; charset=utf-8", "style.css": "text/css; charset=utf-8",
-                "scene.js": "text/javascript; charset=utf-8"}
+STATIC_FILES = {
+    "app.js": "text/javascript; charset=utf-8",
+    "style.css": "text/css; charset=utf-8",
+    "scene.js": "text/javascript; charset=utf-8",
+}
 
 
 class NoStaticFileError(NotFoundError):
@@ -26,8 +30,9 @@ def static_bytes(name: str) -> bytes:
 
 @router.get("/")
 def page() -> Response:
-    return Response(static_bytes("index.html"), media_type="text/html; charset=utf-8",
-                    headers={"cache-control": "no-store"})
+    return Response(
+        static_bytes("index.html"), media_type="text/html; charset=utf-8", headers={"cache-control": "no-store"}
+    )
 
 
 @router.get("/static/{name}")

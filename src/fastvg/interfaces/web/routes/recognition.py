@@ -1,4 +1,5 @@
 """POST /api/recognise: the scores of an image."""
+
 from __future__ import annotations
 
 from typing import Annotated
@@ -12,6 +13,7 @@ router = APIRouter(prefix="/api", tags=["recognition"], responses=error_response
 
 
 @router.post("/recognise", summary="Scores of every learned label for an image, best first")
-def recognise(service: Service,
-              image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")]) -> Predictions:
+def recognise(
+    service: Service, image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")]
+) -> Predictions:
     return service.recognise_image(read_upload(image, service.settings.max_image_bytes))

@@ -1,4 +1,5 @@
 """POST /api/locate and POST /api/detect: where the learned objects are in an image (grounding)."""
+
 from __future__ import annotations
 
 from typing import Annotated
@@ -12,12 +13,16 @@ router = APIRouter(prefix="/api", tags=["grounding"], responses=error_responses(
 
 
 @router.post("/locate", summary="Where one learned label is in an image: boxes in its pixels, best first")
-def locate(service: Service, image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")],
-           label: Annotated[str, Form(max_length=200, description="a learned label")]) -> Detections:
+def locate(
+    service: Service,
+    image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")],
+    label: Annotated[str, Form(max_length=200, description="a learned label")],
+) -> Detections:
     return service.locate(read_upload(image, service.settings.max_image_bytes), label)
 
 
 @router.post("/detect", summary="Every learned object found in an image: boxes in its pixels, best first")
-def detect(service: Service,
-           image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")]) -> Detections:
+def detect(
+    service: Service, image: Annotated[UploadFile, File(description="the image (PNG, JPEG, ...)")]
+) -> Detections:
     return service.detect(read_upload(image, service.settings.max_image_bytes))

@@ -1,4 +1,5 @@
 """POST /api/undo/{token}: put back what the page's Forget or x, or the chat's "forget X" / "undo", removed."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter

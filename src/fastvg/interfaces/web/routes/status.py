@@ -1,4 +1,5 @@
 """GET /api/status: what this server runs."""
+
 from __future__ import annotations
 
 from fastapi import APIRouter

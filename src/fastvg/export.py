@@ -39,11 +39,10 @@ if TYPE_CHECKING:
 
 #: Largest difference an export's head scores may show from the agent's head on its check frames.
 EXPORT_TOLERANCE = 1e-4
-#: ... and its confidences from the agent's. Looser: the confidence model's evidence includes
-#: logit(row sum) of float32 head scores, and 1 - row sum cancels when the sum is near one, so a
-#: float32 difference of 2e-7 in one score (another summation order) moves a confidence by up to
-#: about 1e-3 (measured: 3% of 60 SOTA frames over 1e-4, at most 1.1e-3; the median 2e-7).
-CONFIDENCE_TOLERANCE = 2e-3
+#: ... and its confidences from the agent's: the same bound (measured with the calibration of this
+#: commit: 4 memories of 3 to 20 SOTA labels x 2 to 5 examples, 45 frames each including never-taught
+#: labels and noise, at most 2.3e-5).
+CONFIDENCE_TOLERANCE = 1e-4
 #: The file names inside a model bundle (zip or folder).
 MODEL_FILE, LABELS_FILE, EXAMPLE_FILE, README_FILE = "model.onnx", "labels.txt", "run_model.py", "README.txt"
 

@@ -277,7 +277,9 @@ class PrototypeHead(HeadBase):
         qn = l2_normalise(self._queries(features))
         raw = self.raw_prototypes_
         top = self.gate_candidates
-        if top is None or raw.shape[0] <= top:
+        # a batch whose candidates would gather more rows than there are prototypes reads them once instead
+        # (the gather of n x top rows cost 120 ms for 500 held-out queries at 100 labels; exact is 10 ms)
+        if top is None or raw.shape[0] <= top or qn.shape[0] * top >= raw.shape[0]:
             return open_set_gate(qn @ raw.T, self.none_cosine, self.none_slope)
         candidates = self._column_order[np.argpartition(-closed_scores, top - 1, axis=1)[:, :top]]  # -> rows
         return open_set_gate(np.einsum("nd,nkd->nk", qn, raw[candidates]), self.none_cosine, self.none_slope)

@@ -127,9 +127,13 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
 
 def chat_commands_help(camera) -> str:
     """The terminal's own /commands, for the help it prints after the dialogue's (which knows nothing of them)."""
+    pointing = "/point X Y or /box X0 Y0 X1 Y1 (what the next utterance is about, in pixels of the frame)"
     if isinstance(camera, SimulatedCamera):
-        return "In this terminal: /show PATH (put an image in front of the camera), /hide (take it away), /quit."
-    return "In this terminal: /quit. (/show PATH works with --camera sim.)"
+        return (
+            f"In this terminal: /show PATH (put an image in front of the camera), /hide (take it away), "
+            f"{pointing}, /quit."
+        )
+    return f"In this terminal: {pointing}, /quit. (/show PATH works with --camera sim.)"
 
 
 def handle_command(text: str, camera, out: TextIO) -> bool:

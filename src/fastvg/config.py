@@ -82,16 +82,21 @@ class DialogueSettings:
 TIERS = ("sure", "likely", "unsure", "unknown")
 
 
+def tier_between(confidence: float, sure: float, likely: float, unsure: float) -> str:
+    """The tier of a confidence given the lowest confidence of each tier (the one rule every tier follows)."""
+    if confidence >= sure:
+        return "sure"
+    if confidence >= likely:
+        return "likely"
+    if confidence >= unsure:
+        return "unsure"
+    return "unknown"
+
+
 def tier_of(confidence: float, settings: DialogueSettings) -> str:
     """The tier of a score under fixed bounds: "sure" (>= sure), "likely" (>= likely), "unsure" (>= unsure)
     or "unknown". The agent's own predictions carry the tier of the memory's confidence model instead."""
-    if confidence >= settings.sure:
-        return "sure"
-    if confidence >= settings.likely:
-        return "likely"
-    if confidence >= settings.unsure:
-        return "unsure"
-    return "unknown"
+    return tier_between(confidence, settings.sure, settings.likely, settings.unsure)
 
 
 def capped_tier(tier: str, examples: int, settings: DialogueSettings) -> str:

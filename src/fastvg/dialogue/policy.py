@@ -120,13 +120,11 @@ NEVER_MIND = "OK, never mind. Show me something else when you like."
 
 
 def _answer(tier: str, label: str) -> str:
-    x = with_article(label)
-    if tier == "sure":
-        return f"This is {x}. Am I right?"
-    if tier == "likely":
-        return f"I think this is {x}. Am I right?"
+    """The answer to "What is this?": the tier's guess (guess_text) with its question, or DONT_KNOW."""
+    if tier in ("sure", "likely"):
+        return f"{guess_text(tier, label)} Am I right?"
     if tier == "unsure":
-        return f"I am not sure. Is this {x}?"
+        return guess_text(tier, label)
     return DONT_KNOW
 
 

@@ -54,7 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fastvg.config import DialogueSettings
+from fastvg.config import DialogueSettings, tier_between
 from fastvg.fewshot.base import Head
 
 #: Bounds of the inputs (the margin of a label with no rival, logits of a saturated gate).
@@ -134,13 +134,7 @@ class ConfidenceModel:
 
     def tier(self, confidence: float) -> str:
         """The dialogue tier of a label's confidence: "sure", "likely", "unsure" or "unknown"."""
-        if confidence >= self.sure_at:
-            return "sure"
-        if confidence >= self.likely_at:
-            return "likely"
-        if confidence >= self.unsure_at:
-            return "unsure"
-        return "unknown"
+        return tier_between(confidence, self.sure_at, self.likely_at, self.unsure_at)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form (inf as None)."""

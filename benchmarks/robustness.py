@@ -1247,18 +1247,6 @@ class BombFigures:
     failures: list[str] = field(default_factory=list)
 
 
-def _rss_mb(pid: int, field_name: str) -> float:
-    """VmRSS or VmHWM (the peak) of a process in MB, from /proc; 0 when it cannot be read."""
-    try:
-        with open(f"/proc/{pid}/status", encoding="ascii") as f:
-            for line in f:
-                if line.startswith(field_name + ":"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return 0.0
-
-
 def bomb_load(
     memory: Path, launcher: Launcher, clients: int = 8, seconds: float = 30.0, seed: int = 0, limit_mb: float = 1024.0
 ) -> BombFigures:
@@ -1273,6 +1261,8 @@ def bomb_load(
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
+    from fastvg.measure import rss_mb
+
     side = 4096
     bombs = {**pixel_bombs(), "limit-rgba-4096.png": _png(side, side, colour=6)}
     names = sorted(bombs)
@@ -1281,7 +1271,7 @@ def bomb_load(
     statuses: collections.Counter = collections.Counter()
     lock = threading.Lock()
     srv = start_server(launcher, memory)
-    fig.rss_start_mb = _rss_mb(srv.handle.pid, "VmRSS")
+    fig.rss_start_mb = rss_mb(srv.handle.pid, "VmRSS")
     stop_at = time.monotonic() + seconds
     ws_url = srv.url.replace("http://", "ws://") + "/api/ws"
 
@@ -1325,8 +1315,9 @@ def bomb_load(
     done = threading.Event()
 
     def watch() -> None:  # VmHWM is kept by the kernel; this only catches the last value before a crash
+        # (rss_mb is NaN once the server is gone: max() keeps the peak already seen)
         while not done.wait(0.5):
-            peak[0] = max(peak[0], _rss_mb(srv.handle.pid, "VmHWM"))
+            peak[0] = max(peak[0], rss_mb(srv.handle.pid, "VmHWM"))
 
     watcher = threading.Thread(target=watch)
     watcher.start()
@@ -1337,7 +1328,7 @@ def bomb_load(
     for t in threads:
         t.join()
     fig.seconds = time.perf_counter() - t0
-    fig.rss_peak_mb = max(peak[0], _rss_mb(srv.handle.pid, "VmHWM"))
+    fig.rss_peak_mb = max(peak[0], rss_mb(srv.handle.pid, "VmHWM"))
     done.set()
     watcher.join()
     fig.by_status = dict(sorted(statuses.items()))

@@ -20,9 +20,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import robustness
-from conftest import sota_path
 
+from conftest import sota_path
 from fastvg.errors import MemoryInUseError
+from fastvg.measure import rss_mb
 from fastvg.memory.store import Memory
 from fastvg.vision.preprocess import load_image
 
@@ -147,10 +148,7 @@ def test_server_under_eight_clients_for_a_minute(tmp_path, launcher):
 
 
 def _peak_rss_bytes(pid: int) -> int:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) * 1024
-    return 0
+    return int(rss_mb(pid, "VmHWM") * 1024 * 1024)
 
 
 @needs_server

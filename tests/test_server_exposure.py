@@ -28,7 +28,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import robustness
+
 from conftest import sota_path
+from fastvg.measure import rss_mb
 
 pytestmark = pytest.mark.skipif(not robustness.server_available(), reason="fastvg serve is not installed")
 httpx = pytest.importorskip("httpx")
@@ -365,10 +367,7 @@ def _response(sock: socket.socket, timeout: float) -> bytes:
 
 
 def _rss_kib(pid: int) -> int:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    return 0
+    return int(rss_mb(pid) * 1024)
 
 
 def test_huge_content_length_is_refused_before_reading(local):

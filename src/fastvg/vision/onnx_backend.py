@@ -146,13 +146,23 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
     data = buf.getvalue()
     _verify_export(data, module, spec)
     path.parent.mkdir(parents=True, exist_ok=True)
+    write_model(path, data)
+    remove_stale_models(path, spec)
+    return path
+
+
+def write_model(path: Path, data: bytes) -> None:
+    """Write a model file and the .sha256 that cached_onnx_is_valid checks, each atomically."""
     _write_atomic(path, data)
     _write_atomic(path.with_name(path.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
+
+
+def remove_stale_models(path: Path, spec: EfficientNetLiteSpec) -> None:
+    """Delete spec's other models in path's folder (other weights or an older recipe) with their checksums."""
     for stale in path.parent.glob(f"{spec.name}-*.onnx"):
-        if stale != path:  # exports of other weights or of an older recipe
+        if stale != path:
             stale.unlink(missing_ok=True)
             stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
-    return path
 
 
 def _verify_export(data: bytes, module: Callable[[Any], Any], spec: EfficientNetLiteSpec) -> None:
@@ -199,6 +209,8 @@ class OnnxEfficientNetLite:
 
     dim = FEATURE_DIM
     backend = "onnx"
+    #: Added to the spec's name: encoders whose graphs differ must not share features in a cache or memory.
+    name_suffix = ""
 
     def __init__(
         self,
@@ -211,10 +223,10 @@ class OnnxEfficientNetLite:
         import onnxruntime as ort
 
         self.spec = spec
-        self.name = spec.name
+        self.name = spec.name + self.name_suffix
         self.input_size = spec.input_size
         self.batch_size = batch_size
-        self.model_path = ensure_onnx_model(spec, cache_dir)
+        self.model_path = self._ensure_model(spec, cache_dir)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
@@ -229,10 +241,14 @@ class OnnxEfficientNetLite:
         except Exception:  # a file that passed its checksum but does not load: export once more
             log.warning("ONNX Runtime cannot load %s; exporting it again", self.model_path)
             self.model_path.with_name(self.model_path.name + ".sha256").unlink(missing_ok=True)
-            self.model_path = ensure_onnx_model(spec, cache_dir)
+            self.model_path = self._ensure_model(spec, cache_dir)
             self._session = ort.InferenceSession(str(self.model_path), opts, providers=["CPUExecutionProvider"])
         self._input = self._session.get_inputs()[0].name
         self._lock = threading.Lock()  # one run at a time: both threads are already in use
+
+    def _ensure_model(self, spec: EfficientNetLiteSpec, cache_dir: Path | None) -> Path:
+        """Path of a valid model file for spec (the float export here; subclasses run other graphs of it)."""
+        return ensure_onnx_model(spec, cache_dir)
 
     def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Features (n, 1280) of RGB uint8 frames of any size."""

@@ -21,8 +21,6 @@ import functools
 import hashlib
 import logging
 import tempfile
-import threading
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +32,13 @@ from fastvg.vision.efficientnet_lite import (
     efficientnet_lite_input,
     file_sha256,
 )
+from fastvg.vision.onnx_backend import (
+    OnnxEfficientNetLite,
+    cached_onnx_is_valid,
+    ensure_onnx_model,
+    remove_stale_models,
+    write_model,
+)
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +47,9 @@ CALIBRATION_FRAMES = 96
 CALIBRATION_SEED = 0
 #: Suffix of the quantised encoders' names.
 SUFFIX = "-int8"
+#: Version of the quantisation recipe (calibration_frames and quantise_onnx): raise it when either changes
+#: what a quantised graph holds, so every cached int8 model is made again.
+QUANTISE_RECIPE_VERSION = 1
 
 
 def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int = CALIBRATION_SEED) -> list[np.ndarray]:
@@ -85,18 +93,12 @@ def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int =
 
 @functools.lru_cache(maxsize=1)
 def quantise_recipe() -> str:
-    """Short digest of what shapes a quantised model besides the float one: this code and the ORT version."""
-    import inspect
+    """Short digest of what shapes a quantised model besides the float one: the recipe version, the
+    calibration frames' count and seed, and the ONNX Runtime version that quantised it."""
     from importlib.metadata import version
 
     h = hashlib.sha256()
-    for part in (
-        inspect.getsource(calibration_frames),
-        inspect.getsource(quantise_onnx),
-        version("onnxruntime"),
-        str(CALIBRATION_FRAMES),
-        str(CALIBRATION_SEED),
-    ):
+    for part in (str(QUANTISE_RECIPE_VERSION), version("onnxruntime"), str(CALIBRATION_FRAMES), str(CALIBRATION_SEED)):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:12]
@@ -143,17 +145,12 @@ def quantise_onnx(float_model: Path, spec: EfficientNetLiteSpec, out: Path) -> P
             calibration_providers=["CPUExecutionProvider"],
         )
         data = q.read_bytes()
-    from fastvg.vision.onnx_backend import _write_atomic
-
-    _write_atomic(out, data)
-    _write_atomic(out.with_name(out.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
+    write_model(out, data)
     return out
 
 
 def ensure_quantised_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = None) -> Path:
     """Path of a valid int8 model of spec's float ONNX export, quantising it when missing or corrupted."""
-    from fastvg.vision.onnx_backend import cached_onnx_is_valid, ensure_onnx_model
-
     float_model = ensure_onnx_model(spec, cache_dir)
     # a folder of its own: the float export's clean-up of stale files (<name>-*.onnx) must not touch these
     path = float_model.parent / "int8" / f"{spec.name}-{file_sha256(float_model)[:16]}-{quantise_recipe()}.onnx"
@@ -166,49 +163,19 @@ def ensure_quantised_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = 
             f"Cannot write the int8 model to {path.parent} ({exc.strerror}); set FASTVG_CACHE to a "
             "writable folder or use the float encoder."
         ) from None
-    for stale in path.parent.glob(f"{spec.name}-*.onnx"):
-        if stale != path:
-            stale.unlink(missing_ok=True)
-            stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
+    remove_stale_models(path, spec)
     return path
 
 
-class QuantisedEfficientNetLite:
+class QuantisedEfficientNetLite(OnnxEfficientNetLite):
     """EfficientNet-Lite, int8 on ONNX Runtime: 1280-d pooled features close to the float ones, faster on CPUs
-    with int8 dot products (VNNI). Same preprocessing and options as the float ONNX encoder."""
+    with int8 dot products (VNNI). Same preprocessing, session and options as the float ONNX encoder."""
 
-    dim = 1280
     backend = "onnx-int8"
+    name_suffix = SUFFIX
 
-    def __init__(
-        self, spec: EfficientNetLiteSpec, batch_size: int = 32, threads: int = 2, cache_dir: Path | None = None
-    ) -> None:
-        import onnxruntime as ort
-
-        self.spec = spec
-        self.name = spec.name + SUFFIX
-        self.input_size = spec.input_size
-        self.batch_size = batch_size
-        self.model_path = ensure_quantised_model(spec, cache_dir)
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads
-        opts.inter_op_num_threads = 1
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        opts.log_severity_level = 3
-        self._session = ort.InferenceSession(str(self.model_path), opts, providers=["CPUExecutionProvider"])
-        self._input = self._session.get_inputs()[0].name
-        self._lock = threading.Lock()
-
-    def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Features (n, 1280) of RGB uint8 frames of any size."""
-        out = np.empty((len(images), self.dim), dtype=np.float32)
-        with self._lock:
-            for start in range(0, len(images), self.batch_size):
-                chunk = images[start : start + self.batch_size]
-                x = efficientnet_lite_input(chunk, self.input_size)
-                out[start : start + len(chunk)] = self._session.run(None, {self._input: x})[0]
-        return out
+    def _ensure_model(self, spec: EfficientNetLiteSpec, cache_dir: Path | None) -> Path:
+        return ensure_quantised_model(spec, cache_dir)
 
 
 def load_quantised_encoder(base: str, **options: object) -> QuantisedEfficientNetLite:

@@ -4,6 +4,7 @@ Real SOTA frames (Cano Santín 2019, CC BY 4.0) and the real encoder; the
 prototype head has partial_fit, a head without it falls back to a refit.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -252,3 +253,17 @@ def test_every_write_method_keeps_support_and_head_in_step(tmp_path, sota, encod
         assert_same_as_full_refit(agent, queries)
         assert agent.forget_all() > 0
         assert agent.recognise(frame(sota, "apple", 1)) == []
+
+
+def test_restore_after_forget_keeps_support_and_head_in_step(tmp_path, sota, encoder, queries):
+    """The undo of a forget: the removed examples come back in one batch, the head learns them incrementally."""
+    with Agent.open(tmp_path / "m", encoder=encoder) as agent:
+        for lbl in ("apple", "banana", "cup"):
+            teach(agent, sota, lbl, range(6))
+        copies = agent.removed_copies(agent.memory.examples("banana"))
+        copies[0] = dataclasses.replace(copies[0], features=None)  # one without features: encoded again
+        assert agent.forget("banana") == 6
+        back = agent.restore(copies)
+        assert [e.label for e in back] == ["banana"] * 6 and agent.memory.count("banana") == 6
+        assert_support_matches_memory(agent)
+        assert_same_as_full_refit(agent, queries)

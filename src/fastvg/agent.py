@@ -852,12 +852,17 @@ class Agent:
         """
         self._ensure_model()
         with self._mutex:
-            stored = []
-            for item in removed:
-                feats = item.features if item.features is not None else self.encoder.encode([item.pixels])[0]
-                ex = self.memory.add(item.pixels, item.label, source=item.source, features={self.encoder.name: feats})
-                self._support.append(ex.id, ex.label, feats)
-                stored.append(ex)
-            if stored:
-                self._refit()
+            if not removed:
+                return []
+            missing = [item.pixels for item in removed if item.features is None]
+            encoded = iter(self.encoder.encode(missing) if missing else ())
+            vectors = [item.features if item.features is not None else next(encoded) for item in removed]
+            # one disk sync for the batch, then the head learns the rows incrementally, as an import does
+            stored = self.memory.add_many(
+                [(item.pixels, item.label, item.source) for item in removed],
+                [{self.encoder.name: v} for v in vectors],
+            )
+            for ex, v in zip(stored, vectors):
+                self._support.append(ex.id, ex.label, v)
+            self._update_model()
             return stored

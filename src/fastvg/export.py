@@ -158,12 +158,12 @@ def _prototype_arrays(head: object) -> _PrototypeArrays:
             f"{getattr(head, 'name', type(head).__name__)}. Serve it with --head prototype."
         )
     # copies, taken at once: the agent may update the head in place afterwards (the check below would see it)
-    order = head._column_order  # prototype rows -> classes_ order (the order of every score row)
+    centred, raw = head.class_prototypes_
     return _PrototypeArrays(
         tuple(str(c) for c in head.classes_),
         np.array(head.mean_, dtype=np.float32),
-        np.array(head.prototypes_[order], dtype=np.float32),
-        np.array(head.raw_prototypes_[order], dtype=np.float32),
+        np.array(centred, dtype=np.float32),
+        np.array(raw, dtype=np.float32),
         float(head.scale_),
         None if head.none_cosine is None else float(head.none_cosine),
         float(head.none_slope),

@@ -235,6 +235,12 @@ class PrototypeHead(HeadBase):
         """(n_labels, dim) normalised uncentred prototypes (the open-set gate's), same order."""
         return self._protos[1, : len(self._labels_in_rows)]
 
+    @property
+    def class_prototypes_(self) -> tuple[np.ndarray, np.ndarray]:
+        """(centred, uncentred) normalised prototypes in the order of classes_ (the order of every score row)."""
+        order = self._column_order
+        return self.prototypes_[order], self.raw_prototypes_[order]
+
     def _set_classes(self) -> None:
         """classes_ sorted (the interface's column order) and the permutation from prototype rows to it."""
         in_rows = np.asarray(self._labels_in_rows)

@@ -56,3 +56,23 @@ def test_flip_tta_encoder_is_mirror_invariant_and_named_apart(encoder):
     base = encoder.encode([img, mirrored])
     base /= np.linalg.norm(base, axis=1, keepdims=True)
     np.testing.assert_allclose(a, base.mean(axis=0), atol=1e-4)
+
+
+def test_a_factory_may_load_the_encoder_it_is_built_on() -> None:
+    """load_encoder holds its cache lock while a factory runs; a factory that loads another encoder must not hang."""
+    import threading
+
+    from fastvg.vision.encoders import ENCODERS, register_encoder
+
+    def make(backend: str = "torch", **options: object):
+        return load_encoder("colour-histogram")
+
+    register_encoder("test-composite", make)
+    try:
+        done: list[object] = []
+        t = threading.Thread(target=lambda: done.append(load_encoder("test-composite")), daemon=True)
+        t.start()
+        t.join(30)
+        assert done, "load_encoder deadlocked on a factory that calls it"
+    finally:
+        ENCODERS.unregister("test-composite")

@@ -181,7 +181,7 @@ for _spec in EFFICIENTNET_LITE.values():
     register_encoder(f"{_spec.name}-flip", _flip_factory(_spec), _efficientnet_lite_auto_backend)
 
 _CACHE: dict[tuple[str, str], Encoder] = {}
-_CACHE_LOCK = threading.Lock()
+_CACHE_LOCK = threading.RLock()  # re-entrant: a factory may load the encoders it is built on
 
 
 def load_encoder(name: str = "efficientnet-lite0", backend: str = "auto", **options: object) -> Encoder:

@@ -130,3 +130,15 @@ def test_chat(tmp_path, corpus, launcher):
 def test_memory_import(tmp_path, corpus, launcher):
     fig = robustness.bad_input_import(tmp_path / "m", launcher, corpus, tmp_path / "trees")
     _assert_clean(fig, corpus)
+
+
+def test_unreadable_image_message_has_no_python_reprs(tmp_path) -> None:
+    """The reason given for a file that is not an image is words, not '<_io.BytesIO object at 0x...>'."""
+    from fastvg.errors import InvalidImageError
+    from fastvg.vision.preprocess import decode_image
+
+    with pytest.raises(InvalidImageError) as info:
+        decode_image(b"root:x:0:0:root:/root:/bin/bash\n" * 20, "passwd")
+    message = str(info.value)
+    assert "passwd is not a readable image" in message
+    assert "0x" not in message and "Error" not in message and "<" not in message

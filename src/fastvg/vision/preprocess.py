@@ -27,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import re
 import stat
 import threading
 import warnings
@@ -142,15 +143,21 @@ def _plan(img: Image.Image, data: bytes, name: str, max_side: int | None) -> Non
             raise InvalidImageError(f"{too_large} Resize it first.")
 
 
+def _reason(exc: BaseException) -> str:
+    """Why Pillow could not read an image, in words: no exception class names or object reprs."""
+    if isinstance(exc, UnidentifiedImageError):
+        return "not a format Pillow knows"
+    text = re.sub(r"<[^<>]* at 0x[0-9a-fA-F]+>", "the data", str(exc)).strip()
+    return text or "the data is damaged"
+
+
 def image_size(data: bytes, name: str = "image") -> tuple[int, int]:
     """(width, height) from an image's header, decoding nothing. Raises InvalidImageError when unreadable."""
     try:
         with _open(data) as img:
             return img.size
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
-        raise InvalidImageError(
-            f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file."
-        ) from None
+        raise InvalidImageError(f"{name} is not a readable image ({_reason(exc)}); give a PNG or JPEG file.") from None
 
 
 def decode_image(data: bytes, name: str = "image", *, max_side: int | None = MAX_FRAME_SIDE) -> np.ndarray:
@@ -191,9 +198,7 @@ def _decode(data: bytes, name: str, max_side: int | None) -> np.ndarray:
     except MemoryError:
         raise InvalidImageError(f"{name} is too large to decode with the memory available.") from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as exc:
-        raise InvalidImageError(
-            f"{name} is not a readable image ({type(exc).__name__}: {exc}); give a PNG or JPEG file."
-        ) from None
+        raise InvalidImageError(f"{name} is not a readable image ({_reason(exc)}); give a PNG or JPEG file.") from None
     return fit_within(frame, max_side) if max_side is not None else frame
 
 

@@ -71,8 +71,12 @@ def test_where_tiers(score, text):
 
 def test_where_not_seen_not_known_no_frame():
     assert ask("Where is the apple?", [det("cup", 0.9, 10)]).text == "I can't see an apple."
-    assert ask("Where is the book?", []).text == (
-        'I don\'t know what a book looks like yet. Show me one and say "This is a book."'
+    assert ask("Where is the book?", []).text == "I can't see a book."  # 2 examples: still learning, but known
+    assert ask("Where is the book?", [Detection("book", 0.9, (10, 100, 110, 200), "unsure")]).text == (
+        "I am not sure, but the book may be on the left."
+    )
+    assert ask("Where is the kite?", [], counts={**COUNTS, "kite": 0}).text.startswith(
+        "I don't know what a kite looks like yet."
     )
     assert ask("Where is the zebra?", []).text.startswith("I don't know what a zebra looks like yet.")
     assert ask("Where is the apple?", [], has_frame=False).text == "I can't see anything. Show me the object first."

@@ -357,7 +357,9 @@ def decide_scene(
         return said(", ".join(parts) + ".", best.label, best.score)
     if label is None:
         return said(f"{NOT_UNDERSTOOD} {HINT}")
-    if knowledge.counts.get(label, 0) < settings.learn_threshold:
+    if not knowledge.counts.get(label, 0):
+        # a label still learning (1 to 4 examples) is looked for like the others: its detections come
+        # capped at "unsure", as its recognition does, so the answer is hedged, not "I don't know it"
         return said(_unknown_label(label), about=label)
     anchor = next((d for d in found if d.label == label), None)
     x = spoken_label(label)

@@ -134,3 +134,20 @@ def test_threads_do_not_spin_by_default_and_the_spinning_benchmark_runs(onnx_enc
             "encode_then_match_ms",
         }
         assert all(v > 0 for v in result[setting].values())
+
+
+def test_stale_models_are_removed_only_when_unused_for_long(tmp_path):
+    """Another recipe's export in a shared cache survives while in use; one unused for weeks goes."""
+    import os
+    import time
+
+    current = tmp_path / f"{SPEC.name}-current.onnx"
+    recent, old = tmp_path / f"{SPEC.name}-other-recipe.onnx", tmp_path / f"{SPEC.name}-older-recipe.onnx"
+    for p in (current, recent, old):
+        p.write_bytes(b"x")
+        p.with_name(p.name + ".sha256").write_text("x\n")
+    long_ago = time.time() - onnx_backend.STALE_AFTER_S - 60
+    os.utime(old, (long_ago, long_ago))
+    onnx_backend.remove_stale_models(current, SPEC)
+    assert current.exists() and recent.exists() and recent.with_name(recent.name + ".sha256").exists()
+    assert not old.exists() and not old.with_name(old.name + ".sha256").exists()

@@ -26,6 +26,7 @@ import importlib.util
 import logging
 import os
 import threading
+import time
 import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -157,10 +158,29 @@ def write_model(path: Path, data: bytes) -> None:
     _write_atomic(path.with_name(path.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
 
 
+#: A model of another recipe or weights is deleted once it has not been used for this long. Not at once:
+#: checkouts of different versions may share one cache (FASTVG_CACHE), and each would delete the other's.
+STALE_AFTER_S = 14 * 24 * 3600
+
+
+def mark_used(path: Path) -> None:
+    """Record that a cached model was used now (its mtime), so the stale clean-up of others keeps it."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass  # a read-only cache still serves the model; it is only never cleaned up
+
+
 def remove_stale_models(path: Path, spec: EfficientNetLiteSpec) -> None:
-    """Delete spec's other models in path's folder (other weights or an older recipe) with their checksums."""
+    """Delete spec's other models in path's folder (other weights or an older recipe), with their checksums,
+    when they have not been used for :data:`STALE_AFTER_S`."""
+    now = time.time()
     for stale in path.parent.glob(f"{spec.name}-*.onnx"):
-        if stale != path:
+        try:
+            unused = now - stale.stat().st_mtime > STALE_AFTER_S
+        except OSError:
+            continue
+        if stale != path and unused:
             stale.unlink(missing_ok=True)
             stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
 
@@ -186,6 +206,7 @@ def ensure_onnx_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = None)
     """Path of a valid ONNX export of spec's weights, exporting it when missing or corrupted."""
     path = onnx_model_path(spec, cache_dir)
     if cached_onnx_is_valid(path):
+        mark_used(path)
         return path
     if path.exists():
         log.warning("the cached ONNX model %s does not match its checksum; exporting it again", path)

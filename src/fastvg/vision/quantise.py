@@ -36,6 +36,7 @@ from fastvg.vision.onnx_backend import (
     OnnxEfficientNetLite,
     cached_onnx_is_valid,
     ensure_onnx_model,
+    mark_used,
     remove_stale_models,
     write_model,
 )
@@ -155,6 +156,7 @@ def ensure_quantised_model(spec: EfficientNetLiteSpec, cache_dir: Path | None = 
     # a folder of its own: the float export's clean-up of stale files (<name>-*.onnx) must not touch these
     path = float_model.parent / "int8" / f"{spec.name}-{file_sha256(float_model)[:16]}-{quantise_recipe()}.onnx"
     if cached_onnx_is_valid(path):
+        mark_used(path)
         return path
     try:
         quantise_onnx(float_model, spec, path)

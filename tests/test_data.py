@@ -216,6 +216,8 @@ def test_commands_name_the_fetch_command_when_data_is_missing(tmp_path, monkeypa
         ["bench", "--quick"],
         ["evaluate", "sota"],
         ["calibration", "sota"],
+        ["simulate", "sota"],
+        ["evaluate-scenes", "sota"],
         ["experiment", "3", "--quick", "--out", str(tmp_path / "out")],
         ["experiment", "1", "--quick", "--out", str(tmp_path / "out")],
         ["experiment", "all", "--omniglot", str(tmp_path), "--out", str(tmp_path / "out")],

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from fastvg.config import DEFAULT_HEAD
 from fastvg.errors import FastvgError
-from fastvg.interfaces.options import add_model_options
+from fastvg.interfaces.options import add_model_options, dataset_folder
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -118,16 +118,6 @@ def _split(text: str | None) -> list[str] | None:
     return [t.strip() for t in text.split(",") if t.strip()] if text else None
 
 
-def _dataset(args: argparse.Namespace) -> Path:
-    """The data set folder: the path given, or a public data set's name (sota) found by fastvg.data."""
-    from fastvg.data import DATASETS, find_dataset
-
-    given = Path(args.dataset).expanduser()
-    if not given.exists() and args.dataset in DATASETS:
-        return find_dataset(args.dataset)
-    return given
-
-
 def _wanted_labels(args: argparse.Namespace, root: Path) -> list[str] | None:
     from fastvg.experiments.datasets import imagefolder_paths
 
@@ -162,7 +152,7 @@ def check_arguments(args: argparse.Namespace, queries: int | None = None) -> Pat
         raise FastvgError(f"Unknown encoder {encoder!r}; choose one of: {', '.join(available_encoders())}.")
     if not getattr(args, "head_file", None):
         head_factory(args.head or DEFAULT_HEAD, args.seed, parse_params(args.param))  # name and parameters
-    root = _dataset(args)
+    root = dataset_folder(args.dataset)
     tree = imagefolder_paths(root)
     wanted = _wanted_labels(args, root)
     if wanted is not None:

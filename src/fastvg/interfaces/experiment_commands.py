@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from fastvg.interfaces.options import add_model_options
+from fastvg.interfaces.options import add_model_options, dataset_folder
 
 EXPERIMENT_HELP = """experiments (SPEC section 3):
   1    Omniglot: Conv-4 trained here on the background split (once, then reused), online strategy
@@ -97,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "on a temporary memory, one frame per turn, and answers as a person would; "
         "prints how often the agent named them right and how far its confidence held.",
     )
-    p.add_argument("dataset", metavar="DIR", help="ImageFolder tree (<label>/<image>)")
+    p.add_argument("dataset", metavar="DIR", help="ImageFolder tree (<label>/<image>), or sota / omniglot")
     p.add_argument("--objects", type=int, default=20, metavar="N", help="objects taught (default 20)")
     p.add_argument(
         "--turns-per-object",
@@ -189,7 +189,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     """Run one simulated session and print its figures."""
     from fastvg.experiments.simulate import simulate
 
-    res = simulate(args.dataset, args.objects, args.turns_per_object, args.seed, encoder=args.encoder, head=args.head)
+    res = simulate(
+        dataset_folder(args.dataset),
+        args.objects,
+        args.turns_per_object,
+        args.seed,
+        encoder=args.encoder,
+        head=args.head,
+    )
     if args.json:
         print(json.dumps(res.as_dict()))
         return 0

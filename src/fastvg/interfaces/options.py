@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD, ENCODER_ENV, MEMORY_ENV
 from fastvg.fewshot import available_heads
@@ -47,3 +48,17 @@ def add_camera_option(parser: argparse.ArgumentParser, default: str = "0") -> No
         help="frame source: an OpenCV device number (0), a video file or stream URL, "
         f"dir:PATH, image:PATH or sim (default {default})",
     )
+
+
+def dataset_folder(text: str) -> Path:
+    """A data set argument: the folder given, or a public data set's name (sota, omniglot) found by fastvg.data.
+
+    So `fastvg evaluate sota`, `fastvg simulate sota` and `fastvg evaluate-scenes sota` find SOTA the same way
+    (and say the one command that fetches it when it is nowhere).
+    """
+    from fastvg.data import DATASETS, find_dataset
+
+    given = Path(text).expanduser()
+    if not given.exists() and text in DATASETS:
+        return find_dataset(text)
+    return given

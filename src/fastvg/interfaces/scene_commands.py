@@ -7,7 +7,7 @@ import json
 from dataclasses import asdict
 
 from fastvg.errors import FastvgError
-from fastvg.interfaces.options import add_model_options
+from fastvg.interfaces.options import add_model_options, dataset_folder
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,7 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "every label from its first --shots images (never in a scene) and report localisation, "
         "detect precision / recall, pointed naming and left / right answers (docs/grounding.md).",
     )
-    p.add_argument("dataset", help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota")
+    p.add_argument(
+        "dataset", help="ImageFolder tree: one folder of images per label, e.g. ../shared/datasets/sota; or sota"
+    )
     add_model_options(p)
     p.add_argument(
         "--objects",
@@ -94,7 +96,7 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
     if args.shots < 1:
         raise FastvgError("--shots must be at least 1.")
     report = evaluate_scenes(
-        args.dataset,
+        dataset_folder(args.dataset),
         objects=parse_objects(args.objects),
         scenes=args.scenes,
         shots=args.shots,

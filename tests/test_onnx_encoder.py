@@ -141,8 +141,8 @@ def test_stale_models_are_removed_only_when_unused_for_long(tmp_path):
     import os
     import time
 
-    current = tmp_path / f"{SPEC.name}-current.onnx"
-    recent, old = tmp_path / f"{SPEC.name}-other-recipe.onnx", tmp_path / f"{SPEC.name}-older-recipe.onnx"
+    current = tmp_path / f"{SPEC.name}-{'a' * 64}-r3.onnx"
+    recent, old = tmp_path / f"{SPEC.name}-{'b' * 64}-r2.onnx", tmp_path / f"{SPEC.name}-{'c' * 64}-r1.onnx"
     for p in (current, recent, old):
         p.write_bytes(b"x")
         p.with_name(p.name + ".sha256").write_text("x\n")

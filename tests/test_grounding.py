@@ -140,16 +140,30 @@ def test_scene_questions(agent):
     blue = next(o for o in sc.objects if o.label == "blue")
     place = horizontal_place(Detection("red", 1.0, red.box), 640)
     where = {"left": "on the left", "middle": "in the middle", "right": "on the right"}[place]
-    assert agent.respond("Where is the red?", sc.image).text == f"The red is {where}."
+    # worded by the tier of the memory's own region model: a memory of 20 examples may not promise "sure"
+    assert agent.respond("Where is the red?", sc.image).text in (
+        f"The red is {where}.",
+        f"I think the red is {where}.",
+        f"I am not sure, but the red may be {where}.",
+    )
     assert agent.respond("Is there a green?", sc.image).text == "No, I can't see a green."
-    assert agent.respond("Is there a red?", sc.image).text == f"Yes, there is a red {where}."
+    assert agent.respond("Is there a red?", sc.image).text in (
+        f"Yes, there is a red {where}.",
+        f"I think so: there is a red {where}.",
+        f"I am not sure. There may be a red {where}.",
+    )
     seen = agent.respond("What do you see?", sc.image)
-    assert seen.text in ("I see a red and a blue.", "I see a blue and a red.")
+    assert seen.text in (
+        "I see a red and a blue.",
+        "I see a blue and a red.",
+        "I think I see a red and a blue.",
+        "I think I see a blue and a red.",
+    ), seen.text
     assert {d["label"] for d in seen.as_dict()["detections"]} == {"red", "blue"}
     red_is_left = red.box[0] < blue.box[0]
     reply = agent.respond("What is left of the blue?" if red_is_left else "What is right of the blue?", sc.image)
     side = "left" if red_is_left else "right"
-    assert reply.text == f"The red is {side} of the blue."
+    assert reply.text in (f"The red is {side} of the blue.", f"I think the red is {side} of the blue.")
     assert reply.label == "red" and reply.box is not None and contains(red.box, *Detection("", 0, reply.box).centre)
     assert agent.respond("Where is the purple?", sc.image).text.startswith("I don't know what a purple looks like")
     assert agent.respond("Where is the red?", None).text == "I can't see anything. Show me the object first."

@@ -43,6 +43,7 @@ from fastvg.fewshot.calibration import (
     fit_confidence,
     recalibrate_after,
 )
+from fastvg.fewshot.regions import RegionCalibration, region_view
 from fastvg.grounding import Detection, clip_box
 from fastvg.grounding import detector as grounding
 from fastvg.memory.labels import normalise_label
@@ -246,6 +247,8 @@ class Agent:
         self._model = _Model(None)
         self._support = _Support(1)
         self._loaded = False  # support set and head built (retrain); lazy agents build them on first use
+        self._regions = RegionCalibration()  # the confidence model of crops (grounding), fitted when first needed
+        self._last_scan: tuple[str, object, grounding.Scan] | None = None  # (frame hash, model, scan) of the last frame
         if not lazy:
             self.retrain()
 
@@ -435,7 +438,9 @@ class Agent:
             proba = model.head.predict_proba(seen.features[None, :])
             classes = model.head.classes_
         calibrated = self.settings.dialogue.calibrated
-        conf = model.confidence.confidence(proba)[0] if calibrated else proba[0]
+        # a region of a frame (a point or a box) is judged as grounding judges regions, a frame as the memory's frames
+        confidence = model.confidence if seen.box is None or not calibrated else self._region_confidence()
+        conf = confidence.confidence(proba)[0] if calibrated else proba[0]
         proba = proba[0]
         if top is not None and top < proba.shape[0]:
             # the top labels only: no sort or Prediction objects for 10,000 labels
@@ -446,7 +451,7 @@ class Agent:
         out = []
         for i in order:
             label, c = str(classes[i]), float(conf[i])
-            tier = model.confidence.tier(c) if calibrated else tier_of(c, self.settings.dialogue)
+            tier = confidence.tier(c) if calibrated else tier_of(c, self.settings.dialogue)
             out.append(Prediction(label, c, capped_tier(tier, model.counts.get(label, 0), self.settings.dialogue)))
         return out
 
@@ -700,34 +705,73 @@ class Agent:
         self._update_model()
 
     # ------------------------------------------------------------ grounding (regions of a frame)
+    def _region_confidence(self) -> ConfidenceModel:
+        """The memory's confidence model for regions (fewshot.regions): its examples seen small.
+
+        Fitted the first time grounding needs it after the frame's model was
+        (re)fitted, never while learning; the views' features are kept per example.
+        """
+        model, sup = self._model, self._support
+
+        def encode_views(ids: Sequence[int]) -> np.ndarray:
+            examples = [self.memory.get(i) for i in ids]
+            return self.encoder.encode([region_view(self.memory.load_image(e)) for e in examples if e is not None])
+
+        key = (model.confidence, id(model.confidence), model.calibrated_rows)
+        return self._regions.model(
+            lambda: self._new_head(self.settings),
+            sup.x,
+            sup.labels,
+            sup.ids,
+            encode_views,
+            self.settings.dialogue,
+            key,
+            seed=self.settings.seed,
+        )
+
     def _score_matrix(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The head's scores (n, n_labels) of feature rows and its classes; no columns when nothing is learned."""
+        """Confidences (n, n_labels) of regions' feature rows and the head's classes; no columns when nothing is
+        learned. The memory's region model turns the head's scores into confidences (fixed bounds read the head's
+        scores themselves when the dialogue is not calibrated)."""
         model = self._model
         if model.head is None:
             return np.zeros((features.shape[0], 0), dtype=np.float32), np.empty(0, dtype=object)
         with self._head_lock:
-            return model.head.predict_proba(features), np.asarray(model.head.classes_)
+            proba, classes = model.head.predict_proba(features), np.asarray(model.head.classes_)
+        if self.settings.dialogue.calibrated:
+            proba = self._region_confidence().confidence(proba)
+        return proba, classes
 
     def _tier(self, label: str, score: float) -> str:
-        """The dialogue tier of a region's head score: fixed bounds (config.tier_of), capped for labels still
-        learning. Regions are crops, not frames like the memory's examples, so the memory's confidence model
-        (fitted on whole frames) is not applied to them yet."""
-        return capped_tier(
-            tier_of(score, self.settings.dialogue), self._model.counts.get(label, 0), self.settings.dialogue
-        )
+        """The dialogue tier of a region's confidence (_score_matrix): the region model's tiers, or the fixed
+        bounds when the dialogue is not calibrated; capped for labels still learning, as for frames."""
+        dialogue = self.settings.dialogue
+        tier = self._region_confidence().tier(score) if dialogue.calibrated else tier_of(score, dialogue)
+        return capped_tier(tier, self._model.counts.get(label, 0), dialogue)
+
+    def _scan(self, pixels: np.ndarray) -> grounding.Scan:
+        """The scan of a frame (its proposals encoded and scored), reused while the frame and the head are the
+        same: "Where is the X?" after a detect, or the next question about the same picture, encode nothing."""
+        digest, model = image_hash(pixels), self._model
+        last = self._last_scan
+        if last is not None and last[0] == digest and last[1] is model:
+            return last[2]
+        scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier)
+        self._last_scan = (digest, model, scan)
+        return scan
 
     def _detect(self, pixels: np.ndarray) -> list[Detection]:
         self._ensure_model()
         if self._model.head is None:
             return []
-        return grounding.detect(pixels, self.encoder, self._score_matrix, self._tier)
+        return self._scan(pixels).detect()
 
     def detect(self, frame: np.ndarray) -> list[Detection]:
         """Every learned object found in the frame, best first: Detection(label, score, box) with the box in pixels.
 
-        An object is reported when the score of its crop is in one of the
-        dialogue's naming tiers (at least "unsure": what the agent would at
-        least say "I am not sure. Is this ...?" about).
+        The regions the memory names at least "likely" (its region model
+        promises 80 % there); when there is none, its one best guess at least
+        "unsure" (docs/grounding.md).
         """
         return self._detect(validate_frame(frame))
 
@@ -737,7 +781,7 @@ class Agent:
         self._ensure_model()
         if self._model.head is None:
             return []
-        return grounding.locate(validate_frame(frame), wanted, self.encoder, self._score_matrix, self._tier)
+        return self._scan(validate_frame(frame)).locate(wanted)
 
     def neighbour(self, frame: np.ndarray, label: str, side: str) -> Detection | None:
         """The object nearest the label's best place on one side ("left" / "right"); None when there is none."""
@@ -763,7 +807,7 @@ class Agent:
         self._ensure_model()
         if self._model.head is None:
             return []
-        scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier)
+        scan = self._scan(pixels)
         return scan.around(label) if label is not None else scan.detect()
 
     def _see_pointed(
@@ -780,14 +824,13 @@ class Agent:
             x, y = (float(v) for v in point)
             if not (0 <= x < w and 0 <= y < h):
                 raise FastvgError(f"The point ({x:g}, {y:g}) lies outside the {w} x {h} frame; point inside it.")
-            region = grounding.region_at(pixels, self.encoder, self._score_matrix, self._tier, point=(x, y))
+            region = self._scan(pixels).region_at(x, y)
         else:
             # "What is this?" about a scene: the recognised object nearest the centre, but only when the
             # memory's own confidence cannot name the whole frame at all and two different objects are
-            # recognised in it. Crops are scored with fixed bounds (not the memory's calibration), so any
-            # frame the calibrated model can say something about is answered whole, exactly as without
-            # grounding (on blurred SOTA, `fastvg simulate`, scanning frames the whole-frame answer hedged
-            # on cut the turns named right from 67% to 44%).
+            # recognised in it at least "likely"; any frame the frame's model can say something about is
+            # answered whole, exactly as without grounding (on blurred SOTA, `fastvg simulate`, scanning
+            # frames the whole-frame answer hedged on cut the turns named right from 67% to 44%).
             whole = self._see(pixels, source)
             best = self._scores(whole, top=1)
             if best and best[0].tier != "unknown":

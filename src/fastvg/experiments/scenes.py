@@ -24,7 +24,11 @@ random point inside each object (its central half) beside the single-object
 accuracy (the same images recognised alone, whole) and the share of those
 single images that "What is this?" without a point answers as a whole frame
 with the same label (grounding leaves them as they were), and the left / right
-answers ("What is left of the X?") scored whenever both objects are found.
+answers ("What is left of the X?") scored whenever both objects are found (the
+X located, and its true neighbour named right among the regions the answer
+reads: what detect finds), and the *false locate* rate: ``locate(frame, label)`` for every taught label
+that is not in the scene, the share that found it anyway (what "Where is the
+X?" answers with a place that holds no X).
 """
 
 from __future__ import annotations
@@ -174,6 +178,8 @@ class SceneFigures:
     left_right: float | None
     left_right_asked: int
     detect_ms: float
+    false_locate: float = 0.0
+    false_locate_asked: int = 0
 
 
 @dataclass
@@ -251,6 +257,8 @@ def evaluate_scenes(
         for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
             for p in ps[:shots]:
                 agent.learn(lbl, load_image(p))
+        # the first look at a frame fits the memory's region model (views of its examples): not a detect's time
+        agent.detect(np.full((SCENE_SIZE[1], SCENE_SIZE[0], 3), 128, dtype=np.uint8))
         names = {lbl: normalise_label(lbl) for lbl in paths}
         pool = {lbl: ps[shots:] for lbl, ps in paths.items()}
         single_cache: dict[str, tuple[bool, bool]] = {}
@@ -275,6 +283,7 @@ def _evaluate_n(
     det_total = det_right = obj_total = obj_found = 0
     pointed_ok = single_ok = pointed_n = unchanged = 0
     lr_ok = lr_n = 0
+    false_found = false_asked = 0
     detect_s = 0.0
     for _ in progress(range(scenes), total=scenes, desc=f"{n}-object scenes", unit="scene"):
         chosen = rng.choice(len(labels), size=n, replace=False)
@@ -318,14 +327,22 @@ def _evaluate_n(
                 )
             single_ok += single_cache[path][0]
             unchanged += single_cache[path][1]
+        present = {o.label for o in scene.objects}
+        for lbl in labels:
+            if names[lbl] not in present:
+                false_asked += 1
+                false_found += bool(agent.locate(scene.image, names[lbl]))
         for o in scene.objects:
             for side in ("left", "right"):
                 truth = _truth_neighbour(scene.objects, o, side)
-                if truth is None or not (seen_ok[o.label] and seen_ok[truth.label]):
+                if truth is None or not seen_ok[o.label]:
                     continue
-                answer = agent.neighbour(scene.image, o.label, side)
+                reply = agent.respond(f"What is {side} of the {o.label}?", scene.image)
+                # scored when both are found: the X located, its neighbour named right among what the answer read
+                if not any(d.label == truth.label and contains(truth.box, *d.centre) for d in reply.detections[1:]):
+                    continue
                 lr_n += 1
-                lr_ok += answer is not None and answer.label == truth.label
+                lr_ok += reply.label == truth.label
     agent.state = type(agent.state)()  # the pointed questions leave the dialogue awaiting a confirmation
     k = max(located, 1)
     return SceneFigures(
@@ -343,4 +360,6 @@ def _evaluate_n(
         lr_ok / lr_n if lr_n else None,
         lr_n,
         1000.0 * detect_s / max(scenes, 1),
+        false_found / max(false_asked, 1),
+        false_asked,
     )

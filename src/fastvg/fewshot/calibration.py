@@ -180,15 +180,22 @@ def held_out_frames(
     max_labels: int = DEFAULT_MAX_LABELS,
     max_per_label: int | None = None,
     max_rows: int = DEFAULT_MAX_ROWS,
+    query_features: np.ndarray | None = None,
 ) -> CalibrationFrames | None:
     """Leave-one-out and leave-one-label-out frames of a support set (None: fewer than three labels).
 
     Each of ``folds`` fits leaves out every example of a 1/folds share of the
     (sampled) labels, which are then scored as never seen, and a share of the
     examples of every other label with at least two, scored as known; over the
-    folds every such example is scored once each way.
+    folds every such example is scored once each way. query_features: rows
+    aligned with features (a view of each example, e.g. at a lower resolution)
+    that the held-out examples are scored with instead; the heads are still
+    fitted on features.
     """
     x = np.asarray(features, dtype=np.float32)
+    q = x if query_features is None else np.asarray(query_features, dtype=np.float32)
+    if q.shape != x.shape:
+        raise ValueError(f"query_features {q.shape} must match features {x.shape}")
     y = np.asarray([str(v) for v in labels])
     classes, index = np.unique(y, return_inverse=True)
     if len(classes) < 3:
@@ -238,7 +245,7 @@ def held_out_frames(
             continue
         train_idx = np.asarray(sorted(train))
         head = make_head().fit(x[train_idx], list(y[train_idx]))
-        proba = np.asarray(head.predict_proba(x[np.asarray(queries)]), dtype=np.float64)
+        proba = np.asarray(head.predict_proba(q[np.asarray(queries)]), dtype=np.float64)
         best = proba.argmax(axis=1)
         e = evidence(proba)[np.arange(len(queries)), best]
         named = np.asarray(head.classes_).astype(str)[best]
@@ -372,10 +379,16 @@ def fit_confidence(
     max_labels: int = DEFAULT_MAX_LABELS,
     max_per_label: int | None = None,
     max_rows: int = DEFAULT_MAX_ROWS,
+    query_features: np.ndarray | None = None,
 ) -> ConfidenceModel:
-    """The confidence model of a support set: fitted on its held-out frames, or the prior when too small."""
+    """The confidence model of a support set: fitted on its held-out frames, or the prior when too small.
+
+    query_features: see held_out_frames (a model of what views of the examples, not the examples, score).
+    """
     settings = settings or DialogueSettings()
-    frames = held_out_frames(make_head, features, labels, seed, folds, max_labels, max_per_label, max_rows)
+    frames = held_out_frames(
+        make_head, features, labels, seed, folds, max_labels, max_per_label, max_rows, query_features
+    )
     if frames is None or frames.right.sum() < MIN_EACH or (~frames.right).sum() < MIN_EACH:
         return PRIOR
     slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)

@@ -3,23 +3,33 @@
     found = detect(frame, encoder, scorer, tier)
     region = region_at(frame, encoder, scorer, tier, point=(320, 200))
 
-``scorer(features) -> (scores, classes)`` is the agent's head: rows of
-confidences in the order of ``classes`` (they may sum to less than one: the
-rest is "none of these"). ``tier(label, score)`` is the agent's own tier
-function, the one its dialogue words answers with ("sure", "likely",
-"unsure", "unknown"): a region whose best label is "unknown" is not an object
-the agent knows. No threshold is chosen here. A candidate keeps the label the
-head ranks first on its crop, with that score and tier. Overlapping
-candidates are merged by non-maximum suppression (:func:`suppress`), which
-prefers the higher tier, then the whole object to a part of it.
+``scorer(features) -> (scores, classes)`` is the agent's: rows of
+confidences in the order of ``classes`` (the agent's are the memory's
+confidence model for regions, :mod:`fastvg.fewshot.regions`, applied to
+its head's scores). ``tier(label, score)`` is the agent's own tier function
+for regions, whose tiers the dialogue words answers with ("sure", "likely",
+"unsure", "unknown"). No threshold is chosen here; what each question takes
+from the tiers:
+
+- ``detect`` (what the agent mentions unasked): the regions named at least
+  "likely" by the label ranked first on them; when there is none, the one
+  region whose best label has the highest score among those at least "unsure"
+  (one best guess, as "What is this?" gives one). Eight regions each named
+  whenever the memory gives it a 10 % chance would be eight guesses in one
+  answer; "likely" is where the memory promises 80 %.
+- ``locate(X)`` (the question names X): the regions where X's own score is at
+  least "unsure", whatever label ranks first there.
+- pointing: of the regions under the point, the one ranked best by
+  :func:`suppress`'s order.
+
+Overlapping candidates are merged by non-maximum suppression (:func:`suppress`).
 
 Why proposals and not the encoder's dense feature map: on the 2-core machine
 the feature map of a 640 x 480 frame costs about eleven 224 x 224 encodes
 (``python benchmarks/grounding.py --dense``, docs/grounding.md), the whole
 budget of a ``detect`` before any box is verified; the proposals cost a few
 milliseconds and leave the budget to encode up to :data:`MAX_CANDIDATES`
-crops with the very encoder the memory's examples were encoded with, so a
-crop's score means what a frame's does.
+crops with the very encoder the memory's examples were encoded with.
 """
 
 from __future__ import annotations
@@ -95,19 +105,23 @@ def _rank(d: Detection) -> tuple[int, int, float]:
     return rank, box_area(d.box) if rank else 0, d.score
 
 
-def suppress(found: list[Detection]) -> list[Detection]:
+def _by_score(d: Detection) -> tuple[float, int]:
+    return d.score, box_area(d.box)
+
+
+def suppress(found: list[Detection], key: Callable[[Detection], tuple[float, ...]] = _rank) -> list[Detection]:
     """Non-maximum suppression: best first, without detections that overlap a better one.
 
-    A box that holds two or more of the other recognised boxes, side by side,
-    is a group the proposals joined, not an object: it goes first. Better means
-    a higher tier, then the larger box (a whole object over a part of it that
-    is recognised as well: the band of a jumper, the screen of a laptop), then
+    A box that holds two or more of the other detections' boxes, side by side,
+    is a group the proposals joined, not an object: it goes first. Better means a larger key; the default: a higher
+    tier, then the larger box (a whole object over a part of it that is
+    recognised as well: the band of a jumper, the screen of a laptop), then
     the higher score.
     """
     boxes = [d.box for d in found]
     found = [d for d in found if not covers_several(d.box, boxes)]
     kept: list[Detection] = []
-    for d in sorted(found, key=_rank, reverse=True):
+    for d in sorted(found, key=key, reverse=True):
         if all(
             iou(d.box, k.box) < NMS_IOU
             and intersection(d.box, k.box) < NMS_COVER * min(box_area(d.box), box_area(k.box))
@@ -123,7 +137,7 @@ def _found(label: str, score: float, box: Box, tier: Tier) -> Detection | None:
 
 
 class Scan:
-    """One look at a frame: its proposals' crops scored once; detect and locate read the same scores.
+    """One look at a frame: its proposals' crops encoded and scored once; detect, locate and pointing read them.
 
     The whole frame's crop is scored only when a question needs it (no proposal recognised).
     """
@@ -134,8 +148,9 @@ class Scan:
         self.frame, self.encoder, self.scorer, self.tier = frame, encoder, scorer, tier
         self.boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
         if self.boxes:
-            _, self.scores, self.classes = score_boxes(frame, self.boxes, encoder, scorer)
+            self.features, self.scores, self.classes = score_boxes(frame, self.boxes, encoder, scorer)
         else:
+            self.features = np.zeros((0, getattr(encoder, "dim", 0)), dtype=np.float32)
             self.scores, self.classes = np.zeros((0, 0), dtype=np.float32), np.empty(0, dtype=object)
         self._whole: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -161,25 +176,31 @@ class Scan:
         """Every learned object found, best first (empty when no region's best label is above "unknown").
 
         Each candidate region is named by the label the head ranks first on its
-        crop. The whole frame is a candidate only when no proposal is recognised
-        (a frame that is one object, seen close up).
+        crop. The regions named at least "likely"; when there is none, the one
+        best guess (the highest score among those at least "unsure"). The whole
+        frame is a candidate only when no proposal is recognised (a frame that
+        is one object, seen close up).
         """
-        found = self._named_proposals()
-        if not found:
+        named = self._named_proposals()
+        if not named:
             box, s, classes = self._whole_scores()
             if s.shape[0]:
                 j = int(s.argmax())
                 whole = _found(str(classes[j]), float(s[j]), box, self.tier)
-                found = [whole] if whole is not None else []
-        return suppress(found)
+                named = [whole] if whole is not None else []
+        strong = [d for d in named if TIER_RANK.get(d.tier or "unknown", 0) >= TIER_RANK["likely"]]
+        if strong:
+            return suppress(strong)
+        return suppress(named, key=_by_score)[:1]
 
     def locate(self, label: str) -> list[Detection]:
         """The places of one learned label, best first: regions whose score for it is above "unknown".
 
-        Unlike detect, a region counts for the label even when the head ranks
-        another label a little higher there: the question names what to look for.
-        The whole frame is looked at only when no proposal is recognised as
-        anything (as in detect): a scene of other objects is not one big X.
+        Unlike detect, a region counts for the label whatever label the head
+        ranks first there: the question names what to look for, and its answer
+        is worded by the tier of that score. Ranked as :func:`suppress` ranks
+        (tier, then the whole object over a part of it). The whole frame is looked at only when no proposal is
+        recognised as anything (as in detect): a scene of other objects is not one big X.
         """
         where = np.flatnonzero(np.asarray(self.classes) == label)
         found: list[Detection] = []
@@ -201,8 +222,10 @@ class Scan:
         """The label's best place first, then every other object detected: what a question about the label reads.
 
         The label is found as locate finds it, so "Where is the X?" and "What
-        is left of the X?" are about the same X; detections of the same object
-        (overlapping the X, or of the X's label) are left out of the others.
+        is left of the X?" are about the same X; the others are what detect
+        mentions (regions named at least "unsure" include parts of objects named
+        as something else, which a neighbour must not be), without those of the
+        same object (overlapping the X, or of the X's label).
         """
         best = self.locate(label)[:1]
         if not best:
@@ -214,6 +237,14 @@ class Scan:
             if d.label != label and iou(d.box, anchor.box) < NMS_IOU and not contains(anchor.box, *d.centre)
         ]
         return best + others
+
+    def region_at(self, x: float, y: float) -> Region:
+        """The region a point refers to (:func:`region_at`), from this scan's crops: nothing encoded again."""
+        inside = _under(self.boxes, x, y)
+        if not inside:
+            return _best_region(self.frame, _point_windows(self.frame, x, y), self.encoder, self.scorer, self.tier)
+        picked = [self.boxes[i] for i in inside]
+        return _pick(picked, self.features[inside], self.scores[inside], self.classes, self.tier)
 
 
 def detect(
@@ -264,10 +295,22 @@ def region_at(
         raise ValueError("region_at needs a point or a box")
     x, y = point
     proposed = [b for b in propose(frame, max_candidates) if _usable(b)]
-    boxes = [b for b in proposed if contains(b, x, y) and not covers_several(b, proposed)]
-    if not boxes:
-        boxes = _point_windows(frame, x, y)
+    boxes = [proposed[i] for i in _under(proposed, x, y)] or _point_windows(frame, x, y)
+    return _best_region(frame, boxes, encoder, scorer, tier)
+
+
+def _under(boxes: Sequence[Box], x: float, y: float) -> list[int]:
+    """Indices of the boxes that contain the point, groups of objects (covers_several) left out."""
+    return [i for i, b in enumerate(boxes) if contains(b, x, y) and not covers_several(b, list(boxes))]
+
+
+def _best_region(frame: np.ndarray, boxes: Sequence[Box], encoder: Encoder, scorer: Scorer, tier: Tier) -> Region:
     feats, scores, classes = score_boxes(frame, boxes, encoder, scorer)
+    return _pick(boxes, feats, scores, classes, tier)
+
+
+def _pick(boxes: Sequence[Box], feats: np.ndarray, scores: np.ndarray, classes: np.ndarray, tier: Tier) -> Region:
+    """Of candidate boxes and their crops' scores, the region ranked best as :func:`suppress` ranks."""
     if not scores.shape[1]:
         return _region(boxes[0], feats[0], scores[0], classes)
     best = scores.argmax(axis=1)

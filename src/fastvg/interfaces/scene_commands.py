@@ -60,8 +60,8 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
     lines = [
         "| objects | scenes | proposals IoU >= 0.5 | true box named | centre in box | IoU >= 0.5 | "
         "detect precision | detect recall | pointed naming | single-object | single unchanged | "
-        "left/right (asked) | detect ms |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "left/right (asked) | false locate (asked) | detect ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         cells = [str(r["objects"]), str(r["scenes"])]
@@ -80,7 +80,11 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
             )
         ]
         ms = float(r["detect_ms"])  # type: ignore[arg-type]
-        cells += [f"{_pct(r['left_right'])} ({r['left_right_asked']})", f"{ms:.0f}"]
+        cells += [
+            f"{_pct(r['left_right'])} ({r['left_right_asked']})",
+            f"{_pct(r['false_locate'])} ({r['false_locate_asked']})",
+            f"{ms:.0f}",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

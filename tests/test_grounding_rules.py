@@ -1,0 +1,148 @@
+"""The rules grounding decides with: the memory's region model, detect's and locate's use of the tiers, the scan cache.
+
+Composed scenes of generated objects with known boxes and the hue-histogram
+encoder (grounding_fixtures); scores are set by hand where a rule needs a case
+the colours do not give.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fastvg.fewshot.regions import MAX_VIEWS, REGION_SIDE, calibration_rows, region_view
+from fastvg.grounding.detector import Scan
+from fastvg.grounding.types import contains
+from grounding_fixtures import HueEncoder, object_image, open_taught_agent, scene
+
+KINDS = ("plain", "stripes", "checker")
+
+
+@pytest.fixture(scope="module")
+def agent(tmp_path_factory):
+    a = open_taught_agent(tmp_path_factory.mktemp("rules") / "memory")
+    yield a
+    a.close()
+
+
+def test_region_view_is_small_and_keeps_the_aspect():
+    img = np.zeros((300, 450, 3), dtype=np.uint8)
+    small = region_view(img)
+    assert small.shape == (round(REGION_SIDE * 300 / 450), REGION_SIDE, 3)
+    tiny = np.zeros((40, 60, 3), dtype=np.uint8)
+    assert region_view(tiny) is tiny  # never enlarged
+
+
+def test_calibration_rows_are_bounded_and_stable_as_the_memory_grows():
+    labels = [f"label {i // 5}" for i in range(5000)]  # 1,000 labels x 5
+    ids = list(range(5000))
+    rows = calibration_rows(labels, ids)
+    assert len(rows) <= MAX_VIEWS
+    chosen = {labels[r] for r in rows}
+    assert len(chosen) >= 2 and all(sum(labels[r] == lbl for r in rows) >= 3 for lbl in chosen)
+    grown = calibration_rows(labels + ["label 0"] * 3, [*ids, 5000, 5001, 5002])
+    assert set(rows.tolist()) == set(grown.tolist())  # the earliest examples: the same views are reused
+    small = calibration_rows(["a", "a", "b", "b", "c"], [1, 2, 3, 4, 5])
+    assert small.tolist() == [0, 1, 2, 3, 4]
+
+
+def test_the_region_model_is_fitted_when_grounding_needs_it_not_while_learning(tmp_path):
+    from fastvg.agent import Agent
+    from grounding_fixtures import teach
+
+    enc = HueEncoder()
+    with Agent.open(tmp_path / "m", encoder=enc) as a:
+        teach(a)
+        assert enc.images == 20  # one encode per example taught: no views yet
+        sc = scene(["red", "blue"], seed=2)
+        a.detect(sc.image)
+        views = enc.images - 20
+        a.detect(sc.image)  # the same frame and head: the scan is reused, nothing encoded
+        assert enc.images - 20 == views and views <= 20 + 8
+        a.learn("red", object_image("red", np.random.default_rng(0)))
+        before = enc.images
+        a.detect(sc.image)  # refitted for the new head: only the new example's view and the crops are encoded
+        assert enc.images - before <= 1 + 8 + 1
+        model = a._region_confidence()
+        assert model.calibrated and model is a._region_confidence()
+
+
+def test_locate_after_detect_on_the_same_frame_encodes_nothing(agent):
+    sc = scene(["red", "blue", "green"], seed=7)
+    agent.detect(sc.image)
+    before = agent.encoder.images
+    for o in sc.objects:
+        assert contains(o.box, *agent.locate(sc.image, o.label)[0].centre)
+    assert agent.encoder.images == before
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_an_absent_label_is_not_located(agent, kind):
+    for seed in range(4):
+        present = [("red", "blue"), ("green", "yellow"), ("red", "yellow"), ("blue",)][seed]
+        sc = scene(list(present), seed=40 + seed, kind=kind)
+        for absent in sorted({"red", "blue", "green", "yellow"} - set(present)):
+            assert agent.locate(sc.image, absent) == [], (kind, seed, absent)
+
+
+def _scan_with(agent, image, rows):
+    """A scan of image whose proposals' scores are replaced by rows (label -> score), in proposal order."""
+    scan = Scan(image, agent.encoder, agent._score_matrix, agent._tier)
+    classes = list(scan.classes)
+    scores = np.zeros((len(scan.boxes), len(classes)), dtype=np.float32)
+    for i, row in enumerate(rows[: len(scan.boxes)]):
+        for lbl, v in row.items():
+            scores[i, classes.index(lbl)] = v
+    scan.scores = scores
+    return scan
+
+
+def test_detect_names_likely_regions_or_its_one_best_guess(agent):
+    sc = scene(["red", "blue", "green"], seed=3, kind="plain")
+    model = agent._region_confidence()
+    assert np.isfinite(model.likely_at)
+    likely, unsure = min(1.0, model.likely_at + 1e-3), max(model.unsure_at, 0.2)
+    scan = _scan_with(agent, sc.image, [{"red": unsure}, {"blue": likely}, {"green": unsure}])
+    assert [d.label for d in scan.detect()] == ["blue"]  # the unsure ones are not mentioned beside it
+    scan = _scan_with(agent, sc.image, [{"red": unsure}, {"blue": unsure + 0.05}, {"green": unsure}])
+    (guess,) = scan.detect()
+    assert guess.label == "blue" and guess.tier == "unsure"  # one best guess
+
+
+def test_locate_counts_a_region_whose_best_label_is_another(agent):
+    sc = scene(["red", "blue"], seed=5, kind="plain")
+    model = agent._region_confidence()
+    scan = _scan_with(agent, sc.image, [{"red": 0.6, "yellow": 0.3}, {"blue": 0.9}])
+    assert scan.locate("yellow") and scan.locate("yellow")[0].box == scan.boxes[0]
+    assert scan.locate("yellow")[0].tier == agent._tier("yellow", 0.3)
+    assert scan.locate("green") == []  # no region gives green a naming tier
+    assert model.unsure_at <= 0.3
+
+
+def test_the_pointed_answer_is_worded_with_the_regions_tiers(agent):
+    sc = scene(["red", "blue", "green"], seed=11, kind="stripes")
+    found = {d.label: d for d in agent.detect(sc.image)}
+    for o in sc.objects:
+        x0, y0, x1, y1 = o.box
+        reply = agent.respond("What is this?", sc.image, point=((x0 + x1) / 2, (y0 + y1) / 2))
+        top = reply.predictions[0]
+        assert top.label == o.label
+        if o.label in found and reply.box == found[o.label].box:
+            assert top.tier == found[o.label].tier and top.score == pytest.approx(found[o.label].score)
+        agent.respond("no", None)
+
+
+def test_evaluate_scenes_reports_false_locates(tmp_path):
+    from PIL import Image
+
+    from fastvg.experiments.scenes import evaluate_scenes
+    from grounding_fixtures import COLOURS
+
+    rng = np.random.default_rng(2)
+    for lbl in COLOURS:
+        (tmp_path / "tree" / lbl).mkdir(parents=True)
+        for i in range(8):
+            Image.fromarray(object_image(lbl, rng)).save(tmp_path / "tree" / lbl / f"{lbl}{i}.png")
+    report = evaluate_scenes(tmp_path / "tree", objects=(2,), scenes=3, encoder=HueEncoder())
+    (row,) = report.rows
+    assert row.false_locate_asked == 3 * 2 and row.false_locate <= 1 / 6

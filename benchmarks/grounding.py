@@ -65,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
                 agent.learn(lbl, load_image(p))
         single = load_image(paths[labels[0]][5])
         agent.encoder.encode([single])  # warm
+        # the first look at a frame fits the memory's region model (one encode per calibration example, once)
+        t_fit = time.perf_counter()
+        agent.detect(np.full((480, 640, 3), 128, dtype=np.uint8))
+        region_fit_ms = 1000 * (time.perf_counter() - t_fit)
         load_before = os.getloadavg()[0]
         detect_ms, encode_ms, propose_ms, found = [], [], [], []
         for _ in range(args.scenes):
@@ -97,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         "propose_ms": prop,
         "detect_over_encode": det / enc,
         "detections_per_scene": statistics.mean(found),
+        "region_model_fit_ms": region_fit_ms,
         "load_average": [load_before, load_after],
         "cores": os.cpu_count(),
     }
@@ -109,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(
             f"one encode (224 x 224): {enc:.1f} ms; proposals: {prop:.1f} ms; detect: {det:.1f} ms "
-            f"= {det / enc:.1f} encodes; {out['detections_per_scene']:.1f} detections per scene"
+            f"= {det / enc:.1f} encodes; {out['detections_per_scene']:.1f} detections per scene; "
+            f"the region model fitted once before: {region_fit_ms:.0f} ms"
         )
     return 0
 

@@ -65,6 +65,10 @@ def test_the_region_model_is_fitted_when_grounding_needs_it_not_while_learning(t
         assert enc.images - before <= 1 + 8 + 1
         model = a._region_confidence()
         assert model.calibrated and model is a._region_confidence()
+    enc = HueEncoder()
+    with Agent.open(tmp_path / "m", encoder=enc) as a:  # reopened: the views' features are in the memory
+        a.detect(sc.image)
+        assert enc.images <= 8
 
 
 def test_locate_after_detect_on_the_same_frame_encodes_nothing(agent):

@@ -43,7 +43,7 @@ from fastvg.fewshot.calibration import (
     fit_confidence,
     recalibrate_after,
 )
-from fastvg.fewshot.regions import RegionCalibration, region_view
+from fastvg.fewshot.regions import REGION_SIDE, RegionCalibration, region_view
 from fastvg.grounding import Detection, clip_box
 from fastvg.grounding import detector as grounding
 from fastvg.memory.labels import normalise_label
@@ -714,8 +714,21 @@ class Agent:
         model, sup = self._model, self._support
 
         def encode_views(ids: Sequence[int]) -> np.ndarray:
+            # kept in the memory's feature table beside the examples' own (deleted with them), so a reopened
+            # memory encodes no view again
+            cache, name = self.memory.features, f"{self.encoder.name}@region{REGION_SIDE}"
             examples = [self.memory.get(i) for i in ids]
-            return self.encoder.encode([region_view(self.memory.load_image(e)) for e in examples if e is not None])
+            found = cache.get_many(name, [e.image_sha256 for e in examples if e is not None])
+            missing = [e for e in examples if e is not None and e.image_sha256 not in found]
+            if missing:
+                feats = self.encoder.encode([region_view(self.memory.load_image(e)) for e in missing])
+                new = {e.image_sha256: feats[k] for k, e in enumerate(missing)}
+                cache.put_many(name, new)
+                found.update(new)
+            # an example removed meanwhile (another thread) stands for itself, seen whole
+            return np.stack(
+                [found[e.image_sha256] if e is not None else sup.x[sup.ids.index(i)] for i, e in zip(ids, examples)]
+            )
 
         key = (model.confidence, id(model.confidence), model.calibrated_rows)
         return self._regions.model(

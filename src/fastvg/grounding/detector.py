@@ -143,11 +143,26 @@ class Scan:
     """
 
     def __init__(
-        self, frame: np.ndarray, encoder: Encoder, scorer: Scorer, tier: Tier, max_candidates: int = MAX_CANDIDATES
+        self,
+        frame: np.ndarray,
+        encoder: Encoder,
+        scorer: Scorer,
+        tier: Tier,
+        max_candidates: int = MAX_CANDIDATES,
+        *,
+        encoded: tuple[Sequence[Box], np.ndarray] | None = None,
     ) -> None:
+        """encoded: (boxes, their crops' features) already computed (measurements comparing rules on the same
+        crops); then nothing is proposed or encoded here."""
         self.frame, self.encoder, self.scorer, self.tier = frame, encoder, scorer, tier
-        self.boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
-        if self.boxes:
+        if encoded is not None:
+            self.boxes = list(encoded[0])
+            self.features = np.asarray(encoded[1], dtype=np.float32)
+        else:
+            self.boxes = [b for b in propose(frame, max_candidates) if _usable(b)]
+        if encoded is not None and self.boxes:
+            self.scores, self.classes = scorer(self.features)
+        elif self.boxes:
             self.features, self.scores, self.classes = score_boxes(frame, self.boxes, encoder, scorer)
         else:
             self.features = np.zeros((0, getattr(encoder, "dim", 0)), dtype=np.float32)

@@ -13,7 +13,9 @@ scores them under each rule:
   (``fewshot/regions.py``) with the examples viewed at 80, 112 (the agent's)
   or 160 pixels;
 - *locate*: a region counts for X when X's own tier is at least "unsure" (the
-  agent's), or only when X is ranked first there or at least "likely".
+  agent's), or only when X is ranked first there or at least "likely", or
+  always (the region where X scores highest, whether X is there or not: the
+  ceiling of any presence test on these crops).
 
 Figures, all objects pooled: centre in box of locate's best box; false locate
 (a label not in the scene located anyway, every taught label asked); detect
@@ -39,7 +41,7 @@ from fastvg.fewshot.base import create_head
 from fastvg.fewshot.calibration import ConfidenceModel, fit_confidence
 from fastvg.fewshot.regions import calibration_rows, region_view
 from fastvg.grounding.detector import TIER_RANK, Scan, crop, suppress
-from fastvg.grounding.proposals import propose
+from fastvg.grounding.proposals import covers_several, propose
 from fastvg.grounding.types import Box, Detection, contains
 from fastvg.memory.labels import normalise_label
 from fastvg.vision.preprocess import MIN_SIDE, load_image
@@ -132,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             ("region 80", "tight", "own tier"),
             ("region 160", "tight", "own tier"),
             ("region 112", "tight", "first or likely"),
+            ("region 112", "tight", "always (no test)"),
         ]
         out = []
         for model_name, kind, rule in configs:
@@ -210,6 +213,14 @@ def locate(scan: Scan, label: str, rule: str) -> list[Detection]:
     """The agent's locate, or with the stricter rule: X ranked first on the region or at least "likely" there."""
     if rule == "own tier":
         return scan.locate(label)
+    if rule == "always (no test)":  # the region where X scores highest, whether X is there or not: the ceiling
+        j = int(np.flatnonzero(np.asarray(scan.classes) == label)[0]) if scan.boxes else -1
+        every = [
+            Detection(label, float(scan.scores[i, j]), b, "unsure")
+            for i, b in enumerate(scan.boxes)
+            if not covers_several(b, scan.boxes)
+        ]
+        return sorted(every, key=lambda d: -d.score)
     where = np.flatnonzero(np.asarray(scan.classes) == label)
     if not where.size or not scan.boxes:
         return []

@@ -730,12 +730,14 @@ class Agent:
                 [found[e.image_sha256] if e is not None else sup.x[sup.ids.index(i)] for i, e in zip(ids, examples)]
             )
 
+        def support() -> tuple[np.ndarray, list[str], list[int]]:
+            n = sup.n  # a copy of the rows there now: learning in another thread may append meanwhile
+            return sup.x[:n].copy(), list(sup.labels[:n]), list(sup.ids[:n])
+
         key = (model.confidence, id(model.confidence), model.calibrated_rows)
         return self._regions.model(
             lambda: self._new_head(self.settings),
-            sup.x,
-            sup.labels,
-            sup.ids,
+            support,
             encode_views,
             self.settings.dialogue,
             key,

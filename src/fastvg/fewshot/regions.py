@@ -2,7 +2,7 @@
 
     from fastvg.fewshot.regions import RegionCalibration
     regions = RegionCalibration()
-    model = regions.model(make_head, support_x, labels, ids, encode_views, settings, key)
+    model = regions.model(make_head, lambda: (support_x, labels, ids), encode_views, settings, key)
     conf = model.confidence(head.predict_proba(crop_features))   # as for whole frames
     model.tier(conf[0].max())
 
@@ -95,9 +95,7 @@ class RegionCalibration:
     def model(
         self,
         make_head: Callable[[], Head],
-        features: np.ndarray,
-        labels: Sequence[str],
-        ids: Sequence[int],
+        support: Callable[[], tuple[np.ndarray, Sequence[str], Sequence[int]]],
         encode_views: Callable[[Sequence[int]], np.ndarray],
         settings: DialogueSettings,
         key: object,
@@ -105,8 +103,10 @@ class RegionCalibration:
     ) -> ConfidenceModel:
         """The model for this support (fitted on first use and whenever key changes, e.g. the head's version).
 
-        encode_views(example ids) -> their region views' features, rows in that order
-        (the agent loads the stored images, :func:`region_view`, encodes them).
+        support() -> (features, labels, example ids) of the memory's examples, rows
+        aligned (called only to fit, so it may copy); encode_views(example ids) ->
+        their region views' features, rows in that order (the agent loads the
+        stored images, :func:`region_view`, encodes them).
         """
         fitted = self._fitted
         if fitted is not None and fitted.key == key:
@@ -115,6 +115,7 @@ class RegionCalibration:
             fitted = self._fitted
             if fitted is not None and fitted.key == key:
                 return fitted.model
+            features, labels, ids = support()
             model = self._fit(make_head, features, labels, ids, encode_views, settings, seed)
             self._fitted = _Fitted(key, model)
             return model

@@ -88,6 +88,11 @@ def main(argv: list[str] | None = None) -> int:
             encode_ms.append(1000 * (t1 - t0))
             detect_ms.append(1000 * (t2 - t1))
             propose_ms.append(1000 * (t3 - t2))
+        # one more example: the next look at a frame refits the region model (one view encoded, the fit)
+        agent.learn(labels[0], load_image(paths[labels[0]][5]))
+        t_refit = time.perf_counter()
+        agent.detect(np.full((480, 640, 3), 128, dtype=np.uint8))
+        region_refit_ms = 1000 * (time.perf_counter() - t_refit)
         load_after = os.getloadavg()[0]
     enc, det, prop = statistics.median(encode_ms), statistics.median(detect_ms), statistics.median(propose_ms)
     out = {
@@ -102,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         "detect_over_encode": det / enc,
         "detections_per_scene": statistics.mean(found),
         "region_model_fit_ms": region_fit_ms,
+        "region_model_refit_ms": region_refit_ms,
         "load_average": [load_before, load_after],
         "cores": os.cpu_count(),
     }
@@ -115,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"one encode (224 x 224): {enc:.1f} ms; proposals: {prop:.1f} ms; detect: {det:.1f} ms "
             f"= {det / enc:.1f} encodes; {out['detections_per_scene']:.1f} detections per scene; "
-            f"the region model fitted once before: {region_fit_ms:.0f} ms"
+            f"the region model fitted once before: {region_fit_ms:.0f} ms; refitted after one more example "
+            f"(a detect of a blank frame, its one encode included): {region_refit_ms:.0f} ms"
         )
     return 0
 

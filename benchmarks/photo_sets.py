@@ -9,9 +9,21 @@ Writes ImageFolder trees under OUT (never into the repository):
 - ``sota-crop``: a tight off-centre crop, mirrored, resized (another framing, objects larger in the view);
 - ``omniglot-eval``: 20 characters of the Omniglot evaluation split (one of its alphabets after another,
   seed 0), each drawn by 20 people, as 105 x 105 images (Lake et al. 2015, MIT licence);
-- ``clusters``: generated images whose labels overlap by a known amount (see ``cluster_images``).
+- ``clusters``: generated images whose labels overlap by a known amount (see ``cluster_images``);
+- ``table``: every SOTA image shrunk to 25-45% of the frame's side and pasted, edges feathered, at a random
+  place on one shared textured background, so most of every frame is the same for every label (a robot's
+  view of a table top, see ``table_frame``);
+- ``lookalike``: ten SOTA labels and, as ten more labels, mirrored copies of the same images with the hues
+  turned by a third of the colour circle ("apple" and "recoloured apple": look-alike products);
+- ``omniglot-alphabet``: 20 characters of one Omniglot alphabet (Malayalam), 20 drawers each: labels of one
+  script that look alike;
+- ``turntable``: one SOTA image per label, seen 15 ways (rotated, zoomed, shifted, lit, mirrored;
+  ``turntable_view``), as objects turned in front of a fixed camera;
+- ``shelf``: each SOTA image as the middle of a row of three products, cropped so the neighbours'
+  edges show (other labels' images, drawn at random): crops of a shelf.
 
 Then, for each: ``fastvg simulate OUT/NAME --objects 20 --turns-per-object 12 --seed 0``.
+Every set is drawn with a fixed seed, so the same command writes the same images.
 SOTA: José Miguel Cano Santín (2019), CC BY 4.0.
 """
 
@@ -26,7 +38,22 @@ import numpy as np
 from PIL import Image, ImageEnhance, ImageFilter, ImageOps
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("FASTVG_DATA", REPO.parent / "shared" / "datasets"))
+
+
+def default_data() -> Path:
+    """$FASTVG_DATA, else the first ``shared/datasets`` beside the checkout or one level up (a worktree)."""
+    env = os.environ.get("FASTVG_DATA")
+    if env:
+        return Path(env)
+    for up in (REPO.parent, REPO.parent.parent):
+        if (up / "shared" / "datasets").is_dir():
+            return up / "shared" / "datasets"
+    return REPO.parent / "shared" / "datasets"
+
+
+DATA = default_data()
+#: Every generated set is drawn from this seed (one set per command, the same images each time).
+SEED = 0
 
 
 def cast(img: Image.Image) -> Image.Image:
@@ -87,16 +114,176 @@ def cluster_images(
             Image.fromarray(noisy).resize((224, 224), Image.NEAREST).save(dest / f"{i:02d}.png")
 
 
+def sota_labels(sota: Path) -> list[tuple[str, list[Path]]]:
+    """(label, its image files in sorted order) of an ImageFolder tree."""
+    out = []
+    for label in sorted(p for p in sota.iterdir() if p.is_dir()):
+        files = sorted(f for f in label.iterdir() if f.suffix.lower() in (".png", ".jpg", ".jpeg"))
+        if files:
+            out.append((label.name, files))
+    return out
+
+
+def texture(size: int, rng: np.random.Generator) -> Image.Image:
+    """A table top: wood-like grain (bands warped by smooth noise), colour blotches and fine grain noise."""
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) / size
+    smooth = np.asarray(
+        Image.fromarray(rng.integers(0, 256, size=(6, 6), dtype=np.uint8)).resize((size, size), Image.BICUBIC),
+        dtype=np.float32,
+    )
+    grain = 0.5 + 0.5 * np.sin(2 * np.pi * (14 * yy + 0.02 * smooth + 0.6 * np.sin(3 * xx)))
+    base = np.array([150.0, 110.0, 75.0])
+    img = base[None, None, :] * (0.75 + 0.35 * grain[..., None]) + 0.25 * (smooth[..., None] - 128.0)
+    img += rng.normal(0.0, 7.0, size=img.shape)
+    return Image.fromarray(np.clip(img, 0, 255).astype(np.uint8))
+
+
+def feathered_mask(w: int, h: int, edge: float = 0.18) -> Image.Image:
+    """An alpha mask, opaque in the middle, fading to nothing over ``edge`` of each side (an ellipse-ish blob)."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    d = np.maximum(np.abs(2 * xx / max(w - 1, 1) - 1), np.abs(2 * yy / max(h - 1, 1) - 1)) ** 2
+    d = 0.5 * d + 0.5 * ((2 * xx / max(w - 1, 1) - 1) ** 2 + (2 * yy / max(h - 1, 1) - 1) ** 2)
+    alpha = np.clip((1.0 - d) / (2 * edge), 0.0, 1.0)
+    return Image.fromarray((255 * alpha).astype(np.uint8))
+
+
+def table_frame(img: Image.Image, background: Image.Image, rng: np.random.Generator) -> Image.Image:
+    """img shrunk to 25-45% of the background's side, pasted (feathered) at a random place on it."""
+    size = background.size[0]
+    side = int(size * rng.uniform(0.25, 0.45))
+    small = img.resize((side, side), Image.BILINEAR)
+    x, y = (int(v) for v in rng.integers(0, size - side + 1, size=2))
+    frame = background.copy()
+    frame.paste(small, (x, y), feathered_mask(side, side))
+    return frame
+
+
+def table_tree(sota: Path, out: Path, seed: int = SEED, size: int = 224) -> None:
+    rng = np.random.default_rng(seed)
+    background = texture(size, rng)
+    for label, files in sota_labels(sota):
+        dest = out / "table" / label
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in files:
+            table_frame(Image.open(f).convert("RGB"), background, rng).save(dest / (f.stem + ".png"))
+
+
+def recolour(img: Image.Image, turn: float = 1 / 3) -> Image.Image:
+    """Hues turned by ``turn`` of the colour circle, mirrored (another product in the same packaging)."""
+    hsv = np.asarray(img.convert("HSV")).copy()
+    hsv[..., 0] = ((hsv[..., 0].astype(np.int32) + round(256 * turn)) % 256).astype(np.uint8)
+    return ImageOps.mirror(Image.fromarray(hsv, "HSV").convert("RGB"))
+
+
+def lookalike_tree(sota: Path, out: Path, pairs: int = 10, seed: int = SEED) -> None:
+    rng = np.random.default_rng(seed)
+    labels = sota_labels(sota)
+    for i in sorted(rng.choice(len(labels), size=min(pairs, len(labels)), replace=False)):
+        label, files = labels[int(i)]
+        for name, fn in ((label, lambda im: im), (f"recoloured {label}", recolour)):
+            dest = out / "lookalike" / name
+            dest.mkdir(parents=True, exist_ok=True)
+            for f in files:
+                fn(Image.open(f).convert("RGB")).save(dest / (f.stem + ".png"))
+
+
+def turntable_view(img: Image.Image, rng: np.random.Generator) -> Image.Image:
+    """One view of an object on a turntable: turned up to 35 degrees, zoomed 1-1.5x, shifted, lit, mirrored."""
+    w, h = img.size
+    fill = tuple(int(v) for v in np.asarray(img).reshape(-1, 3)[:: max(1, w)].mean(axis=0))
+    view = img.rotate(float(rng.uniform(-35, 35)), resample=Image.BILINEAR, fillcolor=fill)
+    zoom = rng.uniform(1.0, 1.5)
+    cw, ch = int(w / zoom), int(h / zoom)
+    x0 = int(rng.integers(0, w - cw + 1))
+    y0 = int(rng.integers(0, h - ch + 1))
+    view = view.crop((x0, y0, x0 + cw, y0 + ch)).resize((w, h), Image.BILINEAR)
+    view = ImageEnhance.Brightness(view).enhance(float(rng.uniform(0.75, 1.25)))
+    return ImageOps.mirror(view) if rng.random() < 0.5 else view
+
+
+def turntable_tree(sota: Path, out: Path, views: int = 15, seed: int = SEED) -> None:
+    rng = np.random.default_rng(seed)
+    for label, files in sota_labels(sota):
+        dest = out / "turntable" / label
+        dest.mkdir(parents=True, exist_ok=True)
+        img = Image.open(files[int(rng.integers(len(files)))]).convert("RGB")
+        for v in range(views):
+            turntable_view(img, rng).save(dest / f"view{v:02d}.png")
+
+
+def shelf_frame(img: Image.Image, left: Image.Image, right: Image.Image, show: float) -> Image.Image:
+    """img between two neighbours, each showing ``show`` of its width, at img's size."""
+    w, h = img.size
+    row = Image.new("RGB", (3 * w, h))
+    for k, im in enumerate((left, img, right)):
+        row.paste(im.resize((w, h)), (k * w, 0))
+    cut = int(show * w)
+    return row.crop((w - cut, 0, 2 * w + cut, h)).resize((w, h), Image.BILINEAR)
+
+
+def shelf_tree(sota: Path, out: Path, seed: int = SEED) -> None:
+    rng = np.random.default_rng(seed)
+    labels = sota_labels(sota)
+    for j, (label, files) in enumerate(labels):
+        dest = out / "shelf" / label
+        dest.mkdir(parents=True, exist_ok=True)
+        others = [i for i in range(len(labels)) if i != j]
+        for f in files:
+            a, b = (labels[int(i)][1] for i in rng.choice(others, size=2, replace=False))
+            left, right = (Image.open(g[int(rng.integers(len(g)))]).convert("RGB") for g in (a, b))
+            frame = shelf_frame(Image.open(f).convert("RGB"), left, right, float(rng.uniform(0.15, 0.3)))
+            frame.save(dest / (f.stem + ".png"))
+
+
+def omniglot_alphabet_tree(
+    omniglot: Path, out: Path, alphabet: str = "Malayalam", characters: int = 20, seed: int = SEED
+) -> None:
+    sys.path.insert(0, str(REPO / "src"))
+    from fastvg.experiments.omniglot import load_omniglot
+
+    chars = load_omniglot(omniglot, "evaluation", size=105)
+    mine = [i for i, a in enumerate(chars.alphabets) if a == alphabet]
+    rng = np.random.default_rng(seed)
+    for c in sorted(rng.choice(mine, size=min(characters, len(mine)), replace=False)):
+        name = chars.names[int(c)].replace("/", " ").replace("_", " ").lower()
+        dest = out / "omniglot-alphabet" / name
+        dest.mkdir(parents=True, exist_ok=True)
+        for d, img in enumerate(chars.images[int(c)]):
+            Image.fromarray(img).convert("RGB").save(dest / f"drawer{d:02d}.png")
+
+
+#: The sets made from SOTA by one function of the SOTA tree and the output folder.
+SOTA_SETS = {
+    "table": table_tree,
+    "lookalike": lookalike_tree,
+    "turntable": turntable_tree,
+    "shelf": shelf_tree,
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("out", type=Path)
     ap.add_argument("--sota", type=Path, default=DATA / "sota")
     ap.add_argument("--omniglot", type=Path, default=DATA / "omniglot")
+    ap.add_argument("--only", nargs="*", help="write only these sets (default: every set not yet written)")
     args = ap.parse_args(argv)
+
+    def wanted(name: str) -> bool:
+        return name in args.only if args.only else not (args.out / name).exists()
+
     for name, fn in (("sota-cast", cast), ("sota-blur", blur), ("sota-crop", crop)):
-        transformed_sota(args.sota, args.out, name, fn)
-    omniglot_tree(args.omniglot, args.out)
-    cluster_images(args.out)
+        if wanted(name):
+            transformed_sota(args.sota, args.out, name, fn)
+    for name, make in SOTA_SETS.items():
+        if wanted(name):
+            make(args.sota, args.out)
+    if wanted("omniglot-eval"):
+        omniglot_tree(args.omniglot, args.out)
+    if wanted("omniglot-alphabet"):
+        omniglot_alphabet_tree(args.omniglot, args.out)
+    if wanted("clusters"):
+        cluster_images(args.out)
     print(f"photo sets written under {args.out}")
     return 0
 

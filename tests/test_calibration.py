@@ -11,6 +11,7 @@ from fastvg.fewshot.base import create_head
 from fastvg.fewshot.calibration import (
     PRIOR,
     conformal_threshold,
+    effective_count,
     error_bound,
     evidence,
     fit_confidence,
@@ -43,12 +44,12 @@ def tiers_of(model, head, queries) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_separated_labels_open_the_top_tier_and_it_is_right():
-    x, y, _ = clusters(12, 10, spread=0.08)
+    x, y, _ = clusters(24, 10, spread=0.08)
     model = fit_confidence(make, x, y, seed=0)
     assert model.calibrated and model.known > 0 and model.novel > 0
     assert math.isfinite(model.sure_at)
     head = make().fit(x, y)
-    q, qy, _ = clusters(12, 20, spread=0.08, seed=0)  # same centres (same seed), fresh noise below
+    q, qy, _ = clusters(24, 20, spread=0.08, seed=0)  # same centres (same seed), fresh noise below
     rng = np.random.default_rng(5)
     q = np.abs(q + 0.02 * rng.normal(size=q.shape)).astype(np.float32)
     tiers, best = tiers_of(model, head, q)
@@ -68,12 +69,45 @@ def test_never_seen_labels_rarely_reach_the_top_tier():
     assert np.mean(tiers == "sure") <= 0.05
 
 
+def test_the_top_tier_waits_for_nineteen_never_seen_objects():
+    """A new object beats every one of m never-seen objects with a chance of 1 / (m + 1), however many frames
+    each has: "This is" at 95% needs 19 labels to leave out; "I think" opens before."""
+    small = fit_confidence(make, *clusters(12, 10, spread=0.08)[:2], seed=0)
+    assert small.calibrated and small.sure_at == math.inf and math.isfinite(small.likely_at)
+    assert math.isfinite(fit_confidence(make, *clusters(20, 10, spread=0.08)[:2], seed=0).sure_at)
+
+
+def test_a_new_look_alike_of_a_taught_label_is_not_named_sure():
+    """Labels in look-alike pairs; the memory holds 15 whole pairs and one of each of 10 more: the other
+    halves, shown as new objects, look like a taught label, and are not named with "This is"."""
+    x, y, _ = clusters(50, 12, spread=0.05, seed=3, pairs=0.8)
+    label = np.array([int(v[1:]) for v in y])
+    taught = (label < 30) | (label % 2 == 0)
+    model = fit_confidence(make, x[taught], list(np.asarray(y)[taught]), seed=0)
+    head = make().fit(x[taught], list(np.asarray(y)[taught]))
+    assert math.isfinite(model.sure_at)
+    tiers, best = tiers_of(model, head, x[~taught])
+    assert np.mean(np.isin(np.asarray(head.classes_)[best], [f"l{j:02d}" for j in range(30, 50, 2)])) > 0.9
+    assert np.mean(tiers == "sure") <= 0.05
+
+
+def test_effective_count_counts_objects_not_frames():
+    rng = np.random.default_rng(0)
+    groups = np.repeat(np.arange(6), 10)
+    alike = np.repeat(rng.normal(size=6), 10)  # frames of one label score the same: one frame each
+    assert effective_count(alike, groups) == 6.0
+    many = np.repeat(np.arange(40), 10)
+    independent = rng.normal(size=400)  # the label says nothing about the score: (nearly) every frame counts
+    assert effective_count(independent, many) > 250
+    assert effective_count(np.zeros(0), np.zeros(0)) == 0.0 and effective_count(np.ones(3), np.arange(3)) == 3.0
+
+
 def test_overlapping_pairs_keep_the_top_tier_honest():
     """Each odd label is nearly its even neighbour: about half the frames are confusable."""
-    x, y, _ = clusters(12, 10, spread=0.08, seed=2, pairs=0.97)
+    x, y, _ = clusters(24, 10, spread=0.08, seed=2, pairs=0.97)
     model = fit_confidence(make, x, y, seed=0)
     head = make().fit(x, y)
-    q, qy, _ = clusters(12, 20, spread=0.08, seed=2, pairs=0.97)
+    q, qy, _ = clusters(24, 20, spread=0.08, seed=2, pairs=0.97)
     tiers, best = tiers_of(model, head, q[1::2])
     right = np.asarray(head.classes_)[best] == np.asarray(qy)[1::2]
     sure = tiers == "sure"

@@ -22,6 +22,13 @@ learned, answered "This is") and novel_admitted (% of those answered "I am not
 sure" or "I don't know"); tutor_words_per_turn (words of the tutor's answers,
 "What is this?" not counted); ms_per_turn (the agent's time per turn,
 encoding the frame included).
+
+The session's frames are encoded before it starts, in batches through the
+data-set feature cache (``features.sqlite3`` of FASTVG_CACHE), so a rerun on
+the same tree does not encode them again; the agent gets them from there by
+image hash. The figures are those of encoding each frame as it comes (the
+same encoder); ms_per_turn adds encode_ms, the time to encode one frame alone,
+measured on a few of the session's frames.
 """
 
 from __future__ import annotations
@@ -34,13 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
-from fastvg.config import Settings
+from fastvg.config import Settings, default_cache_dir
 from fastvg.dialogue.intents import parse
 from fastvg.dialogue.policy import with_article
 from fastvg.errors import DatasetError
 from fastvg.memory.labels import normalise_label, spoken_label
+from fastvg.vision.cache import FeatureCache, encode_frames
 from fastvg.vision.encoders import Encoder, load_encoder
-from fastvg.vision.preprocess import list_images, load_image
+from fastvg.vision.preprocess import image_hash, list_images, load_image
 
 ASK = "What is this?"
 #: Tiers in which the agent names a label ("I don't know" names none).
@@ -79,6 +87,7 @@ class SimulationResult:
     tutor_words_per_turn: float
     ms_per_turn: float
     novel_turns: int = 0
+    encode_ms: float = 0.0
     turns: list[Turn] = field(default_factory=list, repr=False)
 
     def as_dict(self, with_turns: bool = False) -> dict[str, object]:
@@ -123,6 +132,40 @@ def tutor_name(label: str) -> str:
     if intent.kind == "name" and intent.label is not None and normalise_label(intent.label) == label:
         return spoken
     return f"This is {with_article(label)}."
+
+
+class PrefetchedEncoder:
+    """An encoder that answers from features computed before the session (by image hash), else encodes."""
+
+    def __init__(self, base: Encoder, features: Mapping[str, np.ndarray]) -> None:
+        self.base, self.features = base, dict(features)
+        self.name, self.dim = base.name, base.dim
+
+    def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        hashes = [image_hash(np.asarray(img)) for img in images]
+        if all(h in self.features for h in hashes):
+            return np.stack([self.features[h] for h in hashes]).astype(np.float32, copy=False)
+        return self.base.encode(images)
+
+
+def prefetch(encoder: Encoder, frames: Sequence[np.ndarray], timed: int = 3) -> tuple[PrefetchedEncoder, float]:
+    """The encoder with every frame's features at hand (cached data-set features, else encoded in batches),
+    and the milliseconds to encode one frame alone (the mean of ``timed`` frames, after one to warm up)."""
+    hashes = [image_hash(f) for f in frames]
+    cache = FeatureCache(default_cache_dir() / "features.sqlite3")
+    try:
+        feats = encode_frames(encoder, frames, cache, hashes, desc="encoding the session's frames")
+    finally:
+        cache.close()
+    sample = list(frames[: timed + 1])
+    ms = 0.0
+    if sample:
+        encoder.encode(sample[:1])
+        t0 = time.perf_counter()
+        for f in sample[1:] or sample:
+            encoder.encode([f])
+        ms = 1000.0 * (time.perf_counter() - t0) / max(1, len(sample) - 1)
+    return PrefetchedEncoder(encoder, dict(zip(hashes, feats))), ms
 
 
 def choose_frames(
@@ -190,6 +233,11 @@ def simulate(
         else encoder
     )
     settings = Settings(encoder=enc.name, head=settings.head, dialogue=settings.dialogue, seed=settings.seed)
+    pixels = {
+        name: [load_image(item) if isinstance(item, (str, Path)) else np.asarray(item) for item in items]
+        for name, items in chosen.items()
+    }
+    enc, encode_ms = prefetch(enc, [f for name in sorted(pixels) for f in pixels[name]])
     learn = settings.dialogue.learn_threshold
     turns: list[Turn] = []
     with tempfile.TemporaryDirectory(prefix="fastvg-simulate-") as tmp:
@@ -197,8 +245,7 @@ def simulate(
         with Agent.open(where, settings=settings, encoder=enc) as agent:
             for name, k in schedule(sorted(chosen), turns_per_object, rng):
                 truth = labels[name]
-                item = chosen[name][k]
-                frame = load_image(item) if isinstance(item, (str, Path)) else item
+                frame = pixels[name][k]
                 counts = agent.known_labels()
                 first = counts.get(truth, 0) == 0
                 others = sum(1 for lbl, n in counts.items() if lbl != truth and n >= learn)
@@ -230,7 +277,14 @@ def simulate(
                 )
             enc_name, head_name = agent.encoder.name, agent.settings.head
     return summarise(
-        turns, str(root) if root is not None else "frames", len(chosen), turns_per_object, seed, enc_name, head_name
+        turns,
+        str(root) if root is not None else "frames",
+        len(chosen),
+        turns_per_object,
+        seed,
+        enc_name,
+        head_name,
+        encode_ms,
     )
 
 
@@ -239,9 +293,16 @@ def _pct(part: int, whole: int) -> float | None:
 
 
 def summarise(
-    turns: list[Turn], dataset: str, objects: int, turns_per_object: int, seed: int, encoder: str, head: str
+    turns: list[Turn],
+    dataset: str,
+    objects: int,
+    turns_per_object: int,
+    seed: int,
+    encoder: str,
+    head: str,
+    encode_ms: float = 0.0,
 ) -> SimulationResult:
-    """The figures of a list of turns."""
+    """The figures of a list of turns (their ms: the agent's, encoding not included; encode_ms is added)."""
     n = len(turns)
     sure = [t for t in turns if t.tier == "sure"]
     novel = [t for t in turns if t.first and t.others_learned >= 2]
@@ -259,7 +320,8 @@ def summarise(
         novel_named_sure=_pct(sum(t.tier == "sure" for t in novel), len(novel)),
         novel_admitted=_pct(sum(t.tier in ("unsure", "unknown") for t in novel), len(novel)),
         tutor_words_per_turn=words / n if n else 0.0,
-        ms_per_turn=sum(t.ms for t in turns) / n if n else 0.0,
+        ms_per_turn=encode_ms + sum(t.ms for t in turns) / n if n else 0.0,
         novel_turns=len(novel),
+        encode_ms=encode_ms,
         turns=turns,
     )

@@ -169,6 +169,7 @@ class CalibrationFrames:
     never_seen: np.ndarray  # (m,) bool: scored without its label
     known: int
     novel: int
+    group: np.ndarray | None = None  # (m,) int: the frame's own label (index into the sampled labels)
 
 
 def held_out_frames(
@@ -216,7 +217,10 @@ def held_out_frames(
         others = [f for f in range(n_folds) if f != fold_of_label[j]]
         chunks = np.array_split(rows, len(others)) if rows.shape[0] >= 2 else []
         held_in.append({f: c for f, c in zip(others, chunks) if c.shape[0]})
-    ev, right, novel_flag = [], [], []
+    ev, right, novel_flag, own_label = [], [], [], []
+    label_of_row = np.empty(x.shape[0], dtype=np.int64)
+    for j, rows in enumerate(rows_of):
+        label_of_row[rows] = j
     for f, group in enumerate(groups):
         if len(chosen) - len(group) < 2:
             continue  # the fit needs two labels, as a memory's does
@@ -249,13 +253,43 @@ def held_out_frames(
             )
         )
         novel_flag.append(np.concatenate([np.zeros(len(known_q), bool), np.ones(len(novel_q), bool)]))
+        own_label.append(label_of_row[np.asarray(queries, dtype=np.int64)])
     if not ev:
         return None
     e_all, r_all, nov = np.concatenate(ev), np.concatenate(right), np.concatenate(novel_flag)
     n_known, n_novel = int((~nov).sum()), int(nov.sum())
     w_novel = min(1.0, NOVEL_WEIGHT * n_known / n_novel) if n_novel else 1.0
     weight = np.where(nov, w_novel, 1.0)
-    return CalibrationFrames(e_all, r_all, weight, nov, n_known, n_novel)
+    return CalibrationFrames(e_all, r_all, weight, nov, n_known, n_novel, np.concatenate(own_label))
+
+
+def effective_count(values: np.ndarray, groups: np.ndarray) -> float:
+    """How many independent frames a set of frames is worth when frames of one label look alike (Kish).
+
+    values: a score of each frame; groups: its label. Frames of one object are
+    not independent draws: a new *object* is what the top tier must beat, so
+    ten frames of one label count as one frame when they all score alike and as
+    ten when their label tells nothing about their score. The design effect
+    1 + (k - 1) ICC (k: frames per label, ICC: the share of the scores' variance
+    between labels, one-way ANOVA estimate, in [0, 1]) divides the frame count.
+    One frame per label, or one label: the number of labels.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    g = np.asarray(groups)
+    n = v.shape[0]
+    if n == 0:
+        return 0.0
+    _, idx, sizes = np.unique(g, return_inverse=True, return_counts=True)
+    m = sizes.shape[0]
+    if m < 2 or n == m:
+        return float(m)
+    means = np.bincount(idx, weights=v) / sizes
+    msb = np.sum(sizes * (means - v.mean()) ** 2) / (m - 1)
+    msw = np.sum((v - means[idx]) ** 2) / (n - m)
+    k0 = (n - np.sum(sizes**2) / n) / (m - 1)  # mean label size, corrected for unequal sizes
+    denom = msb + (k0 - 1) * msw
+    icc = 1.0 if denom <= 0 else float(np.clip((msb - msw) / denom, 0.0, 1.0))
+    return float(max(m, min(n, n / (1.0 + (k0 - 1) * icc))))
 
 
 def _logistic(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
@@ -312,6 +346,7 @@ def conformal_threshold(
     below: float = math.inf,
     never_seen: np.ndarray | None = None,
     beyond_every_never_seen: bool = False,
+    never_seen_worth: float | None = None,
 ) -> float:
     """Lowest confidence t < below where the tier [t, below) keeps its promise on the calibration frames.
 
@@ -325,10 +360,14 @@ def conformal_threshold(
     all with a chance of at most 1 - precision (the conformal rank argument).
     A new object that looks like a known one is the error a memory can least
     foresee (its look-alike is not among the labels yet), so the top tier asks
-    this much. inf when no t meets both (the tier stays closed).
+    this much. never_seen_worth: how many independent frames the never-seen
+    ones are worth (effective_count; default their number): the count in both
+    bounds, so that twelve frames of one left-out object are not taken for
+    twelve objects. inf when no t meets both (the tier stays closed).
     """
     never = np.zeros(confidence.shape[0], dtype=bool) if never_seen is None else np.asarray(never_seen)
     n_never = int(never.sum())
+    worth = float(n_never if never_seen_worth is None else min(n_never, never_seen_worth))
     sel = confidence < below
     c, r, w, nv = confidence[sel], right[sel], weight[sel], never[sel]
     order = np.argsort(-c, kind="stable")
@@ -337,11 +376,11 @@ def conformal_threshold(
     wrong = np.cumsum(w * ~r)
     ok = error_bound(wrong, frames) <= 1.0 - precision
     if n_never:
-        above = np.sum(never[~sel]) + np.cumsum(nv)
+        above = (np.sum(never[~sel]) + np.cumsum(nv)) * (worth / n_never)
         if beyond_every_never_seen:
-            ok &= (above == 0) & (1.0 / (n_never + 1.0) <= 1.0 - precision)
+            ok &= (above == 0) & (1.0 / (worth + 1.0) <= 1.0 - precision)
         else:
-            ok &= error_bound(above, np.full(above.shape, n_never)) <= 1.0 - precision
+            ok &= error_bound(above, np.full(above.shape, worth)) <= 1.0 - precision
     elif beyond_every_never_seen:
         return math.inf
     # only a cut between distinct confidences (ties go together)
@@ -379,7 +418,13 @@ def fit_confidence(
     if frames is None or frames.right.sum() < MIN_EACH or (~frames.right).sum() < MIN_EACH:
         return PRIOR
     slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
-    conf = 1.0 / (1.0 + np.exp(-(frames.evidence @ slopes + bias)))
+    z = frames.evidence @ slopes + bias
+    conf = 1.0 / (1.0 + np.exp(-z))
+    nv = frames.never_seen
+    # the top tier counts never-seen *objects* (a look-alike of a known label is one object, whatever its
+    # frames); "I think" counts their frames, discounted by how much frames of one object score alike
+    objects = float(len(np.unique(frames.group[nv]))) if frames.group is not None else None
+    worth = effective_count(z[nv], frames.group[nv]) if frames.group is not None else None
     sure_at = conformal_threshold(
         conf,
         frames.right,
@@ -387,9 +432,16 @@ def fit_confidence(
         settings.sure_precision,
         never_seen=frames.never_seen,
         beyond_every_never_seen=True,
+        never_seen_worth=objects,
     )
     likely_at = conformal_threshold(
-        conf, frames.right, frames.weight, settings.likely_precision, below=sure_at, never_seen=frames.never_seen
+        conf,
+        frames.right,
+        frames.weight,
+        settings.likely_precision,
+        below=sure_at,
+        never_seen=frames.never_seen,
+        never_seen_worth=worth,
     )
     likely_at = min(likely_at, sure_at)
     unsure_at = min(settings.guess_from, likely_at)

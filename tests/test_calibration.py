@@ -188,3 +188,38 @@ def test_labels_under_five_examples_are_recognised_capped_at_not_sure(tmp_path):
             if name != "tomato":
                 assert best.tier in ("unsure", "unknown")  # still learning: never "This is" / "I think"
         assert "still learning" in agent.respond("what do you know?").text
+
+
+def test_the_confidence_model_is_kept_with_the_memory_and_refitted_when_stale(tmp_path, monkeypatch):
+    import fastvg.agent as agent_module
+    from fastvg.fewshot.calibration import calibration_key, saved_model, saved_text
+
+    settings = Settings(encoder="colour-histogram")
+    with Agent.open(tmp_path / "m", settings) as agent:
+        for name, rgb in COLOURS.items():
+            for i in range(6):
+                agent.respond(f"This is a {name}.", colour(rgb, i))
+        agent.retrain()  # a full refit: the model is fitted and kept
+        fitted = agent.model.confidence
+    assert fitted.calibrated
+    fits = []
+    real_fit = agent_module.fit_confidence
+
+    def counting_fit(*args, **kwargs):
+        fits.append(1)
+        return real_fit(*args, **kwargs)
+
+    monkeypatch.setattr(agent_module, "fit_confidence", counting_fit)
+    with Agent.open(tmp_path / "m", settings) as agent:
+        assert agent.model.confidence == fitted and fits == []  # unchanged memory: nothing fitted at open
+        agent.memory.add(colour(COLOURS["sky"], 40), "sky")  # changed behind the agent's back
+    with Agent.open(tmp_path / "m", settings) as agent:
+        assert len(fits) == 1 and agent.model.confidence.known > fitted.known  # stale: fitted again
+    with Agent.open(tmp_path / "m", Settings(encoder="colour-histogram", seed=1)) as agent:
+        assert len(fits) == 2  # other settings: another key
+    # the saved text: read back under its own key only, and garbage is no model
+    key = calibration_key([1, 2], ["a", "b"], {"head": "prototype"})
+    assert saved_model(saved_text(fitted, key), key) == fitted
+    assert saved_model(saved_text(fitted, key), "other") is None
+    assert saved_model("{not json", key) is None and saved_model(None, key) is None
+    assert saved_model(saved_text(PRIOR, key), key) == PRIOR

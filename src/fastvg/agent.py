@@ -40,8 +40,11 @@ from fastvg.fewshot.base import Head, create_head, supports_partial_fit
 from fastvg.fewshot.calibration import (
     PRIOR,
     ConfidenceModel,
+    calibration_key,
     fit_confidence,
     recalibrate_after,
+    saved_model,
+    saved_text,
 )
 from fastvg.grounding import Detection, clip_box
 from fastvg.grounding import detector as grounding
@@ -51,6 +54,8 @@ from fastvg.vision.encoders import ENCODERS, Encoder, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
 
 log = logging.getLogger(__name__)
+#: The memory's meta key of the saved confidence model (fastvg.fewshot.calibration.saved_text).
+CONFIDENCE_META = "confidence_model"
 
 
 @dataclass(frozen=True)
@@ -373,17 +378,38 @@ class Agent:
         sup.pending = []
         counts = dict(Counter(sup.labels))
         self._model = _Model(
-            head, tuple(sorted(counts)), confidence=self._calibrate(), counts=counts, calibrated_rows=sup.n
+            head, tuple(sorted(counts)), confidence=self._calibrate(saved=True), counts=counts, calibrated_rows=sup.n
         )
 
-    def _calibrate(self) -> ConfidenceModel:
-        """The memory's confidence model, fitted on its own examples (bounded cost, see fewshot.calibration)."""
+    def _calibrate(self, saved: bool = False) -> ConfidenceModel:
+        """The memory's confidence model, fitted on its own examples (bounded cost, see fewshot.calibration).
+
+        saved (a full refit: opening, retrain): the model kept with the memory when it was fitted on exactly
+        these examples with these settings, else a fit, then kept (so reopening an unchanged memory fits
+        nothing); incremental recalibrations are not written (the next full refit sees them as stale).
+        """
         if not self.settings.dialogue.calibrated:
             return PRIOR
         sup = self._support
-        return fit_confidence(
+        key = ""
+        if saved:
+            context = {
+                "encoder": self.settings.encoder,
+                "head": self.settings.head,
+                "head_params": dict(self.settings.head_params),
+                "seed": self.settings.seed,
+                "dialogue": dataclasses.asdict(self.settings.dialogue),
+            }
+            key = calibration_key(sup.ids, sup.labels, context)
+            kept = saved_model(self.memory.get_meta(CONFIDENCE_META), key)
+            if kept is not None:
+                return kept
+        model = fit_confidence(
             lambda: self._new_head(self.settings), sup.x, sup.labels, self.settings.dialogue, seed=self.settings.seed
         )
+        if saved:
+            self.memory.set_meta(CONFIDENCE_META, saved_text(model, key))
+        return model
 
     def _update_model(self) -> None:
         """Bring the head up to date with the rows it has not seen: partial_fit when the head has it, else refit.

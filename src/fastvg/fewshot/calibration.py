@@ -48,9 +48,12 @@ grows: about 20 right calibration frames for "This is", 5 for "I think".
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -152,6 +155,31 @@ class ConfidenceModel:
             "known": self.known,
             "novel": self.novel,
         }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ConfidenceModel:
+        """The model as_dict described (None thresholds as inf); ValueError when it is not one."""
+
+        def num(key: str) -> float:
+            v = d.get(key)
+            return math.inf if v is None else float(v)
+
+        try:
+            w = d.get("weights")
+            weights = None if w is None else (float(w[0]), float(w[1]), float(w[2]))
+            if w is not None and len(w) != 3:
+                raise ValueError("three weights expected")
+            return cls(
+                weights,
+                float(d.get("bias", 0.0)),
+                num("sure_at"),
+                num("likely_at"),
+                num("unsure_at"),
+                int(d.get("known", 0)),
+                int(d.get("novel", 0)),
+            )
+        except (TypeError, IndexError, AttributeError) as exc:
+            raise ValueError(f"not a confidence model: {exc}") from None
 
 
 #: The prior: no "This is", no "I think"; every best guess is "I am not sure. Is this a/an X?".
@@ -388,6 +416,41 @@ def conformal_threshold(
     if not ok.any():
         return math.inf
     return float(c[np.flatnonzero(ok)[-1]])
+
+
+#: Changes whenever the fit or its rules change, so a model saved by another version is fitted again.
+CALIBRATION_VERSION = 2
+
+
+def calibration_key(ids: Sequence[int], labels: Sequence[str], context: Mapping[str, object]) -> str:
+    """What a saved confidence model was fitted on: the support (example ids, which a memory never reuses,
+    and their labels, in order) and the context (encoder, head and its parameters, seed, dialogue settings).
+    Two fits with the same key give the same model (the fit is seeded), so a saved one can stand in."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": CALIBRATION_VERSION, **context}, sort_keys=True, default=str).encode())
+    h.update(np.asarray(ids, dtype=np.int64).tobytes())
+    h.update("\n".join(labels).encode())
+    h.update(str(len(labels)).encode())
+    return h.hexdigest()
+
+
+def saved_model(text: str | None, key: str) -> ConfidenceModel | None:
+    """The model saved as ``text`` (see saved_text) when it was fitted under ``key``, else None (stale, absent
+    or unreadable: fit it again)."""
+    if not text:
+        return None
+    try:
+        d = json.loads(text)
+        if not isinstance(d, dict) or d.get("key") != key:
+            return None
+        return ConfidenceModel.from_dict(d["model"])
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+def saved_text(model: ConfidenceModel, key: str) -> str:
+    """The model and the key it was fitted under, as text to keep with the memory."""
+    return json.dumps({"key": key, "model": model.as_dict()})
 
 
 #: Memories up to this many rows are recalibrated after every change (a few ms); larger ones when they have

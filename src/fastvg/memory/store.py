@@ -361,6 +361,18 @@ class Memory:
             return dict(counts)
         return counts
 
+    def get_meta(self, key: str) -> str | None:
+        """A value the agent keeps with the memory (e.g. its fitted confidence model), None when absent."""
+        row = self._conn.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+        return None if row is None else str(row[0])
+
+    def set_meta(self, key: str, value: str) -> None:
+        """Keep a value with the memory (replacing the one under that key); a read-only memory keeps nothing."""
+        if self.readonly:
+            return
+        with self._conn:
+            self._conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, value))
+
     def count(self, label: str) -> int:
         """Number of examples of a label (0 when unknown)."""
         if self._counts is not None:

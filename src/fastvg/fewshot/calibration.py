@@ -30,20 +30,27 @@ only scale these inputs linearly, so the fit absorbs them.
 
 Tiers are conformal-style thresholds on that confidence (DialogueSettings):
 ``sure_at`` is the lowest confidence such that, among the calibration frames
-at or above it, (errors + 1) / (frames + 1) <= 1 - sure_precision (0.95: a
-wrong "This is" is rare even counting the one frame not seen yet); ``likely_at``
-the same for the band below it with likely_precision (0.8). Below
-``guess_from`` (0.1) the agent says it does not know. Never-seen frames count
-at most half as much as the known ones in total (they are the minority of what
-a camera shows once objects are taught; counting them is what keeps a stranger
-out of the top tier).
+at or above it, the error is at most 1 - sure_precision (0.95) at an upper
+confidence bound, and no never-seen frame reaches it, out of at least
+1 / (1 - sure_precision) - 1 = 19 never-seen *objects* (labels left out; a new
+object beats m of them with a chance of at most 1 / (m + 1) however many
+frames each has); ``likely_at`` the same for the band below it with
+likely_precision (0.8), never-seen frames counted as effective_count says
+(frames of one object that score alike count as one). Below ``guess_from``
+(0.1) the agent says it does not know. Never-seen frames count at most half as
+much as the known ones in the fit (they are the minority of what a camera
+shows once objects are taught).
 
 Too small to calibrate (fewer than three labels, or fewer than two right and
 two wrong calibration frames): the *prior*, which never says "This is" or
 "I think" and names its best guess as "I am not sure. Is this a/an X?", the
 question whose "yes" stores the frame. With few calibration frames the
 thresholds cannot be met either, so the top tiers open only as the memory
-grows: about 20 right calibration frames for "This is", 5 for "I think".
+grows: "This is" once it has 20 labels, "I think" after about 5 right
+calibration frames.
+
+A fitted model can be kept with the memory and read back under the key it was
+fitted for (calibration_key, saved_text, saved_model).
 """
 
 from __future__ import annotations
@@ -388,10 +395,12 @@ def conformal_threshold(
     all with a chance of at most 1 - precision (the conformal rank argument).
     A new object that looks like a known one is the error a memory can least
     foresee (its look-alike is not among the labels yet), so the top tier asks
-    this much. never_seen_worth: how many independent frames the never-seen
-    ones are worth (effective_count; default their number): the count in both
-    bounds, so that twelve frames of one left-out object are not taken for
-    twelve objects. inf when no t meets both (the tier stays closed).
+    this much. never_seen_worth: how many independent draws the never-seen
+    frames are worth (default their number): the count in both bounds, so
+    that twelve frames of one left-out object are not taken for twelve
+    objects; fit_confidence passes the number of left-out objects for the top
+    tier and effective_count for "I think". inf when no t meets both (the tier
+    stays closed).
     """
     never = np.zeros(confidence.shape[0], dtype=bool) if never_seen is None else np.asarray(never_seen)
     n_never = int(never.sum())

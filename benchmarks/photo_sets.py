@@ -158,10 +158,11 @@ def table_frame(img: Image.Image, background: Image.Image, rng: np.random.Genera
     return frame
 
 
-def table_tree(sota: Path, out: Path, seed: int = SEED, size: int = 224) -> None:
+def table_tree(sota: Path, out: Path, seed: int = SEED) -> None:
     rng = np.random.default_rng(seed)
-    background = texture(size, rng)
-    for label, files in sota_labels(sota):
+    labels = sota_labels(sota)
+    background = texture(Image.open(labels[0][1][0]).size[0], rng)  # frames as large as the photos
+    for label, files in labels:
         dest = out / "table" / label
         dest.mkdir(parents=True, exist_ok=True)
         for f in files:

@@ -22,7 +22,7 @@ def photo_sets():
 def tiny(tmp_path_factory):
     """Three labels x 4 images, 64 x 64: a coloured square in the middle of a grey wall."""
     root = tmp_path_factory.mktemp("sota")
-    for j, (name, rgb) in enumerate({"cup": (200, 40, 40), "pen": (40, 200, 40), "box": (40, 40, 200)}.items()):
+    for name, rgb in {"cup": (200, 40, 40), "pen": (40, 200, 40), "box": (40, 40, 200)}.items():
         (root / name).mkdir()
         for i in range(4):
             img = np.full((64, 64, 3), 150, np.uint8)

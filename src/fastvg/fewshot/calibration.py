@@ -30,27 +30,37 @@ only scale these inputs linearly, so the fit absorbs them.
 
 Tiers are conformal-style thresholds on that confidence (DialogueSettings):
 ``sure_at`` is the lowest confidence such that, among the calibration frames
-at or above it, (errors + 1) / (frames + 1) <= 1 - sure_precision (0.95: a
-wrong "This is" is rare even counting the one frame not seen yet); ``likely_at``
-the same for the band below it with likely_precision (0.8). Below
-``guess_from`` (0.1) the agent says it does not know. Never-seen frames count
-at most half as much as the known ones in total (they are the minority of what
-a camera shows once objects are taught; counting them is what keeps a stranger
-out of the top tier).
+at or above it, the error is at most 1 - sure_precision (0.95) at an upper
+confidence bound, and no never-seen frame reaches it, out of at least
+1 / (1 - sure_precision) - 1 = 19 never-seen *objects* (labels left out; a new
+object beats m of them with a chance of at most 1 / (m + 1) however many
+frames each has); ``likely_at`` the same for the band below it with
+likely_precision (0.8), never-seen frames counted as effective_count says
+(frames of one object that score alike count as one). Below ``guess_from``
+(0.1) the agent says it does not know. Never-seen frames count at most half as
+much as the known ones in the fit (they are the minority of what a camera
+shows once objects are taught).
 
 Too small to calibrate (fewer than three labels, or fewer than two right and
 two wrong calibration frames): the *prior*, which never says "This is" or
 "I think" and names its best guess as "I am not sure. Is this a/an X?", the
 question whose "yes" stores the frame. With few calibration frames the
 thresholds cannot be met either, so the top tiers open only as the memory
-grows: about 20 right calibration frames for "This is", 5 for "I think".
+grows: "This is" once it has 20 labels, "I think" after about 5 right
+calibration frames.
+
+A fitted model can be kept with the memory and read back under the key it was
+fitted for (calibration_key, saved_text, saved_model).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -153,6 +163,31 @@ class ConfidenceModel:
             "novel": self.novel,
         }
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ConfidenceModel:
+        """The model as_dict described (None thresholds as inf); ValueError when it is not one."""
+
+        def num(key: str) -> float:
+            v = d.get(key)
+            return math.inf if v is None else float(v)
+
+        try:
+            w = d.get("weights")
+            weights = None if w is None else (float(w[0]), float(w[1]), float(w[2]))
+            if w is not None and len(w) != 3:
+                raise ValueError("three weights expected")
+            return cls(
+                weights,
+                float(d.get("bias", 0.0)),
+                num("sure_at"),
+                num("likely_at"),
+                num("unsure_at"),
+                int(d.get("known", 0)),
+                int(d.get("novel", 0)),
+            )
+        except (TypeError, IndexError, AttributeError) as exc:
+            raise ValueError(f"not a confidence model: {exc}") from None
+
 
 #: The prior: no "This is", no "I think"; every best guess is "I am not sure. Is this a/an X?".
 PRIOR = ConfidenceModel(None, 0.0, math.inf, math.inf, 0.0)
@@ -169,6 +204,7 @@ class CalibrationFrames:
     never_seen: np.ndarray  # (m,) bool: scored without its label
     known: int
     novel: int
+    group: np.ndarray | None = None  # (m,) int: the frame's own label (index into the sampled labels)
 
 
 def held_out_frames(
@@ -223,7 +259,10 @@ def held_out_frames(
         others = [f for f in range(n_folds) if f != fold_of_label[j]]
         chunks = np.array_split(rows, len(others)) if rows.shape[0] >= 2 else []
         held_in.append({f: c for f, c in zip(others, chunks) if c.shape[0]})
-    ev, right, novel_flag = [], [], []
+    ev, right, novel_flag, own_label = [], [], [], []
+    label_of_row = np.empty(x.shape[0], dtype=np.int64)
+    for j, rows in enumerate(rows_of):
+        label_of_row[rows] = j
     for f, group in enumerate(groups):
         if len(chosen) - len(group) < 2:
             continue  # the fit needs two labels, as a memory's does
@@ -256,13 +295,43 @@ def held_out_frames(
             )
         )
         novel_flag.append(np.concatenate([np.zeros(len(known_q), bool), np.ones(len(novel_q), bool)]))
+        own_label.append(label_of_row[np.asarray(queries, dtype=np.int64)])
     if not ev:
         return None
     e_all, r_all, nov = np.concatenate(ev), np.concatenate(right), np.concatenate(novel_flag)
     n_known, n_novel = int((~nov).sum()), int(nov.sum())
     w_novel = min(1.0, NOVEL_WEIGHT * n_known / n_novel) if n_novel else 1.0
     weight = np.where(nov, w_novel, 1.0)
-    return CalibrationFrames(e_all, r_all, weight, nov, n_known, n_novel)
+    return CalibrationFrames(e_all, r_all, weight, nov, n_known, n_novel, np.concatenate(own_label))
+
+
+def effective_count(values: np.ndarray, groups: np.ndarray) -> float:
+    """How many independent frames a set of frames is worth when frames of one label look alike (Kish).
+
+    values: a score of each frame; groups: its label. Frames of one object are
+    not independent draws: a new *object* is what the top tier must beat, so
+    ten frames of one label count as one frame when they all score alike and as
+    ten when their label tells nothing about their score. The design effect
+    1 + (k - 1) ICC (k: frames per label, ICC: the share of the scores' variance
+    between labels, one-way ANOVA estimate, in [0, 1]) divides the frame count.
+    One frame per label, or one label: the number of labels.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    g = np.asarray(groups)
+    n = v.shape[0]
+    if n == 0:
+        return 0.0
+    _, idx, sizes = np.unique(g, return_inverse=True, return_counts=True)
+    m = sizes.shape[0]
+    if m < 2 or n == m:
+        return float(m)
+    means = np.bincount(idx, weights=v) / sizes
+    msb = np.sum(sizes * (means - v.mean()) ** 2) / (m - 1)
+    msw = np.sum((v - means[idx]) ** 2) / (n - m)
+    k0 = (n - np.sum(sizes**2) / n) / (m - 1)  # mean label size, corrected for unequal sizes
+    denom = msb + (k0 - 1) * msw
+    icc = 1.0 if denom <= 0 else float(np.clip((msb - msw) / denom, 0.0, 1.0))
+    return float(max(m, min(n, n / (1.0 + (k0 - 1) * icc))))
 
 
 def _logistic(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
@@ -319,6 +388,7 @@ def conformal_threshold(
     below: float = math.inf,
     never_seen: np.ndarray | None = None,
     beyond_every_never_seen: bool = False,
+    never_seen_worth: float | None = None,
 ) -> float:
     """Lowest confidence t < below where the tier [t, below) keeps its promise on the calibration frames.
 
@@ -332,10 +402,16 @@ def conformal_threshold(
     all with a chance of at most 1 - precision (the conformal rank argument).
     A new object that looks like a known one is the error a memory can least
     foresee (its look-alike is not among the labels yet), so the top tier asks
-    this much. inf when no t meets both (the tier stays closed).
+    this much. never_seen_worth: how many independent draws the never-seen
+    frames are worth (default their number): the count in both bounds, so
+    that twelve frames of one left-out object are not taken for twelve
+    objects; fit_confidence passes the number of left-out objects for the top
+    tier and effective_count for "I think". inf when no t meets both (the tier
+    stays closed).
     """
     never = np.zeros(confidence.shape[0], dtype=bool) if never_seen is None else np.asarray(never_seen)
     n_never = int(never.sum())
+    worth = float(n_never if never_seen_worth is None else min(n_never, never_seen_worth))
     sel = confidence < below
     c, r, w, nv = confidence[sel], right[sel], weight[sel], never[sel]
     order = np.argsort(-c, kind="stable")
@@ -344,11 +420,11 @@ def conformal_threshold(
     wrong = np.cumsum(w * ~r)
     ok = error_bound(wrong, frames) <= 1.0 - precision
     if n_never:
-        above = np.sum(never[~sel]) + np.cumsum(nv)
+        above = (np.sum(never[~sel]) + np.cumsum(nv)) * (worth / n_never)
         if beyond_every_never_seen:
-            ok &= (above == 0) & (1.0 / (n_never + 1.0) <= 1.0 - precision)
+            ok &= (above == 0) & (1.0 / (worth + 1.0) <= 1.0 - precision)
         else:
-            ok &= error_bound(above, np.full(above.shape, n_never)) <= 1.0 - precision
+            ok &= error_bound(above, np.full(above.shape, worth)) <= 1.0 - precision
     elif beyond_every_never_seen:
         return math.inf
     # only a cut between distinct confidences (ties go together)
@@ -356,6 +432,41 @@ def conformal_threshold(
     if not ok.any():
         return math.inf
     return float(c[np.flatnonzero(ok)[-1]])
+
+
+#: Changes whenever the fit or its rules change, so a model saved by another version is fitted again.
+CALIBRATION_VERSION = 2
+
+
+def calibration_key(ids: Sequence[int], labels: Sequence[str], context: Mapping[str, object]) -> str:
+    """What a saved confidence model was fitted on: the support (example ids, which a memory never reuses,
+    and their labels, in order) and the context (encoder, head and its parameters, seed, dialogue settings).
+    Two fits with the same key give the same model (the fit is seeded), so a saved one can stand in."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": CALIBRATION_VERSION, **context}, sort_keys=True, default=str).encode())
+    h.update(np.asarray(ids, dtype=np.int64).tobytes())
+    h.update("\n".join(labels).encode())
+    h.update(str(len(labels)).encode())
+    return h.hexdigest()
+
+
+def saved_model(text: str | None, key: str) -> ConfidenceModel | None:
+    """The model saved as ``text`` (see saved_text) when it was fitted under ``key``, else None (stale, absent
+    or unreadable: fit it again)."""
+    if not text:
+        return None
+    try:
+        d = json.loads(text)
+        if not isinstance(d, dict) or d.get("key") != key:
+            return None
+        return ConfidenceModel.from_dict(d["model"])
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+def saved_text(model: ConfidenceModel, key: str) -> str:
+    """The model and the key it was fitted under, as text to keep with the memory."""
+    return json.dumps({"key": key, "model": model.as_dict()})
 
 
 #: Memories up to this many rows are recalibrated after every change (a few ms); larger ones when they have
@@ -392,7 +503,13 @@ def fit_confidence(
     if frames is None or frames.right.sum() < MIN_EACH or (~frames.right).sum() < MIN_EACH:
         return PRIOR
     slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
-    conf = 1.0 / (1.0 + np.exp(-(frames.evidence @ slopes + bias)))
+    z = frames.evidence @ slopes + bias
+    conf = 1.0 / (1.0 + np.exp(-z))
+    nv = frames.never_seen
+    # the top tier counts never-seen *objects* (a look-alike of a known label is one object, whatever its
+    # frames); "I think" counts their frames, discounted by how much frames of one object score alike
+    objects = float(len(np.unique(frames.group[nv]))) if frames.group is not None else None
+    worth = effective_count(z[nv], frames.group[nv]) if frames.group is not None else None
     sure_at = conformal_threshold(
         conf,
         frames.right,
@@ -400,9 +517,16 @@ def fit_confidence(
         settings.sure_precision,
         never_seen=frames.never_seen,
         beyond_every_never_seen=True,
+        never_seen_worth=objects,
     )
     likely_at = conformal_threshold(
-        conf, frames.right, frames.weight, settings.likely_precision, below=sure_at, never_seen=frames.never_seen
+        conf,
+        frames.right,
+        frames.weight,
+        settings.likely_precision,
+        below=sure_at,
+        never_seen=frames.never_seen,
+        never_seen_worth=worth,
     )
     likely_at = min(likely_at, sure_at)
     unsure_at = min(settings.guess_from, likely_at)

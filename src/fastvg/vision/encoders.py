@@ -27,6 +27,8 @@ from fastvg.vision.efficientnet_lite import (  # noqa: F401
     efficientnet_lite_input,
     file_sha256,
     load_torch_model,
+    pool_feature_map,
+    power_names,
 )
 from fastvg.vision.preprocess import validate_frame
 
@@ -48,7 +50,7 @@ class Encoder(Protocol):
 
 
 class TorchEfficientNetLite:
-    """EfficientNet-Lite on PyTorch (CPU), global-average-pooled 1280-d features of the last conv layer."""
+    """EfficientNet-Lite on PyTorch (CPU): 1280-d features of the last conv layer, pooled as the spec says."""
 
     dim = FEATURE_DIM
     backend = "torch"
@@ -83,7 +85,7 @@ class TorchEfficientNetLite:
                 if logits:
                     y = self._model(x)
                 else:
-                    y = self._model.extract_features(x).mean(dim=(2, 3))
+                    y = pool_feature_map(self._model.extract_features(x), self.spec.gem_p)
                 out[start : start + len(chunk)] = y.numpy()
         return out
 
@@ -98,14 +100,9 @@ ENCODERS: Registry[EncoderFactory] = Registry(
         "conv4-sota": "fastvg.vision.conv4",
         "colour-histogram": "fastvg.vision.histogram",
         # int8 EfficientNet-Lite (static ONNX Runtime quantisation), registered by fastvg.vision.quantise
-        **{f"efficientnet-lite{i}-int8{flip}": "fastvg.vision.quantise" for i in (0, 1, 2) for flip in ("", "-flip")},
-        # the same features under the power transform (sqrt), registered by fastvg.vision.power
-        **{
-            f"efficientnet-lite{i}{q}-sqrt{flip}": "fastvg.vision.power"
-            for i in (0, 1, 2)
-            for q in ("", "-int8")
-            for flip in ("", "-flip")
-        },
+        **{f"{name}-int8{flip}": "fastvg.vision.quantise" for name in EFFICIENTNET_LITE for flip in ("", "-flip")},
+        # the average-pooled features under the power transform (sqrt), registered by fastvg.vision.power
+        **dict.fromkeys(power_names(), "fastvg.vision.power"),
     },
 )
 _AUTO_BACKEND: dict[str, Callable[[], str]] = {}

@@ -14,8 +14,9 @@ fsynced and renamed, so a crash never leaves a half-written model under the
 real name. Every export is checked against torch on a probe batch before it is
 kept.
 
-Features are the torch encoder's (global-average-pooled last conv layer,
-1280-d) within 1e-4; the torch encoder stays the reference and the fallback.
+Features are the torch encoder's (the last conv layer pooled as the spec says:
+average, or generalised mean for the ``-gem`` graphs; 1280-d) within 1e-4; the
+torch encoder stays the reference and the fallback.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import hashlib
 import importlib.util
 import logging
 import os
+import re
 import threading
 import uuid
 from collections.abc import Callable, Sequence
@@ -41,6 +43,7 @@ from fastvg.vision.efficientnet_lite import (
     efficientnet_lite_input,
     file_sha256,
     load_torch_model,
+    pool_feature_map,
 )
 
 log = logging.getLogger(__name__)
@@ -50,7 +53,8 @@ DEFAULT_THREADS = 2
 #: ONNX opset of the exported graphs.
 OPSET = 17
 #: Version of the export recipe (what export_onnx and load_torch_model do): raise it when either changes how
-#: the graph is built, so every cached export is made again.
+#: the graph is built, so every cached export is made again. (The pooling is in the graph's name, so the
+#: -gem graphs needed no new version: an average-pooled graph's name and file are what they were.)
 EXPORT_RECIPE_VERSION = 1
 #: Largest difference from the torch features that an export may show on its probe batch.
 EXPORT_TOLERANCE = 1e-4
@@ -113,7 +117,7 @@ def cached_onnx_is_valid(path: Path) -> bool:
 
 
 def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
-    """Export the torch model's pooled features to ONNX at path (atomically, with its checksum file)."""
+    """Export the torch model's pooled features (spec's pooling) to ONNX at path, atomically, with its checksum."""
     import io
     import warnings
 
@@ -125,7 +129,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
             self.model = model
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
-            return self.model.extract_features(x).mean(dim=(2, 3))
+            return pool_feature_map(self.model.extract_features(x), spec.gem_p)
 
     log.info("exporting %s to ONNX at %s (once per weights file)", spec.name, path)
     module = _PooledFeatures(load_torch_model(spec)).eval()
@@ -157,10 +161,19 @@ def write_model(path: Path, data: bytes) -> None:
     _write_atomic(path.with_name(path.name + ".sha256"), (hashlib.sha256(data).hexdigest() + "\n").encode())
 
 
+def is_model_of(path: Path, name: str) -> bool:
+    """Whether path is a model file of the encoder graph ``name``: ``<name>-<hex digest>-<recipe>.onnx``.
+
+    Not of another graph whose name starts with it (``efficientnet-lite2-gem-...`` is not
+    ``efficientnet-lite2``'s): the digest right after the name tells them apart.
+    """
+    return re.fullmatch(re.escape(name) + r"-[0-9a-f]{16,64}-[^/]*\.onnx", path.name) is not None
+
+
 def remove_stale_models(path: Path, spec: EfficientNetLiteSpec) -> None:
     """Delete spec's other models in path's folder (other weights or an older recipe) with their checksums."""
     for stale in path.parent.glob(f"{spec.name}-*.onnx"):
-        if stale != path:
+        if stale != path and is_model_of(stale, spec.name):
             stale.unlink(missing_ok=True)
             stale.with_name(stale.name + ".sha256").unlink(missing_ok=True)
 

@@ -19,10 +19,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from fastvg.vision.efficientnet_lite import EFFICIENTNET_LITE
+from fastvg.vision.efficientnet_lite import SQRT_SUFFIX as SUFFIX
+from fastvg.vision.efficientnet_lite import power_names
 
-#: Suffix of the power-transformed encoders' names (before any -flip).
-SUFFIX = "-sqrt"
+__all__ = ["SUFFIX", "PowerFeatures", "power_names", "power_transform"]
 
 
 def power_transform(x: np.ndarray, beta: float = 0.5) -> np.ndarray:
@@ -47,11 +47,6 @@ class PowerFeatures:
     def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Features (n, dim) of RGB uint8 frames: the base features, transformed."""
         return power_transform(self.base.encode(images), self.beta)  # type: ignore[attr-defined]
-
-
-def power_names() -> list[str]:
-    """Every ``-sqrt`` encoder name: each EfficientNet-Lite variant, float or int8, with or without -flip."""
-    return [f"{spec}{q}{SUFFIX}{flip}" for spec in EFFICIENTNET_LITE for q in ("", "-int8") for flip in ("", "-flip")]
 
 
 def _factory(base_name: str, flip: bool):

@@ -156,19 +156,16 @@ def feature_path(cache: Path, set_name: str, encoder: str, view_name: str) -> Pa
 
 
 def encoder_views(encoder: str) -> tuple[str, ...]:
-    if encoder.startswith("efficientnet-lite0") and "int8" not in encoder:
+    """The views encoded for an encoder: the corner crops for the float lite0 only (they did not pay)."""
+    if encoder == "efficientnet-lite0":
         return BASE_VIEWS + CORNER_VIEWS
     return BASE_VIEWS
 
 
 def load_frontier_encoder(name: str):
-    """A float encoder by registry name, or ``<name>-int8`` for its statically quantised ONNX model."""
+    """An encoder by registry name (``efficientnet-lite2-gem-int8``: the int8 model of the GeM-pooled graph)."""
     from fastvg.vision.encoders import load_encoder
 
-    if name.endswith("-int8"):
-        from fastvg.vision.quantise import load_quantised_encoder
-
-        return load_quantised_encoder(name[: -len("-int8")])
     return load_encoder(name)
 
 
@@ -388,6 +385,12 @@ def frontier_grid() -> list[dict]:
     ]
 
 
+def gem_grid() -> list[dict]:
+    """The options measured with the -gem encoders: alone, with the mirror average, with LDA at five shots."""
+    lda = {"head": "lda", "shrinkage": 0.5}
+    return [{}, {"query": "flipavg"}, lda, {"query": "flipavg", **lda}]
+
+
 def extra_grid() -> list[dict]:
     """The combinations of the options that paid alone: LDA (5-shot), logits (1-shot), flip (both)."""
     return [
@@ -411,7 +414,12 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
             except SystemExit as exc:
                 print(exc, file=sys.stderr)
                 continue
-            grid = {"all": default_grid(enc), "extra": extra_grid(), "frontier": frontier_grid()}[args.grid]
+            grid = {
+                "all": default_grid(enc),
+                "extra": extra_grid(),
+                "frontier": frontier_grid(),
+                "gem": gem_grid(),
+            }[args.grid]
             for opt in grid:
                 name = option_name(opt)
                 key = f"{set_name} | {enc} | {name}"
@@ -551,6 +559,17 @@ def cmd_speed(args: argparse.Namespace) -> None:
 # ------------------------------------------------------------------ report
 
 
+def plain_of(encoder: str) -> str:
+    """The encoder whose plain SimpleShot is the baseline of ``encoder``: the same network and quantisation with
+    the average-pooled features (``efficientnet-lite2-gem-int8`` -> ``efficientnet-lite2-int8``)."""
+    return encoder.replace("-gem", "")
+
+
+def _shown_option(encoder: str, option: str) -> str:
+    """An option's name in the tables: "plain SimpleShot" only where the features are the plain ones."""
+    return "prototype head" if option == "plain SimpleShot" and plain_of(encoder) != encoder else option
+
+
 def _query_encoder(encoder: str, spec: dict) -> str:
     """The encoder a camera frame goes through under an option (flipavg doubles the forward passes)."""
     return encoder + ("-flip" if spec.get("query") == "flipavg" else "")
@@ -577,13 +596,13 @@ def cmd_report(args: argparse.Namespace) -> None:
         print("|---|---|---|---|---|---|---|")
         for enc in encoders:
             rows = [r for r in results.values() if r["set"] == set_name and r["encoder"] == enc]
-            base = next((r for r in rows if r["option"] == "plain SimpleShot"), None)
+            base = results.get(f"{set_name} | {plain_of(enc)} | plain SimpleShot")
             for r in rows:
                 ms = speed.get(_query_encoder(enc, r["spec"]), {}).get("cpu_ms")
                 gain = np.mean([acc(r, c) - acc(base, c) for c in cells]) if base else float("nan")
                 ci = r[cells[0]].get("ci95", 0) * 100
                 print(
-                    f"| {enc} | {r['option']} | {'' if ms is None else f'{ms:.1f}'} | "
+                    f"| {enc} | {_shown_option(enc, r['option'])} | {'' if ms is None else f'{ms:.1f}'} | "
                     + " | ".join(
                         f"{acc(r, c):.1f}" + (f" ± {100 * r[c]['ci95']:.1f}" if c == cells[0] else "") for c in cells
                     )
@@ -603,11 +622,11 @@ def cmd_report(args: argparse.Namespace) -> None:
             gains = []
             for set_name in made:
                 r = results.get(f"{set_name} | {enc} | {opt}")
-                b = results.get(f"{set_name} | {enc} | plain SimpleShot")
+                b = results.get(f"{set_name} | {plain_of(enc)} | plain SimpleShot")
                 gains.append(np.mean([acc(r, c) - acc(b, c) for c in cells]) if r and b else float("nan"))
             g = np.array(gains)
             print(
-                f"| {enc} | {opt} | "
+                f"| {enc} | {_shown_option(enc, opt)} | "
                 + " | ".join(f"{x:+.1f}" for x in g)
                 + f" | {np.nanmean(g):+.1f} | {np.nanmin(g):+.1f} |"
             )
@@ -635,7 +654,11 @@ def _plot(results: dict, speed: dict, out: Path) -> None:
         c = colours.setdefault(r["encoder"], f"C{len(colours)}")
         for ax, cell in zip(axes, cells):
             ax.scatter(
-                ms, 100 * r[cell]["accuracy"], color=c, s=18, marker="*" if r["option"] == "plain SimpleShot" else "o"
+                ms,
+                100 * r[cell]["accuracy"],
+                color=c,
+                s=18,
+                marker="*" if _shown_option(r["encoder"], r["option"]) == "plain SimpleShot" else "o",
             )
     for ax, title, target in zip(axes, titles, (88, 75, 92)):
         ax.axhline(target, color="grey", ls="--", lw=0.8)
@@ -663,7 +686,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = sub.add_parser("encode")
     p.add_argument("--sets", default=",".join(SETS))
     p.add_argument("--encoders", default="efficientnet-lite0,efficientnet-lite1,efficientnet-lite2")
-    p.add_argument("--views", default="")
+    p.add_argument("--views", default="", help="comma-separated views (default: every view of the encoder)")
     p = sub.add_parser("evaluate")
     p.add_argument("--sets", default=",".join(SETS))
     p.add_argument("--encoders", default="efficientnet-lite0,efficientnet-lite1,efficientnet-lite2")
@@ -672,9 +695,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--force", action="store_true")
     p.add_argument(
         "--grid",
-        choices=("all", "extra", "frontier"),
+        choices=("all", "extra", "frontier", "gem"),
         default="all",
-        help="all options, only the combinations, or the frontier's (for int8 encoders)",
+        help="all options, only the combinations, the frontier's (for int8 encoders), or the -gem encoders'",
     )
     p = sub.add_parser("stream")
     p.add_argument("--sets", default="sota,sota-reframe,sota-cast,sota-lowres")
@@ -695,6 +718,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "grid-int8b.json",
                 "grid-extra.json",
                 "grid-extra2.json",
+                "grid-gem.json",
             )
         ),
         help="comma-separated JSON files",
@@ -705,7 +729,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--encoders",
         default=",".join(
-            f"efficientnet-lite{i}{q}{f}" for i in (0, 1, 2) for q in ("", "-int8") for f in ("", "-flip")
+            f"efficientnet-lite{i}{g}{q}{f}"
+            for i in (0, 1, 2)
+            for g in ("", "-gem")
+            for q in ("", "-int8")
+            for f in ("", "-flip")
         ),
     )
     p.add_argument("--rounds", type=int, default=30)

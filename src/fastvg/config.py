@@ -18,8 +18,11 @@ CACHE_ENV = "FASTVG_CACHE"
 #: Environment variable that names the encoder used when none is named (e.g. colour-histogram in fast tests).
 ENCODER_ENV = "FASTVG_ENCODER"
 
-#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0.
-DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0"
+#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite2 with
+#: generalised-mean pooling, int8 on ONNX Runtime: the best accuracy per millisecond of docs/accuracy.md
+#: (about lite0's cost per frame, +4 to +7 points over plain lite0 on every set measured there). A memory
+#: made with another encoder opens as it is: its stored images are encoded once with this one.
+DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite2-gem-int8"
 DEFAULT_HEAD = "prototype"
 
 

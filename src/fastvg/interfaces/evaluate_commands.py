@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from fastvg.config import DEFAULT_HEAD
+from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD
 from fastvg.errors import FastvgError
 from fastvg.interfaces.options import add_model_options
 
@@ -59,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dataset", help="ImageFolder tree (<label>/<image>) of background labels")
     p.add_argument("--out", required=True, metavar="FILE", help="where to save the head (.npz)")
     p.add_argument("--head", default="matching", help="matching or matching-fce (default matching)")
-    p.add_argument("--encoder", default=None, help="image encoder (default efficientnet-lite0)")
+    p.add_argument("--encoder", default=None, help=f"image encoder (default {DEFAULT_ENCODER})")
     p.add_argument("--ways", type=int, default=5, help="labels per episode (default 5)")
     p.add_argument("--shots", type=int, default=5, help="support images per label (default 5)")
     p.add_argument("--queries", type=int, default=5, help="query images per label (default 5)")
@@ -157,7 +157,7 @@ def check_arguments(args: argparse.Namespace, queries: int | None = None) -> Pat
         _at_least(getattr(args, option, None), 1, f"--{option}")
     if getattr(args, "lr", None) is not None and not args.lr > 0:
         raise FastvgError(f"--lr must be above 0, got {args.lr}.")
-    encoder = args.encoder or "efficientnet-lite0"
+    encoder = args.encoder or DEFAULT_ENCODER
     if encoder not in available_encoders():
         raise FastvgError(f"Unknown encoder {encoder!r}; choose one of: {', '.join(available_encoders())}.")
     if not getattr(args, "head_file", None):
@@ -180,7 +180,7 @@ def check_arguments(args: argparse.Namespace, queries: int | None = None) -> Pat
 def _features(args: argparse.Namespace, root: Path, measure: bool = False):
     from fastvg.experiments.datasets import load_imagefolder
 
-    encoder = args.encoder or "efficientnet-lite0"
+    encoder = args.encoder or DEFAULT_ENCODER
     data = load_imagefolder(root, encoder, args.cache, labels=_wanted_labels(args, root), measure_encode=measure)
     if data.unusable:
         n = len(data.unusable)

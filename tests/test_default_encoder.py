@@ -1,0 +1,59 @@
+"""The default encoder, and a memory made with another encoder opening under it.
+
+SOTA: José Miguel Cano Santín 2019, CC BY 4.0.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+from conftest import SOTA_LABELS, sota_path
+from fastvg.agent import Agent
+from fastvg.config import DEFAULT_ENCODER, ENCODER_ENV, Settings
+from fastvg.vision.encoders import load_encoder
+from fastvg.vision.preprocess import load_image
+
+pytest.importorskip("onnxruntime")
+
+
+@pytest.mark.skipif(bool(os.environ.get(ENCODER_ENV)), reason="$FASTVG_ENCODER names another default")
+def test_the_default_is_the_gem_pooled_int8_lite2():
+    assert DEFAULT_ENCODER == "efficientnet-lite2-gem-int8" == Settings().encoder
+    enc = load_encoder(DEFAULT_ENCODER)
+    assert enc.name == DEFAULT_ENCODER and enc.dim == 1280 and enc.input_size == 260
+
+
+def test_a_memory_taught_with_lite0_opens_with_the_default_and_is_encoded_again(sota, tmp_path):
+    """Agent.open on a memory whose features are another encoder's: its images are encoded once with the new
+    one, the labels are kept and the frames are recognised; reopening does not encode them again."""
+    labels = SOTA_LABELS[:3]
+    frames = {lbl: [load_image(sota_path(lbl, i)) for i in range(6)] for lbl in labels}
+    old = Settings(encoder="efficientnet-lite0")
+    with Agent.open(tmp_path / "m", old) as agent:
+        for lbl in labels:
+            for f in frames[lbl][:5]:
+                agent.respond(f"this is a {lbl}", f)
+        assert agent.known_labels() == dict.fromkeys(labels, 5)
+
+    new = load_encoder("efficientnet-lite2-gem-int8")
+    calls = []
+
+    class Counting:
+        name, dim = new.name, new.dim
+
+        def encode(self, images):
+            calls.append(len(images))
+            return new.encode(images)
+
+    with Agent.open(tmp_path / "m", Settings(encoder=new.name), encoder=Counting()) as agent:
+        assert agent.known_labels() == dict.fromkeys(labels, 5)
+        preds = [agent.recognise(frames[lbl][5])[0].label for lbl in labels]
+        assert preds == list(labels)
+        assert sum(calls) == 15 + 3  # the 15 stored images once, then the 3 frames
+        x, _, _ = agent.memory.feature_matrix(agent.encoder)
+        assert x.shape == (15, 1280) and np.allclose(x, new.encode([f for lbl in labels for f in frames[lbl][:5]]))
+    calls.clear()
+    with Agent.open(tmp_path / "m", Settings(encoder=new.name), encoder=Counting()) as agent:
+        agent.recognise(frames[labels[0]][5])
+        assert sum(calls) == 1  # the stored features are reused

@@ -320,6 +320,8 @@ def evaluate_option(data: SetFeatures, opt: dict, ways: int, shots: int, episode
         return {}
     beta = opt.get("beta") if opt.get("transform") == "power" else None
     flipavg = opt.get("query") == "flipavg"
+    if flipavg and "flip" not in data.views:
+        return {}
     sampler = EpisodeSampler(data.views["orig"], ways, shots, 10, seed=seed, protocol="thesis")
     accs = np.empty(episodes)
     fit_s = 0.0
@@ -428,6 +430,8 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
                 row = {"set": set_name, "encoder": enc, "option": name, "spec": opt}
                 for ways, shots in CELLS:
                     row[f"{ways}w{shots}s"] = evaluate_option(data, opt, ways, shots, args.episodes)
+                if not any(row[f"{w}w{k}s"] for w, k in CELLS):
+                    continue  # a view the option needs was not encoded
                 results[key] = row
                 cells = "  ".join(f"{100 * row[f'{w}w{s}s'].get('accuracy', float('nan')):5.1f}" for w, s in CELLS)
                 print(f"{set_name:13s} {enc:24s} {cells}  {name}", flush=True)

@@ -18,11 +18,12 @@ CACHE_ENV = "FASTVG_CACHE"
 #: Environment variable that names the encoder used when none is named (e.g. colour-histogram in fast tests).
 ENCODER_ENV = "FASTVG_ENCODER"
 
-#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite2 with
-#: generalised-mean pooling, int8 on ONNX Runtime: the best accuracy per millisecond of docs/accuracy.md
-#: (about lite0's cost per frame, +4 to +7 points over plain lite0 on every set measured there). A memory
-#: made with another encoder opens as it is: its stored images are encoded once with this one.
-DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite2-gem-int8"
+#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0 with
+#: generalised-mean pooling, int8 on ONNX Runtime: more accurate than plain lite0 on every set of
+#: docs/accuracy.md at about 0.6 of its CPU time per frame, with the memory's confidence holding on the
+#: photo sets (efficientnet-lite2-gem-int8 is more accurate still, see there). A memory made with another
+#: encoder opens as it is: its stored images are encoded once with this one.
+DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0-gem-int8"
 DEFAULT_HEAD = "prototype"
 
 

@@ -3,6 +3,9 @@
 SOTA: José Miguel Cano Santín 2019, CC BY 4.0.
 """
 
+import os
+import time
+
 import numpy as np
 import pytest
 
@@ -75,9 +78,12 @@ def test_removing_stale_models_keeps_the_graphs_whose_names_start_alike(tmp_path
     current = onnx_model_path(spec, tmp_path)
     stale = tmp_path / f"efficientnet-lite2-{'0' * 64}-v0-00000000.onnx"
     gem = tmp_path / f"efficientnet-lite2-gem-{'1' * 64}-v1-00000000.onnx"
+    month_ago = time.time() - 30 * 24 * 3600  # unused for long: stale by any rule of the clean-up
     for p in (current, stale, gem):
         p.write_bytes(b"x")
         p.with_name(p.name + ".sha256").write_text("x")
+    for p in (stale, gem):
+        os.utime(p, (month_ago, month_ago))
     remove_stale_models(current, spec)
     assert current.exists() and gem.exists() and gem.with_name(gem.name + ".sha256").exists()
     assert not stale.exists() and not stale.with_name(stale.name + ".sha256").exists()

@@ -19,7 +19,7 @@ pytest.importorskip("onnxruntime")
 
 @pytest.mark.skipif(bool(os.environ.get(ENCODER_ENV)), reason="$FASTVG_ENCODER names another default")
 def test_the_default_is_the_gem_pooled_int8_lite0():
-    assert DEFAULT_ENCODER == "efficientnet-lite0-gem-int8" == Settings().encoder
+    assert DEFAULT_ENCODER == "efficientnet-lite0-gem" == Settings().encoder
     enc = load_encoder(DEFAULT_ENCODER)
     assert enc.name == DEFAULT_ENCODER and enc.dim == 1280 and enc.input_size == 224
 
@@ -36,7 +36,7 @@ def test_a_memory_taught_with_lite0_opens_with_the_default_and_is_encoded_again(
                 agent.respond(f"this is a {lbl}", f)
         assert agent.known_labels() == dict.fromkeys(labels, 5)
 
-    new = load_encoder(DEFAULT_ENCODER if not os.environ.get(ENCODER_ENV) else "efficientnet-lite0-gem-int8")
+    new = load_encoder(DEFAULT_ENCODER if not os.environ.get(ENCODER_ENV) else "efficientnet-lite0-gem")
     calls = []
 
     class Counting:

@@ -19,11 +19,12 @@ CACHE_ENV = "FASTVG_CACHE"
 ENCODER_ENV = "FASTVG_ENCODER"
 
 #: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0 with
-#: generalised-mean pooling, int8 on ONNX Runtime: more accurate than plain lite0 on every set of
-#: docs/accuracy.md at about 0.6 of its CPU time per frame, with the memory's confidence holding on the
-#: photo sets (efficientnet-lite2-gem-int8 is more accurate still, see there). A memory made with another
-#: encoder opens as it is: its stored images are encoded once with this one.
-DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0-gem-int8"
+#: generalised-mean pooling on ONNX Runtime (float): more accurate than plain lite0 on every set of
+#: docs/accuracy.md at the same cost. Not its int8 form, though cheaper: int8 features depend on the CPU
+#: (saturating u8 x s8 kernels on CPUs without VNNI), and a memory's features must mean the same on every
+#: machine it moves to. A memory made with another encoder opens as it is: its stored images are encoded
+#: once with this one.
+DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0-gem"
 DEFAULT_HEAD = "prototype"
 
 

@@ -50,7 +50,7 @@ CALIBRATION_SEED = 0
 SUFFIX = "-int8"
 #: Version of the quantisation recipe (calibration_frames and quantise_onnx): raise it when either changes
 #: what a quantised graph holds, so every cached int8 model is made again.
-QUANTISE_RECIPE_VERSION = 1
+QUANTISE_RECIPE_VERSION = 2
 
 
 def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int = CALIBRATION_SEED) -> list[np.ndarray]:
@@ -140,6 +140,11 @@ def quantise_onnx(float_model: Path, spec: EfficientNetLiteSpec, out: Path) -> P
             _Frames(),
             quant_format=QuantFormat.QDQ,
             per_channel=True,
+            # 7-bit weights: on x86 CPUs without VNNI (AVX2 / AVX-512F only) ONNX Runtime's u8 x s8 kernel
+            # (VPMADDUBSW) saturates with 8-bit weights, and the features drift (min cosine to the float
+            # features 0.82 against 0.96 with reduce_range on such a CPU): the same model must give the same
+            # features on every machine a memory may move to
+            reduce_range=True,
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,
             calibrate_method=CalibrationMethod.MinMax,

@@ -18,13 +18,13 @@ CACHE_ENV = "FASTVG_CACHE"
 #: Environment variable that names the encoder used when none is named (e.g. colour-histogram in fast tests).
 ENCODER_ENV = "FASTVG_ENCODER"
 
-#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0 with
-#: generalised-mean pooling on ONNX Runtime (float): more accurate than plain lite0 on every set of
-#: docs/accuracy.md at the same cost. Not its int8 form, though cheaper: int8 features depend on the CPU
-#: (saturating u8 x s8 kernels on CPUs without VNNI), and a memory's features must mean the same on every
-#: machine it moves to. A memory made with another encoder opens as it is: its stored images are encoded
-#: once with this one.
-DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0-gem"
+#: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0 on ONNX
+#: Runtime. Kept after measuring the alternatives at the same cost (docs/accuracy.md): generalised-mean
+#: pooling (-gem) gains a point at one shot on SOTA but loses 0.9 at 20-way 5-shot, and the int8 forms'
+#: features depend on the CPU (saturating u8 x s8 kernels without VNNI), while a memory's features must
+#: mean the same on every machine it moves to. A memory made with another encoder opens as it is: its
+#: stored images are encoded once with this one.
+DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0"
 DEFAULT_HEAD = "prototype"
 
 

@@ -49,6 +49,8 @@ def test_box_helpers():
     assert clip_box((50, 60, 10, 20), 640, 480) == (10, 20, 50, 60)  # corners in any order
     with pytest.raises(FastvgError, match="outside"):
         clip_box((700, 10, 800, 20), 640, 480)
+    with pytest.raises(FastvgError, match=r"^The box \(0, 0, 0, 0\) is empty"):
+        clip_box((0, 0, 0, 0), 640, 480)
     assert parse_pointing("12 30") == ((12.0, 30.0), None)
     assert parse_pointing("1,2,3,4") == (None, (1.0, 2.0, 3.0, 4.0))
     with pytest.raises(FastvgError, match="X Y"):

@@ -76,9 +76,15 @@ def clip_box(box: Sequence[float], width: int, height: int) -> Box:
         x0, x1 = x1, x0
     if y1 < y0:
         y0, y1 = y1, y0
+    if round(x1) - round(x0) < 1 or round(y1) - round(y0) < 1:
+        raise FastvgError(
+            f"The box ({x0:g}, {y0:g}, {x1:g}, {y1:g}) is empty; give two corners at least a pixel apart."
+        )
     out = (max(0, round(x0)), max(0, round(y0)), min(width, round(x1)), min(height, round(y1)))
     if out[2] - out[0] < 1 or out[3] - out[1] < 1:
-        raise FastvgError(f"The box {tuple(box)} lies outside the {width} x {height} frame; give one inside it.")
+        raise FastvgError(
+            f"The box ({x0:g}, {y0:g}, {x1:g}, {y1:g}) lies outside the {width} x {height} frame; give one inside it."
+        )
     return out
 
 

@@ -13,15 +13,30 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-#: Object colours (RGB) by label; hues far apart.
+#: Object colours (RGB) by label; hues far apart. The scenes are made of these.
 COLOURS = {"red": (220, 30, 30), "green": (30, 190, 40), "blue": (40, 60, 220), "yellow": (230, 220, 30)}
 
 
+def _hue(degrees: float) -> tuple[int, int, int]:
+    import colorsys
+
+    r, g, b = colorsys.hsv_to_rgb(degrees / 360.0, 0.85, 0.85)
+    return round(255 * r), round(255 * g), round(255 * b)
+
+
+#: More labels, taught but never in a scene: at the centres of hue bins of the encoder that the scene
+#: colours (and their noise) do not reach. The memory's confidence
+#: opens "I think" only when enough never-seen objects (left-out labels) have been tried against it (about
+#: 11: fewshot/calibration.py), so a memory of the four scene colours alone answers "I am not sure" only.
+EXTRA_COLOURS = {f"hue{d:g}": _hue(d) for d in (37.5, 97.5, 157.5, 187.5, 202.5, 277.5, 307.5, 322.5)}
+ALL_COLOURS = {**COLOURS, **EXTRA_COLOURS}
+
+
 class HueEncoder:
-    """Encoder protocol: 13-d L2-normalised histogram (12 hue bins of saturated pixels + 1 grey bin)."""
+    """Encoder protocol: 25-d L2-normalised histogram (24 hue bins of saturated pixels + 1 grey bin)."""
 
     name = "test-hue"
-    dim = 13
+    dim = 25
 
     def __init__(self) -> None:
         self.calls = 0
@@ -34,9 +49,9 @@ class HueEncoder:
         for i, img in enumerate(images):
             hsv = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2HSV)
             sat = hsv[:, :, 1] > 80
-            hue_bins = (hsv[:, :, 0][sat].astype(np.int32) * 12) // 180
-            out[i, :12] = np.bincount(hue_bins, minlength=12)[:12]
-            out[i, 12] = (~sat).sum()
+            hue_bins = (hsv[:, :, 0][sat].astype(np.int32) * 24) // 180
+            out[i, :24] = np.bincount(hue_bins, minlength=24)[:24]
+            out[i, 24] = (~sat).sum()
         out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
         return out
 
@@ -45,13 +60,13 @@ def object_image(label: str, rng: np.random.Generator, size: tuple[int, int] = (
     """A photo-like object image: the label's colour with a darker band and sensor noise (w x h)."""
     w, h = size
     img = np.empty((h, w, 3), dtype=np.float32)
-    img[:] = COLOURS[label]
+    img[:] = ALL_COLOURS[label]
     img[h // 3 : h // 2] *= 0.7
     img += rng.normal(0, 6, img.shape)
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
-def teach(agent, labels=tuple(COLOURS), shots: int = 5, seed: int = 1) -> None:
+def teach(agent, labels=tuple(ALL_COLOURS), shots: int = 5, seed: int = 1) -> None:
     """Teach each label from shots generated object images."""
     rng = np.random.default_rng(seed)
     for lbl in labels:
@@ -59,7 +74,7 @@ def teach(agent, labels=tuple(COLOURS), shots: int = 5, seed: int = 1) -> None:
             agent.learn(lbl, object_image(lbl, rng, (int(rng.integers(80, 160)), int(rng.integers(80, 160)))))
 
 
-def open_taught_agent(path: Path, labels=tuple(COLOURS)):
+def open_taught_agent(path: Path, labels=tuple(ALL_COLOURS)):
     """An agent over a fresh memory with the colour encoder, every label taught."""
     from fastvg.agent import Agent
 

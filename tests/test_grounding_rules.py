@@ -48,11 +48,11 @@ def test_calibration_rows_are_bounded_and_stable_as_the_memory_grows():
 
 def test_the_region_model_is_fitted_when_grounding_needs_it_not_while_learning(tmp_path):
     from fastvg.agent import Agent
-    from grounding_fixtures import teach
+    from grounding_fixtures import COLOURS, teach
 
     enc = HueEncoder()
     with Agent.open(tmp_path / "m", encoder=enc) as a:
-        teach(a)
+        teach(a, labels=tuple(COLOURS))  # 4 labels x 5 examples
         assert enc.images == 20  # one encode per example taught: no views yet
         sc = scene(["red", "blue"], seed=2)
         a.detect(sc.image)
@@ -89,26 +89,32 @@ def test_an_absent_label_is_not_located(agent, kind):
             assert agent.locate(sc.image, absent) == [], (kind, seed, absent)
 
 
-def _scan_with(agent, image, rows):
-    """A scan of image whose proposals' scores are replaced by rows (label -> score), in proposal order."""
-    scan = Scan(image, agent.encoder, agent._score_matrix, agent._tier)
+def _scan_with(agent, image, rows, tier=None):
+    """A scan of image whose proposals' scores are replaced by rows (label -> score), in proposal order; the
+    whole frame scores nothing (its background's colour may be a taught label's). tier: the tier function
+    (default the agent's region tiers)."""
+    scan = Scan(image, agent.encoder, agent._score_matrix, tier or agent._tier)
     classes = list(scan.classes)
     scores = np.zeros((len(scan.boxes), len(classes)), dtype=np.float32)
     for i, row in enumerate(rows[: len(scan.boxes)]):
         for lbl, v in row.items():
             scores[i, classes.index(lbl)] = v
     scan.scores = scores
+    scan._whole = (np.zeros(len(classes), dtype=np.float32), np.asarray(classes))  # nor the whole frame
     return scan
+
+
+def _bands(label: str, score: float) -> str:
+    """Fixed tiers for testing the detector's rule apart from any memory's calibration."""
+    return "sure" if score >= 0.9 else "likely" if score >= 0.6 else "unsure" if score >= 0.3 else "unknown"
 
 
 def test_detect_names_likely_regions_or_its_one_best_guess(agent):
     sc = scene(["red", "blue", "green"], seed=3, kind="plain")
-    model = agent._region_confidence()
-    assert np.isfinite(model.likely_at)
-    likely, unsure = min(1.0, model.likely_at + 1e-3), max(model.unsure_at, 0.2)
-    scan = _scan_with(agent, sc.image, [{"red": unsure}, {"blue": likely}, {"green": unsure}])
+    assert np.isfinite(agent._region_confidence().likely_at)  # this memory's regions can be "likely"
+    scan = _scan_with(agent, sc.image, [{"red": 0.35}, {"blue": 0.7}, {"green": 0.35}], _bands)
     assert [d.label for d in scan.detect()] == ["blue"]  # the unsure ones are not mentioned beside it
-    scan = _scan_with(agent, sc.image, [{"red": unsure}, {"blue": unsure + 0.05}, {"green": unsure}])
+    scan = _scan_with(agent, sc.image, [{"red": 0.35}, {"blue": 0.45}, {"green": 0.35}], _bands)
     (guess,) = scan.detect()
     assert guess.label == "blue" and guess.tier == "unsure"  # one best guess
 

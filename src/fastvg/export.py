@@ -103,14 +103,16 @@ def export_model(agent: Agent) -> ModelBundle:
     import onnx
 
     spec = getattr(agent.encoder, "spec", None)
-    if spec is None or getattr(agent.encoder, "name", None) != getattr(spec, "name", None):
+    # the ONNX graph an ONNX Runtime encoder runs (float or int8); a torch encoder of a spec exports the float one
+    model_path = getattr(agent.encoder, "model_path", None)
+    if spec is None or (model_path is None and getattr(agent.encoder, "name", None) != getattr(spec, "name", None)):
         raise FastvgError(
-            f"The model export supports the EfficientNet-Lite encoders; this memory uses "
-            f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0."
+            f"The model export supports the EfficientNet-Lite encoders without -flip or -sqrt; this memory uses "
+            f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0-gem-int8."
         )
     from fastvg.vision.onnx_backend import ensure_onnx_model
 
-    encoder_graph = onnx.load(str(ensure_onnx_model(spec)))
+    encoder_graph = onnx.load(str(model_path if model_path is not None else ensure_onnx_model(spec)))
     head = agent.model.head
     head_arrays = None if head is None else _prototype_arrays(head)
     if head_arrays is None:

@@ -108,7 +108,7 @@ def export_model(agent: Agent) -> ModelBundle:
     if spec is None or (model_path is None and getattr(agent.encoder, "name", None) != getattr(spec, "name", None)):
         raise FastvgError(
             f"The model export supports the EfficientNet-Lite encoders without -flip or -sqrt; this memory uses "
-            f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0-gem-int8."
+            f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0 (the default)."
         )
     from fastvg.vision.onnx_backend import ensure_onnx_model
 

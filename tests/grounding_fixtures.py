@@ -66,6 +66,18 @@ def object_image(label: str, rng: np.random.Generator, size: tuple[int, int] = (
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+def write_tree(root: Path, labels=tuple(COLOURS), per_label: int = 8, seed: int = 2) -> Path:
+    """An ImageFolder tree (<label>/<label><i>.png) of generated object images, for evaluate_scenes."""
+    from PIL import Image
+
+    rng = np.random.default_rng(seed)
+    for lbl in labels:
+        (root / lbl).mkdir(parents=True)
+        for i in range(per_label):
+            Image.fromarray(object_image(lbl, rng)).save(root / lbl / f"{lbl}{i}.png")
+    return root
+
+
 def teach(agent, labels=tuple(ALL_COLOURS), shots: int = 5, seed: int = 1) -> None:
     """Teach each label from shots generated object images."""
     rng = np.random.default_rng(seed)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from grounding_fixtures import (
     COLOURS,
+    write_tree,
     HueEncoder,
     object_image,
     open_taught_agent,
@@ -300,17 +301,10 @@ def test_sota_scene_with_the_real_encoder(sota, encoder, tmp_path):
 
 
 def test_evaluate_scenes_on_a_generated_folder(tmp_path):
-    from PIL import Image
-
     from fastvg.experiments.scenes import evaluate_scenes
     from fastvg.interfaces.scene_commands import parse_objects
 
-    rng = np.random.default_rng(2)
-    for lbl in COLOURS:
-        (tmp_path / "tree" / lbl).mkdir(parents=True)
-        for i in range(8):
-            Image.fromarray(object_image(lbl, rng)).save(tmp_path / "tree" / lbl / f"{lbl}{i}.png")
-    report = evaluate_scenes(tmp_path / "tree", objects=(2, 3), scenes=3, encoder=HueEncoder())
+    report = evaluate_scenes(write_tree(tmp_path / "tree"), objects=(2, 3), scenes=3, encoder=HueEncoder())
     assert [r.objects for r in report.rows] == [2, 3] and report.labels == 4 and report.shots == 5
     for r in report.rows:
         assert r.scenes == 3

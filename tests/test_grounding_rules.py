@@ -143,16 +143,9 @@ def test_the_pointed_answer_is_worded_with_the_regions_tiers(agent):
 
 
 def test_evaluate_scenes_reports_false_locates(tmp_path):
-    from PIL import Image
-
     from fastvg.experiments.scenes import evaluate_scenes
-    from grounding_fixtures import COLOURS
+    from grounding_fixtures import write_tree
 
-    rng = np.random.default_rng(2)
-    for lbl in COLOURS:
-        (tmp_path / "tree" / lbl).mkdir(parents=True)
-        for i in range(8):
-            Image.fromarray(object_image(lbl, rng)).save(tmp_path / "tree" / lbl / f"{lbl}{i}.png")
-    report = evaluate_scenes(tmp_path / "tree", objects=(2,), scenes=3, encoder=HueEncoder())
+    report = evaluate_scenes(write_tree(tmp_path / "tree"), objects=(2,), scenes=3, encoder=HueEncoder())
     (row,) = report.rows
     assert row.false_locate_asked == 3 * 2 and row.false_locate <= 1 / 6

@@ -469,9 +469,12 @@ def saved_text(model: ConfidenceModel, key: str) -> str:
     return json.dumps({"key": key, "model": model.as_dict()})
 
 
-#: Memories up to this many rows are recalibrated after every change (a few ms); larger ones when they have
-#: grown by RECALIBRATE_GROWTH since the last fit (and after every full refit), so learning stays within budget.
-RECALIBRATE_UP_TO = 600
+#: Memories up to this many rows are recalibrated after every change (the fit's folds cost about 0.15 ms per row:
+#: under 30 ms here); larger ones when they have grown by RECALIBRATE_GROWTH since the last fit (and after every
+#: full refit), so a typical learn stays within budget and one learn in every few pays the fit (at most
+#: DEFAULT_MAX_ROWS rows are scored). 200 rows is 40 labels of 5 examples: the memories where one example moves
+#: the calibration are recalibrated every time.
+RECALIBRATE_UP_TO = 200
 RECALIBRATE_GROWTH = 1.05
 
 

@@ -155,6 +155,16 @@ def _store(label: str, frame: FrameRef, count_before: int, threshold: int) -> Ac
     return Action("store", label=label, frame=frame, retrain=count_before + 1 >= threshold)
 
 
+def _intent_label(intent: Intent, state: DialogueState) -> tuple[str | None, Decision | None]:
+    """The intent's label as stored (None when it names none), or the reply refusing a name that cannot be one."""
+    if intent.label is None:
+        return None, None
+    try:
+        return normalise_label(intent.label), None
+    except InvalidLabelError as exc:
+        return None, Decision(f"{exc}", (), state, intent.kind)
+
+
 def decide(
     state: DialogueState,
     intent: Intent,
@@ -164,12 +174,9 @@ def decide(
 ) -> Decision:
     """The reply to one intent. scores: the current frame's predictions, best first (for "ask")."""
     kind = intent.kind
-    label: str | None = None
-    if intent.label is not None:
-        try:
-            label = normalise_label(intent.label)
-        except InvalidLabelError as exc:
-            return Decision(f"{exc}", (), state, kind)
+    label, refusal = _intent_label(intent, state)
+    if refusal is not None:
+        return refusal
     counts = knowledge.counts
     k = settings.learn_threshold
     idle = DialogueState()
@@ -323,12 +330,9 @@ def decide_scene(
     nor cancels a pending one.
     """
     kind = intent.kind
-    label: str | None = None
-    if intent.label is not None:
-        try:
-            label = normalise_label(intent.label)
-        except InvalidLabelError as exc:
-            return Decision(f"{exc}", (), state, kind)
+    label, refusal = _intent_label(intent, state)
+    if refusal is not None:
+        return refusal
 
     def said(text: str, about: str | None = None, conf: float | None = None) -> Decision:
         return Decision(text, (), state, kind, about, conf)

@@ -187,8 +187,9 @@ def _decode(data: bytes, name: str, max_side: int | None) -> np.ndarray:
         img = _open(data)
         try:
             _plan(img, data, name, max_side)
+            turn = _exif_orientation(img)
             img.load()
-            frame = to_rgb_array(img, name)
+            frame = upright(to_rgb_array(img, name), turn)
         finally:
             img.close()  # frees the decoder's buffer now, not when the garbage collector gets to it
     except InvalidImageError:
@@ -200,6 +201,45 @@ def _decode(data: bytes, name: str, max_side: int | None) -> np.ndarray:
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as exc:
         raise InvalidImageError(f"{name} is not a readable image ({_reason(exc)}); give a PNG or JPEG file.") from None
     return fit_within(frame, max_side) if max_side is not None else frame
+
+
+#: EXIF orientation tag (0x0112): how the camera held the sensor, 1 = as stored.
+_ORIENTATION_TAG = 0x0112
+
+
+def _exif_orientation(img: Image.Image) -> int:
+    """The EXIF orientation of an opened image (1 when it has none or it is unreadable)."""
+    try:
+        value = img.getexif().get(_ORIENTATION_TAG, 1)
+    except Exception:  # noqa: BLE001 - a damaged EXIF block must not refuse an image whose pixels are fine
+        return 1
+    return value if isinstance(value, int) and 1 <= value <= 8 else 1
+
+
+def upright(frame: np.ndarray, orientation: int) -> np.ndarray:
+    """The frame as a person sees it: a phone photo's pixels turned by its EXIF orientation (1 to 8).
+
+    Phones store the sensor's pixels and a tag that says how to turn them; browsers and
+    viewers honour the tag, so boxes and points a person gives refer to the turned image,
+    and an object taught sideways would not match the same object upright.
+    """
+    if orientation == 2:
+        out = frame[:, ::-1]
+    elif orientation == 3:
+        out = frame[::-1, ::-1]
+    elif orientation == 4:
+        out = frame[::-1]
+    elif orientation == 5:
+        out = frame.transpose(1, 0, 2)
+    elif orientation == 6:
+        out = np.rot90(frame, -1)
+    elif orientation == 7:
+        out = np.rot90(frame, 2).transpose(1, 0, 2)
+    elif orientation == 8:
+        out = np.rot90(frame, 1)
+    else:
+        return frame
+    return np.ascontiguousarray(out)
 
 
 def read_file(path: str | Path, limit: int = MAX_FILE_BYTES, what: str = "image file") -> bytes:

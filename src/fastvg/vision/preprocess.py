@@ -211,7 +211,7 @@ def _exif_orientation(img: Image.Image) -> int:
     """The EXIF orientation of an opened image (1 when it has none or it is unreadable)."""
     try:
         value = img.getexif().get(_ORIENTATION_TAG, 1)
-    except Exception:  # noqa: BLE001 - a damaged EXIF block must not refuse an image whose pixels are fine
+    except Exception:  # a damaged EXIF block must not refuse an image whose pixels are fine
         return 1
     return value if isinstance(value, int) and 1 <= value <= 8 else 1
 

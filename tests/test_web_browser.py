@@ -609,6 +609,14 @@ def test_keyboard_only_files_import_export_undo_and_model(web_efficientnet, chro
         names = p.eval_on_selector_all("#labels .card button", "bs => bs.map(b => b.getAttribute('aria-label'))")
         assert len(set(names)) == len(names) == 6 and "Forget banana" in names
 
+        # pointing by keyboard: Tab to the picture, an arrow moves the point (announced), Enter asks about it
+        focus_by_tab(p, "view")
+        p.keyboard.press("ArrowLeft")
+        wait_js(p, "document.getElementById('point-status').textContent.startsWith('Pointing at the middle')")
+        p.keyboard.press("Enter")
+        wait_js(p, "window.fastvg.lastReply && window.fastvg.lastReply.intent === 'ask'", timeout=30000)
+        assert p.evaluate("window.fastvg.lastReply.box") is not None  # the reply is about the region pointed at
+
         focus_by_tab(p, "export")
         with p.expect_download() as download:
             p.keyboard.press("Enter")

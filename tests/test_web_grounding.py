@@ -138,3 +138,44 @@ console.log(JSON.stringify([a, b, s.takePointing(1280, 960)]));
     import json
 
     assert json.loads(out.stdout) == [{"x": 100, "y": 50}, {}, {"box": "40,40,440,240"}]
+
+
+def test_scene_js_points_with_the_keyboard():
+    """Arrow keys move the point from the centre, Enter asks about it, Escape clears; each move is announced."""
+    import json
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed")
+    js = Path(__file__).resolve().parents[1] / "src/fastvg/interfaces/web/static/scene.js"
+    script = f"""
+globalThis.performance = {{now: () => 0}};
+globalThis.CustomEvent = class {{ constructor(type, init) {{ this.type = type; this.detail = init.detail; }} }};
+require({str(js)!r});
+const on = {{}}, events = [], said = [];
+const canvas = {{width: 640, height: 480, style: {{}}, addEventListener: (k, f) => on[k] = f,
+  getBoundingClientRect: () => ({{left: 0, top: 0, width: 320, height: 240}}),
+  dispatchEvent: (e) => events.push(e.type)}};
+const s = FastvgScene.attach(canvas, {{announce: (t) => said.push(t)}});
+const key = (k, shift = false) => on.keydown({{key: k, shiftKey: shift, preventDefault() {{}}}});
+key("ArrowLeft"); key("ArrowLeft"); key("ArrowUp", true);
+const a = s.takePointing(640, 480);
+for (let i = 0; i < 30; i++) key("ArrowRight");
+key("Enter");
+const b = s.pointing;
+key("Escape");
+console.log(JSON.stringify([canvas.tabIndex, a, b, s.pointing, events, said[0], said[said.length - 1]]));
+"""
+    out = subprocess.run([node, "-e", script], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    tab, a, b, cleared, events, first, last = json.loads(out.stdout)
+    assert tab == 0  # the picture takes focus
+    assert a == {"x": 256, "y": 234}  # 2 x 32 px left, 6 px up (Shift: an 80th), in frame pixels
+    assert b == {"x": 639, "y": 240}  # clamped to the picture; Enter without a point asks about the centre
+    assert cleared is None
+    assert events.count("fastvg-ask") == 1 and "fastvg-point" in events
+    assert first == "Pointing at the middle of the picture. Enter asks what is there."
+    assert last == "Pointing cleared."

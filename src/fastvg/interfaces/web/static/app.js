@@ -22,7 +22,7 @@ const state = {
   ws: null, wsReady: false, everConnected: false, nextId: 1, pending: new Map(),
   predictions: [], guessText: null, predictedAt: 0, predictionCount: 0, predictionTimes: [],
   labels: [], learned: 0, threshold: 5, status: null, chatsInFlight: 0, tiers: DEFAULT_TIERS,
-  awaiting: null, holding: false, heldStored: 0, announced: "", announcedAt: 0, toastTimer: null,
+  awaiting: null, holding: false, heldStored: 0, announced: "", announcedAt: 0, toastTimer: null, lastReply: null,
 };
 window.fastvg = state;
 
@@ -30,7 +30,10 @@ const video = $("video");
 const view = $("view");
 const ctx = view.getContext("2d");
 // grounding (static/scene.js): click or drag on the picture to point at "this"; boxes of what a reply is about
-const scene = window.FastvgScene ? window.FastvgScene.attach(view) : null;
+const scene = window.FastvgScene
+  ? window.FastvgScene.attach(view, { announce: (text) => { $("point-status").textContent = text; } })
+  : null;
+view.addEventListener("fastvg-ask", () => $("ask-button").click());
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const spoken = (label) => label.replace(/_/g, " ");
 const plural = (n, word) => `${n} ${word}${n === 1 ? "" : "s"}`;
@@ -492,6 +495,7 @@ async function say(payload, shown) {
     const where = state.source === "server" ? { camera: "server" } : { image };
     const msg = await wsRequest({ type: "chat", ...payload, ...where, ...pointing });
     const r = msg.reply;
+    state.lastReply = r;
     if (scene && fw) scene.showReply(r, fw, fh);
     // the frame is shown with the utterance it was about (teaching or asking), not with "yes" or "help"
     const about = (r.intent === "teach" || r.intent === "ask") ? thumb : null;

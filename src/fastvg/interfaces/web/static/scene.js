@@ -14,7 +14,8 @@
 // Coordinates: the user clicks on the canvas; takePointing converts to pixels of the frame that is
 // sent (w x h, the size of the captured image), which is what POST /api/chat's x, y, box fields and
 // POST /api/locate / detect's boxes are in. A click is a point, a drag (more than 6 canvas pixels) a
-// box. The pointing is for one utterance: takePointing clears it; Escape clears it too.
+// box. The pointing is for one utterance: takePointing clears it; Escape clears it too. With the
+// keyboard: focus the picture, move the point with the arrow keys, Enter asks (see attach).
 "use strict";
 
 (function (global) {
@@ -55,6 +56,40 @@
     });
     global.addEventListener?.("keydown", (ev) => { if (ev.key === "Escape") pointing = null; });
     canvas.style.cursor = "crosshair";
+
+    // Pointing without a mouse: the picture takes focus; the arrow keys move the point (from the centre,
+    // a 20th of the picture a press, Shift an 80th), Enter asks "What is this?" about it (the
+    // "fastvg-ask" event), Escape clears it. options.announce(text) tells a screen reader where it is.
+    const announce = options.announce || (() => {});
+    const KEY_STEPS = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, -1], ArrowDown: [0, 1] };
+    if (canvas.tabIndex === undefined || canvas.tabIndex < 0) canvas.tabIndex = 0;
+    function placeWords(x, y) {
+      const col = x < canvas.width / 3 ? "left" : x > 2 * canvas.width / 3 ? "right" : "middle";
+      const row = y < canvas.height / 3 ? "top" : y > 2 * canvas.height / 3 ? "bottom" : "middle";
+      if (col === "middle" && row === "middle") return "the middle";
+      if (row === "middle") return `the ${col}`;
+      return col === "middle" ? `the ${row}` : `the ${row} ${col}`;
+    }
+    canvas.addEventListener("keydown", (ev) => {
+      const step = KEY_STEPS[ev.key];
+      if (step) {
+        ev.preventDefault?.();  // the arrows move the point, not the page
+        const at = pointing && "x" in pointing ? pointing : { x: canvas.width / 2, y: canvas.height / 2 };
+        const div = ev.shiftKey ? 80 : 20;
+        const x = Math.min(canvas.width - 1, Math.max(0, at.x + step[0] * canvas.width / div));
+        const y = Math.min(canvas.height - 1, Math.max(0, at.y + step[1] * canvas.height / div));
+        pointing = { x, y };
+        canvas.dispatchEvent(new CustomEvent("fastvg-point", { detail: { ...pointing } }));
+        announce(`Pointing at ${placeWords(x, y)} of the picture. Enter asks what is there.`);
+      } else if (ev.key === "Enter" || ev.key === " ") {
+        ev.preventDefault?.();
+        if (!pointing) pointing = { x: canvas.width / 2, y: canvas.height / 2 };
+        canvas.dispatchEvent(new CustomEvent("fastvg-ask", { detail: { ...pointing } }));
+      } else if (ev.key === "Escape" && pointing) {
+        pointing = null;
+        announce("Pointing cleared.");
+      }
+    });
 
     // frame pixels (w x h) <-> canvas pixels
     const toFrame = (v, w, h, axis) => axis === "x" ? v * w / canvas.width : v * h / canvas.height;

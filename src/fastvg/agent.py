@@ -51,7 +51,7 @@ from fastvg.grounding import Detection, clip_box
 from fastvg.grounding import detector as grounding
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
-from fastvg.vision.encoders import ENCODERS, Encoder, load_encoder
+from fastvg.vision.encoders import ENCODERS, Encoder, feature_key, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
 
 log = logging.getLogger(__name__)
@@ -397,7 +397,7 @@ class Agent:
         key = ""
         if saved:
             context = {
-                "encoder": self.settings.encoder,
+                "encoder": feature_key(self.encoder),  # the name, or name and recipe where features depend on it
                 "head": self.settings.head,
                 "head_params": dict(self.settings.head_params),
                 "seed": self.settings.seed,
@@ -582,7 +582,10 @@ class Agent:
                 if frame is None:
                     raise FastvgError("There is no frame to store; show the object and say it again.")
                 stored = self.memory.add(
-                    frame.pixels, act.label or "", source=frame.source, features={self.encoder.name: frame.features}
+                    frame.pixels,
+                    act.label or "",
+                    source=frame.source,
+                    features={feature_key(self.encoder): frame.features},
                 )
                 self._support.append(stored.id, stored.label, frame.features)
                 done.append("store")
@@ -721,7 +724,7 @@ class Agent:
         new = [e for e in self.memory.examples() if e.id > after]
         if not new:
             return
-        found = self.memory.features.get_many(self.encoder.name, [e.image_sha256 for e in new])
+        found = self.memory.features.get_many(feature_key(self.encoder), [e.image_sha256 for e in new])
         missing = [e for e in new if e.image_sha256 not in found]
         if missing:
             feats = self.encoder.encode([self.memory.load_image(e) for e in missing])
@@ -742,7 +745,7 @@ class Agent:
         def encode_views(ids: Sequence[int]) -> np.ndarray:
             # kept in the memory's feature table beside the examples' own (deleted with them), so a reopened
             # memory encodes no view again
-            cache, name = self.memory.features, f"{self.encoder.name}@region{REGION_SIDE}"
+            cache, name = self.memory.features, f"{feature_key(self.encoder)}@region{REGION_SIDE}"
             examples = [self.memory.get(i) for i in ids]
             found = cache.get_many(name, [e.image_sha256 for e in examples if e is not None])
             missing = [e for e in examples if e is not None and e.image_sha256 not in found]
@@ -944,7 +947,7 @@ class Agent:
             # one disk sync for the batch, then the head learns the rows incrementally, as an import does
             stored = self.memory.add_many(
                 [(item.pixels, item.label, item.source) for item in removed],
-                [{self.encoder.name: v} for v in vectors],
+                [{feature_key(self.encoder): v} for v in vectors],
             )
             for ex, v in zip(stored, vectors):
                 self._support.append(ex.id, ex.label, v)

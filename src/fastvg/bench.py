@@ -52,7 +52,7 @@ from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Memory, imagefolder_labels
 from fastvg.progress import bar
 from fastvg.vision.cache import FeatureCache, encode_files
-from fastvg.vision.encoders import Encoder, load_encoder
+from fastvg.vision.encoders import Encoder, feature_key, load_encoder
 from fastvg.vision.preprocess import list_images, load_image, resize_square
 
 SIZES = (10, 100, 1000, 10000)
@@ -126,7 +126,7 @@ def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder: Encode
     It is opened once more at the end, as a memory that has been used before
     would have been: that writes its feature snapshot (large memories).
     """
-    encoder_name = encoder.name
+    encoder_name = feature_key(encoder)
     dim = bank.features[0].shape[1]
     thumbs = [[resize_square(load_image(p), 32) for p in ps[:PER_LABEL]] for ps in bank.paths]
     n_src = len(bank.labels)
@@ -188,7 +188,7 @@ def measure_encoders(bank: SotaBank, repeats: int) -> dict[str, object]:
 def _legacy_feature_load(mem: Memory, encoder: Encoder) -> tuple[np.ndarray, list[str]]:
     """The feature load the agent did before: every Example, features fetched 500 hashes at a time, stacked."""
     exs = mem.examples()
-    found = mem.features.get_many(encoder.name, [e.image_sha256 for e in exs])
+    found = mem.features.get_many(feature_key(encoder), [e.image_sha256 for e in exs])
     return np.stack([found[e.image_sha256] for e in exs]), [e.label for e in exs]
 
 

@@ -49,7 +49,7 @@ from fastvg.errors import (
 from fastvg.memory.labels import clean_text, normalise_label
 from fastvg.progress import bar
 from fastvg.vision.cache import FeatureCache
-from fastvg.vision.encoders import Encoder
+from fastvg.vision.encoders import Encoder, feature_key
 from fastvg.vision.preprocess import encode_png, fit_within, image_hash, list_images, load_image, validate_frame
 
 SCHEMA_VERSION = 1
@@ -428,7 +428,7 @@ class Memory:
             return x[mask], [k[1] for k in keys if k[1] in wanted], [int(k[0]) for k in keys if k[1] in wanted]
         exs = [e for e in self.examples() if wanted is None or e.label in wanted]
         hashes = [e.image_sha256 for e in exs]
-        found = self.features.get_many(encoder.name, hashes)
+        found = self.features.get_many(feature_key(encoder), hashes)
         missing = [e for e in exs if e.image_sha256 not in found]
         if missing:
             with bar(len(missing), desc=f"encoding memory with {encoder.name}", unit="img") as pb:
@@ -438,7 +438,7 @@ class Memory:
                     new = {e.image_sha256: feats[i] for i, e in enumerate(chunk)}
                     found.update(new)
                     if not self.readonly:
-                        self.features.put_many(encoder.name, new)
+                        self.features.put_many(feature_key(encoder), new)
                     pb.update(len(chunk))
         x = np.stack([found[h] for h in hashes]) if exs else np.zeros((0, encoder.dim), dtype=np.float32)
         return x, [e.label for e in exs], [e.id for e in exs]
@@ -450,7 +450,7 @@ class Memory:
         one SQLite query and are appended to the snapshot (writable memories).
         """
         out = np.empty((len(keys), encoder.dim), dtype=np.float32)
-        snap = _FeatureSnapshot(self.directory / "features", encoder.name, encoder.dim)
+        snap = _FeatureSnapshot(self.directory / "features", feature_key(encoder), encoder.dim)
         covered = snap.read_into(out, keys)
         if covered == len(keys):
             return out
@@ -458,7 +458,7 @@ class Memory:
         rows = self._conn.execute(
             "SELECT e.seq, f.vector FROM examples e LEFT JOIN features f "
             "ON f.encoder=? AND f.image_sha256=e.image_sha256 AND f.dim=? WHERE e.seq > ? ORDER BY e.seq",
-            (encoder.name, encoder.dim, after),
+            (feature_key(encoder), encoder.dim, after),
         ).fetchall()
         size = 4 * encoder.dim
         if len(rows) != len(keys) - covered or not all(v is not None and len(v) == size for _, v in rows):
@@ -693,7 +693,7 @@ class Memory:
                 if batch:
                     feats = encoder.encode([f for f, _, _ in batch]) if encoder else None
                     vecs = (
-                        [{encoder.name: feats[i]} for i in range(len(batch))]
+                        [{feature_key(encoder): feats[i]} for i in range(len(batch))]
                         if (encoder and feats is not None)
                         else None
                     )
@@ -809,7 +809,7 @@ class Memory:
             if bad:
                 rep.problems.append(f"{len(bad)} {enc} feature vectors are not finite")
         if encoder is not None and exs:
-            stored = self.features.get_many(encoder.name, sorted(hashes))
+            stored = self.features.get_many(feature_key(encoder), sorted(hashes))
             for start in range(0, len(exs), 32):
                 chunk = [
                     e for e in exs[start : start + 32] if e.image_sha256 in stored and self.image_path(e).is_file()

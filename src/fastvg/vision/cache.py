@@ -16,7 +16,7 @@ import numpy as np
 
 from fastvg.errors import InvalidImageError
 from fastvg.progress import bar
-from fastvg.vision.encoders import Encoder
+from fastvg.vision.encoders import Encoder, feature_key
 from fastvg.vision.preprocess import image_hash, load_image
 
 SCHEMA = """
@@ -96,7 +96,7 @@ def encode_frames(
     """Features (n, dim) of frames, taking cached ones and encoding (in batches) and caching the rest."""
     hashes = list(hashes) if hashes is not None else [image_hash(f) for f in frames]
     out = np.empty((len(frames), encoder.dim), dtype=np.float32)
-    cached = cache.get_many(encoder.name, hashes) if cache is not None else {}
+    cached = cache.get_many(feature_key(encoder), hashes) if cache is not None else {}
     missing = [i for i, h in enumerate(hashes) if h not in cached]
     for i, h in enumerate(hashes):
         if h in cached:
@@ -108,7 +108,7 @@ def encode_frames(
                 feats = encoder.encode([frames[i] for i in idx])
                 out[idx] = feats
                 if cache is not None:
-                    cache.put_many(encoder.name, {hashes[i]: feats[j] for j, i in enumerate(idx)})
+                    cache.put_many(feature_key(encoder), {hashes[i]: feats[j] for j, i in enumerate(idx)})
                 pb.update(len(idx))
     return out
 
@@ -142,14 +142,14 @@ def encode_files(
                         raise
                     unusable.append((Path(p), str(exc)))
             hashes = [image_hash(f) for f in frames]
-            cached = cache.get_many(encoder.name, hashes) if cache is not None else {}
+            cached = cache.get_many(feature_key(encoder), hashes) if cache is not None else {}
             todo = [j for j, h in enumerate(hashes) if h not in cached]
             if todo:
                 feats = encoder.encode([frames[j] for j in todo])
                 for k, j in enumerate(todo):
                     cached[hashes[j]] = feats[k]
                 if cache is not None:
-                    cache.put_many(encoder.name, {hashes[j]: feats[k] for k, j in enumerate(todo)})
+                    cache.put_many(feature_key(encoder), {hashes[j]: feats[k] for k, j in enumerate(todo)})
             for h in hashes:
                 out[kept] = cached[h]
                 kept += 1

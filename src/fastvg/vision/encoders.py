@@ -49,6 +49,18 @@ class Encoder(Protocol):
     def encode(self, images: Sequence[np.ndarray]) -> np.ndarray: ...
 
 
+def feature_key(encoder: Encoder) -> str:
+    """The name an encoder's features are stored and cached under (memory, feature cache, snapshots).
+
+    Its name, unless its features depend on more than the name says: an int8
+    model's features change with its quantisation recipe, so it keys them by
+    ``<name>@q<recipe>`` (attribute ``feature_key``), and a memory or cache made
+    under another recipe is encoded again instead of mixing old features with new.
+    """
+    key = getattr(encoder, "feature_key", None)
+    return key if isinstance(key, str) and key else encoder.name
+
+
 class TorchEfficientNetLite:
     """EfficientNet-Lite on PyTorch (CPU): 1280-d features of the last conv layer, pooled as the spec says."""
 
@@ -153,6 +165,7 @@ class FlipAveraged:
     def __init__(self, base: Encoder) -> None:
         self.base = base
         self.name = f"{base.name}-flip"
+        self.feature_key = f"{feature_key(base)}-flip" if feature_key(base) != base.name else self.name
         self.dim = base.dim
 
     def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:

@@ -184,6 +184,11 @@ class QuantisedEfficientNetLite(OnnxEfficientNetLite):
     def _ensure_model(self, spec: EfficientNetLiteSpec, cache_dir: Path | None) -> Path:
         return ensure_quantised_model(spec, cache_dir)
 
+    @property
+    def feature_key(self) -> str:
+        """Features are keyed by the quantisation recipe too (see fastvg.vision.encoders.feature_key)."""
+        return f"{self.name}@q{QUANTISE_RECIPE_VERSION}"
+
 
 def load_quantised_encoder(base: str, **options: object) -> QuantisedEfficientNetLite:
     """The int8 encoder of an EfficientNet-Lite variant (base: ``efficientnet-lite0``, 1 or 2)."""

@@ -171,6 +171,7 @@ def weights_of(maps: np.ndarray, rule: str) -> np.ndarray:
       (S / ||S||_2) ** (1/2);
     - ``scda``: SCDA's mask (Wei et al. 2017): cells whose channel sum is above the frame's mean;
     - ``border``: cosine distance 1 - cos(cell, mean of the 24 border cells), the background estimate;
+    - ``contrast``: 1 - cos(cell, the frame's mean cell): how much a cell differs from the frame as a whole;
     - ``centre``: cos(cell, mean of the centre 3 x 3 cells), floored at 0.
     """
     n, c, h, w = maps.shape
@@ -186,6 +187,9 @@ def weights_of(maps: np.ndarray, rule: str) -> np.ndarray:
     if rule == "border":
         b = _unit(x[:, _border_mask(h, w)].mean(axis=1))
         return np.maximum(1.0 - np.einsum("npc,nc->np", u, b), 0.0)
+    if rule == "contrast":
+        m = _unit(x.mean(axis=1))
+        return np.maximum(1.0 - np.einsum("npc,nc->np", u, m), 0.0)
     if rule == "centre":
         m = _unit(x[:, _centre_mask(h, w)].mean(axis=1))
         return np.maximum(np.einsum("npc,nc->np", u, m), 0.0)
@@ -194,14 +198,17 @@ def weights_of(maps: np.ndarray, rule: str) -> np.ndarray:
 
 def pool(maps: np.ndarray, recipe: str) -> np.ndarray:
     """(N, C) features of a recipe: ``avg``, ``gem3``, ``<rule>`` (weighted average), ``<rule>-gem3``
-    (weighted generalised mean), ``<rule>+avg`` (the weighted and plain averages, each normalised, summed)."""
+    (weighted generalised mean), ``a+b`` (the recipes a and b, each L2-normalised, summed), ``unit`` (the
+    average L2-normalised: the scale control of ``a+b``)."""
     x = _cells(maps)
     if recipe == "avg":
         return x.mean(axis=1)
     if recipe == "gem3":
         return np.power(np.power(np.maximum(x, 1e-6), 3).mean(axis=1), 1 / 3)
-    if recipe.endswith("+avg"):
-        return _unit(pool(maps, recipe[:-4])) + _unit(x.mean(axis=1))
+    if recipe == "unit":
+        return _unit(x.mean(axis=1))
+    if "+" in recipe:  # the parts, each L2-normalised, summed
+        return np.sum([_unit(pool(maps, part)) for part in recipe.split("+")], axis=0)
     rule, _, g = recipe.partition("-")
     w = weights_of(maps, rule)
     w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12)

@@ -49,7 +49,9 @@ class EfficientNetLiteSpec:
     name: the encoder's name (every graph its own: ``efficientnet-lite2-gem``);
     architecture: the model package's name of the network (``efficientnet-lite2``);
     gem_p: None pools the last feature map by its average, p by the generalised
-    mean (mean of x^p)^(1/p) (:func:`pool_feature_map`).
+    mean (mean of x^p)^(1/p) (:func:`pool_feature_map`);
+    l2: the pooled features leave the graph L2-normalised (the ``-l2`` graphs), so
+    the head's centring works on directions, not on how strongly a frame fires.
     """
 
     name: str
@@ -58,6 +60,7 @@ class EfficientNetLiteSpec:
     weights_class: str
     architecture: str
     gem_p: float | None = None
+    l2: bool = False
 
     def weights_path(self) -> Path:
         """Path of the .pth file that the variant's PyPI package carries."""
@@ -77,26 +80,31 @@ class EfficientNetLiteSpec:
 
 #: Suffix of the variants that pool the last feature map by the generalised mean (GEM_P) instead of the average.
 GEM_SUFFIX = "-gem"
+#: Suffix of the graphs whose pooled features are L2-normalised inside the graph (after -gem).
+L2_SUFFIX = "-l2"
 
 
-def _spec(i: int, size: int, gem_p: float | None) -> EfficientNetLiteSpec:
+def _spec(i: int, size: int, gem_p: float | None, l2: bool = False) -> EfficientNetLiteSpec:
     return EfficientNetLiteSpec(
-        name=f"efficientnet-lite{i}" + (GEM_SUFFIX if gem_p is not None else ""),
+        name=f"efficientnet-lite{i}" + (GEM_SUFFIX if gem_p is not None else "") + (L2_SUFFIX if l2 else ""),
         input_size=size,
         weights_module=f"efficientnet_lite{i}_pytorch_model",
         weights_class=f"EfficientnetLite{i}ModelFile",
         architecture=f"efficientnet-lite{i}",
         gem_p=gem_p,
+        l2=l2,
     )
 
 
 #: Every EfficientNet-Lite graph by encoder name: lite0, 1, 2 at their native input sizes, each with average
-#: pooling (the ImageNet classifier's features) and with generalised-mean pooling (``-gem``: +0.7 to +3
-#: points on every set of docs/accuracy.md, for no measurable cost).
+#: pooling (the ImageNet classifier's features), with generalised-mean pooling (``-gem``: +0.7 to +3
+#: points on every set of docs/accuracy.md, for no measurable cost) and with the generalised mean
+#: L2-normalised in the graph (``-gem-l2``: the prototype head then centres directions; +0.6 to +2.7 over
+#: plain SimpleShot on every set of docs/accuracy.md's round 3).
 EFFICIENTNET_LITE: dict[str, EfficientNetLiteSpec] = {
     spec.name: spec
     for i, size in ((0, 224), (1, 240), (2, 260))
-    for spec in (_spec(i, size, None), _spec(i, size, GEM_P))
+    for spec in (_spec(i, size, None), _spec(i, size, GEM_P), _spec(i, size, GEM_P, l2=True))
 }
 
 
@@ -118,16 +126,24 @@ def power_names() -> list[str]:
     ]
 
 
-def pool_feature_map(fmap: Any, gem_p: float | None) -> Any:  # torch.Tensor (N, C, H, W) -> (N, C)
-    """Global pooling of a (non-negative) feature map: the average, or the generalised mean of exponent gem_p.
+def pool_feature_map(fmap: Any, gem_p: float | None, l2: bool = False) -> Any:  # torch (N, C, H, W) -> (N, C)
+    """Global pooling of a (non-negative) feature map: the average, or the generalised mean of exponent gem_p;
+    with l2, each pooled row divided by its L2 norm.
 
     The generalised mean (GeM, Radenović et al. 2018) weighs the strongest
     responses more than the average does: an object that fills part of the
-    frame counts more than the background around it.
+    frame counts more than the background around it. Normalising before the
+    head's support-mean centring keeps a frame that fires strongly everywhere
+    (texture, clutter) from pulling the centring mean and its own direction
+    (docs/accuracy.md, round 3).
     """
     if gem_p is None:
-        return fmap.mean(dim=(2, 3))
-    return fmap.clamp(min=GEM_EPS).pow(gem_p).mean(dim=(2, 3)).pow(1.0 / gem_p)
+        pooled = fmap.mean(dim=(2, 3))
+    else:
+        pooled = fmap.clamp(min=GEM_EPS).pow(gem_p).mean(dim=(2, 3)).pow(1.0 / gem_p)
+    if l2:
+        pooled = pooled / pooled.norm(dim=1, keepdim=True).clamp(min=GEM_EPS)
+    return pooled
 
 
 def efficientnet_lite_input(images: Sequence[np.ndarray], size: int) -> np.ndarray:

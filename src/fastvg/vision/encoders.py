@@ -85,7 +85,7 @@ class TorchEfficientNetLite:
                 if logits:
                     y = self._model(x)
                 else:
-                    y = pool_feature_map(self._model.extract_features(x), self.spec.gem_p)
+                    y = pool_feature_map(self._model.extract_features(x), self.spec.gem_p, self.spec.l2)
                 out[start : start + len(chunk)] = y.numpy()
         return out
 

@@ -130,7 +130,7 @@ def export_onnx(spec: EfficientNetLiteSpec, path: Path) -> Path:
             self.model = model
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
-            return pool_feature_map(self.model.extract_features(x), spec.gem_p)
+            return pool_feature_map(self.model.extract_features(x), spec.gem_p, spec.l2)
 
     log.info("exporting %s to ONNX at %s (once per weights file)", spec.name, path)
     module = _PooledFeatures(load_torch_model(spec)).eval()

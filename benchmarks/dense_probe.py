@@ -174,7 +174,7 @@ def weights_of(maps: np.ndarray, rule: str) -> np.ndarray:
     - ``contrast``: 1 - cos(cell, the frame's mean cell): how much a cell differs from the frame as a whole;
     - ``centre``: cos(cell, mean of the centre 3 x 3 cells), floored at 0.
     """
-    n, c, h, w = maps.shape
+    h, w = maps.shape[2:]
     x = _cells(maps)
     if rule == "norm":
         return np.linalg.norm(x, axis=2)
@@ -330,7 +330,7 @@ def cmd_dn4(args: argparse.Namespace) -> None:
     for s in args.sets.split(","):
         maps, labels = load_maps(out, s, args.encoder)
         avg = pool(maps, args.global_recipe)
-        base = run_cells(labels, args.episodes, lambda si, sl, qi: simpleshot_scores(avg, si, sl, qi))
+        base = run_cells(labels, args.episodes, lambda si, sl, qi, f=avg: simpleshot_scores(f, si, sl, qi))
         print(_row(s, args.global_recipe + " (SimpleShot)", base, None), flush=True)
         for norm in args.norms.split(","):
             t0 = time.perf_counter()
@@ -339,8 +339,8 @@ def cmd_dn4(args: argparse.Namespace) -> None:
             for mode in args.modes.split(","):
                 for k in [int(t) for t in args.topk.split(",")]:
 
-                    def score(si, sl, qi, mode=mode, k=k):
-                        classes, g = simpleshot_scores(avg, si, sl, qi)
+                    def score(si, sl, qi, mode=mode, k=k, f=avg, best=best):
+                        classes, g = simpleshot_scores(f, si, sl, qi)
                         return classes, rerank(g, dn4_scores(best, si, sl, qi, classes), k, mode)
 
                     accs = run_cells(labels, args.episodes, score)

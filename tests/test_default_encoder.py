@@ -18,13 +18,16 @@ pytest.importorskip("onnxruntime")
 
 
 @pytest.mark.skipif(bool(os.environ.get(ENCODER_ENV)), reason="$FASTVG_ENCODER names another default")
-def test_the_default_is_the_float_lite0():
-    assert DEFAULT_ENCODER == "efficientnet-lite0" == Settings().encoder
+def test_the_default_is_the_float_lite0_with_normalised_gem(sota):
+    assert DEFAULT_ENCODER == "efficientnet-lite0-gem-l2" == Settings().encoder
     enc = load_encoder(DEFAULT_ENCODER)
     assert enc.name == DEFAULT_ENCODER and enc.dim == 1280 and enc.input_size == 224
+    assert getattr(enc, "backend", None) == "onnx"  # float ONNX Runtime, not int8: the same on every CPU
+    x = enc.encode([load_image(sota_path("apple", 0))])
+    assert np.allclose(np.linalg.norm(x, axis=1), 1.0, atol=1e-4)
 
 
-def test_a_memory_taught_with_lite0_opens_with_another_encoder_and_is_encoded_again(sota, tmp_path):
+def test_a_memory_taught_with_lite0_opens_with_the_new_default_and_is_encoded_again(sota, tmp_path):
     """Agent.open on a memory whose features are another encoder's: its images are encoded once with the new
     one, the labels are kept and the frames are recognised; reopening does not encode them again."""
     labels = SOTA_LABELS[:3]
@@ -36,7 +39,7 @@ def test_a_memory_taught_with_lite0_opens_with_another_encoder_and_is_encoded_ag
                 agent.respond(f"this is a {lbl}", f)
         assert agent.known_labels() == dict.fromkeys(labels, 5)
 
-    new = load_encoder("efficientnet-lite0-gem")
+    new = load_encoder("efficientnet-lite0-gem-l2")  # the memories of the release before move to it so
     calls = []
 
     class Counting:

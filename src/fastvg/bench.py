@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from fastvg.agent import Agent, ModelView
-from fastvg.config import DialogueSettings, Settings, default_cache_dir
+from fastvg.config import DEFAULT_ENCODER, DialogueSettings, Settings, default_cache_dir
 from fastvg.errors import DatasetError
 from fastvg.fewshot.base import HEADS, Head, HeadBase, create_head
 from fastvg.measure import median_ms, peak_rss_mb, rss_mb
@@ -167,7 +167,7 @@ def measure_encoders(bank: SotaBank, repeats: int) -> dict[str, object]:
     backends = ["torch", "onnx"]
     for backend in backends:
         try:
-            enc = load_encoder("efficientnet-lite0", backend=backend)
+            enc = load_encoder(DEFAULT_ENCODER, backend=backend)
         except ImportError:
             out[f"encode_{backend}_available"] = False
             continue
@@ -399,7 +399,7 @@ def run_bench(
     started = time.time()
     rss_start = rss_mb()
     repeats = 1 if quick else 5
-    encoder = load_encoder("efficientnet-lite0")
+    encoder = load_encoder(DEFAULT_ENCODER)
     bank = SotaBank(Path(sota), encoder)
     result: dict[str, object] = {
         "machine": {"cpus": os.cpu_count(), "python": sys.version.split()[0], "load_avg": os.getloadavg()[0]},

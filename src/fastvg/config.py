@@ -19,12 +19,14 @@ CACHE_ENV = "FASTVG_CACHE"
 ENCODER_ENV = "FASTVG_ENCODER"
 
 #: The encoder used when none is named: $FASTVG_ENCODER (read at import), else EfficientNet-Lite0 on ONNX
-#: Runtime. Kept after measuring the alternatives at the same cost (docs/accuracy.md): generalised-mean
-#: pooling (-gem) gains a point at one shot on SOTA but loses 0.9 at 20-way 5-shot, and the int8 forms'
-#: features depend on the CPU (saturating u8 x s8 kernels without VNNI), while a memory's features must
-#: mean the same on every machine it moves to. A memory made with another encoder opens as it is: its
+#: Runtime, float, its last feature map pooled by the generalised mean (p = 3) and L2-normalised inside the
+#: graph (-gem-l2, docs/accuracy.md round 3): on SOTA, thesis protocol, 100 episodes, 83.6 / 64.9 / 86.4%
+#: against plain lite0's 80.5 / 62.8 / 86.0% (5-way 1-shot, 20-way 1-shot, 20-way 5-shot), +0.9 to +2.6
+#: over plain SimpleShot on every made set, at 1.04x lite0's time per frame. The int8 forms stay options:
+#: their features depend on the CPU (saturating u8 x s8 kernels without VNNI), while a memory's features
+#: must mean the same on every machine it moves to. A memory made with another encoder opens as it is: its
 #: stored images are encoded once with this one.
-DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0"
+DEFAULT_ENCODER = os.environ.get(ENCODER_ENV) or "efficientnet-lite0-gem-l2"
 DEFAULT_HEAD = "prototype"
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fastvg.config import default_cache_dir
+from fastvg.config import DEFAULT_ENCODER, default_cache_dir
 from fastvg.errors import DatasetError
 from fastvg.memory.store import imagefolder_labels
 from fastvg.vision.cache import FeatureCache, encode_files
@@ -91,7 +91,7 @@ def measure_encode_ms(encoder: Encoder, paths: Sequence[Path], n: int = 8) -> fl
 
 def load_imagefolder(
     root: str | Path,
-    encoder: str | Encoder = "efficientnet-lite0",
+    encoder: str | Encoder = DEFAULT_ENCODER,
     cache_dir: str | Path | None = None,
     labels: Sequence[str] | None = None,
     measure_encode: bool = False,

@@ -42,6 +42,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fastvg.config import DEFAULT_ENCODER
 from fastvg.errors import DatasetError
 from fastvg.grounding.types import Box, Detection, contains, iou
 from fastvg.memory.labels import normalise_label
@@ -229,7 +230,7 @@ def evaluate_scenes(
     scenes: int = 50,
     shots: int = 5,
     seed: int = 0,
-    encoder: str | Encoder = "efficientnet-lite0",
+    encoder: str | Encoder = DEFAULT_ENCODER,
     head: str = "prototype",
 ) -> SceneReport:
     """Teach every label of an ImageFolder tree from its first shots images, then measure grounding on scenes.

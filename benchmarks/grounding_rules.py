@@ -13,7 +13,9 @@ scores them under each rule:
   (``fewshot/regions.py``) with the examples viewed at 80, 112 (the agent's)
   or 160 pixels;
 - *locate*: a region counts for X when X's own tier is at least "unsure" (the
-  agent's), or only when X is ranked first there or at least "likely", or
+  agent's before presence offsets), the same with X's score moved by its
+  presence offset (``fewshot/regions.py``, the agent's now), or only when X
+  is ranked first there or at least "likely", or
   always (the region where X scores highest, whether X is there or not: the
   ceiling of any presence test on these crops).
 
@@ -39,7 +41,7 @@ from fastvg.experiments.datasets import imagefolder_paths
 from fastvg.experiments.scenes import compose_scene
 from fastvg.fewshot.base import create_head
 from fastvg.fewshot.calibration import ConfidenceModel, fit_confidence
-from fastvg.fewshot.regions import calibration_rows, region_view
+from fastvg.fewshot.regions import calibration_rows, label_offsets, region_view, shifted
 from fastvg.grounding.detector import TIER_RANK, Scan, crop, suppress
 from fastvg.grounding.proposals import covers_several, propose
 from fastvg.grounding.types import Box, Detection, contains
@@ -86,11 +88,16 @@ def main(argv: list[str] | None = None) -> int:
         rows = calibration_rows(ys, ids)
         images = {i: agent.memory.load_image(agent.memory.get(i)) for i in (ids[r] for r in rows)}  # type: ignore[arg-type]
 
+        offsets: dict[str, float] = {}
+
         def region_model(side: int) -> ConfidenceModel:
             views = enc.encode([region_view(images[ids[r]], side) for r in rows])
-            return fit_confidence(
+            model = fit_confidence(
                 make_head, x[rows], [ys[r] for r in rows], settings, seed=agent.settings.seed, query_features=views
             )
+            if side == 112:  # the agent's: its presence offsets too
+                offsets.update(label_offsets(make_head, x[rows], [ys[r] for r in rows], views, model))
+            return model
 
         models: dict[str, ConfidenceModel | None] = {
             "fixed bounds": None,
@@ -133,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             ("region 112", "square", "own tier"),
             ("region 80", "tight", "own tier"),
             ("region 160", "tight", "own tier"),
+            ("region 112", "tight", "own tier, offsets"),
             ("region 112", "tight", "first or likely"),
             ("region 112", "tight", "always (no test)"),
         ]
@@ -141,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             model = models[model_name]
             out.append(
                 {"tiers": model_name, "crops": kind, "locate": rule}
-                | measure(agent, scenes, classes, head, model, kind, rule, settings)
+                | measure(agent, scenes, classes, head, model, kind, rule, settings, offsets)
             )
     if args.json:
         print(json.dumps(out))
@@ -168,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def measure(agent, scenes, classes, head, model, kind, rule, settings) -> dict[str, float]:
+def measure(agent, scenes, classes, head, model, kind, rule, settings, offsets) -> dict[str, float]:
     def scorer(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = head.predict_proba(f)
         return (p if model is None else model.confidence(p)), classes
@@ -179,7 +187,8 @@ def measure(agent, scenes, classes, head, model, kind, rule, settings) -> dict[s
 
     t = dict(obj=0, inbox=0, fl=0, fln=0, det=0, det_ok=0, nam=0, nam_ok=0, pt=0)
     for sc, boxes, feats, points in scenes:
-        scan = Scan(sc.image, agent.encoder, scorer, tier, encoded=(boxes, feats[kind]))
+        presence = (lambda lbl, s: shifted(s, offsets.get(lbl, 0.0))) if rule.endswith("offsets") else None
+        scan = Scan(sc.image, agent.encoder, scorer, tier, encoded=(boxes, feats[kind]), presence=presence)
         truth = {o.label: o.box for o in sc.objects}
         for found, key_n, key_ok in (
             (scan.detect(), "det", "det_ok"),
@@ -211,7 +220,7 @@ def measure(agent, scenes, classes, head, model, kind, rule, settings) -> dict[s
 
 def locate(scan: Scan, label: str, rule: str) -> list[Detection]:
     """The agent's locate, or with the stricter rule: X ranked first on the region or at least "likely" there."""
-    if rule == "own tier":
+    if rule.startswith("own tier"):
         return scan.locate(label)
     if rule == "always (no test)":  # the region where X scores highest, whether X is there or not: the ceiling
         j = int(np.flatnonzero(np.asarray(scan.classes) == label)[0]) if scan.boxes else -1

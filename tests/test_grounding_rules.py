@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fastvg.fewshot.regions import MAX_VIEWS, REGION_SIDE, calibration_rows, region_view
+from fastvg.fewshot.calibration import PRIOR, ConfidenceModel
+from fastvg.fewshot.regions import MAX_VIEWS, REGION_SIDE, calibration_rows, label_offsets, region_view, shifted
 from fastvg.grounding.detector import Scan
 from fastvg.grounding.types import contains
 from grounding_fixtures import HueEncoder, object_image, open_taught_agent, scene
@@ -127,6 +128,48 @@ def test_locate_counts_a_region_whose_best_label_is_another(agent):
     assert scan.locate("yellow")[0].tier == agent._tier("yellow", 0.3)
     assert scan.locate("green") == []  # no region gives green a naming tier
     assert model.unsure_at <= 0.3
+
+
+class _HubHead:
+    """A head that scores a row's own label (its feature 0) by feature 1, and "hub" on every row by feature 2."""
+
+    def fit(self, features, labels):
+        self.classes_ = np.asarray(sorted(set(labels)))
+        return self
+
+    def predict_proba(self, features):
+        f = np.asarray(features)
+        p = np.full((f.shape[0], len(self.classes_)), 0.01)
+        p[:, list(self.classes_).index("hub")] = f[:, 2]
+        p[np.arange(f.shape[0]), f[:, 0].astype(int)] = f[:, 1]
+        return p / p.sum(axis=1, keepdims=True) * 0.9
+
+
+def test_presence_offsets_judge_a_label_by_how_it_scores_other_objects():
+    rng = np.random.default_rng(0)
+    labels = ["a", "b", "c", "d", "hub"]
+    y = [lbl for lbl in labels for _ in range(6)]
+    x = np.column_stack(
+        [[labels.index(lbl) for lbl in y], rng.uniform(0.1, 0.8, len(y)), rng.uniform(0.1, 0.5, len(y))]
+    ).astype(np.float32)
+    model = ConfidenceModel((0.0, 0.0, 1.0), 1.0, float("inf"), float("inf"), 0.1)
+    offsets = label_offsets(_HubHead, x, y, x, model)
+    assert offsets["hub"] < 0 < min(offsets[lbl] for lbl in "abcd")  # "hub" scores every other object high
+    assert label_offsets(_HubHead, x, y, x, PRIOR) == {}  # nothing to judge against
+    assert label_offsets(_HubHead, x[:12], y[:12], x[:12], model) == {}  # two labels
+    s = np.array([0.05, 0.5, 0.95], dtype=np.float32)
+    assert np.allclose(shifted(s, 0.0), s) and (shifted(s, -1.0) < s).all() and (shifted(s, 1.0) > s).all()
+
+
+def test_locate_reads_the_labels_scores_through_presence(agent):
+    sc = scene(["red", "blue"], seed=5, kind="plain")
+    scan = _scan_with(agent, sc.image, [{"red": 0.6, "yellow": 0.3}, {"blue": 0.9}])
+    assert scan.locate("yellow")
+    scan.presence = lambda lbl, s: shifted(s, -5.0) if lbl == "yellow" else s
+    assert scan.locate("yellow") == [] and scan.locate("blue")  # yellow judged down, blue as it was
+    agent.detect(sc.image)  # the region model and its offsets are fitted
+    offset = agent._regions._fitted.offsets.get("red", 0.0)
+    assert agent._presence("red", np.array([0.5], np.float32))[0] == pytest.approx(shifted(np.array([0.5]), offset)[0])
 
 
 def test_the_pointed_answer_is_worded_with_the_regions_tiers(agent):

@@ -790,6 +790,14 @@ class Agent:
         tier = self._region_confidence().tier(score) if dialogue.calibrated else tier_of(score, dialogue)
         return capped_tier(tier, self._model.counts.get(label, 0), dialogue)
 
+    def _presence(self, label: str, scores: np.ndarray) -> np.ndarray:
+        """A label's region confidences as locate tests them: moved by the region model's presence offset for
+        the label (fewshot.regions.label_offsets); as they are when the dialogue is not calibrated."""
+        if not self.settings.dialogue.calibrated:
+            return scores
+        self._region_confidence()  # fitted for the current head (nothing to do when it is)
+        return self._regions.presence(label, scores)
+
     def _scan(self, pixels: np.ndarray) -> grounding.Scan:
         """The scan of a frame (its proposals encoded and scored), reused while the frame and the head are the
         same: "Where is the X?" after a detect, or the next question about the same picture, encode nothing."""
@@ -797,7 +805,7 @@ class Agent:
         last = self._last_scan
         if last is not None and last[0] == digest and last[1] is model:
             return last[2]
-        scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier)
+        scan = grounding.Scan(pixels, self.encoder, self._score_matrix, self._tier, presence=self._presence)
         self._last_scan = (digest, model, scan)
         return scan
 

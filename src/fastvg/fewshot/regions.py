@@ -21,6 +21,18 @@ result is a :class:`~fastvg.fewshot.calibration.ConfidenceModel` like the
 frame's, whose tiers keep the same promises (``sure_precision``,
 ``likely_precision``) on views of the memory's own examples.
 
+**Presence offsets** (:func:`label_offsets`): "Where is the X?" asks about one
+label on every region of a frame, so a label whose score rises on *other*
+objects is "found" wherever they are. How much a label's score rises on
+strangers is a property of the memory: the same views, scored by heads fitted
+without them (folds, as above), give each label's mean logit-confidence on the
+views of the other labels; a label's offset is how far that mean lies below
+the labels' average (negative for a label that other objects score high),
+weighted by how much it tells on those views (a logistic fit, 0 to 1).
+``presence`` adds the offset to a label's logit-confidence before locate's
+test, so each label is judged against how it scores strangers
+(docs/grounding.md, *Presence compared*).
+
 Cost: one encode per calibration example, at most :data:`MAX_VIEWS` of them
 (a stable choice: the earliest examples of each label, so the views are reused
 as the memory grows), encoded the first time grounding needs them, never when
@@ -40,7 +52,7 @@ from PIL import Image
 
 from fastvg.config import DialogueSettings
 from fastvg.fewshot.base import Head
-from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_confidence
+from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, _logistic, fit_confidence
 
 #: Longer side, in pixels, of an example seen as a region: an object 18 % of a 640-pixel-wide frame.
 REGION_SIDE = 112
@@ -78,10 +90,94 @@ def calibration_rows(labels: Sequence[str], ids: Sequence[int], max_views: int =
     return np.asarray(sorted(rows), dtype=np.int64)
 
 
+#: Folds of the held-out scoring that gives the presence offsets.
+OFFSET_FOLDS = 5
+
+
+def _logit(confidence: np.ndarray) -> np.ndarray:
+    c = np.clip(np.asarray(confidence, dtype=np.float64), 1e-12, 1.0 - 1e-12)
+    return np.log(c) - np.log1p(-c)
+
+
+def label_offsets(
+    make_head: Callable[[], Head],
+    features: np.ndarray,
+    labels: Sequence[str],
+    views: np.ndarray,
+    model: ConfidenceModel,
+    folds: int = OFFSET_FOLDS,
+) -> dict[str, float]:
+    """Each label's presence offset (logit units), weighted by how much it told on the memory's own views.
+
+    features / labels / views: the calibration rows (full features, labels,
+    the same examples' region views). Each fold's views are scored by a head
+    fitted on the other rows and turned into confidences by model (z: their
+    logits). A label's raw offset is the labels' average minus its mean z on
+    the views of every other label. Its weight k in [0, 1] is fitted on the
+    same scores: a logistic regression of "the view is of this label" on z and
+    the label's raw offset (computed without the view's own label, so a view
+    does not vote on its own evidence); k is the offset's slope over z's.
+    Empty with fewer than three labels or an uncalibrated model.
+    """
+    y = np.asarray([str(v) for v in labels])
+    classes = sorted(set(y.tolist()))
+    if len(classes) < 3 or not model.calibrated:
+        return {}
+    index = {c: i for i, c in enumerate(classes)}
+    fold = np.zeros(y.shape[0], dtype=np.int64)
+    for c in classes:  # each label's examples round-robin over the folds, so every head keeps most of them
+        rows = np.flatnonzero(y == c)
+        fold[rows] = np.arange(rows.shape[0]) % folds
+    sums = np.zeros((len(classes), len(classes)))  # [label scored, label of the view]: sum of z
+    counts = np.zeros_like(sums)
+    scored, seen, zs = [], [], []
+    x, q = np.asarray(features, dtype=np.float32), np.asarray(views, dtype=np.float32)
+    for f in range(folds):
+        out, kept = np.flatnonzero(fold == f), np.flatnonzero(fold != f)
+        if not out.size or len(set(y[kept].tolist())) < 2:
+            continue
+        head = make_head().fit(x[kept], list(y[kept]))
+        z = _logit(model.confidence(head.predict_proba(q[out])))
+        cols = np.asarray([index[str(c)] for c in head.classes_])
+        of_view = np.asarray([index[str(v)] for v in y[out]])
+        a, b = np.meshgrid(cols, of_view)  # (views, labels): label scored, label of the view
+        np.add.at(sums, (a, b), z)
+        np.add.at(counts, (a, b), 1.0)
+        scored.append(a.ravel())
+        seen.append(b.ravel())
+        zs.append(z.ravel())
+    np.fill_diagonal(sums, 0.0)
+    np.fill_diagonal(counts, 0.0)
+    known = counts.sum(axis=1) > 0
+    if known.sum() < 3:
+        return {}
+    mean = np.where(known, sums.sum(axis=1) / np.maximum(counts.sum(axis=1), 1.0), 0.0)
+    average = float(mean[known].mean())
+    raw = np.where(known, average - mean, 0.0)
+    a_all, b_all, z_all = np.concatenate(scored), np.concatenate(seen), np.concatenate(zs)
+    own = a_all == b_all
+    rest = counts.sum(axis=1)[a_all] - counts[a_all, b_all]  # the scored label's strangers but the view's label
+    without = np.where(
+        own | (rest <= 0), mean[a_all], (sums.sum(axis=1)[a_all] - sums[a_all, b_all]) / np.maximum(rest, 1.0)
+    )
+    slopes, _ = _logistic(np.column_stack([z_all, average - without]), own.astype(np.float64), np.ones(own.shape[0]))
+    k = float(np.clip(slopes[1] / slopes[0], 0.0, 1.0)) if slopes[0] > 0 else 0.0
+    return {c: k * float(raw[i]) for c, i in index.items() if known[i] and k > 0.0}
+
+
+def shifted(scores: np.ndarray, offset: float) -> np.ndarray:
+    """Confidences moved by offset in logit units (0: unchanged)."""
+    s = np.asarray(scores, dtype=np.float32)
+    if offset == 0.0:
+        return s
+    return (1.0 / (1.0 + np.exp(-np.clip(_logit(s) + offset, -60.0, 60.0)))).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class _Fitted:
     key: object
     model: ConfidenceModel
+    offsets: dict[str, float]
 
 
 class RegionCalibration:
@@ -116,9 +212,15 @@ class RegionCalibration:
             if fitted is not None and fitted.key == key:
                 return fitted.model
             features, labels, ids = support()
-            model = self._fit(make_head, features, labels, ids, encode_views, settings, seed)
-            self._fitted = _Fitted(key, model)
+            model, offsets = self._fit(make_head, features, labels, ids, encode_views, settings, seed)
+            self._fitted = _Fitted(key, model, offsets)
             return model
+
+    def presence(self, label: str, scores: np.ndarray) -> np.ndarray:
+        """A label's region confidences as locate tests them: moved by the label's presence offset
+        (:func:`label_offsets`) of the model last fitted; unchanged before any fit or for a label without one."""
+        fitted = self._fitted
+        return shifted(scores, fitted.offsets.get(label, 0.0) if fitted is not None else 0.0)
 
     def _fit(
         self,
@@ -129,9 +231,9 @@ class RegionCalibration:
         encode_views: Callable[[Sequence[int]], np.ndarray],
         settings: DialogueSettings,
         seed: int,
-    ) -> ConfidenceModel:
+    ) -> tuple[ConfidenceModel, dict[str, float]]:
         if len(set(labels)) < 3:
-            return PRIOR
+            return PRIOR, {}
         rows = calibration_rows(labels, ids)
         chosen = [int(ids[r]) for r in rows]
         missing = [i for i in chosen if i not in self._views]
@@ -142,11 +244,6 @@ class RegionCalibration:
         for i in [i for i in self._views if i not in live]:  # forgotten examples
             del self._views[i]
         views = np.stack([self._views[i] for i in chosen])
-        return fit_confidence(
-            make_head,
-            np.asarray(features)[rows],
-            [labels[r] for r in rows],
-            settings,
-            seed=seed,
-            query_features=views,
-        )
+        x, y = np.asarray(features)[rows], [labels[r] for r in rows]
+        model = fit_confidence(make_head, x, y, settings, seed=seed, query_features=views)
+        return model, label_offsets(make_head, x, y, views, model)

@@ -17,8 +17,10 @@ from the tiers:
   (one best guess, as "What is this?" gives one). Eight regions each named
   whenever the memory gives it a 10 % chance would be eight guesses in one
   answer; "likely" is where the memory promises 80 %.
-- ``locate(X)`` (the question names X): the regions where X's own score is at
-  least "unsure", whatever label ranks first there.
+- ``locate(X)`` (the question names X): the regions where X's own score, read
+  through ``presence`` (the agent's: moved by X's presence offset, how X
+  scores other objects in this memory), is at least "unsure", whatever label
+  ranks first there.
 - pointing: of the regions under the point, the one ranked best by
   :func:`suppress`'s order.
 
@@ -47,6 +49,9 @@ from fastvg.vision.encoders import Encoder
 Scorer = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 #: (label, score) -> "sure", "likely", "unsure" or "unknown".
 Tier = Callable[[str, float], str]
+#: (label, that label's confidences on regions) -> the confidences locate tests (the agent's: the region model's
+#: presence offsets, fewshot/regions.py).
+Presence = Callable[[str, np.ndarray], np.ndarray]
 #: Order of the tiers, worst first.
 TIER_RANK = {"unknown": 0, "unsure": 1, "likely": 2, "sure": 3}
 
@@ -131,6 +136,10 @@ def suppress(found: list[Detection], key: Callable[[Detection], tuple[float, ...
     return kept
 
 
+def _as_is(label: str, scores: np.ndarray) -> np.ndarray:
+    return scores
+
+
 def _found(label: str, score: float, box: Box, tier: Tier) -> Detection | None:
     t = tier(label, score)
     return Detection(label, score, box, t) if TIER_RANK.get(t, 0) > 0 else None
@@ -151,10 +160,13 @@ class Scan:
         max_candidates: int = MAX_CANDIDATES,
         *,
         encoded: tuple[Sequence[Box], np.ndarray] | None = None,
+        presence: Presence | None = None,
     ) -> None:
         """encoded: (boxes, their crops' features) already computed (measurements comparing rules on the same
-        crops); then nothing is proposed or encoded here."""
+        crops); then nothing is proposed or encoded here. presence: how locate reads a label's scores (None: as
+        they are)."""
         self.frame, self.encoder, self.scorer, self.tier = frame, encoder, scorer, tier
+        self.presence: Presence = presence if presence is not None else _as_is
         if encoded is not None:
             self.boxes = list(encoded[0])
             self.features = np.asarray(encoded[1], dtype=np.float32)
@@ -209,27 +221,27 @@ class Scan:
         return suppress(named, key=_by_score)[:1]
 
     def locate(self, label: str) -> list[Detection]:
-        """The places of one learned label, best first: regions whose score for it is above "unknown".
+        """The places of one learned label, best first: regions whose presence score for it is above "unknown".
 
         Unlike detect, a region counts for the label whatever label the head
         ranks first there: the question names what to look for, and its answer
-        is worded by the tier of that score. Ranked as :func:`suppress` ranks
+        is worded by the tier of that score, read through ``presence`` (the
+        label judged against how it scores other objects). Ranked as :func:`suppress` ranks
         (tier, then the whole object over a part of it). The whole frame is looked at only when no proposal is
         recognised as anything (as in detect): a scene of other objects is not one big X.
         """
         where = np.flatnonzero(np.asarray(self.classes) == label)
         found: list[Detection] = []
         if where.size:
-            j = int(where[0])
+            column = self.presence(label, self.scores[:, int(where[0])])
             found = [
-                d
-                for i, b in enumerate(self.boxes)
-                if (d := _found(label, float(self.scores[i, j]), b, self.tier)) is not None
+                d for i, b in enumerate(self.boxes) if (d := _found(label, float(column[i]), b, self.tier)) is not None
             ]
         if not found and not self._named_proposals():
             box, s, classes = self._whole_scores()
             where = np.flatnonzero(np.asarray(classes) == label)
-            whole = _found(label, float(s[int(where[0])]), box, self.tier) if where.size else None
+            score = float(self.presence(label, s[int(where[0]) : int(where[0]) + 1])[0]) if where.size else 0.0
+            whole = _found(label, score, box, self.tier) if where.size else None
             found = [whole] if whole is not None else []
         return suppress(found)
 

@@ -25,7 +25,8 @@ here, on the scenes, only to compare scores at equal false locates; no rule
 uses it). *at unsure*: the agent's operating point (confidence at least
 "unsure"), for the scores that are confidences. Then naming: the true box's
 crop and the pointed region (a random point in each object's central half)
-named right with tight, mirror-averaged and padded crops.
+named right with tight, mirror-averaged and padded crops; and the labels the false locates fall
+on (own score, at "unsure").
 SOTA: José Miguel Cano Santín (2019), CC BY 4.0.
 """
 
@@ -149,6 +150,12 @@ def main(argv: list[str] | None = None) -> int:
                     right.append(x in where and contains(where[x], (b[0] + b[2]) / 2, (b[1] + b[3]) / 2))
                     value.append(float(s[i, j]))
             rows.append(_figures(name, np.array(present), np.array(right), np.array(value), model.unsure_at, is_conf))
+            if name == "own score":  # which labels the false locates fall on, at the agent's operating point
+                asked = np.array([str(x) for _ in scenes for x in classes])
+                wrong = (~np.array(present)) & (np.array(value) >= model.unsure_at)
+                by_label = {
+                    str(x): (int(wrong[asked == x].sum()), int((~np.array(present))[asked == x].sum())) for x in classes
+                }
         naming = {}
         for view in ("tight", "mirror averaged", "padded"):
             tb = pt = k = 0
@@ -179,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         "labels": len(labels),
         "scenes": 3 * args.scenes,
         "presence": rows,
+        "false_locates_by_label": by_label,
         "naming": naming,
     }
     if args.json:
@@ -196,6 +204,14 @@ def main(argv: list[str] | None = None) -> int:
             + " | ".join(f"{100 * v:.1f}%" for v in r["at_rate"])
             + f" | {unsure} |"
         )
+    total = sum(w for w, _ in by_label.values())
+    worst = sorted(by_label.items(), key=lambda kv: -kv[1][0])[:4]
+    print()
+    print(
+        f"false locates at unsure (own score): {total}; the four labels with most: "
+        + ", ".join(f"{lbl} {w} of {n} asked" for lbl, (w, n) in worst)
+        + f" ({sum(w for _, (w, _) in worst)} of {total})"
+    )
     print()
     print("| crops | true box named | pointed |")
     print("|---|---|---|")

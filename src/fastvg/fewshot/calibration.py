@@ -334,7 +334,7 @@ def effective_count(values: np.ndarray, groups: np.ndarray) -> float:
     return float(max(m, min(n, n / (1.0 + (k0 - 1) * icc))))
 
 
-def _logistic(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
+def fit_logistic(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
     """Weighted ridge logistic regression (Newton's method) on standardised inputs; slopes kept >= 0.
 
     Non-negative slopes keep the confidence monotone in each label's score, so
@@ -505,7 +505,7 @@ def fit_confidence(
     )
     if frames is None or frames.right.sum() < MIN_EACH or (~frames.right).sum() < MIN_EACH:
         return PRIOR
-    slopes, bias = _logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
+    slopes, bias = fit_logistic(frames.evidence, frames.right.astype(np.float64), frames.weight)
     z = frames.evidence @ slopes + bias
     conf = 1.0 / (1.0 + np.exp(-z))
     nv = frames.never_seen

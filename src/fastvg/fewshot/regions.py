@@ -52,7 +52,7 @@ from PIL import Image
 
 from fastvg.config import DialogueSettings
 from fastvg.fewshot.base import Head
-from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, _logistic, fit_confidence
+from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_logistic, fit_confidence
 
 #: Longer side, in pixels, of an example seen as a region: an object 18 % of a 640-pixel-wide frame.
 REGION_SIDE = 112
@@ -160,7 +160,7 @@ def label_offsets(
     without = np.where(
         own | (rest <= 0), mean[a_all], (sums.sum(axis=1)[a_all] - sums[a_all, b_all]) / np.maximum(rest, 1.0)
     )
-    slopes, _ = _logistic(np.column_stack([z_all, average - without]), own.astype(np.float64), np.ones(own.shape[0]))
+    slopes, _ = fit_logistic(np.column_stack([z_all, average - without]), own.astype(np.float64), np.ones(own.shape[0]))
     k = float(np.clip(slopes[1] / slopes[0], 0.0, 1.0)) if slopes[0] > 0 else 0.0
     return {c: k * float(raw[i]) for c, i in index.items() if known[i] and k > 0.0}
 

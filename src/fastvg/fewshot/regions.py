@@ -52,7 +52,7 @@ from PIL import Image
 
 from fastvg.config import DialogueSettings
 from fastvg.fewshot.base import Head
-from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_logistic, fit_confidence
+from fastvg.fewshot.calibration import PRIOR, ConfidenceModel, fit_confidence, fit_logistic
 
 #: Longer side, in pixels, of an example seen as a region: an object 18 % of a 640-pixel-wide frame.
 REGION_SIDE = 112

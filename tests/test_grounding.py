@@ -318,3 +318,19 @@ def test_evaluate_scenes_on_a_generated_folder(tmp_path):
     for bad in ("0", "2..x", "", "9"):
         with pytest.raises(FastvgError, match="--objects"):
             parse_objects(bad)
+
+
+def test_evaluate_scenes_leaves_out_files_that_are_not_images(tmp_path):
+    """A damaged file among a set's images is left out and reported, not the end of the run."""
+    import json
+
+    from fastvg.experiments.scenes import evaluate_scenes
+
+    tree = write_tree(tmp_path / "tree", per_label=7)
+    (tree / "red" / "red00.png").write_bytes(b"\x89PNG\r\n\x1a\n damaged")  # sorts first: among the taught
+    (tree / "blue" / "notes.jpg").write_bytes(b"not an image")
+    report = evaluate_scenes(tree, objects=(2,), scenes=4, encoder=HueEncoder())
+    assert report.labels == 4 and report.rows[0].scenes == 4
+    assert {p.name for p, _ in report.unusable} <= {"red00.png", "notes.jpg"} and report.unusable
+    assert all("not a readable image" in why or "damaged" in why for _, why in report.unusable)
+    json.dumps(report.as_dict())  # JSON-ready

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fastvg.config import DEFAULT_ENCODER, default_cache_dir
-from fastvg.errors import DatasetError
+from fastvg.errors import DatasetError, InvalidImageError
 from fastvg.memory.store import imagefolder_labels
 from fastvg.vision.cache import FeatureCache, encode_files
 from fastvg.vision.encoders import Encoder, load_encoder
@@ -77,6 +77,20 @@ def imagefolder_paths(root: str | Path) -> dict[str, list[Path]]:
     """label -> image files of an ImageFolder tree (natural order); DatasetError when it has no labels."""
     folders = imagefolder_labels(Path(root).expanduser())
     return {f.name: list_images(f) for f in folders}
+
+
+def load_usable(path: Path, unusable: list[tuple[Path, str]]) -> np.ndarray | None:
+    """The image at path, or None (and (path, reason) appended to unusable) when it cannot be read.
+
+    A photo set may hold a damaged or foreign file among its images; the commands
+    that replay a set (simulate, evaluate-scenes) leave such files out, as
+    load_imagefolder does, and say so once.
+    """
+    try:
+        return load_image(path)
+    except InvalidImageError as exc:
+        unusable.append((path, str(exc)))
+        return None
 
 
 def measure_encode_ms(encoder: Encoder, paths: Sequence[Path], n: int = 8) -> float:

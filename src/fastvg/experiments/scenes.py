@@ -48,7 +48,6 @@ from fastvg.grounding.types import Box, Detection, contains, iou
 from fastvg.memory.labels import normalise_label
 from fastvg.progress import progress
 from fastvg.vision.encoders import Encoder
-from fastvg.vision.preprocess import load_image
 
 #: Size of a composed scene (width, height): a webcam frame.
 SCENE_SIZE = (640, 480)
@@ -194,10 +193,14 @@ class SceneReport:
     encoder: str
     head: str
     rows: list[SceneFigures] = field(default_factory=list)
+    #: (file, reason) of the images left out because they could not be read
+    unusable: list[tuple[Path, str]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form."""
-        return asdict(self)
+        out = asdict(self)
+        out["unusable"] = [[str(path), reason] for path, reason in self.unusable]
+        return out
 
 
 def _matches(found: Sequence[Detection], objects: Sequence[SceneObject]) -> int:
@@ -239,10 +242,11 @@ def evaluate_scenes(
     """
     from fastvg.agent import Agent
     from fastvg.config import Settings
-    from fastvg.experiments.datasets import imagefolder_paths
+    from fastvg.experiments.datasets import imagefolder_paths, load_usable
 
     paths = imagefolder_paths(dataset)
     paths = {lbl: ps for lbl, ps in paths.items() if len(ps) > shots}
+    unusable: list[tuple[Path, str]] = []
     if len(paths) < max(objects):
         raise DatasetError(
             f"{dataset} needs at least {max(objects)} labels with more than {shots} images each; it has {len(paths)}."
@@ -250,21 +254,33 @@ def evaluate_scenes(
     rng = np.random.default_rng(seed)
     name = encoder if isinstance(encoder, str) else encoder.name
     settings = Settings(encoder=name, head=head, seed=seed)
-    report = SceneReport(str(dataset), len(paths), shots, seed, name, head)
+    report = SceneReport(str(dataset), len(paths), shots, seed, name, head, unusable=unusable)
     with (
         tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp,
         Agent.open(Path(tmp) / "memory", settings, encoder=None if isinstance(encoder, str) else encoder) as agent,
     ):
+        pool: dict[str, list[Path]] = {}
         for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
-            for p in ps[:shots]:
-                agent.learn(lbl, load_image(p))
+            taught = 0
+            for i, p in enumerate(ps):  # the first shots readable images; a damaged file is left out
+                if taught == shots:
+                    pool[lbl] = ps[i:]
+                    break
+                frame = load_usable(p, unusable)
+                if frame is not None:
+                    agent.learn(lbl, frame)
+                    taught += 1
         # the first look at a frame fits the memory's region model (views of its examples): not a detect's time
         agent.detect(np.full((SCENE_SIZE[1], SCENE_SIZE[0], 3), 128, dtype=np.uint8))
-        names = {lbl: normalise_label(lbl) for lbl in paths}
-        pool = {lbl: ps[shots:] for lbl, ps in paths.items()}
+        if len(pool) < max(objects):
+            raise DatasetError(
+                f"{dataset} needs at least {max(objects)} labels with more than {shots} readable images each; "
+                f"it has {len(pool)}."
+            )
+        names = {lbl: normalise_label(lbl) for lbl in pool}
         single_cache: dict[str, tuple[bool, bool]] = {}
         for n in objects:
-            report.rows.append(_evaluate_n(agent, pool, names, n, scenes, rng, single_cache))
+            report.rows.append(_evaluate_n(agent, pool, names, n, scenes, rng, single_cache, unusable))
     return report
 
 
@@ -276,7 +292,10 @@ def _evaluate_n(
     scenes: int,
     rng: np.random.Generator,
     single_cache: dict[str, tuple[bool, bool]],
+    unusable: list[tuple[Path, str]],
 ) -> SceneFigures:
+    from fastvg.experiments.datasets import load_usable
+
     labels = sorted(pool)
     from fastvg.grounding.proposals import propose
 
@@ -291,8 +310,15 @@ def _evaluate_n(
         items = []
         for c in chosen:
             lbl = labels[int(c)]
-            p = pool[lbl][int(rng.integers(len(pool[lbl])))]
-            items.append((names[lbl], load_image(p), str(p)))
+            frame = None
+            while frame is None and pool[lbl]:  # a file that cannot be read leaves the pool
+                p = pool[lbl][int(rng.integers(len(pool[lbl])))]
+                frame = load_usable(p, unusable)
+                if frame is None:
+                    pool[lbl].remove(p)
+            if frame is None:
+                raise DatasetError(f"no readable image of {lbl} is left in the data set's scene pool")
+            items.append((names[lbl], frame, str(p)))
         scene = compose_scene(items, rng)
         t0 = time.perf_counter()
         found = agent.detect(scene.image)

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD
 from fastvg.errors import FastvgError
-from fastvg.interfaces.options import add_model_options, dataset_folder
+from fastvg.interfaces.options import add_model_options, dataset_folder, report_skipped
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -172,13 +171,7 @@ def _features(args: argparse.Namespace, root: Path, measure: bool = False):
 
     encoder = args.encoder or DEFAULT_ENCODER
     data = load_imagefolder(root, encoder, args.cache, labels=_wanted_labels(args, root), measure_encode=measure)
-    if data.unusable:
-        n = len(data.unusable)
-        first, reason = data.unusable[0]
-        print(
-            f"fastvg: skipped {n} unusable image{'s' if n > 1 else ''} in {root} (first: {first}: {reason})",
-            file=sys.stderr,
-        )
+    report_skipped(root, data.unusable)
     return data
 
 

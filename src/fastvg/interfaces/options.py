@@ -28,8 +28,8 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help=f"image encoder: {', '.join(available_encoders())} (default {DEFAULT_ENCODER}, "
         f"or ${ENCODER_ENV}; -flip: mirror test-time augmentation; -int8: int8 quantised, "
-        "about half the CPU time; -sqrt: power-transformed features; most accurate per "
-        "millisecond: efficientnet-lite2-int8-flip, see docs/accuracy.md)",
+        "about half the CPU time; -gem / -gem-l2: generalised-mean pooling (-l2: normalised); "
+        "-sqrt: power-transformed features; see docs/accuracy.md)",
     )
     parser.add_argument(
         "--head",
@@ -48,6 +48,18 @@ def add_camera_option(parser: argparse.ArgumentParser, default: str = "0") -> No
         help="frame source: an OpenCV device number (0), a video file or stream URL, "
         f"dir:PATH, image:PATH or sim (default {default})",
     )
+
+
+def report_skipped(root: Path | str, unusable: list[tuple[Path, str]]) -> None:
+    """One line on stderr for the images of a data set that could not be read (and were left out)."""
+    import sys
+
+    if unusable:
+        n = len(unusable)
+        print(
+            f"fastvg: skipped {n} unusable image{'s' if n > 1 else ''} in {root} (first: {unusable[0][1]})",
+            file=sys.stderr,
+        )
 
 
 def dataset_folder(text: str) -> Path:

@@ -7,7 +7,7 @@ import json
 from dataclasses import asdict
 
 from fastvg.errors import FastvgError
-from fastvg.interfaces.options import add_model_options, dataset_folder
+from fastvg.interfaces.options import add_model_options, dataset_folder, report_skipped
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -108,6 +108,7 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
         encoder=args.encoder,
         head=args.head,
     )
+    report_skipped(report.dataset, report.unusable)
     if args.json:
         print(json.dumps(report.as_dict()))
         return 0

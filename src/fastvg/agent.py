@@ -13,11 +13,12 @@ forget, undo). It never prints and never reads stdin: interfaces do that.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import threading
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +48,18 @@ from fastvg.fewshot.calibration import (
     saved_text,
 )
 from fastvg.fewshot.regions import REGION_SIDE, RegionCalibration, region_view
+from fastvg.fewshot.views import (
+    FRAME,
+    VIEW_SUFFIX,
+    ViewChoice,
+    choose_view,
+    object_view,
+    per_label_sampled,
+    represent,
+    represent_region,
+    sample_rows,
+    view_key,
+)
 from fastvg.grounding import Detection, clip_box
 from fastvg.grounding import detector as grounding
 from fastvg.memory.labels import normalise_label
@@ -57,6 +70,8 @@ from fastvg.vision.preprocess import image_hash, validate_frame
 log = logging.getLogger(__name__)
 #: The memory's meta key of the saved confidence model (fastvg.fewshot.calibration.saved_text).
 CONFIDENCE_META = "confidence_model"
+#: The memory's meta key of its saved view choice (fastvg.fewshot.views), under the confidence model's key.
+VIEW_META = "view_choice"
 
 
 @dataclass(frozen=True)
@@ -106,6 +121,8 @@ class _Frame:
     features: np.ndarray
     source: str = "camera"
     box: tuple[int, int, int, int] | None = None  # the region of the frame given, when pixels are a crop of it
+    #: features of the frame's object view (fewshot.views), when computed; a region is its own object view
+    objects: np.ndarray | None = None
 
 
 @dataclass
@@ -141,6 +158,8 @@ class _Model:
     confidence: ConfidenceModel = PRIOR
     counts: dict[str, int] = field(default_factory=dict)
     calibrated_rows: int = 0  # support rows when the confidence model was fitted
+    #: the view the head is fitted on and frames are recognised in (fewshot.views), chosen with the confidence model
+    view: ViewChoice = FRAME
 
 
 @dataclass(frozen=True)
@@ -151,8 +170,10 @@ class ModelView:
     read-only and predict through :meth:`predict_proba`, which takes the
     agent's head lock. labels: the labels the head knows (every taught label:
     those still learning are recognised too, at most "not sure").
-    support: every stored example's features (n, dim), rows in store order, a
-    read-only array; support_labels / ids: each row's label and example id.
+    support: every stored example's rows as the head sees them (n, dim), in
+    store order, a read-only array: the encoder's features of the frame, or of
+    the memory's chosen view (``view``, fewshot.views); support_labels / ids:
+    each row's label and example id.
     trained_at: when the head was last fitted or updated (time.time()).
     confidence: the memory's confidence model (fastvg.fewshot.calibration).
     """
@@ -165,6 +186,7 @@ class ModelView:
     trained_at: float
     _lock: threading.Lock = field(repr=False, compare=False)
     confidence: ConfidenceModel = PRIOR
+    view: ViewChoice = FRAME
 
     @property
     def classes(self) -> tuple[str, ...]:
@@ -172,7 +194,8 @@ class ModelView:
         return () if self.head is None else tuple(str(c) for c in self.head.classes_)
 
     def predict_proba(self, features: np.ndarray) -> np.ndarray:
-        """The head's (n, n_classes) confidences for feature rows (0 columns when nothing is learned)."""
+        """The head's (n, n_classes) confidences for rows as the head sees them (support's kind; 0 columns when
+        nothing is learned)."""
         x = np.asarray(features, dtype=np.float32).reshape(-1, self.support.shape[1])
         if self.head is None:
             return np.zeros((x.shape[0], 0), dtype=np.float32)
@@ -186,6 +209,8 @@ class _Support:
     Loaded from the memory in bulk once, then kept in step with what the agent
     stores and deletes, so learning never reads SQLite. ``pending`` lists the
     rows the head has not seen yet (stored since the last update of the head).
+    ``objects``: the object-view features (fewshot.views) of the examples that
+    have them at hand, by example id; ``view``: the view the head is fitted in.
     """
 
     def __init__(self, dim: int) -> None:
@@ -194,6 +219,9 @@ class _Support:
         self.labels: list[str] = []
         self.ids: list[int] = []
         self.pending: list[int] = []
+        self.objects: dict[int, np.ndarray] = {}
+        self.looked_up: set[int] = set()  # ids whose object view was looked for in the memory's feature table
+        self.view = "frame"
 
     @classmethod
     def load(cls, memory: Memory, encoder: Encoder) -> _Support:
@@ -211,13 +239,16 @@ class _Support:
         """Features (n, dim) of the rows, a view."""
         return self._x[: self.n]
 
-    def append(self, example_id: int, label: str, vector: np.ndarray) -> None:
-        """Add one stored example (amortised O(dim): the buffer grows by half when full)."""
+    def append(self, example_id: int, label: str, vector: np.ndarray, objects: np.ndarray | None = None) -> None:
+        """Add one stored example (amortised O(dim): the buffer grows by half when full), with its object view's
+        features when known."""
         if self.n == self._x.shape[0]:
             grown = np.empty((self._x.shape[0] * 3 // 2 + 64, self._x.shape[1]), dtype=np.float32)
             grown[: self.n] = self._x[: self.n]
             self._x = grown
         self._x[self.n] = vector
+        if objects is not None:
+            self.objects[example_id] = np.asarray(objects, dtype=np.float32)
         self.labels.append(label)
         self.ids.append(example_id)
         self.pending.append(self.n)
@@ -231,6 +262,18 @@ class _Support:
         self.ids = [self.ids[i] for i in idx]
         self.n = len(idx)
         self.pending = list(range(self.n))
+        live = set(self.ids)
+        self.objects = {i: v for i, v in self.objects.items() if i in live}
+
+    def head_rows(self, rows: Sequence[int] | None = None) -> np.ndarray:
+        """The rows (default all) as the head sees them in this view (the frame's: a view, no copy); the object
+        view's features must be at hand for them (Agent._object_rows)."""
+        if self.view == "frame":
+            return self.x if rows is None else self.x[np.asarray(rows, dtype=np.int64)]
+        picked = range(self.n) if rows is None else rows
+        x = self.x if rows is None else self.x[np.asarray(rows, dtype=np.int64)]
+        objects = np.stack([self.objects[self.ids[r]] for r in picked]) if len(x) else x
+        return represent(self.view, x, objects)
 
     def rows_of(self, labels: set[str]) -> np.ndarray:
         """Boolean mask of the rows whose label is in labels."""
@@ -328,7 +371,7 @@ class Agent:
         self._ensure_model()
         with self._mutex:
             model, sup = self._model, self._support
-            support = sup.x.view()
+            support = sup.head_rows().view()
             support.flags.writeable = False
             return ModelView(
                 model.head,
@@ -339,7 +382,14 @@ class Agent:
                 model.trained_at,
                 self._head_lock,
                 model.confidence,
+                model.view,
             )
+
+    @property
+    def view(self) -> str:
+        """The view the memory recognises frames in: "frame", "object" or "both" (fastvg.fewshot.views)."""
+        self._ensure_model()
+        return self._model.view.view
 
     def known_labels(self) -> dict[str, int]:
         """Every label with its number of examples."""
@@ -374,15 +424,98 @@ class Agent:
         sup = self._support
         if sup.n == 0:
             self._model = _Model(None)
-            sup.pending = []
+            sup.pending, sup.view = [], "frame"
             return
+        view = self._choose_view(saved=True)
+        self._set_view(view.view)
         head = self._new_head(self.settings)
-        head.fit(sup.x, list(sup.labels))
+        head.fit(sup.head_rows(), list(sup.labels))
         sup.pending = []
         counts = dict(Counter(sup.labels))
         self._model = _Model(
-            head, tuple(sorted(counts)), confidence=self._calibrate(saved=True), counts=counts, calibrated_rows=sup.n
+            head,
+            tuple(sorted(counts)),
+            confidence=self._calibrate(saved=True),
+            counts=counts,
+            calibrated_rows=sup.n,
+            view=view,
         )
+
+    def _context(self) -> dict[str, object]:
+        """What a saved confidence model or view choice depends on besides the examples (calibration_key)."""
+        return {
+            "encoder": self.settings.encoder,
+            "head": self.settings.head,
+            "head_params": dict(self.settings.head_params),
+            "seed": self.settings.seed,
+            "dialogue": dataclasses.asdict(self.settings.dialogue),
+        }
+
+    def _choose_view(self, saved: bool = False) -> ViewChoice:
+        """The view this memory recognises in (fewshot.views.choose_view), decided on its own examples.
+
+        Reads the object views of a bounded, stable sample of the examples (sample_rows) that are in the memory's
+        feature table (stored with the examples; nothing is encoded here: examples without one, e.g. imported,
+        are left out). saved: as for _calibrate, the choice kept with the memory under the calibration key is
+        reused, and a new one kept.
+        """
+        sup = self._support
+        key = ""
+        if saved:
+            key = calibration_key(sup.ids, sup.labels, {**self._context(), "what": VIEW_META})
+            text = self.memory.get_meta(VIEW_META)
+            if text:
+                try:
+                    kept = json.loads(text)
+                    if isinstance(kept, dict) and kept.get("key") == key:
+                        return ViewChoice.from_dict(kept["choice"])
+                except (ValueError, KeyError, TypeError, AssertionError):
+                    pass  # unreadable: choose again
+        rows = [int(r) for r in sample_rows(sup.labels, sup.ids)]
+        self._object_rows(rows, encode=False)
+        rows = [r for r in rows if sup.ids[r] in sup.objects]
+        choice = FRAME
+        if rows:
+            objects = np.stack([sup.objects[sup.ids[r]] for r in rows])
+            choice = choose_view(sup.x[np.asarray(rows)], objects, [sup.labels[r] for r in rows])
+        if saved:
+            self.memory.set_meta(VIEW_META, json.dumps({"key": key, "choice": choice.as_dict()}))
+        return choice
+
+    def _set_view(self, view: str) -> None:
+        """Fit the head in this view from now on: every example's object view is brought to hand (from the
+        feature table, else encoded from its stored image, once) when it is not the frame."""
+        sup = self._support
+        if view != "frame":
+            self._object_rows(range(sup.n), encode=True)
+        sup.view = view
+
+    def _object_rows(self, rows: Iterable[int], encode: bool) -> None:
+        """Bring the object-view features of these support rows to hand: read from the memory's feature table
+        (``<encoder>@object``, written with the examples), and, with encode, the rest computed from the stored
+        images and kept there."""
+        sup = self._support
+        want = [sup.ids[r] for r in rows if sup.ids[r] not in sup.objects]
+        want = [i for i in want if encode or i not in sup.looked_up]
+        if not want:
+            return
+        name = view_key(self.encoder.name)
+        examples = [e for e in (self.memory.get(i) for i in want) if e is not None]
+        found = self.memory.features.get_many(name, [e.image_sha256 for e in examples])
+        sup.looked_up.update(want)
+        missing = [e for e in examples if e.image_sha256 not in found]
+        if encode and missing:
+            log.info("encoding the object view of %d stored examples", len(missing))
+            for start in range(0, len(missing), 32):
+                chunk = missing[start : start + 32]
+                feats = self.encoder.encode([object_view(self.memory.load_image(e)) for e in chunk])
+                new = {e.image_sha256: feats[k] for k, e in enumerate(chunk)}
+                if not self.memory.readonly:
+                    self.memory.features.put_many(name, new)
+                found.update(new)
+        for e in examples:
+            if e.image_sha256 in found:
+                sup.objects[e.id] = np.asarray(found[e.image_sha256], dtype=np.float32)
 
     def _calibrate(self, saved: bool = False) -> ConfidenceModel:
         """The memory's confidence model, fitted on its own examples (bounded cost, see fewshot.calibration).
@@ -396,19 +529,17 @@ class Agent:
         sup = self._support
         key = ""
         if saved:
-            context = {
-                "encoder": self.settings.encoder,
-                "head": self.settings.head,
-                "head_params": dict(self.settings.head_params),
-                "seed": self.settings.seed,
-                "dialogue": dataclasses.asdict(self.settings.dialogue),
-            }
-            key = calibration_key(sup.ids, sup.labels, context)
+            # fitted on the rows as the head sees them: the view is part of what the saved model was fitted on
+            key = calibration_key(sup.ids, sup.labels, {**self._context(), "view": sup.view})
             kept = saved_model(self.memory.get_meta(CONFIDENCE_META), key)
             if kept is not None:
                 return kept
         model = fit_confidence(
-            lambda: self._new_head(self.settings), sup.x, sup.labels, self.settings.dialogue, seed=self.settings.seed
+            lambda: self._new_head(self.settings),
+            sup.head_rows(),
+            sup.labels,
+            self.settings.dialogue,
+            seed=self.settings.seed,
         )
         if saved:
             self.memory.set_meta(CONFIDENCE_META, saved_text(model, key))
@@ -427,41 +558,82 @@ class Agent:
             return
         ready = list(sup.pending)
         if ready:
+            recalibrate = recalibrate_after(model.calibrated_rows, sup.n)
+            view = self._choose_view() if recalibrate else model.view
+            if view.view != sup.view:  # the memory now recognises in another view: the head is fitted anew in it
+                self._refit()
+                return
+            if sup.view != "frame":
+                self._object_rows(ready, encode=True)  # imported or restored rows
+            rows = sup.head_rows(ready)
             with self._head_lock:
-                model.head.partial_fit(sup.x[ready], [sup.labels[i] for i in ready])  # type: ignore[attr-defined]
+                model.head.partial_fit(rows, [sup.labels[i] for i in ready])  # type: ignore[attr-defined]
             counts = dict(model.counts)
             for i in ready:
                 counts[sup.labels[i]] = counts.get(sup.labels[i], 0) + 1
             confidence, rows_at = model.confidence, model.calibrated_rows
-            if recalibrate_after(rows_at, sup.n):
+            if recalibrate:
                 confidence, rows_at = self._calibrate(), sup.n
             model = _Model(
-                model.head, tuple(sorted(counts)), confidence=confidence, counts=counts, calibrated_rows=rows_at
+                model.head,
+                tuple(sorted(counts)),
+                confidence=confidence,
+                counts=counts,
+                calibrated_rows=rows_at,
+                view=view,
             )
             sup.pending = []
         self._model = model
 
     # ------------------------------------------------------------ seeing
     def _see(self, frame: np.ndarray, source: str = "camera") -> _Frame:
+        """The frame encoded whole, and in its object view too when the memory recognises in that view."""
         pixels = validate_frame(frame)
         digest = image_hash(pixels)
+        seen = _Frame(pixels, digest, self._encoded(digest, lambda: pixels), source)
+        if self._model.view.view != "frame":
+            self._objects_of(seen)
+        return seen
+
+    def _encoded(self, key: str, pixels: Callable[[], np.ndarray]) -> np.ndarray:
+        """Features of the pixels (computed on demand), kept for the last 64 keys seen."""
         with self._recent_lock:
-            feats = self._recent.get(digest)
+            feats = self._recent.get(key)
         if feats is None:
-            feats = self.encoder.encode([pixels])[0]
+            feats = self.encoder.encode([pixels()])[0]
             with self._recent_lock:
-                self._recent[digest] = feats
+                self._recent[key] = feats
                 while len(self._recent) > 64:
                     self._recent.popitem(last=False)
-        return _Frame(pixels, digest, feats, source)
+        return feats
+
+    def _objects_of(self, seen: _Frame) -> np.ndarray:
+        """The features of a seen frame's object view (fewshot.views.object_view: one more encode, kept with the
+        frame); a region of a frame (a point or a box) is its own object view."""
+        if seen.objects is None:
+            if seen.box is not None:
+                seen.objects = seen.features
+            else:
+                seen.objects = self._encoded(seen.sha256 + VIEW_SUFFIX, lambda: object_view(seen.pixels))
+        return seen.objects
+
+    def _query_rows(self, seen: _Frame, model: _Model) -> np.ndarray:
+        """A seen frame's row as the head of model sees it (its view; a region: as regions are, represent_region)."""
+        view = model.view.view
+        if view == "frame":
+            return seen.features[None, :]
+        if seen.box is not None:
+            return represent_region(view, seen.features[None, :])
+        return represent(view, seen.features[None, :], self._objects_of(seen)[None, :])
 
     def _scores(self, seen: _Frame, top: int | None = None) -> list[Prediction]:
         self._ensure_model()
         model = self._model
         if model.head is None:
             return []
+        rows = self._query_rows(seen, model)
         with self._head_lock:
-            proba = model.head.predict_proba(seen.features[None, :])
+            proba = model.head.predict_proba(rows)
             classes = model.head.classes_
         calibrated = self.settings.dialogue.calibrated
         # a region of a frame (a point or a box) is judged as grounding judges regions, a frame as the memory's frames
@@ -581,10 +753,14 @@ class Agent:
                 frame = pending if act.frame == "pending" else seen
                 if frame is None:
                     raise FastvgError("There is no frame to store; show the object and say it again.")
-                stored = self.memory.add(
-                    frame.pixels, act.label or "", source=frame.source, features={self.encoder.name: frame.features}
-                )
-                self._support.append(stored.id, stored.label, frame.features)
+                features = {self.encoder.name: frame.features}
+                objects = frame.objects
+                if objects is None and self._wants_objects(act.label):
+                    objects = self._objects_of(frame)
+                if objects is not None:  # the one write path of object views: with the example's own features
+                    features[view_key(self.encoder.name)] = objects
+                stored = self.memory.add(frame.pixels, act.label or "", source=frame.source, features=features)
+                self._support.append(stored.id, stored.label, frame.features, objects)
                 done.append("store")
                 retrain = retrain or act.retrain
             elif act.kind == "forget" and act.label:
@@ -614,6 +790,15 @@ class Agent:
         if retrain:
             done.append("retrain")
         return done, stored
+
+    def _wants_objects(self, label: str | None) -> bool:
+        """Whether an example stored under label needs its object view now: the memory recognises in a view
+        that uses it, or the example is among those its view choice reads (each label's earliest, sample_rows)."""
+        if self._model.view.view != "frame":
+            return True
+        counts = self._model.counts
+        n_labels = len(counts) + (label not in counts)
+        return counts.get(label or "", 0) < per_label_sampled(n_labels)
 
     def _drop_label(self, label: str) -> None:
         """Remove a forgotten label's rows from the in-memory features."""
@@ -752,15 +937,16 @@ class Agent:
                 cache.put_many(name, new)
                 found.update(new)
             # an example removed meanwhile (another thread) stands for itself, seen whole
-            return np.stack(
+            views = np.stack(
                 [found[e.image_sha256] if e is not None else sup.x[sup.ids.index(i)] for i, e in zip(ids, examples)]
             )
+            return represent_region(model.view.view, views)  # crops are seen as grounding's regions are
 
         def support() -> tuple[np.ndarray, list[str], list[int]]:
             n = sup.n  # a copy of the rows there now: learning in another thread may append meanwhile
-            return sup.x[:n].copy(), list(sup.labels[:n]), list(sup.ids[:n])
+            return np.array(sup.head_rows(range(n))), list(sup.labels[:n]), list(sup.ids[:n])
 
-        key = (model.confidence, id(model.confidence), model.calibrated_rows)
+        key = (model.confidence, id(model.confidence), model.calibrated_rows, model.view.view)
         return self._regions.model(
             lambda: self._new_head(self.settings),
             support,
@@ -777,8 +963,9 @@ class Agent:
         model = self._model
         if model.head is None:
             return np.zeros((features.shape[0], 0), dtype=np.float32), np.empty(0, dtype=object)
+        rows = represent_region(model.view.view, features)  # a crop is its own object view
         with self._head_lock:
-            proba, classes = model.head.predict_proba(features), np.asarray(model.head.classes_)
+            proba, classes = model.head.predict_proba(rows), np.asarray(model.head.classes_)
         if self.settings.dialogue.calibrated:
             proba = self._region_confidence().confidence(proba)
         return proba, classes

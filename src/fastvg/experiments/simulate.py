@@ -28,13 +28,17 @@ data-set feature cache (``features.sqlite3`` of FASTVG_CACHE), so a rerun on
 the same tree does not encode them again; the agent gets them from there by
 image hash. The figures are those of encoding each frame as it comes (the
 same encoder); ms_per_turn adds encode_ms, the time to encode one frame alone,
-measured on a few of the session's frames.
+measured on a few of the session's frames. view_turns: how many turns the
+memory recognised in each view it chose (fastvg.fewshot.views: the whole
+frame, the central object, or both); object views are encoded as the session
+goes, inside the turns' time.
 """
 
 from __future__ import annotations
 
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -67,6 +71,7 @@ class Turn:
     tutor: tuple[str, ...]
     others_learned: int
     ms: float
+    view: str = "frame"  # the view the memory recognised the frame in (fastvg.fewshot.views)
 
 
 @dataclass(frozen=True)
@@ -88,6 +93,8 @@ class SimulationResult:
     ms_per_turn: float
     novel_turns: int = 0
     encode_ms: float = 0.0
+    #: turns recognised in each view the memory chose (fastvg.fewshot.views), e.g. {"frame": 40, "both": 200}
+    view_turns: dict[str, int] = field(default_factory=dict)
     turns: list[Turn] = field(default_factory=list, repr=False)
 
     def as_dict(self, with_turns: bool = False) -> dict[str, object]:
@@ -249,6 +256,7 @@ def simulate(
                 counts = agent.known_labels()
                 first = counts.get(truth, 0) == 0
                 others = sum(1 for lbl, n in counts.items() if lbl != truth and n >= learn)
+                view = agent.view
                 t0 = time.perf_counter()
                 reply = agent.respond(ASK, frame)
                 tier = agent.state.tier or "unknown"
@@ -273,6 +281,7 @@ def simulate(
                         tuple(said),
                         others,
                         1000 * (time.perf_counter() - t0),
+                        view,
                     )
                 )
             enc_name, head_name = agent.encoder.name, agent.settings.head
@@ -323,5 +332,6 @@ def summarise(
         ms_per_turn=encode_ms + sum(t.ms for t in turns) / n if n else 0.0,
         novel_turns=len(novel),
         encode_ms=encode_ms,
+        view_turns=dict(Counter(t.view for t in turns)),
         turns=turns,
     )

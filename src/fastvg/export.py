@@ -16,7 +16,8 @@ of the agent's head, confidences within CONFIDENCE_TOLERANCE (see there). The
 labels, the memory's tier bounds and the input size are also in the file's
 metadata (``onnx.load(path).metadata_props``).
 
-Supported: EfficientNet-Lite encoders with the ``prototype`` head (the default).
+Supported: EfficientNet-Lite encoders with the ``prototype`` head (the default), in memories that
+recognise whole frames (the frame view, fastvg.fewshot.views; the object views need region proposals).
 """
 
 from __future__ import annotations
@@ -119,6 +120,13 @@ def export_model(agent: Agent) -> ModelBundle:
         raise FastvgError(
             f"Nothing is learned yet, so there is no model to export: teach a label "
             f"{agent.settings.dialogue.learn_threshold} examples first."
+        )
+    view = getattr(getattr(agent.model, "view", None), "view", "frame")
+    if view != "frame":
+        raise FastvgError(
+            f"This memory recognises its objects in the {view} view (the central object's crop, "
+            "docs/fewshot.md), which needs region proposals the ONNX graph does not run: the export "
+            "supports memories that recognise whole frames."
         )
     confidence = _confidence_of(agent)
     d = agent.settings.dialogue

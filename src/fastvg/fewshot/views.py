@@ -16,9 +16,10 @@ SOTA 2 points lower, shelf 3). No one rule is right for both, so each memory
 decides from its own examples:
 
 - **object view** (:func:`object_view`): the crop of the region proposal
-  (:func:`fastvg.grounding.proposals.propose`) nearest the frame's centre
-  among the :data:`CANDIDATES` largest, with a :data:`MARGIN` of its size
-  around it; the frame itself when there is no usable proposal;
+  (:func:`fastvg.grounding.proposals.propose`, on the frame shrunk to
+  :data:`SEARCH_SIDE`) nearest the frame's centre among the :data:`CANDIDATES`
+  largest, with a :data:`MARGIN` of its size around it, cut from the frame
+  itself; the frame when there is no usable proposal;
 - **views** (:data:`VIEWS`): ``frame`` (the frame's features, as the head
   always had), ``object`` (the object view's), ``both`` (the normalised sum
   of the two, normalised);
@@ -61,6 +62,10 @@ VIEW_SUFFIX = "@object"
 CANDIDATES = 3
 #: Margin around the object's box, as a share of its width and height on each side.
 MARGIN = 0.1
+#: Longer side, in pixels, at which a bigger frame is looked at for its object (the crop is cut from the frame
+#: itself): the encoders' input side, so the search costs a fraction of an encode (the proposals at 640 x 480
+#: cost 1.4 to 1.9 encodes, docs/grounding.md).
+SEARCH_SIDE = 224
 #: Significance level of the choice (one-sided), over both alternatives to the frame.
 ALPHA = 0.05
 #: Most examples the choice reads (a stable sample: each label's earliest, see sample_rows).
@@ -74,11 +79,22 @@ def view_key(encoder_name: str) -> str:
 
 def object_box(frame: np.ndarray) -> tuple[int, int, int, int] | None:
     """The central object's box (x0, y0, x1, y1) in pixels, margin included, or None when no proposal is usable."""
+    import cv2
+
     from fastvg.grounding.proposals import propose
     from fastvg.vision.preprocess import MIN_SIDE
 
     h, w = frame.shape[:2]
-    boxes = [b for b in propose(frame, 8) if b[2] - b[0] >= MIN_SIDE and b[3] - b[1] >= MIN_SIDE]
+    f = min(1.0, SEARCH_SIDE / max(h, w))
+    small = (
+        frame
+        if f == 1.0
+        else cv2.resize(frame, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
+    )
+    found = [
+        (round(b[0] / f), round(b[1] / f), min(w, round(b[2] / f)), min(h, round(b[3] / f))) for b in propose(small, 8)
+    ]
+    boxes = [b for b in found if b[2] - b[0] >= MIN_SIDE and b[3] - b[1] >= MIN_SIDE]
     if not boxes:
         return None
     largest = sorted(boxes, key=lambda b: -(b[2] - b[0]) * (b[3] - b[1]))[:CANDIDATES]

@@ -2,6 +2,7 @@
 
     python benchmarks/view_choice.py /tmp/sets/table ../shared/datasets/sota ...   # the choice per tree
     python benchmarks/view_choice.py --timing /tmp/sets/table                       # object view vs one encode
+    python benchmarks/view_choice.py --simulate-in both /tmp/sets/table             # simulate, the view forced
 
 For each ImageFolder tree: the frames `fastvg simulate DIR --seed 0` would show
 (20 objects x 12, or 11 x 15 where a tree has fewer than 20 labels), encoded
@@ -10,6 +11,9 @@ examples each view names right leave-one-out and the view chosen, on all the
 frames and on each label's first 5. --timing: one encode and the object view's
 search (fastvg.fewshot.views.object_view) on the tree's first images resized to
 640 x 480, in one run, with and without the search on a shrunk frame.
+--simulate-in VIEW: `fastvg simulate DIR --objects 20 --turns-per-object 12 --seed S`
+with the memory's choice replaced by VIEW from its third label on (a measurement of
+what the choice could gain at most, not what the agent does).
 Sets from benchmarks/photo_sets.py; SOTA: José Miguel Cano Santín 2019, CC BY 4.0.
 """
 
@@ -84,12 +88,32 @@ def timing(root: str, encoder) -> None:
     )
 
 
+def simulate_in(view: str, root: str, seed: int) -> None:
+    import json
+
+    import fastvg.agent
+    from fastvg.experiments.simulate import simulate
+
+    def forced(frame_x, object_x, labels, alpha=views.ALPHA):
+        return views.ViewChoice(view, len(labels)) if len(set(labels)) >= 3 else views.FRAME
+
+    fastvg.agent.choose_view = forced  # type: ignore[assignment]
+    r = simulate(root, objects=20, turns_per_object=12, seed=seed)
+    keys = ("named_right", "sure_precision", "sure_share", "novel_named_sure", "view_turns")
+    print(json.dumps({"dataset": root, "seed": seed, **{k: r.as_dict()[k] for k in keys}}))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("trees", nargs="+")
     ap.add_argument("--timing", action="store_true")
     ap.add_argument("--encoder", default="efficientnet-lite0")
+    ap.add_argument("--simulate-in", choices=views.VIEWS, help="simulate on the first tree in this view")
+    ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    if args.simulate_in:
+        simulate_in(args.simulate_in, args.trees[0], args.seed)
+        return
     encoder = load_encoder(args.encoder)
     if args.timing:
         timing(args.trees[0], encoder)

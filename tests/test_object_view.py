@@ -135,6 +135,12 @@ def test_a_memory_of_small_objects_recognises_their_crops_and_keeps_its_choice(t
     with Agent.open(tmp_path / "m", encoder=fresh) as again:
         assert again.view == view  # kept with the memory: nothing chosen or encoded again
         assert fresh.images == 0
+        # the ONNX export has no proposals: it says so rather than export a model that sees whole frames
+        from fastvg.errors import FastvgError
+        from fastvg.export import export_model
+
+        with pytest.raises(FastvgError, match="view"):
+            export_model(again)
 
 
 def test_a_memory_whose_objects_are_told_apart_by_their_surroundings_keeps_the_frame(tmp_path):

@@ -99,10 +99,18 @@ class ModelBundle:
 def export_model(agent: Agent) -> ModelBundle:
     """The agent's learned model as one ONNX graph, checked against the agent's own scores.
 
-    Raises FastvgError when nothing is learned yet or the encoder or head has no export.
+    Raises FastvgError when nothing is learned yet, the encoder or head has no export, or the memory
+    recognises in an object view (fastvg.fewshot.views).
     """
     import onnx
 
+    view = getattr(getattr(agent.model, "view", None), "view", "frame")
+    if view != "frame":
+        raise FastvgError(
+            f"This memory recognises its objects in the {view} view (the central object's crop, "
+            "docs/fewshot.md), which needs region proposals the ONNX graph does not run: the export "
+            "supports memories that recognise whole frames."
+        )
     spec = getattr(agent.encoder, "spec", None)
     # the ONNX graph an ONNX Runtime encoder runs (float or int8); a torch encoder of a spec exports the float one
     model_path = getattr(agent.encoder, "model_path", None)
@@ -120,13 +128,6 @@ def export_model(agent: Agent) -> ModelBundle:
         raise FastvgError(
             f"Nothing is learned yet, so there is no model to export: teach a label "
             f"{agent.settings.dialogue.learn_threshold} examples first."
-        )
-    view = getattr(getattr(agent.model, "view", None), "view", "frame")
-    if view != "frame":
-        raise FastvgError(
-            f"This memory recognises its objects in the {view} view (the central object's crop, "
-            "docs/fewshot.md), which needs region proposals the ONNX graph does not run: the export "
-            "supports memories that recognise whole frames."
         )
     confidence = _confidence_of(agent)
     d = agent.settings.dialogue

@@ -53,12 +53,14 @@ def test_the_region_model_is_fitted_when_grounding_needs_it_not_while_learning(t
     enc = HueEncoder()
     with Agent.open(tmp_path / "m", encoder=enc) as a:
         teach(a, labels=tuple(COLOURS))  # 4 labels x 5 examples
-        assert enc.images == 20  # one encode per example taught: no views yet
+        # per example taught: its own encode and its object view's (fewshot.views, read by the memory's view
+        # choice); no region views yet
+        assert enc.images == 2 * 20
         sc = scene(["red", "blue"], seed=2)
         a.detect(sc.image)
-        views = enc.images - 20
+        views = enc.images - 40
         a.detect(sc.image)  # the same frame and head: the scan is reused, nothing encoded
-        assert enc.images - 20 == views and views <= 20 + 8
+        assert enc.images - 40 == views and views <= 20 + 8
         a.learn("red", object_image("red", np.random.default_rng(0)))
         before = enc.images
         a.detect(sc.image)  # refitted for the new head: only the new example's view and the crops are encoded

@@ -16,7 +16,8 @@ of the agent's head, confidences within CONFIDENCE_TOLERANCE (see there). The
 labels, the memory's tier bounds and the input size are also in the file's
 metadata (``onnx.load(path).metadata_props``).
 
-Supported: EfficientNet-Lite encoders with the ``prototype`` head (the default).
+Supported: EfficientNet-Lite encoders with the ``prototype`` head (the default), in memories that
+recognise whole frames (the frame view, fastvg.fewshot.views; the object views need region proposals).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fastvg.config import DEFAULT_ENCODER
 from fastvg.errors import FastvgError
 
 if TYPE_CHECKING:
@@ -98,17 +100,25 @@ class ModelBundle:
 def export_model(agent: Agent) -> ModelBundle:
     """The agent's learned model as one ONNX graph, checked against the agent's own scores.
 
-    Raises FastvgError when nothing is learned yet or the encoder or head has no export.
+    Raises FastvgError when nothing is learned yet, the encoder or head has no export, or the memory
+    recognises in an object view (fastvg.fewshot.views).
     """
     import onnx
 
+    view = getattr(getattr(agent.model, "view", None), "view", "frame")
+    if view != "frame":
+        raise FastvgError(
+            f"This memory recognises its objects in the {view} view (the central object's crop, "
+            "docs/fewshot.md), which needs region proposals the ONNX graph does not run: the export "
+            "supports memories that recognise whole frames."
+        )
     spec = getattr(agent.encoder, "spec", None)
     # the ONNX graph an ONNX Runtime encoder runs (float or int8); a torch encoder of a spec exports the float one
     model_path = getattr(agent.encoder, "model_path", None)
     if spec is None or (model_path is None and getattr(agent.encoder, "name", None) != getattr(spec, "name", None)):
         raise FastvgError(
             f"The model export supports the EfficientNet-Lite encoders without -flip or -sqrt; this memory uses "
-            f"{agent.encoder.name}. Serve it with --encoder efficientnet-lite0 (the default)."
+            f"{agent.encoder.name}. Serve it with --encoder {DEFAULT_ENCODER} (the default)."
         )
     from fastvg.vision.onnx_backend import ensure_onnx_model
 

@@ -105,3 +105,35 @@ def test_simulate_command_prints_json(tree, capsys):
 def test_simulate_refuses_a_tree_too_small(tree, capsys):
     assert main(["simulate", str(tree), "--objects", "7", "--encoder", "colour-histogram"]) != 0
     assert "label folders" in capsys.readouterr().err
+
+
+def test_simulate_leaves_out_damaged_files_and_says_so(tmp_path, capsys):
+    """A file that is not an image among a label's photos is replaced by another photo, and reported once."""
+    import shutil
+
+    from fastvg.experiments.simulate import choose_frames
+
+    root = tmp_path / "tree"
+    rng = np.random.default_rng(0)
+    for name, rgb in list(COLOURS.items())[:4]:
+        (root / name).mkdir(parents=True)
+        for i in range(5):
+            img = np.clip(np.array(rgb, np.float32) + rng.normal(0, 12, (48, 48, 3)), 0, 255).astype(np.uint8)
+            Image.fromarray(img).save(root / name / f"{i}.png")
+        (root / name / "9.jpg").write_bytes(b"\xff\xd8\xff\xe0 damaged")
+    unusable: list = []
+    chosen = choose_frames(root, 4, 5, np.random.default_rng(1), unusable)
+    assert all(len(v) == 5 and all(p.suffix == ".png" for p in v) for v in chosen.values())
+    assert unusable and all(p.name == "9.jpg" for p, _ in unusable)
+    args = ["simulate", str(root), "--objects", "4", "--turns-per-object", "5", "--encoder", "colour-histogram"]
+    assert main([*args, "--json"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["objects"] == 4
+    assert "skipped" in captured.err and "9.jpg" in captured.err and "Traceback" not in captured.err
+    shutil.rmtree(root / "lime")
+    (root / "lime").mkdir()
+    (root / "lime" / "0.png").write_bytes(b"broken")
+    for i in range(1, 5):
+        Image.fromarray(np.zeros((48, 48, 3), np.uint8)).save(root / "lime" / f"{i}.png")
+    assert main([*args, "--seed", "0"]) != 0  # lime keeps 4 readable images of the 5 asked
+    assert "readable images" in capsys.readouterr().err

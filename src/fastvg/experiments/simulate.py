@@ -176,9 +176,20 @@ def prefetch(encoder: Encoder, frames: Sequence[np.ndarray], timed: int = 3) -> 
 
 
 def choose_frames(
-    root: str | Path, objects: int, turns_per_object: int, rng: np.random.Generator
+    root: str | Path,
+    objects: int,
+    turns_per_object: int,
+    rng: np.random.Generator,
+    unusable: list[tuple[Path, str]] | None = None,
 ) -> dict[str, list[Path]]:
-    """objects labels of an ImageFolder tree (sorted, then drawn), each with turns_per_object distinct images."""
+    """objects labels of an ImageFolder tree (sorted, then drawn), each with turns_per_object distinct images.
+
+    Only images that can be read are chosen: a damaged file drawn is replaced by the next of the label's
+    other images in a random order, and (file, reason) goes to unusable.
+    """
+    from fastvg.experiments.datasets import load_usable
+
+    bad: list[tuple[Path, str]] = [] if unusable is None else unusable
     root = Path(root).expanduser()
     if not root.is_dir():
         raise DatasetError(f"{root} is not a folder; give an ImageFolder tree (one sub-folder of images per label).")
@@ -197,7 +208,20 @@ def choose_frames(
     out = {}
     for name in picked:
         images = eligible[name]
-        out[name] = [images[i] for i in rng.choice(len(images), size=turns_per_object, replace=False)]
+        drawn = [int(i) for i in rng.choice(len(images), size=turns_per_object, replace=False)]
+        spare = (int(i) for i in rng.permutation(len(images)) if int(i) not in drawn)
+        kept: list[Path] = []
+        for first in drawn:
+            i: int | None = first
+            while i is not None and load_usable(images[i], bad) is None:
+                i = next(spare, None)
+            if i is None:
+                raise DatasetError(
+                    f"{root / name} has fewer than {turns_per_object} readable images "
+                    f"(first unreadable: {bad[-1][1]}); ask for fewer --turns-per-object."
+                )
+            kept.append(images[i])
+        out[name] = kept
     return out
 
 
@@ -211,11 +235,13 @@ def simulate(
     settings: Settings | None = None,
     frames: Mapping[str, Sequence[np.ndarray | Path]] | None = None,
     memory_dir: str | Path | None = None,
+    unusable: list[tuple[Path, str]] | None = None,
 ) -> SimulationResult:
     """Run one simulated session on a fresh memory (a temporary one unless memory_dir is given).
 
     root: an ImageFolder tree, or frames: label -> the frames to show (then
     objects / turns_per_object are read from it; labels must be valid labels).
+    unusable: gets (file, reason) of the tree's images left out because they cannot be read.
     """
     from fastvg.agent import Agent
 
@@ -225,7 +251,9 @@ def simulate(
     if frames is None:
         if root is None:
             raise DatasetError("Give an ImageFolder tree to simulate on.")
-        chosen: Mapping[str, Sequence[np.ndarray | Path]] = choose_frames(root, objects, turns_per_object, rng)
+        chosen: Mapping[str, Sequence[np.ndarray | Path]] = choose_frames(
+            root, objects, turns_per_object, rng, unusable
+        )
     else:
         chosen = {k: list(v)[:turns_per_object] for k, v in frames.items()}
         if any(len(v) < turns_per_object for v in chosen.values()):

@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from fastvg.interfaces.options import add_model_options, dataset_folder
+from fastvg.interfaces.options import add_model_options, dataset_folder, report_skipped
 
 EXPERIMENT_HELP = """experiments (SPEC section 3):
   1    Omniglot: Conv-4 trained here on the background split (once, then reused), online strategy
@@ -189,6 +189,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     """Run one simulated session and print its figures."""
     from fastvg.experiments.simulate import simulate
 
+    unusable: list[tuple[Path, str]] = []
     res = simulate(
         dataset_folder(args.dataset),
         args.objects,
@@ -196,7 +197,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         args.seed,
         encoder=args.encoder,
         head=args.head,
+        unusable=unusable,
     )
+    report_skipped(args.dataset, unusable)
     if args.json:
         print(json.dumps(res.as_dict()))
         return 0

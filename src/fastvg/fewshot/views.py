@@ -79,21 +79,11 @@ def view_key(encoder_name: str) -> str:
 
 def object_box(frame: np.ndarray) -> tuple[int, int, int, int] | None:
     """The central object's box (x0, y0, x1, y1) in pixels, margin included, or None when no proposal is usable."""
-    import cv2
-
     from fastvg.grounding.proposals import propose
     from fastvg.vision.preprocess import MIN_SIDE
 
     h, w = frame.shape[:2]
-    f = min(1.0, SEARCH_SIDE / max(h, w))
-    small = (
-        frame
-        if f == 1.0
-        else cv2.resize(frame, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
-    )
-    found = [
-        (round(b[0] / f), round(b[1] / f), min(w, round(b[2] / f)), min(h, round(b[3] / f))) for b in propose(small, 8)
-    ]
+    found = propose(frame, 8, work_side=SEARCH_SIDE)
     boxes = [b for b in found if b[2] - b[0] >= MIN_SIDE and b[3] - b[1] >= MIN_SIDE]
     if not boxes:
         return None

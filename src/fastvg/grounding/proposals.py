@@ -129,8 +129,11 @@ def covers_several(box: Box, others: list[Box]) -> bool:
     )
 
 
-def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
+def propose(frame: np.ndarray, max_boxes: int = 8, work_side: int = WORK_SIDE) -> list[Box]:
     """Up to max_boxes candidate object boxes (x0, y0, x1, y1) in pixels of frame.
+
+    work_side: the longest side the frame is analysed at (smaller is cheaper and coarser;
+    fewshot.views looks for a frame's one central object at the encoder's input side).
 
     frame: RGB uint8 (h, w, 3). Single regions come first, largest first,
     those of the unsmoothed mask after them; boxes that hold several of the
@@ -138,7 +141,7 @@ def propose(frame: np.ndarray, max_boxes: int = 8) -> list[Box]:
     detector adds it where it needs it).
     """
     h, w = frame.shape[:2]
-    scale = min(1.0, WORK_SIDE / max(h, w))
+    scale = min(1.0, work_side / max(h, w))
     small = (
         frame
         if scale == 1.0

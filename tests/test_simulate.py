@@ -137,3 +137,22 @@ def test_simulate_leaves_out_damaged_files_and_says_so(tmp_path, capsys):
         Image.fromarray(np.zeros((48, 48, 3), np.uint8)).save(root / "lime" / f"{i}.png")
     assert main([*args, "--seed", "0"]) != 0  # lime keeps 4 readable images of the 5 asked
     assert "readable images" in capsys.readouterr().err
+
+
+def test_choose_frames_draws_as_before_on_a_readable_tree(tree):
+    """The readability check draws nothing more from the session's generator when every file reads: a seed's
+    session (and the figures docs/fewshot.md gives for it) is the same as before the check."""
+    from fastvg.experiments.simulate import choose_frames
+    from fastvg.vision.preprocess import list_images
+
+    rng = np.random.default_rng(7)
+    chosen = choose_frames(tree, 4, 5, rng)
+    ref = np.random.default_rng(7)
+    names = sorted(p.name for p in tree.iterdir() if p.is_dir())
+    picked = [names[i] for i in sorted(ref.choice(len(names), size=4, replace=False))]
+    want = {}
+    for name in picked:
+        images = list_images(tree / name)
+        want[name] = [images[i] for i in ref.choice(len(images), size=5, replace=False)]
+    assert chosen == want
+    assert rng.integers(1 << 30) == ref.integers(1 << 30)  # the generator is where it was

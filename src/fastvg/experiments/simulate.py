@@ -39,7 +39,7 @@ from __future__ import annotations
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -209,11 +209,15 @@ def choose_frames(
     for name in picked:
         images = eligible[name]
         drawn = [int(i) for i in rng.choice(len(images), size=turns_per_object, replace=False)]
-        spare = (int(i) for i in rng.permutation(len(images)) if int(i) not in drawn)
+        # the replacements are drawn only when a damaged file is met, so a readable tree's session (every
+        # later draw of rng) is the same as without the check
+        spare: Iterator[int] | None = None
         kept: list[Path] = []
         for first in drawn:
             i: int | None = first
             while i is not None and load_usable(images[i], bad) is None:
+                if spare is None:
+                    spare = (int(j) for j in rng.permutation(len(images)) if int(j) not in drawn)
                 i = next(spare, None)
             if i is None:
                 raise DatasetError(

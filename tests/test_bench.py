@@ -12,6 +12,7 @@ import pytest
 
 from fastvg.bench import PER_LABEL, SotaBank, bench_label, build_memory, format_table
 from fastvg.cli import main
+from fastvg.config import DEFAULT_ENCODER
 from fastvg.memory.store import Memory
 
 
@@ -39,7 +40,7 @@ def test_json_has_every_figure(quick_result):
         "encode_ms_single_frame_torch",
     ):
         assert _positive(r[key]), key
-    assert r["encoder"] == "efficientnet-lite0" and r["encoder_backend"] == "onnx" and r["head"] == "prototype"
+    assert r["encoder"] == DEFAULT_ENCODER and r["encoder_backend"] == "onnx" and r["head"] == "prototype"
     assert r["sizes"] == [10, 100] and "cold_start_s_10000" in r and r["cold_start_s_10000"] is None
     for key in (
         "recognise_ms",

@@ -111,8 +111,9 @@ def test_the_page_can_load_scene_js(client):
     assert "FastvgScene" in r.text and "takePointing" in r.text
 
 
-def test_scene_js_points_in_pixels_of_the_frame_sent():
-    """Click and drag on a canvas shown at half size: the fields are in pixels of the captured frame (node)."""
+def _run_scene_js(body: str, prelude: str = "") -> object:
+    """Run static/scene.js in node with body after it; body prints one JSON value, returned (skip without node)."""
+    import json
     import shutil
     import subprocess
     from pathlib import Path
@@ -121,46 +122,37 @@ def test_scene_js_points_in_pixels_of_the_frame_sent():
     if node is None:
         pytest.skip("node is not installed")
     js = Path(__file__).resolve().parents[1] / "src/fastvg/interfaces/web/static/scene.js"
-    script = f"""
-globalThis.performance = {{now: () => 0}};
-require({str(js)!r});
-const on = {{}};
-const canvas = {{width: 640, height: 480, style: {{}}, addEventListener: (k, f) => on[k] = f,
-  getBoundingClientRect: () => ({{left: 0, top: 0, width: 320, height: 240}}), dispatchEvent: () => {{}}}};
-const s = FastvgScene.attach(canvas);
-on.pointerdown({{clientX: 100, clientY: 50}}); on.pointerup({{}});
-const a = s.takePointing(320, 240), b = s.takePointing(320, 240);
-on.pointerdown({{clientX: 10, clientY: 10}}); on.pointermove({{clientX: 110, clientY: 60}}); on.pointerup({{}});
-console.log(JSON.stringify([a, b, s.takePointing(1280, 960)]));
-"""
+    script = f"globalThis.performance = {{now: () => 0}};\n{prelude}require({str(js)!r});\n{body}"
     out = subprocess.run([node, "-e", script], capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
-    import json
+    return json.loads(out.stdout)
 
-    assert json.loads(out.stdout) == [{"x": 100, "y": 50}, {}, {"box": "40,40,440,240"}]
+
+def test_scene_js_points_in_pixels_of_the_frame_sent():
+    """Click and drag on a canvas shown at half size: the fields are in pixels of the captured frame (node)."""
+    got = _run_scene_js("""
+const on = {};
+const canvas = {width: 640, height: 480, style: {}, addEventListener: (k, f) => on[k] = f,
+  getBoundingClientRect: () => ({left: 0, top: 0, width: 320, height: 240}), dispatchEvent: () => {}};
+const s = FastvgScene.attach(canvas);
+on.pointerdown({clientX: 100, clientY: 50}); on.pointerup({});
+const a = s.takePointing(320, 240), b = s.takePointing(320, 240);
+on.pointerdown({clientX: 10, clientY: 10}); on.pointermove({clientX: 110, clientY: 60}); on.pointerup({});
+console.log(JSON.stringify([a, b, s.takePointing(1280, 960)]));
+""")
+    assert got == [{"x": 100, "y": 50}, {}, {"box": "40,40,440,240"}]
 
 
 def test_scene_js_points_with_the_keyboard():
     """Arrow keys move the point from the centre, Enter asks about it, Escape clears; each move is announced."""
-    import json
-    import shutil
-    import subprocess
-    from pathlib import Path
-
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not installed")
-    js = Path(__file__).resolve().parents[1] / "src/fastvg/interfaces/web/static/scene.js"
-    script = f"""
-globalThis.performance = {{now: () => 0}};
-globalThis.CustomEvent = class {{ constructor(type, init) {{ this.type = type; this.detail = init.detail; }} }};
-require({str(js)!r});
-const on = {{}}, events = [], said = [];
-const canvas = {{width: 640, height: 480, style: {{}}, addEventListener: (k, f) => on[k] = f,
-  getBoundingClientRect: () => ({{left: 0, top: 0, width: 320, height: 240}}),
-  dispatchEvent: (e) => events.push(e.type)}};
-const s = FastvgScene.attach(canvas, {{announce: (t) => said.push(t)}});
-const key = (k, shift = false) => on.keydown({{key: k, shiftKey: shift, preventDefault() {{}}}});
+    got = _run_scene_js(
+        """
+const on = {}, events = [], said = [];
+const canvas = {width: 640, height: 480, style: {}, addEventListener: (k, f) => on[k] = f,
+  getBoundingClientRect: () => ({left: 0, top: 0, width: 320, height: 240}),
+  dispatchEvent: (e) => events.push(e.type)};
+const s = FastvgScene.attach(canvas, {announce: (t) => said.push(t)});
+const key = (k, shift = false) => on.keydown({key: k, shiftKey: shift, preventDefault() {}});
 key("ArrowLeft"); key("ArrowLeft"); key("ArrowUp", true);
 const a = s.takePointing(640, 480);
 for (let i = 0; i < 30; i++) key("ArrowRight");
@@ -168,10 +160,10 @@ key("Enter");
 const b = s.pointing;
 key("Escape");
 console.log(JSON.stringify([canvas.tabIndex, a, b, s.pointing, events, said[0], said[said.length - 1]]));
-"""
-    out = subprocess.run([node, "-e", script], capture_output=True, text=True, timeout=30)
-    assert out.returncode == 0, out.stderr
-    tab, a, b, cleared, events, first, last = json.loads(out.stdout)
+""",
+        prelude="globalThis.CustomEvent = class { constructor(type, init) { this.type = type; this.detail = init.detail; } };\n",
+    )
+    tab, a, b, cleared, events, first, last = got
     assert tab == 0  # the picture takes focus
     assert a == {"x": 256, "y": 234}  # 2 x 32 px left, 6 px up (Shift: an 80th), in frame pixels
     assert b == {"x": 639, "y": 240}  # clamped to the picture; Enter without a point asks about the centre

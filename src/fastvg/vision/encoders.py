@@ -165,7 +165,7 @@ class FlipAveraged:
     def __init__(self, base: Encoder) -> None:
         self.base = base
         self.name = f"{base.name}-flip"
-        self.feature_key = f"{feature_key(base)}-flip" if feature_key(base) != base.name else self.name
+        self.feature_key = f"{feature_key(base)}-flip"  # the name's own form when the base keys by its name
         self.dim = base.dim
 
     def encode(self, images: Sequence[np.ndarray]) -> np.ndarray:

@@ -94,3 +94,13 @@ def test_bench_memory_is_a_consistent_store_of_real_features(sota, encoder, tmp_
         np.linalg.norm(x[copy], axis=1) * np.linalg.norm(bank.features[1][:PER_LABEL], axis=1)
     )
     assert np.all(cos > 0.8)
+
+
+def test_encoder_figures_of_an_int8_default_leave_out_the_torch_baseline(sota, monkeypatch):
+    """An int8 default (no torch twin) measures ONNX Runtime and marks torch unavailable, instead of failing."""
+    import fastvg.bench as bench
+
+    monkeypatch.setattr(bench, "DEFAULT_ENCODER", "efficientnet-lite0-int8")
+    out = bench.measure_encoders(SotaBank(sota, bench.load_encoder("efficientnet-lite0-int8")), repeats=1)
+    assert out["encode_torch_available"] is False and _positive(out["encode_ms_single_frame"])
+    assert out["encode_speedup_single_frame"] is None

@@ -45,7 +45,7 @@ import numpy as np
 
 from fastvg.agent import Agent, ModelView
 from fastvg.config import DEFAULT_ENCODER, DialogueSettings, Settings, default_cache_dir
-from fastvg.errors import DatasetError
+from fastvg.errors import DatasetError, UnknownEncoderError
 from fastvg.fewshot.base import HEADS, Head, HeadBase, create_head
 from fastvg.measure import median_ms, peak_rss_mb, rss_mb
 from fastvg.memory.labels import normalise_label
@@ -168,7 +168,7 @@ def measure_encoders(bank: SotaBank, repeats: int) -> dict[str, object]:
     for backend in backends:
         try:
             enc = load_encoder(DEFAULT_ENCODER, backend=backend)
-        except ImportError:
+        except (ImportError, UnknownEncoderError):  # torch missing, or an encoder with no torch twin (int8)
             out[f"encode_{backend}_available"] = False
             continue
         batch = timed(partial(enc.encode, frames), repeats) / len(frames)

@@ -41,7 +41,7 @@ import numpy as np
 
 from fastvg.agent import Agent
 from fastvg.experiments.datasets import imagefolder_paths
-from fastvg.experiments.scenes import compose_scene
+from fastvg.experiments.scenes import compose_scene, teach_first_shots
 from fastvg.grounding.detector import Scan, crop
 from fastvg.grounding.proposals import covers_several, propose
 from fastvg.grounding.types import Box, contains
@@ -71,10 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     labels = sorted(paths)
     rng = np.random.default_rng(args.seed)
     with tempfile.TemporaryDirectory() as tmp, Agent.open(Path(tmp) / "m") as agent:
-        for lbl in labels:
-            for p in paths[lbl][:SHOTS]:
-                agent.learn(lbl, load_image(p))
-        model = agent._region_confidence()  # the agent's region model, and its presence offsets with it
+        teach_first_shots(agent, paths, SHOTS)
+        model = agent.region_model  # the agent's region model, and its presence offsets with it
         head = agent.model.head
         assert head is not None
         classes = np.asarray(head.classes_).astype(str)

@@ -38,7 +38,7 @@ import numpy as np
 from fastvg.agent import Agent
 from fastvg.config import DialogueSettings, capped_tier, tier_of
 from fastvg.experiments.datasets import imagefolder_paths
-from fastvg.experiments.scenes import compose_scene
+from fastvg.experiments.scenes import compose_scene, teach_first_shots
 from fastvg.fewshot.base import create_head
 from fastvg.fewshot.calibration import ConfidenceModel, fit_confidence
 from fastvg.fewshot.regions import calibration_rows, label_offsets, region_view, shifted
@@ -73,9 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     settings = DialogueSettings()
     with tempfile.TemporaryDirectory() as tmp, Agent.open(Path(tmp) / "m") as agent:
-        for lbl in labels:
-            for p in paths[lbl][:SHOTS]:
-                agent.learn(lbl, load_image(p))
+        teach_first_shots(agent, paths, SHOTS)
         enc, view = agent.encoder, agent.model
         x, ys, ids = np.asarray(view.support), list(view.support_labels), list(view.ids)
         head = view.head

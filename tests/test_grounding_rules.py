@@ -66,8 +66,8 @@ def test_the_region_model_is_fitted_when_grounding_needs_it_not_while_learning(t
         before = enc.images
         a.detect(sc.image)  # refitted for the new head: only the new example's view and the crops are encoded
         assert enc.images - before <= 1 + 8 + 1
-        model = a._region_confidence()
-        assert model.calibrated and model is a._region_confidence()
+        model = a.region_model
+        assert model.calibrated and model is a.region_model
     enc = HueEncoder()
     with Agent.open(tmp_path / "m", encoder=enc) as a:  # reopened: the views' features are in the memory
         a.detect(sc.image)
@@ -114,7 +114,7 @@ def _bands(label: str, score: float) -> str:
 
 def test_detect_names_likely_regions_or_its_one_best_guess(agent):
     sc = scene(["red", "blue", "green"], seed=3, kind="plain")
-    assert np.isfinite(agent._region_confidence().likely_at)  # this memory's regions can be "likely"
+    assert np.isfinite(agent.region_model.likely_at)  # this memory's regions can be "likely"
     scan = _scan_with(agent, sc.image, [{"red": 0.35}, {"blue": 0.7}, {"green": 0.35}], _bands)
     assert [d.label for d in scan.detect()] == ["blue"]  # the unsure ones are not mentioned beside it
     scan = _scan_with(agent, sc.image, [{"red": 0.35}, {"blue": 0.45}, {"green": 0.35}], _bands)
@@ -124,7 +124,7 @@ def test_detect_names_likely_regions_or_its_one_best_guess(agent):
 
 def test_locate_counts_a_region_whose_best_label_is_another(agent):
     sc = scene(["red", "blue"], seed=5, kind="plain")
-    model = agent._region_confidence()
+    model = agent.region_model
     scan = _scan_with(agent, sc.image, [{"red": 0.6, "yellow": 0.3}, {"blue": 0.9}])
     assert scan.locate("yellow") and scan.locate("yellow")[0].box == scan.boxes[0]
     assert scan.locate("yellow")[0].tier == agent._tier("yellow", 0.3)

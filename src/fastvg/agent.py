@@ -916,6 +916,11 @@ class Agent:
         self._update_model()
 
     # ------------------------------------------------------------ grounding (regions of a frame)
+    @property
+    def region_model(self) -> ConfidenceModel:
+        """The confidence model grounding scores regions with (with its presence offsets), fitted if it is not yet."""
+        return self._region_confidence()
+
     def _region_confidence(self) -> ConfidenceModel:
         """The memory's confidence model for regions (fewshot.regions): its examples seen small.
 

@@ -227,6 +227,31 @@ def _truth_neighbour(objects: Sequence[SceneObject], anchor: SceneObject, side: 
     return min(cands, key=lambda o: (abs((o.box[0] + o.box[2]) / 2 - ax), abs((o.box[1] + o.box[3]) / 2 - ay)))
 
 
+def teach_first_shots(
+    agent, paths: dict[str, list[Path]], shots: int, unusable: list[tuple[Path, str]] | None = None
+) -> dict[str, list[Path]]:
+    """Teach each label its first shots readable images (a damaged file is left out, and listed in unusable).
+
+    Returns each label's images after the taught ones, the pool scenes are drawn from; a label
+    with no image left after its shots is not in it.
+    """
+    from fastvg.experiments.datasets import load_usable
+
+    skipped: list[tuple[Path, str]] = [] if unusable is None else unusable
+    pool: dict[str, list[Path]] = {}
+    for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
+        taught = 0
+        for i, p in enumerate(ps):
+            if taught == shots:
+                pool[lbl] = ps[i:]
+                break
+            frame = load_usable(p, skipped)
+            if frame is not None:
+                agent.learn(lbl, frame)
+                taught += 1
+    return pool
+
+
 def evaluate_scenes(
     dataset: str | Path,
     objects: Sequence[int] = (2, 3, 4),
@@ -242,7 +267,7 @@ def evaluate_scenes(
     """
     from fastvg.agent import Agent
     from fastvg.config import Settings
-    from fastvg.experiments.datasets import imagefolder_paths, load_usable
+    from fastvg.experiments.datasets import imagefolder_paths
 
     paths = imagefolder_paths(dataset)
     paths = {lbl: ps for lbl, ps in paths.items() if len(ps) > shots}
@@ -259,17 +284,7 @@ def evaluate_scenes(
         tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp,
         Agent.open(Path(tmp) / "memory", settings, encoder=None if isinstance(encoder, str) else encoder) as agent,
     ):
-        pool: dict[str, list[Path]] = {}
-        for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
-            taught = 0
-            for i, p in enumerate(ps):  # the first shots readable images; a damaged file is left out
-                if taught == shots:
-                    pool[lbl] = ps[i:]
-                    break
-                frame = load_usable(p, unusable)
-                if frame is not None:
-                    agent.learn(lbl, frame)
-                    taught += 1
+        pool = teach_first_shots(agent, paths, shots, unusable)
         # the first look at a frame fits the memory's region model (views of its examples): not a detect's time
         agent.detect(np.full((SCENE_SIZE[1], SCENE_SIZE[0], 3), 128, dtype=np.uint8))
         if len(pool) < max(objects):

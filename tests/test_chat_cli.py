@@ -1,5 +1,6 @@
 """The terminal chat and the memory commands as a user runs them: subprocesses, piped input, real weights."""
 
+import io
 import json
 import os
 import signal
@@ -198,3 +199,26 @@ def test_help_lists_the_terminal_commands_too(tmp_path):
     assert lines[0].startswith("S> You can say") and "/show PATH" in lines[1] and "/quit" in lines[1]
     out = run(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")], "/nonsense\n")
     assert "/show PATH" in out.stdout
+
+
+def test_a_bug_fails_one_turn_and_one_command_without_a_traceback(tmp_path, monkeypatch, capsys):
+    """An unexpected exception (a bug) inside a chat turn is one line and the chat goes on; a command that
+    fails the same way prints one line with how to see the details (-v), exit status 1."""
+    from fastvg.agent import Agent
+    from fastvg.cli import main
+
+    def broken(self, *args, **kwargs):
+        raise RuntimeError("simulated bug")
+
+    monkeypatch.setattr(Agent, "respond", broken)
+    monkeypatch.setattr("sys.stdin", io.StringIO("what is this?\nquit\n"))
+    assert main(["chat", "--camera", "sim", "--memory", str(tmp_path / "m")]) == 0
+    out = capsys.readouterr()
+    said = replies(out.out)
+    assert said[0].startswith("Sorry, that went wrong inside fastvg (RuntimeError)") and "fastvg -v chat" in said[0]
+    assert "Traceback" not in out.err + out.out
+
+    monkeypatch.setattr("fastvg.interfaces.memory_commands.memory_dir_state", broken)
+    assert main(["memory", "list", "--memory", str(tmp_path / "m")]) == 1
+    err = capsys.readouterr().err
+    assert "internal error (RuntimeError: simulated bug)" in err and "Traceback" not in err

@@ -24,6 +24,7 @@ from grounding_fixtures import (
 from fastvg.errors import FastvgError
 from fastvg.experiments.scenes import BACKGROUNDS, compose_scene
 from fastvg.grounding import Detection, clip_box, parse_pointing
+from fastvg.grounding.types import parse_box
 from fastvg.grounding.proposals import propose
 from fastvg.grounding.relations import horizontal_place, nearest_to, neighbour
 from fastvg.grounding.types import contains, iou
@@ -56,6 +57,15 @@ def test_box_helpers():
     assert parse_pointing("1,2,3,4") == (None, (1.0, 2.0, 3.0, 4.0))
     with pytest.raises(FastvgError, match="X Y"):
         parse_pointing("1 2 3")
+    # numbers that are no pixel (a float overflow, nan) are the user's mistake, not a crash
+    for bad in ((1e309, 0, 5, 5), (0, float("nan"), 5, 5), (0, 0, float("-inf"), 5)):
+        with pytest.raises(FastvgError, match="finite"):
+            clip_box(bad, 640, 480)
+    for text in ("1e309 0 5 5", "nan 3", "inf inf"):
+        with pytest.raises(FastvgError, match="X Y"):
+            parse_pointing(text)
+    with pytest.raises(FastvgError, match="X0 Y0 X1 Y1"):
+        parse_box("0 0 nan 5")
 
 
 @pytest.mark.parametrize("kind", BACKGROUNDS)

@@ -7,6 +7,7 @@ import argparse
 import importlib
 import logging
 import sys
+import traceback
 from collections.abc import Sequence
 
 from fastvg import __version__
@@ -64,6 +65,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except Exception as exc:  # a bug: one line and where to get more, never a bare traceback
+        if args.verbose:
+            traceback.print_exc()
+        print(
+            f"fastvg: internal error ({type(exc).__name__}: {exc}). Nothing stored is lost; run it again as "
+            "`fastvg -v ...` for the details, and report them.",
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TypedDict
@@ -72,6 +73,8 @@ def clip_box(box: Sequence[float], width: int, height: int) -> Box:
     if len(box) != 4:
         raise FastvgError(f"A box has four numbers (x0, y0, x1, y1), got {len(box)}.")
     x0, y0, x1, y1 = (float(v) for v in box)
+    if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+        raise FastvgError(f"A box is four finite numbers in pixels, got ({x0:g}, {y0:g}, {x1:g}, {y1:g}).")
     if x1 < x0:
         x0, x1 = x1, x0
     if y1 < y0:
@@ -95,7 +98,7 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
         values = tuple(float(p) for p in parts)
     except ValueError:
         values = ()
-    if len(values) != 4:
+    if len(values) != 4 or not all(math.isfinite(v) for v in values):
         raise FastvgError(f"A box is four numbers X0 Y0 X1 Y1 in pixels, got {text!r}.")
     return values[0], values[1], values[2], values[3]
 
@@ -107,6 +110,8 @@ def parse_pointing(text: str) -> tuple[tuple[float, float] | None, tuple[float, 
         values = tuple(float(p) for p in parts)
     except ValueError:
         values = ()
+    if not all(math.isfinite(v) for v in values):
+        values = ()  # inf / nan: not a pixel
     if len(values) == 2:
         return (values[0], values[1]), None
     if len(values) == 4:

@@ -10,6 +10,7 @@ a/an X."; an utterance may follow on the same line), ``/quit``.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from typing import TYPE_CHECKING, TextIO
 
@@ -20,6 +21,8 @@ from fastvg.errors import CameraError, FastvgError, InvalidImageError
 from fastvg.grounding import Pointing
 from fastvg.interfaces.options import add_camera_option, add_memory_option, add_model_options
 from fastvg.vision.frames import SimulatedCamera, open_camera
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from fastvg.interfaces.preview import PreviewWindow
@@ -114,6 +117,11 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
             continue
         except FastvgError as exc:
             say(out, str(exc))
+            continue
+        except Exception as exc:  # a bug fails this turn, not the session (the store is transactional)
+            log.info("the turn %r failed", text, exc_info=True)
+            say(out, f"Sorry, that went wrong inside fastvg ({type(exc).__name__}); what was stored is safe. "
+                "Start it as `fastvg -v chat ...` to see the details, and report them.")
             continue
         finally:
             if frame is not None:

@@ -120,8 +120,11 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
             continue
         except Exception as exc:  # a bug fails this turn, not the session (the store is transactional)
             log.info("the turn %r failed", text, exc_info=True)
-            say(out, f"Sorry, that went wrong inside fastvg ({type(exc).__name__}); what was stored is safe. "
-                "Start it as `fastvg -v chat ...` to see the details, and report them.")
+            say(
+                out,
+                f"Sorry, that went wrong inside fastvg ({type(exc).__name__}); what was stored is safe. "
+                "Start it as `fastvg -v chat ...` to see the details, and report them.",
+            )
             continue
         finally:
             if frame is not None:

@@ -11,6 +11,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import fastvg  # noqa: F401  (first: it sets numpy's BLAS threads before numpy loads, as for a user)
+
+# isort: split
 import numpy as np
 import pytest
 

@@ -146,9 +146,11 @@ def loo_right(x: np.ndarray, labels: Sequence[str]) -> np.ndarray:
     """
     z = l2_normalise(np.asarray(x, dtype=np.float32) - np.asarray(x, dtype=np.float32).mean(axis=0))
     classes, index = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
-    sums = np.zeros((len(classes), z.shape[1]), dtype=np.float64)
-    np.add.at(sums, index, z)
     counts = np.bincount(index, minlength=len(classes))
+    # class sums by one sorted reduceat (np.add.at is unbuffered: about half of a learn's time at 50 rows)
+    order = np.argsort(index, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    sums = np.add.reduceat(z[order].astype(np.float64), starts, axis=0)
     dots = z.astype(np.float64) @ sums.T  # (n, K): z_i . S_k
     sq = np.einsum("kd,kd->k", sums, sums)
     cos = dots / np.sqrt(np.maximum(sq, 1e-24))[None, :]

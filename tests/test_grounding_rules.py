@@ -11,7 +11,15 @@ import numpy as np
 import pytest
 
 from fastvg.fewshot.calibration import PRIOR, ConfidenceModel
-from fastvg.fewshot.regions import MAX_VIEWS, REGION_SIDE, calibration_rows, label_offsets, region_view, shifted
+from fastvg.fewshot.regions import (
+    MAX_VIEWS,
+    REGION_SIDE,
+    calibration_rows,
+    label_offsets,
+    region_view,
+    shifted,
+    views_next_example,
+)
 from fastvg.grounding.detector import Scan
 from fastvg.grounding.types import contains
 from grounding_fixtures import HueEncoder, object_image, open_taught_agent, scene
@@ -34,6 +42,21 @@ def test_region_view_is_small_and_keeps_the_aspect():
     assert region_view(tiny) is tiny  # never enlarged
 
 
+def test_a_stored_example_is_viewed_small_exactly_when_calibration_rows_would_read_it():
+    """views_next_example (the agent's choice at learn time) agrees with calibration_rows on the memory it makes,
+    across small memories (many views a label) and large ones (3 a label, a fixed subset of labels)."""
+    rng = np.random.default_rng(0)
+    for n_labels in (2, 7, 45, 90):
+        labels: list[str] = []
+        counts: dict[str, int] = {}
+        for i in range(6 * n_labels):
+            lbl = f"label {int(rng.integers(n_labels))}"
+            wanted = views_next_example(lbl, counts)
+            labels.append(lbl)
+            counts[lbl] = counts.get(lbl, 0) + 1
+            assert wanted == (i in set(calibration_rows(labels, list(range(len(labels)))).tolist())), (n_labels, i)
+
+
 def test_calibration_rows_are_bounded_and_stable_as_the_memory_grows():
     labels = [f"label {i // 5}" for i in range(5000)]  # 1,000 labels x 5
     ids = list(range(5000))
@@ -47,25 +70,26 @@ def test_calibration_rows_are_bounded_and_stable_as_the_memory_grows():
     assert small.tolist() == [0, 1, 2, 3, 4]
 
 
-def test_the_region_model_is_fitted_when_grounding_needs_it_not_while_learning(tmp_path):
+def test_the_region_model_is_fitted_when_grounding_needs_it_and_its_views_are_encoded_when_stored(tmp_path):
     from fastvg.agent import Agent
     from grounding_fixtures import COLOURS, teach
 
     enc = HueEncoder()
     with Agent.open(tmp_path / "m", encoder=enc) as a:
         teach(a, labels=tuple(COLOURS))  # 4 labels x 5 examples
-        # per example taught: its own encode and its object view's (fewshot.views, read by the memory's view
-        # choice); no region views yet
-        assert enc.images == 2 * 20
+        # per example taught: its own encode, its object view's (fewshot.views, read by the memory's view
+        # choice) and its region view's (all 20 are in the region model's sample): no fit yet
+        assert enc.images == 3 * 20
         sc = scene(["red", "blue"], seed=2)
         a.detect(sc.image)
-        views = enc.images - 40
+        crops = enc.images - 60
+        assert crops <= 8  # the first look at a scene encodes its crops only, no view of an example
         a.detect(sc.image)  # the same frame and head: the scan is reused, nothing encoded
-        assert enc.images - 40 == views and views <= 20 + 8
-        a.learn("red", object_image("red", np.random.default_rng(0)))
+        assert enc.images - 60 == crops
+        a.learn("red", object_image("red", np.random.default_rng(0)))  # the 6th red: beyond the sample
         before = enc.images
-        a.detect(sc.image)  # refitted for the new head: only the new example's view and the crops are encoded
-        assert enc.images - before <= 1 + 8 + 1
+        a.detect(sc.image)  # refitted for the new head: only the crops are encoded
+        assert enc.images - before <= 8 + 1
         model = a.region_model
         assert model.calibrated and model is a.region_model
     enc = HueEncoder()

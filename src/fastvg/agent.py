@@ -47,7 +47,7 @@ from fastvg.fewshot.calibration import (
     saved_model,
     saved_text,
 )
-from fastvg.fewshot.regions import REGION_SIDE, RegionCalibration, region_view
+from fastvg.fewshot.regions import REGION_SIDE, RegionCalibration, region_view, views_next_example
 from fastvg.fewshot.views import (
     FRAME,
     VIEW_SUFFIX,
@@ -759,6 +759,9 @@ class Agent:
                     objects = self._objects_of(frame)
                 if objects is not None:  # the one write path of object views: with the example's own features
                     features[view_key(feature_key(self.encoder))] = objects
+                if views_next_example(act.label or "", self._model.counts):
+                    # the region model's view of it, now (one encode) rather than at the first look at a scene
+                    features[self._region_key()] = self.encoder.encode([region_view(frame.pixels)])[0]
                 stored = self.memory.add(frame.pixels, act.label or "", source=frame.source, features=features)
                 self._support.append(stored.id, stored.label, frame.features, objects)
                 done.append("store")
@@ -921,6 +924,10 @@ class Agent:
         """The confidence model grounding scores regions with (with its presence offsets), fitted if it is not yet."""
         return self._region_confidence()
 
+    def _region_key(self) -> str:
+        """The name the examples' region views are kept under in the memory's feature table."""
+        return f"{feature_key(self.encoder)}@region{REGION_SIDE}"
+
     def _region_confidence(self) -> ConfidenceModel:
         """The memory's confidence model for regions (fewshot.regions): its examples seen small.
 
@@ -932,7 +939,7 @@ class Agent:
         def encode_views(ids: Sequence[int]) -> np.ndarray:
             # kept in the memory's feature table beside the examples' own (deleted with them), so a reopened
             # memory encodes no view again
-            cache, name = self.memory.features, f"{feature_key(self.encoder)}@region{REGION_SIDE}"
+            cache, name = self.memory.features, self._region_key()
             examples = [self.memory.get(i) for i in ids]
             found = cache.get_many(name, [e.image_sha256 for e in examples if e is not None])
             missing = [e for e in examples if e is not None and e.image_sha256 not in found]

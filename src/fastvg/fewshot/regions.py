@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import threading
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,9 +85,31 @@ def calibration_rows(labels: Sequence[str], ids: Sequence[int], max_views: int =
     for row, (lbl, i) in enumerate(zip(labels, ids)):
         by_label.setdefault(lbl, []).append((i, row))
     per = max(MIN_PER_LABEL, max_views // max(1, len(by_label)))
-    order = sorted(by_label, key=lambda lbl: (zlib.crc32(lbl.encode()), lbl))[: max(1, max_views // per)]
+    order = sorted(by_label, key=_label_key)[: max(1, max_views // per)]
     rows = [row for lbl in order for _, row in sorted(by_label[lbl])[:per]]
     return np.asarray(sorted(rows), dtype=np.int64)
+
+
+def _label_key(label: str) -> tuple[int, str]:
+    return zlib.crc32(label.encode()), label
+
+
+def views_next_example(label: str, counts: Mapping[str, int], max_views: int = MAX_VIEWS) -> bool:
+    """Whether the next example of label, stored now, would be among calibration_rows' views.
+
+    counts: the memory's examples per label before it. So the agent can view an example small when it
+    stores it (one encode then, instead of many at the first look at a scene); calibration_rows stays
+    what decides, and encodes whatever is missing.
+    """
+    n_labels = len(counts) + (label not in counts)
+    per = max(MIN_PER_LABEL, max_views // max(1, n_labels))
+    if counts.get(label, 0) >= per:
+        return False
+    limit = max(1, max_views // per)
+    if n_labels <= limit:
+        return True
+    key = _label_key(label)
+    return sum(1 for other in counts if other != label and _label_key(other) < key) < limit
 
 
 #: Folds of the held-out scoring that gives the presence offsets.

@@ -1,21 +1,41 @@
-"""Evidence from the stream: is the camera's view steady, and the fused features of a steady view.
+"""Evidence from the stream: the features of the last frames of one object, fused.
 
-A camera shows one object for many frames. :class:`SteadyView` keeps the
-features of the last frames while the view stays steady (a frame-difference
-test on 32 x 32 grey thumbnails) and gives their mean as the evidence for
-"What is this?" or the live guess; a frame that differs starts a new view.
+A camera shows one object for many frames while a person turns it: each frame
+is another view of it, and the mean of the last few frames' features names it
+better than one frame (docs/accuracy.md, "Evidence from the stream").
 
-    view = SteadyView(max_frames=3)
-    fused = view.add(frame, features)     # mean of the features of the steady frames
+- :class:`SameObjectGate`: whether two frames show the same object, decided in
+  feature space from what the user's own memory says: the cosine of two
+  frames (about the memory's mean, as the head centres) against the cosines
+  between the memory's examples of *different* labels; the threshold is the
+  quantile of those that admits a different object at :data:`ADMIT_RATE`
+  (a rate, not a constant fitted to a data set). A memory too small to say
+  (fewer than 2 labels with 2 examples), or whose own same-label pairs clear
+  the threshold no more often than different-label pairs, gets no gate: no fusion.
+- :class:`FrameTrack`: one camera's last frames (at most :data:`TRACK_FRAMES`,
+  none older than :data:`TRACK_SECONDS`); a new frame is fused with the
+  newest earlier frames the gate says show the same object (the first that
+  does not ends the track).
+
+    gate = SameObjectGate.from_examples(memory_x, memory_labels)   # None: do not fuse
+    track = FrameTrack()
+    fused = track.add(features, gate, at=time.monotonic())          # fused.features, fused.frames
 
 The mean is of the features as the encoder gave them (not normalised first):
 a head centres features on its support's mean before it normalises, so the
 fused vector must stay on the scale of a single frame's.
+
+:class:`SteadyView`, the pixel test tried first (a frame-difference test on
+32 x 32 grey thumbnails), stays for the benchmark that showed why it is not
+enough: consecutive frames of a turned object are different views, which it
+does not admit.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from PIL import Image
@@ -75,3 +95,169 @@ class SteadyView:
         """Forget the view (the object was taken away)."""
         self._thumbs.clear()
         self._feats.clear()
+
+
+# ---------------------------------------------------------------- fusing the frames of one object
+
+#: Most frames fused into one piece of evidence: the newest and up to two before it (docs/accuracy.md: a third
+#: frame still adds, and more would reach back further than a turn of the object in the hand).
+TRACK_FRAMES = 3
+#: Seconds a frame stays evidence for the next. A property of a camera in front of a person, not of a data set:
+#: a hand takes one object away and brings another in about a second or two, so a frame older than that may
+#: show what was there before (the gate would still have to catch it), and a question asked after a pause
+#: is about what is in front of the camera now. The page's live loop (5 to 10 frames a second) and a ROS node
+#: at 2 Hz or more fill a track within it; a terminal chat without its preview asks too seldom to fuse.
+TRACK_SECONDS = 2.0
+#: The share of the memory's different-label example pairs whose cosine reaches the gate's threshold: how often
+#: two different objects would be taken for one, so how often a swap of objects drags the old one into the new
+#: one's answer. "Rarely": 1 in 100 (benchmarks/stream_fusion.py: at 1 % the first frame after a swap loses at
+#: most about a point on every set measured, at 5 % up to five), a rate, not a cosine fitted to a data set.
+ADMIT_RATE = 0.01
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    return np.asarray(x / np.maximum(n, 1e-12), dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class SameObjectGate:
+    """Whether two frames show the same object, from what one memory's examples look like.
+
+    centre: the memory's mean feature (cosines are taken about it, as the head
+    centres on its support); threshold: the cosine from which two frames count
+    as the same object; same_rate: the share of the memory's same-label pairs
+    that reach it (what the gate admits of one object seen two ways, for reports).
+    """
+
+    centre: np.ndarray
+    threshold: float
+    same_rate: float = 1.0
+
+    @classmethod
+    def from_examples(
+        cls, features: np.ndarray, labels: Sequence[str], rate: float = ADMIT_RATE, check_same: bool = True
+    ) -> SameObjectGate | None:
+        """The gate of a memory's examples (rows of raw features and their labels), or None when they cannot say.
+
+        threshold: the (1 - rate) quantile of the cosines between examples of
+        different labels, so a different object is admitted at about that rate.
+        None (no fusion) with fewer than 2 labels of at least 2 examples (no
+        picture of what one object seen twice looks like), or when the memory's
+        same-label pairs reach the threshold no more often than its
+        different-label pairs do (the cosine cannot tell its objects apart).
+        check_same=False drops both same-label conditions (2 labels suffice):
+        for measurements of one-shot memories only, the agent always checks.
+        """
+        if not 0.0 < rate < 1.0:
+            raise ValueError(f"rate must be in (0, 1), got {rate}")
+        x = np.asarray(features, dtype=np.float32)
+        names = np.asarray([str(v) for v in labels])
+        if x.ndim != 2 or x.shape[0] != names.shape[0]:
+            raise ValueError(f"features {x.shape} and {names.shape[0]} labels do not match")
+        _, counts = np.unique(names, return_counts=True)
+        if counts.size < 2 or (check_same and int(np.sum(counts >= 2)) < 2):
+            return None
+        centre = x.mean(axis=0)
+        z = _unit(x - centre)
+        i, j = np.triu_indices(x.shape[0], k=1)
+        cos = np.einsum("nd,nd->n", z[i], z[j])
+        same = names[i] == names[j]
+        threshold = float(np.quantile(cos[~same], 1.0 - rate))
+        same_rate = float(np.mean(cos[same] >= threshold)) if same.any() else float("nan")
+        if check_same and same_rate <= rate:
+            return None
+        return cls(centre.astype(np.float32), threshold, same_rate)
+
+    def cosines(self, features: np.ndarray, others: np.ndarray) -> np.ndarray:
+        """Cosine (about the centre) of one frame's features with each row of others."""
+        a = _unit(np.asarray(features, dtype=np.float32) - self.centre)
+        b = _unit(np.asarray(others, dtype=np.float32).reshape(-1, self.centre.shape[0]) - self.centre)
+        return np.asarray(b @ a, dtype=np.float32)
+
+    def same(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Whether two frames' features show the same object."""
+        return bool(self.cosines(a, b)[0] >= self.threshold)
+
+
+@dataclass(frozen=True)
+class Fused:
+    """The evidence of a frame: its features fused with those of the earlier frames of the same object.
+
+    features / objects: the mean raw features (and object-view features, when
+    the frame had them) of the frames fused; frames: how many (1: the frame alone).
+    """
+
+    features: np.ndarray
+    objects: np.ndarray | None
+    frames: int
+
+
+@dataclass
+class _Entry:
+    features: np.ndarray
+    objects: np.ndarray | None
+    at: float
+    key: str | None
+
+
+class FrameTrack:
+    """One camera's last frames of one object, and their fused features (not thread-safe: the owner locks)."""
+
+    def __init__(self, max_frames: int = TRACK_FRAMES, seconds: float = TRACK_SECONDS) -> None:
+        if max_frames < 1:
+            raise ValueError(f"max_frames must be at least 1, got {max_frames}")
+        if seconds <= 0:
+            raise ValueError(f"seconds must be positive, got {seconds}")
+        self.max_frames = max_frames
+        self.seconds = seconds
+        self._entries: deque[_Entry] = deque(maxlen=max_frames)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def add(
+        self,
+        features: np.ndarray,
+        gate: SameObjectGate | None,
+        at: float,
+        key: str | None = None,
+        objects: np.ndarray | None = None,
+    ) -> Fused:
+        """Add a frame seen at time ``at`` (seconds, monotonic); the fused evidence of it and its object's frames.
+
+        Earlier frames count while they are younger than ``seconds`` and, newest
+        first, the gate says they show the same object; the first that does
+        not (and all before it) leaves the track. No gate: the frame alone.
+        key: the frame's identity (its image hash): the same frame seen again
+        (a still image, a node polling faster than its camera) is one frame,
+        not a heavier vote. objects: the frame's object-view features, when the
+        memory recognises in that view; earlier frames without them are not fused.
+        """
+        f = np.asarray(features, dtype=np.float32)
+        o = None if objects is None else np.asarray(objects, dtype=np.float32)
+        kept: list[_Entry] = []
+        if gate is not None:
+            young = [e for e in self._entries if 0.0 <= at - e.at <= self.seconds]
+            if young and key is not None and young[-1].key == key:
+                young.pop()  # the same frame again: it replaces itself
+            if young:
+                near = gate.cosines(f, np.stack([e.features for e in young]))
+                for e, c in zip(reversed(young), near[::-1]):
+                    if c < gate.threshold or (o is not None and e.objects is None):
+                        break
+                    kept.append(e)
+                kept.reverse()
+        self._entries.clear()
+        self._entries.extend(kept[-(self.max_frames - 1) :] if self.max_frames > 1 else [])
+        self._entries.append(_Entry(f, o, at, key))
+        fused = np.mean(np.stack([e.features for e in self._entries]), axis=0).astype(np.float32)
+        fused_objects = None
+        if o is not None:
+            fused_objects = np.mean(np.stack([e.objects for e in self._entries if e.objects is not None]), axis=0)
+            fused_objects = fused_objects.astype(np.float32)
+        return Fused(fused, fused_objects, len(self._entries))
+
+    def clear(self) -> None:
+        """Forget the track (the camera was turned away, the object taken)."""
+        self._entries.clear()

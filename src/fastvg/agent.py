@@ -66,12 +66,16 @@ from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import Example, ImportReport, Memory
 from fastvg.vision.encoders import ENCODERS, Encoder, feature_key, load_encoder
 from fastvg.vision.preprocess import image_hash, validate_frame
+from fastvg.vision.stream import FrameTrack, SameObjectGate
 
 log = logging.getLogger(__name__)
 #: The memory's meta key of the saved confidence model (fastvg.fewshot.calibration.saved_text).
 CONFIDENCE_META = "confidence_model"
 #: The memory's meta key of its saved view choice (fastvg.fewshot.views), under the confidence model's key.
 VIEW_META = "view_choice"
+#: Most camera streams whose last frames are kept (fastvg.vision.stream): one per browser tab, camera or topic;
+#: the one unused longest is dropped first.
+MAX_STREAMS = 64
 
 
 @dataclass(frozen=True)
@@ -291,6 +295,9 @@ class Agent:
         self._mutex = threading.RLock()  # mutations are serialised; recognition reads self._model
         self._recent: OrderedDict[str, np.ndarray] = OrderedDict()  # features of the last frames seen
         self._recent_lock = threading.Lock()
+        self._tracks: OrderedDict[str, FrameTrack] = OrderedDict()  # each camera stream's last frames
+        self._tracks_lock = threading.Lock()
+        self._gate: tuple[_Model, SameObjectGate | None] | None = None  # the same-object gate of a model
         self._head_lock = threading.Lock()  # held while a head is updated in place or used to predict
         self._model = _Model(None)
         self._support = _Support(1)
@@ -653,16 +660,59 @@ class Agent:
             out.append(Prediction(label, c, capped_tier(tier, model.counts.get(label, 0), self.settings.dialogue)))
         return out
 
-    def recognise(self, frame: np.ndarray, top: int | None = None) -> list[Prediction]:
+    def recognise(self, frame: np.ndarray, top: int | None = None, stream: str | None = None) -> list[Prediction]:
         """Every label with its confidence and tier for this frame, best first (empty when nothing is taught).
 
         score: the memory's estimate that the label is right; tier: the wording
         the dialogue would use ("sure", "likely", "unsure", "unknown"; labels
         still learning are at most "unsure"): what an overlay or a robot topic
         should show. top: only the best that many (the same first entries,
-        cheaper with many labels).
+        cheaper with many labels). stream: the live camera the frame comes
+        from (any key naming it: "server", a browser tab, a ROS camera): with
+        Settings.stream_fusion the frame is recognised together with that
+        camera's last frames of the same object (_evidence); None: the frame alone.
         """
-        return self._scores(self._see(frame), top)
+        return self._scores(self._evidence(self._see(frame), stream), top)
+
+    # ------------------------------------------------------------ evidence from the stream
+    def _same_object_gate(self) -> SameObjectGate | None:
+        """The gate that tells whether two frames show the same object, from the memory's examples as they are
+        now (fastvg.vision.stream.SameObjectGate, on the frame features of the bounded sample the view choice
+        reads); computed once per fitted model, None when the memory is too small to say."""
+        model, cached = self._model, self._gate
+        if cached is not None and cached[0] is model:
+            return cached[1]
+        sup = self._support
+        n = sup.n  # the rows there now: learning in another thread may append meanwhile
+        labels, ids = list(sup.labels[:n]), list(sup.ids[:n])
+        gate = None
+        if model.head is not None and n:
+            rows = sample_rows(labels, ids)
+            gate = SameObjectGate.from_examples(sup.x[rows], [labels[r] for r in rows])
+        self._gate = (model, gate)
+        return gate
+
+    def _evidence(self, seen: _Frame, stream: str | None) -> _Frame:
+        """What a seen frame is recognised by: with a stream (Settings.stream_fusion), its features fused with the
+        stream's earlier frames of the same object (FrameTrack, gated by _same_object_gate); else the frame.
+
+        Only for recognition: what is stored (teaching, a correction) is always the frame's own features, and a
+        region of a frame (a point, a box, grounding) is one frame. The tracks are not reset when the memory
+        changes: they hold what the camera saw, which learning or forgetting does not make untrue, and the gate is
+        read from the memory as it is at each frame (an emptied memory has none: the frame alone).
+        """
+        if stream is None or not self.settings.stream_fusion or seen.box is not None:
+            return seen
+        gate = self._same_object_gate()
+        with self._tracks_lock:
+            track = self._tracks.pop(stream, None) or FrameTrack()
+            self._tracks[stream] = track  # the most recently used last
+            while len(self._tracks) > MAX_STREAMS:
+                self._tracks.popitem(last=False)
+            fused = track.add(seen.features, gate, time.monotonic(), key=seen.sha256, objects=seen.objects)
+        if fused.frames == 1:
+            return seen
+        return _Frame(seen.pixels, seen.sha256, fused.features, seen.source, None, fused.objects)
 
     # ------------------------------------------------------------ talking
     @property
@@ -682,6 +732,7 @@ class Agent:
         point: tuple[float, float] | None = None,
         box: Sequence[float] | None = None,
         conversation: Conversation | None = None,
+        stream: str | None = None,
     ) -> Reply:
         """Answer one utterance about the frame in front of the camera (None when there is none).
 
@@ -690,13 +741,17 @@ class Agent:
         object's crop). Without either, "What is this?" is about the object
         nearest the frame's centre when several are recognised, else the whole frame.
         conversation: whose dialogue this is (default: the agent's own); the memory is shared by all.
+        stream: the live camera the frame comes from (as for recognise): "What is this?" about the whole frame is
+        answered from the camera's last frames of the same object; what is stored is always this frame.
         A frame that cannot be used (empty, wrong type, too small) raises InvalidImageError;
         interfaces show its message.
         """
         intent = parse(text)
         if intent.kind in SCENE_KINDS:
             return self._respond_scene(intent, frame, conversation)
-        return self._respond(intent, frame, source, keep_state=False, point=point, box=box, conversation=conversation)
+        return self._respond(
+            intent, frame, source, keep_state=False, point=point, box=box, conversation=conversation, stream=stream
+        )
 
     def _respond(
         self,
@@ -707,6 +762,7 @@ class Agent:
         point: tuple[float, float] | None = None,
         box: Sequence[float] | None = None,
         conversation: Conversation | None = None,
+        stream: str | None = None,
     ) -> Reply:
         self._ensure_model()
         conv = conversation if conversation is not None else self.conversation
@@ -717,7 +773,8 @@ class Agent:
                 if frame is not None and intent.kind in ("teach", "ask")
                 else None
             )
-            scores = self._scores(seen) if (seen is not None and intent.kind == "ask") else None
+            # the answer may read the stream's last frames; the frame kept for "no, it is ..." is this one alone
+            scores = self._scores(self._evidence(seen, stream)) if (seen is not None and intent.kind == "ask") else None
             last = self.memory.last_example()
             knowledge = Knowledge(
                 counts=self.memory.labels(), last_label=last.label if last else None, has_frame=seen is not None

@@ -120,6 +120,10 @@ class Settings:
     encoder / head: registry names (``fastvg.vision.encoders.available_encoders``,
     ``fastvg.fewshot.available_heads``); head_params: keyword arguments of the
     head's constructor (e.g. ``{"none_cosine": None}``); seed: the head's seed.
+    stream_fusion: frames of a live camera (given with a ``stream`` key: the
+    live guess and "What is this?") are recognised by the mean features of the
+    camera's last frames that show the same object (fastvg.vision.stream);
+    False: every frame alone. A single image, teaching and pointing are always one frame.
     """
 
     encoder: str = DEFAULT_ENCODER
@@ -127,3 +131,4 @@ class Settings:
     dialogue: DialogueSettings = field(default_factory=DialogueSettings)
     seed: int = 0
     head_params: Mapping[str, Any] = field(default_factory=dict)
+    stream_fusion: bool = True

@@ -18,8 +18,8 @@ from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import CameraError, FastvgError, InvalidImageError
 from fastvg.grounding import Pointing
-from fastvg.interfaces.options import add_camera_option, add_memory_option, add_model_options
-from fastvg.vision.frames import SimulatedCamera, open_camera
+from fastvg.interfaces.options import add_camera_option, add_memory_option, add_model_options, add_stream_option
+from fastvg.vision.frames import SimulatedCamera, open_camera, stream_key
 
 if TYPE_CHECKING:
     from fastvg.interfaces.preview import PreviewWindow
@@ -38,6 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_camera_option(p)
     add_memory_option(p)
     add_model_options(p)
+    add_stream_option(p)
     p.add_argument(
         "--preview",
         action="store_true",
@@ -59,7 +60,7 @@ def run_chat(args: argparse.Namespace) -> int:
     except CameraError as exc:
         print(f"fastvg: error: {exc}", file=sys.stderr)
         return 2
-    settings = Settings(encoder=args.encoder, head=args.head)
+    settings = Settings(encoder=args.encoder, head=args.head, stream_fusion=args.stream_fusion)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
     if hasattr(sys.stdin, "reconfigure"):  # bytes that are not UTF-8 reach the parser, which refuses them
         sys.stdin.reconfigure(errors="surrogateescape")
@@ -107,7 +108,11 @@ def chat_loop(agent: Agent, camera, inp: TextIO, out: TextIO, interactive: bool 
             if needs_frame(text):
                 frame = camera.read()
             reply = agent.respond(
-                text, frame, source=getattr(camera, "description", "camera"), **(pointing if frame is not None else {})
+                text,
+                frame,
+                source=getattr(camera, "description", "camera"),
+                stream=stream_key(camera),  # a live camera's question reads its last frames (the preview's too)
+                **(pointing if frame is not None else {}),
             )
         except InvalidImageError as exc:
             say(out, f"I can't use this frame: {exc}")

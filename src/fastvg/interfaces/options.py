@@ -39,6 +39,17 @@ def add_model_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_stream_option(parser: argparse.ArgumentParser) -> None:
+    """--no-stream-fusion: recognise every frame of a live camera alone (Settings.stream_fusion)."""
+    parser.add_argument(
+        "--no-stream-fusion",
+        dest="stream_fusion",
+        action="store_false",
+        help='recognise every frame of a live camera alone; by default the live guess and "What is this?" '
+        "read the camera's last frames (up to 3, 2 s) that show the same object (docs/accuracy.md)",
+    )
+
+
 def add_camera_option(parser: argparse.ArgumentParser, default: str = "0") -> None:
     """--camera SPEC: 0, a video file or URL, dir:PATH, image:PATH or sim."""
     parser.add_argument(

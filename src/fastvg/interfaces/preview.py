@@ -15,16 +15,18 @@ import numpy as np
 from fastvg.agent import Agent
 from fastvg.errors import FastvgError
 from fastvg.memory.labels import spoken_label
-from fastvg.vision.frames import OpenCVCamera
+from fastvg.vision.frames import OpenCVCamera, stream_key
 
 REFRESH_MS = 200
 
 
-def caption(agent: Agent, frame: np.ndarray | None) -> str:
-    """The text under the preview: best label and score, or why there is none."""
+def caption(agent: Agent, frame: np.ndarray | None, stream: str | None = None) -> str:
+    """The text under the preview: best label and score, or why there is none.
+
+    stream: the live camera's key (vision.frames.stream_key): its last frames of the same object count too."""
     if frame is None:
         return "no frame"
-    preds = agent.recognise(frame)
+    preds = agent.recognise(frame, stream=stream)
     if not preds:
         return "nothing learned yet"
     best = preds[0]
@@ -92,7 +94,7 @@ class PreviewWindow:
                 return
             frame = self._frame()
             try:
-                self.last_caption = caption(self.agent, frame)
+                self.last_caption = caption(self.agent, frame, stream_key(self.camera))
             except FastvgError as exc:
                 self.last_caption = str(exc)
             text.configure(text=self.last_caption)

@@ -39,7 +39,7 @@ from fastvg.config import Settings, default_memory_dir
 from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import FastvgError
 from fastvg.grounding import parse_pointing
-from fastvg.interfaces.options import add_memory_option, add_model_options
+from fastvg.interfaces.options import add_memory_option, add_model_options, add_stream_option
 from fastvg.interfaces.ros_messages import (
     depth_to_array,
     header_info,
@@ -181,7 +181,8 @@ class RobotBridge:
         gesture = self._take_pointing() if frame is not None else {}
         try:
             with self._command_lock:
-                reply = self.agent.respond(text, frame, source=self._source(info), **gesture)
+                # the topic is a live camera: a question reads its last frames (teaching stores this one)
+                reply = self.agent.respond(text, frame, source=self._source(info), stream=self._source(info), **gesture)
         except FastvgError as exc:
             return str(exc), json.dumps({"text": str(exc), "error": type(exc).__name__, "frame": info})
         payload = reply.as_dict()
@@ -194,7 +195,7 @@ class RobotBridge:
         if frame is None:
             return None
         try:
-            preds = self.agent.recognise(frame)
+            preds = self.agent.recognise(frame, stream=self._source(info))
         except FastvgError as exc:
             self._warn_once("recognise", f"cannot recognise the camera's frames: {exc}")
             return None
@@ -286,6 +287,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_memory_option(p)
     add_model_options(p)
+    add_stream_option(p)
     g = p.add_argument_group("topics (defaults are the thesis's)")
     g.add_argument("--image-topic", default=d.image, help=f"sensor_msgs/Image camera topic (default {d.image})")
     g.add_argument(
@@ -407,7 +409,7 @@ def run_ros(args: argparse.Namespace) -> int:
     topics = topics_from_args(args)
     rospy = import_rospy()
     wait_for_master(args.master_timeout)
-    settings = Settings(encoder=args.encoder, head=args.head)
+    settings = Settings(encoder=args.encoder, head=args.head, stream_fusion=args.stream_fusion)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
     with Agent.open(memory_dir, settings) as agent:
         bridge = RobotBridge(agent, depth_filter, args.save_dir)

@@ -9,7 +9,9 @@ One ``--camera`` string picks a source (see :func:`open_camera`):
 - ``sim``: a simulated camera whose frame the driver sets (``/show PATH`` in the chat)
 
 Every source yields RGB uint8 frames, offers ``read()`` for the latest one and
-``close()``, and is a context manager.
+``close()``, and is a context manager. ``live`` says whether its frames are one
+continuous view in time (a capture device, a video, a stream): only such frames
+are recognised together with the frames before them (:func:`stream_key`).
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ class FrameSource(Protocol):
 
 class _Base:
     description = "camera"
+    #: whether consecutive reads are one continuous view in time (the agent may fuse their evidence)
+    live = False
     #: the frame the last read() returned: what a preview shows without advancing a replayed folder
     last: np.ndarray | None = None
 
@@ -140,6 +144,8 @@ class ImageFolderCamera(_Base):
 class OpenCVCamera(_Base):
     """A capture device, video file or stream through OpenCV; frames converted BGR -> RGB."""
 
+    live = True
+
     def __init__(self, target: int | str) -> None:
         os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")  # its warnings would repeat our clearer error
         import cv2
@@ -166,6 +172,12 @@ class OpenCVCamera(_Base):
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+
+
+def stream_key(camera: object) -> str | None:
+    """The key the agent keeps a live camera's last frames under (Agent.recognise's stream), or None for a
+    source whose frames are separate pictures (a replayed folder, a still image, the simulated camera)."""
+    return str(getattr(camera, "description", "camera")) if getattr(camera, "live", False) else None
 
 
 def open_camera(spec: str) -> _Base:

@@ -42,6 +42,12 @@ class ServerCamera:
             with self._lock:
                 self._latest = frame
 
+    @property
+    def stream(self) -> str | None:
+        """The agent's stream key of this camera (Agent.recognise): "server" when it is live, None for a replayed
+        folder or a still image (their frames are separate pictures)."""
+        return "server" if self.live else None
+
     def frame(self) -> np.ndarray | None:
         """The frame in front of the camera now (None when it has given none)."""
         with self._lock:

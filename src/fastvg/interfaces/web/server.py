@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 from fastvg.config import Settings, default_memory_dir
 from fastvg.errors import FastvgError
-from fastvg.interfaces.options import add_memory_option, add_model_options
+from fastvg.interfaces.options import add_memory_option, add_model_options, add_stream_option
 from fastvg.interfaces.web import DEFAULT_MAX_ARCHIVE_BYTES, DEFAULT_MAX_IMAGE_BYTES
 
 if TYPE_CHECKING:
@@ -68,6 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_memory_option(p)
     add_model_options(p)
+    add_stream_option(p)
     p.set_defaults(func=run_serve)
 
 
@@ -158,7 +159,13 @@ def run_serve(args: argparse.Namespace) -> int:
     camera = open_camera(args.camera) if args.camera else None
     sock = bind(args.host, args.port)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
-    with sock, camera or nullcontext(), Agent.open(memory_dir, Settings(encoder=args.encoder, head=args.head)) as agent:
+    with (
+        sock,
+        camera or nullcontext(),
+        Agent.open(
+            memory_dir, Settings(encoder=args.encoder, head=args.head, stream_fusion=args.stream_fusion)
+        ) as agent,
+    ):
         app = create_app(agent, settings, camera)
         n = len(agent.known_labels())
         print(

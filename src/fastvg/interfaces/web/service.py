@@ -223,19 +223,27 @@ class WebService:
         with self.lock:
             return export_zip(self.agent.memory)
 
-    def recognise(self, frame: np.ndarray) -> Predictions:
-        """Scores best first, each with its tier, and the best guess in the chat's words."""
+    def recognise(self, frame: np.ndarray, stream: str | None = None) -> Predictions:
+        """Scores best first, each with its tier, and the best guess in the chat's words.
+
+        stream: the live camera the frame comes from (Agent.recognise), None for an uploaded image."""
         d = self.agent.settings.dialogue
         preds = [
-            PredictionOut.of(p, getattr(p, "tier", None) or tier_of(p.score, d)) for p in self.agent.recognise(frame)
+            PredictionOut.of(p, getattr(p, "tier", None) or tier_of(p.score, d))
+            for p in self.agent.recognise(frame, stream=stream)
         ]
         return Predictions(
             predictions=preds, text=guess_text(preds[0].tier or "unknown", preds[0].label) if preds else None
         )
 
-    def recognise_image(self, data: bytes, name: str = "the uploaded image") -> Predictions:
+    def recognise_image(self, data: bytes, name: str = "the uploaded image", stream: str | None = None) -> Predictions:
         with self.decoded(data, name) as frame:
-            return self.recognise(frame)
+            return self.recognise(frame, stream)
+
+    def recognise_camera(self) -> Predictions:
+        """The scores of the server camera's frame (a live camera's: with its last frames of the same object)."""
+        frame = self.camera_frame()  # says why when there is no camera or no frame
+        return self.recognise(frame, self.camera.stream if self.camera is not None else None)
 
     # -- changing the memory
     def learn(self, label: str, data: bytes) -> Taught:
@@ -270,6 +278,7 @@ class WebService:
         name: str = "the uploaded image",
         pointing: Pointing | None = None,
         session: str | None = None,
+        stream: str | None = None,
     ) -> ReplyOut:
         """One utterance about the image sent with it (or the server camera's frame when camera is set).
 
@@ -277,6 +286,8 @@ class WebService:
         session: whose dialogue it is (a browser tab's id; None or not valid: the agent's own). The reply
         says what the dialogue waits for (awaiting) and, when it removed examples ("forget X", "undo",
         "forget everything"), the token that puts them back (undo).
+        stream: the live camera the image sent comes from (a browser tab's camera; Agent.respond), None for an
+        uploaded picture; the server camera's frames use its own key when it is live.
         """
         text = text[:MAX_TEXT_CHARS]
         if not text.strip():
@@ -285,23 +296,24 @@ class WebService:
         with self.lock:
             if data:
                 with self.decoded(data, name) as frame:
-                    reply, undo = self._respond(text, frame, conv, pointing or {})
+                    reply, undo = self._respond(text, frame, conv, pointing or {}, stream)
             else:
                 seen = self.camera_frame(take=True) if camera and needs_frame(text) else None
                 gesture: Pointing = pointing if seen is not None and pointing else {}
-                reply, undo = self._respond(text, seen, conv, gesture)
+                live = self.camera.stream if seen is not None and self.camera is not None else None
+                reply, undo = self._respond(text, seen, conv, gesture, live)
             awaiting = conv.state.awaiting
         out = self._reply(reply)
         out.awaiting, out.undo = awaiting, undo
         return out
 
     def _respond(
-        self, text: str, frame: np.ndarray | None, conv: Conversation, gesture: Pointing
+        self, text: str, frame: np.ndarray | None, conv: Conversation, gesture: Pointing, stream: str | None = None
     ) -> tuple[Reply, str | None]:
         """One utterance in a conversation (the lock held), and the undo token of what it removed."""
         risky = at_risk(self.agent, parse(text), conv)
         copies = self.agent.removed_copies(risky) if 0 < len(risky) <= MAX_UNDOABLE else []
-        reply = self.agent.respond(text, frame, source="web", conversation=conv, **gesture)
+        reply = self.agent.respond(text, frame, source="web", conversation=conv, stream=stream, **gesture)
         if "store" in reply.actions:
             self.trash.clear()
         undo = None

@@ -53,7 +53,10 @@ class LiveSession:
     (or ``"teach": LABEL`` instead of text, for the "This is a ..." button), optionally with
     ``"x"`` and ``"y"`` or ``"box": "x0,y0,x1,y1"`` (pointing, in pixels of the image),
     ``{"type": "frame", "id": n, "image": DATA_URL}``; ``"camera": "server"`` instead of an
-    image uses the server's camera.
+    image uses the server's camera. ``"live": true`` with an image says it is a frame of the
+    page's live camera (not a picture it shows): the live guess and "What is this?" then read
+    this socket's last frames of the same object (Agent.recognise's stream; a live server camera
+    always has its own).
     Server -> client: ``{"type": "reply", "id": n, "utterance": "...", "reply": {...}}``,
     ``{"type": "predictions", "id": n, "predictions": [...]}``,
     ``{"type": "error", "id": n, "status": 400, "message": "..."}``.
@@ -194,14 +197,19 @@ class LiveSession:
         except (WebSocketDisconnect, RuntimeError):
             pass
 
+    def stream(self, msg: dict[str, Any]) -> str | None:
+        """The agent's stream key of a message's image: this socket's session when the page says it is a frame
+        of its live camera, else None (a picture shown, one frame)."""
+        return f"page:{self.session}" if msg.get("live") is True else None
+
     async def frame(self, mid: object, msg: dict[str, Any]) -> None:
         service, image, from_camera = self.service, msg.get("image", ""), msg.get("camera") == "server"
 
         def answer() -> dict[str, Any]:
             if from_camera:
-                return service.recognise(service.camera_frame()).model_dump(mode="json")
+                return service.recognise_camera().model_dump(mode="json")
             return service.recognise_image(
-                data_url_bytes(image, service.settings.max_image_bytes), name="the frame"
+                data_url_bytes(image, service.settings.max_image_bytes), name="the frame", stream=self.stream(msg)
             ).model_dump(mode="json")
 
         await self.send({"type": "predictions", "id": mid, **await run_in_threadpool(answer)})
@@ -218,7 +226,13 @@ class LiveSession:
             pointing = pointing_fields(msg.get("x"), msg.get("y"), msg.get("box"))
             data = data_url_bytes(image, service.settings.max_image_bytes) if image else None
             return service.chat(
-                text, data, camera=from_camera, name="the frame", pointing=pointing, session=self.session
+                text,
+                data,
+                camera=from_camera,
+                name="the frame",
+                pointing=pointing,
+                session=self.session,
+                stream=self.stream(msg),
             ).model_dump(mode="json")
 
         reply = await run_in_threadpool(answer)

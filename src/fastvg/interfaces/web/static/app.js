@@ -381,8 +381,10 @@ async function predictionLoop() {
     const t0 = performance.now();
     // live guesses give way to utterances: the reply the tutor waits for comes first
     if (state.learned > 0 && state.wsReady && state.chatsInFlight === 0 && sourceElement()) {
+      // live: a frame of the page's camera (not a picture it shows), recognised with its last frames of the object
       const frame = state.source === "server" ? { camera: "server" }
-                                              : { image: captureFrame(LIVE_SIDE, "image/jpeg", true) };
+                                              : { image: captureFrame(LIVE_SIDE, "image/jpeg", true),
+                                                  live: state.source === "camera" };
       try {
         const msg = await wsRequest({ type: "frame", ...frame }, 10000);
         state.predictions = msg.predictions;
@@ -492,7 +494,7 @@ async function say(payload, shown) {
   const userEl = shown ? addMessage("user", shown) : null;
   state.chatsInFlight += 1;
   try {
-    const where = state.source === "server" ? { camera: "server" } : { image };
+    const where = state.source === "server" ? { camera: "server" } : { image, live: state.source === "camera" };
     const msg = await wsRequest({ type: "chat", ...payload, ...where, ...pointing });
     const r = msg.reply;
     state.lastReply = r;

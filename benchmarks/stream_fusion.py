@@ -87,7 +87,7 @@ def episode(
     for v, k in enumerate(order):
         lbl, frames = visits[k]
         for i, f in enumerate(frames):
-            recent = (recent + [f])[-TRACK_FRAMES:]
+            recent = [*recent, f][-TRACK_FRAMES:]
             rows = {"single": (f, 1), "no gate": (np.mean(recent, axis=0), len(recent))}
             same_visit = frames[max(0, i - TRACK_FRAMES + 1) : i + 1]
             rows["oracle"] = (np.mean(same_visit, axis=0), len(same_visit))
@@ -142,8 +142,8 @@ def main() -> None:
     t0 = time.perf_counter()
     print(
         f"{args.encoder}, prototype head, {args.ways}-way, {args.episodes} episodes, visits of {args.visit} frames "
-        f"{args.interval:g} s apart, rate {args.rate:g}; accuracy % (95% CI) per frame | at the first frame after a switch | "
-        "frames fused % | switch frames fused %"
+        f"{args.interval:g} s apart, rate {args.rate:g}; accuracy % (95% CI) per frame | "
+        "at the first frame after a switch | frames fused % | switch frames fused %"
     )
     for root in args.sets.split(","):
         for shots in (int(k) for k in args.shots.split(",")):
@@ -152,7 +152,8 @@ def main() -> None:
             for m in MODES:
                 r = table[m]
                 print(
-                    f"{Path(root).name:14s} {shots}-shot  {m:27s} {100 * r['right']:5.1f} ({100 * r['right_ci95']:.1f}) "
+                    f"{Path(root).name:14s} {shots}-shot  {m:27s} "
+                    f"{100 * r['right']:5.1f} ({100 * r['right_ci95']:.1f}) "
                     f"| {100 * r['switch_right']:5.1f} ({100 * r['switch_right_ci95']:.1f}) "
                     f"| {100 * r['fused']:5.1f} | {100 * r['switch_fused']:5.1f}",
                     flush=True,

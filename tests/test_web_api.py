@@ -551,7 +551,7 @@ def test_frames_in_use_at_once_are_bounded_over_all_clients():
 
     running, peak, guard = 0, 0, threading.Lock()
 
-    def recognise(frame):
+    def recognise(frame, stream=None):
         nonlocal running, peak
         with guard:
             running += 1

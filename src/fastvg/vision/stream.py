@@ -161,7 +161,7 @@ class SameObjectGate:
         centre = x.mean(axis=0)
         z = _unit(x - centre)
         i, j = np.triu_indices(x.shape[0], k=1)
-        cos = np.einsum("nd,nd->n", z[i], z[j])
+        cos = (z @ z.T)[i, j]  # every pair once: (n, n) floats, not (pairs, dim)
         same = names[i] == names[j]
         threshold = float(np.quantile(cos[~same], 1.0 - rate))
         same_rate = float(np.mean(cos[same] >= threshold)) if same.any() else float("nan")

@@ -40,9 +40,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from fastvg.config import DEFAULT_ENCODER
+from fastvg.config import DEFAULT_ENCODER, TIERS
 from fastvg.experiments.datasets import load_imagefolder
 from fastvg.fewshot.base import create_head
+from fastvg.fewshot.calibration import fit_confidence
 from fastvg.fewshot.evaluation import mean_ci95
 from fastvg.vision.stream import ADMIT_RATE, TRACK_FRAMES, FrameTrack, SameObjectGate
 
@@ -59,8 +60,10 @@ def episode(
     rng: np.random.Generator,
     ways: int,
     rate: float = ADMIT_RATE,
+    tiers: bool = False,
 ) -> dict[str, dict[str, list[float]]]:
-    """One memory and one stream: per mode, per-frame rightness, rightness at switches, fused, fused at switches."""
+    """One memory and one stream: per mode, per-frame rightness, rightness at switches, fused, fused at switches
+    (and with tiers, per tier "sure" / "likely": rightness of the frames the memory's confidence model answers so)."""
     labels = sorted(feats)
     chosen = sorted(rng.choice(labels, size=min(ways, len(labels)), replace=False).tolist())
     support, support_labels, visits = [], [], []
@@ -75,6 +78,7 @@ def episode(
     x = np.stack(support)
     head = create_head("prototype").fit(x, support_labels)
     classes = np.asarray(head.classes_)
+    confidence = fit_confidence(lambda: create_head("prototype"), x, support_labels) if tiers else None
     gates = {
         "gate": SameObjectGate.from_examples(x, support_labels, rate),
         "gate, no same-label check": SameObjectGate.from_examples(x, support_labels, rate, check_same=False),
@@ -94,9 +98,14 @@ def episode(
             for m, gate in gates.items():
                 fused = tracks[m].add(f, gate, at=t)
                 rows[m] = (fused.features, fused.frames)
-            names = classes[np.argmax(head.predict_proba(np.stack([rows[m][0] for m in MODES])), axis=1)]
-            for m, name in zip(MODES, names):
+            proba = head.predict_proba(np.stack([rows[m][0] for m in MODES]))
+            names = classes[np.argmax(proba, axis=1)]
+            conf = confidence.confidence(proba).max(axis=1) if confidence is not None else None
+            for k, (m, name) in enumerate(zip(MODES, names)):
                 right, fused_n = float(name == lbl), float(rows[m][1] > 1)
+                if conf is not None:
+                    tier = confidence.tier(float(conf[k]))  # type: ignore[union-attr]
+                    out[m].setdefault(tier, []).append(right)
                 out[m]["right"].append(right)
                 out[m]["fused"].append(fused_n)
                 if i == 0 and v > 0:  # the first frame after a switch of objects
@@ -110,10 +119,14 @@ def run_set(root: str, shots: int, args: argparse.Namespace) -> dict[str, dict[s
     data = load_imagefolder(root, args.encoder)
     rng = np.random.default_rng(args.seed)
     per_episode: dict[str, dict[str, list[float]]] = {m: {} for m in MODES}
+    pooled: dict[str, dict[str, list[float]]] = {m: {} for m in MODES}  # the tiers' answers over all episodes
     for _ in range(args.episodes):
-        ep = episode(data.features, shots, args.visit, args.interval, rng, args.ways, args.rate)
+        ep = episode(data.features, shots, args.visit, args.interval, rng, args.ways, args.rate, args.tiers)
         for m in MODES:
             for key, values in ep[m].items():
+                if key in TIERS:
+                    pooled[m].setdefault(key, []).extend(values)
+                    continue
                 per_episode[m].setdefault(key, []).append(float(np.mean(values)) if values else float("nan"))
     table: dict[str, dict[str, float]] = {}
     for m in MODES:
@@ -121,6 +134,9 @@ def run_set(root: str, shots: int, args: argparse.Namespace) -> dict[str, dict[s
         for key, values in per_episode[m].items():
             mean, ci = mean_ci95(np.array(values))
             row[key], row[key + "_ci95"] = mean, ci
+        frames = sum(len(v) for v in pooled[m].values())
+        for tier, values in pooled[m].items():
+            row[f"{tier}_right"], row[f"{tier}_share"] = float(np.mean(values)), len(values) / frames
         table[m] = row
     return table
 
@@ -134,6 +150,12 @@ def main() -> None:
     ap.add_argument("--interval", type=float, default=0.2, help="seconds between frames (default 0.2: 5 a second)")
     ap.add_argument("--episodes", type=int, default=50, help="memories and streams per set and K (default 50)")
     ap.add_argument("--rate", type=float, default=ADMIT_RATE, help=f"the gate's rate (default {ADMIT_RATE})")
+    ap.add_argument(
+        "--tiers",
+        action="store_true",
+        help="also fit the memory's confidence model (as the agent does) and report how often its "
+        '"This is" and "I think" answers are right, alone and fused',
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--encoder", default=DEFAULT_ENCODER)
     ap.add_argument("--out", default=None, help="write the results as JSON here")
@@ -155,7 +177,12 @@ def main() -> None:
                     f"{Path(root).name:14s} {shots}-shot  {m:27s} "
                     f"{100 * r['right']:5.1f} ({100 * r['right_ci95']:.1f}) "
                     f"| {100 * r['switch_right']:5.1f} ({100 * r['switch_right_ci95']:.1f}) "
-                    f"| {100 * r['fused']:5.1f} | {100 * r['switch_fused']:5.1f}",
+                    f"| {100 * r['fused']:5.1f} | {100 * r['switch_fused']:5.1f}"
+                    + "".join(
+                        f" | {t} {100 * r[f'{t}_right']:5.1f}% right on {100 * r[f'{t}_share']:4.1f}%"
+                        for t in ("sure", "likely")
+                        if f"{t}_right" in r
+                    ),
                     flush=True,
                 )
     print(f"{time.perf_counter() - t0:.0f} s")

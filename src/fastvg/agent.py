@@ -703,6 +703,7 @@ class Agent:
         """
         if stream is None or not self.settings.stream_fusion or seen.box is not None:
             return seen
+        self._ensure_model()  # a lazy agent's first frame is judged by the memory's gate too
         gate = self._same_object_gate()
         with self._tracks_lock:
             track = self._tracks.pop(stream, None) or FrameTrack()

@@ -9,9 +9,11 @@ better than one frame (docs/accuracy.md, "Evidence from the stream").
   frames (about the memory's mean, as the head centres) against the cosines
   between the memory's examples of *different* labels; the threshold is the
   quantile of those that admits a different object at :data:`ADMIT_RATE`
-  (a rate, not a constant fitted to a data set). A memory too small to say
-  (fewer than 2 labels with 2 examples), or whose own same-label pairs clear
-  the threshold no more often than different-label pairs, gets no gate: no fusion.
+  (a rate, not a constant fitted to a data set); each pair's cosine is taken
+  about the mean of the other labels' examples, as a frame the memory never
+  saw would be. A memory too small to say (fewer than 3 labels, or than 2
+  labels with 2 examples), or whose own same-label pairs clear the threshold
+  no more often than different-label pairs, gets no gate: no fusion.
 - :class:`FrameTrack`: one camera's last frames (at most :data:`TRACK_FRAMES`,
   none older than :data:`TRACK_SECONDS`); a new frame is fused with the
   newest earlier frames the gate says show the same object (the first that
@@ -120,6 +122,37 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return np.asarray(x / np.maximum(n, 1e-12), dtype=np.float32)
 
 
+def pair_cosines(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The cosine of every pair of rows (i < j) about the mean of the rows of the other labels, and whether the
+    pair has one label: (cosines, same), both (n (n - 1) / 2,). Pairs whose labels leave no other row are left out.
+
+    From the Gram matrix and per-label sums (no (pairs, dim) array): with T = the sum of the rows of neither
+    label and m their number, c = T / m and cos = (x_i.x_j - c.(x_i + x_j) + c.c) / (|x_i - c| |x_j - c|).
+    """
+    x = np.asarray(features, dtype=np.float64)
+    names, y = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
+    sums = np.zeros((names.size, x.shape[1]))
+    np.add.at(sums, y, x)
+    counts = np.bincount(y, minlength=names.size).astype(np.float64)
+    total, n = x.sum(axis=0), float(x.shape[0])
+    gram, q, qs = x @ x.T, x @ sums.T, x @ total  # x_i.x_j, x_i.S_l, x_i.S
+    h, hs, ss = sums @ sums.T, sums @ total, float(total @ total)  # S_a.S_b, S_a.S, S.S
+    i, j = np.triu_indices(x.shape[0], k=1)
+    a, b = y[i], y[j]
+    same = a == b
+    other = np.where(same, 0.0, 1.0)  # label b counts as a second label to leave out only when it is another
+    m = n - counts[a] - other * counts[b]
+    keep = m > 0
+    i, j, a, b, same, other, m = i[keep], j[keep], a[keep], b[keep], same[keep], other[keep], m[keep]
+    ic = (qs[i] - q[i, a] - other * q[i, b]) / m  # x_i.c
+    jc = (qs[j] - q[j, a] - other * q[j, b]) / m
+    cc = (ss + h[a, a] - 2 * hs[a] + other * (h[b, b] - 2 * hs[b] + 2 * h[a, b])) / m**2  # |T|^2 / m^2
+    ni = np.maximum(gram[i, i] - 2 * ic + cc, 1e-24)
+    nj = np.maximum(gram[j, j] - 2 * jc + cc, 1e-24)
+    cos = (gram[i, j] - ic - jc + cc) / np.sqrt(ni * nj)
+    return cos.astype(np.float32), same
+
+
 @dataclass(frozen=True)
 class SameObjectGate:
     """Whether two frames show the same object, from what one memory's examples look like.
@@ -142,12 +175,17 @@ class SameObjectGate:
 
         threshold: the (1 - rate) quantile of the cosines between examples of
         different labels, so a different object is admitted at about that rate.
-        None (no fusion) with fewer than 2 labels of at least 2 examples (no
-        picture of what one object seen twice looks like), or when the memory's
-        same-label pairs reach the threshold no more often than its
+        Each pair's cosine is taken about the mean of the *other* labels'
+        examples (pair_cosines): about a mean that holds the two labels, their
+        examples lie on opposite sides of it by construction (with 2 labels
+        every such cosine is negative), which a frame of a new place or a new
+        object is not. None (no fusion) with fewer than 3 labels (no other
+        label to centre on), with fewer than 2 labels of at least 2 examples
+        (no picture of what one object seen twice looks like), or when the
+        memory's same-label pairs reach the threshold no more often than its
         different-label pairs do (the cosine cannot tell its objects apart).
-        check_same=False drops both same-label conditions (2 labels suffice):
-        for measurements of one-shot memories only, the agent always checks.
+        check_same=False drops both same-label conditions: for measurements of
+        one-shot memories only, the agent always checks.
         """
         if not 0.0 < rate < 1.0:
             raise ValueError(f"rate must be in (0, 1), got {rate}")
@@ -156,18 +194,14 @@ class SameObjectGate:
         if x.ndim != 2 or x.shape[0] != names.shape[0]:
             raise ValueError(f"features {x.shape} and {names.shape[0]} labels do not match")
         _, counts = np.unique(names, return_counts=True)
-        if counts.size < 2 or (check_same and int(np.sum(counts >= 2)) < 2):
+        if counts.size < 3 or (check_same and int(np.sum(counts >= 2)) < 2):
             return None
-        centre = x.mean(axis=0)
-        z = _unit(x - centre)
-        i, j = np.triu_indices(x.shape[0], k=1)
-        cos = (z @ z.T)[i, j]  # every pair once: (n, n) floats, not (pairs, dim)
-        same = names[i] == names[j]
+        cos, same = pair_cosines(x, names)
         threshold = float(np.quantile(cos[~same], 1.0 - rate))
         same_rate = float(np.mean(cos[same] >= threshold)) if same.any() else float("nan")
         if check_same and same_rate <= rate:
             return None
-        return cls(centre.astype(np.float32), threshold, same_rate)
+        return cls(x.mean(axis=0).astype(np.float32), threshold, same_rate)
 
     def cosines(self, features: np.ndarray, others: np.ndarray) -> np.ndarray:
         """Cosine (about the centre) of one frame's features with each row of others."""

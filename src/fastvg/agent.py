@@ -297,7 +297,8 @@ class Agent:
         self._recent_lock = threading.Lock()
         self._tracks: OrderedDict[str, FrameTrack] = OrderedDict()  # each camera stream's last frames
         self._tracks_lock = threading.Lock()
-        self._gate: tuple[_Model, SameObjectGate | None] | None = None  # the same-object gate of a model
+        #: the same-object gate and the (example id, label) rows it was read from
+        self._gate: tuple[tuple[tuple[int, str], ...], SameObjectGate | None] | None = None
         self._head_lock = threading.Lock()  # held while a head is updated in place or used to predict
         self._model = _Model(None)
         self._support = _Support(1)
@@ -678,18 +679,23 @@ class Agent:
     def _same_object_gate(self) -> SameObjectGate | None:
         """The gate that tells whether two frames show the same object, from the memory's examples as they are
         now (fastvg.vision.stream.SameObjectGate, on the frame features of the bounded sample the view choice
-        reads); computed once per fitted model, None when the memory is too small to say."""
-        model, cached = self._model, self._gate
-        if cached is not None and cached[0] is model:
-            return cached[1]
+        reads: each label's earliest examples, at most 600 rows); None when the memory is too small to say.
+
+        Computed again only when that sample changes (a new label, a label's first examples, a forget or a
+        rename; up to about 0.1 s at 600 rows), not for every example stored beyond it."""
+        if self._model.head is None:
+            return None
         sup = self._support
-        n = sup.n  # the rows there now: learning in another thread may append meanwhile
+        x = sup.x  # the rows there now: learning in another thread may append (or forget) meanwhile
+        n = min(x.shape[0], len(sup.labels), len(sup.ids))
         labels, ids = list(sup.labels[:n]), list(sup.ids[:n])
-        gate = None
-        if model.head is not None and n:
-            rows = sample_rows(labels, ids)
-            gate = SameObjectGate.from_examples(sup.x[rows], [labels[r] for r in rows])
-        self._gate = (model, gate)
+        rows = sample_rows(labels, ids)
+        key = tuple((ids[r], labels[r]) for r in rows)
+        cached = self._gate
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        gate = SameObjectGate.from_examples(x[rows], [labels[r] for r in rows]) if len(rows) else None
+        self._gate = (key, gate)
         return gate
 
     def _evidence(self, seen: _Frame, stream: str | None) -> _Frame:

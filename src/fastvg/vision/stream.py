@@ -196,7 +196,7 @@ class SameObjectGate:
         _, counts = np.unique(names, return_counts=True)
         if counts.size < 3 or (check_same and int(np.sum(counts >= 2)) < 2):
             return None
-        cos, same = pair_cosines(x, names)
+        cos, same = pair_cosines(x, names.tolist())
         threshold = float(np.quantile(cos[~same], 1.0 - rate))
         same_rate = float(np.mean(cos[same] >= threshold)) if same.any() else float("nan")
         if check_same and same_rate <= rate:

@@ -113,7 +113,7 @@ TRACK_SECONDS = 2.0
 #: The share of the memory's different-label example pairs whose cosine reaches the gate's threshold: how often
 #: two different objects would be taken for one, so how often a swap of objects drags the old one into the new
 #: one's answer. "Rarely": 1 in 100 (benchmarks/stream_fusion.py: at 1 % the first frame after a swap loses at
-#: most about a point on every set measured, at 5 % up to five), a rate, not a cosine fitted to a data set.
+#: most 0.4 points on every set measured, at 5 % up to 2.7), a rate, not a cosine fitted to a data set.
 ADMIT_RATE = 0.01
 
 

@@ -11,7 +11,7 @@ better than one frame (docs/accuracy.md, "Evidence from the stream").
   quantile of those that admits a different object at :data:`ADMIT_RATE`
   (a rate, not a constant fitted to a data set); each pair's cosine is taken
   about the mean of the other labels' examples, as a frame the memory never
-  saw would be. A memory too small to say (fewer than 3 labels, or than 2
+  saw would be. A memory too small to say (fewer than 3 labels, or fewer than 2
   labels with 2 examples), or whose own same-label pairs clear the threshold
   no more often than different-label pairs, gets no gate: no fusion.
 - :class:`FrameTrack`: one camera's last frames (at most :data:`TRACK_FRAMES`,

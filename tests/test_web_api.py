@@ -317,7 +317,19 @@ def test_recognition_does_not_wait_for_mutations(serve):
 def test_websocket_chat_and_live_predictions(serve, encoder):
     from websockets.sync.client import connect
 
-    url, agent, _ = serve(encoder=encoder)  # frame 5 must still be encoding when frame 6 arrives: the real encoder
+    class Slowed:
+        """The real encoder, made slow on demand: frame 5 must still be encoding when frame 6 arrives, however
+        fast the machine encodes."""
+
+        def __init__(self, base) -> None:
+            self.base, self.name, self.dim, self.delay = base, base.name, base.dim, 0.0
+
+        def encode(self, images):
+            time.sleep(self.delay)
+            return self.base.encode(images)
+
+    slowed = Slowed(encoder)
+    url, agent, _ = serve(encoder=slowed)
     with httpx.Client(base_url=url, timeout=60) as c:
         teach(c, labels=("apple", "laptop"))
 
@@ -333,6 +345,7 @@ def test_websocket_chat_and_live_predictions(serve, encoder):
         ws.send(json.dumps({"type": "frame", "id": 4, "image": "data:image/png;base64,!!!"}))
         got[4] = json.loads(ws.recv())
         # one live frame in flight per socket: a frame sent before the answer to the one before is refused
+        slowed.delay = 0.5
         ws.send(json.dumps({"type": "frame", "id": 5, "image": data_url("laptop", 8)}))
         ws.send(json.dumps({"type": "frame", "id": 6, "image": data_url("laptop", 7)}))
         later = {m["id"]: m for m in (json.loads(ws.recv()) for _ in range(2))}

@@ -53,9 +53,11 @@ def feature_key(encoder: Encoder) -> str:
     """The name an encoder's features are stored and cached under (memory, feature cache, snapshots).
 
     Its name, unless its features depend on more than the name says: an int8
-    model's features change with its quantisation recipe, so it keys them by
-    ``<name>@q<recipe>`` (attribute ``feature_key``), and a memory or cache made
-    under another recipe is encoded again instead of mixing old features with new.
+    model's features change with its quantisation recipe and with the CPU's int8
+    kernels, so it keys them by ``<name>@q<recipe>-<kernel fingerprint>``
+    (attribute ``feature_key``), and a memory or cache made under another recipe,
+    or on a machine whose kernels differ, is encoded again instead of mixing old
+    features with new.
     """
     key = getattr(encoder, "feature_key", None)
     return key if isinstance(key, str) and key else encoder.name

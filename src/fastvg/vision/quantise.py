@@ -51,6 +51,8 @@ SUFFIX = "-int8"
 #: Version of the quantisation recipe (calibration_frames and quantise_onnx): raise it when either changes
 #: what a quantised graph holds, so every cached int8 model is made again.
 QUANTISE_RECIPE_VERSION = 2
+#: Seed of the generated frame an int8 encoder's kernel fingerprint is read from (any fixed frame would do).
+FINGERPRINT_SEED = 1
 
 
 def calibration_frames(n: int = CALIBRATION_FRAMES, size: int = 224, seed: int = CALIBRATION_SEED) -> list[np.ndarray]:
@@ -186,8 +188,24 @@ class QuantisedEfficientNetLite(OnnxEfficientNetLite):
 
     @property
     def feature_key(self) -> str:
-        """Features are keyed by the quantisation recipe too (see fastvg.vision.encoders.feature_key)."""
-        return f"{self.name}@q{QUANTISE_RECIPE_VERSION}"
+        """Features are keyed by the quantisation recipe and by this machine's int8 kernels
+        (``<name>@q<recipe>-<kernel_fingerprint>``; see fastvg.vision.encoders.feature_key)."""
+        return f"{self.name}@q{QUANTISE_RECIPE_VERSION}-{self.kernel_fingerprint}"
+
+    @functools.cached_property
+    def kernel_fingerprint(self) -> str:
+        """What this machine's ONNX Runtime int8 kernels make of one fixed generated frame, as 8 hex digits.
+
+        int8 features depend on the CPU (VNNI or not: u8 x s8 products saturate differently), so a memory
+        or a feature cache moved to a machine whose kernels differ must not compare its stored features
+        with new ones: there the fingerprint differs, the key with it, and the stored images are encoded
+        again. The integer arithmetic is exact, so one machine always gives the same fingerprint; the
+        features are rounded to 1e-3 so that float noise between CPUs of one kernel family rarely splits
+        them (a split only costs an encode). One encode, the first time the key is asked for.
+        """
+        probe = calibration_frames(1, seed=FINGERPRINT_SEED)
+        features = np.round(self.encode(probe).astype(np.float64) * 1000.0).astype(np.int64)
+        return hashlib.sha256(features.tobytes()).hexdigest()[:8]
 
 
 def load_quantised_encoder(base: str, **options: object) -> QuantisedEfficientNetLite:

@@ -69,6 +69,8 @@ def test_an_int8_key_names_this_machines_kernels_and_is_stable() -> None:
     assert len(fp) == 8 and int(fp, 16) >= 0 and b.kernel_fingerprint == fp  # type: ignore[attr-defined]
     assert feature_key(a) == f"efficientnet-lite0-int8@q{QUANTISE_RECIPE_VERSION}-{fp}"
     assert feature_key(load_encoder("efficientnet-lite0-int8-flip")) == feature_key(a) + "-flip"
-    probe = "from fastvg.vision.encoders import load_encoder as l; print(l('efficientnet-lite0-int8').kernel_fingerprint)"
+    probe = (
+        "from fastvg.vision.encoders import load_encoder as l; print(l('efficientnet-lite0-int8').kernel_fingerprint)"
+    )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0 and out.stdout.strip() == fp, out.stderr

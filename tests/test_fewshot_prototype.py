@@ -209,3 +209,13 @@ def test_weighted_class_sums_match_a_plain_loop_on_any_grouping():
             np.testing.assert_allclose(got[j], want, rtol=1e-4, atol=1e-4)
 
     check()
+
+
+def test_dot_rows_splits_large_products_and_equals_the_plain_one():
+    from fastvg.fewshot.ops import SPLIT_ROWS, dot_rows
+
+    rng = np.random.default_rng(3)
+    for rows in (SPLIT_ROWS - 1, SPLIT_ROWS, 2 * SPLIT_ROWS + 1):
+        m = rng.random((rows, 64), dtype=np.float32)
+        for q in (rng.random((1, 64), dtype=np.float32), rng.random((7, 64), dtype=np.float32)):
+            np.testing.assert_allclose(dot_rows(q, m), q @ m.T, rtol=1e-6, atol=1e-6)

@@ -6,9 +6,39 @@ another head's module. NumPy only (no torch).
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+#: Rows of a matrix from which dot_rows splits a product over two threads. numpy's BLAS runs one thread in
+#: fastvg (fastvg/__init__.py: a second one only waits for a core in small products), but a frame against
+#: 10,000 prototypes reads 51 MB, which two cores read faster than one: 1.4 ms against 2.0 ms for one thread,
+#: 0.9 ms for BLAS's own two, on the idle 2-core machine (docs/speed.md).
+SPLIT_ROWS = 4096
+_TWO_CORES = (os.cpu_count() or 1) >= 2
+_split_pool: ThreadPoolExecutor | None = None
+_split_lock = threading.Lock()
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _split_pool
+    with _split_lock:
+        if _split_pool is None:
+            _split_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fastvg-dot")
+        return _split_pool
+
+
+def dot_rows(q: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """q @ m.T, the rows of a large m split over two threads (each product releases the GIL)."""
+    if m.shape[0] < SPLIT_ROWS or not _TWO_CORES:
+        return q @ m.T
+    half = m.shape[0] // 2
+    second = _pool().submit(np.matmul, q, m[half:].T)
+    first = q @ m[:half].T
+    return np.concatenate([first, second.result()], axis=1)
 
 
 def check_fit_input(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

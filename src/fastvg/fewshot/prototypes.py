@@ -40,6 +40,7 @@ from fastvg.fewshot.base import HeadBase, register_head
 from fastvg.fewshot.ops import (
     check_fit_input,
     class_means,
+    dot_rows,
     l2_normalise,
     open_set_gate,
     open_set_proba,
@@ -286,7 +287,7 @@ class PrototypeHead(HeadBase):
         # a batch whose candidates would gather more rows than there are prototypes reads them once instead
         # (the gather of n x top rows cost 120 ms for 500 held-out queries at 100 labels; exact is 10 ms)
         if top is None or raw.shape[0] <= top or qn.shape[0] * top >= raw.shape[0]:
-            return open_set_gate(qn @ raw.T, self.none_cosine, self.none_slope)
+            return open_set_gate(dot_rows(qn, raw), self.none_cosine, self.none_slope)
         candidates = self._column_order[np.argpartition(-closed_scores, top - 1, axis=1)[:, :top]]  # -> rows
         return open_set_gate(np.einsum("nd,nkd->nk", qn, raw[candidates]), self.none_cosine, self.none_slope)
 
@@ -294,7 +295,7 @@ class PrototypeHead(HeadBase):
         """Confidence per label (n, n_classes): closed-set softmax times the open-set gate."""
         self.check_fitted()
         q = self._queries(features)
-        cos = (l2_normalise(q - self.mean_) @ self.prototypes_.T)[:, self._column_order]
+        cos = dot_rows(l2_normalise(q - self.mean_), self.prototypes_)[:, self._column_order]
         return open_set_proba(self.scale_ * cos, None) * self.gate(q, cos)
 
     # ------------------------------------------------------------------ saving

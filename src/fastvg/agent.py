@@ -1019,8 +1019,11 @@ class Agent:
             return represent_region(model.view.view, views)  # crops are seen as grounding's regions are
 
         def support() -> tuple[np.ndarray, list[str], list[int]]:
-            n = sup.n  # a copy of the rows there now: learning in another thread may append meanwhile
-            return np.array(sup.head_rows(range(n))), list(sup.labels[:n]), list(sup.ids[:n])
+            n = sup.n  # the rows there now: learning in another thread may append meanwhile
+            # rows below n are never written again (an append writes row n, a forget makes a new buffer), so in
+            # the frame view a view of them is a snapshot: no copy of every row (0.9 s at 10,000 labels x 5)
+            x = sup.x[:n] if sup.view == "frame" else sup.head_rows(range(n))
+            return x, list(sup.labels[:n]), list(sup.ids[:n])
 
         key = (model.confidence, id(model.confidence), model.calibrated_rows, model.view.view)
         return self._regions.model(

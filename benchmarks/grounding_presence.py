@@ -41,12 +41,12 @@ import numpy as np
 
 from fastvg.agent import Agent
 from fastvg.experiments.datasets import imagefolder_paths
-from fastvg.experiments.scenes import compose_scene, teach_first_shots
+from fastvg.experiments.scenes import central_point, draw_scene, teach_first_shots
 from fastvg.grounding.detector import Scan, crop
 from fastvg.grounding.proposals import covers_several, propose
 from fastvg.grounding.types import Box, contains
 from fastvg.memory.labels import normalise_label
-from fastvg.vision.preprocess import MIN_SIDE, load_image
+from fastvg.vision.preprocess import MIN_SIDE
 
 SHOTS = 5
 PAD = 0.12
@@ -69,9 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     paths = {k: v for k, v in imagefolder_paths(args.dataset).items() if len(v) > SHOTS}
     labels = sorted(paths)
+    names = {lbl: normalise_label(lbl) for lbl in labels}
     rng = np.random.default_rng(args.seed)
     with tempfile.TemporaryDirectory() as tmp, Agent.open(Path(tmp) / "m") as agent:
-        teach_first_shots(agent, paths, SHOTS)
+        pool = teach_first_shots(agent, paths, SHOTS)
         model = agent.region_model  # the agent's region model, and its presence offsets with it
         head = agent.model.head
         assert head is not None
@@ -84,12 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         scenes = []
         for n in (2, 3, 4):
             for _ in range(args.scenes):
-                items = []
-                for c in rng.choice(len(labels), size=n, replace=False):
-                    lbl = labels[int(c)]
-                    p = paths[lbl][SHOTS:][int(rng.integers(len(paths[lbl]) - SHOTS))]
-                    items.append((normalise_label(lbl), load_image(p), str(p)))
-                sc = compose_scene(items, rng)
+                sc, _ = draw_scene(pool, names, n, rng)
                 h, w = sc.image.shape[:2]
                 boxes = [b for b in propose(sc.image) if b[2] - b[0] >= MIN_SIDE and b[3] - b[1] >= MIN_SIDE]
                 tight = [crop(sc.image, b) for b in boxes]
@@ -99,13 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                     "mirror": (feats([c[:, ::-1] for c in tight]), feats([c[:, ::-1] for c in truth])),
                     "padded": (feats([crop(sc.image, padded(b, w, h)) for b in boxes]), feats(truth)),
                 }
-                points = [
-                    (
-                        rng.uniform(o.box[0] + (o.box[2] - o.box[0]) / 4, o.box[2] - (o.box[2] - o.box[0]) / 4),
-                        rng.uniform(o.box[1] + (o.box[3] - o.box[1]) / 4, o.box[3] - (o.box[3] - o.box[1]) / 4),
-                    )
-                    for o in sc.objects
-                ]
+                points = [central_point(o.box, rng) for o in sc.objects]
                 proba = {k: (head.predict_proba(v[0]), head.predict_proba(v[1])) for k, v in views.items()}
                 proba["mirror averaged"] = tuple(  # type: ignore[assignment]
                     (a + b) / 2 for a, b in zip(proba["tight"], proba["mirror"])

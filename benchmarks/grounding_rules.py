@@ -38,7 +38,7 @@ import numpy as np
 from fastvg.agent import Agent
 from fastvg.config import DialogueSettings, capped_tier, tier_of
 from fastvg.experiments.datasets import imagefolder_paths
-from fastvg.experiments.scenes import compose_scene, teach_first_shots
+from fastvg.experiments.scenes import central_point, draw_scene, teach_first_shots
 from fastvg.fewshot.base import create_head
 from fastvg.fewshot.calibration import ConfidenceModel, fit_confidence
 from fastvg.fewshot.regions import calibration_rows, label_offsets, region_view, shifted
@@ -46,7 +46,7 @@ from fastvg.grounding.detector import TIER_RANK, Scan, crop, suppress
 from fastvg.grounding.proposals import covers_several, propose
 from fastvg.grounding.types import Box, Detection, contains
 from fastvg.memory.labels import normalise_label
-from fastvg.vision.preprocess import MIN_SIDE, load_image
+from fastvg.vision.preprocess import MIN_SIDE
 
 SHOTS = 5
 
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     settings = DialogueSettings()
     with tempfile.TemporaryDirectory() as tmp, Agent.open(Path(tmp) / "m") as agent:
-        teach_first_shots(agent, paths, SHOTS)
+        pool = teach_first_shots(agent, paths, SHOTS)
         enc, view = agent.encoder, agent.model
         x, ys, ids = np.asarray(view.support), list(view.support_labels), list(view.ids)
         head = view.head
@@ -107,13 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         scenes = []
         for n in (2, 3, 4):
             for _ in range(args.scenes):
-                chosen = rng.choice(len(labels), size=n, replace=False)
-                items = []
-                for c in chosen:
-                    lbl = labels[int(c)]
-                    p = paths[lbl][SHOTS:][int(rng.integers(len(paths[lbl]) - SHOTS))]
-                    items.append((names[lbl], load_image(p), str(p)))
-                sc = compose_scene(items, rng)
+                sc, _ = draw_scene(pool, names, n, rng)
                 h, w = sc.image.shape[:2]
                 boxes = [b for b in propose(sc.image) if b[2] - b[0] >= MIN_SIDE and b[3] - b[1] >= MIN_SIDE]
                 feats = {
@@ -122,13 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                     else np.zeros((0, enc.dim), dtype=np.float32)
                     for kind, f in (("tight", lambda b: b), ("square", lambda b, w=w, h=h: square(b, w, h)))
                 }
-                points = [
-                    (
-                        rng.uniform(o.box[0] + (o.box[2] - o.box[0]) / 4, o.box[2] - (o.box[2] - o.box[0]) / 4),
-                        rng.uniform(o.box[1] + (o.box[3] - o.box[1]) / 4, o.box[3] - (o.box[3] - o.box[1]) / 4),
-                    )
-                    for o in sc.objects
-                ]
+                points = [central_point(o.box, rng) for o in sc.objects]
                 scenes.append((sc, boxes, feats, points))
 
         configs = [

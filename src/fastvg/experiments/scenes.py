@@ -252,6 +252,46 @@ def teach_first_shots(
     return pool
 
 
+def draw_scene(
+    pool: dict[str, list[Path]],
+    names: dict[str, str],
+    n: int,
+    rng: np.random.Generator,
+    unusable: list[tuple[Path, str]] | None = None,
+) -> tuple[Scene, list[tuple[str, np.ndarray, str]]]:
+    """A scene of n distinct labels of the pool, each one of its images drawn at random, and its items.
+
+    names: each pool label as the scene calls it. A file that cannot be read leaves the pool (listed in
+    unusable) and another image of the label is drawn.
+    """
+    from fastvg.experiments.datasets import load_usable
+
+    skipped: list[tuple[Path, str]] = [] if unusable is None else unusable
+    labels = sorted(pool)
+    items = []
+    for c in rng.choice(len(labels), size=n, replace=False):
+        lbl = labels[int(c)]
+        frame = None
+        while frame is None and pool[lbl]:
+            p = pool[lbl][int(rng.integers(len(pool[lbl])))]
+            frame = load_usable(p, skipped)
+            if frame is None:
+                pool[lbl].remove(p)
+        if frame is None:
+            raise DatasetError(f"no readable image of {lbl} is left in the data set's scene pool")
+        items.append((names[lbl], frame, str(p)))
+    return compose_scene(items, rng), items
+
+
+def central_point(box: Sequence[float], rng: np.random.Generator) -> tuple[float, float]:
+    """A random point of the box's central half (a quarter of its width and height in from each side)."""
+    x0, y0, x1, y1 = box
+    return (
+        rng.uniform(x0 + (x1 - x0) / 4, x1 - (x1 - x0) / 4),
+        rng.uniform(y0 + (y1 - y0) / 4, y1 - (y1 - y0) / 4),
+    )
+
+
 def evaluate_scenes(
     dataset: str | Path,
     objects: Sequence[int] = (2, 3, 4),
@@ -309,10 +349,9 @@ def _evaluate_n(
     single_cache: dict[str, tuple[bool, bool]],
     unusable: list[tuple[Path, str]],
 ) -> SceneFigures:
-    from fastvg.experiments.datasets import load_usable
+    from fastvg.grounding.proposals import propose
 
     labels = sorted(pool)
-    from fastvg.grounding.proposals import propose
 
     located = in_box = iou_ok = proposed = true_named = 0
     det_total = det_right = obj_total = obj_found = 0
@@ -321,20 +360,7 @@ def _evaluate_n(
     false_found = false_asked = 0
     detect_s = 0.0
     for _ in progress(range(scenes), total=scenes, desc=f"{n}-object scenes", unit="scene"):
-        chosen = rng.choice(len(labels), size=n, replace=False)
-        items = []
-        for c in chosen:
-            lbl = labels[int(c)]
-            frame = None
-            while frame is None and pool[lbl]:  # a file that cannot be read leaves the pool
-                p = pool[lbl][int(rng.integers(len(pool[lbl])))]
-                frame = load_usable(p, unusable)
-                if frame is None:
-                    pool[lbl].remove(p)
-            if frame is None:
-                raise DatasetError(f"no readable image of {lbl} is left in the data set's scene pool")
-            items.append((names[lbl], frame, str(p)))
-        scene = compose_scene(items, rng)
+        scene, items = draw_scene(pool, names, n, rng, unusable)
         t0 = time.perf_counter()
         found = agent.detect(scene.image)
         detect_s += time.perf_counter() - t0
@@ -354,10 +380,7 @@ def _evaluate_n(
             seen_ok[o.label] = ok
             in_box += ok
             iou_ok += bool(best) and iou(best[0].box, o.box) >= 0.5
-            x0, y0, x1, y1 = o.box
-            px = rng.uniform(x0 + (x1 - x0) / 4, x1 - (x1 - x0) / 4)
-            py = rng.uniform(y0 + (y1 - y0) / 4, y1 - (y1 - y0) / 4)
-            reply = agent.respond("What is this?", scene.image, point=(px, py))
+            reply = agent.respond("What is this?", scene.image, point=central_point(o.box, rng))
             pointed_ok += reply.label == o.label
             pointed_n += 1
             if path not in single_cache:

@@ -84,10 +84,17 @@ def calibration_rows(labels: Sequence[str], ids: Sequence[int], max_views: int =
     by_label: dict[str, list[tuple[int, int]]] = {}
     for row, (lbl, i) in enumerate(zip(labels, ids)):
         by_label.setdefault(lbl, []).append((i, row))
-    per = max(MIN_PER_LABEL, max_views // max(1, len(by_label)))
-    order = sorted(by_label, key=_label_key)[: max(1, max_views // per)]
+    per, limit = per_label_and_labels(len(by_label), max_views)
+    order = sorted(by_label, key=_label_key)[:limit]
     rows = [row for lbl in order for _, row in sorted(by_label[lbl])[:per]]
     return np.asarray(sorted(rows), dtype=np.int64)
+
+
+def per_label_and_labels(n_labels: int, max_views: int = MAX_VIEWS) -> tuple[int, int]:
+    """calibration_rows' bounds for a memory of n_labels: each label's earliest examples taken, and the most
+    labels taken (those whose name's CRC-32 is smallest)."""
+    per = max(MIN_PER_LABEL, max_views // max(1, n_labels))
+    return per, max(1, max_views // per)
 
 
 def _label_key(label: str) -> tuple[int, str]:
@@ -102,10 +109,9 @@ def views_next_example(label: str, counts: Mapping[str, int], max_views: int = M
     what decides, and encodes whatever is missing.
     """
     n_labels = len(counts) + (label not in counts)
-    per = max(MIN_PER_LABEL, max_views // max(1, n_labels))
+    per, limit = per_label_and_labels(n_labels, max_views)
     if counts.get(label, 0) >= per:
         return False
-    limit = max(1, max_views // per)
     if n_labels <= limit:
         return True
     key = _label_key(label)

@@ -132,9 +132,9 @@ def sample_rows(labels: Sequence[str], ids: Sequence[int], max_rows: int = MAX_R
 
 def per_label_sampled(n_labels: int, max_rows: int = MAX_ROWS) -> int:
     """How many of each label's earliest examples sample_rows may read (a stored example beyond needs no view)."""
-    from fastvg.fewshot.regions import MIN_PER_LABEL
+    from fastvg.fewshot.regions import per_label_and_labels
 
-    return max(MIN_PER_LABEL, max_rows // max(1, n_labels))
+    return per_label_and_labels(n_labels, max_rows)[0]
 
 
 def loo_right(x: np.ndarray, labels: Sequence[str]) -> np.ndarray:

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -175,3 +176,35 @@ def test_read_only_check_racing_a_forget_is_not_damage(tmp_path, frames):
         assert rep.examples == 4  # the snapshot the check read
         assert len(rep.problems) == 1 and "desk_lamp" in rep.problems[0] and "missing" in rep.problems[0]
         assert sum("removed while checking" in m for m in rep.in_flight) == 3
+
+
+def test_a_read_only_open_waits_for_a_store_being_created(tmp_path, monkeypatch):
+    """A writer makes memory.sqlite3, then turns on WAL and writes the schema: a read-only open in between
+    (`memory list` beside a starting chat) waits for it, and says so in a line when it never comes."""
+    import threading
+
+    import fastvg.memory.store as store
+
+    monkeypatch.setattr(store, "READABLE_WAIT_S", 0.3)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "memory.sqlite3").touch()  # the file as the writer has just made it
+    with pytest.raises(FastvgError, match="cannot be read yet"):
+        Memory.open(empty, readonly=True)
+
+    monkeypatch.setattr(store, "READABLE_WAIT_S", 10.0)
+    later = tmp_path / "later"
+    later.mkdir()
+    (later / "memory.sqlite3").touch()
+
+    def create() -> None:
+        time.sleep(0.2)
+        Memory.open(later).close()  # WAL and the schema written into the file the reader has open
+
+    t = threading.Thread(target=create)
+    t.start()
+    try:
+        with Memory.open(later, readonly=True) as mem:
+            assert mem.labels() == {}
+    finally:
+        t.join()

@@ -53,6 +53,10 @@ from fastvg.vision.encoders import Encoder, feature_key
 from fastvg.vision.preprocess import encode_png, fit_within, image_hash, list_images, load_image, validate_frame
 
 SCHEMA_VERSION = 1
+#: Seconds a read-only open waits for a store another process is creating: the writer makes the file, then
+#: turns on WAL and writes the schema, and a read-only connection in between finds no tables, or a WAL
+#: index it may not build ("attempt to write a readonly database"). Creation takes milliseconds.
+READABLE_WAIT_S = 5.0
 #: Memories with at least this many examples keep a feature snapshot (below it SQLite alone is fast).
 SNAPSHOT_MIN_EXAMPLES = 2000
 #: Frames larger than this on their long side are stored downscaled (a camera frame is kept whole).
@@ -195,6 +199,24 @@ def memory_dir_state(directory: str | Path) -> str:
     return "memory" if set(names) <= MEMORY_NAMES else "other"
 
 
+def _wait_until_readable(conn: sqlite3.Connection, directory: Path) -> None:
+    """Return once a read-only connection can read the store's schema; FastvgError (and the connection
+    closed) when it still cannot after READABLE_WAIT_S."""
+    deadline = time.monotonic() + READABLE_WAIT_S
+    while True:
+        try:
+            conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+            return
+        except sqlite3.OperationalError as exc:
+            if time.monotonic() >= deadline:
+                conn.close()
+                raise FastvgError(
+                    f"The memory {directory} cannot be read yet ({exc}): another fastvg may be creating it. "
+                    "Try again in a moment."
+                ) from None
+            time.sleep(0.05)
+
+
 def _foreign(d: Path) -> str:
     """The refusal for a folder that holds other things and no memory."""
     with os.scandir(d) as entries:
@@ -255,6 +277,7 @@ class Memory:
             if not db.exists():
                 raise FastvgError(f"No memory at {d}: nothing has been taught there yet.")
             conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30, check_same_thread=False)
+            _wait_until_readable(conn, d)
             return cls(d, conn, None)
         try:
             d.mkdir(mode=0o700, parents=True, exist_ok=True)

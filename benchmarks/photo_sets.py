@@ -22,7 +22,19 @@ Writes ImageFolder trees under OUT (never into the repository):
 - ``shelf``: each SOTA image as the middle of a row of three products, cropped so the neighbours'
   edges show (other labels' images, drawn at random): crops of a shelf.
 
-Then, for each: ``fastvg simulate OUT/NAME --objects 20 --turns-per-object 12 --seed 0``.
+Two more sets owe nothing to SOTA: objects of other kinds, cut out (photos with an alpha channel) by the
+Tux Paint project (its stamps, GPL-2.0-or-later, Bill Kendrick and contributors; Debian's
+``tuxpaint-stamps-default``, read from ``--stamps``, default /usr/share/tuxpaint/stamps):
+
+- ``stamps-objects``: 20 stamps drawn at random (seed 0) among the photo-like ones, each seen 15 ways
+  (``stamp_view``: scaled, turned, placed, lit and mirrored at random on a random background): objects
+  the project never chose, shown to a camera;
+- ``stamps-kinds``: kinds of things as labels (the stamp folders with at least 8 photo-like stamps, as Tux
+  Paint files them: birds, flowers, fruit, ..., up to 12 stamps each), each stamp one view: a label is a kind seen as different objects, harder than an
+  object seen again.
+
+Then, for each: ``fastvg simulate OUT/NAME --objects 20 --turns-per-object 12 --seed 0`` (stamps-kinds:
+``--objects 15 --turns-per-object 8``, all it has).
 Every set is drawn with a fixed seed, so the same command writes the same images.
 SOTA: José Miguel Cano Santín (2019), CC BY 4.0.
 """
@@ -253,6 +265,101 @@ def omniglot_alphabet_tree(
             Image.fromarray(img).convert("RGB").save(dest / f"drawer{d:02d}.png")
 
 
+#: Where Debian's tuxpaint-stamps-default puts the Tux Paint stamps.
+STAMPS = Path("/usr/share/tuxpaint/stamps")
+#: How to get them where that package cannot be installed (one line, printed when they are missing).
+STAMPS_HOWTO = (
+    "apt-get install tuxpaint-stamps-default, or without root: apt-get download tuxpaint-stamps-default && "
+    "dpkg-deb -x tuxpaint-stamps_*.deb DIR, then --stamps DIR/usr/share/tuxpaint/stamps"
+)
+#: Stamp folders left out: letters, signs and shapes (not objects), cartoons, themes that mix kinds.
+STAMP_SKIP = ("symbols", "cartoon", "seasonal")
+#: Side of the frames the stamps are shown in (SOTA's).
+STAMP_FRAME = 224
+
+
+def photo_stamps(stamps: Path) -> list[Path]:
+    """The stamps that are cut-out objects: an alpha channel covering 5-97 % of the image, sides of 48 px or more."""
+    out = []
+    for f in sorted(stamps.rglob("*.png")):
+        rel = f.relative_to(stamps).as_posix()
+        if any(part in rel for part in STAMP_SKIP):
+            continue
+        im = Image.open(f)
+        if im.mode not in ("RGBA", "LA", "P") or min(im.size) < 48:
+            continue
+        cover = float((np.asarray(im.convert("RGBA"))[..., 3] > 128).mean())
+        if 0.05 < cover < 0.97:
+            out.append(f)
+    return out
+
+
+def stamp_label(path: Path) -> str:
+    """A stamp's file name as a label: "european-bear.png" -> "european bear", "7_uranus.png" -> "uranus"."""
+    words = path.stem.replace("_", " ").replace("-", " ").lower().split()
+    while len(words) > 1 and words[0].isdigit():  # Tux Paint's ordering prefixes
+        words = words[1:]
+    return " ".join(words)
+
+
+def stamp_view(stamp: Image.Image, rng: np.random.Generator, side: int = STAMP_FRAME) -> Image.Image:
+    """The cut-out stamp on a random background (scenes' kinds or a table top): its longer side 45-85 % of the
+    frame, turned up to 20 degrees, at a random place, lit 0.75-1.25, mirrored half the time, with sensor noise."""
+    sys.path.insert(0, str(REPO / "src"))
+    from fastvg.experiments.scenes import BACKGROUNDS, background
+
+    kind = int(rng.integers(len(BACKGROUNDS) + 1))
+    if kind == len(BACKGROUNDS):
+        frame = texture(side, rng)
+    else:
+        frame = Image.fromarray(background(BACKGROUNDS[kind], (side, side), rng))
+    obj = stamp.convert("RGBA")
+    if rng.random() < 0.5:
+        obj = ImageOps.mirror(obj)
+    obj = obj.rotate(float(rng.uniform(-20, 20)), resample=Image.BICUBIC, expand=True)
+    scale = rng.uniform(0.45, 0.85) * side / max(obj.size)
+    obj = obj.resize((max(1, round(obj.width * scale)), max(1, round(obj.height * scale))), Image.LANCZOS)
+    rgb = ImageEnhance.Brightness(obj.convert("RGB")).enhance(float(rng.uniform(0.75, 1.25)))
+    x = int(rng.integers(0, side - obj.width + 1))
+    y = int(rng.integers(0, side - obj.height + 1))
+    frame.paste(rgb, (x, y), obj.getchannel("A"))
+    arr = np.asarray(frame, dtype=np.float32) + rng.normal(0, 3, (side, side, 3))
+    return Image.fromarray(np.clip(arr, 0, 255).astype(np.uint8))
+
+
+def stamps_objects_tree(stamps: Path, out: Path, objects: int = 20, views: int = 15, seed: int = SEED) -> None:
+    rng = np.random.default_rng(seed)
+    found = photo_stamps(stamps)
+    chosen: dict[str, Path] = {}
+    for i in rng.permutation(len(found)):
+        chosen.setdefault(stamp_label(found[int(i)]), found[int(i)])  # two stamps of one name would be one label
+        if len(chosen) == objects:
+            break
+    for label, f in sorted(chosen.items()):
+        dest = out / "stamps-objects" / label
+        dest.mkdir(parents=True, exist_ok=True)
+        img = Image.open(f)
+        for v in range(views):
+            stamp_view(img, rng).save(dest / f"view{v:02d}.png")
+
+
+def stamps_kinds_tree(stamps: Path, out: Path, least: int = 8, most: int = 12, seed: int = SEED) -> None:
+    rng = np.random.default_rng(seed)
+    kinds: dict[Path, list[Path]] = {}
+    for f in photo_stamps(stamps):
+        kinds.setdefault(f.parent, []).append(f)
+    for folder, files in sorted(kinds.items()):
+        if len(files) < least:
+            continue
+        dest = out / "stamps-kinds" / folder.name.replace("_", " ")
+        dest.mkdir(parents=True, exist_ok=True)
+        for k in sorted(rng.choice(len(files), size=min(most, len(files)), replace=False)):
+            stamp_view(Image.open(files[int(k)]), rng).save(dest / f"{files[int(k)].stem}.png")
+
+
+#: The sets made from Tux Paint's stamps by one function of the stamps folder and the output folder.
+STAMP_SETS = {"stamps-objects": stamps_objects_tree, "stamps-kinds": stamps_kinds_tree}
+
 #: The sets made from SOTA by one function of the SOTA tree and the output folder.
 SOTA_SETS = {
     "table": table_tree,
@@ -267,6 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("out", type=Path)
     ap.add_argument("--sota", type=Path, default=DATA / "sota")
     ap.add_argument("--omniglot", type=Path, default=DATA / "omniglot")
+    ap.add_argument("--stamps", type=Path, default=STAMPS, help="the Tux Paint stamps folder (%(default)s)")
     ap.add_argument("--only", nargs="*", help="write only these sets (default: every set not yet written)")
     args = ap.parse_args(argv)
 
@@ -285,6 +393,13 @@ def main(argv: list[str] | None = None) -> int:
         omniglot_alphabet_tree(args.omniglot, args.out)
     if wanted("clusters"):
         cluster_images(args.out)
+    for name, make_stamps in STAMP_SETS.items():
+        if not wanted(name):
+            continue
+        if not args.stamps.is_dir():
+            print(f"{name}: no Tux Paint stamps at {args.stamps}; {STAMPS_HOWTO}", file=sys.stderr)
+            continue
+        make_stamps(args.stamps, args.out)
     print(f"photo sets written under {args.out}")
     return 0
 

@@ -30,8 +30,8 @@ Tux Paint project (its stamps, GPL-2.0-or-later, Bill Kendrick and contributors;
   (``stamp_view``: scaled, turned, placed, lit and mirrored at random on a random background): objects
   the project never chose, shown to a camera;
 - ``stamps-kinds``: kinds of things as labels (the stamp folders with at least 8 photo-like stamps, as Tux
-  Paint files them: birds, flowers, fruit, ..., up to 12 stamps each), each stamp one view: a label is a kind seen as different objects, harder than an
-  object seen again.
+  Paint files them: birds, flowers, fruit, ..., up to 12 stamps each), each stamp one view: a label is a
+  kind seen as different objects, harder than an object seen again.
 
 Then, for each: ``fastvg simulate OUT/NAME --objects 20 --turns-per-object 12 --seed 0`` (stamps-kinds:
 ``--objects 15 --turns-per-object 8``, all it has).

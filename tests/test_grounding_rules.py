@@ -20,8 +20,9 @@ from fastvg.fewshot.regions import (
     shifted,
     views_next_example,
 )
-from fastvg.grounding.detector import Scan
-from fastvg.grounding.types import contains
+from fastvg.grounding.detector import Scan, merge_parts
+from fastvg.grounding.relations import neighbour
+from fastvg.grounding.types import Detection, contains
 from grounding_fixtures import HueEncoder, object_image, open_taught_agent, scene
 
 KINDS = ("plain", "stripes", "checker")
@@ -134,6 +135,32 @@ def _scan_with(agent, image, rows, tier=None):
 def _bands(label: str, score: float) -> str:
     """Fixed tiers for testing the detector's rule apart from any memory's calibration."""
     return "sure" if score >= 0.9 else "likely" if score >= 0.6 else "unsure" if score >= 0.3 else "unknown"
+
+
+def test_overlapping_places_of_one_label_are_one_object_whose_centre_left_of_reads():
+    # the sun's two recognised halves: the right one alone would put the sun right of the vulture
+    vulture = Detection("vulture", 0.95, (130, 35, 336, 241), "sure")
+    halves = [
+        Detection("sun", 0.9, (197, 351, 312, 479), "sure"),
+        Detection("sun", 0.6, (141, 315, 243, 419), "likely"),
+    ]
+    rose = Detection("rose", 0.7, (418, 42, 535, 159), "likely")
+    merged = merge_parts([vulture, *halves, rose])
+    assert [d.label for d in merged] == ["vulture", "sun", "rose"]
+    sun = merged[1]
+    assert sun.box == (141, 315, 312, 479) and (sun.score, sun.tier) == (0.9, "sure")
+    assert neighbour(vulture, merged, "left") == sun
+    assert neighbour(vulture, merged, "right") == rose
+    # apart, or of different labels, they stay as they are; a union that meets a third box takes it in too
+    apart = [Detection("sun", 0.9, (0, 0, 10, 10)), Detection("sun", 0.8, (20, 0, 30, 10))]
+    assert merge_parts(apart) == apart
+    assert merge_parts([vulture, Detection("rose", 0.5, (300, 200, 400, 300))])[1].box == (300, 200, 400, 300)
+    chain = [
+        Detection("a", 0.9, (0, 0, 10, 10)),
+        Detection("a", 0.8, (20, 0, 30, 10)),
+        Detection("a", 0.7, (5, 0, 25, 10)),
+    ]
+    assert merge_parts(chain) == [Detection("a", 0.9, (0, 0, 30, 10))]
 
 
 def test_detect_names_likely_regions_or_its_one_best_guess(agent):

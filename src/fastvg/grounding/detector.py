@@ -136,6 +136,31 @@ def suppress(found: list[Detection], key: Callable[[Detection], tuple[float, ...
     return kept
 
 
+def union(a: Box, b: Box) -> Box:
+    """The smallest box holding both."""
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
+def merge_parts(found: list[Detection]) -> list[Detection]:
+    """Detections of one label whose boxes overlap, as one: their boxes' union, with the better one's label, score and
+    tier, in the order of the better one (found best first).
+
+    The proposals can split one object into parts that are each recognised (the halves of a picture, a cup and its
+    handle) and overlap too little for :func:`suppress` to drop either. Where, left of and right of read a box's
+    centre, which a part moves: on composed scenes of cut-out objects, a part of a neighbour "right of" the X whose
+    whole was left of it. Two places of one label that overlap are one object.
+    """
+    kept: list[Detection] = []
+    for d in found:
+        for i, k in enumerate(kept):
+            if k.label == d.label and intersection(k.box, d.box) > 0:
+                kept[i] = Detection(k.label, k.score, union(k.box, d.box), k.tier)
+                break
+        else:
+            kept.append(d)
+    return kept if len(kept) == len(found) else merge_parts(kept)  # a union may now overlap another
+
+
 def _as_is(label: str, scores: np.ndarray) -> np.ndarray:
     return scores
 
@@ -217,7 +242,7 @@ class Scan:
                 named = [whole] if whole is not None else []
         strong = [d for d in named if TIER_RANK.get(d.tier or "unknown", 0) >= TIER_RANK["likely"]]
         if strong:
-            return suppress(strong)
+            return merge_parts(suppress(strong))
         return suppress(named, key=_by_score)[:1]
 
     def locate(self, label: str) -> list[Detection]:
@@ -243,7 +268,7 @@ class Scan:
             score = float(self.presence(label, s[int(where[0]) : int(where[0]) + 1])[0]) if where.size else 0.0
             whole = _found(label, score, box, self.tier) if where.size else None
             found = [whole] if whole is not None else []
-        return suppress(found)
+        return merge_parts(suppress(found))
 
     def around(self, label: str) -> list[Detection]:
         """The label's best place first, then every other object detected: what a question about the label reads.

@@ -321,9 +321,15 @@ def test_evaluate_scenes_on_a_generated_folder(tmp_path):
         assert r.proposal_recall >= 0.8 and r.centre_in_box >= 0.8 and r.pointed_accuracy >= 0.8
         assert r.true_box_named >= 0.9
         assert r.single_accuracy == 1.0 and r.single_unchanged == 1.0
+        # the answer to "What is this?" names the top label, so it is right at most as often (alone, as pointed)
+        assert 0.0 < r.single_answered <= r.single_accuracy
         assert 0.0 <= r.detect_precision <= 1.0 and 0.0 <= r.detect_recall <= 1.0
         assert r.left_right is None or r.left_right >= 0.8
     assert set(report.as_dict()) >= {"dataset", "rows", "encoder"}
+    from fastvg.interfaces.scene_commands import markdown_table
+
+    table = markdown_table(report.as_dict()["rows"]).splitlines()
+    assert "| single answered |" in table[0] and all(line.count("|") == table[0].count("|") for line in table)
     assert parse_objects("2..4") == (2, 3, 4) and parse_objects("2,4") == (2, 4) and parse_objects("3") == (3,)
     for bad in ("0", "2..x", "", "9"):
         with pytest.raises(FastvgError, match="--objects"):

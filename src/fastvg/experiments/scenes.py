@@ -20,8 +20,10 @@ object's box, each object matched once), the share of objects for which the
 class-agnostic proposals hold a box with IoU >= 0.5, and the share whose
 crop at the true box the agent names right in a naming tier (at least
 "unsure"): what verification can at best keep, the accuracy of "What is this?" at a
-random point inside each object (its central half) beside the single-object
-accuracy (the same images recognised alone, whole) and the share of those
+random point inside each object (its central half: named right in a naming tier) beside the
+single-object accuracy (the same images recognised alone, whole: the top label, whatever its
+confidence) and *single answered* (the same images asked "What is this?" alone, named right in a
+naming tier: the pointed question's own rule, without the scene) and the share of those
 single images that "What is this?" without a point answers as a whole frame
 with the same label (grounding leaves them as they were), and the left / right
 answers ("What is left of the X?") scored whenever both objects are found (the
@@ -180,6 +182,7 @@ class SceneFigures:
     detect_ms: float
     false_locate: float = 0.0
     false_locate_asked: int = 0
+    single_answered: float = 0.0
 
 
 @dataclass
@@ -333,7 +336,7 @@ def evaluate_scenes(
                 f"it has {len(pool)}."
             )
         names = {lbl: normalise_label(lbl) for lbl in pool}
-        single_cache: dict[str, tuple[bool, bool]] = {}
+        single_cache: dict[str, tuple[bool, bool, bool]] = {}
         for n in objects:
             report.rows.append(_evaluate_n(agent, pool, names, n, scenes, rng, single_cache, unusable))
     return report
@@ -346,16 +349,17 @@ def _evaluate_n(
     n: int,
     scenes: int,
     rng: np.random.Generator,
-    single_cache: dict[str, tuple[bool, bool]],
+    single_cache: dict[str, tuple[bool, bool, bool]],
     unusable: list[tuple[Path, str]],
 ) -> SceneFigures:
+    from fastvg.experiments.simulate import named_label
     from fastvg.grounding.proposals import propose
 
     labels = sorted(pool)
 
     located = in_box = iou_ok = proposed = true_named = 0
     det_total = det_right = obj_total = obj_found = 0
-    pointed_ok = single_ok = pointed_n = unchanged = 0
+    pointed_ok = single_ok = single_answered = pointed_n = unchanged = 0
     lr_ok = lr_n = 0
     false_found = false_asked = 0
     detect_s = 0.0
@@ -381,7 +385,7 @@ def _evaluate_n(
             in_box += ok
             iou_ok += bool(best) and iou(best[0].box, o.box) >= 0.5
             reply = agent.respond("What is this?", scene.image, point=central_point(o.box, rng))
-            pointed_ok += reply.label == o.label
+            pointed_ok += named_label(agent, reply) == o.label
             pointed_n += 1
             if path not in single_cache:
                 top = agent.recognise(img, top=1)
@@ -389,9 +393,11 @@ def _evaluate_n(
                 single_cache[path] = (
                     bool(top) and top[0].label == o.label,
                     asked.box is None and bool(top) and asked.label == top[0].label,
+                    named_label(agent, asked) == o.label,
                 )
             single_ok += single_cache[path][0]
             unchanged += single_cache[path][1]
+            single_answered += single_cache[path][2]
         present = {o.label for o in scene.objects}
         for lbl in labels:
             if names[lbl] not in present:
@@ -427,4 +433,5 @@ def _evaluate_n(
         1000.0 * detect_s / max(scenes, 1),
         false_found / max(false_asked, 1),
         false_asked,
+        single_answered / max(pointed_n, 1),
     )

@@ -42,6 +42,7 @@ from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -54,9 +55,17 @@ from fastvg.vision.cache import FeatureCache, encode_frames
 from fastvg.vision.encoders import Encoder, load_encoder
 from fastvg.vision.preprocess import image_hash, list_images, load_image
 
+if TYPE_CHECKING:
+    from fastvg.agent import Agent, Reply
+
 ASK = "What is this?"
 #: Tiers in which the agent names a label ("I don't know" names none).
 NAMING = ("sure", "likely", "unsure")
+
+
+def named_label(agent: Agent, reply: Reply) -> str | None:
+    """The label an answer to "What is this?" names in a naming tier (at least "unsure"), or None ("I don't know")."""
+    return reply.label if (agent.state.tier or "unknown") in NAMING else None
 
 
 @dataclass(frozen=True)
@@ -292,7 +301,7 @@ def simulate(
                 t0 = time.perf_counter()
                 reply = agent.respond(ASK, frame)
                 tier = agent.state.tier or "unknown"
-                named = reply.label if tier in NAMING else None
+                named = named_label(agent, reply)
                 said: list[str] = []
                 if named == truth:
                     said.append("yes")

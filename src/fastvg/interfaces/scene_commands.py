@@ -61,9 +61,9 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
     """The figures of evaluate-scenes (SceneReport.as_dict()["rows"]) as a markdown table."""
     lines = [
         "| objects | scenes | proposals IoU >= 0.5 | true box named | centre in box | IoU >= 0.5 | "
-        "detect precision | detect recall | pointed naming | single-object | single unchanged | "
+        "detect precision | detect recall | pointed naming | single-object | single answered | single unchanged | "
         "left/right (asked) | false locate (asked) | detect ms |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         cells = [str(r["objects"]), str(r["scenes"])]
@@ -78,6 +78,7 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
                 "detect_recall",
                 "pointed_accuracy",
                 "single_accuracy",
+                "single_answered",
                 "single_unchanged",
             )
         ]

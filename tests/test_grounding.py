@@ -325,6 +325,8 @@ def test_evaluate_scenes_on_a_generated_folder(tmp_path):
         assert 0.0 < r.single_answered <= r.single_accuracy
         assert 0.0 <= r.detect_precision <= 1.0 and 0.0 <= r.detect_recall <= 1.0
         assert r.left_right is None or r.left_right >= 0.8
+        assert (r.left_right is None) == (r.left_right_true is None)
+        assert r.left_right is None or r.left_right <= r.left_right_true  # the nearest is on that side
     assert set(report.as_dict()) >= {"dataset", "rows", "encoder"}
     from fastvg.interfaces.scene_commands import markdown_table
 

@@ -163,6 +163,22 @@ def test_overlapping_places_of_one_label_are_one_object_whose_centre_left_of_rea
     assert merge_parts(chain) == [Detection("a", 0.9, (0, 0, 30, 10))]
 
 
+def test_left_of_is_true_of_every_object_on_that_side_and_nearest_of_one():
+    from fastvg.experiments.scenes import SceneObject, _on_side, _truth_neighbour
+
+    flower, sign, flag = (
+        SceneObject("yellow flower", (144, 256, 305, 417), "f.png"),
+        SceneObject("no entry sign", (160, 86, 290, 216), "s.png"),
+        SceneObject("red flag", (364, 260, 499, 395), "r.png"),
+    )
+    objects = [flower, sign, flag]
+    # the two stacked left of the flag are 206.5 and 207 pixels away along x: the nearest is one, both are left of it
+    assert _truth_neighbour(objects, flag, "left") is sign
+    assert _on_side(objects, flag, "left", "yellow flower") and _on_side(objects, flag, "left", "no entry sign")
+    assert not _on_side(objects, flag, "left", "red flag") and not _on_side(objects, flag, "right", "yellow flower")
+    assert not _on_side(objects, flag, "left", None)  # "I can't see anything left of the red flag."
+
+
 def test_detect_names_likely_regions_or_its_one_best_guess(agent):
     sc = scene(["red", "blue", "green"], seed=3, kind="plain")
     assert np.isfinite(agent.region_model.likely_at)  # this memory's regions can be "likely"

@@ -28,7 +28,10 @@ single images that "What is this?" without a point answers as a whole frame
 with the same label (grounding leaves them as they were), and the left / right
 answers ("What is left of the X?") scored whenever both objects are found (the
 X located, and its true neighbour named right among the regions the answer
-reads: what detect finds), and the *false locate* rate: ``locate(frame, label)`` for every taught label
+reads: what detect finds): *nearest* when the answer names the true nearest neighbour on that side
+(nearest along x, then in y: the agent's own rule, on the true boxes), *true* when its sentence is true
+of the scene (the object named lies on that side, nearest or not: two objects stacked one above the
+other are both left of a third), and the *false locate* rate: ``locate(frame, label)`` for every taught label
 that is not in the scene, the share that found it anyway (what "Where is the
 X?" answers with a place that holds no X).
 """
@@ -183,6 +186,8 @@ class SceneFigures:
     false_locate: float = 0.0
     false_locate_asked: int = 0
     single_answered: float = 0.0
+    #: "The Y is left of the X." true of the scene (Y's centre on that side of X's), Y the nearest or not
+    left_right_true: float | None = None
 
 
 @dataclass
@@ -228,6 +233,14 @@ def _truth_neighbour(objects: Sequence[SceneObject], anchor: SceneObject, side: 
     if not cands:
         return None
     return min(cands, key=lambda o: (abs((o.box[0] + o.box[2]) / 2 - ax), abs((o.box[1] + o.box[3]) / 2 - ay)))
+
+
+def _on_side(objects: Sequence[SceneObject], anchor: SceneObject, side: str, label: str | None) -> bool:
+    """Whether an object of the scene other than the anchor has this label and its centre on that side of the
+    anchor's: what makes "The Y is left of the X." true, nearest or not."""
+    ax = (anchor.box[0] + anchor.box[2]) / 2
+    sign = -1 if side == "left" else 1
+    return any(o is not anchor and o.label == label and sign * ((o.box[0] + o.box[2]) / 2 - ax) > 0 for o in objects)
 
 
 def teach_first_shots(
@@ -360,7 +373,7 @@ def _evaluate_n(
     located = in_box = iou_ok = proposed = true_named = 0
     det_total = det_right = obj_total = obj_found = 0
     pointed_ok = single_ok = single_answered = pointed_n = unchanged = 0
-    lr_ok = lr_n = 0
+    lr_ok = lr_true = lr_n = 0
     false_found = false_asked = 0
     detect_s = 0.0
     for _ in progress(range(scenes), total=scenes, desc=f"{n}-object scenes", unit="scene"):
@@ -414,6 +427,7 @@ def _evaluate_n(
                     continue
                 lr_n += 1
                 lr_ok += reply.label == truth.label
+                lr_true += _on_side(scene.objects, o, side, reply.label)
     agent.state = type(agent.state)()  # the pointed questions leave the dialogue awaiting a confirmation
     k = max(located, 1)
     return SceneFigures(
@@ -434,4 +448,5 @@ def _evaluate_n(
         false_found / max(false_asked, 1),
         false_asked,
         single_answered / max(pointed_n, 1),
+        lr_true / lr_n if lr_n else None,
     )

@@ -62,7 +62,7 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
     lines = [
         "| objects | scenes | proposals IoU >= 0.5 | true box named | centre in box | IoU >= 0.5 | "
         "detect precision | detect recall | pointed naming | single-object | single answered | single unchanged | "
-        "left/right (asked) | false locate (asked) | detect ms |",
+        "left/right nearest / true (asked) | false locate (asked) | detect ms |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -84,7 +84,7 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
         ]
         ms = float(r["detect_ms"])  # type: ignore[arg-type]
         cells += [
-            f"{_pct(r['left_right'])} ({r['left_right_asked']})",
+            f"{_pct(r['left_right'])} / {_pct(r.get('left_right_true'))} ({r['left_right_asked']})",
             f"{_pct(r['false_locate'])} ({r['false_locate_asked']})",
             f"{ms:.0f}",
         ]

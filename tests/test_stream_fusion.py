@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fastvg.vision.stream import TRACK_SECONDS, FrameTrack, SameObjectGate, pair_cosines
+from fastvg.vision.stream import (
+    ADMIT_RATE,
+    GATE_ROWS,
+    TRACK_SECONDS,
+    FrameTrack,
+    SameObjectGate,
+    gate_rows,
+    pair_cosines,
+)
 
 DIM = 32
 
@@ -61,6 +69,35 @@ def test_gate_threshold_is_the_rate_quantile_of_different_label_pairs():
         gate = SameObjectGate.from_examples(x, labels, rate=rate)
         assert gate is not None and np.allclose(gate.centre, x.mean(axis=0))
         assert np.mean(cos[~same] >= gate.threshold) == pytest.approx(rate, abs=0.01)
+
+
+@pytest.mark.parametrize(("n_labels", "shots", "spread"), [(60, 15, 0.9), (200, 5, 1.0), (5, 200, 1.2)])
+def test_a_large_memory_s_gate_is_read_from_a_sample_with_the_same_threshold(n_labels, shots, spread):
+    """Beyond GATE_ROWS rows the quantile is read from a fixed-seed sample of them (gate_rows: the pairs grow
+    with the square of the rows): on overlapping objects its threshold is close to the one of every pair, and a
+    different object is still admitted at about ADMIT_RATE among all of the memory's different-label pairs."""
+    rng = np.random.default_rng(n_labels)
+    n = n_labels * shots
+    x = (3 + rng.normal(0, 1, (n_labels, DIM))[np.arange(n) % n_labels] + rng.normal(0, spread, (n, DIM))).astype(
+        np.float32
+    )
+    labels = [f"l{i % n_labels}" for i in range(n)]
+    rows = gate_rows(labels)
+    assert len(rows) <= GATE_ROWS and len(set(np.asarray(labels)[rows])) == min(n_labels, GATE_ROWS // 2)
+    assert np.array_equal(rows, gate_rows(labels))  # a fixed seed: the same memory, the same gate
+    cos, same = pair_cosines(x, labels)
+    full = float(np.quantile(cos[~same], 1.0 - ADMIT_RATE))
+    gate = SameObjectGate.from_examples(x, labels)
+    assert gate is not None and np.allclose(gate.centre, x.mean(axis=0), atol=1e-5)
+    assert gate.threshold == pytest.approx(full, abs=0.02)
+    assert np.mean(cos[~same] >= gate.threshold) == pytest.approx(ADMIT_RATE, abs=0.004)
+
+
+def test_the_gate_sample_keeps_labels_with_two_examples_for_the_same_label_check():
+    labels = [f"one-shot {i}" for i in range(1000)] + ["a", "a", "b", "b"]
+    picked = [labels[r] for r in gate_rows(labels)]
+    assert picked.count("a") == picked.count("b") == 2 and len(picked) <= GATE_ROWS
+    assert gate_rows(labels[:GATE_ROWS]).tolist() == list(range(GATE_ROWS))  # small memories: every row
 
 
 def test_too_small_or_blind_memories_get_no_gate():

@@ -115,11 +115,43 @@ TRACK_SECONDS = 2.0
 #: one's answer. "Rarely": 1 in 100 (benchmarks/stream_fusion.py: at 1 % the first frame after a swap loses at
 #: most 0.4 points on every set measured, at 5 % up to 2.7), a rate, not a cosine fitted to a data set.
 ADMIT_RATE = 0.01
+#: Most example rows the gate's quantile is read from. The pairs grow with the square of the rows (600 rows:
+#: 180,000 pairs, 30 to 200 ms on the first live frame after the memory changed, a hitch at 30 frames a second);
+#: a fixed-seed sample of this many rows, a few of each label (gate_rows), reads the same quantile within about
+#: a tenth of a point of admitted rate (tests/test_stream_fusion.py) at a cost that stops growing (docs/speed.md).
+GATE_ROWS = 256
+#: Seed of that sample: the same memory gets the same gate.
+GATE_SEED = 0
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(x, axis=-1, keepdims=True)
     return np.asarray(x / np.maximum(n, 1e-12), dtype=np.float32)
+
+
+def gate_rows(labels: Sequence[str], max_rows: int = GATE_ROWS, seed: int = GATE_SEED) -> np.ndarray:
+    """The rows the gate reads: every row when there are at most max_rows, else a fixed-seed sample of them.
+
+    Per label, a random choice of max(2, max_rows // labels) of its rows, so same-label pairs remain; of the
+    labels, when they are more than that allows, a random choice of as many as fit, those with two rows or more
+    first (the same-label check needs them). Sorted row numbers.
+    """
+    n = len(labels)
+    if n <= max_rows:
+        return np.arange(n)
+    names, y = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
+    rng = np.random.default_rng(seed)
+    counts = np.bincount(y, minlength=names.size)
+    per = max(2, max_rows // names.size)
+    order = np.lexsort((rng.random(names.size), counts < 2))  # labels with two rows or more first, each in turn
+    chosen = np.zeros(names.size, dtype=bool)
+    chosen[order[: max(1, max_rows // per)]] = True
+    shuffled = rng.permutation(n)
+    by_label = shuffled[np.argsort(y[shuffled], kind="stable")]  # rows grouped by label, random within each
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rank = np.arange(n) - np.repeat(starts, counts)  # each row's place in its label's random order
+    keep = chosen[y[by_label]] & (rank < per)
+    return np.sort(by_label[keep])
 
 
 def pair_cosines(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -131,9 +163,9 @@ def pair_cosines(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarra
     """
     x = np.asarray(features, dtype=np.float64)
     names, y = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
-    sums = np.zeros((names.size, x.shape[1]))
-    np.add.at(sums, y, x)
     counts = np.bincount(y, minlength=names.size).astype(np.float64)
+    order = np.argsort(y, kind="stable")  # per-label sums by runs of sorted rows (np.add.at is unbuffered, slow)
+    sums = np.add.reduceat(x[order], np.concatenate([[0], np.cumsum(counts[:-1]).astype(np.int64)]), axis=0)
     total, n = x.sum(axis=0), float(x.shape[0])
     gram, q, qs = x @ x.T, x @ sums.T, x @ total  # x_i.x_j, x_i.S_l, x_i.S
     h, hs, ss = sums @ sums.T, sums @ total, float(total @ total)  # S_a.S_b, S_a.S, S.S
@@ -174,7 +206,9 @@ class SameObjectGate:
         """The gate of a memory's examples (rows of raw features and their labels), or None when they cannot say.
 
         threshold: the (1 - rate) quantile of the cosines between examples of
-        different labels, so a different object is admitted at about that rate.
+        different labels, so a different object is admitted at about that rate;
+        read from at most GATE_ROWS of the rows (gate_rows: the pairs grow with
+        the square of the rows), the centre from every row.
         Each pair's cosine is taken about the mean of the *other* labels'
         examples (pair_cosines): about a mean that holds the two labels, their
         examples lie on opposite sides of it by construction (with 2 labels
@@ -196,7 +230,8 @@ class SameObjectGate:
         _, counts = np.unique(names, return_counts=True)
         if counts.size < 3 or (check_same and int(np.sum(counts >= 2)) < 2):
             return None
-        cos, same = pair_cosines(x, names.tolist())
+        rows = gate_rows(names.tolist())
+        cos, same = pair_cosines(x[rows], names[rows].tolist())
         threshold = float(np.quantile(cos[~same], 1.0 - rate))
         same_rate = float(np.mean(cos[same] >= threshold)) if same.any() else float("nan")
         if check_same and same_rate <= rate:

@@ -96,6 +96,25 @@ def test_bench_memory_is_a_consistent_store_of_real_features(sota, encoder, tmp_
     assert np.all(cos > 0.8)
 
 
+def test_bench_memory_is_left_as_an_import_leaves_one(sota, encoder, tmp_path, monkeypatch):
+    """The region views the region model reads are stored (Agent.stored_views, as an import does) and the
+    confidence model is kept: the bench's cold start opens a memory that has been used, fitting none of them."""
+    import fastvg.agent as agent_module
+    from fastvg.agent import Agent
+    from fastvg.bench import bench_settings
+    from fastvg.fewshot.regions import REGION_SIDE, calibration_rows
+    from fastvg.vision.encoders import feature_key
+
+    build_memory(tmp_path / "m", SotaBank(sota, encoder), 25, encoder)
+    with Memory.open(tmp_path / "m", readonly=True) as mem:
+        examples = mem.examples()
+        views = mem.check().encoders[f"{feature_key(encoder)}@region{REGION_SIDE}"]
+    assert views == len(calibration_rows([e.label for e in examples], [e.id for e in examples])) == 100
+    monkeypatch.setattr(agent_module, "fit_confidence", lambda *a, **k: pytest.fail("the open refitted"))
+    with Agent.open(tmp_path / "m", bench_settings(encoder), encoder=encoder) as agent:
+        assert agent.model.confidence.calibrated
+
+
 def test_encoder_figures_of_an_int8_default_leave_out_the_torch_baseline(sota, monkeypatch):
     """An int8 default (no torch twin) measures ONNX Runtime and marks torch unavailable, instead of failing."""
     import fastvg.bench as bench

@@ -14,6 +14,8 @@ from fastvg.fewshot.calibration import PRIOR, ConfidenceModel
 from fastvg.fewshot.regions import (
     MAX_VIEWS,
     REGION_SIDE,
+    LabelOrder,
+    ViewTally,
     calibration_rows,
     label_offsets,
     region_view,
@@ -49,12 +51,62 @@ def test_a_stored_example_is_viewed_small_exactly_when_calibration_rows_would_re
     for n_labels in (2, 7, 45, 90):
         labels: list[str] = []
         counts: dict[str, int] = {}
+        order, tally = LabelOrder(), ViewTally({})  # what the agent keeps beside its counts; an import's run
         for i in range(6 * n_labels):
             lbl = f"label {int(rng.integers(n_labels))}"
             wanted = views_next_example(lbl, counts)
+            assert views_next_example(lbl, counts, order=order) == wanted == tally.next(lbl), (n_labels, i)
             labels.append(lbl)
+            if lbl not in counts:
+                order = order.plus(lbl)
             counts[lbl] = counts.get(lbl, 0) + 1
             assert wanted == (i in set(calibration_rows(labels, list(range(len(labels)))).tolist())), (n_labels, i)
+        assert order == LabelOrder.of(counts)
+
+
+def test_an_import_that_knows_its_labels_views_what_calibration_rows_reads_once_it_is_stored():
+    """ViewTally with the plan's labels (an ImageFolder import): exactly the final memory's calibration_rows,
+    not the more views a count growing label by label picks (a small memory takes many of each label)."""
+    rng = np.random.default_rng(1)
+    for n_labels, before in ((5, 0), (20, 30), (45, 60), (300, 400)):
+        labels = [f"label {int(rng.integers(n_labels))}" for _ in range(before)]
+        planned = [f"label {int(rng.integers(n_labels))}" for _ in range(8 * n_labels)]
+        counts = {lbl: labels.count(lbl) for lbl in set(labels)}
+        tally, running = ViewTally(counts, planned), ViewTally(counts)
+        viewed = [before + i for i, lbl in enumerate(planned) if tally.next(lbl)]
+        unplanned = sum(running.next(lbl) for lbl in planned)
+        everything = labels + planned
+        wanted = calibration_rows(everything, list(range(len(everything)))).tolist()
+        assert viewed == [r for r in wanted if r >= before], n_labels
+        assert len(viewed) <= unplanned
+
+
+def test_an_import_stores_the_region_views_and_the_confidence_model_so_the_next_open_fits_nothing(
+    tmp_path, monkeypatch
+):
+    """`fastvg memory import` (a lazy agent's import_folder) stores each example the region model will view
+    small with its view, through the agent, and leaves the memory fitted as an open would: reopened, it fits
+    no confidence model and its first look at a scene encodes the crops only."""
+    import fastvg.agent as agent_module
+    from fastvg.agent import Agent
+    from grounding_fixtures import ALL_COLOURS, write_tree
+
+    tree = write_tree(tmp_path / "tree", labels=tuple(ALL_COLOURS), per_label=12)  # 12 labels x 12
+    enc = HueEncoder()
+    with Agent.open(tmp_path / "m", encoder=enc, lazy=True) as a:
+        assert a.import_folder(tree).added == 144
+        # each image encoded once, and once small when the final memory's calibration_rows reads it
+        examples = a.memory.examples()
+        rows = calibration_rows([e.label for e in examples], [e.id for e in examples])
+        assert enc.images == 144 + len(rows) and len(rows) == MAX_VIEWS
+        stored = a.memory.features.get_many(a._region_key(), [e.image_sha256 for e in examples])
+        assert set(stored) == {examples[r].image_sha256 for r in rows}
+    monkeypatch.setattr(agent_module, "fit_confidence", lambda *a, **k: pytest.fail("the open refitted"))
+    enc = HueEncoder()
+    with Agent.open(tmp_path / "m", encoder=enc) as a:
+        assert a.model.confidence.calibrated
+        a.detect(scene(["red", "blue"], seed=2).image)
+        assert enc.images <= 8  # the crops; no example's view
 
 
 def test_calibration_rows_are_bounded_and_stable_as_the_memory_grows():

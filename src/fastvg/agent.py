@@ -47,7 +47,14 @@ from fastvg.fewshot.calibration import (
     saved_model,
     saved_text,
 )
-from fastvg.fewshot.regions import REGION_SIDE, RegionCalibration, region_view, views_next_example
+from fastvg.fewshot.regions import (
+    REGION_SIDE,
+    LabelOrder,
+    RegionCalibration,
+    ViewTally,
+    region_view,
+    views_next_example,
+)
 from fastvg.fewshot.views import (
     FRAME,
     VIEW_SUFFIX,
@@ -161,6 +168,8 @@ class _Model:
     #: what the head's scores mean in this memory (fitted with the head), and examples per label (tier cap)
     confidence: ConfidenceModel = PRIOR
     counts: dict[str, int] = field(default_factory=dict)
+    #: the first labels of counts in the region model's order (fewshot.regions.LabelOrder), kept with them
+    order: LabelOrder = field(default_factory=LabelOrder)
     calibrated_rows: int = 0  # support rows when the confidence model was fitted
     #: the view the head is fitted on and frames are recognised in (fewshot.views), chosen with the confidence model
     view: ViewChoice = FRAME
@@ -445,6 +454,7 @@ class Agent:
             tuple(sorted(counts)),
             confidence=self._calibrate(saved=True),
             counts=counts,
+            order=LabelOrder.of(counts),
             calibrated_rows=sup.n,
             view=view,
         )
@@ -576,8 +586,10 @@ class Agent:
             rows = sup.head_rows(ready)
             with self._head_lock:
                 model.head.partial_fit(rows, [sup.labels[i] for i in ready])  # type: ignore[attr-defined]
-            counts = dict(model.counts)
+            counts, order = dict(model.counts), model.order
             for i in ready:
+                if sup.labels[i] not in counts:
+                    order = order.plus(sup.labels[i])
                 counts[sup.labels[i]] = counts.get(sup.labels[i], 0) + 1
             confidence, rows_at = model.confidence, model.calibrated_rows
             if recalibrate:
@@ -587,6 +599,7 @@ class Agent:
                 tuple(sorted(counts)),
                 confidence=confidence,
                 counts=counts,
+                order=order,
                 calibrated_rows=rows_at,
                 view=view,
             )
@@ -823,9 +836,9 @@ class Agent:
                     objects = self._objects_of(frame)
                 if objects is not None:  # the one write path of object views: with the example's own features
                     features[view_key(feature_key(self.encoder))] = objects
-                if views_next_example(act.label or "", self._model.counts):
+                if views_next_example(act.label or "", self._model.counts, order=self._model.order):
                     # the region model's view of it, now (one encode) rather than at the first look at a scene
-                    features[self._region_key()] = self.encoder.encode([region_view(frame.pixels)])[0]
+                    features[self._region_key()] = self._region_views([frame.pixels])[0]
                 stored = self.memory.add(frame.pixels, act.label or "", source=frame.source, features=features)
                 self._support.append(stored.id, stored.label, frame.features, objects)
                 done.append("store")
@@ -941,12 +954,15 @@ class Agent:
     ) -> tuple[int, int]:
         """Add (label, frame, source) items in batches, skipping duplicates; returns (added, skipped).
 
-        Features are computed once per batch and stored with the rows; the head learns the new rows
-        incrementally.
+        Features are computed once per batch and stored with the rows, with the region views the region model
+        will read (stored_views); the head learns the new rows incrementally (a lazy agent fits it now, see
+        _take_new_examples).
         """
         with self._mutex:
             after = self._last_id()
-            added, skipped = self.memory.import_frames(items, encoder=self.encoder, total=total, desc=desc)
+            added, skipped = self.memory.import_frames(
+                items, encoder=self.encoder, total=total, desc=desc, more=self.stored_views()
+            )
             self._take_new_examples(after)
             return added, skipped
 
@@ -957,7 +973,7 @@ class Agent:
         with self._mutex:
             after = self._last_id()
             report = self.memory.import_folder(
-                root, per_label=per_label, encoder=self.encoder, source_prefix=source_prefix
+                root, per_label=per_label, encoder=self.encoder, source_prefix=source_prefix, more=self.stored_views
             )
             self._take_new_examples(after)
             return report
@@ -967,8 +983,16 @@ class Agent:
         return last.id if last is not None else 0
 
     def _take_new_examples(self, after: int) -> None:
-        """Append the examples stored after id ``after`` (with their stored features) and update the head."""
+        """Append the examples stored after id ``after`` (with their stored features) and update the head.
+
+        A lazy agent (`fastvg memory import`) builds its model now instead, as an open would: the memory then
+        keeps the confidence model and view choice fitted on what it holds (and its feature snapshot), so the
+        next open reads them instead of fitting (0.6 s at 10,000 labels x 5), while the import's encoder is
+        loaded anyway.
+        """
         if not self._loaded:
+            if self._last_id() > after:
+                self.retrain()
             return
         new = [e for e in self.memory.examples() if e.id > after]
         if not new:
@@ -992,6 +1016,32 @@ class Agent:
         """The name the examples' region views are kept under in the memory's feature table."""
         return f"{feature_key(self.encoder)}@region{REGION_SIDE}"
 
+    def _region_views(self, frames: Sequence[np.ndarray]) -> np.ndarray:
+        """The region model's views of these frames (fewshot.regions.region_view), encoded in one call."""
+        return self.encoder.encode([region_view(f) for f in frames])
+
+    def stored_views(
+        self, planned: Iterable[str] = ()
+    ) -> Callable[[Sequence[np.ndarray], Sequence[str]], list[dict[str, np.ndarray]]]:
+        """The region views to store with a run of new examples (an import, the bench's memories): call the
+        function returned on each batch of frames and labels, in store order, before it is stored; it gives each
+        example's features to store beside its own: its region view when the region model will read it
+        (fewshot.regions.ViewTally, the rule of learn's views_next_example), encoded in one call a batch, else
+        nothing. planned: the labels the run will store, when known (an ImageFolder's plan), so only the views
+        the memory reads once they are stored are encoded."""
+        tally = ViewTally(self.memory.labels(), [normalise_label(lbl) for lbl in planned])
+        name = self._region_key()
+
+        def views(frames: Sequence[np.ndarray], labels: Sequence[str]) -> list[dict[str, np.ndarray]]:
+            out: list[dict[str, np.ndarray]] = [{} for _ in labels]
+            picked = [i for i, lbl in enumerate(labels) if tally.next(normalise_label(lbl))]
+            if picked:
+                for i, f in zip(picked, self._region_views([frames[i] for i in picked])):
+                    out[i][name] = f
+            return out
+
+        return views
+
     def _region_confidence(self) -> ConfidenceModel:
         """The memory's confidence model for regions (fewshot.regions): its examples seen small.
 
@@ -1008,7 +1058,7 @@ class Agent:
             found = cache.get_many(name, [e.image_sha256 for e in examples if e is not None])
             missing = [e for e in examples if e is not None and e.image_sha256 not in found]
             if missing:
-                feats = self.encoder.encode([region_view(self.memory.load_image(e)) for e in missing])
+                feats = self._region_views([self.memory.load_image(e) for e in missing])
                 new = {e.image_sha256: feats[k] for k, e in enumerate(missing)}
                 cache.put_many(name, new)
                 found.update(new)

@@ -120,19 +120,34 @@ def bench_label(bank: SotaBank, j: int) -> str:
     return bank.labels[src] if j < len(bank.labels) else f"{bank.labels[src]}_{j:05d}"
 
 
-def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder: Encoder, seed: int = 0) -> None:
+def bench_settings(encoder: Encoder, head: str = DEFAULT_BENCH_HEAD) -> Settings:
+    """The settings the bench's agents run (its memories are left fitted for them)."""
+    return Settings(encoder=encoder.name, head=head, dialogue=DialogueSettings())
+
+
+def build_memory(
+    directory: Path, bank: SotaBank, n_labels: int, encoder: Encoder, seed: int = 0, head: str = DEFAULT_BENCH_HEAD
+) -> None:
     """A memory of n_labels x PER_LABEL examples made from (perturbed copies of) SOTA features.
 
-    It is opened once more at the end, as a memory that has been used before
-    would have been: that writes its feature snapshot (large memories).
+    It is left as an import leaves a memory (Agent.import_folder): the region
+    views the region model reads are stored with their examples (Agent.stored_views,
+    encoded from the stored thumbnails), and an agent with the bench's settings
+    is built on it once at the end, as an open would: that writes its feature
+    snapshot (large memories), its confidence model and its view choice, so the
+    bench's cold start opens a memory that has been used before.
     """
     encoder_name = feature_key(encoder)
     dim = bank.features[0].shape[1]
     thumbs = [[resize_square(load_image(p), 32) for p in ps[:PER_LABEL]] for ps in bank.paths]
     n_src = len(bank.labels)
-    with Memory.open(directory) as mem, bar(n_labels * PER_LABEL, desc=f"building {n_labels} labels", unit="ex") as pb:
+    with (
+        Agent.open(directory, bench_settings(encoder, head), encoder=encoder, lazy=True) as agent,
+        bar(n_labels * PER_LABEL, desc=f"building {n_labels} labels", unit="ex") as pb,
+    ):
+        views = agent.stored_views(bench_label(bank, j) for j in range(n_labels) for _ in range(PER_LABEL))
         items: list[tuple[np.ndarray, str, str]] = []
-        feats: list[dict[str, np.ndarray] | None] = []
+        feats: list[dict[str, np.ndarray]] = []
         for j in range(n_labels):
             src = j % n_src
             factor = _label_factor(seed, j, dim)
@@ -147,11 +162,13 @@ def build_memory(directory: Path, bank: SotaBank, n_labels: int, encoder: Encode
                 items.append((thumb, label, "bench"))
                 feats.append({encoder_name: vec.astype(np.float32)})
             if len(items) >= 2000 or j == n_labels - 1:
-                mem.add_many(items, feats)
+                for vec, extra in zip(feats, views([f for f, _, _ in items], [lbl for _, lbl, _ in items])):
+                    vec.update(extra)
+                # the agent is lazy (nothing built yet, nothing to keep in step): the memory takes the rows
+                agent.memory.add_many(items, feats)
                 pb.update(len(items))
                 items, feats = [], []
-    with Memory.open(directory) as mem:
-        mem.feature_matrix(encoder)
+        agent.retrain()
 
 
 def bench_query(bank: SotaBank, j: int, seed: int = 0) -> np.ndarray:
@@ -299,7 +316,7 @@ def measure_size(
 ) -> dict[str, object]:
     """Cold start, recognise and learn at one memory size, each beside its baseline."""
     res: dict[str, object] = {}
-    settings = Settings(encoder=encoder.name, head=head, dialogue=DialogueSettings())
+    settings = bench_settings(encoder, head)
     probe = bank.frame(3, 2 * PER_LABEL + 1)
     if in_new_process:
         t0 = time.perf_counter()
@@ -417,7 +434,7 @@ def run_bench(
         for n in sizes:
             directory = Path(tmp) / f"m{n}"
             t0 = time.perf_counter()
-            build_memory(directory, bank, n, encoder)
+            build_memory(directory, bank, n, encoder, head=head)
             build_s = time.perf_counter() - t0
             per_size[n] = measure_size(directory, n, bank, encoder, head, repeats, in_new_process=n == max(sizes))
             per_size[n]["build_s"] = build_s

@@ -35,16 +35,19 @@ test, so each label is judged against how it scores strangers
 
 Cost: one encode per calibration example, at most :data:`MAX_VIEWS` of them
 (a stable choice: the earliest examples of each label, so the views are reused
-as the memory grows), encoded the first time grounding needs them, never when
-learning; features are kept per example id. The fit itself is the frame fit's
-(milliseconds).
+as the memory grows), encoded when the example is stored (the agent's learn and
+imports ask :func:`views_next_example` / :class:`ViewTally`) or else the first
+time grounding needs them; features are kept per example id. The fit itself is
+the frame fit's (milliseconds).
 """
 
 from __future__ import annotations
 
+import bisect
+import heapq
 import threading
 import zlib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,12 +104,48 @@ def _label_key(label: str) -> tuple[int, str]:
     return zlib.crc32(label.encode()), label
 
 
-def views_next_example(label: str, counts: Mapping[str, int], max_views: int = MAX_VIEWS) -> bool:
+@dataclass(frozen=True)
+class LabelOrder:
+    """The first labels of a memory in calibration_rows' order (the smallest CRC-32 of the name first): as many
+    as it can ever take when it must choose labels, max_views // MIN_PER_LABEL of them (every label then takes
+    MIN_PER_LABEL examples), so views_next_example reads this instead of every label's name.
+
+    Built once from the memory's labels (:meth:`of`, O(labels)) and kept beside the label counts as labels are
+    added (:meth:`plus`, O(1)); a forget or a rename builds it again.
+    """
+
+    keys: tuple[tuple[int, str], ...] = ()
+    size: int = MAX_VIEWS // MIN_PER_LABEL
+
+    @classmethod
+    def of(cls, labels: Iterable[str], max_views: int = MAX_VIEWS) -> LabelOrder:
+        """The order of these (distinct) labels."""
+        size = max_views // MIN_PER_LABEL
+        return cls(tuple(heapq.nsmallest(size, map(_label_key, labels))), size)
+
+    def plus(self, label: str) -> LabelOrder:
+        """The order once label is one of the memory's labels too."""
+        key = _label_key(label)
+        at = bisect.bisect_left(self.keys, key)
+        if at >= self.size or (at < len(self.keys) and self.keys[at] == key):
+            return self
+        return LabelOrder((*self.keys[:at], key, *self.keys[at:])[: self.size], self.size)
+
+    def before(self, label: str) -> int:
+        """How many of the memory's labels come before label (exact below size, else at least size)."""
+        return bisect.bisect_left(self.keys, _label_key(label))
+
+
+def views_next_example(
+    label: str, counts: Mapping[str, int], max_views: int = MAX_VIEWS, order: LabelOrder | None = None
+) -> bool:
     """Whether the next example of label, stored now, would be among calibration_rows' views.
 
-    counts: the memory's examples per label before it. So the agent can view an example small when it
-    stores it (one encode then, instead of many at the first look at a scene); calibration_rows stays
-    what decides, and encodes whatever is missing.
+    counts: the memory's examples per label before it (a label counted 0 is one about to be stored: it counts
+    among the memory's labels). order: LabelOrder of counts' labels, when the caller keeps one (O(1)); without
+    it, it is built here (O(labels), for a label's first examples in a memory of more than 40 labels). So the
+    agent can view an example small when it stores it (one encode then, instead of many at the first look at
+    a scene); calibration_rows stays what decides, and encodes whatever is missing.
     """
     n_labels = len(counts) + (label not in counts)
     per, limit = per_label_and_labels(n_labels, max_views)
@@ -114,8 +153,34 @@ def views_next_example(label: str, counts: Mapping[str, int], max_views: int = M
         return False
     if n_labels <= limit:
         return True
-    key = _label_key(label)
-    return sum(1 for other in counts if other != label and _label_key(other) < key) < limit
+    if order is None:
+        order = LabelOrder.of(counts, max_views)
+    return order.before(label) < limit
+
+
+class ViewTally:
+    """views_next_example for examples stored one after another (an import, a bench memory): the counts and the
+    label order kept as they are stored, O(1) an example.
+
+    planned: the labels the run will store (an import's plan), counted among the memory's labels from the
+    start, so the examples viewed are those calibration_rows reads once the run is stored, not the more that a
+    count growing label by label would pick on the way (a small memory takes many views of each label).
+    """
+
+    def __init__(self, counts: Mapping[str, int], planned: Iterable[str] = (), max_views: int = MAX_VIEWS) -> None:
+        self.counts = dict(counts)
+        for label in planned:
+            self.counts.setdefault(label, 0)
+        self.max_views = max_views
+        self.order = LabelOrder.of(self.counts, max_views)
+
+    def next(self, label: str) -> bool:
+        """Whether the example of label stored next is viewed; it is counted."""
+        viewed = views_next_example(label, self.counts, self.max_views, self.order)
+        if label not in self.counts:
+            self.order = self.order.plus(label)
+        self.counts[label] = self.counts.get(label, 0) + 1
+        return viewed
 
 
 #: Folds of the held-out scoring that gives the presence offsets.

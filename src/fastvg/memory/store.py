@@ -32,7 +32,7 @@ import sqlite3
 import stat
 import time
 import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,6 +61,9 @@ READABLE_WAIT_S = 5.0
 SNAPSHOT_MIN_EXAMPLES = 2000
 #: Frames larger than this on their long side are stored downscaled (a camera frame is kept whole).
 MAX_STORED_SIDE = 1024
+#: More features to store with a batch of an import, given its frames and labels: per row, features per
+#: encoder name (the agent's region views, Agent.stored_views).
+MoreFeatures = Callable[[Sequence[np.ndarray], Sequence[str]], list[dict[str, np.ndarray]]]
 #: What a memory directory holds; a folder holding anything else and no memory.sqlite3 is not a memory.
 MEMORY_NAMES = frozenset(
     {
@@ -653,6 +656,7 @@ class Memory:
         per_label: int | None = None,
         encoder: Encoder | None = None,
         source_prefix: str = "import",
+        more: Callable[[Sequence[str]], MoreFeatures] | None = None,
     ) -> ImportReport:
         """Add the images of an ImageFolder tree (``<label>/<image>``), the first per_label of each label.
 
@@ -660,7 +664,8 @@ class Memory:
         can be repeated. Unreadable files and folders whose name cannot be a
         label are listed in the report, not fatal (InvalidLabelError when no
         folder can). With an encoder, features are computed in batches and
-        stored with the rows.
+        stored with the rows. more: given the labels planned (one per image, in
+        order), the function of import_frames' ``more`` (the agent's region views).
         """
         self._writable()
         root = Path(root).expanduser()
@@ -684,7 +689,13 @@ class Memory:
                 except InvalidImageError as exc:
                     refused.append(str(exc))
 
-        added, skipped = self.import_frames(decoded(), encoder, total=len(plan), desc=f"importing {root.name}")
+        added, skipped = self.import_frames(
+            decoded(),
+            encoder,
+            total=len(plan),
+            desc=f"importing {root.name}",
+            more=more([label for label, _ in plan]) if more is not None else None,
+        )
         return ImportReport(added, skipped, refused, self.labels())
 
     def import_frames(
@@ -695,6 +706,7 @@ class Memory:
         desc: str = "importing",
         *,
         batch_size: int = 32,
+        more: MoreFeatures | None = None,
     ) -> tuple[int, int]:
         """Add (label, frame, source) items in batches of batch_size (one disk sync and, with an encoder,
         one encoder call per batch), skipping frames already stored under the same label.
@@ -703,6 +715,8 @@ class Memory:
         each frame is validated and shrunk to its stored size as soon as it is
         taken, so at most one frame as given and one batch of stored-size frames
         are held at once, whatever the number of items.
+        more: called on each batch's frames and labels (in store order) for more
+        features to store with each row, per encoder name (the agent's region views).
         Returns (added, skipped as duplicates). Used by every bulk import (folders, zip archives).
         """
         self._writable()
@@ -714,12 +728,14 @@ class Memory:
             def flush() -> None:
                 nonlocal added
                 if batch:
-                    feats = encoder.encode([f for f, _, _ in batch]) if encoder else None
-                    vecs = (
-                        [{feature_key(encoder): feats[i]} for i in range(len(batch))]
-                        if (encoder and feats is not None)
-                        else None
-                    )
+                    frames, labels = [f for f, _, _ in batch], [lbl for _, lbl, _ in batch]
+                    vecs: list[dict[str, np.ndarray]] = [{} for _ in batch]
+                    if encoder is not None:
+                        for vec, f in zip(vecs, encoder.encode(frames)):
+                            vec[feature_key(encoder)] = f
+                    if more is not None:
+                        for vec, extra in zip(vecs, more(frames, labels)):
+                            vec.update(extra)
                     self.add_many(batch, vecs)  # prepares each again: a hash, no resize (cheap)
                     added += len(batch)
                     pb.update(len(batch))

@@ -60,6 +60,11 @@ def test_pair_cosines_are_taken_about_the_other_labels_mean():
             expected.append(a @ b / np.linalg.norm(a) / np.linalg.norm(b))
     assert np.allclose(cos, expected, atol=1e-5)
     assert same.sum() == sum(n * (n - 1) // 2 for n in np.unique(names, return_counts=True)[1])
+    rows = np.asarray([0, 3, 4, 9, 17, 22, 29])  # a sample's pairs: the same cosines, about every row's means
+    sub, sub_same = pair_cosines(x, labels, rows)
+    pair = {(i, j): k for k, (i, j) in enumerate((i, j) for i in range(30) for j in range(i + 1, 30))}
+    picked = [pair[int(rows[a]), int(rows[b])] for a in range(len(rows)) for b in range(a + 1, len(rows))]
+    assert np.allclose(sub, cos[picked], atol=1e-5) and np.array_equal(sub_same, same[picked])
 
 
 def test_gate_threshold_is_the_rate_quantile_of_different_label_pairs():
@@ -89,8 +94,8 @@ def test_a_large_memory_s_gate_is_read_from_a_sample_with_the_same_threshold(n_l
     full = float(np.quantile(cos[~same], 1.0 - ADMIT_RATE))
     gate = SameObjectGate.from_examples(x, labels)
     assert gate is not None and np.allclose(gate.centre, x.mean(axis=0), atol=1e-5)
-    assert gate.threshold == pytest.approx(full, abs=0.02)
-    assert np.mean(cos[~same] >= gate.threshold) == pytest.approx(ADMIT_RATE, abs=0.004)
+    assert gate.threshold == pytest.approx(full, abs=0.01)
+    assert np.mean(cos[~same] >= gate.threshold) == pytest.approx(ADMIT_RATE, abs=0.003)
 
 
 def test_the_gate_sample_keeps_labels_with_two_examples_for_the_same_label_check():

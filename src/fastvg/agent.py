@@ -695,7 +695,8 @@ class Agent:
         reads: each label's earliest examples, at most 600 rows); None when the memory is too small to say.
 
         Computed again only when that sample changes (a new label, a label's first examples, a forget or a
-        rename; up to about 0.1 s at 600 rows), not for every example stored beyond it."""
+        rename; 10 to 20 ms, the gate's quantile read from at most GATE_ROWS of those rows), not for every
+        example stored beyond it."""
         if self._model.head is None:
             return None
         sup = self._support

@@ -117,8 +117,9 @@ TRACK_SECONDS = 2.0
 ADMIT_RATE = 0.01
 #: Most example rows the gate's quantile is read from. The pairs grow with the square of the rows (600 rows:
 #: 180,000 pairs, 30 to 200 ms on the first live frame after the memory changed, a hitch at 30 frames a second);
-#: a fixed-seed sample of this many rows, a few of each label (gate_rows), reads the same quantile within about
-#: a tenth of a point of admitted rate (tests/test_stream_fusion.py) at a cost that stops growing (docs/speed.md).
+#: the pairs of a fixed-seed sample of this many rows, a few of each label (gate_rows), each about the means of
+#: every row, give the same quantile within about 0.15 points of admitted rate (tests/test_stream_fusion.py) at
+#: a cost that stops growing with the square of the rows (13 to 16 ms at 600 rows against 66; docs/speed.md).
 GATE_ROWS = 256
 #: Seed of that sample: the same memory gets the same gate.
 GATE_SEED = 0
@@ -136,15 +137,21 @@ def gate_rows(labels: Sequence[str], max_rows: int = GATE_ROWS, seed: int = GATE
     labels, when they are more than that allows, a random choice of as many as fit, those with two rows or more
     first (the same-label check needs them). Sorted row numbers.
     """
-    n = len(labels)
+    if len(labels) <= max_rows:
+        return np.arange(len(labels))
+    _, y, counts = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True, return_counts=True)
+    return _sample_rows(y, counts, max_rows, seed)
+
+
+def _sample_rows(y: np.ndarray, counts: np.ndarray, max_rows: int, seed: int) -> np.ndarray:
+    """gate_rows of rows whose labels are coded y (0 .. labels - 1), counts rows each."""
+    n, n_labels = y.shape[0], counts.shape[0]
     if n <= max_rows:
         return np.arange(n)
-    names, y = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
     rng = np.random.default_rng(seed)
-    counts = np.bincount(y, minlength=names.size)
-    per = max(2, max_rows // names.size)
-    order = np.lexsort((rng.random(names.size), counts < 2))  # labels with two rows or more first, each in turn
-    chosen = np.zeros(names.size, dtype=bool)
+    per = max(2, max_rows // n_labels)
+    order = np.lexsort((rng.random((n_labels,)), counts < 2))  # labels with two rows or more first, each in turn
+    chosen = np.zeros(n_labels, dtype=bool)
     chosen[order[: max(1, max_rows // per)]] = True
     shuffled = rng.permutation(n)
     by_label = shuffled[np.argsort(y[shuffled], kind="stable")]  # rows grouped by label, random within each
@@ -154,22 +161,32 @@ def gate_rows(labels: Sequence[str], max_rows: int = GATE_ROWS, seed: int = GATE
     return np.sort(by_label[keep])
 
 
-def pair_cosines(features: np.ndarray, labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+def pair_cosines(
+    features: np.ndarray, labels: Sequence[str], rows: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The cosine of every pair of rows (i < j) about the mean of the rows of the other labels, and whether the
     pair has one label: (cosines, same), both (n (n - 1) / 2,). Pairs whose labels leave no other row are left out.
 
+    rows: the rows whose pairs are taken (gate_rows' sample; default every row), in that order; the means are of
+    every row either way, so a sample's cosines are the memory's own, not ones about a noisier mean.
     From the Gram matrix and per-label sums (no (pairs, dim) array): with T = the sum of the rows of neither
     label and m their number, c = T / m and cos = (x_i.x_j - c.(x_i + x_j) + c.c) / (|x_i - c| |x_j - c|).
     """
-    x = np.asarray(features, dtype=np.float64)
-    names, y = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
-    counts = np.bincount(y, minlength=names.size).astype(np.float64)
-    order = np.argsort(y, kind="stable")  # per-label sums by runs of sorted rows (np.add.at is unbuffered, slow)
-    sums = np.add.reduceat(x[order], np.concatenate([[0], np.cumsum(counts[:-1]).astype(np.int64)]), axis=0)
-    total, n = x.sum(axis=0), float(x.shape[0])
-    gram, q, qs = x @ x.T, x @ sums.T, x @ total  # x_i.x_j, x_i.S_l, x_i.S
+    x = np.asarray(features)
+    _, y_all = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
+    taken = np.arange(x.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
+    wanted, y = np.unique(y_all[taken], return_inverse=True)  # the labels of the rows taken, coded 0 .. w - 1
+    members = np.flatnonzero(np.isin(y_all, wanted))
+    members = members[np.argsort(y_all[members], kind="stable")]  # their rows, by label
+    counts = np.bincount(y_all[members], minlength=wanted.max() + 1)[wanted].astype(np.float64)
+    starts = np.concatenate([[0], np.cumsum(counts[:-1])]).astype(np.int64)
+    # per-label sums by runs of sorted rows (np.add.at is unbuffered, slow), in float64 as every product below
+    sums = np.add.reduceat(x[members], starts, axis=0, dtype=np.float64)
+    total, n = x.sum(axis=0).astype(np.float64), float(x.shape[0])  # numpy's pairwise sum: float32 holds it
+    xs = x[taken].astype(np.float64)
+    gram, q, qs = xs @ xs.T, xs @ sums.T, xs @ total  # x_i.x_j, x_i.S_l, x_i.S
     h, hs, ss = sums @ sums.T, sums @ total, float(total @ total)  # S_a.S_b, S_a.S, S.S
-    i, j = np.triu_indices(x.shape[0], k=1)
+    i, j = np.triu_indices(xs.shape[0], k=1)
     a, b = y[i], y[j]
     same = a == b
     other = np.where(same, 0.0, 1.0)  # label b counts as a second label to leave out only when it is another
@@ -227,11 +244,11 @@ class SameObjectGate:
         names = np.asarray([str(v) for v in labels])
         if x.ndim != 2 or x.shape[0] != names.shape[0]:
             raise ValueError(f"features {x.shape} and {names.shape[0]} labels do not match")
-        _, counts = np.unique(names, return_counts=True)
+        _, y, counts = np.unique(names, return_inverse=True, return_counts=True)
         if counts.size < 3 or (check_same and int(np.sum(counts >= 2)) < 2):
             return None
-        rows = gate_rows(names.tolist())
-        cos, same = pair_cosines(x[rows], names[rows].tolist())
+        rows = _sample_rows(y, counts, GATE_ROWS, GATE_SEED)  # gate_rows, the labels already coded
+        cos, same = pair_cosines(x, names.tolist(), rows)
         threshold = float(np.quantile(cos[~same], 1.0 - rate))
         same_rate = float(np.mean(cos[same] >= threshold)) if same.any() else float("nan")
         if check_same and same_rate <= rate:

@@ -48,6 +48,7 @@ from fastvg.errors import (
 )
 from fastvg.memory.labels import clean_text, normalise_label
 from fastvg.progress import bar
+from fastvg.vision.cache import SCHEMA as FEATURES_SCHEMA
 from fastvg.vision.cache import FeatureCache
 from fastvg.vision.encoders import Encoder, feature_key
 from fastvg.vision.preprocess import encode_png, fit_within, image_hash, list_images, load_image, validate_frame
@@ -208,16 +209,18 @@ def _wait_until_readable(conn: sqlite3.Connection, directory: Path) -> None:
     deadline = time.monotonic() + READABLE_WAIT_S
     while True:
         try:
-            conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-            return
+            if conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone() is not None:
+                return
+            problem = "its schema is not written yet"
         except sqlite3.OperationalError as exc:
-            if time.monotonic() >= deadline:
-                conn.close()
-                raise FastvgError(
-                    f"The memory {directory} cannot be read yet ({exc}): another fastvg may be creating it. "
-                    "Try again in a moment."
-                ) from None
-            time.sleep(0.05)
+            problem = str(exc)
+        if time.monotonic() >= deadline:
+            conn.close()
+            raise FastvgError(
+                f"The memory {directory} cannot be read yet ({problem}): another fastvg may be creating it. "
+                "Try again in a moment."
+            ) from None
+        time.sleep(0.05)
 
 
 def _foreign(d: Path) -> str:
@@ -306,9 +309,12 @@ class Memory:
             conn = sqlite3.connect(str(db), timeout=30, check_same_thread=False)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA synchronous=FULL")
-            conn.executescript(_SCHEMA)
-            conn.execute("INSERT OR IGNORE INTO meta (key, value) VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-            conn.commit()
+            # one transaction, the version last: a reader that finds the version finds every table (the feature
+            # table too, which a read-only connection could not create)
+            conn.executescript(
+                f"BEGIN; {_SCHEMA} {FEATURES_SCHEMA} INSERT OR IGNORE INTO meta (key, value) "
+                f"VALUES ('schema_version', '{SCHEMA_VERSION}'); COMMIT;"
+            )
         except sqlite3.DatabaseError as exc:
             os.close(lock_fd)
             raise MemoryCorruptError(f"The store {db} cannot be read ({exc}).") from None

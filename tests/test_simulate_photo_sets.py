@@ -72,3 +72,46 @@ def test_shelf_frames_show_the_neighbours_edges(photo_sets, tiny, tmp_path):
     edges = np.concatenate([frame[32, :4], frame[32, -4:]])
     assert np.all(np.abs(edges - 150).max(axis=-1) <= 2)  # the neighbours' wall at the sides, the cup between
     assert np.abs(frame[32, 32] - np.array([200, 40, 40])).max() <= 30
+
+
+@pytest.fixture(scope="module")
+def stamps(tmp_path_factory):
+    """A Tux Paint-like stamps folder: cut-out discs (RGBA) in two kinds, one folder skipped, one stamp opaque."""
+    root = tmp_path_factory.mktemp("stamps")
+    yy, xx = np.mgrid[0:80, 0:80]
+    disc = ((yy - 40) ** 2 + (xx - 40) ** 2 < 30**2).astype(np.uint8) * 255
+    for kind, n in (("food/fruit", 9), ("animals/birds", 8), ("symbols/letters", 9), ("food/fruit/cartoon", 9)):
+        folder = root / kind
+        folder.mkdir(parents=True)
+        for i in range(n):
+            rgba = np.zeros((80, 80, 4), np.uint8)
+            rgba[..., :3] = (30 * i, 200 - 20 * i, 90)
+            rgba[..., 3] = disc
+            Image.fromarray(rgba, "RGBA").save(folder / f"{i}_{kind.split('/')[-1]}-{i}.png")
+    Image.new("RGB", (80, 80), (9, 9, 9)).save(root / "food" / "fruit" / "photo.png")  # no alpha: not a cut-out
+    return root
+
+
+def test_stamp_sets_are_cut_outs_on_backgrounds_drawn_the_same_each_time(photo_sets, stamps, tmp_path):
+    found = photo_sets.photo_stamps(stamps)
+    assert {f.parent.relative_to(stamps).as_posix() for f in found} == {"food/fruit", "animals/birds"}
+    assert photo_sets.stamp_label(Path("7_uranus.png")) == "uranus"
+    assert photo_sets.stamp_label(Path("european-bear.png")) == "european bear"
+    assert photo_sets.stamp_label(Path("747.png")) == "747"
+    for out in ("a", "b"):
+        photo_sets.stamps_objects_tree(stamps, tmp_path / out, objects=5, views=3)
+        photo_sets.stamps_kinds_tree(stamps, tmp_path / out)
+    objects = sorted((tmp_path / "a" / "stamps-objects").iterdir())
+    assert len(objects) == 5 and all(len(list(d.iterdir())) == 3 for d in objects)
+    kinds = {d.name: len(list(d.iterdir())) for d in (tmp_path / "a" / "stamps-kinds").iterdir()}
+    assert kinds == {"fruit": 9, "birds": 8}
+    for f in sorted((tmp_path / "a").rglob("*.png")):
+        img = pixels(f)
+        assert img.shape == (photo_sets.STAMP_FRAME, photo_sets.STAMP_FRAME, 3)
+        assert np.array_equal(img, pixels(tmp_path / "b" / f.relative_to(tmp_path / "a")))  # seeded
+
+
+def test_missing_stamps_are_one_line_on_how_to_get_them(photo_sets, tmp_path, capsys):
+    assert photo_sets.main([str(tmp_path), "--only", "stamps-objects", "--stamps", str(tmp_path / "none")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "tuxpaint-stamps-default" in err[0] and not (tmp_path / "stamps-objects").exists()

@@ -330,6 +330,14 @@ def test_evaluate_scenes_on_a_generated_folder(tmp_path):
     assert set(report.as_dict()) >= {"dataset", "rows", "encoder"}
     from fastvg.interfaces.scene_commands import markdown_table
 
+    for r in report.rows:  # every pointed answer counted once, in the tier it was worded in
+        assert sum(n for n, _ in r.pointed_tiers.values()) == r.objects * r.scenes
+        assert all(0 <= right <= n for n, right in r.pointed_tiers.values())
+    from fastvg.interfaces.scene_commands import pointed_tiers_line
+
+    assert pointed_tiers_line(report.as_dict()["rows"]).startswith(
+        "pointed answers named right / said, by tier: 2 objects"
+    )
     table = markdown_table(report.as_dict()["rows"]).splitlines()
     assert "| single answered |" in table[0] and all(line.count("|") == table[0].count("|") for line in table)
     assert parse_objects("2..4") == (2, 3, 4) and parse_objects("2,4") == (2, 4) and parse_objects("3") == (3,)

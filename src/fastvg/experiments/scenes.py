@@ -188,6 +188,8 @@ class SceneFigures:
     single_answered: float = 0.0
     #: "The Y is left of the X." true of the scene (Y's centre on that side of X's), Y the nearest or not
     left_right_true: float | None = None
+    #: the pointed answers by the tier they were worded in: tier -> [said, named right]
+    pointed_tiers: dict[str, list[int]] = field(default_factory=dict)
 
 
 @dataclass
@@ -374,6 +376,7 @@ def _evaluate_n(
     det_total = det_right = obj_total = obj_found = 0
     pointed_ok = single_ok = single_answered = pointed_n = unchanged = 0
     lr_ok = lr_true = lr_n = 0
+    pointed_tiers: dict[str, list[int]] = {}
     false_found = false_asked = 0
     detect_s = 0.0
     for _ in progress(range(scenes), total=scenes, desc=f"{n}-object scenes", unit="scene"):
@@ -398,7 +401,11 @@ def _evaluate_n(
             in_box += ok
             iou_ok += bool(best) and iou(best[0].box, o.box) >= 0.5
             reply = agent.respond("What is this?", scene.image, point=central_point(o.box, rng))
-            pointed_ok += named_label(agent, reply) == o.label
+            right = named_label(agent, reply) == o.label
+            pointed_ok += right
+            tally = pointed_tiers.setdefault(agent.state.tier or "unknown", [0, 0])
+            tally[0] += 1
+            tally[1] += right
             pointed_n += 1
             if path not in single_cache:
                 top = agent.recognise(img, top=1)
@@ -449,4 +456,5 @@ def _evaluate_n(
         false_asked,
         single_answered / max(pointed_n, 1),
         lr_true / lr_n if lr_n else None,
+        pointed_tiers,
     )

@@ -119,4 +119,17 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
     )
     print()
     print(markdown_table([asdict(r) for r in report.rows]))
+    print()
+    print(pointed_tiers_line([asdict(r) for r in report.rows]))
     return 0
+
+
+def pointed_tiers_line(rows: list[dict[str, object]]) -> str:
+    """The pointed answers' precision per tier, one clause a number of objects: what each tier's wording promised
+    ("This is" 95 %, "I think" 80 %) against what it kept."""
+    parts = []
+    for r in rows:
+        tiers: dict[str, list[int]] = r.get("pointed_tiers") or {}  # type: ignore[assignment]
+        said = ", ".join(f"{t} {tiers[t][1]}/{tiers[t][0]}" for t in ("sure", "likely", "unsure") if t in tiers)
+        parts.append(f"{r['objects']} objects: {said or 'none named'}")
+    return "pointed answers named right / said, by tier: " + "; ".join(parts)

@@ -110,6 +110,27 @@ def test_an_import_stores_the_region_views_and_the_confidence_model_so_the_next_
         assert enc.images <= 8  # the crops; no example's view
 
 
+def test_a_memory_taught_by_a_chat_is_kept_fitted_so_the_next_open_fits_nothing(tmp_path, monkeypatch):
+    """Incremental recalibrations are not written as they happen; closing the agent writes the model fitted on
+    every example it holds, under the key a full refit reads: reopened, it fits no confidence model and gives
+    the same confidences."""
+    import fastvg.agent as agent_module
+    from fastvg.agent import Agent
+    from grounding_fixtures import ALL_COLOURS, teach
+
+    labels = tuple(ALL_COLOURS)[:8]
+    probe = object_image(labels[2], np.random.default_rng(9))
+    with Agent.open(tmp_path / "m", encoder=HueEncoder()) as a:
+        teach(a, labels=labels, shots=5)
+        assert a.model.confidence.calibrated and a._model.calibrated_rows == 40  # recalibrated while learning
+        before = a.recognise(probe, top=3)
+    monkeypatch.setattr(agent_module, "fit_confidence", lambda *a, **k: pytest.fail("the open refitted"))
+    with Agent.open(tmp_path / "m", encoder=HueEncoder()) as a:
+        assert a.model.confidence.calibrated
+        after = a.recognise(probe, top=3)
+    assert [(p.label, round(p.score, 6)) for p in after] == [(p.label, round(p.score, 6)) for p in before]
+
+
 def test_calibration_rows_are_bounded_and_stable_as_the_memory_grows():
     labels = [f"label {i // 5}" for i in range(5000)]  # 1,000 labels x 5
     ids = list(range(5000))

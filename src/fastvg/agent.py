@@ -351,8 +351,31 @@ class Agent:
             raise
 
     def close(self) -> None:
-        """Release the memory."""
-        self.memory.close()
+        """Release the memory, first keeping the models fitted while learning (_keep_fitted)."""
+        try:
+            self._keep_fitted()
+        except Exception:  # keeping them saves the next open some time; failing to must not lose the close
+            log.exception("could not keep the confidence model with the memory")
+        finally:
+            self.memory.close()
+
+    def _keep_fitted(self) -> None:
+        """Write the confidence model and view choice with the memory when they were (re)fitted on exactly the
+        examples it holds while the agent learned: incremental recalibrations are not written as they happen
+        (a learn stays one commit), so without this a chat that learned leaves a memory the next open fits again
+        (0.6 s at 10,000 labels x 5). The keys are the ones a full refit would read (calibration_key), and the
+        fits are the ones it would make: the same rows, settings and seed."""
+        model, sup = self._model, self._support
+        if not self._loaded or self.memory.readonly or model.head is None or sup.pending:
+            return
+        if model.calibrated_rows != sup.n or not self.settings.dialogue.calibrated or not model.confidence.calibrated:
+            return
+        key = calibration_key(sup.ids, sup.labels, {**self._context(), "view": sup.view})
+        if saved_model(self.memory.get_meta(CONFIDENCE_META), key) is None:
+            self.memory.set_meta(CONFIDENCE_META, saved_text(model.confidence, key))
+        choice_key = calibration_key(sup.ids, sup.labels, {**self._context(), "what": VIEW_META})
+        if choice_key not in (self.memory.get_meta(VIEW_META) or ""):
+            self.memory.set_meta(VIEW_META, json.dumps({"key": choice_key, "choice": model.view.as_dict()}))
 
     def __enter__(self) -> Agent:
         return self

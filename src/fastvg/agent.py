@@ -370,12 +370,12 @@ class Agent:
             return
         if model.calibrated_rows != sup.n or not self.settings.dialogue.calibrated or not model.confidence.calibrated:
             return
-        key = calibration_key(sup.ids, sup.labels, {**self._context(), "view": sup.view})
+        key = self._confidence_key()
         if saved_model(self.memory.get_meta(CONFIDENCE_META), key) is None:
             self.memory.set_meta(CONFIDENCE_META, saved_text(model.confidence, key))
-        choice_key = calibration_key(sup.ids, sup.labels, {**self._context(), "what": VIEW_META})
-        if choice_key not in (self.memory.get_meta(VIEW_META) or ""):
-            self.memory.set_meta(VIEW_META, json.dumps({"key": choice_key, "choice": model.view.as_dict()}))
+        choice_key = self._view_choice_key()
+        if self._saved_view_choice(choice_key) is None:
+            self._keep_view_choice(choice_key, model.view)
 
     def __enter__(self) -> Agent:
         return self
@@ -482,6 +482,12 @@ class Agent:
             view=view,
         )
 
+    def _confidence_key(self) -> str:
+        """The key a confidence model is kept under: these examples, these settings, and the view the head sees
+        the rows in (part of what the model was fitted on; calibration_key)."""
+        sup = self._support
+        return calibration_key(sup.ids, sup.labels, {**self._context(), "view": sup.view})
+
     def _context(self) -> dict[str, object]:
         """What a saved confidence model or view choice depends on besides the examples (calibration_key)."""
         return {
@@ -503,15 +509,10 @@ class Agent:
         sup = self._support
         key = ""
         if saved:
-            key = calibration_key(sup.ids, sup.labels, {**self._context(), "what": VIEW_META})
-            text = self.memory.get_meta(VIEW_META)
-            if text:
-                try:
-                    kept = json.loads(text)
-                    if isinstance(kept, dict) and kept.get("key") == key:
-                        return ViewChoice.from_dict(kept["choice"])
-                except (ValueError, KeyError, TypeError, AssertionError):
-                    pass  # unreadable: choose again
+            key = self._view_choice_key()
+            kept = self._saved_view_choice(key)
+            if kept is not None:
+                return kept
         rows = [int(r) for r in sample_rows(sup.labels, sup.ids)]
         self._object_rows(rows, encode=False)
         rows = [r for r in rows if sup.ids[r] in sup.objects]
@@ -520,8 +521,28 @@ class Agent:
             objects = np.stack([sup.objects[sup.ids[r]] for r in rows])
             choice = choose_view(sup.x[np.asarray(rows)], objects, [sup.labels[r] for r in rows])
         if saved:
-            self.memory.set_meta(VIEW_META, json.dumps({"key": key, "choice": choice.as_dict()}))
+            self._keep_view_choice(key, choice)
         return choice
+
+    def _view_choice_key(self) -> str:
+        """The key a view choice is kept under: these examples, these settings (calibration_key)."""
+        return calibration_key(self._support.ids, self._support.labels, {**self._context(), "what": VIEW_META})
+
+    def _saved_view_choice(self, key: str) -> ViewChoice | None:
+        """The view choice kept with the memory under key, or None (none kept, another key, unreadable)."""
+        text = self.memory.get_meta(VIEW_META)
+        if text:
+            try:
+                kept = json.loads(text)
+                if isinstance(kept, dict) and kept.get("key") == key:
+                    return ViewChoice.from_dict(kept["choice"])
+            except (ValueError, KeyError, TypeError, AssertionError):
+                pass  # unreadable: choose again
+        return None
+
+    def _keep_view_choice(self, key: str, choice: ViewChoice) -> None:
+        """Keep a view choice with the memory under key."""
+        self.memory.set_meta(VIEW_META, json.dumps({"key": key, "choice": choice.as_dict()}))
 
     def _set_view(self, view: str) -> None:
         """Fit the head in this view from now on: every example's object view is brought to hand (from the
@@ -563,15 +584,14 @@ class Agent:
 
         saved (a full refit: opening, retrain): the model kept with the memory when it was fitted on exactly
         these examples with these settings, else a fit, then kept (so reopening an unchanged memory fits
-        nothing); incremental recalibrations are not written (the next full refit sees them as stale).
+        nothing); incremental recalibrations are written only when the agent closes (_keep_fitted).
         """
         if not self.settings.dialogue.calibrated:
             return PRIOR
         sup = self._support
         key = ""
         if saved:
-            # fitted on the rows as the head sees them: the view is part of what the saved model was fitted on
-            key = calibration_key(sup.ids, sup.labels, {**self._context(), "view": sup.view})
+            key = self._confidence_key()
             kept = saved_model(self.memory.get_meta(CONFIDENCE_META), key)
             if kept is not None:
                 return kept

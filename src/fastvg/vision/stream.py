@@ -172,8 +172,12 @@ def pair_cosines(
     From the Gram matrix and per-label sums (no (pairs, dim) array): with T = the sum of the rows of neither
     label and m their number, c = T / m and cos = (x_i.x_j - c.(x_i + x_j) + c.c) / (|x_i - c| |x_j - c|).
     """
-    x = np.asarray(features)
     _, y_all = np.unique(np.asarray([str(v) for v in labels]), return_inverse=True)
+    return _coded_pair_cosines(np.asarray(features), y_all, rows)
+
+
+def _coded_pair_cosines(x: np.ndarray, y_all: np.ndarray, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """pair_cosines of rows whose labels are coded y_all (0 .. labels - 1)."""
     taken = np.arange(x.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
     wanted, y = np.unique(y_all[taken], return_inverse=True)  # the labels of the rows taken, coded 0 .. w - 1
     members = np.flatnonzero(np.isin(y_all, wanted))
@@ -247,8 +251,8 @@ class SameObjectGate:
         _, y, counts = np.unique(names, return_inverse=True, return_counts=True)
         if counts.size < 3 or (check_same and int(np.sum(counts >= 2)) < 2):
             return None
-        rows = _sample_rows(y, counts, GATE_ROWS, GATE_SEED)  # gate_rows, the labels already coded
-        cos, same = pair_cosines(x, names.tolist(), rows)
+        rows = _sample_rows(y, counts, GATE_ROWS, GATE_SEED)  # gate_rows and pair_cosines, the labels already coded
+        cos, same = _coded_pair_cosines(x, y, rows)
         threshold = float(np.quantile(cos[~same], 1.0 - rate))
         same_rate = float(np.mean(cos[same] >= threshold)) if same.any() else float("nan")
         if check_same and same_rate <= rate:

@@ -118,18 +118,21 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
         f"{report.encoder}, head {report.head}, seed {report.seed}"
     )
     print()
-    print(markdown_table([asdict(r) for r in report.rows]))
+    rows = [asdict(r) for r in report.rows]
+    print(markdown_table(rows))
     print()
-    print(pointed_tiers_line([asdict(r) for r in report.rows]))
+    print(pointed_tiers_line(rows))
     return 0
 
 
 def pointed_tiers_line(rows: list[dict[str, object]]) -> str:
     """The pointed answers' precision per tier, one clause a number of objects: what each tier's wording promised
     ("This is" 95 %, "I think" 80 %) against what it kept."""
+    from fastvg.experiments.simulate import NAMING
+
     parts = []
     for r in rows:
         tiers: dict[str, list[int]] = r.get("pointed_tiers") or {}  # type: ignore[assignment]
-        said = ", ".join(f"{t} {tiers[t][1]}/{tiers[t][0]}" for t in ("sure", "likely", "unsure") if t in tiers)
+        said = ", ".join(f"{t} {tiers[t][1]}/{tiers[t][0]}" for t in NAMING if t in tiers)
         parts.append(f"{r['objects']} objects: {said or 'none named'}")
     return "pointed answers named right / said, by tier: " + "; ".join(parts)

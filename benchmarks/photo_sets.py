@@ -63,6 +63,13 @@ def default_data() -> Path:
     return REPO.parent / "shared" / "datasets"
 
 
+def fastvg_on_path() -> None:
+    """Let the functions that need fastvg import it from this checkout (once, however often they are called)."""
+    src = str(REPO / "src")
+    if src not in sys.path:
+        sys.path.insert(0, src)
+
+
 DATA = default_data()
 #: Every generated set is drawn from this seed (one set per command, the same images each time).
 SEED = 0
@@ -97,7 +104,7 @@ def transformed_sota(sota: Path, out: Path, name: str, fn) -> None:
 
 
 def omniglot_tree(omniglot: Path, out: Path, characters: int = 20, seed: int = 0) -> None:
-    sys.path.insert(0, str(REPO / "src"))
+    fastvg_on_path()
     from fastvg.experiments.omniglot import load_omniglot
 
     chars = load_omniglot(omniglot, "evaluation", size=105)
@@ -251,7 +258,7 @@ def shelf_tree(sota: Path, out: Path, seed: int = SEED) -> None:
 def omniglot_alphabet_tree(
     omniglot: Path, out: Path, alphabet: str = "Malayalam", characters: int = 20, seed: int = SEED
 ) -> None:
-    sys.path.insert(0, str(REPO / "src"))
+    fastvg_on_path()
     from fastvg.experiments.omniglot import load_omniglot
 
     chars = load_omniglot(omniglot, "evaluation", size=105)
@@ -305,7 +312,7 @@ def stamp_label(path: Path) -> str:
 def stamp_view(stamp: Image.Image, rng: np.random.Generator, side: int = STAMP_FRAME) -> Image.Image:
     """The cut-out stamp on a random background (scenes' kinds or a table top): its longer side 45-85 % of the
     frame, turned up to 20 degrees, at a random place, lit 0.75-1.25, mirrored half the time, with sensor noise."""
-    sys.path.insert(0, str(REPO / "src"))
+    fastvg_on_path()
     from fastvg.experiments.scenes import BACKGROUNDS, background
 
     kind = int(rng.integers(len(BACKGROUNDS) + 1))

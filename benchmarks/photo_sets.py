@@ -22,7 +22,7 @@ Writes ImageFolder trees under OUT (never into the repository):
 - ``shelf``: each SOTA image as the middle of a row of three products, cropped so the neighbours'
   edges show (other labels' images, drawn at random): crops of a shelf.
 
-Two more sets owe nothing to SOTA: objects of other kinds, cut out (photos with an alpha channel) by the
+Three more sets owe nothing to SOTA: objects of other kinds, cut out (photos with an alpha channel) by the
 Tux Paint project (its stamps, GPL-2.0-or-later, Bill Kendrick and contributors; Debian's
 ``tuxpaint-stamps-default``, read from ``--stamps``, default /usr/share/tuxpaint/stamps):
 
@@ -31,7 +31,11 @@ Tux Paint project (its stamps, GPL-2.0-or-later, Bill Kendrick and contributors;
   the project never chose, shown to a camera;
 - ``stamps-kinds``: kinds of things as labels (the stamp folders with at least 8 photo-like stamps, as Tux
   Paint files them: birds, flowers, fruit, ..., up to 12 stamps each), each stamp one view: a label is a
-  kind seen as different objects, harder than an object seen again.
+  kind seen as different objects, harder than an object seen again;
+- ``stamps-cutouts``: the stamps of stamps-objects, each of 15 views (``stamp_cutout``: scaled, turned,
+  lit, mirrored) kept cut out, an RGBA PNG cropped to the object: ``fastvg evaluate-scenes`` stands such
+  objects on one shared background, as on a table, with boxes that fit them (the other sets' scenes paste
+  whole pictures).
 
 Then, for each: ``fastvg simulate OUT/NAME --objects 20 --turns-per-object 12 --seed 0`` (stamps-kinds:
 ``--objects 15 --turns-per-object 8``, all it has).
@@ -320,6 +324,17 @@ def stamp_view(stamp: Image.Image, rng: np.random.Generator, side: int = STAMP_F
         frame = texture(side, rng)
     else:
         frame = Image.fromarray(background(BACKGROUNDS[kind], (side, side), rng))
+    obj = stamp_cutout(stamp, rng, side)
+    x = int(rng.integers(0, side - obj.width + 1))
+    y = int(rng.integers(0, side - obj.height + 1))
+    frame.paste(obj.convert("RGB"), (x, y), obj.getchannel("A"))
+    arr = np.asarray(frame, dtype=np.float32) + rng.normal(0, 3, (side, side, 3))
+    return Image.fromarray(np.clip(arr, 0, 255).astype(np.uint8))
+
+
+def stamp_cutout(stamp: Image.Image, rng: np.random.Generator, side: int = STAMP_FRAME) -> Image.Image:
+    """The stamp as one view of the object, still cut out (RGBA): mirrored half the time, turned up to 20
+    degrees, its longer side 45-85 % of side, lit 0.75-1.25."""
     obj = stamp.convert("RGBA")
     if rng.random() < 0.5:
         obj = ImageOps.mirror(obj)
@@ -327,27 +342,41 @@ def stamp_view(stamp: Image.Image, rng: np.random.Generator, side: int = STAMP_F
     scale = rng.uniform(0.45, 0.85) * side / max(obj.size)
     obj = obj.resize((max(1, round(obj.width * scale)), max(1, round(obj.height * scale))), Image.LANCZOS)
     rgb = ImageEnhance.Brightness(obj.convert("RGB")).enhance(float(rng.uniform(0.75, 1.25)))
-    x = int(rng.integers(0, side - obj.width + 1))
-    y = int(rng.integers(0, side - obj.height + 1))
-    frame.paste(rgb, (x, y), obj.getchannel("A"))
-    arr = np.asarray(frame, dtype=np.float32) + rng.normal(0, 3, (side, side, 3))
-    return Image.fromarray(np.clip(arr, 0, 255).astype(np.uint8))
+    return Image.merge("RGBA", (*rgb.split(), obj.getchannel("A")))
 
 
-def stamps_objects_tree(stamps: Path, out: Path, objects: int = 20, views: int = 15, seed: int = SEED) -> None:
-    rng = np.random.default_rng(seed)
+def chosen_stamps(stamps: Path, objects: int, rng: np.random.Generator) -> dict[str, Path]:
+    """objects photo-like stamps drawn at random, by label."""
     found = photo_stamps(stamps)
     chosen: dict[str, Path] = {}
     for i in rng.permutation(len(found)):
         chosen.setdefault(stamp_label(found[int(i)]), found[int(i)])  # two stamps of one name would be one label
         if len(chosen) == objects:
             break
-    for label, f in sorted(chosen.items()):
+    return chosen
+
+
+def stamps_objects_tree(stamps: Path, out: Path, objects: int = 20, views: int = 15, seed: int = SEED) -> None:
+    rng = np.random.default_rng(seed)
+    for label, f in sorted(chosen_stamps(stamps, objects, rng).items()):
         dest = out / "stamps-objects" / label
         dest.mkdir(parents=True, exist_ok=True)
         img = Image.open(f)
         for v in range(views):
             stamp_view(img, rng).save(dest / f"view{v:02d}.png")
+
+
+def stamps_cutouts_tree(stamps: Path, out: Path, objects: int = 20, views: int = 15, seed: int = SEED) -> None:
+    """The stamps of stamps-objects (same seed, same stamps), each view still cut out: RGBA PNGs cropped to the
+    object, which `fastvg evaluate-scenes` stands on one shared background."""
+    rng = np.random.default_rng(seed)
+    for label, f in sorted(chosen_stamps(stamps, objects, rng).items()):
+        dest = out / "stamps-cutouts" / label
+        dest.mkdir(parents=True, exist_ok=True)
+        img = Image.open(f)
+        for v in range(views):
+            view = stamp_cutout(img, rng)
+            view.crop(view.getchannel("A").getbbox() or (0, 0, *view.size)).save(dest / f"view{v:02d}.png")
 
 
 def stamps_kinds_tree(stamps: Path, out: Path, least: int = 8, most: int = 12, seed: int = SEED) -> None:
@@ -365,7 +394,11 @@ def stamps_kinds_tree(stamps: Path, out: Path, least: int = 8, most: int = 12, s
 
 
 #: The sets made from Tux Paint's stamps by one function of the stamps folder and the output folder.
-STAMP_SETS = {"stamps-objects": stamps_objects_tree, "stamps-kinds": stamps_kinds_tree}
+STAMP_SETS = {
+    "stamps-objects": stamps_objects_tree,
+    "stamps-kinds": stamps_kinds_tree,
+    "stamps-cutouts": stamps_cutouts_tree,
+}
 
 #: The sets made from SOTA by one function of the SOTA tree and the output folder.
 SOTA_SETS = {

@@ -26,7 +26,7 @@ from fastvg.experiments.scenes import BACKGROUNDS, compose_scene
 from fastvg.grounding import Detection, clip_box, parse_pointing
 from fastvg.grounding.types import parse_box
 from fastvg.grounding.proposals import propose
-from fastvg.grounding.relations import horizontal_place, nearest_to, neighbour
+from fastvg.grounding.relations import beside, horizontal_place, nearest_to, neighbour
 from fastvg.grounding.types import contains, iou
 
 #: Backgrounds the hue encoder can tell from objects (smooth noise of two saturated colours looks like objects to it).
@@ -173,11 +173,14 @@ def test_scene_questions(agent):
         "I think I see a blue and a red.",
     ), seen.text
     assert {d["label"] for d in seen.as_dict()["detections"]} == {"red", "blue"}
-    red_is_left = red.box[0] < blue.box[0]
-    reply = agent.respond("What is left of the blue?" if red_is_left else "What is right of the blue?", sc.image)
-    side = "left" if red_is_left else "right"
-    assert reply.text in (f"The red is {side} of the blue.", f"I think the red is {side} of the blue.")
-    assert reply.label == "red" and reply.box is not None and contains(red.box, *Detection("", 0, reply.box).centre)
+    side = "left" if red.box[0] < blue.box[0] else "right"
+    reply = agent.respond(f"What is {side} of the blue?", sc.image)
+    if beside(Detection("blue", 1.0, blue.box).centre, Detection("red", 1.0, red.box).centre, side):
+        assert reply.text in (f"The red is {side} of the blue.", f"I think the red is {side} of the blue.")
+        assert reply.label == "red" and reply.box is not None
+        assert contains(red.box, *Detection("", 0, reply.box).centre)
+    else:  # more above or below the blue than beside it
+        assert reply.text == f"I can't see anything {side} of the blue."
     assert agent.respond("Where is the purple?", sc.image).text.startswith("I don't know what a purple looks like")
     assert agent.respond("Where is the red?", None).text == "I can't see anything. Show me the object first."
 

@@ -222,7 +222,8 @@ def test_overlapping_places_of_one_label_are_one_object_whose_centre_left_of_rea
     assert [d.label for d in merged] == ["vulture", "sun", "rose"]
     sun = merged[1]
     assert sun.box == (141, 315, 312, 479) and (sun.score, sun.tier) == (0.9, "sure")
-    assert neighbour(vulture, merged, "left") == sun
+    # the sun lies below the vulture (its centre 6.5 px left, 259 px down): not left of it; the rose is right of it
+    assert neighbour(vulture, merged, "left") is None
     assert neighbour(vulture, merged, "right") == rose
     # apart, or of different labels, they stay as they are; a union that meets a third box takes it in too
     apart = [Detection("sun", 0.9, (0, 0, 10, 10)), Detection("sun", 0.8, (20, 0, 30, 10))]
@@ -245,11 +246,27 @@ def test_left_of_is_true_of_every_object_on_that_side_and_nearest_of_one():
         SceneObject("red flag", (364, 260, 499, 395), "r.png"),
     )
     objects = [flower, sign, flag]
-    # the two stacked left of the flag are 206.5 and 207 pixels away along x: the nearest is one, both are left of it
-    assert _truth_neighbour(objects, flag, "left") is sign
+    # the two stacked left of the flag are 206.5 and 207 pixels away along x, the sign 176.5 higher: both are
+    # left of the flag (more beside it than above), and the nearest is the flower, straight left of it
+    assert _truth_neighbour(objects, flag, "left") is flower
     assert _on_side(objects, flag, "left", "yellow flower") and _on_side(objects, flag, "left", "no entry sign")
     assert not _on_side(objects, flag, "left", "red flag") and not _on_side(objects, flag, "right", "yellow flower")
     assert not _on_side(objects, flag, "left", None)  # "I can't see anything left of the red flag."
+
+
+def test_left_of_means_more_beside_than_above_or_below():
+    from fastvg.grounding.relations import beside
+
+    mantis = Detection("mantis", 0.9, (119, 337, 291, 438), "sure")  # centre (205, 387.5)
+    rose = Detection("rose", 0.9, (109, 61, 310, 231), "sure")  # straight above it, its centre 0.5 px right
+    can = Detection("garbage can", 0.9, (315, 298, 444, 450), "sure")
+    assert neighbour(mantis, [mantis, rose, can], "right") == can  # not the rose above it
+    assert neighbour(mantis, [mantis, rose, can], "left") is None
+    assert neighbour(can, [mantis, rose, can], "left") == mantis  # the rose is further up than it is left
+    assert beside((0, 0), (-10, 9.9), "left") and not beside((0, 0), (-10, 10), "left")
+    assert not beside((0, 0), (10, 0), "left") and beside((0, 0), (10, 0), "right")
+    with pytest.raises(ValueError):
+        beside((0, 0), (1, 0), "above")
 
 
 def test_detect_names_likely_regions_or_its_one_best_guess(agent):

@@ -111,6 +111,19 @@ def test_stamp_sets_are_cut_outs_on_backgrounds_drawn_the_same_each_time(photo_s
         assert np.array_equal(img, pixels(tmp_path / "b" / f.relative_to(tmp_path / "a")))  # seeded
 
 
+def test_stamps_cutouts_are_the_objects_stamps_kept_cut_out(photo_sets, stamps, tmp_path):
+    photo_sets.stamps_objects_tree(stamps, tmp_path, objects=4, views=2)
+    photo_sets.stamps_cutouts_tree(stamps, tmp_path, objects=4, views=2)
+    names = sorted(d.name for d in (tmp_path / "stamps-objects").iterdir())
+    assert sorted(d.name for d in (tmp_path / "stamps-cutouts").iterdir()) == names  # the same stamps
+    for f in sorted((tmp_path / "stamps-cutouts").rglob("*.png")):
+        with Image.open(f) as img:
+            assert img.mode == "RGBA"
+            alpha = np.asarray(img.getchannel("A"))
+        assert alpha.min() == 0 and alpha.max() == 255  # a disc cut out, cropped to it: transparent corners
+        assert alpha[0].any() and alpha[:, 0].any() and alpha[-1].any() and alpha[:, -1].any()
+
+
 def test_missing_stamps_are_one_line_on_how_to_get_them(photo_sets, tmp_path, capsys):
     assert photo_sets.main([str(tmp_path), "--only", "stamps-objects", "--stamps", str(tmp_path / "none")]) == 0
     err = capsys.readouterr().err.strip().splitlines()

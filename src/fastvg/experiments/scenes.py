@@ -9,7 +9,11 @@ colour; smooth noise, stripes or a checkerboard of two random colours) with 2
 to 4 object images of distinct labels pasted whole at random, non-overlapping
 positions, each scaled so its longer side is 18 % to 34 % of the frame's width
 (:data:`SCALE`), aspect kept, at least :data:`GAP` pixels apart. The
-true box of an object is where its image was pasted.
+true box of an object is where its image was pasted. An image with transparent
+pixels is a *cut-out* (a PNG of an object alone): it is blended onto the scene
+by its alpha, so the objects stand on one shared background as on a table, and
+its true box is that of its opaque pixels; it is taught, and recognised alone,
+in a frame that shows it alone on a background (:func:`alone`).
 
 Each label is taught from its first ``shots`` images (natural order), which
 never appear in a scene; scenes draw from the others. Reported per number of
@@ -29,9 +33,10 @@ with the same label (grounding leaves them as they were), and the left / right
 answers ("What is left of the X?") scored whenever both objects are found (the
 X located, and its true neighbour named right among the regions the answer
 reads: what detect finds): *nearest* when the answer names the true nearest neighbour on that side
-(nearest along x, then in y: the agent's own rule, on the true boxes), *true* when its sentence is true
-of the scene (the object named lies on that side, nearest or not: two objects stacked one above the
-other are both left of a third), and the *false locate* rate: ``locate(frame, label)`` for every taught label
+(the agent's own rule, :func:`fastvg.grounding.relations.neighbour`, on the true boxes: the closest
+of the objects more beside the X than above or below it), *true* when its sentence is true of the scene
+(the object named lies on that side, nearest or not: two objects stacked one above the other can both be
+left of a third), and the *false locate* rate: ``locate(frame, label)`` for every taught label
 that is not in the scene, the share that found it anyway (what "Where is the
 X?" answers with a place that holds no X).
 """
@@ -40,6 +45,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+import zlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -48,11 +54,13 @@ import cv2
 import numpy as np
 
 from fastvg.config import DEFAULT_ENCODER
-from fastvg.errors import DatasetError
+from fastvg.errors import DatasetError, InvalidImageError
+from fastvg.grounding.relations import beside, neighbour
 from fastvg.grounding.types import Box, Detection, contains, iou
 from fastvg.memory.labels import normalise_label
 from fastvg.progress import progress
 from fastvg.vision.encoders import Encoder
+from fastvg.vision.preprocess import load_cutout
 
 #: Size of a composed scene (width, height): a webcam frame.
 SCENE_SIZE = (640, 480)
@@ -60,6 +68,11 @@ SCENE_SIZE = (640, 480)
 SCALE = (0.18, 0.34)
 #: Smallest gap between two pasted objects, in pixels.
 GAP = 6
+#: Range of a cut-out's longer side in a frame that shows it alone (taught, or recognised alone), as a share
+#: of the width: an object held up to the camera.
+ALONE_SCALE = (0.4, 0.65)
+#: Opacity from which a cut-out's pixel is part of the object (its true box).
+OPAQUE = 128
 BACKGROUNDS = ("plain", "noise", "stripes", "checker")
 
 
@@ -137,14 +150,20 @@ def compose_scene(
     rng: np.random.Generator,
     size: tuple[int, int] = SCENE_SIZE,
     kind: str | None = None,
+    scale: tuple[float, float] = SCALE,
 ) -> Scene:
-    """Paste (label, image, path) items on a background at random non-overlapping places and scales."""
+    """Paste (label, image, path) items on a background at random non-overlapping places and scales.
+
+    An RGB image is pasted whole and its box is where it lies; an RGBA image (a cut-out,
+    :func:`fastvg.vision.preprocess.load_cutout`) is blended by its alpha, so the object stands on the
+    scene's background, and its box is that of its opaque pixels.
+    """
     w, h = size
     kind = kind or BACKGROUNDS[int(rng.integers(len(BACKGROUNDS)))]
     for _ in range(50):
         sizes = []
         for _, img, _ in items:
-            side = rng.uniform(*SCALE) * w
+            side = rng.uniform(*scale) * w
             ih, iw = img.shape[:2]
             f = side / max(ih, iw)
             sizes.append((max(16, int(iw * f)), max(16, int(ih * f))))
@@ -156,10 +175,35 @@ def compose_scene(
     canvas = background(kind, size, rng)
     objects = []
     for (label, img, path), box in zip(items, boxes):
-        bw, bh = box[2] - box[0], box[3] - box[1]
-        canvas[box[1] : box[3], box[0] : box[2]] = cv2.resize(img, (bw, bh), interpolation=cv2.INTER_AREA)
-        objects.append(SceneObject(label, box, path))
+        objects.append(SceneObject(label, _paste(canvas, img, box), path))
     return Scene(canvas, objects, kind)
+
+
+def _paste(canvas: np.ndarray, img: np.ndarray, box: Box) -> Box:
+    """Paste img resized to box (RGBA: blended by its alpha); the box of what was pasted, in canvas pixels."""
+    x0, y0, x1, y1 = box
+    pasted = cv2.resize(img, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    if pasted.shape[2] == 3:
+        canvas[y0:y1, x0:x1] = pasted
+        return box
+    alpha = pasted[..., 3:].astype(np.float32) / 255.0
+    under = canvas[y0:y1, x0:x1].astype(np.float32)
+    canvas[y0:y1, x0:x1] = np.clip(under * (1 - alpha) + pasted[..., :3] * alpha + 0.5, 0, 255).astype(np.uint8)
+    rows, cols = (
+        np.flatnonzero((pasted[..., 3] >= OPAQUE).any(axis=1)),
+        np.flatnonzero((pasted[..., 3] >= OPAQUE).any(axis=0)),
+    )
+    if not rows.size:
+        return box
+    return (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
+
+
+def alone(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The frame an object image is seen in alone: an RGB image as it is; a cut-out pasted on a background of
+    the scenes' kinds at :data:`ALONE_SCALE` (what a camera shows when the object is held up to it)."""
+    if img.shape[2] == 3:
+        return img
+    return compose_scene([("", img, "")], rng, scale=ALONE_SCALE).image
 
 
 # ---------------------------------------------------------------- evaluation
@@ -227,35 +271,53 @@ def _matches(found: Sequence[Detection], objects: Sequence[SceneObject]) -> int:
     return right
 
 
+def _as_detection(o: SceneObject) -> Detection:
+    return Detection(o.label, 1.0, o.box)
+
+
 def _truth_neighbour(objects: Sequence[SceneObject], anchor: SceneObject, side: str) -> SceneObject | None:
-    ax = (anchor.box[0] + anchor.box[2]) / 2
-    ay = (anchor.box[1] + anchor.box[3]) / 2
-    sign = -1 if side == "left" else 1
-    cands = [o for o in objects if o is not anchor and sign * ((o.box[0] + o.box[2]) / 2 - ax) > 0]
-    if not cands:
-        return None
-    return min(cands, key=lambda o: (abs((o.box[0] + o.box[2]) / 2 - ax), abs((o.box[1] + o.box[3]) / 2 - ay)))
+    """The object the agent's rule (:func:`fastvg.grounding.relations.neighbour`) names on that side, read on
+    the true boxes."""
+    found = neighbour(_as_detection(anchor), [_as_detection(o) for o in objects if o is not anchor], side)
+    return next((o for o in objects if o is not anchor and found is not None and o.box == found.box), None)
 
 
 def _on_side(objects: Sequence[SceneObject], anchor: SceneObject, side: str, label: str | None) -> bool:
-    """Whether an object of the scene other than the anchor has this label and its centre on that side of the
-    anchor's: what makes "The Y is left of the X." true, nearest or not."""
-    ax = (anchor.box[0] + anchor.box[2]) / 2
-    sign = -1 if side == "left" else 1
-    return any(o is not anchor and o.label == label and sign * ((o.box[0] + o.box[2]) / 2 - ax) > 0 for o in objects)
+    """Whether an object of the scene other than the anchor has this label and lies on that side of the
+    anchor (:func:`fastvg.grounding.relations.beside`, true boxes): what makes "The Y is left of the X."
+    true, nearest or not."""
+    centre = _as_detection(anchor).centre
+    return any(o is not anchor and o.label == label and beside(centre, _as_detection(o).centre, side) for o in objects)
+
+
+def load_object(path: Path, unusable: list[tuple[Path, str]]) -> np.ndarray | None:
+    """An object image of a data set: RGB, or RGBA for a cut-out (it has transparent pixels); None (and (path,
+    reason) appended to unusable) when it cannot be read."""
+    from fastvg.experiments.datasets import load_usable
+
+    try:
+        cutout = load_cutout(path)
+    except InvalidImageError as exc:
+        unusable.append((path, str(exc)))
+        return None
+    return cutout if cutout is not None else load_usable(path, unusable)
 
 
 def teach_first_shots(
-    agent, paths: dict[str, list[Path]], shots: int, unusable: list[tuple[Path, str]] | None = None
+    agent,
+    paths: dict[str, list[Path]],
+    shots: int,
+    unusable: list[tuple[Path, str]] | None = None,
+    rng: np.random.Generator | None = None,
 ) -> dict[str, list[Path]]:
     """Teach each label its first shots readable images (a damaged file is left out, and listed in unusable).
 
-    Returns each label's images after the taught ones, the pool scenes are drawn from; a label
+    A cut-out is taught as a frame that shows it alone (:func:`alone`; rng draws its background and
+    place). Returns each label's images after the taught ones, the pool scenes are drawn from; a label
     with no image left after its shots is not in it.
     """
-    from fastvg.experiments.datasets import load_usable
-
     skipped: list[tuple[Path, str]] = [] if unusable is None else unusable
+    rng = rng if rng is not None else np.random.default_rng(0)
     pool: dict[str, list[Path]] = {}
     for lbl, ps in progress(sorted(paths.items()), total=len(paths), desc="teaching", unit="label"):
         taught = 0
@@ -263,9 +325,9 @@ def teach_first_shots(
             if taught == shots:
                 pool[lbl] = ps[i:]
                 break
-            frame = load_usable(p, skipped)
+            frame = load_object(p, skipped)
             if frame is not None:
-                agent.learn(lbl, frame)
+                agent.learn(lbl, alone(frame, rng))
                 taught += 1
     return pool
 
@@ -280,10 +342,8 @@ def draw_scene(
     """A scene of n distinct labels of the pool, each one of its images drawn at random, and its items.
 
     names: each pool label as the scene calls it. A file that cannot be read leaves the pool (listed in
-    unusable) and another image of the label is drawn.
+    unusable) and another image of the label is drawn. An item's image is RGBA for a cut-out.
     """
-    from fastvg.experiments.datasets import load_usable
-
     skipped: list[tuple[Path, str]] = [] if unusable is None else unusable
     labels = sorted(pool)
     items = []
@@ -292,7 +352,7 @@ def draw_scene(
         frame = None
         while frame is None and pool[lbl]:
             p = pool[lbl][int(rng.integers(len(pool[lbl])))]
-            frame = load_usable(p, skipped)
+            frame = load_object(p, skipped)
             if frame is None:
                 pool[lbl].remove(p)
         if frame is None:
@@ -342,7 +402,7 @@ def evaluate_scenes(
         tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp,
         Agent.open(Path(tmp) / "memory", settings, encoder=None if isinstance(encoder, str) else encoder) as agent,
     ):
-        pool = teach_first_shots(agent, paths, shots, unusable)
+        pool = teach_first_shots(agent, paths, shots, unusable, np.random.default_rng([seed, 1]))
         # the first look at a frame fits the memory's region model (views of its examples): not a detect's time
         agent.detect(np.full((SCENE_SIZE[1], SCENE_SIZE[0], 3), 128, dtype=np.uint8))
         if len(pool) < max(objects):
@@ -408,8 +468,9 @@ def _evaluate_n(
             tally[1] += right
             pointed_n += 1
             if path not in single_cache:
-                top = agent.recognise(img, top=1)
-                asked = agent.respond("What is this?", img)  # no point: the frame is answered as a whole
+                shown = alone(img, np.random.default_rng(zlib.crc32(path.encode())))  # one view a file, every run
+                top = agent.recognise(shown, top=1)
+                asked = agent.respond("What is this?", shown)  # no point: the frame is answered as a whole
                 single_cache[path] = (
                     bool(top) and top[0].label == o.label,
                     asked.box is None and bool(top) and asked.label == top[0].label,

@@ -23,21 +23,32 @@ def horizontal_place(det: Detection, width: int) -> str:
     return "middle"
 
 
-def neighbour(anchor: Detection, others: Sequence[Detection], side: str) -> Detection | None:
-    """The detection nearest the anchor on one side ("left" or "right"), by its centre; None when there is none.
+def beside(anchor: tuple[float, float], other: tuple[float, float], side: str) -> bool:
+    """Whether the point other lies on that side ("left" or "right") of the point anchor as a person says it:
+    on that side and more beside it than above or below it (|dx| > |dy|).
 
-    A detection counts as left of the anchor when its centre is left of the
-    anchor's centre; the nearest is the one with the closest centre along x,
-    ties broken by the vertical distance.
+    Centre left of centre alone would call an object straight above the X "left of" it when its centre is a
+    pixel to the left, and the one beside the X would then not be its nearest.
     """
     if side not in ("left", "right"):
         raise ValueError(f"side must be 'left' or 'right', got {side!r}")
-    ax, ay = anchor.centre
-    sign = -1.0 if side == "left" else 1.0
-    candidates = [d for d in others if d is not anchor and d.box != anchor.box and sign * (d.centre[0] - ax) > 0]
+    dx, dy = other[0] - anchor[0], other[1] - anchor[1]
+    return (dx < 0 if side == "left" else dx > 0) and abs(dx) > abs(dy)
+
+
+def neighbour(anchor: Detection, others: Sequence[Detection], side: str) -> Detection | None:
+    """The detection nearest the anchor on one side ("left" or "right"); None when there is none.
+
+    A detection counts when its centre is :func:`beside` the anchor's on that side;
+    the nearest is the one whose centre is closest to the anchor's.
+    """
+    candidates = [
+        d for d in others if d is not anchor and d.box != anchor.box and beside(anchor.centre, d.centre, side)
+    ]
     if not candidates:
         return None
-    return min(candidates, key=lambda d: (abs(d.centre[0] - ax), abs(d.centre[1] - ay)))
+    ax, ay = anchor.centre
+    return min(candidates, key=lambda d: (d.centre[0] - ax) ** 2 + (d.centre[1] - ay) ** 2)
 
 
 def nearest_to(detections: Sequence[Detection], x: float, y: float) -> Detection | None:

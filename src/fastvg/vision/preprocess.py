@@ -294,6 +294,36 @@ def load_image(path: str | Path, *, max_side: int | None = MAX_FRAME_SIDE) -> np
     return decode_image(read_file(p), name=str(p), max_side=max_side)
 
 
+def load_cutout(path: str | Path, *, max_side: int | None = MAX_FRAME_SIDE) -> np.ndarray | None:
+    """A cut-out object: an image file with transparent pixels as straight (not premultiplied) RGBA uint8,
+    upright and of the shape :func:`load_image` gives, after its checks; None when every pixel is opaque.
+
+    load_image composites alpha on white, which suits a frame; a cut-out is pasted on a scene by its own
+    alpha instead (``fastvg evaluate-scenes``), and its edge pixels must not carry that white.
+    """
+    p = Path(path)
+    data = read_file(p)
+    try:
+        with _open(data) as head:  # the header only: an opaque image is not decoded here
+            if head.mode not in ("RGBA", "LA", "PA") and "transparency" not in head.info:
+                return None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError):
+        pass  # decode_image words the refusal
+    frame = decode_image(data, name=str(p), max_side=max_side)  # every check; the shape to match
+    img = _open(data)
+    try:
+        turn = _exif_orientation(img)
+        rgba = upright(np.asarray(img.convert("RGBA"), dtype=np.uint8), turn)
+    finally:
+        img.close()
+    if int(rgba[..., 3].min()) == 255:
+        return None
+    h, w = frame.shape[:2]
+    if rgba.shape[:2] != (h, w):
+        rgba = np.asarray(Image.fromarray(rgba).resize((w, h), Image.BILINEAR), dtype=np.uint8)
+    return np.ascontiguousarray(rgba)
+
+
 def to_rgb_array(img: Image.Image, name: str = "image") -> np.ndarray:
     """Convert any PIL image mode to an RGB uint8 array (16-bit scaled, alpha composited on white).
 

@@ -189,10 +189,8 @@ def _paste(canvas: np.ndarray, img: np.ndarray, box: Box) -> Box:
     alpha = pasted[..., 3:].astype(np.float32) / 255.0
     under = canvas[y0:y1, x0:x1].astype(np.float32)
     canvas[y0:y1, x0:x1] = np.clip(under * (1 - alpha) + pasted[..., :3] * alpha + 0.5, 0, 255).astype(np.uint8)
-    rows, cols = (
-        np.flatnonzero((pasted[..., 3] >= OPAQUE).any(axis=1)),
-        np.flatnonzero((pasted[..., 3] >= OPAQUE).any(axis=0)),
-    )
+    solid = pasted[..., 3] >= OPAQUE
+    rows, cols = np.flatnonzero(solid.any(axis=1)), np.flatnonzero(solid.any(axis=0))
     if not rows.size:
         return box
     return (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
@@ -230,7 +228,7 @@ class SceneFigures:
     false_locate: float = 0.0
     false_locate_asked: int = 0
     single_answered: float = 0.0
-    #: "The Y is left of the X." true of the scene (Y's centre on that side of X's), Y the nearest or not
+    #: "The Y is left of the X." true of the scene (Y on that side of X: relations.beside), Y the nearest or not
     left_right_true: float | None = None
     #: the pointed answers by the tier they were worded in: tier -> [said, named right]
     pointed_tiers: dict[str, list[int]] = field(default_factory=dict)

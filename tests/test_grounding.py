@@ -234,7 +234,12 @@ def test_teaching_with_a_box_stores_the_crop(tmp_path):
         x0, y0, x1, y1 = green.box
         reply = a.respond("This is a green.", sc.image, point=((x0 + x1) / 2, (y0 + y1) / 2))
         assert iou(reply.box, green.box) >= 0.5
-        for _ in range(3):
+        # after a question about another region, the correction names the region pointed at with it
+        red = next(o for o in sc.objects if o.label == "red")
+        assert a.respond("What is this?", sc.image, box=red.box).label == "red"
+        reply = a.respond("This is a green.", sc.image, box=green.box)  # what the page's button says
+        assert reply.example is not None and np.array_equal(a.memory.load_image(reply.example), stored)
+        for _ in range(2):
             a.learn("green", sc.image, box=green.box)
         assert "green" in a.learned_labels()
         assert [d.label for d in a.locate(sc.image, "green")][:1] == ["green"]

@@ -844,7 +844,10 @@ class Agent:
                 counts=self.memory.labels(), last_label=last.label if last else None, has_frame=seen is not None
             )
             decision = decide(state, intent, knowledge, scores, self.settings.dialogue)
-            done, stored = self._carry_out(decision.actions, seen, conv.pending)
+            # "No, this is a cup." names the region the question was about, unless the user points at another
+            # one with it: then the pointed region is what "this" is (a box dragged round the cup)
+            pointed = seen is not None and (point is not None or box is not None)
+            done, stored = self._carry_out(decision.actions, seen, seen if pointed else conv.pending)
             if not keep_state:
                 if intent.kind == "ask" and seen is not None:
                     conv.pending = seen

@@ -17,6 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+
+pytest.importorskip(
+    "playwright", reason="needs playwright: pip install -e '.[test]' (the browser is Debian's chromium)"
+)
+
+# isort: split
 from playwright.sync_api import Error as PlaywrightError
 from playwright.sync_api import TimeoutError as PlaywrightTimeout
 

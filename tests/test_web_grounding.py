@@ -153,21 +153,27 @@ const canvas = {width: 640, height: 480, style: {}, addEventListener: (k, f) => 
   dispatchEvent: (e) => events.push(e.type)};
 const s = FastvgScene.attach(canvas, {announce: (t) => said.push(t)});
 const key = (k, shift = false) => on.keydown({key: k, shiftKey: shift, preventDefault() {}});
+key("Enter");
+const centre = s.takePointing(640, 480);
 key("ArrowLeft"); key("ArrowLeft"); key("ArrowUp", true);
 const a = s.takePointing(640, 480);
 for (let i = 0; i < 30; i++) key("ArrowRight");
+s.takePointing(640, 480);
 key("Enter");
 const b = s.pointing;
 key("Escape");
-console.log(JSON.stringify([canvas.tabIndex, a, b, s.pointing, events, said[0], said[said.length - 1]]));
+console.log(JSON.stringify([canvas.tabIndex, centre, a, b, s.pointing, events, said[0], said[said.length - 1]]));
 """,
         prelude="globalThis.CustomEvent = class { constructor(type, init) { this.type = type; this.detail = init.detail; } };\n",
     )
-    tab, a, b, cleared, events, first, last = got
+    tab, centre, a, b, cleared, events, first, last = got
     assert tab == 0  # the picture takes focus
+    assert centre == {"x": 320, "y": 240}  # Enter before any point asks about the centre
     assert a == {"x": 256, "y": 234}  # 2 x 32 px left, 6 px up (Shift: an 80th), in frame pixels
-    assert b == {"x": 639, "y": 240}  # clamped to the picture; Enter without a point asks about the centre
+    # the arrows go on from the last point, clamped to the picture; after a question Enter asks about the
+    # same point again (what the screen reader was last told), not the centre
+    assert b == {"x": 639, "y": 234}
     assert cleared is None
-    assert events.count("fastvg-ask") == 1 and "fastvg-point" in events
+    assert events.count("fastvg-ask") == 2 and "fastvg-point" in events
     assert first == "Pointing at the middle of the picture. Enter asks what is there."
     assert last == "Pointing cleared."

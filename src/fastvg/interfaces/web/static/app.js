@@ -33,6 +33,7 @@ const ctx = view.getContext("2d");
 const scene = window.FastvgScene
   ? window.FastvgScene.attach(view, { announce: (text) => { $("point-status").textContent = text; } })
   : null;
+state.scene = scene;
 view.addEventListener("fastvg-ask", () => $("ask-button").click());
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 const spoken = (label) => label.replace(/_/g, " ");
@@ -174,6 +175,13 @@ function notice(text) {
   el.hidden = !text;
 }
 
+// Another picture in the view (a camera started, an image shown): the boxes drawn and the point made were
+// about the one before, so they go; a reply to an utterance sent before draws no boxes (say).
+function newPicture() {
+  state.cameraGeneration += 1;
+  if (scene) scene.clear();
+}
+
 function stopCamera() {
   if (state.stream) for (const t of state.stream.getTracks()) t.stop();
   state.stream = null;
@@ -203,7 +211,7 @@ async function startServerCamera() {
   stopCamera();
   state.source = "server";
   state.image = null;
-  state.cameraGeneration += 1;
+  newPicture();
   notice(`Showing the server's camera (${state.status.camera}).`);
   const generation = state.cameraGeneration;
   while (state.source === "server" && state.cameraGeneration === generation) {
@@ -236,7 +244,7 @@ async function startCamera(deviceId) {
     state.image = null;
     state.cameraError = null;
     state.deviceId = stream.getVideoTracks()[0].getSettings().deviceId || deviceId || null;
-    state.cameraGeneration += 1;
+    newPicture();
     notice("");
     await listCameras();
   } catch (e) {
@@ -257,6 +265,7 @@ function showImageFile(file) {
     if (state.image) URL.revokeObjectURL(state.image.src);
     state.image = img;
     state.source = "image";
+    newPicture();
     notice(`Showing ${file.name}. Press “Restart camera” to go back to the camera.`);
   };
   img.onerror = () => notice(`${file.name} is not an image the browser can show; pick a PNG or JPEG file.`);
@@ -296,7 +305,11 @@ function draw() {
     const [el, w, h] = src;
     const width = 640;
     const height = Math.round(width * h / w);
-    if (view.width !== width || view.height !== height) { view.width = width; view.height = height; }
+    if (view.width !== width || view.height !== height) {
+      view.width = width;
+      view.height = height;
+      if (scene) scene.clear();  // boxes and points are in canvas pixels of the old size
+    }
     ctx.drawImage(el, 0, 0, width, height);
   } else {
     ctx.fillStyle = "#111";
@@ -466,7 +479,7 @@ function showAnswer(text, awaiting) {
         b.type = "button";
         b.textContent = word;
         b.setAttribute("aria-label", `${word}: answer “${text}”`);
-        b.onclick = () => say({ text: word.toLowerCase() }, word);
+        b.onclick = () => say({ text: word.toLowerCase() }, word, false);
         box.appendChild(b);
       }
       last.appendChild(box);
@@ -485,11 +498,14 @@ function frameSize(maxSide) {
   return [Math.max(1, Math.round(w * scale)), Math.max(1, Math.round(h * scale))];
 }
 
-// The frame a reply refers to is captured here, when the utterance is sent.
-async function say(payload, shown) {
+// The frame a reply refers to is captured here, when the utterance is sent. point: whether the utterance
+// takes the pointing (what "this" is); the Yes / No / Undo buttons answer the last reply and leave it for
+// the next question.
+async function say(payload, shown, point = true) {
   const image = state.source === "server" ? null : captureFrame(CHAT_MAX_SIDE, "image/png");
   const [fw, fh] = frameSize(CHAT_MAX_SIDE);
-  const pointing = scene && fw ? scene.takePointing(fw, fh) : {};  // {} or {x, y} or {box}, in its pixels
+  const generation = state.cameraGeneration;
+  const pointing = scene && fw && point ? scene.takePointing(fw, fh) : {};  // {} or {x, y} or {box}, in its pixels
   const thumb = captureFrame(96, "image/jpeg");
   const userEl = shown ? addMessage("user", shown) : null;
   state.chatsInFlight += 1;
@@ -498,7 +514,7 @@ async function say(payload, shown) {
     const msg = await wsRequest({ type: "chat", ...payload, ...where, ...pointing });
     const r = msg.reply;
     state.lastReply = r;
-    if (scene && fw) scene.showReply(r, fw, fh);
+    if (scene && fw && generation === state.cameraGeneration) scene.showReply(r, fw, fh);  // still that picture
     // the frame is shown with the utterance it was about (teaching or asking), not with "yes" or "help"
     const about = (r.intent === "teach" || r.intent === "ask") ? thumb : null;
     if (!userEl) addMessage("user", msg.utterance, {}, about);
@@ -809,9 +825,9 @@ $("teach-form").addEventListener("submit", (ev) => {
   if (label) say({ teach: label }, null);
 });
 $("ask-button").addEventListener("click", () => say({ text: "What is this?" }, "What is this?"));
-$("undo-button").addEventListener("click", () => say({ text: "undo" }, "undo"));
-$("yes-button").addEventListener("click", () => say({ text: "yes" }, "Yes"));
-$("no-button").addEventListener("click", () => say({ text: "no" }, "No"));
+$("undo-button").addEventListener("click", () => say({ text: "undo" }, "undo", false));
+$("yes-button").addEventListener("click", () => say({ text: "yes" }, "Yes", false));
+$("no-button").addEventListener("click", () => say({ text: "no" }, "No", false));
 $("chat-form").addEventListener("submit", (ev) => {
   ev.preventDefault();
   const text = $("chat-input").value.trim();

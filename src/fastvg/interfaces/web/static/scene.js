@@ -14,8 +14,11 @@
 // Coordinates: the user clicks on the canvas; takePointing converts to pixels of the frame that is
 // sent (w x h, the size of the captured image), which is what POST /api/chat's x, y, box fields and
 // POST /api/locate / detect's boxes are in. A click is a point, a drag (more than 6 canvas pixels) a
-// box. The pointing is for one utterance: takePointing clears it; Escape clears it too. With the
-// keyboard: focus the picture, move the point with the arrow keys, Enter asks (see attach).
+// box (clipped to the picture). The pointing is for one utterance: takePointing clears it; Escape
+// clears it too. With the keyboard: focus the picture, move the point with the arrow keys, Enter asks
+// (see attach). On a touch screen a tap is a point and a drag a box: the picture does not scroll the
+// page with one finger (touch-action: pinch-zoom; two fingers still zoom). scene.clear() forgets the
+// boxes and the pointing: call it when the picture is another one (a new camera, an image shown).
 "use strict";
 
 (function (global) {
@@ -26,15 +29,20 @@
     const keepMs = options.keepMs ?? 4000;  // how long boxes from a reply stay drawn
     let pointing = null;      // {x, y} or {x0, y0, x1, y1}, in canvas pixels
     let dragging = null;
+    let cursor = null;        // the last point ({x, y}): where the arrow keys move from and Enter asks about
     let shown = [];           // [{label, score, box (canvas pixels), focus}]
     let shownAt = 0;
 
+    const announce = options.announce || (() => {});
+    // canvas pixels of a pointer event, clipped to the picture (a drag goes on past its edge)
     function canvasXY(ev) {
       const r = canvas.getBoundingClientRect();
-      return [(ev.clientX - r.left) * canvas.width / r.width, (ev.clientY - r.top) * canvas.height / r.height];
+      const x = (ev.clientX - r.left) * canvas.width / r.width, y = (ev.clientY - r.top) * canvas.height / r.height;
+      return [Math.min(canvas.width - 1, Math.max(0, x)), Math.min(canvas.height - 1, Math.max(0, y))];
     }
 
     canvas.addEventListener("pointerdown", (ev) => {
+      if (ev.button !== undefined && ev.button !== 0) return;  // a right click is the context menu, not a point
       const [x, y] = canvasXY(ev);
       dragging = { x0: x, y0: y, x1: x, y1: y };
       canvas.setPointerCapture?.(ev.pointerId);
@@ -52,15 +60,21 @@
       pointing = big ? { x0: Math.min(d.x0, d.x1), y0: Math.min(d.y0, d.y1), x1: Math.max(d.x0, d.x1),
                          y1: Math.max(d.y0, d.y1) }
                      : { x: d.x0, y: d.y0 };
+      cursor = big ? { x: (pointing.x0 + pointing.x1) / 2, y: (pointing.y0 + pointing.y1) / 2 } : { ...pointing };
       canvas.dispatchEvent(new CustomEvent("fastvg-point", { detail: { ...pointing } }));
+      announce(big ? `A box around ${placeWords(cursor.x, cursor.y)} of the picture.`
+                   : `Pointing at ${placeWords(cursor.x, cursor.y)} of the picture.`);
     });
-    global.addEventListener?.("keydown", (ev) => { if (ev.key === "Escape") pointing = null; });
+    // the browser took the gesture (a scroll, a second finger): no point, no box
+    canvas.addEventListener("pointercancel", () => { dragging = null; });
+    global.addEventListener?.("keydown", (ev) => { if (ev.key === "Escape") { pointing = null; cursor = null; } });
     canvas.style.cursor = "crosshair";
+    canvas.style.touchAction = "pinch-zoom";  // a one-finger drag on the picture makes a box, not a scroll
 
-    // Pointing without a mouse: the picture takes focus; the arrow keys move the point (from the centre,
-    // a 20th of the picture a press, Shift an 80th), Enter asks "What is this?" about it (the
-    // "fastvg-ask" event), Escape clears it. options.announce(text) tells a screen reader where it is.
-    const announce = options.announce || (() => {});
+    // Pointing without a mouse: the picture takes focus; the arrow keys move the point (from the last
+    // point, else the centre; a 20th of the picture a press, Shift an 80th), Enter asks "What is this?"
+    // about it (the "fastvg-ask" event; the point stays for the next Enter, as announced), Escape clears
+    // it. options.announce(text) tells a screen reader where it is (a click or a drag is announced too).
     const KEY_STEPS = { ArrowLeft: [-1, 0], ArrowRight: [1, 0], ArrowUp: [0, -1], ArrowDown: [0, 1] };
     if (canvas.tabIndex === undefined || canvas.tabIndex < 0) canvas.tabIndex = 0;
     function placeWords(x, y) {
@@ -74,19 +88,21 @@
       const step = KEY_STEPS[ev.key];
       if (step) {
         ev.preventDefault?.();  // the arrows move the point, not the page
-        const at = pointing && "x" in pointing ? pointing : { x: canvas.width / 2, y: canvas.height / 2 };
+        const at = cursor || { x: canvas.width / 2, y: canvas.height / 2 };
         const div = ev.shiftKey ? 80 : 20;
         const x = Math.min(canvas.width - 1, Math.max(0, at.x + step[0] * canvas.width / div));
         const y = Math.min(canvas.height - 1, Math.max(0, at.y + step[1] * canvas.height / div));
         pointing = { x, y };
+        cursor = { x, y };
         canvas.dispatchEvent(new CustomEvent("fastvg-point", { detail: { ...pointing } }));
         announce(`Pointing at ${placeWords(x, y)} of the picture. Enter asks what is there.`);
       } else if (ev.key === "Enter" || ev.key === " ") {
         ev.preventDefault?.();
-        if (!pointing) pointing = { x: canvas.width / 2, y: canvas.height / 2 };
+        if (!pointing) pointing = cursor ? { ...cursor } : { x: canvas.width / 2, y: canvas.height / 2 };
         canvas.dispatchEvent(new CustomEvent("fastvg-ask", { detail: { ...pointing } }));
-      } else if (ev.key === "Escape" && pointing) {
+      } else if (ev.key === "Escape" && (pointing || cursor)) {
         pointing = null;
+        cursor = null;
         announce("Pointing cleared.");
       }
     });
@@ -112,10 +128,20 @@
       shownAt = performance.now();
     }
 
+    // a reply without a box takes the last reply's boxes away: they were about another question
     function showReply(reply, w, h) {
       if (reply && reply.detections && reply.detections.length) showDetections(reply.detections, w, h, reply.label);
       else if (reply && reply.box) showDetections([{ label: reply.label || "?", score: reply.confidence || 0,
                                                      box: reply.box }], w, h, reply.label);
+      else shown = [];
+    }
+
+    // another picture: the boxes and the point were about the one before
+    function clear() {
+      shown = [];
+      pointing = null;
+      cursor = null;
+      dragging = null;
     }
 
     function draw(ctx) {
@@ -137,7 +163,9 @@
           ctx.fillText(text, x0 + 4, Math.max(14, y0 - 5));
         });
       }
-      const p = dragging || pointing;
+      // the point being made, the one the next utterance is about, or (while the picture has the focus) the
+      // keyboard's point, which Enter asks about again
+      const p = dragging || pointing || (global.document?.activeElement === canvas ? cursor : null);
       if (p) {
         ctx.strokeStyle = "#fff";
         ctx.setLineDash([5, 4]);
@@ -173,9 +201,11 @@
       }
     }
 
-    return { takePointing, showDetections, showReply, draw, detectLoop,
-             get pointing() { return pointing ? { ...pointing } : null; } };
+    return { takePointing, showDetections, showReply, clear, draw, detectLoop,
+             get pointing() { return pointing ? { ...pointing } : null; },
+             // the boxes drawn now (canvas pixels), for the page's tests
+             get boxes() { return performance.now() - shownAt < keepMs ? shown.map((d) => ({ label: d.label, box: [...d.box] })) : []; } };
   }
 
-  global.FastvgScene = { attach };
+  global.FastvgScene = { attach, COLOURS };  // COLOURS[i]: the i-th box of a reply (the browser test finds them)
 })(typeof window !== "undefined" ? window : globalThis);

@@ -310,8 +310,6 @@ def test_keyboard_points_asks_and_is_announced(browser, taught, scene):
     assert_accessible(p)  # with the book's box drawn
 
     # Enter again asks about the same point (what was announced), not the centre
-    page.answer_to(lambda: p.click("#no-button"))
-    focus_by_tab(p, "view")
     assert page.answer_to(lambda: p.keyboard.press("Enter"))["label"] == "book"
     p.keyboard.press("Escape")
     assert p.inner_text("#point-status") == "Pointing cleared."

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import generated_path, sota_path
-from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError, MemoryInUseError
+from fastvg.errors import DatasetError, FastvgError, InvalidImageError, InvalidLabelError, MemoryInUseError
 from fastvg.memory.store import Memory
 from fastvg.vision.preprocess import image_hash, load_image
 
@@ -146,9 +146,10 @@ def test_import_skips_folders_whose_name_cannot_be_a_label(tmp_path):
     with Memory.open(tmp_path / "m") as mem:
         rep = mem.import_folder(tree)
         assert rep.added == 1 and rep.labels == {"apple": 1}
-        assert len(rep.refused) == 2 and all(r.startswith("folder ") for r in rep.refused)
+        assert not rep.refused and len(rep.left_out) == 2
+        assert all("cannot be a label" in why for _, why in rep.left_out)
         shutil.rmtree(tree / "apple")
-        with pytest.raises(InvalidLabelError, match="No folder of"):
+        with pytest.raises(DatasetError, match="has no label folders with images .*cannot be a label"):
             mem.import_folder(tree)
         assert len(mem) == 1
 

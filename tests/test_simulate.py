@@ -104,7 +104,7 @@ def test_simulate_command_prints_json(tree, capsys):
 
 def test_simulate_refuses_a_tree_too_small(tree, capsys):
     assert main(["simulate", str(tree), "--objects", "7", "--encoder", "colour-histogram"]) != 0
-    assert "label folders" in capsys.readouterr().err
+    assert "use --objects 6 --turns-per-object 8 (or fewer)" in capsys.readouterr().err
 
 
 def test_simulate_leaves_out_damaged_files_and_says_so(tmp_path, capsys):

@@ -48,12 +48,13 @@ from fastvg.config import DEFAULT_ENCODER, DialogueSettings, Settings, default_c
 from fastvg.errors import DatasetError, UnknownEncoderError
 from fastvg.fewshot.base import HEADS, Head, HeadBase, create_head
 from fastvg.measure import median_ms, peak_rss_mb, rss_mb
+from fastvg.memory.imagefolder import scan_imagefolder
 from fastvg.memory.labels import normalise_label
-from fastvg.memory.store import Memory, imagefolder_labels
+from fastvg.memory.store import Memory
 from fastvg.progress import bar
 from fastvg.vision.cache import FeatureCache, encode_files
 from fastvg.vision.encoders import Encoder, feature_key, load_encoder
-from fastvg.vision.preprocess import list_images, load_image, resize_square
+from fastvg.vision.preprocess import load_image, resize_square
 
 SIZES = (10, 100, 1000, 10000)
 QUICK_SIZES = (10, 100)
@@ -83,11 +84,11 @@ class SotaBank:
     """SOTA's images and their features: 20 labels x the first 20 images of each."""
 
     def __init__(self, root: Path, encoder: Encoder) -> None:
-        folders = imagefolder_labels(root)
-        if len(folders) < 2:
+        tree = scan_imagefolder(root)
+        if len(tree.images) < 2:
             raise DatasetError(f"{root} needs at least two label folders for the bench.")
-        self.labels = [p.name for p in folders]
-        self.paths = [list_images(p)[:20] for p in folders]
+        self.labels = list(tree.images)
+        self.paths = [files[:20] for files in tree.images.values()]
         if min(len(p) for p in self.paths) < 2 * PER_LABEL:
             raise DatasetError(f"every label folder of {root} needs at least {2 * PER_LABEL} images for the bench.")
         flat = [p for ps in self.paths for p in ps]

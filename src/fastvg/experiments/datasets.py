@@ -24,10 +24,10 @@ import numpy as np
 
 from fastvg.config import DEFAULT_ENCODER, default_cache_dir
 from fastvg.errors import DatasetError, InvalidImageError
-from fastvg.memory.store import imagefolder_labels
+from fastvg.memory.imagefolder import scan_imagefolder
 from fastvg.vision.cache import FeatureCache, encode_files
 from fastvg.vision.encoders import Encoder, load_encoder
-from fastvg.vision.preprocess import list_images, load_image
+from fastvg.vision.preprocess import load_image
 
 #: The cache file of data-set features inside the cache directory.
 CACHE_FILE = "features.sqlite3"
@@ -41,7 +41,9 @@ class FolderFeatures:
     encoder: the encoder's name; encode_ms_per_image: measured milliseconds to
     encode one image (None unless measured); duplicates: files left out because
     they repeat an earlier image of the same label; unusable: (file, reason) of
-    images left out because they cannot be used (undecodable, under 16 x 16, ...).
+    images left out because they cannot be used (undecodable, under 16 x 16, ...);
+    left_out: (folder or file, reason) of what the tree's scan did not take
+    (:attr:`fastvg.memory.imagefolder.ImageFolderTree.left_out`).
     """
 
     root: Path
@@ -51,6 +53,7 @@ class FolderFeatures:
     encode_ms_per_image: float | None = None
     duplicates: list[Path] = field(default_factory=list)
     unusable: list[tuple[Path, str]] = field(default_factory=list)
+    left_out: list[tuple[str, str]] = field(default_factory=list)
 
     @property
     def labels(self) -> list[str]:
@@ -70,13 +73,14 @@ class FolderFeatures:
             self.encode_ms_per_image,
             [p for p in self.duplicates if p.parent.name in labels],
             [(p, r) for p, r in self.unusable if p.parent.name in labels],
+            self.left_out,
         )
 
 
 def imagefolder_paths(root: str | Path) -> dict[str, list[Path]]:
-    """label -> image files of an ImageFolder tree (natural order); DatasetError when it has no labels."""
-    folders = imagefolder_labels(Path(root).expanduser())
-    return {f.name: list_images(f) for f in folders}
+    """label folder -> image files of an ImageFolder tree (natural order), read by scan_imagefolder
+    (DatasetError when it has no label folders, or two of them are one label)."""
+    return scan_imagefolder(root).images
 
 
 def load_usable(path: Path, unusable: list[tuple[Path, str]]) -> np.ndarray | None:
@@ -117,8 +121,8 @@ def load_imagefolder(
     measure_encode: also time the encoder on a few of the images, uncached
     (fills encode_ms_per_image even when every feature came from the cache).
     """
-    root = Path(root).expanduser()
-    tree = imagefolder_paths(root)
+    scan = scan_imagefolder(root)
+    root, tree = scan.root, dict(scan.images)
     if labels is not None:
         unknown = [lbl for lbl in labels if lbl not in tree]
         if unknown:
@@ -157,4 +161,4 @@ def load_imagefolder(
         out[lbl] = rows[keep]
         paths[lbl] = [tree[lbl][j] for j in keep]
     ms = measure_encode_ms(enc, flat) if measure_encode else None
-    return FolderFeatures(root, enc.name, out, paths, ms, duplicates, unusable)
+    return FolderFeatures(root, enc.name, out, paths, ms, duplicates, unusable, scan.left_out)

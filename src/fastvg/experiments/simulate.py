@@ -50,10 +50,11 @@ from fastvg.config import Settings, default_cache_dir
 from fastvg.dialogue.intents import parse
 from fastvg.dialogue.policy import with_article
 from fastvg.errors import DatasetError
+from fastvg.memory.imagefolder import scan_imagefolder
 from fastvg.memory.labels import normalise_label, spoken_label
 from fastvg.vision.cache import FeatureCache, encode_frames
 from fastvg.vision.encoders import Encoder, load_encoder
-from fastvg.vision.preprocess import image_hash, list_images, load_image
+from fastvg.vision.preprocess import image_hash, load_image
 
 if TYPE_CHECKING:
     from fastvg.agent import Agent, Reply
@@ -184,34 +185,47 @@ def prefetch(encoder: Encoder, frames: Sequence[np.ndarray], timed: int = 3) -> 
     return PrefetchedEncoder(encoder, dict(zip(hashes, feats))), ms
 
 
+def too_few_objects(root: Path, counts: Sequence[int], objects: int, turns_per_object: int) -> str:
+    """The one-line refusal of a session the tree cannot give: how many objects it has with enough images,
+    and the largest --objects (or --turns-per-object) it can give."""
+    big = sum(1 for n in counts if n >= turns_per_object)
+    most = sorted(counts, reverse=True)
+    turns = most[objects - 1] if objects <= len(most) else None
+    fixes = [f"--objects {big}"] if big else []
+    if turns is not None:
+        fixes.append(f"--turns-per-object {turns}")
+    if not fixes:
+        fixes.append(f"--objects {len(most)} --turns-per-object {most[-1]}")
+    return (
+        f"--objects {objects} x --turns-per-object {turns_per_object} needs {objects} labels with at least "
+        f"{turns_per_object} images each; {root} has {big} (of {len(counts)}): use {' or '.join(fixes)} (or fewer)."
+    )
+
+
 def choose_frames(
     root: str | Path,
     objects: int,
     turns_per_object: int,
     rng: np.random.Generator,
     unusable: list[tuple[Path, str]] | None = None,
+    left_out: list[tuple[str, str]] | None = None,
 ) -> dict[str, list[Path]]:
     """objects labels of an ImageFolder tree (sorted, then drawn), each with turns_per_object distinct images.
 
-    Only images that can be read are chosen: a damaged file drawn is replaced by the next of the label's
-    other images in a random order, and (file, reason) goes to unusable.
+    The tree is read by scan_imagefolder (what it leaves out goes to left_out). Only images that can be
+    read are chosen: a damaged file drawn is replaced by the next of the label's other images in a random
+    order, and (file, reason) goes to unusable.
     """
     from fastvg.experiments.datasets import load_usable
 
     bad: list[tuple[Path, str]] = [] if unusable is None else unusable
-    root = Path(root).expanduser()
-    if not root.is_dir():
-        raise DatasetError(f"{root} is not a folder; give an ImageFolder tree (one sub-folder of images per label).")
-    eligible = {}
-    for sub in sorted(p for p in root.iterdir() if p.is_dir()):
-        images = list_images(sub)
-        if len(images) >= turns_per_object:
-            eligible[sub.name] = images
+    tree = scan_imagefolder(root)
+    if left_out is not None:
+        left_out.extend(tree.left_out)
+    root = tree.root
+    eligible = {name: images for name, images in tree.images.items() if len(images) >= turns_per_object}
     if len(eligible) < objects:
-        raise DatasetError(
-            f"{root} has {len(eligible)} label folders with at least {turns_per_object} images; "
-            f"ask for fewer --objects or --turns-per-object."
-        )
+        raise DatasetError(too_few_objects(root, [len(v) for v in tree.images.values()], objects, turns_per_object))
     names = sorted(eligible)
     picked = [names[i] for i in sorted(rng.choice(len(names), size=objects, replace=False))]
     out = {}
@@ -249,12 +263,14 @@ def simulate(
     frames: Mapping[str, Sequence[np.ndarray | Path]] | None = None,
     memory_dir: str | Path | None = None,
     unusable: list[tuple[Path, str]] | None = None,
+    left_out: list[tuple[str, str]] | None = None,
 ) -> SimulationResult:
     """Run one simulated session on a fresh memory (a temporary one unless memory_dir is given).
 
     root: an ImageFolder tree, or frames: label -> the frames to show (then
     objects / turns_per_object are read from it; labels must be valid labels).
-    unusable: gets (file, reason) of the tree's images left out because they cannot be read.
+    unusable: gets (file, reason) of the tree's images left out because they cannot be read; left_out: the
+    (folder or file, reason) of what the tree's scan did not take (ImageFolderTree.left_out).
     """
     from fastvg.agent import Agent
 
@@ -265,7 +281,7 @@ def simulate(
         if root is None:
             raise DatasetError("Give an ImageFolder tree to simulate on.")
         chosen: Mapping[str, Sequence[np.ndarray | Path]] = choose_frames(
-            root, objects, turns_per_object, rng, unusable
+            root, objects, turns_per_object, rng, unusable, left_out
         )
     else:
         chosen = {k: list(v)[:turns_per_object] for k, v in frames.items()}

@@ -106,6 +106,14 @@ class EpisodeSampler:
                 order = self.rng.permutation(len(self.features[lbl]))
                 self.query_pool[lbl] = np.sort(order[: min(queries, len(order) - shots)])
 
+    @property
+    def queries_per_label(self) -> dict[str, int]:
+        """label -> the queries each episode takes of it, for every label that takes part (the others have
+        too few items): ``queries`` in the standard protocol, the size of its fixed pool in the thesis one."""
+        if self.protocol == "thesis":
+            return {lbl: len(pool) for lbl, pool in self.query_pool.items()}
+        return dict.fromkeys(self.labels, self.queries)
+
     def sample(self) -> Episode:
         """The next episode."""
         chosen = sorted(self.rng.choice(len(self.labels), size=self.ways, replace=False))

@@ -36,7 +36,10 @@ class EvaluationResult:
 
     fit_ms / predict_ms: mean milliseconds per episode to fit the head on the
     support set and to score all its queries; encode_ms_per_image: set by
-    callers that encoded images (None when features came ready).
+    callers that encoded images (None when features came ready);
+    queries_per_label: label -> queries it gave each episode, for the labels that
+    took part (EpisodeSampler.queries_per_label: a label with too few items is
+    absent, and the thesis protocol gives fewer than ``queries`` to a small label).
     """
 
     head: str
@@ -53,6 +56,7 @@ class EvaluationResult:
     accuracies: tuple[float, ...] = field(repr=False, default=())
     encode_ms_per_image: float | None = None
     encoder: str | None = None
+    queries_per_label: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form (per-episode accuracies left out)."""
@@ -127,4 +131,5 @@ def evaluate(
         1000 * fit_s / n,
         1000 * predict_s / n,
         tuple(float(a) for a in accs),
+        queries_per_label=sampler.queries_per_label,
     )

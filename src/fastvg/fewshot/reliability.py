@@ -42,6 +42,10 @@ class TierFigures:
     count: int
 
 
+#: The numbers of taught labels of the open-set figures unless told.
+DEFAULT_TAUGHT = (1, 10)
+
+
 @dataclass(frozen=True)
 class OpenSetFigures:
     """Taught vs never-taught queries with ``taught`` labels learned.
@@ -64,7 +68,12 @@ class OpenSetFigures:
 
 @dataclass(frozen=True)
 class CalibrationReport:
-    """Figures of one head; see the module docstring."""
+    """Figures of one head; see the module docstring.
+
+    queries_per_label: the labels that took part (the others have too few items), with the queries each
+    gave an episode (EpisodeSampler.queries_per_label); open_set: one entry for each taught count the
+    labels that took part can give (``taught`` of them, and at least one never taught).
+    """
 
     head: str
     ways: int
@@ -75,6 +84,7 @@ class CalibrationReport:
     ece: float
     tiers: dict[str, TierFigures]
     open_set: list[OpenSetFigures] = field(default_factory=list)
+    queries_per_label: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form."""
@@ -200,7 +210,7 @@ def calibrate(
     seed: int = 0,
     head: HeadSpec = "prototype",
     head_params: Mapping[str, object] | None = None,
-    taught: Sequence[int] = (1, 10),
+    taught: Sequence[int] = DEFAULT_TAUGHT,
     settings: DialogueSettings | None = None,
     protocol: str = "standard",
 ) -> CalibrationReport:
@@ -218,11 +228,11 @@ def calibrate(
         tier_list.append(tiers)
         oks.append(named == np.asarray(ep.query_labels).astype(str))
     top, ok = np.concatenate(tops), np.concatenate(oks).astype(np.float64)
-    n_labels = len(features_by_label)
+    # the labels the closed-set episodes use (enough items for shots + queries): a taught label with fewer
+    # items than shots would give fewer support rows than labels
+    usable = sampler.features
     open_set = [
-        _open_set(features_by_label, t, shots, queries, episodes, seed + 1, make, settings)
-        for t in taught
-        if 0 < t < n_labels
+        _open_set(usable, t, shots, queries, episodes, seed + 1, make, settings) for t in taught if 0 < t < len(usable)
     ]
     name = head if isinstance(head, str) else str(getattr(make(), "name", "custom"))
     return CalibrationReport(
@@ -235,4 +245,5 @@ def calibrate(
         expected_calibration_error(top, ok),
         tier_figures(np.concatenate(tier_list), ok),
         open_set,
+        sampler.queries_per_label,
     )

@@ -10,6 +10,7 @@ from pathlib import Path
 from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD
 from fastvg.errors import FastvgError
 from fastvg.interfaces.options import add_model_options, dataset_folder, report_skipped
+from fastvg.memory.labels import printable
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -171,8 +172,32 @@ def _features(args: argparse.Namespace, root: Path, measure: bool = False):
 
     encoder = args.encoder or DEFAULT_ENCODER
     data = load_imagefolder(root, encoder, args.cache, labels=_wanted_labels(args, root), measure_encode=measure)
-    report_skipped(root, data.unusable)
+    repeats = [
+        (str(p.relative_to(data.root)), "the same picture as an earlier image of its label") for p in data.duplicates
+    ]
+    report_skipped(root, data.unusable, data.left_out + repeats)
     return data
+
+
+def episode_usage(data, queries_per_label: dict[str, int], queries: int) -> tuple[dict[str, int], list[str]]:
+    """What the episodes used of a data set, for the report under its figure: (labels left out -> their
+    image count, lines that say so and say when labels gave fewer queries than asked)."""
+    left = {lbl: len(x) for lbl, x in data.features.items() if lbl not in queries_per_label}
+    lines = []
+    if left:
+        shown = ", ".join(f"{lbl!r} ({n})" for lbl, n in sorted(left.items())[:5])
+        more = f" and {len(left) - 5} more" if len(left) > 5 else ""
+        lines.append(
+            f"{len(queries_per_label)} of {len(data.features)} labels took part; left out for too few images: "
+            f"{shown}{more}"
+        )
+    short = sorted(n for n in queries_per_label.values() if n < queries)
+    if short:
+        lines.append(
+            f"{len(short)} label(s) had too few images for {queries} queries and gave {short[0]} to {short[-1]} "
+            "(the thesis protocol keeps --shots images of each for the support)"
+        )
+    return left, lines
 
 
 def _head_spec(args: argparse.Namespace):
@@ -190,7 +215,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from fastvg.fewshot.evaluation import evaluate
-    from fastvg.fewshot.reliability import calibrate
+    from fastvg.fewshot.reliability import DEFAULT_TAUGHT, calibrate
 
     queries = args.queries if args.queries is not None else 10
     root = check_arguments(args, queries)
@@ -211,8 +236,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             params,
             protocol=args.protocol,
         )
+    left, usage = episode_usage(data, res.queries_per_label, queries)
     if args.json:
-        out = {**res.as_dict(), "dataset": str(data.root), "unusable_images": len(data.unusable)}
+        out = {
+            **res.as_dict(),
+            "dataset": str(data.root),
+            "labels": len(data.features),
+            "labels_left_out": left,
+            "unusable_images": len(data.unusable),
+            "duplicate_images": len(data.duplicates),
+            "left_out": [list(item) for item in data.left_out],
+        }
         if cal is not None:
             out["calibration"] = cal.as_dict()
         print(json.dumps(out))
@@ -222,16 +256,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         f"(protocol {res.protocol}, seed {res.seed}); head {res.head}, encoder {data.encoder}"
     )
     print(f"accuracy {100 * res.accuracy:.1f}% +/- {100 * res.ci95:.1f}% (95% CI)")
+    for line in usage:
+        print(printable(line))
     print(
         f"encode {data.encode_ms_per_image:.1f} ms/image; fit {res.fit_ms:.1f} ms/episode; "
         f"predict {res.predict_ms:.1f} ms/episode"
     )
     if cal is not None:
-        _print_calibration(cal)
+        _print_calibration(cal, DEFAULT_TAUGHT)
     return 0
 
 
-def _print_calibration(cal) -> None:
+def _print_calibration(cal, asked: Sequence[int] = ()) -> None:
+    """The calibration figures; asked: the taught counts asked for, to say which the labels could not give."""
     print(
         f"calibration ({cal.ways}-way {cal.shots}-shot, {cal.episodes} episodes): accuracy "
         f"{100 * cal.accuracy:.1f}%, ECE {cal.ece:.3f}"
@@ -246,6 +283,12 @@ def _print_calibration(cal) -> None:
             f"{100 * o.never_taught_unknown:.1f}%, 'This is' {100 * o.never_taught_sure:.1f}%); "
             f"taught queries right {100 * o.taught_accuracy:.1f}%, "
             f"'This is' {100 * o.taught_sure:.1f}%"
+        )
+    ran = {o.taught for o in cal.open_set}
+    for t in (t for t in asked if t not in ran):
+        print(
+            f"  open set, {t} taught label(s): not run; it needs {t + 1} labels ({t} taught, 1 never taught) "
+            f"and {len(cal.queries_per_label)} took part"
         )
 
 
@@ -265,11 +308,28 @@ def cmd_calibration(args: argparse.Namespace) -> int:
     cal = calibrate(
         data.features, args.ways, args.shots, args.queries, args.episodes, args.seed, head, params, taught=taught
     )
+    left, usage = episode_usage(data, cal.queries_per_label, args.queries)
     if args.json:
-        print(json.dumps({**cal.as_dict(), "encoder": data.encoder, "dataset": str(data.root)}))
+        print(
+            json.dumps(
+                {
+                    **cal.as_dict(),
+                    "encoder": data.encoder,
+                    "dataset": str(data.root),
+                    "labels": len(data.features),
+                    "labels_left_out": left,
+                    "taught_not_run": [t for t in taught if t not in {o.taught for o in cal.open_set}],
+                    "unusable_images": len(data.unusable),
+                    "duplicate_images": len(data.duplicates),
+                    "left_out": [list(item) for item in data.left_out],
+                }
+            )
+        )
     else:
         print(f"{data.root.name}: head {cal.head}, encoder {data.encoder}, seed {cal.seed}")
-        _print_calibration(cal)
+        for line in usage:
+            print(printable(line))
+        _print_calibration(cal, taught)
     return 0
 
 

@@ -190,6 +190,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from fastvg.experiments.simulate import simulate
 
     unusable: list[tuple[Path, str]] = []
+    left_out: list[tuple[str, str]] = []
     res = simulate(
         dataset_folder(args.dataset),
         args.objects,
@@ -198,8 +199,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         encoder=args.encoder,
         head=args.head,
         unusable=unusable,
+        left_out=left_out,
     )
-    report_skipped(args.dataset, unusable)
+    report_skipped(args.dataset, unusable, left_out)
     if args.json:
         print(json.dumps(res.as_dict()))
         return 0

@@ -17,6 +17,7 @@ from fastvg.agent import Agent
 from fastvg.config import DEFAULT_ENCODER, Settings, default_memory_dir
 from fastvg.errors import FastvgError, MemoryInUseError
 from fastvg.interfaces.options import add_memory_option
+from fastvg.memory.imagefolder import describe_left_out
 from fastvg.memory.labels import normalise_label, printable, spoken_label
 from fastvg.memory.store import Memory, memory_dir_state
 
@@ -158,9 +159,12 @@ def cmd_import(args: argparse.Namespace) -> int:
         rep = agent.import_folder(args.folder, per_label=args.per_label)
     for msg in rep.refused:
         print(f"skipped: {printable(msg)}", file=sys.stderr)
+    for line in describe_left_out(rep.left_out):
+        print(f"left out: {printable(line)}", file=sys.stderr)
+    left = f", {len(rep.left_out)} other files or folders left out" if rep.left_out else ""
     print(
-        f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} skipped); "
-        f"the memory now holds {sum(rep.labels.values())} examples of {len(rep.labels)} labels."
+        f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} unreadable "
+        f"images skipped{left}); the memory now holds {sum(rep.labels.values())} examples of {len(rep.labels)} labels."
     )
     return 0
 

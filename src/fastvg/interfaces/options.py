@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 
 from fastvg.config import DEFAULT_ENCODER, DEFAULT_HEAD, ENCODER_ENV, MEMORY_ENV
@@ -61,16 +62,24 @@ def add_camera_option(parser: argparse.ArgumentParser, default: str = "0") -> No
     )
 
 
-def report_skipped(root: Path | str, unusable: list[tuple[Path, str]]) -> None:
-    """One line on stderr for the images of a data set that could not be read (and were left out)."""
+def report_skipped(
+    root: Path | str, unusable: Sequence[tuple[Path, str]], left_out: Sequence[tuple[str, str]] = ()
+) -> None:
+    """What a command left out of a photo folder, on stderr: one line for the images that could not be read,
+    one per reason for the folders and files its scan did not take (ImageFolderTree.left_out)."""
     import sys
 
+    from fastvg.memory.imagefolder import describe_left_out
+    from fastvg.memory.labels import printable
+
     if unusable:
-        n = len(unusable)
+        n, shown = len(unusable), 3
+        reasons = "; ".join(why for _, why in unusable[:shown]) + (f"; and {n - shown} more" if n > shown else "")
         print(
-            f"fastvg: skipped {n} unusable image{'s' if n > 1 else ''} in {root} (first: {unusable[0][1]})",
-            file=sys.stderr,
+            printable(f"fastvg: skipped {n} unusable image{'s' if n > 1 else ''} in {root}: {reasons}"), file=sys.stderr
         )
+    for line in describe_left_out(list(left_out)):
+        print(printable(f"fastvg: left out of {root}: {line}"), file=sys.stderr)
 
 
 def dataset_folder(text: str) -> Path:

@@ -100,8 +100,12 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
         raise FastvgError("--scenes must be at least 1.")
     if args.shots < 1:
         raise FastvgError("--shots must be at least 1.")
+    from fastvg.memory.imagefolder import scan_imagefolder
+
+    root = dataset_folder(args.dataset)
+    tree = scan_imagefolder(root)  # refused here in one line, before the encoder loads; read again by the scenes
     report = evaluate_scenes(
-        dataset_folder(args.dataset),
+        root,
         objects=parse_objects(args.objects),
         scenes=args.scenes,
         shots=args.shots,
@@ -109,7 +113,7 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
         encoder=args.encoder,
         head=args.head,
     )
-    report_skipped(report.dataset, report.unusable)
+    report_skipped(report.dataset, report.unusable, tree.left_out)
     if args.json:
         print(json.dumps(report.as_dict()))
         return 0

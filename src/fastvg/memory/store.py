@@ -39,19 +39,18 @@ from pathlib import Path
 import numpy as np
 
 from fastvg.errors import (
-    DatasetError,
     FastvgError,
     InvalidImageError,
-    InvalidLabelError,
     MemoryCorruptError,
     MemoryInUseError,
 )
+from fastvg.memory.imagefolder import scan_imagefolder
 from fastvg.memory.labels import clean_text, normalise_label
 from fastvg.progress import bar
 from fastvg.vision.cache import SCHEMA as FEATURES_SCHEMA
 from fastvg.vision.cache import FeatureCache
 from fastvg.vision.encoders import Encoder, feature_key
-from fastvg.vision.preprocess import encode_png, fit_within, image_hash, list_images, load_image, validate_frame
+from fastvg.vision.preprocess import encode_png, fit_within, image_hash, load_image, validate_frame
 
 SCHEMA_VERSION = 1
 #: Seconds a read-only open waits for a store another process is creating: the writer makes the file, then
@@ -150,6 +149,8 @@ class ImportReport:
     skipped_duplicates: int
     refused: list[str]
     labels: dict[str, int]
+    #: (what, why) of the tree's folders and files that were not images of a label (ImageFolderTree.left_out)
+    left_out: list[tuple[str, str]] = field(default_factory=list)
 
 
 _COLUMNS = "seq, uid, label, image, image_sha256, width, height, created, source"
@@ -666,27 +667,21 @@ class Memory:
     ) -> ImportReport:
         """Add the images of an ImageFolder tree (``<label>/<image>``), the first per_label of each label.
 
-        Images already stored under the same label are skipped, so an import
-        can be repeated. Unreadable files and folders whose name cannot be a
-        label are listed in the report, not fatal (InvalidLabelError when no
-        folder can). With an encoder, features are computed in batches and
+        The tree is read by :func:`~fastvg.memory.imagefolder.scan_imagefolder`
+        (DatasetError when it has no usable label folder, or two folders are one
+        label); what it left out is in the report's ``left_out``, unreadable
+        images in ``refused``. Images already stored under the same label are
+        skipped, so an import can be repeated. With an encoder, features are computed in batches and
         stored with the rows. more: given the labels planned (one per image, in
         order), the function of import_frames' ``more`` (the agent's region views).
         """
         self._writable()
-        root = Path(root).expanduser()
+        tree = scan_imagefolder(root)
+        root = tree.root
         plan: list[tuple[str, Path]] = []
         refused: list[str] = []
-        for folder in imagefolder_labels(root):
-            try:
-                label = normalise_label(folder.name)
-            except InvalidLabelError as exc:
-                refused.append(f"folder {folder.name!r}: {exc}")
-                continue
-            files = list_images(folder)
-            plan.extend((label, p) for p in (files[:per_label] if per_label else files))
-        if not plan:
-            raise InvalidLabelError(f"No folder of {root} has a name that can be a label: {'; '.join(refused)}")
+        for folder, files in tree.images.items():
+            plan.extend((tree.labels[folder], p) for p in (files[:per_label] if per_label else files))
 
         def decoded() -> Iterable[tuple[str, np.ndarray, str]]:
             for label, path in plan:
@@ -702,7 +697,7 @@ class Memory:
             desc=f"importing {root.name}",
             more=more([label for label, _ in plan]) if more is not None else None,
         )
-        return ImportReport(added, skipped, refused, self.labels())
+        return ImportReport(added, skipped, refused, self.labels(), tree.left_out)
 
     def import_frames(
         self,
@@ -941,14 +936,3 @@ class _FeatureSnapshot:
             os.fsync(f.fileno())
         os.replace(tmp, self.meta)
         _fsync_dir(self.folder)
-
-
-def imagefolder_labels(root: Path) -> list[Path]:
-    """The label folders of an ImageFolder tree, sorted; DatasetError when there are none."""
-    if not root.is_dir():
-        raise DatasetError(f"No such folder: {root}. Pass a folder with one sub-folder of images per label.")
-    folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
-    folders = [p for p in folders if list_images(p)]
-    if not folders:
-        raise DatasetError(f"{root} has no label folders with images; the layout is <label>/<image>.png.")
-    return folders

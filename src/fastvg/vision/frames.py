@@ -114,10 +114,20 @@ class ImageFolderCamera(_Base):
 
     def __init__(self, folder: str | Path, loop: bool = False) -> None:
         self.folder = Path(folder).expanduser()
+        if self.folder.is_file():
+            raise CameraError(f"{self.folder} is a file, not a folder: show one image with --camera image:{folder}.")
         if not self.folder.is_dir():
             raise CameraError(f"No such folder: {self.folder}. {CAMERA_HELP}")
         self.files = list_images(self.folder)
         if not self.files:
+            labels = [
+                p for p in sorted(self.folder.iterdir()) if p.is_dir() and not p.name.startswith(".") and list_images(p)
+            ]
+            if labels:  # an ImageFolder tree: dir: replays one folder of frames, not a tree of labels
+                raise CameraError(
+                    f"{self.folder} holds folders of images, not images: --camera dir: replays one folder, "
+                    f"e.g. --camera dir:{labels[0]}; teach a whole tree with `fastvg memory import {self.folder}`."
+                )
             raise CameraError(f"{self.folder} holds no images (.png, .jpg, ...). {CAMERA_HELP}")
         self.loop = loop
         self._next = 0

@@ -68,6 +68,9 @@ _decoders: ThreadPoolExecutor | None = None
 _decoders_lock = threading.Lock()
 # Pillow warns from 89 megapixels; the header check (MAX_PIXELS) refuses long before it matters
 warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
+# a damaged EXIF block (edited photos, odd phones) makes Pillow warn on stderr; the orientation is then read as
+# 1 (_exif_orientation), and the warning's source line would only puzzle a user
+warnings.filterwarnings("ignore", category=UserWarning, module=r"PIL\.TiffImagePlugin")
 
 
 def _decoder_pool() -> ThreadPoolExecutor:

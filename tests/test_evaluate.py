@@ -165,7 +165,7 @@ def test_train_episodic_then_evaluate_the_saved_head(tree, tmp_path, capsys):
 
 def test_bad_requests_get_messages(tree, tmp_path, capsys):
     assert main(["evaluate", str(tree), "--ways", "7", "--episodes", "1"]) == 2
-    assert "Lower --ways" in capsys.readouterr().err
+    assert "lower --ways, --shots or --queries (its labels have" in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path / "none"), "--episodes", "1"]) == 2
     assert "No such folder" in capsys.readouterr().err
     assert main(["evaluate", str(tree), "--head", "nope", "--episodes", "1"]) == 2

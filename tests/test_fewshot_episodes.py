@@ -35,9 +35,10 @@ def test_same_seed_same_episodes_other_seed_other(sota_features):
 
 
 def test_too_few_images_says_what_to_lower(sota_features):
-    with pytest.raises(FastvgError, match="Lower --ways"):
+    """The refusal names what the set can give: the most ways at these shots, the most shots at these ways."""
+    with pytest.raises(FastvgError, match=r"use --ways 20 \(or fewer\)"):
         EpisodeSampler(sota_features, ways=21, shots=5, queries=10)
-    with pytest.raises(FastvgError, match="Lower --ways"):
+    with pytest.raises(FastvgError, match=r"use --shots 10 \(or fewer\)"):
         EpisodeSampler(sota_features, ways=5, shots=15, queries=10)
 
 

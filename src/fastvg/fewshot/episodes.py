@@ -62,13 +62,25 @@ def check_episode_size(
     """
     if ways < 1 or shots < 1 or queries < 1:
         raise FastvgError("--ways, --shots and --queries must each be at least 1.")
-    need = shots + (queries if min_queries is None else min_queries)
+    least = queries if min_queries is None else min_queries
+    need = shots + least
     big = [lbl for lbl, x in features_by_label.items() if len(x) >= need]
     if len(big) < ways:
+        # what the set can give: as many ways at these shots, or as many shots at these ways
+        sizes = sorted((len(x) for x in features_by_label.values()), reverse=True) or [0]
+        fixes = [f"--ways {len(big)}"] if len(big) >= 1 else []
+        if ways <= len(sizes) and sizes[ways - 1] - least >= 1:
+            fixes.append(f"--shots {sizes[ways - 1] - least}")
+        if ways <= len(sizes) and min_queries is None and sizes[ways - 1] - shots >= 1:
+            fixes.append(f"--queries {sizes[ways - 1] - shots}")
+        fix = (
+            f"use {' or '.join(fixes)} (or fewer)"
+            if fixes
+            else f"lower --ways, --shots or --queries (its labels have {sizes[-1]} to {sizes[0]} images)"
+        )
         raise FastvgError(
             f"{ways}-way {shots}-shot with {queries} queries needs {ways} labels with at least {need} images; "
-            f"this data set has {len(big)} such labels of {len(features_by_label)}. "
-            "Lower --ways, --shots or --queries."
+            f"this data set has {len(big)} such labels of {len(features_by_label)}: {fix}."
         )
 
 

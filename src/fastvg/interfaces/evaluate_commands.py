@@ -161,9 +161,10 @@ def check_arguments(args: argparse.Namespace, queries: int | None = None) -> Pat
             raise FastvgError(f"{root} has no label(s) {', '.join(unknown)}; it has: {', '.join(sorted(tree))}.")
         tree = {lbl: tree[lbl] for lbl in wanted}
     n_queries = queries if queries is not None else args.queries
-    if getattr(args, "protocol", "standard") == "standard":
-        # counts of files: exact duplicates and unusable images can only lower them, so this never refuses wrongly
-        check_episode_size(tree, args.ways, args.shots, n_queries)
+    # counts of files: exact duplicates and unusable images can only lower them, so this never refuses wrongly;
+    # the thesis protocol needs one query of a label at least (it gives a small label fewer, and says so)
+    thesis = getattr(args, "protocol", "standard") == "thesis"
+    check_episode_size(tree, args.ways, args.shots, n_queries, 1 if thesis else None)
     return root
 
 

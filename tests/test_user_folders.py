@@ -192,3 +192,21 @@ def test_a_damaged_exif_block_decodes_without_a_warning_on_stderr(tmp_path):
         [sys.executable, "-W", "default", "-c", code], capture_output=True, text=True, env=env, timeout=60
     )
     assert run.returncode == 0 and run.stdout.strip() == "(48, 64, 3)" and run.stderr == "", run.stderr
+
+
+def test_experiment_5_on_another_tree_leaves_out_labels_too_small_and_says_so(messy, tmp_path, capsys):
+    """Experiment 5 draws 5 support images of every label: a one-image label once made it fail."""
+    argv = [
+        "experiment",
+        "5",
+        "--quick",
+        "--sota",
+        str(messy),
+        "--out",
+        str(tmp_path),
+        "--encoders",
+        "colour-histogram",
+    ]
+    assert main([*argv, "--repeats", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "Left out, fewer than 6 usable images: one (1)" in out and "'shoe/more': a folder inside" in out

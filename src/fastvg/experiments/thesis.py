@@ -473,15 +473,30 @@ def _placeholders(tree: dict[str, list[Path]]) -> dict[str, np.ndarray]:
     return {label: np.zeros((len(files), 1), dtype=np.float32) for label, files in tree.items()}
 
 
-def _sota_tree(opts: Options, result: ExperimentResult, dedupe: bool = True) -> dict[str, list[Path]]:
+def _sota_tree(opts: Options, result: ExperimentResult, dedupe: bool = True, least: int = 1) -> dict[str, list[Path]]:
     """SOTA's images per label, without exact duplicates unless dedupe is False; either way noted in result.
 
     Without duplicates no query can repeat a support image. Experiment 3 keeps
     them: the thesis protocol's 20-way 10-shot needs 20 images of every label.
+    Another tree given as --sota may hold less: labels with fewer than least
+    usable images, unusable images and what the tree's reading left out are
+    left out and noted (DatasetError when fewer than two labels are left).
     """
     from fastvg.experiments.datasets import load_imagefolder
+    from fastvg.memory.imagefolder import describe_left_out
 
     data = load_imagefolder(opts.sota_dir(), SOTA_ENCODERS[0], cache_dir=opts.cache())
+    small = {lbl: len(files) for lbl, files in data.paths.items() if len(files) < least}
+    if small:
+        result.notes.append(
+            f"Left out, fewer than {least} usable images: " + ", ".join(f"{k} ({n})" for k, n in small.items()) + "."
+        )
+        data = data.subset([lbl for lbl in data.labels if lbl not in small])
+        if len(data.labels) < 2:
+            raise DatasetError(f"{data.root} has fewer than 2 labels with at least {least} usable images.")
+    result.notes += [f"Left out of {data.root}: {line.rstrip('.')}." for line in describe_left_out(data.left_out)]
+    if data.unusable:
+        result.notes.append(f"Unusable images left out: {'; '.join(why.rstrip('.') for _, why in data.unusable)}.")
     if not data.duplicates:
         return data.paths
     names = ", ".join(f"{p.parent.name}/{p.name}" for p in data.duplicates)
@@ -493,7 +508,7 @@ def _sota_tree(opts: Options, result: ExperimentResult, dedupe: bool = True) -> 
         "another image of its label (a query may then repeat a support image: at most 1 of the "
         "setting's queries)."
     )
-    return image_folder(opts.sota_dir())
+    return {lbl: files for lbl, files in image_folder(opts.sota_dir()).items() if lbl in data.paths}
 
 
 def train_sota_encoder(
@@ -973,13 +988,17 @@ def experiment_4(opts: Options) -> ExperimentResult:
 # ---------------------------------------------------------------------------------------------- Experiment 5
 
 
+#: Images of each label that experiment 5's supports are drawn from (the new label's queries are the rest).
+NEW_LABEL_POOL = 5
+
+
 def new_label_draw(
     features: dict[str, np.ndarray],
     new: str,
     shots: int,
     known_shots: int,
     rng: np.random.Generator,
-    pool_size: int = 5,
+    pool_size: int = NEW_LABEL_POOL,
 ) -> Draw:
     """Support: `shots` images of the new label, `known_shots` of every other; queries: the new label's rest.
 
@@ -1006,7 +1025,8 @@ def experiment_5(opts: Options) -> ExperimentResult:
     """Learning a new label: 1..5 shots of it against 19 known labels with 5 each (and the balanced variant)."""
     start = time.perf_counter()
     result = ExperimentResult(5, "Learning a new label", opts.command)
-    tree = _sota_tree(opts, result)
+    # a new label needs its support pool and one query; a known one its 5 shots
+    tree = _sota_tree(opts, result, least=NEW_LABEL_POOL + 1)
     encoder_name = (opts.encoders or SOTA_ENCODERS[:1])[0]
     feats = folder_features(load_encoder(encoder_name), tree, opts.cache())
     labels = list(feats)[:3] if opts.quick else list(feats)

@@ -323,7 +323,7 @@ def load_cutout(path: str | Path, *, max_side: int | None = MAX_FRAME_SIDE) -> n
         return None
     h, w = frame.shape[:2]
     if rgba.shape[:2] != (h, w):
-        rgba = np.asarray(Image.fromarray(rgba).resize((w, h), Image.BILINEAR), dtype=np.uint8)
+        rgba = np.asarray(Image.fromarray(rgba).resize((w, h), Image.Resampling.BILINEAR), dtype=np.uint8)
     return np.ascontiguousarray(rgba)
 
 

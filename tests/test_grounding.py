@@ -368,3 +368,22 @@ def test_evaluate_scenes_leaves_out_files_that_are_not_images(tmp_path):
     assert {p.name for p, _ in report.unusable} <= {"red00.png", "notes.jpg"} and report.unusable
     assert all("not a readable image" in why or "damaged" in why for _, why in report.unusable)
     json.dumps(report.as_dict())  # JSON-ready
+
+
+def test_evaluate_scenes_names_the_labels_it_leaves_out_and_says_what_to_change(tmp_path):
+    """A label with too few images, or whose images left are all unreadable, is in no scene and is named;
+    too few labels for the scenes asked is refused with the options that fit."""
+    from fastvg.errors import DatasetError
+    from fastvg.experiments.scenes import evaluate_scenes
+
+    tree = write_tree(tmp_path / "tree", per_label=6)
+    for f in sorted((tree / "red").iterdir())[5:]:  # red: its one image beyond the 5 taught cannot be read
+        f.write_bytes(b"\x89PNG\r\n\x1a\n damaged")
+    for f in sorted((tree / "blue").iterdir())[2:]:  # blue: 2 images, fewer than --shots
+        f.unlink()
+    report = evaluate_scenes(tree, objects=(2,), scenes=2, encoder=HueEncoder())
+    assert report.rows[0].scenes == 2
+    left = dict(report.labels_left_out)
+    assert set(left) == {"red", "blue"} and "2 image(s)" in left["blue"] and "readable" in left["red"]
+    with pytest.raises(DatasetError, match=r"it has 3\. Use --objects up to 3 or a smaller --shots than 5"):
+        evaluate_scenes(tree, objects=(2, 4), scenes=1, encoder=HueEncoder())

@@ -247,6 +247,8 @@ class SceneReport:
     rows: list[SceneFigures] = field(default_factory=list)
     #: (file, reason) of the images left out because they could not be read
     unusable: list[tuple[Path, str]] = field(default_factory=list)
+    #: (label folder, reason) of the labels in no scene: too few images, or none readable besides the taught
+    labels_left_out: list[tuple[str, str]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready form."""
@@ -343,20 +345,28 @@ def draw_scene(
     unusable) and another image of the label is drawn. An item's image is RGBA for a cut-out.
     """
     skipped: list[tuple[Path, str]] = [] if unusable is None else unusable
-    labels = sorted(pool)
-    items = []
-    for c in rng.choice(len(labels), size=n, replace=False):
-        lbl = labels[int(c)]
-        frame = None
-        while frame is None and pool[lbl]:
-            p = pool[lbl][int(rng.integers(len(pool[lbl])))]
-            frame = load_object(p, skipped)
+    while True:
+        labels = sorted(pool)
+        if len(labels) < n:
+            raise DatasetError(
+                f"only {len(labels)} labels have a readable image left for scenes besides the ones taught; use "
+                f"--objects up to {len(labels)}, a smaller --shots, or more images a label."
+            )
+        items = []
+        for c in rng.choice(len(labels), size=n, replace=False):
+            lbl = labels[int(c)]
+            frame = None
+            while frame is None and pool[lbl]:
+                p = pool[lbl][int(rng.integers(len(pool[lbl])))]
+                frame = load_object(p, skipped)
+                if frame is None:
+                    pool[lbl].remove(p)
             if frame is None:
-                pool[lbl].remove(p)
-        if frame is None:
-            raise DatasetError(f"no readable image of {lbl} is left in the data set's scene pool")
-        items.append((names[lbl], frame, str(p)))
-    return compose_scene(items, rng), items
+                del pool[lbl]  # none of its images left can be read: it leaves the scenes, the draw starts again
+                break
+            items.append((names[lbl], frame, str(p)))
+        else:
+            return compose_scene(items, rng), items
 
 
 def central_point(box: Sequence[float], rng: np.random.Generator) -> tuple[float, float]:
@@ -385,17 +395,20 @@ def evaluate_scenes(
     from fastvg.config import Settings
     from fastvg.experiments.datasets import imagefolder_paths
 
-    paths = imagefolder_paths(dataset)
-    paths = {lbl: ps for lbl, ps in paths.items() if len(ps) > shots}
+    every = imagefolder_paths(dataset)
+    paths = {lbl: ps for lbl, ps in every.items() if len(ps) > shots}
     unusable: list[tuple[Path, str]] = []
     if len(paths) < max(objects):
-        raise DatasetError(
-            f"{dataset} needs at least {max(objects)} labels with more than {shots} images each; it has {len(paths)}."
-        )
+        raise DatasetError(_too_few_labels(dataset, max(objects), shots, len(paths), "images"))
     rng = np.random.default_rng(seed)
     name = encoder if isinstance(encoder, str) else encoder.name
     settings = Settings(encoder=name, head=head, seed=seed)
     report = SceneReport(str(dataset), len(paths), shots, seed, name, head, unusable=unusable)
+    report.labels_left_out = [
+        (lbl, f"{len(ps)} image(s): --shots {shots} are taught and a scene needs one more")
+        for lbl, ps in every.items()
+        if len(ps) <= shots
+    ]
     with (
         tempfile.TemporaryDirectory(prefix="fastvg-scenes-") as tmp,
         Agent.open(Path(tmp) / "memory", settings, encoder=None if isinstance(encoder, str) else encoder) as agent,
@@ -404,15 +417,25 @@ def evaluate_scenes(
         # the first look at a frame fits the memory's region model (views of its examples): not a detect's time
         agent.detect(np.full((SCENE_SIZE[1], SCENE_SIZE[0], 3), 128, dtype=np.uint8))
         if len(pool) < max(objects):
-            raise DatasetError(
-                f"{dataset} needs at least {max(objects)} labels with more than {shots} readable images each; "
-                f"it has {len(pool)}."
-            )
+            raise DatasetError(_too_few_labels(dataset, max(objects), shots, len(pool), "readable images"))
         names = {lbl: normalise_label(lbl) for lbl in pool}
         single_cache: dict[str, tuple[bool, bool, bool]] = {}
         for n in objects:
             report.rows.append(_evaluate_n(agent, pool, names, n, scenes, rng, single_cache, unusable))
+    report.labels_left_out += [
+        (lbl, f"no readable image besides the {shots} taught (--shots)") for lbl in paths if lbl not in pool
+    ]
     return report
+
+
+def _too_few_labels(dataset: str | Path, objects: int, shots: int, have: int, what: str) -> str:
+    """The refusal of a tree with fewer usable labels than a scene's objects, with what to change."""
+    fixes = [f"--objects up to {have}"] if have >= 1 else []
+    fixes += [f"a smaller --shots than {shots}"] if shots > 1 else []
+    return (
+        f"{dataset} needs at least {objects} labels with more than {shots} {what} each (--shots {shots} are taught, "
+        f"a scene shows one more); it has {have}. Use {' or '.join(fixes + ['more images a label'])}."
+    )
 
 
 def _evaluate_n(

@@ -113,7 +113,7 @@ def cmd_evaluate_scenes(args: argparse.Namespace) -> int:
         encoder=args.encoder,
         head=args.head,
     )
-    report_skipped(report.dataset, report.unusable, tree.left_out)
+    report_skipped(report.dataset, report.unusable, [*tree.left_out, *report.labels_left_out])
     if args.json:
         print(json.dumps(report.as_dict()))
         return 0

@@ -434,7 +434,7 @@ def _too_few_labels(dataset: str | Path, objects: int, shots: int, have: int, wh
     fixes += [f"a smaller --shots than {shots}"] if shots > 1 else []
     return (
         f"{dataset} needs at least {objects} labels with more than {shots} {what} each (--shots {shots} are taught, "
-        f"a scene shows one more); it has {have}. Use {' or '.join(fixes + ['more images a label'])}."
+        f"a scene shows one more); it has {have}. Use {' or '.join([*fixes, 'more images a label'])}."
     )
 
 

@@ -164,3 +164,10 @@ def test_folder_import_decodes_large_jpegs_at_reduced_scale(tmp_path):
     with Memory.open(tmp_path / "m") as mem:
         rep = mem.import_folder(tmp_path / "tree")
         assert rep.added == 1 and (mem.examples()[0].width, mem.examples()[0].height) == (1024, 683)
+
+
+def test_two_zip_folders_that_are_one_label_are_refused_not_merged():
+    """As a folder import refuses them (fastvg.memory.imagefolder): "Cup" and "cup" would be stored as one label."""
+    data = _zip({"Cup/0.png": _png((200, 0, 0)), "cup/1.png": _png((0, 200, 0)), "red/2.png": _png((9, 9, 9))})
+    with pytest.raises(ArchiveError, match=r"'Cup' and 'cup' of the zip are both the label 'cup'"):
+        read_imagefolder_zip(data)

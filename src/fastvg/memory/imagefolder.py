@@ -84,16 +84,21 @@ def scan_imagefolder(root: str | Path) -> ImageFolderTree:
             left_out.append((sub.name, f"its name cannot be a label: {exc}"))
             continue
         if label in owner:
-            raise DatasetError(
-                f"The folders {owner[label]!r} and {sub.name!r} of {root} are both the label {label!r} (a label "
-                "ignores case, spaces and underscores); merge them into one folder or rename one."
-            )
+            raise DatasetError(one_label_twice(owner[label], sub.name, label, str(root)))
         owner[label] = sub.name
         images[sub.name], labels[sub.name] = files, label
         left_out.extend(_not_images(sub, files))
     if not images:
         raise DatasetError(_no_labels(root, left_out))
     return ImageFolderTree(root, images, labels, left_out)
+
+
+def one_label_twice(first: str, second: str, label: str, where: str) -> str:
+    """The refusal of two folders whose names are one label: the agent would store both under it."""
+    return (
+        f"The folders {first!r} and {second!r} of {where} are both the label {label!r} (a label ignores case, "
+        "spaces and underscores); merge them into one folder or rename one."
+    )
 
 
 def _entries(folder: Path) -> list[Path]:

@@ -24,6 +24,7 @@ import numpy as np
 from PIL import Image
 
 from fastvg.errors import FastvgError, InvalidImageError, InvalidLabelError
+from fastvg.memory.imagefolder import one_label_twice
 from fastvg.memory.labels import normalise_label
 from fastvg.memory.store import MAX_STORED_SIDE, Memory
 from fastvg.vision.preprocess import (
@@ -190,6 +191,7 @@ def _plan(zf: zipfile.ZipFile) -> ArchiveContents:
     manifest = _manifest_labels(zf, prefix)
     refused: list[str] = []
     members: list[tuple[zipfile.ZipInfo, str]] = []
+    folder_of: dict[str, str] = {}  # label -> the folder named so (without a manifest: folder names are labels)
     for info in infos:
         p = parts[info.filename][1:] if prefix else parts[info.filename]
         if p[:1] == ("/",) or ".." in p:
@@ -210,6 +212,8 @@ def _plan(zf: zipfile.ZipFile) -> ArchiveContents:
         except InvalidLabelError as exc:
             refused.append(str(exc))
             continue
+        if not manifest and folder_of.setdefault(label, p[0]) != p[0]:
+            raise ArchiveError(one_label_twice(folder_of[label], p[0], label, "the zip"))
         members.append((info, label))
     if not members:
         raise ArchiveError(

@@ -242,6 +242,9 @@ def test_teaching_with_a_box_stores_the_crop(tmp_path):
         assert a.respond("What is this?", sc.image, box=red.box).label == "red"
         reply = a.respond("This is a green.", sc.image, box=green.box)  # what the page's button says
         assert reply.example is not None and np.array_equal(a.memory.load_image(reply.example), stored)
+        assert a.respond("What is this?", sc.image, box=red.box).label == "red"
+        reply = a.respond("No, this is a green.", sc.image, box=green.box)  # typed, with the box still there
+        assert reply.example is not None and np.array_equal(a.memory.load_image(reply.example), stored)
         for _ in range(2):
             a.learn("green", sc.image, box=green.box)
         assert "green" in a.learned_labels()

@@ -832,9 +832,13 @@ class Agent:
         conv = conversation if conversation is not None else self.conversation
         with self._mutex:
             state = DialogueState() if keep_state else conv.state
+            # a frame is looked at to teach or to ask; a correction or a name ("No, this is a cup.", "cup") only
+            # when it comes with a point or a box: then it is about that region, not the question's
+            pointing = point is not None or box is not None
             seen = (
                 self._see_pointed(frame, source, intent.kind, point, box)
-                if frame is not None and intent.kind in ("teach", "ask")
+                if frame is not None
+                and (intent.kind in ("teach", "ask") or (pointing and intent.kind in ("no", "name") and intent.label))
                 else None
             )
             # the answer may read the stream's last frames; the frame kept for "no, it is ..." is this one alone
@@ -846,7 +850,7 @@ class Agent:
             decision = decide(state, intent, knowledge, scores, self.settings.dialogue)
             # "No, this is a cup." names the region the question was about, unless the user points at another
             # one with it: then the pointed region is what "this" is (a box dragged round the cup)
-            pointed = seen is not None and (point is not None or box is not None)
+            pointed = seen is not None and pointing
             done, stored = self._carry_out(decision.actions, seen, seen if pointed else conv.pending)
             if not keep_state:
                 if intent.kind == "ask" and seen is not None:

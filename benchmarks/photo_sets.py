@@ -48,6 +48,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -357,26 +358,37 @@ def chosen_stamps(stamps: Path, objects: int, rng: np.random.Generator) -> dict[
 
 
 def stamps_objects_tree(stamps: Path, out: Path, objects: int = 20, views: int = 15, seed: int = SEED) -> None:
-    rng = np.random.default_rng(seed)
-    for label, f in sorted(chosen_stamps(stamps, objects, rng).items()):
-        dest = out / "stamps-objects" / label
-        dest.mkdir(parents=True, exist_ok=True)
-        img = Image.open(f)
-        for v in range(views):
-            stamp_view(img, rng).save(dest / f"view{v:02d}.png")
+    _stamp_views_tree(stamps, out / "stamps-objects", stamp_view, objects, views, seed)
 
 
 def stamps_cutouts_tree(stamps: Path, out: Path, objects: int = 20, views: int = 15, seed: int = SEED) -> None:
     """The stamps of stamps-objects (same seed, same stamps), each view still cut out: RGBA PNGs cropped to the
     object, which `fastvg evaluate-scenes` stands on one shared background."""
+    _stamp_views_tree(stamps, out / "stamps-cutouts", cropped_cutout, objects, views, seed)
+
+
+def cropped_cutout(stamp: Image.Image, rng: np.random.Generator) -> Image.Image:
+    """One cut-out view of a stamp (:func:`stamp_cutout`), cropped to its opaque part."""
+    view = stamp_cutout(stamp, rng)
+    return view.crop(view.getchannel("A").getbbox() or (0, 0, *view.size))
+
+
+def _stamp_views_tree(
+    stamps: Path,
+    dest: Path,
+    make_view: Callable[[Image.Image, np.random.Generator], Image.Image],
+    objects: int,
+    views: int,
+    seed: int,
+) -> None:
+    """dest/<label>/viewNN.png: views views of each of objects stamps drawn with seed (the same stamps for every
+    make_view)."""
     rng = np.random.default_rng(seed)
     for label, f in sorted(chosen_stamps(stamps, objects, rng).items()):
-        dest = out / "stamps-cutouts" / label
-        dest.mkdir(parents=True, exist_ok=True)
+        (dest / label).mkdir(parents=True, exist_ok=True)
         img = Image.open(f)
         for v in range(views):
-            view = stamp_cutout(img, rng)
-            view.crop(view.getchannel("A").getbbox() or (0, 0, *view.size)).save(dest / f"view{v:02d}.png")
+            make_view(img, rng).save(dest / label / f"view{v:02d}.png")
 
 
 def stamps_kinds_tree(stamps: Path, out: Path, least: int = 8, most: int = 12, seed: int = SEED) -> None:

@@ -31,7 +31,8 @@ from conftest import REPO, sota_path
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = REPO / "test-artifacts"
 
-pytestmark = [
+#: The marks of every browser test module (this one's and test_web_browser_grounding's).
+BROWSER_MARKS = [
     pytest.mark.browser,
     pytest.mark.usefixtures("one_torch_thread"),
     pytest.mark.skipif(
@@ -39,6 +40,7 @@ pytestmark = [
         reason="needs Debian chromium at /usr/bin/chromium (scripts/setup.d/chromium.sh installs it)",
     ),
 ]
+pytestmark = BROWSER_MARKS
 
 LABELS = ("apple", "banana", "laptop")
 TAUGHT = range(5)

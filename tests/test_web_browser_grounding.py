@@ -18,8 +18,10 @@ import httpx
 import numpy as np
 import pytest
 from PIL import Image
+
+from conftest import SOTA, sota_path
 from test_web_browser import (
-    CHROMIUM,
+    BROWSER_MARKS,
     DESKTOP,
     PHONE,
     Page,
@@ -32,15 +34,8 @@ from test_web_browser import (
     write_y4m,
 )
 
-from conftest import SOTA, sota_path
-
 pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.usefixtures("one_torch_thread"),
-    pytest.mark.skipif(
-        not CHROMIUM.exists(),
-        reason="needs Debian chromium at /usr/bin/chromium (scripts/setup.d/chromium.sh installs it)",
-    ),
+    *BROWSER_MARKS,
     pytest.mark.skipif(not SOTA.is_dir(), reason="needs the SOTA images (fastvg data get sota)"),
 ]
 

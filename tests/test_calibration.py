@@ -10,6 +10,7 @@ from fastvg.config import DialogueSettings, Settings, capped_tier
 from fastvg.fewshot.base import create_head
 from fastvg.fewshot.calibration import (
     PRIOR,
+    ConfidenceModel,
     conformal_threshold,
     effective_count,
     error_bound,
@@ -223,3 +224,26 @@ def test_the_confidence_model_is_kept_with_the_memory_and_refitted_when_stale(tm
     assert saved_model(saved_text(fitted, key), "other") is None
     assert saved_model("{not json", key) is None and saved_model(None, key) is None
     assert saved_model(saved_text(PRIOR, key), key) == PRIOR
+
+
+def test_a_label_that_is_not_the_best_is_held_below_what_the_best_leaves():
+    """The model is fitted on each frame's best label; another label's chance is held to 1 - the best one's,
+    whatever the fit: two labels of one region cannot both be right (a fit that leans on the open-set evidence
+    alone once gave every label of a known object's region a chance near the best one's)."""
+    degenerate = ConfidenceModel((0.25, 0.49, 0.0), -0.39, 0.9, 0.9, 0.1)
+    proba = np.array([[0.9, 0.05, 0.03, 0.01], [0.3, 0.28, 0.2, 0.1]])
+    raw = 1.0 / (1.0 + np.exp(-(evidence(proba) @ np.array(degenerate.weights) + degenerate.bias)))
+    assert raw[0, 1] > 0.5  # what the fit alone would say of the second label: "found"
+    conf = degenerate.confidence(proba)
+    assert conf[0, 0] == np.float32(raw[0, 0]) and conf[1, 0] == np.float32(raw[1, 0])  # the best: as fitted
+    assert (conf[:, 1:] <= 1.0 - conf[:, :1] + 1e-6).all()
+    assert conf[0, 1] < 0.1  # below "unsure": not found where another label is sure
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        p = rng.dirichlet(np.ones(6), size=4) * rng.uniform(0.2, 1.0, (4, 1))
+        model = ConfidenceModel(tuple(rng.normal(0, 1, 3)), float(rng.normal()), 0.9, 0.8, 0.1)
+        c = model.confidence(p)
+        best = p.argmax(axis=1)
+        top = c[np.arange(4), best]
+        others = np.where(np.eye(6, dtype=bool)[best], 0.0, c)
+        assert (others <= 1.0 - top[:, None] + 1e-6).all()

@@ -133,14 +133,28 @@ class ConfidenceModel:
         return self.weights is not None
 
     def confidence(self, proba: np.ndarray) -> np.ndarray:
-        """(n, K) chance that each label is right, from a head's predict_proba (n, K); monotone in each row."""
+        """(n, K) chance that each label is right, from a head's predict_proba (n, K); monotone in each row.
+
+        The model is fitted on the best label of each calibration frame; a label that is not its row's best
+        (what "Where is the X?" reads on every region) is an extrapolation, and is held to what one
+        object can be: at most 1 - the best label's chance, since two labels cannot both be right.
+        Without that, a fit that leans on the open-set evidence alone gives every label of a region that
+        shows some known object a chance near the best one's, and "finds" every label everywhere.
+        """
         p = np.asarray(proba, dtype=np.float64)
         if p.ndim == 1:
             p = p[None, :]
         if self.weights is None or p.shape[1] == 0:
             return p.astype(np.float32)
         z = np.clip(evidence(p) @ np.asarray(self.weights) + self.bias, -60.0, 60.0)  # no overflow in exp
-        return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
+        conf = 1.0 / (1.0 + np.exp(-z))
+        if conf.shape[1] > 1:
+            best = p.argmax(axis=1)  # the head's best label: the one the model was fitted on
+            top = conf[np.arange(conf.shape[0]), best]
+            capped = np.minimum(conf, (1.0 - top)[:, None])
+            capped[np.arange(conf.shape[0]), best] = top
+            conf = capped
+        return conf.astype(np.float32)
 
     def tier(self, confidence: float) -> str:
         """The dialogue tier of a label's confidence: "sure", "likely", "unsure" or "unknown"."""

@@ -226,10 +226,11 @@ def test_the_confidence_model_is_kept_with_the_memory_and_refitted_when_stale(tm
     assert saved_model(saved_text(PRIOR, key), key) == PRIOR
 
 
-def test_a_label_that_is_not_the_best_is_held_below_what_the_best_leaves():
-    """The model is fitted on each frame's best label; another label's chance is held to 1 - the best one's,
-    whatever the fit: two labels of one region cannot both be right (a fit that leans on the open-set evidence
-    alone once gave every label of a known object's region a chance near the best one's)."""
+def test_a_label_that_is_not_the_best_is_held_to_its_share_of_what_the_best_leaves():
+    """The model is fitted on each frame's best label; another label's chance is held to its share (by the
+    head's probabilities) of 1 - the best one's, whatever the fit, so a row's chances add up to at most 1 (a fit
+    that leaned on the open-set evidence alone once gave every label of a known object's region a chance near
+    the best one's)."""
     degenerate = ConfidenceModel((0.25, 0.49, 0.0), -0.39, 0.9, 0.9, 0.1)
     proba = np.array([[0.9, 0.05, 0.03, 0.01], [0.3, 0.28, 0.2, 0.1]])
     raw = 1.0 / (1.0 + np.exp(-(evidence(proba) @ np.array(degenerate.weights) + degenerate.bias)))
@@ -246,4 +247,4 @@ def test_a_label_that_is_not_the_best_is_held_below_what_the_best_leaves():
         best = p.argmax(axis=1)
         top = c[np.arange(4), best]
         others = np.where(np.eye(6, dtype=bool)[best], 0.0, c)
-        assert (others <= 1.0 - top[:, None] + 1e-6).all()
+        assert (others <= 1.0 - top[:, None] + 1e-6).all() and (c.sum(axis=1) <= 1.0 + 1e-5).all()

@@ -136,10 +136,12 @@ class ConfidenceModel:
         """(n, K) chance that each label is right, from a head's predict_proba (n, K); monotone in each row.
 
         The model is fitted on the best label of each calibration frame; a label that is not its row's best
-        (what "Where is the X?" reads on every region) is an extrapolation, and is held to what one
-        object can be: at most 1 - the best label's chance, since two labels cannot both be right.
-        Without that, a fit that leans on the open-set evidence alone gives every label of a region that
-        shows some known object a chance near the best one's, and "finds" every label everywhere.
+        (what "Where is the X?" reads on every region) is an extrapolation, and is held to its share of
+        what the best label leaves: at most (1 - the best label's chance) x its head probability over the
+        other labels' sum, so the chances of one row's labels add up to at most 1 (one object, one right
+        label). Without that, a fit that leans on the open-set evidence alone gives every label of a
+        region that shows some known object a chance near the best one's, and "finds" every label
+        everywhere.
         """
         p = np.asarray(proba, dtype=np.float64)
         if p.ndim == 1:
@@ -149,10 +151,14 @@ class ConfidenceModel:
         z = np.clip(evidence(p) @ np.asarray(self.weights) + self.bias, -60.0, 60.0)  # no overflow in exp
         conf = 1.0 / (1.0 + np.exp(-z))
         if conf.shape[1] > 1:
+            rows = np.arange(conf.shape[0])
             best = p.argmax(axis=1)  # the head's best label: the one the model was fitted on
-            top = conf[np.arange(conf.shape[0]), best]
-            capped = np.minimum(conf, (1.0 - top)[:, None])
-            capped[np.arange(conf.shape[0]), best] = top
+            top = conf[rows, best]
+            rest = p.copy()
+            rest[rows, best] = 0.0
+            share = rest / np.maximum(rest.sum(axis=1, keepdims=True), _EPS)  # of what the best label leaves
+            capped = np.minimum(conf, (1.0 - top)[:, None] * share)
+            capped[rows, best] = top
             conf = capped
         return conf.astype(np.float32)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -221,10 +222,18 @@ def test_commands_name_the_fetch_command_when_data_is_missing(tmp_path, monkeypa
         ["experiment", "3", "--quick", "--out", str(tmp_path / "out")],
         ["experiment", "1", "--quick", "--out", str(tmp_path / "out")],
         ["experiment", "all", "--omniglot", str(tmp_path), "--out", str(tmp_path / "out")],
+        # the README's own paths, which a fresh clone (no ../shared) lacks
+        ["evaluate", "../shared/datasets/sota", "--protocol", "thesis"],
+        ["memory", "import", "../shared/datasets/sota", "--per-label", "5", "--memory", str(tmp_path / "m")],
+        ["chat", "--camera", "dir:../shared/datasets/sota/apple", "--memory", str(tmp_path / "m")],
+        ["collect", "--camera", "image:../shared/datasets/sota/cup/cup0.png", "--label", "cup", "--out", "c"],
     ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "`fastvg data get " in err, (argv, err)
+    monkeypatch.setattr("sys.stdin", io.StringIO("/show ../shared/datasets/sota/apple/apple0.png\n"))
+    assert main(["chat", "--camera", "sim", "--memory", str(tmp_path / "m"), "--encoder", "colour-histogram"]) == 0
+    assert "I can't show that" in (out := capsys.readouterr().out) and "`fastvg data get sota`" in out, out
     assert main(["data", "where"]) == 0
     out = capsys.readouterr().out
     assert "fastvg data get sota" in out and "fastvg data get omniglot" in out

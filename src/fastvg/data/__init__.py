@@ -130,6 +130,23 @@ def get_command(name: str) -> str:
     return f"fastvg data get {name}"
 
 
+def with_fetch_hint(message: str, path: str | Path) -> str:
+    """message, then how to get path when it is missing and lies in a public data set's folder.
+
+    A fresh clone has no ../shared, so the README's ``../shared/datasets/sota/apple/apple0.png`` (or a camera
+    spec ``dir:../shared/datasets/sota/apple``: its parts are read the same way) is missing there; the added
+    sentence names the command that fetches the data set and the one that shows where it went.
+    """
+    given = Path(path).expanduser()
+    name = next((part for part in given.parts if part in DATASETS), None)
+    if name is None or given.exists():
+        return message
+    return (
+        f"{message} It is part of {DATASETS[name].title}: `{get_command(name)}` fetches it and "
+        "`fastvg data where` shows its folder."
+    )
+
+
 def find_dataset(name: str, data: str | Path | None = None) -> Path:
     """The folder of a public data set: data/<name> when data is given, else the first place that holds it.
 

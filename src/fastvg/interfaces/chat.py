@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, TextIO
 
 from fastvg.agent import Agent
 from fastvg.config import Settings, default_memory_dir
+from fastvg.data import with_fetch_hint
 from fastvg.dialogue.intents import needs_frame
 from fastvg.errors import CameraError, FastvgError, InvalidImageError
 from fastvg.grounding import Pointing
@@ -61,7 +62,7 @@ def run_chat(args: argparse.Namespace) -> int:
     try:
         camera = open_camera(args.camera)
     except CameraError as exc:
-        print(f"fastvg: error: {exc}", file=sys.stderr)
+        print(f"fastvg: error: {with_fetch_hint(str(exc), args.camera)}", file=sys.stderr)
         return 2
     settings = Settings(encoder=args.encoder, head=args.head, stream_fusion=args.stream_fusion)
     memory_dir = args.memory if args.memory is not None else default_memory_dir()
@@ -168,7 +169,7 @@ def handle_command(text: str, camera, out: TextIO) -> bool:
         try:
             camera.show(arg)
         except InvalidImageError as exc:
-            say(out, f"I can't show that: {exc}")
+            say(out, f"I can't show that: {with_fetch_hint(str(exc), arg)}")
         return False
     if cmd == "/hide":
         if isinstance(camera, SimulatedCamera):

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from fastvg.data import with_fetch_hint
 from fastvg.errors import CameraError, FastvgError
 from fastvg.interfaces.options import add_camera_option
 from fastvg.memory.labels import normalise_label
@@ -66,7 +67,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
     try:
         camera = open_camera(args.camera)
     except CameraError as exc:
-        print(f"fastvg: error: {exc}", file=sys.stderr)
+        print(f"fastvg: error: {with_fetch_hint(str(exc), args.camera)}", file=sys.stderr)
         return 2
     saved = 0
     n = next_index(folder, label)

@@ -21,6 +21,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fastvg.data import with_fetch_hint
 from fastvg.errors import DatasetError, InvalidLabelError
 from fastvg.memory.labels import normalise_label
 from fastvg.vision.preprocess import IMAGE_SUFFIXES, list_images
@@ -60,7 +61,7 @@ def scan_imagefolder(root: str | Path) -> ImageFolderTree:
     """Read an ImageFolder tree; DatasetError (one line that says what to give) when it cannot be used."""
     root = Path(root).expanduser()
     if not root.exists():
-        raise DatasetError(f"No such folder: {root}. Pass a folder with {LAYOUT}.")
+        raise DatasetError(with_fetch_hint(f"No such folder: {root}. Pass a folder with {LAYOUT}.", root))
     if not root.is_dir():
         raise DatasetError(f"{root} is a file, not a folder. Pass a folder with {LAYOUT}.")
     images: dict[str, list[Path]] = {}

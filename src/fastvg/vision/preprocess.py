@@ -257,11 +257,11 @@ def read_file(path: str | Path, limit: int = MAX_FILE_BYTES, what: str = "image 
         # O_NONBLOCK: opening a FIFO must not wait for a writer; it changes nothing for regular files
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
-        raise InvalidImageError(f"No such {what}: {p}") from None
+        raise InvalidImageError(f"No such {what}: {p}.") from None
     except IsADirectoryError:
         raise InvalidImageError(f"{p} is a folder, not an {what}.") from None
     except OSError as exc:
-        raise InvalidImageError(f"Cannot read {p}: {exc.strerror}") from None
+        raise InvalidImageError(f"Cannot read {p}: {exc.strerror}.") from None
     except ValueError:  # a NUL byte in the path
         raise InvalidImageError(f"{str(p)!r} is not a usable file name; give the path of a PNG or JPEG file.") from None
     try:
@@ -283,7 +283,7 @@ def read_file(path: str | Path, limit: int = MAX_FILE_BYTES, what: str = "image 
             left -= len(chunk)
         data = b"".join(chunks)
     except OSError as exc:
-        raise InvalidImageError(f"Cannot read {p}: {exc.strerror}") from None
+        raise InvalidImageError(f"Cannot read {p}: {exc.strerror}.") from None
     finally:
         os.close(fd)
     if len(data) > limit:

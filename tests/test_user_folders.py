@@ -153,7 +153,7 @@ def test_memory_import_lists_what_it_left_out_and_counts_right(messy, tmp_path, 
     assert (
         "Imported 26 examples (0 already there, 1 unreadable images skipped, 7 other files or folders left out)" in out
     )
-    assert "left out: 'shoe/IMG_0001.HEIC': a HEIC photo" in err
+    assert f"fastvg: left out of {messy}: 'shoe/IMG_0001.HEIC': a HEIC photo" in err
     assert main(["memory", "list", "--json", "--memory", str(tmp_path / "m")]) == 0
     labels = json.loads(capsys.readouterr().out)["labels"]
     assert labels == {"café_au_lait": 6, "one": 1, "red_box": 6, "shoe": 7, "杯子": 6}

@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from fastvg.agent import Agent
 from fastvg.config import DEFAULT_ENCODER, Settings, default_memory_dir
 from fastvg.errors import FastvgError, MemoryInUseError
-from fastvg.interfaces.options import add_memory_option
-from fastvg.memory.imagefolder import describe_left_out
+from fastvg.interfaces.options import add_memory_option, dataset_folder, report_skipped
 from fastvg.memory.labels import normalise_label, printable, spoken_label
 from fastvg.memory.store import Memory, memory_dir_state
 
@@ -41,7 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.set_defaults(func=cmd_check)
 
     q = msub.add_parser("import", help="add the images of an ImageFolder tree (<label>/<image>)")
-    q.add_argument("folder", help="root of the tree, e.g. ../shared/datasets/sota")
+    q.add_argument(
+        "folder",
+        help="root of the tree, e.g. ../shared/datasets/sota; or sota, found where `fastvg data get sota` puts it",
+    )
     add_memory_option(q)
     q.add_argument("--per-label", type=int, default=None, metavar="N", help="take the first N images of each label")
     q.add_argument("--encoder", default=DEFAULT_ENCODER, help="encode with this encoder while importing")
@@ -155,12 +156,11 @@ def cmd_import(args: argparse.Namespace) -> int:
     """Import an ImageFolder tree, encoding as it goes."""
     if args.per_label is not None and args.per_label < 1:
         raise FastvgError("--per-label must be at least 1.")
+    folder = dataset_folder(args.folder)
     with Agent.open(_dir(args), Settings(encoder=args.encoder), lazy=True) as agent:
-        rep = agent.import_folder(args.folder, per_label=args.per_label)
-    for msg in rep.refused:
-        print(f"skipped: {printable(msg)}", file=sys.stderr)
-    for line in describe_left_out(rep.left_out):
-        print(f"left out: {printable(line)}", file=sys.stderr)
+        rep = agent.import_folder(folder, per_label=args.per_label)
+    # the lines every command that reads a photo folder prints (README, "Your own photos")
+    report_skipped(folder, [(folder, msg) for msg in rep.refused], rep.left_out)
     left = f", {len(rep.left_out)} other files or folders left out" if rep.left_out else ""
     print(
         f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} unreadable "

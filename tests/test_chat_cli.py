@@ -130,6 +130,7 @@ def test_user_errors_are_messages_not_tracebacks(sota, tmp_path):
 
     out = run(["chat", "--camera", "0", "--memory", mem], "", check=False)
     assert out.returncode == 2 and "--camera dir:PATH" in out.stderr
+    assert len(out.stderr.splitlines()) == 1, out.stderr  # OpenCV's own warnings stay quiet
     out = run(["memory", "import", str(tmp_path / "nowhere"), "--memory", mem], check=False)
     assert out.returncode == 2 and "No such folder" in out.stderr
 

@@ -157,9 +157,11 @@ class OpenCVCamera(_Base):
     live = True
 
     def __init__(self, target: int | str) -> None:
-        os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")  # its warnings would repeat our clearer error
         import cv2
 
+        if "OPENCV_LOG_LEVEL" not in os.environ:  # its warnings would repeat our clearer error
+            # set here, not through the variable: cv2 is usually loaded already (fastvg.grounding), past reading it
+            cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
         self._cv2 = cv2
         self.target = target
         self._cap: cv2.VideoCapture | None = cv2.VideoCapture(target)  # None once closed

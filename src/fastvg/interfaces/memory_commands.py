@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = msub.add_parser("check", help="verify that files, rows and features agree (exit 0 only then)")
     add_memory_option(q)
     q.add_argument("--deep", action="store_true", help="also recompute every example's features and compare")
-    q.add_argument("--encoder", default=DEFAULT_ENCODER, help="encoder for --deep")
+    q.add_argument("--encoder", default=DEFAULT_ENCODER, help=f"encoder for --deep (default {DEFAULT_ENCODER})")
     q.add_argument("--json", action="store_true", help="print the report as JSON")
     q.set_defaults(func=cmd_check)
 
@@ -45,7 +45,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_memory_option(q)
     q.add_argument("--per-label", type=int, default=None, metavar="N", help="take the first N images of each label")
-    q.add_argument("--encoder", default=DEFAULT_ENCODER, help="encode with this encoder while importing")
+    q.add_argument(
+        "--encoder",
+        default=DEFAULT_ENCODER,
+        help=f"encode with this encoder while importing (default {DEFAULT_ENCODER})",
+    )
     q.set_defaults(func=cmd_import)
 
     q = msub.add_parser("export", help="write the memory as an ImageFolder tree plus manifest.json")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from fastvg.agent import Agent
@@ -163,8 +164,9 @@ def cmd_import(args: argparse.Namespace) -> int:
     folder = dataset_folder(args.folder)
     with Agent.open(_dir(args), Settings(encoder=args.encoder), lazy=True) as agent:
         rep = agent.import_folder(folder, per_label=args.per_label)
-    # the lines every command that reads a photo folder prints (README, "Your own photos")
-    report_skipped(folder, [(folder, msg) for msg in rep.refused], rep.left_out)
+    for msg in rep.refused:  # one line per image, each named (benchmarks/robustness.py reads them)
+        print(f"skipped: {printable(msg)}", file=sys.stderr)
+    report_skipped(folder, (), rep.left_out)  # the lines of every command that reads a photo folder
     left = f", {len(rep.left_out)} other files or folders left out" if rep.left_out else ""
     print(
         f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} unreadable "

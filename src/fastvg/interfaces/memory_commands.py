@@ -16,8 +16,7 @@ from pathlib import Path
 from fastvg.agent import Agent
 from fastvg.config import DEFAULT_ENCODER, Settings, default_memory_dir
 from fastvg.errors import FastvgError, MemoryInUseError
-from fastvg.interfaces.options import add_memory_option
-from fastvg.memory.imagefolder import describe_left_out
+from fastvg.interfaces.options import add_memory_option, dataset_folder, report_skipped
 from fastvg.memory.labels import normalise_label, printable, spoken_label
 from fastvg.memory.store import Memory, memory_dir_state
 
@@ -36,15 +35,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     q = msub.add_parser("check", help="verify that files, rows and features agree (exit 0 only then)")
     add_memory_option(q)
     q.add_argument("--deep", action="store_true", help="also recompute every example's features and compare")
-    q.add_argument("--encoder", default=DEFAULT_ENCODER, help="encoder for --deep")
+    q.add_argument("--encoder", default=DEFAULT_ENCODER, help=f"encoder for --deep (default {DEFAULT_ENCODER})")
     q.add_argument("--json", action="store_true", help="print the report as JSON")
     q.set_defaults(func=cmd_check)
 
     q = msub.add_parser("import", help="add the images of an ImageFolder tree (<label>/<image>)")
-    q.add_argument("folder", help="root of the tree, e.g. ../shared/datasets/sota")
+    q.add_argument(
+        "folder",
+        help="root of the tree, e.g. ../shared/datasets/sota; or sota, found where `fastvg data get sota` puts it",
+    )
     add_memory_option(q)
     q.add_argument("--per-label", type=int, default=None, metavar="N", help="take the first N images of each label")
-    q.add_argument("--encoder", default=DEFAULT_ENCODER, help="encode with this encoder while importing")
+    q.add_argument(
+        "--encoder",
+        default=DEFAULT_ENCODER,
+        help=f"encode with this encoder while importing (default {DEFAULT_ENCODER})",
+    )
     q.set_defaults(func=cmd_import)
 
     q = msub.add_parser("export", help="write the memory as an ImageFolder tree plus manifest.json")
@@ -155,12 +161,12 @@ def cmd_import(args: argparse.Namespace) -> int:
     """Import an ImageFolder tree, encoding as it goes."""
     if args.per_label is not None and args.per_label < 1:
         raise FastvgError("--per-label must be at least 1.")
+    folder = dataset_folder(args.folder)
     with Agent.open(_dir(args), Settings(encoder=args.encoder), lazy=True) as agent:
-        rep = agent.import_folder(args.folder, per_label=args.per_label)
-    for msg in rep.refused:
+        rep = agent.import_folder(folder, per_label=args.per_label)
+    for msg in rep.refused:  # one line per image, each named (benchmarks/robustness.py reads them)
         print(f"skipped: {printable(msg)}", file=sys.stderr)
-    for line in describe_left_out(rep.left_out):
-        print(f"left out: {printable(line)}", file=sys.stderr)
+    report_skipped(folder, (), rep.left_out)  # the lines of every command that reads a photo folder
     left = f", {len(rep.left_out)} other files or folders left out" if rep.left_out else ""
     print(
         f"Imported {rep.added} examples ({rep.skipped_duplicates} already there, {len(rep.refused)} unreadable "

@@ -282,7 +282,7 @@ STAMPS = Path("/usr/share/tuxpaint/stamps")
 #: How to get them where that package cannot be installed (one line, printed when they are missing).
 STAMPS_HOWTO = (
     "apt-get install tuxpaint-stamps-default, or without root: apt-get download tuxpaint-stamps-default && "
-    "dpkg-deb -x tuxpaint-stamps_*.deb DIR, then --stamps DIR/usr/share/tuxpaint/stamps"
+    "dpkg-deb -x tuxpaint-stamps-default_*.deb DIR, then --stamps DIR/usr/share/tuxpaint/stamps"
 )
 #: Stamp folders left out: letters, signs and shapes (not objects), cartoons, themes that mix kinds.
 STAMP_SKIP = ("symbols", "cartoon", "seasonal")
@@ -445,15 +445,14 @@ def main(argv: list[str] | None = None) -> int:
         omniglot_alphabet_tree(args.omniglot, args.out)
     if wanted("clusters"):
         cluster_images(args.out)
+    missing = [name for name in STAMP_SETS if wanted(name) and not args.stamps.is_dir()]
+    if missing:  # one line for them all
+        print(f"{', '.join(missing)}: no Tux Paint stamps at {args.stamps}; {STAMPS_HOWTO}", file=sys.stderr)
     for name, make_stamps in STAMP_SETS.items():
-        if not wanted(name):
-            continue
-        if not args.stamps.is_dir():
-            print(f"{name}: no Tux Paint stamps at {args.stamps}; {STAMPS_HOWTO}", file=sys.stderr)
-            continue
-        make_stamps(args.stamps, args.out)
-    print(f"photo sets written under {args.out}")
-    return 0
+        if wanted(name) and name not in missing:
+            make_stamps(args.stamps, args.out)
+    print(f"photo sets written under {args.out}" + (f" (not {', '.join(missing)})" if missing else ""))
+    return 1 if missing and args.only else 0  # a set asked for by name and not written is a failure
 
 
 if __name__ == "__main__":

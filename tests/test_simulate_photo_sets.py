@@ -125,6 +125,7 @@ def test_stamps_cutouts_are_the_objects_stamps_kept_cut_out(photo_sets, stamps, 
 
 
 def test_missing_stamps_are_one_line_on_how_to_get_them(photo_sets, tmp_path, capsys):
-    assert photo_sets.main([str(tmp_path), "--only", "stamps-objects", "--stamps", str(tmp_path / "none")]) == 0
+    assert photo_sets.main([str(tmp_path), "--only", "stamps-objects", "--stamps", str(tmp_path / "none")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "tuxpaint-stamps-default" in err[0] and not (tmp_path / "stamps-objects").exists()
+    assert "dpkg-deb -x tuxpaint-stamps-default_*.deb" in err[0]  # the file apt-get download writes

@@ -60,3 +60,10 @@ def test_a_memory_taught_with_lite0_opens_with_the_new_default_and_is_encoded_ag
     with Agent.open(tmp_path / "m", Settings(encoder=new.name), encoder=Counting()) as agent:
         agent.recognise(frames[labels[0]][5])
         assert sum(calls) == 1  # the stored features are reused
+
+
+def test_load_encoder_without_a_name_is_the_agents_default():
+    from fastvg.config import DEFAULT_ENCODER
+    from fastvg.vision.encoders import load_encoder
+
+    assert load_encoder().name == DEFAULT_ENCODER  # features encoded by hand match a memory's

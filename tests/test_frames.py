@@ -96,3 +96,17 @@ def test_collect_writes_a_224_tree(tmp_path):
     files = sorted(p.name for p in (tmp_path / "tree" / "rain_boot").iterdir())
     assert files == ["rain_boot0.png", "rain_boot1.png", "rain_boot2.png"]
     assert load_image(tmp_path / "tree" / "rain_boot" / "rain_boot1.png").shape == (224, 224, 3)
+
+
+def test_collect_with_a_camera_that_does_not_open_leaves_no_folder(tmp_path):
+    env = {**os.environ, "FASTVG_PROGRESS": "0"}
+    out = subprocess.run(
+        [sys.executable, "-m", "fastvg", "collect", "--camera", f"dir:{tmp_path / 'none'}", "--label", "cup"]
+        + ["--count", "1", "--every", "0", "--out", str(tmp_path / "tree")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert not (tmp_path / "tree").exists()

@@ -62,7 +62,6 @@ def cmd_collect(args: argparse.Namespace) -> int:
         raise FastvgError("--count must be at least 1.")
     label = normalise_label(args.label)
     folder = Path(args.out).expanduser() / label
-    folder.mkdir(parents=True, exist_ok=True)
     interactive = args.every is None and sys.stdin.isatty()
     try:
         camera = open_camera(args.camera)
@@ -70,8 +69,18 @@ def cmd_collect(args: argparse.Namespace) -> int:
         print(f"fastvg: error: {with_fetch_hint(str(exc), args.camera)}", file=sys.stderr)
         return 2
     saved = 0
-    n = next_index(folder, label)
-    with camera, bar(args.count, desc=f"collecting {label}", unit="frame") as pb:
+    with camera:
+        folder.mkdir(parents=True, exist_ok=True)  # only once a camera opened: a failed one leaves no empty folder
+        n = next_index(folder, label)
+        saved = _capture(camera, folder, label, n, args, interactive)
+    print(f"Saved {saved} frames of {label} in {folder}")
+    return 0 if saved else 1
+
+
+def _capture(camera, folder: Path, label: str, n: int, args: argparse.Namespace, interactive: bool) -> int:
+    """Save up to args.count frames of the camera as folder/<label><n>.png, n counting up; how many were saved."""
+    saved = 0
+    with bar(args.count, desc=f"collecting {label}", unit="frame") as pb:
         while saved < args.count:
             if interactive:
                 print(f"Press Enter to capture frame {saved + 1} of {args.count} (Ctrl-D to stop)", file=sys.stderr)
@@ -87,5 +96,4 @@ def cmd_collect(args: argparse.Namespace) -> int:
             n += 1
             saved += 1
             pb.update(1)
-    print(f"Saved {saved} frames of {label} in {folder}")
-    return 0 if saved else 1
+    return saved

@@ -18,6 +18,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from fastvg.config import DEFAULT_ENCODER
 from fastvg.errors import FastvgError, UnknownEncoderError
 from fastvg.registry import Registry
 from fastvg.vision.efficientnet_lite import (  # noqa: F401
@@ -196,8 +197,9 @@ _CACHE: dict[tuple[str, str], Encoder] = {}
 _CACHE_LOCK = threading.RLock()  # re-entrant: a factory may load the encoders it is built on
 
 
-def load_encoder(name: str = "efficientnet-lite0", backend: str = "auto", **options: object) -> Encoder:
-    """The encoder registered under name, loaded once per process and backend.
+def load_encoder(name: str = DEFAULT_ENCODER, backend: str = "auto", **options: object) -> Encoder:
+    """The encoder registered under name (default: the agent's, ``fastvg.config.DEFAULT_ENCODER``), loaded once
+    per process and backend.
 
     backend: "auto" picks the fastest one available (ONNX Runtime for
     EfficientNet-Lite when onnxruntime is installed, falling back to torch if

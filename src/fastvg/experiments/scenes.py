@@ -60,7 +60,7 @@ from fastvg.grounding.types import Box, Detection, contains, iou
 from fastvg.memory.labels import normalise_label
 from fastvg.progress import progress
 from fastvg.vision.encoders import Encoder
-from fastvg.vision.preprocess import load_cutout
+from fastvg.vision.preprocess import decode_cutout, decode_image, read_file
 
 #: Size of a composed scene (width, height): a webcam frame.
 SCENE_SIZE = (640, 480)
@@ -278,8 +278,9 @@ def _as_detection(o: SceneObject) -> Detection:
 def _truth_neighbour(objects: Sequence[SceneObject], anchor: SceneObject, side: str) -> SceneObject | None:
     """The object the agent's rule (:func:`fastvg.grounding.relations.neighbour`) names on that side, read on
     the true boxes."""
-    found = neighbour(_as_detection(anchor), [_as_detection(o) for o in objects if o is not anchor], side)
-    return next((o for o in objects if o is not anchor and found is not None and o.box == found.box), None)
+    others = [o for o in objects if o is not anchor]
+    found = neighbour(_as_detection(anchor), [_as_detection(o) for o in others], side)
+    return None if found is None else next(o for o in others if o.box == found.box)
 
 
 def _on_side(objects: Sequence[SceneObject], anchor: SceneObject, side: str, label: str | None) -> bool:
@@ -291,16 +292,15 @@ def _on_side(objects: Sequence[SceneObject], anchor: SceneObject, side: str, lab
 
 
 def load_object(path: Path, unusable: list[tuple[Path, str]]) -> np.ndarray | None:
-    """An object image of a data set: RGB, or RGBA for a cut-out (it has transparent pixels); None (and (path,
-    reason) appended to unusable) when it cannot be read."""
-    from fastvg.experiments.datasets import load_usable
-
+    """An object image of a data set: RGB (as load_image reads it), or RGBA for a cut-out (it has transparent
+    pixels); None (and (path, reason) appended to unusable) when it cannot be read. The file is read once."""
     try:
-        cutout = load_cutout(path)
+        data = read_file(path)
+        cutout = decode_cutout(data, name=str(path))
+        return cutout if cutout is not None else decode_image(data, name=str(path))
     except InvalidImageError as exc:
         unusable.append((path, str(exc)))
         return None
-    return cutout if cutout is not None else load_usable(path, unusable)
 
 
 def teach_first_shots(

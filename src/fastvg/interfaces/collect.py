@@ -68,7 +68,6 @@ def cmd_collect(args: argparse.Namespace) -> int:
     except CameraError as exc:
         print(f"fastvg: error: {with_fetch_hint(str(exc), args.camera)}", file=sys.stderr)
         return 2
-    saved = 0
     with camera:
         folder.mkdir(parents=True, exist_ok=True)  # only once a camera opened: a failed one leaves no empty folder
         n = next_index(folder, label)

@@ -305,14 +305,18 @@ def load_cutout(path: str | Path, *, max_side: int | None = MAX_FRAME_SIDE) -> n
     alpha instead (``fastvg evaluate-scenes``), and its edge pixels must not carry that white.
     """
     p = Path(path)
-    data = read_file(p)
+    return decode_cutout(read_file(p), name=str(p), max_side=max_side)
+
+
+def decode_cutout(data: bytes, name: str = "image", *, max_side: int | None = MAX_FRAME_SIDE) -> np.ndarray | None:
+    """:func:`load_cutout` of an image file's bytes (read once, so a caller can decode_image them when None)."""
     try:
         with _open(data) as head:  # the header only: an opaque image is not decoded here
             if head.mode not in ("RGBA", "LA", "PA") and "transparency" not in head.info:
                 return None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError):
         pass  # decode_image words the refusal
-    frame = decode_image(data, name=str(p), max_side=max_side)  # every check; the shape to match
+    frame = decode_image(data, name=name, max_side=max_side)  # every check; the shape to match
     img = _open(data)
     try:
         turn = _exif_orientation(img)
